@@ -1,0 +1,199 @@
+//! The pair contact law of SPEC §2 as a pure kernel: Hertz normal force with the
+//! Tsuji dashpot ([`normal`]), Mindlin tangential force with history and the
+//! Coulomb cap ([`tangential`]), and the per-contact dissipation booking.
+//!
+//! Dissipation is booked consistently with velocity Verlet: over a step the
+//! energy a force exchanges is the average of its old and new values times the
+//! half-step velocity. With `F_d` the applied damping force (normal after the
+//! clamp, plus `−γ_t v_t` while stuck):
+//! - dashpot `χ_dash Δt = −½ (F_d(t) + F_d(t+Δt))·v Δt`;
+//! - slip (sliding only) `χ_slip Δt = −½ (F_te(t) + F_t(t+Δt))·v_t Δt − ΔU_t`,
+//!   where `F_te(t)` is the old spring force (the old applied tangential force
+//!   less its damping part, which the dashpot term already books; this avoids
+//!   counting the old dashpot twice on a stuck→sliding step) and
+//!   `ΔU_t = |F_te(t+Δt)|²/2k_t − |F_res|²/2k_t`;
+//! - stiffness change `|F_te(t)|²/2k_t(t) − |F_res|²/2k_t(t+Δt) ≥ 0`.
+//!
+//! On the step a contact opens, the dashpot work of the old force
+//! (`−½ F_d(t)·v Δt`) and the spring energy that vanishes are booked, then
+//! the state is forgotten.
+//!
+//! All energies here are per step (`χ Δt`); divide by `Δt` for rates.
+
+pub mod normal;
+pub mod tangential;
+
+use crate::material::Material;
+use crate::math::Vect;
+
+/// Constants of the contact law, derived once per run from the material.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ContactLaw {
+    /// `E*`.
+    pub e_star: f64,
+    /// `8 G*` (so that `k_t = 8 G* a`).
+    pub kt_factor: f64,
+    /// `β = c·A(e)`.
+    pub beta: f64,
+    /// `A_t`.
+    pub tangential_damping_ratio: f64,
+    /// `μ_g`.
+    pub friction: f64,
+    /// `Δt`.
+    pub dt: f64,
+}
+
+impl ContactLaw {
+    /// Derives the law's constants from a material and a time step.
+    pub fn new(m: &Material, dt: f64) -> Self {
+        Self {
+            e_star: m.effective_youngs_modulus,
+            kt_factor: 8.0 * m.effective_shear_modulus(),
+            beta: m.damping_beta(),
+            tangential_damping_ratio: m.tangential_damping_ratio,
+            friction: m.friction,
+            dt,
+        }
+    }
+}
+
+/// Per-contact state carried between steps. A zero state is "no contact".
+/// The tangential spring force `F_te` is kept apart (see [`evaluate`]) so that
+/// frictionless scenes carry no tangential history at all.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct History<V> {
+    /// Applied damping force of the last step (for the dissipation booking).
+    pub damping: V,
+    /// Overlap of the last step (0: not in contact).
+    pub overlap: f64,
+    /// Whether the contact slid on the last step.
+    pub sliding: bool,
+}
+
+/// Energy dissipated by one contact over one step, by mechanism (`χ_c Δt`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Dissipation {
+    /// Dashpots (normal and, while stuck, tangential).
+    pub dashpot: f64,
+    /// Frictional slip.
+    pub slip: f64,
+    /// Tangential stiffness change (rotation and unloading rescale).
+    pub stiffness: f64,
+}
+
+impl Dissipation {
+    /// Sum of the three parts.
+    #[inline(always)]
+    pub fn total(&self) -> f64 {
+        self.dashpot + self.slip + self.stiffness
+    }
+}
+
+/// Outcome of one contact evaluation.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PairOutcome<V> {
+    /// Total force on i (`−force` on j).
+    pub force: V,
+    /// Dissipation over the step.
+    pub dissipation: Dissipation,
+    /// Stored normal elastic energy after the step.
+    pub normal_energy: f64,
+    /// Stored tangential elastic energy after the step.
+    pub tangential_energy: f64,
+}
+
+/// Evaluates one contact with `δ > 0`: `n` points from j to i, `v` is the
+/// relative contact velocity (half step), `h` and the spring force `spring`
+/// (`F_te`) are updated in place. `FRICTION = false` skips the tangential law
+/// entirely and never touches `spring`.
+#[inline(always)]
+pub fn evaluate<V: Vect, const FRICTION: bool>(
+    law: &ContactLaw,
+    n: V,
+    delta: f64,
+    rstar: f64,
+    mstar: f64,
+    v: V,
+    h: &mut History<V>,
+    spring: &mut V,
+) -> PairOutcome<V> {
+    let vn = v.dot(n);
+    let nf = normal::hertz_tsuji(law.e_star, law.beta, delta, rstar, mstar, vn);
+    let mut force = n * nf.magnitude;
+    let mut damping = n * nf.damping_part;
+    let mut diss = Dissipation::default();
+    let mut tangential_energy = 0.0;
+    let dt = law.dt;
+    if FRICTION {
+        let vt = v - n * vn;
+        let kt = law.kt_factor * nf.contact_radius;
+        let kt_old = law.kt_factor * (rstar * h.overlap).sqrt();
+        let gt = law.tangential_damping_ratio * nf.damping;
+        let t = tangential::mindlin(
+            *spring,
+            h.overlap,
+            kt_old,
+            delta,
+            kt,
+            gt,
+            law.friction,
+            nf.magnitude,
+            n,
+            vt,
+            dt,
+        );
+        force += t.force;
+        damping += t.damping_part;
+        diss.stiffness = t.stiffness_loss;
+        if t.sliding {
+            diss.slip = -0.5 * (*spring + t.force).dot(vt) * dt - (t.energy - t.rescaled_energy);
+        }
+        tangential_energy = t.energy;
+        *spring = t.elastic;
+        h.sliding = t.sliding;
+    }
+    diss.dashpot = -0.5 * (h.damping + damping).dot(v) * dt;
+    h.damping = damping;
+    h.overlap = delta;
+    PairOutcome { force, dissipation: diss, normal_energy: nf.energy, tangential_energy }
+}
+
+/// Books the step on which a contact opens (`δ ≤ 0` with a live history) and
+/// resets the history. `v` is the relative contact velocity.
+#[inline(never)]
+pub fn open<V: Vect, const FRICTION: bool>(
+    law: &ContactLaw,
+    rstar: f64,
+    v: V,
+    h: &mut History<V>,
+    spring: &mut V,
+) -> Dissipation {
+    let mut d = Dissipation { dashpot: -0.5 * h.damping.dot(v) * law.dt, ..Dissipation::default() };
+    if FRICTION && h.overlap > 0.0 {
+        let kt_old = law.kt_factor * (rstar * h.overlap).sqrt();
+        d.stiffness = spring.norm2() / (2.0 * kt_old);
+        *spring = V::default();
+    }
+    *h = History::default();
+    d
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::math::V3;
+
+    #[test]
+    fn frictionless_evaluation_has_no_tangential_force() {
+        let law = ContactLaw::new(&Material::default(), 0.2);
+        let mut h = History::default();
+        let n = V3 { x: 1.0, y: 0.0, z: 0.0 };
+        let v = V3 { x: -0.01, y: 0.02, z: 0.0 };
+        let mut s = V3::default();
+        let o = evaluate::<V3, false>(&law, n, 1e-3, 0.25, 0.5, v, &mut h, &mut s);
+        assert_eq!(o.force.y, 0.0);
+        assert!(o.force.x > 0.0);
+        let o = evaluate::<V3, true>(&law, n, 1e-3, 0.25, 0.5, v, &mut History::default(), &mut s);
+        assert!(o.force.y < 0.0, "friction opposes the tangential motion");
+    }
+}

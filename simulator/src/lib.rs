@@ -1,0 +1,29 @@
+//! grainflow's discrete element simulator.
+//!
+//! Dry, frictional, polydisperse spheres (3D) and disks (2D) with the
+//! Hertz–Mindlin contact law, Tsuji damping and Coulomb friction of
+//! `SPEC.md` §2, integrated by velocity Verlet with rotation (§3), in periodic
+//! shear cells between rough plates with a sliding bottom plate, a
+//! servo-controlled top plate and gravity at any angle (§4).
+//!
+//! Layers: [`math`] (dimension-generic vectors), [`material`] and [`contact`]
+//! (the pure contact law), [`neighbor`] (cell and Verlet lists), [`system`]
+//! (state and time step), [`setup`] (the physics-level description of a run),
+//! [`packing`] (generated shear cells), [`scene`] (the TOML input layer),
+//! [`run`] (the run loop, thermo and summary) and [`bench`].
+//!
+//! Units are arbitrary and consistent (SPEC §0). Sign conventions: `n` points
+//! from grain j to grain i, forces are forces on i; the bottom plate moves to
+//! −x; gravity is `g (sin ψ, −cos ψ, 0)`.
+#![warn(missing_docs)]
+
+pub mod bench;
+pub mod contact;
+pub mod material;
+pub mod math;
+pub mod neighbor;
+pub mod packing;
+pub mod run;
+pub mod scene;
+pub mod setup;
+pub mod system;

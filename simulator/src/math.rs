@@ -1,0 +1,210 @@
+//! Dimension-generic small vectors.
+//!
+//! One physics source serves 3D spheres and 2D disks. The dimension is a type
+//! ([`D2`] or [`D3`]) implementing [`Dim`]; its associated `Vector` and
+//! `AngVector` types are chosen at compile time, so a 2D run never touches a z
+//! component and no inner loop branches on the dimension. In 2D the angular
+//! velocity is a scalar (rotation about z only, the LAMMPS 2D convention).
+//!
+//! Units are the simulation's arbitrary consistent units (SPEC §0).
+
+use std::fmt::Debug;
+use std::ops::{Add, AddAssign, Mul, Neg, Sub, SubAssign};
+
+/// Operations shared by translational and angular vectors.
+pub trait Vect:
+    Copy
+    + Default
+    + Debug
+    + PartialEq
+    + Send
+    + Sync
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<f64, Output = Self>
+    + Neg<Output = Self>
+    + AddAssign
+    + SubAssign
+    + 'static
+{
+    /// Number of components.
+    const LEN: usize;
+    /// Scalar product.
+    fn dot(self, o: Self) -> f64;
+    /// Squared Euclidean norm.
+    #[inline(always)]
+    fn norm2(self) -> f64 {
+        self.dot(self)
+    }
+    /// Euclidean norm.
+    #[inline(always)]
+    fn norm(self) -> f64 {
+        self.norm2().sqrt()
+    }
+    /// Component `k` (0-based).
+    fn get(self, k: usize) -> f64;
+    /// Sets component `k`.
+    fn set(&mut self, k: usize, v: f64);
+    /// Builds a vector from the first `LEN` entries of a slice (missing ones are zero).
+    fn from_slice(s: &[f64]) -> Self {
+        let mut v = Self::default();
+        for k in 0..Self::LEN.min(s.len()) {
+            v.set(k, s[k]);
+        }
+        v
+    }
+    /// Components as a `Vec` of length `LEN`.
+    fn to_vec(self) -> Vec<f64> {
+        (0..Self::LEN).map(|k| self.get(k)).collect()
+    }
+    /// True when every component is finite.
+    fn is_finite(self) -> bool {
+        (0..Self::LEN).all(|k| self.get(k).is_finite())
+    }
+}
+
+impl Vect for f64 {
+    const LEN: usize = 1;
+    #[inline(always)]
+    fn dot(self, o: Self) -> f64 {
+        self * o
+    }
+    #[inline(always)]
+    fn get(self, _k: usize) -> f64 {
+        self
+    }
+    #[inline(always)]
+    fn set(&mut self, _k: usize, v: f64) {
+        *self = v;
+    }
+}
+
+macro_rules! vector_type {
+    ($name:ident, $len:expr, $($f:ident),+) => {
+        /// A small fixed-size vector of `f64`.
+        #[derive(Clone, Copy, Default, Debug, PartialEq)]
+        pub struct $name { $(#[allow(missing_docs)] pub $f: f64),+ }
+        impl Add for $name { type Output = Self; #[inline(always)] fn add(self, o: Self) -> Self { Self { $($f: self.$f + o.$f),+ } } }
+        impl Sub for $name { type Output = Self; #[inline(always)] fn sub(self, o: Self) -> Self { Self { $($f: self.$f - o.$f),+ } } }
+        impl Mul<f64> for $name { type Output = Self; #[inline(always)] fn mul(self, s: f64) -> Self { Self { $($f: self.$f * s),+ } } }
+        impl Neg for $name { type Output = Self; #[inline(always)] fn neg(self) -> Self { Self { $($f: -self.$f),+ } } }
+        impl AddAssign for $name { #[inline(always)] fn add_assign(&mut self, o: Self) { $(self.$f += o.$f;)+ } }
+        impl SubAssign for $name { #[inline(always)] fn sub_assign(&mut self, o: Self) { $(self.$f -= o.$f;)+ } }
+        impl Vect for $name {
+            const LEN: usize = $len;
+            #[inline(always)] fn dot(self, o: Self) -> f64 { 0.0 $(+ self.$f * o.$f)+ }
+            #[inline(always)] fn get(self, k: usize) -> f64 { [$(self.$f),+][k] }
+            #[inline(always)] fn set(&mut self, k: usize, v: f64) {
+                let mut i = 0usize;
+                $( if i == k { self.$f = v; } i += 1; )+
+                let _ = i;
+            }
+        }
+    };
+}
+vector_type!(V2, 2, x, y);
+vector_type!(V3, 3, x, y, z);
+
+/// Compile-time spatial dimension.
+pub trait Dim: Copy + Clone + Debug + Send + Sync + Default + 'static {
+    /// 2 or 3.
+    const DIM: usize;
+    /// Position, velocity, force.
+    type Vector: Vect;
+    /// Angular velocity and torque: scalar in 2D, vector in 3D.
+    type AngVector: Vect;
+    /// Moment of inertia factor: `I = INERTIA_FACTOR · m r²` (2/5 sphere, 1/2 disk).
+    const INERTIA_FACTOR: f64;
+    /// `ω × ℓ`.
+    fn ang_cross(w: Self::AngVector, l: Self::Vector) -> Self::Vector;
+    /// Torque `ℓ × F`.
+    fn moment(l: Self::Vector, f: Self::Vector) -> Self::AngVector;
+    /// Volume (3D) or area (2D) of a grain of radius `r`.
+    fn grain_volume(r: f64) -> f64;
+    /// Unit vector along axis `k`.
+    fn unit(k: usize) -> Self::Vector {
+        let mut v = Self::Vector::default();
+        v.set(k, 1.0);
+        v
+    }
+}
+
+/// Two dimensions: disks in the x–y plane.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct D2;
+/// Three dimensions: spheres.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct D3;
+
+impl Dim for D2 {
+    const DIM: usize = 2;
+    type Vector = V2;
+    type AngVector = f64;
+    const INERTIA_FACTOR: f64 = 0.5;
+    #[inline(always)]
+    fn ang_cross(w: f64, l: V2) -> V2 {
+        V2 { x: -w * l.y, y: w * l.x }
+    }
+    #[inline(always)]
+    fn moment(l: V2, f: V2) -> f64 {
+        l.x * f.y - l.y * f.x
+    }
+    fn grain_volume(r: f64) -> f64 {
+        std::f64::consts::PI * r * r
+    }
+}
+
+impl Dim for D3 {
+    const DIM: usize = 3;
+    type Vector = V3;
+    type AngVector = V3;
+    const INERTIA_FACTOR: f64 = 0.4;
+    #[inline(always)]
+    fn ang_cross(w: V3, l: V3) -> V3 {
+        cross(w, l)
+    }
+    #[inline(always)]
+    fn moment(l: V3, f: V3) -> V3 {
+        cross(l, f)
+    }
+    fn grain_volume(r: f64) -> f64 {
+        4.0 / 3.0 * std::f64::consts::PI * r * r * r
+    }
+}
+
+/// 3D cross product.
+#[inline(always)]
+pub fn cross(a: V3, b: V3) -> V3 {
+    V3 {
+        x: a.y * b.z - a.z * b.y,
+        y: a.z * b.x - a.x * b.z,
+        z: a.x * b.y - a.y * b.x,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cross_products_agree_between_dimensions() {
+        // ω = ω_z ẑ: ω × ℓ in 3D must equal the 2D formula.
+        let l = V3 { x: 0.3, y: -0.7, z: 0.0 };
+        let w = V3 { x: 0.0, y: 0.0, z: 1.3 };
+        let c3 = D3::ang_cross(w, l);
+        let c2 = D2::ang_cross(1.3, V2 { x: 0.3, y: -0.7 });
+        assert_eq!((c3.x, c3.y, c3.z), (c2.x, c2.y, 0.0));
+        let f = V3 { x: 2.0, y: 0.5, z: 0.0 };
+        assert_eq!(D3::moment(l, f).z, D2::moment(V2 { x: 0.3, y: -0.7 }, V2 { x: 2.0, y: 0.5 }));
+    }
+
+    #[test]
+    fn set_and_get_components() {
+        let mut v = V3::default();
+        v.set(2, 4.0);
+        v.set(0, 1.0);
+        assert_eq!(v, V3 { x: 1.0, y: 0.0, z: 4.0 });
+        assert_eq!(v.get(2), 4.0);
+        assert_eq!(V2::from_slice(&[1.0, 2.0, 3.0]), V2 { x: 1.0, y: 2.0 });
+    }
+}

@@ -1,0 +1,277 @@
+//! O(N) neighbour search: cell lists feeding Verlet half lists with a skin.
+//!
+//! A pair `(i, j)`, `i < j` (storage indices), enters the list of `i` when its
+//! centre distance is below `r_i + r_j + skin`. Pairs of two plate grains are
+//! never listed (plates are rigid). Each entry stores the periodic image as a
+//! code into a shift table, so that between rebuilds the separation is
+//! `x_i − x_j + shift` without any rounding. Lists are sorted by `j`, which
+//! lets the tangential history move from an old list to a new one by a merge.
+//! The minimum image is unique because every periodic length is at least
+//! twice the cut-off ([`crate::setup::SetupError::BoxTooSmall`]).
+
+use crate::math::{Dim, Vect};
+use crate::setup::Kind;
+
+/// One neighbour entry.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Neighbor {
+    /// The other grain (storage index, `> i`).
+    pub j: u32,
+    /// Image code into the shift table.
+    pub image: u8,
+}
+
+/// Number of image codes (`3^DIM`, padded to the 3D count).
+pub const IMAGE_CODES: usize = 27;
+
+/// Image code of the integer shifts `s_k ∈ {−1, 0, 1}` (`x_i − x_j − s·L`).
+pub fn image_code(s: [i32; 3]) -> u8 {
+    ((s[0] + 1) + 3 * (s[1] + 1) + 9 * (s[2] + 1)) as u8
+}
+
+/// The shift vector of every image code for box lengths `l`.
+pub fn shift_table<D: Dim>(l: D::Vector) -> [D::Vector; IMAGE_CODES] {
+    let mut t = [D::Vector::default(); IMAGE_CODES];
+    for (code, slot) in t.iter_mut().enumerate() {
+        let s = [(code % 3) as i32 - 1, ((code / 3) % 3) as i32 - 1, (code / 9) as i32 - 1];
+        for k in 0..D::DIM {
+            slot.set(k, -(s[k] as f64) * l.get(k));
+        }
+    }
+    t
+}
+
+/// Half neighbour list in compressed rows, with its reverse index.
+#[derive(Clone, Debug, Default)]
+pub struct NeighborList {
+    /// Row starts (`n + 1` entries).
+    pub start: Vec<u32>,
+    /// Entries, row by row, sorted by `j` within a row.
+    pub entries: Vec<Neighbor>,
+    /// Reverse row starts (`n + 1`): pairs in which a grain is the `j`.
+    pub rev_start: Vec<u32>,
+    /// Pair indices of the reverse rows, increasing.
+    pub rev_pair: Vec<u32>,
+    cell_start: Vec<u32>,
+    cell_grains: Vec<u32>,
+    grain_cell: Vec<u32>,
+}
+
+/// Geometry a build needs.
+pub struct BuildGeometry<'a, D: Dim> {
+    /// Wrapped positions.
+    pub pos: &'a [D::Vector],
+    /// Radii.
+    pub radius: &'a [f64],
+    /// Kinds.
+    pub kind: &'a [Kind],
+    /// Box lengths.
+    pub box_lengths: D::Vector,
+    /// Periodic axes.
+    pub periodic: [bool; 3],
+    /// Skin (absolute).
+    pub skin: f64,
+}
+
+impl NeighborList {
+    /// Rebuilds the list in place (buffers are reused).
+    pub fn build<D: Dim>(&mut self, g: &BuildGeometry<'_, D>) {
+        let n = g.pos.len();
+        let rmax = g.radius.iter().copied().fold(0.0, f64::max);
+        let cutoff = 2.0 * rmax + g.skin;
+        // Cell grid.
+        let mut lo = [0.0f64; 3];
+        let mut cs = [1.0f64; 3];
+        let mut nc = [1usize; 3];
+        for k in 0..D::DIM {
+            if g.periodic[k] {
+                let l = g.box_lengths.get(k);
+                nc[k] = ((l / cutoff).floor() as usize).max(1);
+                cs[k] = l / nc[k] as f64;
+            } else {
+                let (mut a, mut b) = (f64::INFINITY, f64::NEG_INFINITY);
+                for p in g.pos {
+                    a = a.min(p.get(k));
+                    b = b.max(p.get(k));
+                }
+                if n == 0 {
+                    a = 0.0;
+                    b = 0.0;
+                }
+                lo[k] = a;
+                cs[k] = cutoff;
+                nc[k] = (((b - a) / cutoff).floor() as usize + 1).max(1);
+            }
+        }
+        let ncells = nc[0] * nc[1] * nc[2];
+        let cell_of = |p: D::Vector| -> usize {
+            let mut c = [0usize; 3];
+            for k in 0..D::DIM {
+                let f = ((p.get(k) - lo[k]) / cs[k]).floor();
+                c[k] = (f.max(0.0) as usize).min(nc[k] - 1);
+            }
+            c[0] + nc[0] * (c[1] + nc[1] * c[2])
+        };
+        // Counting sort of grains into cells.
+        self.cell_start.clear();
+        self.cell_start.resize(ncells + 1, 0);
+        self.grain_cell.clear();
+        for p in g.pos {
+            let c = cell_of(*p);
+            self.grain_cell.push(c as u32);
+            self.cell_start[c + 1] += 1;
+        }
+        for c in 0..ncells {
+            self.cell_start[c + 1] += self.cell_start[c];
+        }
+        self.cell_grains.clear();
+        self.cell_grains.resize(n, 0);
+        let mut fill: Vec<u32> = self.cell_start[..ncells].to_vec();
+        for i in 0..n {
+            let c = self.grain_cell[i] as usize;
+            self.cell_grains[fill[c] as usize] = i as u32;
+            fill[c] += 1;
+        }
+        // Neighbour cells per axis (deduplicated for short periodic axes).
+        let offsets = |k: usize, c: usize| -> ([usize; 3], usize) {
+            let mut out = [0usize; 3];
+            let mut m = 0;
+            if k >= D::DIM {
+                return ([0, 0, 0], 1);
+            }
+            for d in [-1i64, 0, 1] {
+                let v = c as i64 + d;
+                let w = if g.periodic[k] {
+                    v.rem_euclid(nc[k] as i64) as usize
+                } else if v < 0 || v >= nc[k] as i64 {
+                    continue;
+                } else {
+                    v as usize
+                };
+                if !out[..m].contains(&w) {
+                    out[m] = w;
+                    m += 1;
+                }
+            }
+            (out, m)
+        };
+        let l = g.box_lengths;
+        self.start.clear();
+        self.start.push(0);
+        self.entries.clear();
+        for i in 0..n {
+            let xi = g.pos[i];
+            let ri = g.radius[i];
+            let plate_i = g.kind[i] != Kind::Free;
+            let c = self.grain_cell[i] as usize;
+            let cc = [c % nc[0], (c / nc[0]) % nc[1], c / (nc[0] * nc[1])];
+            let row = self.entries.len();
+            let (ox, mx) = offsets(0, cc[0]);
+            let (oy, my) = offsets(1, cc[1]);
+            let (oz, mz) = offsets(2, cc[2]);
+            for &cz in &oz[..mz] {
+                for &cy in &oy[..my] {
+                    for &cx in &ox[..mx] {
+                        let cell = cx + nc[0] * (cy + nc[1] * cz);
+                        let (a, b) = (self.cell_start[cell] as usize, self.cell_start[cell + 1] as usize);
+                        for &j in &self.cell_grains[a..b] {
+                            let j = j as usize;
+                            if j <= i || (plate_i && g.kind[j] != Kind::Free) {
+                                continue;
+                            }
+                            let mut dx = xi - g.pos[j];
+                            let mut s = [0i32; 3];
+                            for k in 0..D::DIM {
+                                if g.periodic[k] {
+                                    let lk = l.get(k);
+                                    let sk = (dx.get(k) / lk).round();
+                                    s[k] = sk as i32;
+                                    dx.set(k, dx.get(k) - sk * lk);
+                                }
+                            }
+                            let rc = ri + g.radius[j] + g.skin;
+                            if dx.norm2() < rc * rc {
+                                self.entries.push(Neighbor { j: j as u32, image: image_code(s) });
+                            }
+                        }
+                    }
+                }
+            }
+            self.entries[row..].sort_unstable_by_key(|e| e.j);
+            self.start.push(self.entries.len() as u32);
+        }
+        // Reverse index.
+        self.rev_start.clear();
+        self.rev_start.resize(n + 1, 0);
+        for e in &self.entries {
+            self.rev_start[e.j as usize + 1] += 1;
+        }
+        for i in 0..n {
+            self.rev_start[i + 1] += self.rev_start[i];
+        }
+        self.rev_pair.clear();
+        self.rev_pair.resize(self.entries.len(), 0);
+        fill.clear();
+        fill.extend_from_slice(&self.rev_start[..n]);
+        for k in 0..self.entries.len() {
+            let j = self.entries[k].j as usize;
+            self.rev_pair[fill[j] as usize] = k as u32;
+            fill[j] += 1;
+        }
+    }
+
+    /// Number of listed pairs.
+    pub fn len(&self) -> usize {
+        self.entries.len()
+    }
+
+    /// True when no pair is listed.
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::math::{D3, V3};
+
+    #[test]
+    fn finds_the_same_pairs_as_brute_force_across_periodic_boundaries() {
+        // Pseudo-random grains in a periodic 6 x 5 x 6 box.
+        let l = V3 { x: 6.0, y: 5.0, z: 6.0 };
+        let mut s = 12345u64;
+        let mut rnd = || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let n = 150;
+        let pos: Vec<V3> = (0..n).map(|_| V3 { x: 6.0 * rnd(), y: 5.0 * rnd(), z: 6.0 * rnd() }).collect();
+        let radius: Vec<f64> = (0..n).map(|_| 0.4 + 0.2 * rnd()).collect();
+        let kind = vec![Kind::Free; n];
+        let periodic = [true, false, true];
+        let mut nl = NeighborList::default();
+        nl.build::<D3>(&BuildGeometry { pos: &pos, radius: &radius, kind: &kind, box_lengths: l, periodic, skin: 0.2 });
+        let mut brute = Vec::new();
+        for i in 0..n {
+            for j in i + 1..n {
+                let mut d = pos[i] - pos[j];
+                d.x -= 6.0 * (d.x / 6.0).round();
+                d.z -= 6.0 * (d.z / 6.0).round();
+                let rc = radius[i] + radius[j] + 0.2;
+                if d.norm2() < rc * rc {
+                    brute.push((i as u32, j as u32));
+                }
+            }
+        }
+        let mut listed = Vec::new();
+        for i in 0..n {
+            for e in &nl.entries[nl.start[i] as usize..nl.start[i + 1] as usize] {
+                listed.push((i as u32, e.j));
+            }
+        }
+        assert_eq!(listed, brute);
+        // Reverse index covers every pair once.
+        assert_eq!(nl.rev_pair.len(), listed.len());
+    }
+}

@@ -1,0 +1,1054 @@
+//! The simulation state and the velocity-Verlet step (SPEC §3, §4).
+//!
+//! Grain data are struct-of-arrays. One step is
+//! 1. half-kick and drift (free grains), rigid motion of the plates;
+//! 2. a Verlet-list rebuild when some grain moved more than half the skin;
+//! 3. pair forces over the half list (each pair once, with its history);
+//! 4. per-grain gather of the pair forces in a fixed order, walls, gravity,
+//!    second half-kick, and fixed-size chunk partial sums for the ledger;
+//! 5. plate forces, external work, servo update.
+//!
+//! The physics a scene needs is chosen by const generics (`FRICTION`,
+//! `GRAVITY`, `RECORD`), so disabled physics costs nothing in the loops.
+//! Every reduction runs over fixed chunks combined in a fixed order, and every
+//! per-grain sum in list order, so the trajectory is bitwise identical for any
+//! number of threads.
+//!
+//! Velocity-dependent forces use the half-step velocities `v(t + Δt/2)`, as in
+//! LAMMPS. The ledger's external work is the plates' work
+//! `−½ (F_p(t) + F_p(t+Δt))·v_p Δt` (force on the plate, plate velocity over
+//! the step); gravity enters through its potential `−m g·x` evaluated at
+//! unwrapped positions (periodic image counts are kept), so chute flows along a
+//! periodic axis keep a continuous ledger.
+
+use crate::contact::{self, ContactLaw, Dissipation, History};
+use crate::material::Material;
+use crate::math::{Dim, Vect};
+use crate::neighbor::{shift_table, BuildGeometry, NeighborList, IMAGE_CODES};
+use crate::setup::{Drive, Kind, Setup, SetupError, Wall};
+use thiserror::Error;
+
+/// Grains per reduction chunk (fixed, independent of the thread count).
+pub const CHUNK: usize = 256;
+/// Grains below which pair-force recursion stops splitting.
+const PAIR_CHUNK: usize = 128;
+
+/// A numerical failure during a run.
+#[derive(Debug, Error)]
+pub enum StepError {
+    /// A non-finite value appeared.
+    #[error("non-finite state at step {step}: grain id {grain} ({kind:?}) has {what}; its contacts: {contacts}")]
+    NotFinite {
+        /// Step at which it was detected.
+        step: u64,
+        /// Grain id.
+        grain: u32,
+        /// Grain kind.
+        kind: Kind,
+        /// What is non-finite.
+        what: String,
+        /// The grain's contacts (ids and overlaps).
+        contacts: String,
+    },
+}
+
+/// Cumulative ledger terms since the start.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Cumulative {
+    /// Energy dissipated by dashpots.
+    pub dashpot: f64,
+    /// Energy dissipated by frictional slip.
+    pub slip: f64,
+    /// Energy lost by tangential stiffness changes.
+    pub stiffness: f64,
+    /// Work done by the bottom plate on the grains.
+    pub work_bottom: f64,
+    /// Work done by the top plate on the grains.
+    pub work_top: f64,
+}
+
+impl Cumulative {
+    /// Total dissipated energy.
+    pub fn dissipated(&self) -> f64 {
+        self.dashpot + self.slip + self.stiffness
+    }
+    /// Friction dissipation (slip plus stiffness change).
+    pub fn friction(&self) -> f64 {
+        self.slip + self.stiffness
+    }
+    /// Total external work.
+    pub fn external_work(&self) -> f64 {
+        self.work_bottom + self.work_top
+    }
+}
+
+/// Stored energies at one instant (free grains and contacts).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Stored {
+    /// Translational kinetic energy `Σ ½ m |v|²`.
+    pub kinetic: f64,
+    /// Rotational kinetic energy `Σ ½ I |ω|²`.
+    pub rotational: f64,
+    /// Gravitational potential `−Σ m g·x` (unwrapped, origin at the box corner).
+    pub gravitational: f64,
+    /// Hertz energy `Σ (2/5) k_n δ²`.
+    pub normal_elastic: f64,
+    /// Tangential spring energy `Σ |F_te|²/(2 k_t)`.
+    pub tangential_elastic: f64,
+}
+
+impl Stored {
+    /// Sum of all stored energies.
+    pub fn total(&self) -> f64 {
+        self.kinetic + self.rotational + self.gravitational + self.normal_elastic + self.tangential_elastic
+    }
+}
+
+/// Per-grain accumulator written by the pair pass.
+#[derive(Clone, Copy, Debug, Default)]
+struct GrainAcc<D: Dim> {
+    force: D::Vector,
+    torque: D::AngVector,
+    diss: Dissipation,
+    normal_energy: f64,
+    tangential_energy: f64,
+    contacts: u32,
+}
+
+/// Per-chunk partial sums of the gather pass.
+#[derive(Clone, Copy, Debug, Default)]
+struct Partial<D: Dim> {
+    diss: Dissipation,
+    normal_energy: f64,
+    tangential_energy: f64,
+    kinetic: f64,
+    rotational: f64,
+    bottom_force: D::Vector,
+    top_force: D::Vector,
+    contacts: u64,
+    bad: bool,
+}
+
+/// State of the two rigid plates.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Plates<D: Dim> {
+    /// Force of the free grains on the bottom plate.
+    pub bottom_force: D::Vector,
+    /// Force of the free grains on the top plate (y positive up).
+    pub top_force: D::Vector,
+    /// Top plate y velocity used over the last drift.
+    pub top_velocity: f64,
+    /// Servo target force `P L_x L_z` (`P L_x` in 2D).
+    pub target_force: f64,
+    /// Top plate displacement since the start.
+    pub top_displacement: f64,
+    /// Bottom plate x displacement since the start.
+    pub bottom_displacement: f64,
+    /// Initial gap between the inner faces of the plates.
+    pub initial_gap: f64,
+    /// Whether the scene has plates.
+    pub present: bool,
+}
+
+/// The simulation.
+pub struct System<D: Dim> {
+    /// Grain ids (storage order).
+    pub id: Vec<u32>,
+    /// Grain kinds.
+    pub kind: Vec<Kind>,
+    /// Radii.
+    pub radius: Vec<f64>,
+    /// Masses (plate grains: their own mass, unused).
+    pub mass: Vec<f64>,
+    inv_mass: Vec<f64>,
+    inv_inertia: Vec<f64>,
+    /// Positions (wrapped into the box at every rebuild).
+    pub pos: Vec<D::Vector>,
+    /// Velocities (full step after [`System::step`]).
+    pub vel: Vec<D::Vector>,
+    /// Angular velocities.
+    pub omega: Vec<D::AngVector>,
+    force: Vec<D::Vector>,
+    torque: Vec<D::AngVector>,
+    image_count: Vec<[i32; 3]>,
+    pos_at_build: Vec<D::Vector>,
+    nl: NeighborList,
+    hist: Vec<History<D::Vector>>,
+    spring: Vec<D::Vector>,
+    pair_force: Vec<D::Vector>,
+    pair_torque: Vec<D::AngVector>,
+    pair_diss: Vec<Dissipation>,
+    old_nl: NeighborList,
+    old_hist: Vec<History<D::Vector>>,
+    old_spring: Vec<D::Vector>,
+    acc: Vec<GrainAcc<D>>,
+    partials: Vec<Partial<D>>,
+    disp_partials: Vec<f64>,
+    walls: Vec<Wall>,
+    wall_hist: Vec<History<D::Vector>>,
+    wall_spring: Vec<D::Vector>,
+    law: ContactLaw,
+    /// Material.
+    pub material: Material,
+    /// Drive.
+    pub drive: Drive<D>,
+    /// Box lengths.
+    pub box_lengths: D::Vector,
+    /// Periodic axes.
+    pub periodic: [bool; 3],
+    shifts: [D::Vector; IMAGE_CODES],
+    skin: f64,
+    /// Plate state.
+    pub plates: Plates<D>,
+    /// Cumulative ledger terms.
+    pub cumulative: Cumulative,
+    last: Partial<D>,
+    /// Steps done.
+    pub step: u64,
+    /// Simulated time.
+    pub time: f64,
+    /// Neighbour-list rebuilds done.
+    pub rebuilds: u64,
+    friction: bool,
+    gravity: bool,
+    record: bool,
+    pool: rayon::ThreadPool,
+    threads: usize,
+}
+
+/// Splits a slice that may be empty (disabled physics) at `mid`.
+#[inline]
+fn split<T>(s: &mut [T], mid: usize) -> (&mut [T], &mut [T]) {
+    if s.is_empty() {
+        s.split_at_mut(0)
+    } else {
+        s.split_at_mut(mid)
+    }
+}
+
+/// Read-only context of the pair pass.
+struct PairCtx<'a, D: Dim> {
+    start: &'a [u32],
+    entries: &'a [crate::neighbor::Neighbor],
+    pos: &'a [D::Vector],
+    vel: &'a [D::Vector],
+    omega: &'a [D::AngVector],
+    radius: &'a [f64],
+    inv_mass: &'a [f64],
+    shifts: &'a [D::Vector; IMAGE_CODES],
+    law: ContactLaw,
+}
+
+/// Mutable pair-pass slices for a range of grains.
+struct PairOut<'a, D: Dim> {
+    acc: &'a mut [GrainAcc<D>],
+    hist: &'a mut [History<D::Vector>],
+    spring: &'a mut [D::Vector],
+    force: &'a mut [D::Vector],
+    torque: &'a mut [D::AngVector],
+    diss: &'a mut [Dissipation],
+}
+
+fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
+    ctx: &PairCtx<'_, D>,
+    lo: usize,
+    hi: usize,
+    out: PairOut<'_, D>,
+) {
+    if hi - lo > PAIR_CHUNK {
+        let mid = (lo + hi) / 2;
+        let pm = (ctx.start[mid] - ctx.start[lo]) as usize;
+        let (a0, a1) = out.acc.split_at_mut(mid - lo);
+        let (h0, h1) = out.hist.split_at_mut(pm);
+        let (s0, s1) = split(out.spring, pm);
+        let (f0, f1) = out.force.split_at_mut(pm);
+        let (t0, t1) = split(out.torque, pm);
+        let (d0, d1) = split(out.diss, pm);
+        rayon::join(
+            || {
+                pair_pass::<D, FRICTION, RECORD>(
+                    ctx,
+                    lo,
+                    mid,
+                    PairOut { acc: a0, hist: h0, spring: s0, force: f0, torque: t0, diss: d0 },
+                )
+            },
+            || {
+                pair_pass::<D, FRICTION, RECORD>(
+                    ctx,
+                    mid,
+                    hi,
+                    PairOut { acc: a1, hist: h1, spring: s1, force: f1, torque: t1, diss: d1 },
+                )
+            },
+        );
+        return;
+    }
+    let base = ctx.start[lo] as usize;
+    let law = &ctx.law;
+    for i in lo..hi {
+        let xi = ctx.pos[i];
+        let vi = ctx.vel[i];
+        let wi = ctx.omega[i];
+        let ri = ctx.radius[i];
+        let mi = ctx.inv_mass[i];
+        let mut a = GrainAcc::<D>::default();
+        for k in ctx.start[i] as usize..ctx.start[i + 1] as usize {
+            let e = ctx.entries[k];
+            let j = e.j as usize;
+            let kk = k - base;
+            let dx = xi - ctx.pos[j] + ctx.shifts[e.image as usize];
+            let rj = ctx.radius[j];
+            let rs = ri + rj;
+            let d2 = dx.norm2();
+            let h = &mut out.hist[kk];
+            if d2 >= rs * rs {
+                if h.overlap > 0.0 {
+                    // The contact opens on this step.
+                    let d = d2.sqrt();
+                    let n = dx * (1.0 / d);
+                    let mut v = vi - ctx.vel[j];
+                    if FRICTION {
+                        v += D::ang_cross(wi, n * (-ri)) - D::ang_cross(ctx.omega[j], n * rj);
+                    }
+                    let rstar = ri * rj / rs;
+                    let mut dummy = D::Vector::default();
+                    let sp = if FRICTION { &mut out.spring[kk] } else { &mut dummy };
+                    let dd = contact::open::<D::Vector, FRICTION>(law, rstar, v, h, sp);
+                    a.diss.dashpot += dd.dashpot;
+                    a.diss.stiffness += dd.stiffness;
+                }
+                continue;
+            }
+            let d = d2.sqrt();
+            let n = dx * (1.0 / d);
+            let delta = rs - d;
+            let rstar = ri * rj / rs;
+            let mstar = 1.0 / (mi + ctx.inv_mass[j]);
+            let mut v = vi - ctx.vel[j];
+            let li = n * (-(ri - 0.5 * delta));
+            let lj = n * (rj - 0.5 * delta);
+            if FRICTION {
+                v += D::ang_cross(wi, li) - D::ang_cross(ctx.omega[j], lj);
+            }
+            let mut dummy = D::Vector::default();
+            let sp = if FRICTION { &mut out.spring[kk] } else { &mut dummy };
+            let o = contact::evaluate::<D::Vector, FRICTION>(law, n, delta, rstar, mstar, v, h, sp);
+            a.force += o.force;
+            out.force[kk] = o.force;
+            if FRICTION {
+                a.torque += D::moment(li, o.force);
+                out.torque[kk] = -D::moment(lj, o.force);
+            }
+            if RECORD {
+                out.diss[kk] = o.dissipation;
+            }
+            a.diss.dashpot += o.dissipation.dashpot;
+            a.diss.slip += o.dissipation.slip;
+            a.diss.stiffness += o.dissipation.stiffness;
+            a.normal_energy += o.normal_energy;
+            a.tangential_energy += o.tangential_energy;
+            a.contacts += 1;
+        }
+        out.acc[i - lo] = a;
+    }
+}
+
+impl<D: Dim> System<D> {
+    /// Builds the system from a validated setup with `threads` worker threads
+    /// (0: rayon's default) and evaluates the initial forces.
+    pub fn new(setup: &Setup<D>, threads: usize) -> Result<Self, SetupError> {
+        setup.validate()?;
+        let mut grains = setup.grains.clone();
+        // Spatial order (y slabs, then z, then x) for memory locality; deterministic.
+        let key = |p: &D::Vector| {
+            let b = |k: usize| if k < D::DIM { (p.get(k) / 2.0).floor() as i64 } else { 0 };
+            (b(1), b(2), b(0))
+        };
+        grains.sort_by(|a, b| key(&a.position).cmp(&key(&b.position)).then(a.id.cmp(&b.id)));
+        let n = grains.len();
+        let rho = setup.material.density;
+        let mut sys_mass = Vec::with_capacity(n);
+        let mut inv_mass = Vec::with_capacity(n);
+        let mut inv_inertia = Vec::with_capacity(n);
+        let mut radius = Vec::with_capacity(n);
+        for g in &grains {
+            let r = 0.5 * g.diameter;
+            let m = rho * D::grain_volume(r);
+            radius.push(r);
+            sys_mass.push(m);
+            if g.kind == Kind::Free {
+                inv_mass.push(1.0 / m);
+                inv_inertia.push(1.0 / (D::INERTIA_FACTOR * m * r * r));
+            } else {
+                inv_mass.push(0.0);
+                inv_inertia.push(0.0);
+            }
+        }
+        let friction = setup.material.friction > 0.0;
+        let gravity = setup.drive.gravity.norm2() > 0.0;
+        let threads = if threads == 0 { rayon::current_num_threads() } else { threads };
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .map_err(|e| SetupError::Invalid { what: format!("cannot start {threads} threads: {e}") })?;
+        let bottom_v = -setup.drive.bottom_velocity;
+        let mut vel: Vec<D::Vector> = grains.iter().map(|g| g.velocity).collect();
+        let mut omega: Vec<D::AngVector> = grains.iter().map(|g| g.angular_velocity).collect();
+        for (i, g) in grains.iter().enumerate() {
+            match g.kind {
+                Kind::Free => {}
+                Kind::BottomPlate => {
+                    vel[i] = D::unit(0) * bottom_v;
+                    omega[i] = D::AngVector::default();
+                }
+                Kind::TopPlate => {
+                    vel[i] = D::Vector::default();
+                    omega[i] = D::AngVector::default();
+                }
+            }
+        }
+        let mean_d = setup.mean_diameter();
+        let has_bottom = grains.iter().any(|g| g.kind == Kind::BottomPlate);
+        let has_top = grains.iter().any(|g| g.kind == Kind::TopPlate);
+        let cross_section: f64 = (0..D::DIM).filter(|&k| k != 1).map(|k| setup.box_lengths.get(k)).product();
+        let initial_gap = if has_bottom && has_top {
+            let top = grains
+                .iter()
+                .filter(|g| g.kind == Kind::TopPlate)
+                .map(|g| g.position.get(1) - 0.5 * g.diameter)
+                .fold(f64::INFINITY, f64::min);
+            let bot = grains
+                .iter()
+                .filter(|g| g.kind == Kind::BottomPlate)
+                .map(|g| g.position.get(1) + 0.5 * g.diameter)
+                .fold(f64::NEG_INFINITY, f64::max);
+            top - bot
+        } else {
+            0.0
+        };
+        let nchunks = n.div_ceil(CHUNK).max(1);
+        let nw = setup.walls.len();
+        let mut s = Self {
+            id: grains.iter().map(|g| g.id).collect(),
+            kind: grains.iter().map(|g| g.kind).collect(),
+            radius,
+            mass: sys_mass,
+            inv_mass,
+            inv_inertia,
+            pos: grains.iter().map(|g| g.position).collect(),
+            vel,
+            omega,
+            force: vec![D::Vector::default(); n],
+            torque: vec![D::AngVector::default(); n],
+            image_count: vec![[0; 3]; n],
+            pos_at_build: Vec::new(),
+            nl: NeighborList::default(),
+            hist: Vec::new(),
+            spring: Vec::new(),
+            pair_force: Vec::new(),
+            pair_torque: Vec::new(),
+            pair_diss: Vec::new(),
+            old_nl: NeighborList::default(),
+            old_hist: Vec::new(),
+            old_spring: Vec::new(),
+            acc: vec![GrainAcc::default(); n],
+            partials: vec![Partial::default(); nchunks],
+            disp_partials: vec![0.0; nchunks],
+            walls: setup.walls.clone(),
+            // One slot per grain and wall (one unused slot when there are no
+            // walls, so that the chunked passes zip uniformly).
+            wall_hist: vec![History::default(); n * nw.max(1)],
+            wall_spring: vec![D::Vector::default(); n * nw.max(1)],
+            law: ContactLaw::new(&setup.material, setup.dt),
+            material: setup.material,
+            drive: setup.drive,
+            box_lengths: setup.box_lengths,
+            periodic: setup.periodic,
+            shifts: shift_table::<D>(setup.box_lengths),
+            skin: setup.skin * mean_d,
+            plates: Plates {
+                target_force: setup.drive.pressure * cross_section,
+                initial_gap,
+                present: has_bottom || has_top,
+                ..Plates::default()
+            },
+            cumulative: Cumulative::default(),
+            last: Partial::default(),
+            step: 0,
+            time: 0.0,
+            rebuilds: 0,
+            friction,
+            gravity,
+            record: false,
+            pool,
+            threads,
+        };
+        s.rebuild();
+        // Initial forces F(0): evaluated with Δt = 0 so that no spring increment
+        // and no dissipation are booked for a step that did not happen.
+        let law = s.law;
+        s.law.dt = 0.0;
+        let r = s.forces_dispatch(false);
+        s.law = law;
+        if let Err(e) = r {
+            return Err(SetupError::Invalid { what: e.to_string() });
+        }
+        s.plates.bottom_force = s.last.bottom_force;
+        s.plates.top_force = s.last.top_force;
+        if has_top {
+            s.plates.top_velocity = (s.plates.top_force.get(1) - s.plates.target_force) / s.drive.servo_damping;
+        }
+        Ok(s)
+    }
+
+    /// Number of grains (free and plate).
+    pub fn len(&self) -> usize {
+        self.pos.len()
+    }
+    /// True when there are no grains.
+    pub fn is_empty(&self) -> bool {
+        self.pos.is_empty()
+    }
+    /// Number of worker threads.
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+    /// Whether tangential friction is simulated.
+    pub fn has_friction(&self) -> bool {
+        self.friction
+    }
+    /// Whether gravity is simulated.
+    pub fn has_gravity(&self) -> bool {
+        self.gravity
+    }
+    /// Time step.
+    pub fn dt(&self) -> f64 {
+        self.law.dt
+    }
+    /// Number of free grains.
+    pub fn free_count(&self) -> usize {
+        self.kind.iter().filter(|k| **k == Kind::Free).count()
+    }
+    /// Contacts with positive overlap after the last force evaluation.
+    pub fn contact_count(&self) -> u64 {
+        self.last.contacts
+    }
+    /// Energy dissipated over the last step, by mechanism.
+    pub fn last_step_dissipation(&self) -> Dissipation {
+        self.last.diss
+    }
+    /// Current force on every grain (storage order).
+    pub fn forces(&self) -> &[D::Vector] {
+        &self.force
+    }
+    /// Current torque on every grain.
+    pub fn torques(&self) -> &[D::AngVector] {
+        &self.torque
+    }
+    /// Current gap between the inner faces of the plates.
+    pub fn plate_gap(&self) -> f64 {
+        self.plates.initial_gap + self.plates.top_displacement
+    }
+    /// Enables per-contact dissipation records (for frames).
+    pub fn set_record(&mut self, on: bool) {
+        self.record = on;
+        if on && self.pair_diss.len() != self.nl.len() {
+            self.pair_diss = vec![Dissipation::default(); self.nl.len()];
+        }
+    }
+
+    /// Stored energies now (velocities at full step).
+    pub fn stored(&self) -> Stored {
+        let gravitational = if self.gravity { self.gravitational_energy() } else { 0.0 };
+        Stored {
+            kinetic: self.last.kinetic,
+            rotational: self.last.rotational,
+            gravitational,
+            normal_elastic: self.last.normal_energy,
+            tangential_elastic: self.last.tangential_energy,
+        }
+    }
+
+    fn gravitational_energy(&self) -> f64 {
+        let g = self.drive.gravity;
+        let l = self.box_lengths;
+        let mut total = 0.0;
+        // Fixed chunks in fixed order.
+        for c0 in (0..self.len()).step_by(CHUNK) {
+            let mut s = 0.0;
+            for i in c0..(c0 + CHUNK).min(self.len()) {
+                if self.kind[i] != Kind::Free {
+                    continue;
+                }
+                let mut x = self.pos[i];
+                for k in 0..D::DIM {
+                    x.set(k, x.get(k) + self.image_count[i][k] as f64 * l.get(k));
+                }
+                s -= self.mass[i] * g.dot(x);
+            }
+            total += s;
+        }
+        total
+    }
+
+    /// Unwrapped position of storage index `i`.
+    pub fn unwrapped_position(&self, i: usize) -> D::Vector {
+        let mut x = self.pos[i];
+        for k in 0..D::DIM {
+            x.set(k, x.get(k) + self.image_count[i][k] as f64 * self.box_lengths.get(k));
+        }
+        x
+    }
+
+    /// Wraps positions, rebuilds the list and carries the contact histories over.
+    fn rebuild(&mut self) {
+        let l = self.box_lengths;
+        for i in 0..self.len() {
+            for k in 0..D::DIM {
+                if self.periodic[k] {
+                    let lk = l.get(k);
+                    let x = self.pos[i].get(k);
+                    let w = (x / lk).floor();
+                    if w != 0.0 {
+                        self.pos[i].set(k, x - w * lk);
+                        self.image_count[i][k] += w as i32;
+                    }
+                }
+            }
+        }
+        std::mem::swap(&mut self.nl, &mut self.old_nl);
+        std::mem::swap(&mut self.hist, &mut self.old_hist);
+        std::mem::swap(&mut self.spring, &mut self.old_spring);
+        self.nl.build::<D>(&BuildGeometry {
+            pos: &self.pos,
+            radius: &self.radius,
+            kind: &self.kind,
+            box_lengths: l,
+            periodic: self.periodic,
+            skin: self.skin,
+        });
+        let m = self.nl.len();
+        self.hist.clear();
+        self.hist.resize(m, History::default());
+        if self.friction {
+            self.spring.clear();
+            self.spring.resize(m, D::Vector::default());
+        }
+        // Merge old rows into new rows (both sorted by j).
+        if !self.old_nl.start.is_empty() {
+            for i in 0..self.len() {
+                let (a0, a1) = (self.old_nl.start[i] as usize, self.old_nl.start[i + 1] as usize);
+                let (b0, b1) = (self.nl.start[i] as usize, self.nl.start[i + 1] as usize);
+                let (mut a, mut b) = (a0, b0);
+                while a < a1 && b < b1 {
+                    let (ja, jb) = (self.old_nl.entries[a].j, self.nl.entries[b].j);
+                    if ja == jb {
+                        self.hist[b] = self.old_hist[a];
+                        if self.friction {
+                            self.spring[b] = self.old_spring[a];
+                        }
+                        a += 1;
+                        b += 1;
+                    } else if ja < jb {
+                        a += 1;
+                    } else {
+                        b += 1;
+                    }
+                }
+            }
+        }
+        self.pair_force.clear();
+        self.pair_force.resize(m, D::Vector::default());
+        if self.friction {
+            self.pair_torque.clear();
+            self.pair_torque.resize(m, D::AngVector::default());
+        }
+        if self.record {
+            self.pair_diss.clear();
+            self.pair_diss.resize(m, Dissipation::default());
+        }
+        self.pos_at_build.clear();
+        self.pos_at_build.extend_from_slice(&self.pos);
+        self.rebuilds += 1;
+    }
+
+    fn forces_dispatch(&mut self, kick: bool) -> Result<(), StepError> {
+        match (self.friction, self.gravity, self.record) {
+            (true, true, true) => self.evaluate_forces::<true, true, true>(kick),
+            (true, true, false) => self.evaluate_forces::<true, true, false>(kick),
+            (true, false, true) => self.evaluate_forces::<true, false, true>(kick),
+            (true, false, false) => self.evaluate_forces::<true, false, false>(kick),
+            (false, true, true) => self.evaluate_forces::<false, true, true>(kick),
+            (false, true, false) => self.evaluate_forces::<false, true, false>(kick),
+            (false, false, true) => self.evaluate_forces::<false, false, true>(kick),
+            (false, false, false) => self.evaluate_forces::<false, false, false>(kick),
+        }
+    }
+
+    /// Advances one step.
+    pub fn step(&mut self) -> Result<(), StepError> {
+        match self.friction {
+            true => self.drift::<true>(),
+            false => self.drift::<false>(),
+        }
+        let max_disp2 = self.disp_partials.iter().copied().fold(0.0, f64::max);
+        let half_skin = 0.5 * self.skin;
+        if max_disp2 > half_skin * half_skin {
+            self.rebuild();
+        }
+        let old_bottom = self.plates.bottom_force;
+        let old_top = self.plates.top_force;
+        self.forces_dispatch(true)?;
+        let dt = self.law.dt;
+        let nb = self.last.bottom_force;
+        let nt = self.last.top_force;
+        let vb = -self.drive.bottom_velocity;
+        let vt = self.plates.top_velocity;
+        self.cumulative.work_bottom -= 0.5 * (old_bottom.get(0) + nb.get(0)) * vb * dt;
+        self.cumulative.work_top -= 0.5 * (old_top.get(1) + nt.get(1)) * vt * dt;
+        self.cumulative.dashpot += self.last.diss.dashpot;
+        self.cumulative.slip += self.last.diss.slip;
+        self.cumulative.stiffness += self.last.diss.stiffness;
+        self.plates.bottom_force = nb;
+        self.plates.top_force = nt;
+        self.plates.bottom_displacement += vb * dt;
+        self.plates.top_displacement += vt * dt;
+        if self.kind.contains(&Kind::TopPlate) {
+            self.plates.top_velocity = (nt.get(1) - self.plates.target_force) / self.drive.servo_damping;
+        }
+        self.step += 1;
+        self.time += dt;
+        Ok(())
+    }
+
+    /// Half-kick and drift of free grains; rigid plate motion.
+    fn drift<const FRICTION: bool>(&mut self) {
+        let dt = self.law.dt;
+        let h = 0.5 * dt;
+        let vb = D::unit(0) * (-self.drive.bottom_velocity);
+        let vt = D::unit(1) * self.plates.top_velocity;
+        let (force, torque, kind, inv_mass, inv_inertia, pab) =
+            (&self.force, &self.torque, &self.kind, &self.inv_mass, &self.inv_inertia, &self.pos_at_build);
+        let pos = &mut self.pos;
+        let vel = &mut self.vel;
+        let omega = &mut self.omega;
+        let dp = &mut self.disp_partials;
+        self.pool.install(|| {
+            use rayon::prelude::*;
+            pos.par_chunks_mut(CHUNK)
+                .zip(vel.par_chunks_mut(CHUNK))
+                .zip(omega.par_chunks_mut(CHUNK))
+                .zip(dp.par_iter_mut())
+                .enumerate()
+                .for_each(|(c, (((p, v), w), d))| {
+                    let base = c * CHUNK;
+                    let mut m = 0.0f64;
+                    for k in 0..p.len() {
+                        let i = base + k;
+                        match kind[i] {
+                            Kind::Free => {
+                                v[k] += force[i] * (inv_mass[i] * h);
+                                if FRICTION {
+                                    w[k] += torque[i] * (inv_inertia[i] * h);
+                                }
+                            }
+                            Kind::BottomPlate => v[k] = vb,
+                            Kind::TopPlate => v[k] = vt,
+                        }
+                        p[k] += v[k] * dt;
+                        m = m.max((p[k] - pab[i]).norm2());
+                    }
+                    *d = m;
+                });
+        });
+    }
+
+    /// Pair forces, gather, walls, gravity and (if `kick`) the second half-kick.
+    fn evaluate_forces<const FRICTION: bool, const GRAVITY: bool, const RECORD: bool>(
+        &mut self,
+        kick: bool,
+    ) -> Result<(), StepError> {
+        let n = self.len();
+        let ctx = PairCtx::<D> {
+            start: &self.nl.start,
+            entries: &self.nl.entries,
+            pos: &self.pos,
+            vel: &self.vel,
+            omega: &self.omega,
+            radius: &self.radius,
+            inv_mass: &self.inv_mass,
+            shifts: &self.shifts,
+            law: self.law,
+        };
+        let out = PairOut {
+            acc: &mut self.acc,
+            hist: &mut self.hist,
+            spring: &mut self.spring,
+            force: &mut self.pair_force,
+            torque: &mut self.pair_torque,
+            diss: &mut self.pair_diss,
+        };
+        self.pool.install(|| pair_pass::<D, FRICTION, RECORD>(&ctx, 0, n, out));
+
+        // Gather pass.
+        let dt = self.law.dt;
+        let h = if kick { 0.5 * dt } else { 0.0 };
+        let law = self.law;
+        let g = self.drive.gravity;
+        let walls = &self.walls;
+        let nwp = walls.len().max(1);
+        let lengths = self.box_lengths;
+        let (acc, hist, pf, pt, rs, rp) =
+            (&self.acc, &self.hist, &self.pair_force, &self.pair_torque, &self.nl.rev_start, &self.nl.rev_pair);
+        let (kind, inv_mass, inv_inertia, mass, radius, pos) =
+            (&self.kind, &self.inv_mass, &self.inv_inertia, &self.mass, &self.radius, &self.pos);
+        let force = &mut self.force;
+        let torque = &mut self.torque;
+        let vel = &mut self.vel;
+        let omega = &mut self.omega;
+        let wall_hist = &mut self.wall_hist;
+        let wall_spring = &mut self.wall_spring;
+        let partials = &mut self.partials;
+        self.pool.install(|| {
+            use rayon::prelude::*;
+            partials
+                .par_iter_mut()
+                .zip(force.par_chunks_mut(CHUNK))
+                .zip(torque.par_chunks_mut(CHUNK))
+                .zip(vel.par_chunks_mut(CHUNK))
+                .zip(omega.par_chunks_mut(CHUNK))
+                .zip(wall_hist.par_chunks_mut(CHUNK * nwp))
+                .zip(wall_spring.par_chunks_mut(CHUNK * nwp))
+                .enumerate()
+                .for_each(|(c, ((((((part, f), t), v), w), wh), ws))| {
+                    let base = c * CHUNK;
+                    let mut p = Partial::<D>::default();
+                    for k in 0..f.len() {
+                        let i = base + k;
+                        let a = &acc[i];
+                        let mut fi = a.force;
+                        let mut ti = a.torque;
+                        for &pk in &rp[rs[i] as usize..rs[i + 1] as usize] {
+                            let pk = pk as usize;
+                            if hist[pk].overlap > 0.0 {
+                                fi -= pf[pk];
+                                if FRICTION {
+                                    ti += pt[pk];
+                                }
+                            }
+                        }
+                        p.diss.dashpot += a.diss.dashpot;
+                        p.diss.slip += a.diss.slip;
+                        p.diss.stiffness += a.diss.stiffness;
+                        p.normal_energy += a.normal_energy;
+                        p.tangential_energy += a.tangential_energy;
+                        p.contacts += a.contacts as u64;
+                        match kind[i] {
+                            Kind::BottomPlate => {
+                                p.bottom_force += fi;
+                                f[k] = fi;
+                                continue;
+                            }
+                            Kind::TopPlate => {
+                                p.top_force += fi;
+                                f[k] = fi;
+                                continue;
+                            }
+                            Kind::Free => {}
+                        }
+                        // Flat walls (static, infinite mass and radius).
+                        for (wi, wall) in walls.iter().enumerate() {
+                            let slot = k * nwp + wi;
+                            let r = radius[i];
+                            let x = pos[i].get(wall.axis);
+                            let (dist, sign) =
+                                if wall.min_side { (x, 1.0) } else { (lengths.get(wall.axis) - x, -1.0) };
+                            let nrm = D::unit(wall.axis) * sign;
+                            let delta = r - dist;
+                            let hst = &mut wh[slot];
+                            let mut dummy = D::Vector::default();
+                            let sp = if FRICTION { &mut ws[slot] } else { &mut dummy };
+                            if delta <= 0.0 {
+                                if hst.overlap > 0.0 {
+                                    let mut vc = v[k];
+                                    if FRICTION {
+                                        vc += D::ang_cross(w[k], nrm * (-r));
+                                    }
+                                    let d = contact::open::<D::Vector, FRICTION>(&law, r, vc, hst, sp);
+                                    p.diss.dashpot += d.dashpot;
+                                    p.diss.stiffness += d.stiffness;
+                                }
+                                continue;
+                            }
+                            let li = nrm * (-(r - 0.5 * delta));
+                            let mut vc = v[k];
+                            if FRICTION {
+                                vc += D::ang_cross(w[k], li);
+                            }
+                            let o = contact::evaluate::<D::Vector, FRICTION>(&law, nrm, delta, r, mass[i], vc, hst, sp);
+                            fi += o.force;
+                            if FRICTION {
+                                ti += D::moment(li, o.force);
+                            }
+                            p.diss.dashpot += o.dissipation.dashpot;
+                            p.diss.slip += o.dissipation.slip;
+                            p.diss.stiffness += o.dissipation.stiffness;
+                            p.normal_energy += o.normal_energy;
+                            p.tangential_energy += o.tangential_energy;
+                            p.contacts += 1;
+                        }
+                        if GRAVITY {
+                            fi += g * mass[i];
+                        }
+                        f[k] = fi;
+                        if FRICTION {
+                            t[k] = ti;
+                        }
+                        if kick {
+                            v[k] += fi * (inv_mass[i] * h);
+                            if FRICTION {
+                                w[k] += ti * (inv_inertia[i] * h);
+                            }
+                        }
+                        p.kinetic += 0.5 * mass[i] * v[k].norm2();
+                        if FRICTION {
+                            p.rotational += 0.5 / inv_inertia[i] * w[k].norm2();
+                        }
+                    }
+                    p.bad = !(p.kinetic.is_finite() && p.rotational.is_finite() && p.diss.total().is_finite());
+                    *part = p;
+                });
+        });
+        let mut tot = Partial::<D>::default();
+        for p in &self.partials {
+            tot.diss.dashpot += p.diss.dashpot;
+            tot.diss.slip += p.diss.slip;
+            tot.diss.stiffness += p.diss.stiffness;
+            tot.normal_energy += p.normal_energy;
+            tot.tangential_energy += p.tangential_energy;
+            tot.kinetic += p.kinetic;
+            tot.rotational += p.rotational;
+            tot.bottom_force += p.bottom_force;
+            tot.top_force += p.top_force;
+            tot.contacts += p.contacts;
+            tot.bad |= p.bad;
+        }
+        self.last = tot;
+        if tot.bad || !tot.normal_energy.is_finite() {
+            return Err(self.diagnose());
+        }
+        Ok(())
+    }
+
+    fn diagnose(&self) -> StepError {
+        for i in 0..self.len() {
+            let what = if !self.pos[i].is_finite() {
+                "a non-finite position"
+            } else if !self.vel[i].is_finite() {
+                "a non-finite velocity"
+            } else if !self.force[i].is_finite() {
+                "a non-finite force"
+            } else if !self.omega[i].is_finite() {
+                "a non-finite angular velocity"
+            } else {
+                continue;
+            };
+            return StepError::NotFinite {
+                step: self.step + 1,
+                grain: self.id[i],
+                kind: self.kind[i],
+                what: what.to_string(),
+                contacts: self.contacts_of(i),
+            };
+        }
+        StepError::NotFinite {
+            step: self.step + 1,
+            grain: u32::MAX,
+            kind: Kind::Free,
+            what: "a non-finite energy or dissipation".into(),
+            contacts: String::new(),
+        }
+    }
+
+    fn contacts_of(&self, i: usize) -> String {
+        let mut s = Vec::new();
+        for k in self.nl.start[i] as usize..self.nl.start[i + 1] as usize {
+            if self.hist[k].overlap != 0.0 || !self.pair_force[k].is_finite() {
+                let j = self.nl.entries[k].j as usize;
+                s.push(format!("{}(overlap {:e})", self.id[j], self.hist[k].overlap));
+            }
+        }
+        for &k in &self.nl.rev_pair[self.nl.rev_start[i] as usize..self.nl.rev_start[i + 1] as usize] {
+            let k = k as usize;
+            if self.hist[k].overlap != 0.0 || !self.pair_force[k].is_finite() {
+                let owner = self.nl.start.partition_point(|&st| st as usize <= k) - 1;
+                s.push(format!("{}(overlap {:e})", self.id[owner], self.hist[k].overlap));
+            }
+        }
+        if s.is_empty() {
+            "none".into()
+        } else {
+            s.join(", ")
+        }
+    }
+
+    /// Visits every contact with positive overlap: `(i, j, force on i, ℓ_i, ℓ_j,
+    /// overlap, dissipation over the last step (if recording), sliding)`, storage indices.
+    pub fn for_each_contact(&self, mut f: impl FnMut(ContactView<D>)) {
+        for i in 0..self.len() {
+            for k in self.nl.start[i] as usize..self.nl.start[i + 1] as usize {
+                let h = &self.hist[k];
+                if h.overlap <= 0.0 {
+                    continue;
+                }
+                let e = self.nl.entries[k];
+                let j = e.j as usize;
+                let dx = self.pos[i] - self.pos[j] + self.shifts[e.image as usize];
+                let n = dx * (1.0 / dx.norm());
+                f(ContactView {
+                    i,
+                    j,
+                    force: self.pair_force[k],
+                    branch_i: n * (-(self.radius[i] - 0.5 * h.overlap)),
+                    branch_j: n * (self.radius[j] - 0.5 * h.overlap),
+                    overlap: h.overlap,
+                    dissipation: self.pair_diss.get(k).copied().unwrap_or_default(),
+                    sliding: h.sliding,
+                });
+            }
+        }
+    }
+
+    /// Total momentum of the free grains.
+    pub fn momentum(&self) -> D::Vector {
+        let mut p = D::Vector::default();
+        for i in 0..self.len() {
+            if self.kind[i] == Kind::Free {
+                p += self.vel[i] * self.mass[i];
+            }
+        }
+        p
+    }
+}
+
+/// One contact, as seen by [`System::for_each_contact`].
+#[derive(Clone, Copy, Debug)]
+pub struct ContactView<D: Dim> {
+    /// Storage index of the first grain.
+    pub i: usize,
+    /// Storage index of the second grain.
+    pub j: usize,
+    /// Force on the first grain.
+    pub force: D::Vector,
+    /// Branch vector of the first grain (centre to contact point).
+    pub branch_i: D::Vector,
+    /// Branch vector of the second grain.
+    pub branch_j: D::Vector,
+    /// Overlap.
+    pub overlap: f64,
+    /// Dissipation over the last step (zero unless recording).
+    pub dissipation: Dissipation,
+    /// Sliding flag.
+    pub sliding: bool,
+}

@@ -18,12 +18,14 @@
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod check;
 pub mod contact;
 pub mod material;
 pub mod math;
 pub mod neighbor;
 pub mod packing;
 pub mod run;
+pub mod scenarios;
 pub mod scene;
 pub mod setup;
 pub mod system;

@@ -111,13 +111,13 @@ impl Material {
         let e = self.restitution;
         check("restitution", e, e > 0.0 && e <= 1.0, "(0, 1]")?;
         let nu = self.poisson_ratio;
-        check("poisson-ratio", nu, nu > -1.0 && nu < 0.5, "(-1, 0.5)")?;
+        check("poisson_ratio", nu, nu > -1.0 && nu < 0.5, "(-1, 0.5)")?;
         let em = self.effective_youngs_modulus;
-        check("effective-youngs-modulus", em, em > 0.0, "(0, inf)")?;
+        check("effective_youngs_modulus", em, em > 0.0, "(0, inf)")?;
         check("density", self.density, self.density > 0.0, "(0, inf)")?;
         check("friction", self.friction, self.friction >= 0.0, "[0, inf)")?;
         let at = self.tangential_damping_ratio;
-        check("tangential-damping-ratio", at, at >= 0.0, "[0, inf)")?;
+        check("tangential_damping_ratio", at, at >= 0.0, "[0, inf)")?;
         Ok(())
     }
 

@@ -1,0 +1,357 @@
+//! The run loop: steps a [`System`], writes thermo records, measures the
+//! plate friction and bulk packing fraction, and produces the run summary.
+//!
+//! Summary fields (JSON): `steps`, `time`, `wall_seconds`, `threads`,
+//! `grain_steps_per_second`, `energy.{initial, final, dissipated,
+//! external_work, drift}` with
+//! `drift = (final + dissipated − external_work − initial)/initial`, and for
+//! cells `mu_plate` (mean bottom-plate x-force over mean top-plate y-force over
+//! the second half of the run), `top_pressure` (mean top-plate y-force per
+//! unit cross-section over the second half) and `phi_bulk` (packing fraction
+//! of the middle half of the gap between the plates' inner faces, exact
+//! grain–slab intersection volumes, averaged over thermo samples of the
+//! second half).
+
+use crate::math::{Dim, Vect};
+use crate::setup::Kind;
+use crate::system::{StepError, System};
+use serde::Serialize;
+use std::io::{IsTerminal, Write};
+use std::time::Instant;
+
+/// One thermo record (SPEC §5), written as a JSON line.
+#[derive(Clone, Debug, Serialize)]
+pub struct Thermo {
+    /// Step.
+    pub step: u64,
+    /// Simulated time.
+    pub time: f64,
+    /// Translational kinetic energy.
+    pub kinetic: f64,
+    /// Rotational kinetic energy.
+    pub rotational: f64,
+    /// Gravitational potential energy.
+    pub gravitational: f64,
+    /// Normal elastic energy.
+    pub normal_elastic: f64,
+    /// Tangential elastic energy.
+    pub tangential_elastic: f64,
+    /// Sum of the stored energies.
+    pub stored: f64,
+    /// Cumulative dashpot dissipation.
+    pub dissipated_dashpot: f64,
+    /// Cumulative friction dissipation (slip plus stiffness change).
+    pub dissipated_friction: f64,
+    /// Of which slip.
+    pub dissipated_slip: f64,
+    /// Of which stiffness change.
+    pub dissipated_stiffness: f64,
+    /// Cumulative work of the bottom plate.
+    pub work_bottom: f64,
+    /// Cumulative work of the top plate.
+    pub work_top: f64,
+    /// `stored + dissipated − external_work` (constant up to integration error).
+    pub ledger: f64,
+    /// Instantaneous power of the plates on the grains.
+    pub wall_power: f64,
+    /// Dissipation rate over the last step.
+    pub dissipation_rate: f64,
+    /// Gap between the plates' inner faces.
+    pub plate_gap: f64,
+    /// Force of the grains on the bottom plate.
+    pub bottom_force: Vec<f64>,
+    /// Force of the grains on the top plate.
+    pub top_force: Vec<f64>,
+    /// Top plate y velocity.
+    pub top_velocity: f64,
+    /// Contacts with positive overlap.
+    pub contacts: u64,
+}
+
+/// Thermo record of the current state.
+pub fn thermo<D: Dim>(s: &System<D>) -> Thermo {
+    let st = s.stored();
+    let c = s.cumulative;
+    let vb = -s.drive.bottom_velocity;
+    let wall_power = -(s.plates.bottom_force.get(0) * vb + s.plates.top_force.get(1) * s.plates.top_velocity);
+    Thermo {
+        step: s.step,
+        time: s.time,
+        kinetic: st.kinetic,
+        rotational: st.rotational,
+        gravitational: st.gravitational,
+        normal_elastic: st.normal_elastic,
+        tangential_elastic: st.tangential_elastic,
+        stored: st.total(),
+        dissipated_dashpot: c.dashpot,
+        dissipated_friction: c.friction(),
+        dissipated_slip: c.slip,
+        dissipated_stiffness: c.stiffness,
+        work_bottom: c.work_bottom,
+        work_top: c.work_top,
+        ledger: st.total() + c.dissipated() - c.external_work(),
+        wall_power,
+        dissipation_rate: s.last_step_dissipation().total() / s.dt(),
+        plate_gap: s.plate_gap(),
+        bottom_force: s.plates.bottom_force.to_vec(),
+        top_force: s.plates.top_force.to_vec(),
+        top_velocity: s.plates.top_velocity,
+        contacts: s.contact_count(),
+    }
+}
+
+/// Energy part of the summary.
+#[derive(Clone, Debug, Serialize)]
+pub struct EnergySummary {
+    /// Stored energy at the start.
+    pub initial: f64,
+    /// Stored energy at the end.
+    pub r#final: f64,
+    /// Dissipated over the run.
+    pub dissipated: f64,
+    /// External work over the run.
+    pub external_work: f64,
+    /// `(final + dissipated − external_work − initial)/initial`.
+    pub drift: f64,
+}
+
+/// Run summary.
+#[derive(Clone, Debug, Serialize)]
+pub struct Summary {
+    /// Scene name.
+    pub scene: String,
+    /// Dimension.
+    pub dim: usize,
+    /// Steps run.
+    pub steps: u64,
+    /// Simulated time at the end.
+    pub time: f64,
+    /// Wall time of the stepping.
+    pub wall_seconds: f64,
+    /// Worker threads.
+    pub threads: usize,
+    /// Grains (free and plate).
+    pub grains: usize,
+    /// Free grains.
+    pub free_grains: usize,
+    /// Grain-steps per second (all grains).
+    pub grain_steps_per_second: f64,
+    /// Neighbour-list rebuilds.
+    pub rebuilds: u64,
+    /// Contacts at the end.
+    pub contacts: u64,
+    /// Energy ledger.
+    pub energy: EnergySummary,
+    /// Plate friction `⟨F_x,bottom⟩/⟨F_y,top⟩` over the second half.
+    pub mu_plate: Option<f64>,
+    /// Mean top-plate pressure over the second half.
+    pub top_pressure: Option<f64>,
+    /// Bulk packing fraction over the second half.
+    pub phi_bulk: Option<f64>,
+}
+
+/// Run options.
+#[derive(Clone, Debug, Default)]
+pub struct RunOptions {
+    /// Steps to run.
+    pub steps: u64,
+    /// Thermo cadence.
+    pub thermo_every: u64,
+    /// Progress bar on stderr.
+    pub progress: bool,
+}
+
+/// Packing fraction of free grains in the slab `y0 ≤ y ≤ y1` (exact intersection volumes).
+pub fn slab_packing_fraction<D: Dim>(s: &System<D>, y0: f64, y1: f64) -> f64 {
+    let cross: f64 = (0..D::DIM).filter(|&k| k != 1).map(|k| s.box_lengths.get(k)).product();
+    let mut v = 0.0;
+    for i in 0..s.len() {
+        if s.kind[i] != Kind::Free {
+            continue;
+        }
+        let r = s.radius[i];
+        let yc = s.pos[i].get(1);
+        let a = (y0 - yc).clamp(-r, r);
+        let b = (y1 - yc).clamp(-r, r);
+        if b <= a {
+            continue;
+        }
+        // ∫ S(u) du with S the section area (3D) or chord (2D) at offset u.
+        let prim = |u: f64| -> f64 {
+            if D::DIM == 3 {
+                std::f64::consts::PI * (r * r * u - u * u * u / 3.0)
+            } else {
+                u * (r * r - u * u).max(0.0).sqrt() + r * r * (u / r).clamp(-1.0, 1.0).asin()
+            }
+        };
+        v += prim(b) - prim(a);
+    }
+    v / (cross * (y1 - y0))
+}
+
+fn inner_faces<D: Dim>(s: &System<D>) -> Option<(f64, f64)> {
+    let mut bot = f64::NEG_INFINITY;
+    let mut top = f64::INFINITY;
+    for i in 0..s.len() {
+        match s.kind[i] {
+            Kind::BottomPlate => bot = bot.max(s.pos[i].get(1) + s.radius[i]),
+            Kind::TopPlate => top = top.min(s.pos[i].get(1) - s.radius[i]),
+            Kind::Free => {}
+        }
+    }
+    (bot.is_finite() && top.is_finite()).then_some((bot, top))
+}
+
+/// Runs `opts.steps` steps, calling `on_thermo` with every thermo record
+/// (including step 0 and the last step).
+pub fn run<D: Dim>(
+    s: &mut System<D>,
+    scene: &str,
+    opts: &RunOptions,
+    mut on_thermo: impl FnMut(&Thermo) -> std::io::Result<()>,
+) -> Result<Summary, RunError> {
+    let initial = s.stored().total();
+    let c0 = s.cumulative;
+    on_thermo(&thermo(s)).map_err(RunError::Output)?;
+    let half = s.step + opts.steps / 2;
+    let end = s.step + opts.steps;
+    let (mut fx, mut fy, mut nsamp) = (0.0, 0.0, 0u64);
+    let (mut phi, mut nphi) = (0.0, 0u64);
+    let cross: f64 = (0..D::DIM).filter(|&k| k != 1).map(|k| s.box_lengths.get(k)).product();
+    let faces = inner_faces(s);
+    let tty = std::io::stderr().is_terminal();
+    let t0 = Instant::now();
+    let mut last_print = t0;
+    let mut last_decile = 0;
+    let n = s.len() as f64;
+    while s.step < end {
+        s.step().map_err(RunError::Step)?;
+        if s.step > half && s.plates.present {
+            fx += s.plates.bottom_force.get(0);
+            fy += s.plates.top_force.get(1);
+            nsamp += 1;
+        }
+        let th = s.step % opts.thermo_every.max(1) == 0 || s.step == end;
+        if th {
+            on_thermo(&thermo(s)).map_err(RunError::Output)?;
+            if s.step > half {
+                if let Some((b, t)) = faces {
+                    let (b, t) = (b, t + s.plates.top_displacement);
+                    let q = 0.25 * (t - b);
+                    phi += slab_packing_fraction(s, b + q, t - q);
+                    nphi += 1;
+                }
+            }
+        }
+        if opts.progress && s.step % 64 == 0 {
+            let now = Instant::now();
+            let done = s.step - (end - opts.steps);
+            let frac = done as f64 / opts.steps.max(1) as f64;
+            let el = now.duration_since(t0).as_secs_f64();
+            let rate = done as f64 * n / el.max(1e-9);
+            let eta = el / frac.max(1e-9) - el;
+            let decile = (frac * 10.0) as u64;
+            if tty && now.duration_since(last_print).as_secs_f64() > 0.25 {
+                let w = 30;
+                let f = ((frac * w as f64) as usize).min(w);
+                eprint!(
+                    "\r[{}{}] {:5.1}% step {}/{}  {:.2e} grain-steps/s  ETA {:.0}s   ",
+                    "=".repeat(f),
+                    " ".repeat(w - f),
+                    100.0 * frac,
+                    s.step,
+                    end,
+                    rate,
+                    eta
+                );
+                last_print = now;
+            } else if !tty && decile > last_decile {
+                eprintln!("{:3.0}% step {}/{}  {:.2e} grain-steps/s  ETA {:.0}s", 100.0 * frac, s.step, end, rate, eta);
+                last_decile = decile;
+            }
+        }
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    if opts.progress && tty {
+        eprintln!();
+    }
+    let fin = s.stored().total();
+    let dissipated = s.cumulative.dissipated() - c0.dissipated();
+    let work = s.cumulative.external_work() - c0.external_work();
+    let drift = (fin + dissipated - work - initial) / initial;
+    Ok(Summary {
+        scene: scene.to_string(),
+        dim: D::DIM,
+        steps: opts.steps,
+        time: s.time,
+        wall_seconds: wall,
+        threads: s.threads(),
+        grains: s.len(),
+        free_grains: s.free_count(),
+        grain_steps_per_second: opts.steps as f64 * n / wall.max(1e-12),
+        rebuilds: s.rebuilds,
+        contacts: s.contact_count(),
+        energy: EnergySummary { initial, r#final: fin, dissipated, external_work: work, drift },
+        mu_plate: (nsamp > 0 && fy != 0.0).then(|| fx / fy),
+        top_pressure: (nsamp > 0).then(|| fy / nsamp as f64 / cross),
+        phi_bulk: (nphi > 0).then(|| phi / nphi as f64),
+    })
+}
+
+/// A failed run.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// Numerical failure.
+    #[error(transparent)]
+    Step(StepError),
+    /// Writing thermo output failed.
+    #[error("writing thermo output: {0}")]
+    Output(std::io::Error),
+}
+
+/// Final state of every grain, for `--final-state`.
+#[derive(Clone, Debug, Serialize)]
+pub struct GrainState {
+    /// Id.
+    pub id: u32,
+    /// Kind.
+    pub kind: Kind,
+    /// Diameter.
+    pub diameter: f64,
+    /// Position (wrapped into the box on periodic axes).
+    pub position: Vec<f64>,
+    /// Velocity.
+    pub velocity: Vec<f64>,
+    /// Angular velocity (1 entry in 2D).
+    pub angular_velocity: Vec<f64>,
+}
+
+/// Final states sorted by id.
+pub fn final_state<D: Dim>(s: &System<D>) -> Vec<GrainState> {
+    let mut v: Vec<GrainState> = (0..s.len())
+        .map(|i| {
+            let mut x = s.pos[i];
+            for k in 0..D::DIM {
+                if s.periodic[k] {
+                    x.set(k, x.get(k).rem_euclid(s.box_lengths.get(k)));
+                }
+            }
+            GrainState {
+                id: s.id[i],
+                kind: s.kind[i],
+                diameter: 2.0 * s.radius[i],
+                position: x.to_vec(),
+                velocity: s.vel[i].to_vec(),
+                angular_velocity: s.omega[i].to_vec(),
+            }
+        })
+        .collect();
+    v.sort_by_key(|g| g.id);
+    v
+}
+
+/// Writes thermo records as JSON lines.
+pub fn write_thermo_line(w: &mut impl Write, t: &Thermo) -> std::io::Result<()> {
+    serde_json::to_writer(&mut *w, t).map_err(std::io::Error::other)?;
+    w.write_all(b"\n")
+}

@@ -1,0 +1,621 @@
+//! Scene files: the TOML input layer (versioned, `deny_unknown_fields`).
+//!
+//! A scene either lists its grains (`[box]` + `[[grain]]`) or asks for a
+//! generated shear cell (`[cell]`, see [`crate::packing`]). Keys are the
+//! snake_case names of the simulator issue's scene format. Every error names
+//! the file and the key, and the line where the key is written.
+//!
+//! Defaults live here, in one place (SPEC §0 material).
+
+use crate::material::{DampingConvention, Material};
+use crate::math::{Dim, Vect};
+use crate::packing::{self, CellParams};
+use crate::setup::{gravity_vector, Drive, GrainInit, Kind, Setup, SetupError, Wall};
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// The scene format version this build reads.
+pub const SCENE_VERSION: u32 = 1;
+
+/// A scene that cannot be used.
+#[derive(Debug, Error)]
+pub enum SceneError {
+    /// The file cannot be read.
+    #[error("{file}: cannot read: {source}")]
+    Io {
+        /// File.
+        file: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// TOML syntax, unknown key or wrong type (the message carries line and key).
+    #[error("{file}: {message}")]
+    Parse {
+        /// File.
+        file: String,
+        /// Parser message.
+        message: String,
+    },
+    /// A value out of range.
+    #[error("{file}:{line}: key `{key}`: {message}")]
+    Invalid {
+        /// File.
+        file: String,
+        /// Line of the key (0 when it is not written in the file).
+        line: usize,
+        /// Dotted key.
+        key: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// The setup derived from the scene is not simulable.
+    #[error("{file}: {source}")]
+    Setup {
+        /// File.
+        file: String,
+        /// Cause.
+        source: SetupError,
+    },
+    /// Packing generation failed.
+    #[error("{file}: generating the cell: {message}")]
+    Packing {
+        /// File.
+        file: String,
+        /// What failed.
+        message: String,
+    },
+}
+
+fn d_restitution() -> f64 {
+    0.7
+}
+fn d_damping() -> String {
+    "paper".into()
+}
+fn d_at() -> f64 {
+    0.25
+}
+fn d_friction() -> f64 {
+    0.15
+}
+fn d_one() -> f64 {
+    1.0
+}
+fn d_nu() -> f64 {
+    0.3
+}
+fn d_density() -> f64 {
+    6.0 / std::f64::consts::PI
+}
+fn d_dt() -> f64 {
+    0.2
+}
+fn d_servo() -> f64 {
+    10.0
+}
+fn d_thermo() -> u64 {
+    1000
+}
+fn d_poly() -> f64 {
+    0.15
+}
+fn d_plate() -> f64 {
+    1.5
+}
+fn d_seed() -> u64 {
+    1
+}
+fn d_skin() -> f64 {
+    0.15
+}
+
+/// `[material]`.
+#[derive(Clone, Debug, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct MaterialSection {
+    /// `e`.
+    #[serde(default = "d_restitution")]
+    pub restitution: f64,
+    /// `paper | tsuji | exact | none`.
+    #[serde(default = "d_damping")]
+    pub damping: String,
+    /// `A_t`.
+    #[serde(default = "d_at")]
+    pub tangential_damping_ratio: f64,
+    /// `μ_g`.
+    #[serde(default = "d_friction")]
+    pub friction: f64,
+    /// `E*`.
+    #[serde(default = "d_one")]
+    pub effective_youngs_modulus: f64,
+    /// `ν`.
+    #[serde(default = "d_nu")]
+    pub poisson_ratio: f64,
+    /// `ρ`.
+    #[serde(default = "d_density")]
+    pub density: f64,
+}
+
+impl Default for MaterialSection {
+    fn default() -> Self {
+        toml::from_str("").expect("defaults")
+    }
+}
+
+/// `[time]`.
+#[derive(Clone, Debug, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimeSection {
+    /// Time step.
+    #[serde(default = "d_dt")]
+    pub dt: f64,
+    /// Number of steps.
+    pub steps: u64,
+}
+
+/// `[box]`.
+#[derive(Clone, Debug, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoxSection {
+    /// Box lengths (`dim` entries).
+    pub lengths: Vec<f64>,
+    /// Periodicity per axis (`dim` entries).
+    pub periodic: Vec<bool>,
+    /// Flat walls: `"y-min"`, `"y-max"`, ...
+    #[serde(default)]
+    pub walls: Vec<String>,
+}
+
+/// `[[grain]]`.
+#[derive(Clone, Debug, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct GrainEntry {
+    /// Optional id (default: the entry's index).
+    pub id: Option<u32>,
+    /// Position.
+    pub position: Vec<f64>,
+    /// Velocity.
+    #[serde(default)]
+    pub velocity: Vec<f64>,
+    /// Angular velocity: 3 entries in 3D; 1 (or 3 with only z non-zero) in 2D.
+    #[serde(default)]
+    pub angular_velocity: Vec<f64>,
+    /// Diameter.
+    pub diameter: f64,
+}
+
+/// `[cell]`: a generated shear cell.
+#[derive(Clone, Debug, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct CellSection {
+    /// `L_x, L_z` (`L_x` alone in 2D).
+    pub cross_section: Vec<f64>,
+    /// Number of free grains.
+    pub grains: usize,
+    /// Diameters uniform in `1 ± polydispersity`.
+    #[serde(default = "d_poly")]
+    pub polydispersity: f64,
+    /// Plate thickness in units of the largest diameter (at least 1.5).
+    #[serde(default = "d_plate")]
+    pub plate_thickness: f64,
+    /// Seed of the packing.
+    #[serde(default = "d_seed")]
+    pub seed: u64,
+}
+
+/// `[drive]`.
+#[derive(Clone, Debug, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct DriveSection {
+    /// `U` (bottom plate moves at `−U`).
+    #[serde(default)]
+    pub bottom_velocity: f64,
+    /// `P`.
+    #[serde(default)]
+    pub pressure: f64,
+    /// `γ_sc`.
+    #[serde(default = "d_servo")]
+    pub servo_damping: f64,
+    /// `g`.
+    #[serde(default)]
+    pub gravity: f64,
+    /// `ψ` in degrees, counter-clockwise from −y.
+    #[serde(default)]
+    pub gravity_angle_deg: f64,
+}
+
+impl Default for DriveSection {
+    fn default() -> Self {
+        toml::from_str("").expect("defaults")
+    }
+}
+
+/// `[output]`.
+#[derive(Clone, Debug, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputSection {
+    /// Thermo record cadence in steps.
+    #[serde(default = "d_thermo")]
+    pub thermo_every: u64,
+}
+
+impl Default for OutputSection {
+    fn default() -> Self {
+        toml::from_str("").expect("defaults")
+    }
+}
+
+/// `[neighbor]`.
+#[derive(Clone, Debug, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct NeighborSection {
+    /// Verlet skin in units of the mean diameter.
+    #[serde(default = "d_skin")]
+    pub skin: f64,
+}
+
+impl Default for NeighborSection {
+    fn default() -> Self {
+        toml::from_str("").expect("defaults")
+    }
+}
+
+/// A parsed scene file.
+#[derive(Clone, Debug, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SceneFile {
+    /// Format version (must be [`SCENE_VERSION`]).
+    pub version: u32,
+    /// Scene name.
+    pub name: String,
+    /// Free text.
+    #[serde(default)]
+    pub description: Option<String>,
+    /// 2 or 3.
+    pub dim: u8,
+    /// Material.
+    #[serde(default)]
+    pub material: MaterialSection,
+    /// Time.
+    pub time: TimeSection,
+    /// Explicit box.
+    #[serde(rename = "box")]
+    pub box_: Option<BoxSection>,
+    /// Explicit grains.
+    #[serde(default, rename = "grain")]
+    pub grains: Vec<GrainEntry>,
+    /// Generated cell.
+    pub cell: Option<CellSection>,
+    /// Drive.
+    #[serde(default)]
+    pub drive: DriveSection,
+    /// Output.
+    #[serde(default)]
+    pub output: OutputSection,
+    /// Neighbour list.
+    #[serde(default)]
+    pub neighbor: NeighborSection,
+}
+
+/// A scene with its origin.
+#[derive(Clone, Debug)]
+pub struct Scene {
+    /// The parsed file.
+    pub file: SceneFile,
+    /// Where it came from (for messages).
+    pub path: String,
+    /// Its full text.
+    pub text: String,
+}
+
+/// Line (1-based) where `key` is assigned inside `[table]` (or at top level
+/// when `table` is empty); 0 if it is not written.
+pub fn locate(text: &str, table: &str, key: &str) -> usize {
+    let mut current = String::new();
+    for (n, raw) in text.lines().enumerate() {
+        let line = raw.trim();
+        if line.starts_with('[') {
+            current = line.trim_matches(|c| c == '[' || c == ']').trim().to_string();
+            continue;
+        }
+        if current == table {
+            if let Some((k, _)) = line.split_once('=') {
+                if k.trim() == key {
+                    return n + 1;
+                }
+            }
+        }
+    }
+    0
+}
+
+impl Scene {
+    /// Reads and parses a scene file.
+    pub fn load(path: &Path) -> Result<Self, SceneError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| SceneError::Io { file: path.display().to_string(), source })?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// Parses scene text; `origin` names it in messages.
+    pub fn parse(text: &str, origin: &str) -> Result<Self, SceneError> {
+        let file: SceneFile =
+            toml::from_str(text).map_err(|e| SceneError::Parse { file: origin.into(), message: e.to_string() })?;
+        let s = Self { file, path: origin.into(), text: text.into() };
+        s.check()?;
+        Ok(s)
+    }
+
+    fn invalid(&self, table: &str, key: &str, message: impl Into<String>) -> SceneError {
+        let dotted = if table.is_empty() { key.to_string() } else { format!("{table}.{key}") };
+        SceneError::Invalid { file: self.path.clone(), line: locate(&self.text, table, key), key: dotted, message: message.into() }
+    }
+
+    fn check(&self) -> Result<(), SceneError> {
+        let f = &self.file;
+        if f.version != SCENE_VERSION {
+            return Err(self.invalid(
+                "",
+                "version",
+                format!("scene version {} is not supported (this build reads version {SCENE_VERSION})", f.version),
+            ));
+        }
+        if f.dim != 2 && f.dim != 3 {
+            return Err(self.invalid("", "dim", format!("dim = {} must be 2 or 3", f.dim)));
+        }
+        if DampingConvention::from_name(&f.material.damping).is_none() {
+            return Err(self.invalid(
+                "material",
+                "damping",
+                format!("unknown damping convention {:?} (expected paper, tsuji, exact or none)", f.material.damping),
+            ));
+        }
+        self.material().validate().map_err(|e| {
+            let crate::material::MaterialError::OutOfRange { key, .. } = &e;
+            self.invalid("material", key, e.to_string())
+        })?;
+        if !(f.time.dt > 0.0 && f.time.dt.is_finite()) {
+            return Err(self.invalid("time", "dt", format!("dt = {} must be positive", f.time.dt)));
+        }
+        if f.output.thermo_every == 0 {
+            return Err(self.invalid("output", "thermo_every", "must be at least 1"));
+        }
+        if !(f.neighbor.skin > 0.0 && f.neighbor.skin <= 1.0) {
+            return Err(self.invalid("neighbor", "skin", format!("skin = {} must be in (0, 1]", f.neighbor.skin)));
+        }
+        let d = &f.drive;
+        for (k, v, ok) in [
+            ("bottom_velocity", d.bottom_velocity, d.bottom_velocity.is_finite()),
+            ("pressure", d.pressure, d.pressure >= 0.0 && d.pressure.is_finite()),
+            ("servo_damping", d.servo_damping, d.servo_damping > 0.0 && d.servo_damping.is_finite()),
+            ("gravity", d.gravity, d.gravity >= 0.0 && d.gravity.is_finite()),
+            ("gravity_angle_deg", d.gravity_angle_deg, d.gravity_angle_deg.is_finite()),
+        ] {
+            if !ok {
+                return Err(self.invalid("drive", k, format!("{k} = {v} is out of range")));
+            }
+        }
+        let dim = f.dim as usize;
+        match (&f.box_, &f.cell) {
+            (Some(_), Some(_)) => {
+                return Err(self.invalid("cell", "grains", "a scene has either [box] with [[grain]] or [cell], not both"))
+            }
+            (None, None) => {
+                return Err(SceneError::Invalid {
+                    file: self.path.clone(),
+                    line: 0,
+                    key: "box".into(),
+                    message: "the scene needs [box] with [[grain]] entries or a generated [cell]".into(),
+                })
+            }
+            (Some(b), None) => {
+                if b.lengths.len() != dim {
+                    return Err(self.invalid("box", "lengths", format!("needs {dim} entries, has {}", b.lengths.len())));
+                }
+                if b.periodic.len() != dim {
+                    return Err(self.invalid("box", "periodic", format!("needs {dim} entries, has {}", b.periodic.len())));
+                }
+                for w in &b.walls {
+                    if parse_wall(w, dim).is_none() {
+                        return Err(self.invalid("box", "walls", format!("unknown wall {w:?} (expected e.g. \"y-min\")")));
+                    }
+                }
+                if f.grains.is_empty() {
+                    return Err(self.invalid("box", "lengths", "[box] needs at least one [[grain]]"));
+                }
+                let ang = if dim == 3 { 3 } else { 1 };
+                for (n, g) in f.grains.iter().enumerate() {
+                    let what = format!("grain[{n}]");
+                    let bad = |m: String| SceneError::Invalid {
+                        file: self.path.clone(),
+                        line: 0,
+                        key: what.clone(),
+                        message: m,
+                    };
+                    if g.position.len() != dim {
+                        return Err(bad(format!("position needs {dim} entries")));
+                    }
+                    if !g.velocity.is_empty() && g.velocity.len() != dim {
+                        return Err(bad(format!("velocity needs {dim} entries")));
+                    }
+                    let w = &g.angular_velocity;
+                    let ok = w.is_empty() || w.len() == ang || (dim == 2 && w.len() == 3 && w[0] == 0.0 && w[1] == 0.0);
+                    if !ok {
+                        return Err(bad(format!("angular_velocity needs {ang} entries")));
+                    }
+                    if !(g.diameter > 0.0 && g.diameter.is_finite()) {
+                        return Err(bad(format!("diameter {} must be positive", g.diameter)));
+                    }
+                }
+            }
+            (None, Some(c)) => {
+                if !f.grains.is_empty() {
+                    return Err(self.invalid("cell", "grains", "[[grain]] entries need [box], not [cell]"));
+                }
+                let want = dim - 1;
+                if c.cross_section.len() != want || c.cross_section.iter().any(|l| !(*l > 0.0 && l.is_finite())) {
+                    return Err(self.invalid("cell", "cross_section", format!("needs {want} positive entries")));
+                }
+                if c.grains == 0 {
+                    return Err(self.invalid("cell", "grains", "must be at least 1"));
+                }
+                if !(0.0..0.5).contains(&c.polydispersity) {
+                    return Err(self.invalid("cell", "polydispersity", "must be in [0, 0.5)"));
+                }
+                if !(c.plate_thickness >= 1.5 && c.plate_thickness.is_finite()) {
+                    return Err(self.invalid(
+                        "cell",
+                        "plate_thickness",
+                        format!("{} is below 1.5 (plates must be at least 1.5 largest diameters thick)", c.plate_thickness),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The material.
+    pub fn material(&self) -> Material {
+        let m = &self.file.material;
+        Material {
+            restitution: m.restitution,
+            damping: DampingConvention::from_name(&m.damping).unwrap_or(DampingConvention::Paper),
+            tangential_damping_ratio: m.tangential_damping_ratio,
+            friction: m.friction,
+            effective_youngs_modulus: m.effective_youngs_modulus,
+            poisson_ratio: m.poisson_ratio,
+            density: m.density,
+        }
+    }
+
+    /// Mean free-grain diameter of the scene (1 for generated cells).
+    pub fn mean_diameter(&self) -> f64 {
+        if self.file.cell.is_some() || self.file.grains.is_empty() {
+            1.0
+        } else {
+            self.file.grains.iter().map(|g| g.diameter).sum::<f64>() / self.file.grains.len() as f64
+        }
+    }
+
+    /// Builds the physics-level setup (generating or loading a cached cell).
+    pub fn setup<D: Dim>(&self, cache_dir: Option<&Path>, threads: usize) -> Result<Setup<D>, SceneError> {
+        assert_eq!(D::DIM, self.file.dim as usize, "dimension dispatch");
+        let f = &self.file;
+        let drive = Drive::<D> {
+            bottom_velocity: f.drive.bottom_velocity,
+            pressure: f.drive.pressure,
+            servo_damping: f.drive.servo_damping,
+            gravity: gravity_vector::<D>(f.drive.gravity, f.drive.gravity_angle_deg),
+        };
+        let material = self.material();
+        let (box_lengths, periodic, walls, grains) = if let Some(b) = &f.box_ {
+            let mut periodic = [false; 3];
+            for (k, p) in b.periodic.iter().enumerate() {
+                periodic[k] = *p;
+            }
+            let walls: Vec<Wall> = b.walls.iter().filter_map(|w| parse_wall(w, D::DIM)).collect();
+            let grains = f
+                .grains
+                .iter()
+                .enumerate()
+                .map(|(n, g)| {
+                    let w = &g.angular_velocity;
+                    let ang = if D::DIM == 2 && w.len() == 3 { vec![w[2]] } else { w.clone() };
+                    GrainInit::<D> {
+                        id: g.id.unwrap_or(n as u32),
+                        kind: Kind::Free,
+                        diameter: g.diameter,
+                        position: D::Vector::from_slice(&g.position),
+                        velocity: D::Vector::from_slice(&g.velocity),
+                        angular_velocity: D::AngVector::from_slice(&ang),
+                    }
+                })
+                .collect();
+            (D::Vector::from_slice(&b.lengths), periodic, walls, grains)
+        } else {
+            let c = f.cell.as_ref().expect("checked");
+            let params = CellParams {
+                dim: D::DIM,
+                cross_section: c.cross_section.clone(),
+                grains: c.grains,
+                polydispersity: c.polydispersity,
+                plate_thickness: c.plate_thickness,
+                seed: c.seed,
+                pressure: f.drive.pressure,
+                effective_youngs_modulus: material.effective_youngs_modulus,
+                density: material.density,
+            };
+            let cell = packing::cell::<D>(&params, cache_dir, threads)
+                .map_err(|message| SceneError::Packing { file: self.path.clone(), message })?;
+            (cell.box_lengths, cell.periodic, Vec::new(), cell.grains)
+        };
+        let setup = Setup { material, dt: f.time.dt, box_lengths, periodic, walls, grains, drive, skin: f.neighbor.skin };
+        setup.validate().map_err(|source| SceneError::Setup { file: self.path.clone(), source })?;
+        Ok(setup)
+    }
+}
+
+/// Parses `"y-min"` style wall names for a `dim`-dimensional box.
+pub fn parse_wall(s: &str, dim: usize) -> Option<Wall> {
+    let (a, side) = s.split_once('-')?;
+    let axis = match a {
+        "x" => 0,
+        "y" => 1,
+        "z" if dim == 3 => 2,
+        _ => return None,
+    };
+    let min_side = match side {
+        "min" => true,
+        "max" => false,
+        _ => return None,
+    };
+    Some(Wall { axis, min_side })
+}
+
+/// Default cache directory for generated cells: `$GRAINFLOW_CACHE`, else
+/// `$XDG_CACHE_HOME/grainflow`, else `$HOME/.cache/grainflow`.
+pub fn default_cache_dir() -> Option<PathBuf> {
+    if let Some(p) = std::env::var_os("GRAINFLOW_CACHE") {
+        return Some(PathBuf::from(p));
+    }
+    if let Some(p) = std::env::var_os("XDG_CACHE_HOME") {
+        return Some(PathBuf::from(p).join("grainflow"));
+    }
+    std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache").join("grainflow"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = "version = 1\nname = \"t\"\ndim = 3\n[time]\nsteps = 10\n[box]\nlengths = [5.0, 5.0, 5.0]\nperiodic = [false, false, false]\n[[grain]]\nposition = [1.0, 1.0, 1.0]\ndiameter = 1.0\n";
+
+    #[test]
+    fn minimal_scene_parses_with_defaults() {
+        let s = Scene::parse(MINIMAL, "mem.toml").unwrap();
+        assert_eq!(s.material(), Material::default());
+        assert_eq!(s.file.time.dt, 0.2);
+    }
+
+    #[test]
+    fn unknown_key_names_the_key_and_line() {
+        let text = MINIMAL.replace("[time]\n", "[time]\nstep = 3\n");
+        let e = Scene::parse(&text, "bad.toml").unwrap_err().to_string();
+        assert!(e.contains("bad.toml") && e.contains("step") && e.contains("line 5"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_value_names_file_key_and_line() {
+        let text = MINIMAL.replace("[time]\n", "[material]\nrestitution = 1.5\n[time]\n");
+        let e = Scene::parse(&text, "bad.toml").unwrap_err().to_string();
+        assert!(e.starts_with("bad.toml:5: key `material.restitution`"), "{e}");
+    }
+
+    #[test]
+    fn wrong_version_is_refused() {
+        let text = MINIMAL.replace("version = 1", "version = 2");
+        let e = Scene::parse(&text, "v.toml").unwrap_err().to_string();
+        assert!(e.contains("version 2") && e.contains(":1:"), "{e}");
+    }
+}

@@ -1020,6 +1020,21 @@ impl<D: Dim> System<D> {
         }
     }
 
+    /// Scales axis `axis` of the box and every position along it by `factor`
+    /// (affine compression; used by the packing preparation), then rebuilds
+    /// the neighbour list. Contact histories are kept.
+    pub fn scale_axis(&mut self, axis: usize, factor: f64) {
+        for i in 0..self.len() {
+            let x = self.pos[i].get(axis) + self.image_count[i][axis] as f64 * self.box_lengths.get(axis);
+            self.pos[i].set(axis, x * factor);
+            self.image_count[i][axis] = 0;
+        }
+        let l = self.box_lengths.get(axis) * factor;
+        self.box_lengths.set(axis, l);
+        self.shifts = shift_table::<D>(self.box_lengths);
+        self.rebuild();
+    }
+
     /// Total momentum of the free grains.
     pub fn momentum(&self) -> D::Vector {
         let mut p = D::Vector::default();

@@ -1,0 +1,102 @@
+//! `grainflow-sim check`: the derived numbers of a scene, and the time-step guard.
+
+use crate::material::restitution_of_beta;
+use crate::packing::contact_time_at_pressure;
+use crate::scene::Scene;
+use serde::Serialize;
+
+/// Derived numbers of a scene.
+#[derive(Clone, Debug, Serialize)]
+pub struct Derived {
+    /// Contact time scale (s.u.), if the scene has one.
+    pub contact_time: Option<f64>,
+    /// What the contact time is based on.
+    pub contact_time_basis: String,
+    /// `t_c/Δt`.
+    pub steps_per_contact: Option<f64>,
+    /// Largest admissible `Δt` (`t_c/10`).
+    pub max_dt: Option<f64>,
+    /// Damping prefactor `β = c·A(e)`.
+    pub damping_beta: f64,
+    /// Effective binary restitution (clamped dashpot).
+    pub effective_restitution: f64,
+    /// Expected inertial number `U/H · d √(ρ/P)` for sheared cells.
+    pub expected_inertial_number: Option<f64>,
+    /// Estimated number of grains (free and plate).
+    pub estimated_grains: usize,
+    /// Estimated memory use in bytes.
+    pub memory_bytes: usize,
+}
+
+/// Computes the derived numbers.
+pub fn derive(scene: &Scene) -> Derived {
+    let f = &scene.file;
+    let m = scene.material();
+    let dim = f.dim as usize;
+    let e = m.effective_youngs_modulus;
+    let rho = m.density;
+    let beta = m.damping_beta();
+    let (tc, basis) = if f.drive.pressure > 0.0 {
+        (Some(contact_time_at_pressure(dim, f.drive.pressure, e, rho)), format!("pressure P = {:e}", f.drive.pressure))
+    } else if f.cell.is_some() {
+        let p = 1e-5 * e;
+        (Some(contact_time_at_pressure(dim, p, e, rho)), format!("preparation pressure {p:e}"))
+    } else {
+        // Hertz collision time at the fastest initial relative speed (d = mean).
+        let vmax = f
+            .grains
+            .iter()
+            .map(|g| g.velocity.iter().map(|x| x * x).sum::<f64>().sqrt())
+            .fold(0.0, f64::max)
+            * 2.0;
+        let d = scene.mean_diameter();
+        let mass = if dim == 3 { rho * std::f64::consts::PI * d.powi(3) / 6.0 } else { rho * std::f64::consts::PI * d * d / 4.0 };
+        let (ms, rs) = (0.5 * mass, 0.25 * d);
+        if f.drive.gravity > 0.0 {
+            // Static contact under the grain's weight.
+            let fw = mass * f.drive.gravity;
+            let delta = (fw / (4.0 / 3.0 * e * rs.sqrt())).powf(2.0 / 3.0);
+            let k = 2.0 * e * (rs * delta).sqrt();
+            let t_static = std::f64::consts::PI * (ms / k).sqrt();
+            let t_impact = (vmax > 0.0).then(|| 2.868 * (ms * ms / (rs * e * e * vmax)).powf(0.2));
+            let t = t_impact.map_or(t_static, |ti| ti.min(t_static));
+            (Some(t), format!("weight m g = {fw:e} (and impacts at {vmax:e})"))
+        } else if vmax > 0.0 {
+            (Some(2.868 * (ms * ms / (rs * e * e * vmax)).powf(0.2)), format!("Hertz collision at relative speed {vmax:e}"))
+        } else {
+            (None, "no pressure, gravity or motion: no contact time scale".into())
+        }
+    };
+    let (est, h_free) = match &f.cell {
+        Some(c) => {
+            let area: f64 = c.cross_section.iter().product();
+            let vbar = if dim == 3 { std::f64::consts::PI / 6.0 } else { std::f64::consts::PI / 4.0 };
+            let phi = if dim == 3 { 0.6 } else { 0.8 };
+            let h_free = c.grains as f64 * vbar / (phi * area);
+            let tp = c.plate_thickness * (1.0 + c.polydispersity);
+            let total = ((h_free + 2.0 * tp + 2.0) * phi * area / vbar) as usize;
+            (total, Some(h_free))
+        }
+        None => (f.grains.len(), None),
+    };
+    let inertial = match h_free {
+        Some(h) if f.drive.pressure > 0.0 && f.drive.bottom_velocity != 0.0 => {
+            Some(f.drive.bottom_velocity.abs() / h * (rho / f.drive.pressure).sqrt())
+        }
+        _ => None,
+    };
+    // Grain arrays ~ 30 doubles; ~ 8 listed pairs per grain in 3D (5 in 2D) of ~ 120 bytes.
+    let pairs = if dim == 3 { 8 } else { 5 };
+    let memory = est * (30 * 8 + pairs * 120);
+    Derived {
+        contact_time: tc,
+        contact_time_basis: basis,
+        steps_per_contact: tc.map(|t| t / f.time.dt),
+        max_dt: tc.map(|t| t / 10.0),
+        damping_beta: beta,
+        effective_restitution: restitution_of_beta(beta, true),
+        expected_inertial_number: inertial,
+        estimated_grains: est,
+        memory_bytes: memory,
+    }
+}

@@ -21,7 +21,7 @@
 //! unwrapped positions (periodic image counts are kept), so chute flows along a
 //! periodic axis keep a continuous ledger.
 
-use crate::contact::{self, ContactLaw, Dissipation, History};
+use crate::contact::{self, ContactLaw, Dissipation, History, PairConst, Spring};
 use crate::material::Material;
 use crate::math::{Dim, Vect};
 use crate::neighbor::{shift_table, BuildGeometry, NeighborList, IMAGE_CODES};
@@ -174,19 +174,20 @@ pub struct System<D: Dim> {
     pos_at_build: Vec<D::Vector>,
     nl: NeighborList,
     hist: Vec<History<D::Vector>>,
-    spring: Vec<D::Vector>,
+    spring: Vec<Spring<D::Vector>>,
+    pair_const: Vec<PairConst>,
     pair_force: Vec<D::Vector>,
     pair_torque: Vec<D::AngVector>,
     pair_diss: Vec<Dissipation>,
     old_nl: NeighborList,
     old_hist: Vec<History<D::Vector>>,
-    old_spring: Vec<D::Vector>,
+    old_spring: Vec<Spring<D::Vector>>,
     acc: Vec<GrainAcc<D>>,
     partials: Vec<Partial<D>>,
     disp_partials: Vec<f64>,
     walls: Vec<Wall>,
     wall_hist: Vec<History<D::Vector>>,
-    wall_spring: Vec<D::Vector>,
+    wall_spring: Vec<Spring<D::Vector>>,
     law: ContactLaw,
     /// Material.
     pub material: Material,
@@ -234,7 +235,7 @@ struct PairCtx<'a, D: Dim> {
     vel: &'a [D::Vector],
     omega: &'a [D::AngVector],
     radius: &'a [f64],
-    inv_mass: &'a [f64],
+    pair_const: &'a [PairConst],
     shifts: &'a [D::Vector; IMAGE_CODES],
     law: ContactLaw,
 }
@@ -243,7 +244,7 @@ struct PairCtx<'a, D: Dim> {
 struct PairOut<'a, D: Dim> {
     acc: &'a mut [GrainAcc<D>],
     hist: &'a mut [History<D::Vector>],
-    spring: &'a mut [D::Vector],
+    spring: &'a mut [Spring<D::Vector>],
     force: &'a mut [D::Vector],
     torque: &'a mut [D::AngVector],
     diss: &'a mut [Dissipation],
@@ -291,7 +292,6 @@ fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
         let vi = ctx.vel[i];
         let wi = ctx.omega[i];
         let ri = ctx.radius[i];
-        let mi = ctx.inv_mass[i];
         let mut a = GrainAcc::<D>::default();
         for k in ctx.start[i] as usize..ctx.start[i + 1] as usize {
             let e = ctx.entries[k];
@@ -311,29 +311,31 @@ fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
                     if FRICTION {
                         v += D::ang_cross(wi, n * (-ri)) - D::ang_cross(ctx.omega[j], n * rj);
                     }
-                    let rstar = ri * rj / rs;
-                    let mut dummy = D::Vector::default();
+                    let mut dummy = Spring::default();
                     let sp = if FRICTION { &mut out.spring[kk] } else { &mut dummy };
-                    let dd = contact::open::<D::Vector, FRICTION>(law, rstar, v, h, sp);
+                    let dd = contact::open::<D::Vector, FRICTION>(law, v, h, sp);
                     a.diss.dashpot += dd.dashpot;
                     a.diss.stiffness += dd.stiffness;
+                }
+                // Zero pair force: the gather then needs no contact test.
+                out.force[kk] = D::Vector::default();
+                if FRICTION {
+                    out.torque[kk] = D::AngVector::default();
                 }
                 continue;
             }
             let d = d2.sqrt();
             let n = dx * (1.0 / d);
             let delta = rs - d;
-            let rstar = ri * rj / rs;
-            let mstar = 1.0 / (mi + ctx.inv_mass[j]);
             let mut v = vi - ctx.vel[j];
             let li = n * (-(ri - 0.5 * delta));
             let lj = n * (rj - 0.5 * delta);
             if FRICTION {
                 v += D::ang_cross(wi, li) - D::ang_cross(ctx.omega[j], lj);
             }
-            let mut dummy = D::Vector::default();
+            let mut dummy = Spring::default();
             let sp = if FRICTION { &mut out.spring[kk] } else { &mut dummy };
-            let o = contact::evaluate::<D::Vector, FRICTION>(law, n, delta, rstar, mstar, v, h, sp);
+            let o = contact::evaluate::<D::Vector, FRICTION>(law, n, delta, ctx.pair_const[k], v, h, sp);
             a.force += o.force;
             out.force[kk] = o.force;
             if FRICTION {
@@ -446,6 +448,7 @@ impl<D: Dim> System<D> {
             nl: NeighborList::default(),
             hist: Vec::new(),
             spring: Vec::new(),
+            pair_const: Vec::new(),
             pair_force: Vec::new(),
             pair_torque: Vec::new(),
             pair_diss: Vec::new(),
@@ -459,7 +462,7 @@ impl<D: Dim> System<D> {
             // One slot per grain and wall (one unused slot when there are no
             // walls, so that the chunked passes zip uniformly).
             wall_hist: vec![History::default(); n * nw.max(1)],
-            wall_spring: vec![D::Vector::default(); n * nw.max(1)],
+            wall_spring: vec![Spring::default(); n * nw.max(1)],
             law: ContactLaw::new(&setup.material, setup.dt),
             material: setup.material,
             drive: setup.drive,
@@ -633,7 +636,7 @@ impl<D: Dim> System<D> {
         self.hist.resize(m, History::default());
         if self.friction {
             self.spring.clear();
-            self.spring.resize(m, D::Vector::default());
+            self.spring.resize(m, Spring::default());
         }
         // Merge old rows into new rows (both sorted by j).
         if !self.old_nl.start.is_empty() {
@@ -656,6 +659,19 @@ impl<D: Dim> System<D> {
                         b += 1;
                     }
                 }
+            }
+        }
+        self.pair_const.clear();
+        for i in 0..self.len() {
+            for e in &self.nl.entries[self.nl.start[i] as usize..self.nl.start[i + 1] as usize] {
+                let j = e.j as usize;
+                self.pair_const.push(PairConst::new(
+                    &self.law,
+                    self.radius[i],
+                    self.radius[j],
+                    self.inv_mass[i],
+                    self.inv_mass[j],
+                ));
             }
         }
         self.pair_force.clear();
@@ -777,7 +793,7 @@ impl<D: Dim> System<D> {
             vel: &self.vel,
             omega: &self.omega,
             radius: &self.radius,
-            inv_mass: &self.inv_mass,
+            pair_const: &self.pair_const,
             shifts: &self.shifts,
             law: self.law,
         };
@@ -799,8 +815,8 @@ impl<D: Dim> System<D> {
         let walls = &self.walls;
         let nwp = walls.len().max(1);
         let lengths = self.box_lengths;
-        let (acc, hist, pf, pt, rs, rp) =
-            (&self.acc, &self.hist, &self.pair_force, &self.pair_torque, &self.nl.rev_start, &self.nl.rev_pair);
+        let (acc, pf, pt, rs, rp) =
+            (&self.acc, &self.pair_force, &self.pair_torque, &self.nl.rev_start, &self.nl.rev_pair);
         let (kind, inv_mass, inv_inertia, mass, radius, pos) =
             (&self.kind, &self.inv_mass, &self.inv_inertia, &self.mass, &self.radius, &self.pos);
         let force = &mut self.force;
@@ -831,11 +847,9 @@ impl<D: Dim> System<D> {
                         let mut ti = a.torque;
                         for &pk in &rp[rs[i] as usize..rs[i + 1] as usize] {
                             let pk = pk as usize;
-                            if hist[pk].overlap > 0.0 {
-                                fi -= pf[pk];
-                                if FRICTION {
-                                    ti += pt[pk];
-                                }
+                            fi -= pf[pk];
+                            if FRICTION {
+                                ti += pt[pk];
                             }
                         }
                         p.diss.dashpot += a.diss.dashpot;
@@ -867,7 +881,7 @@ impl<D: Dim> System<D> {
                             let nrm = D::unit(wall.axis) * sign;
                             let delta = r - dist;
                             let hst = &mut wh[slot];
-                            let mut dummy = D::Vector::default();
+                            let mut dummy = Spring::default();
                             let sp = if FRICTION { &mut ws[slot] } else { &mut dummy };
                             if delta <= 0.0 {
                                 if hst.overlap > 0.0 {
@@ -875,7 +889,7 @@ impl<D: Dim> System<D> {
                                     if FRICTION {
                                         vc += D::ang_cross(w[k], nrm * (-r));
                                     }
-                                    let d = contact::open::<D::Vector, FRICTION>(&law, r, vc, hst, sp);
+                                    let d = contact::open::<D::Vector, FRICTION>(&law, vc, hst, sp);
                                     p.diss.dashpot += d.dashpot;
                                     p.diss.stiffness += d.stiffness;
                                 }
@@ -886,7 +900,8 @@ impl<D: Dim> System<D> {
                             if FRICTION {
                                 vc += D::ang_cross(w[k], li);
                             }
-                            let o = contact::evaluate::<D::Vector, FRICTION>(&law, nrm, delta, r, mass[i], vc, hst, sp);
+                            let pc = PairConst::new(&law, r, f64::INFINITY, inv_mass[i], 0.0);
+                            let o = contact::evaluate::<D::Vector, FRICTION>(&law, nrm, delta, pc, vc, hst, sp);
                             fi += o.force;
                             if FRICTION {
                                 ti += D::moment(li, o.force);

@@ -23,6 +23,8 @@
 pub mod normal;
 pub mod tangential;
 
+pub use tangential::Spring;
+
 use crate::material::Material;
 use crate::math::Vect;
 
@@ -58,8 +60,8 @@ impl ContactLaw {
 }
 
 /// Per-contact state carried between steps. A zero state is "no contact".
-/// The tangential spring force `F_te` is kept apart (see [`evaluate`]) so that
-/// frictionless scenes carry no tangential history at all.
+/// The tangential state ([`Spring`]) is kept apart so that frictionless
+/// scenes carry no tangential history at all.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct History<V> {
     /// Applied damping force of the last step (for the dissipation booking).
@@ -102,23 +104,41 @@ pub struct PairOutcome<V> {
     pub tangential_energy: f64,
 }
 
+/// Constants of one pair, computed when the neighbour list is built.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PairConst {
+    /// `R* = r_i r_j/(r_i + r_j)` (`r_i` against a wall).
+    pub rstar: f64,
+    /// `β √((4/3) E* m*)` (so that `γ_n = β √(m* k_n)`).
+    pub damping_prefactor: f64,
+}
+
+impl PairConst {
+    /// Constants of a pair of radii and inverse masses (0 for a plate or wall).
+    #[inline]
+    pub fn new(law: &ContactLaw, ri: f64, rj: f64, inv_mi: f64, inv_mj: f64) -> Self {
+        let rstar = if rj.is_finite() { ri * rj / (ri + rj) } else { ri };
+        let mstar = 1.0 / (inv_mi + inv_mj);
+        Self { rstar, damping_prefactor: normal::damping_prefactor(law.beta, law.e_star, mstar) }
+    }
+}
+
 /// Evaluates one contact with `δ > 0`: `n` points from j to i, `v` is the
-/// relative contact velocity (half step), `h` and the spring force `spring`
-/// (`F_te`) are updated in place. `FRICTION = false` skips the tangential law
+/// relative contact velocity (half step), `h` and the tangential state
+/// `spring` are updated in place. `FRICTION = false` skips the tangential law
 /// entirely and never touches `spring`.
 #[inline(always)]
 pub fn evaluate<V: Vect, const FRICTION: bool>(
     law: &ContactLaw,
     n: V,
     delta: f64,
-    rstar: f64,
-    mstar: f64,
+    pc: PairConst,
     v: V,
     h: &mut History<V>,
-    spring: &mut V,
+    spring: &mut Spring<V>,
 ) -> PairOutcome<V> {
     let vn = v.dot(n);
-    let nf = normal::hertz_tsuji(law.e_star, law.beta, delta, rstar, mstar, vn);
+    let nf = normal::hertz_tsuji(law.e_star, pc.damping_prefactor, delta, pc.rstar, vn);
     let mut force = n * nf.magnitude;
     let mut damping = n * nf.damping_part;
     let mut diss = Dissipation::default();
@@ -126,16 +146,14 @@ pub fn evaluate<V: Vect, const FRICTION: bool>(
     let dt = law.dt;
     if FRICTION {
         let vt = v - n * vn;
-        let kt = law.kt_factor * nf.contact_radius;
-        let kt_old = law.kt_factor * (rstar * h.overlap).sqrt();
-        let gt = law.tangential_damping_ratio * nf.damping;
+        let a = nf.contact_radius;
+        let old_spring = spring.force;
         let t = tangential::mindlin(
-            *spring,
-            h.overlap,
-            kt_old,
-            delta,
-            kt,
-            gt,
+            spring,
+            a,
+            1.0 / a,
+            law.kt_factor,
+            law.tangential_damping_ratio * nf.damping,
             law.friction,
             nf.magnitude,
             n,
@@ -146,10 +164,9 @@ pub fn evaluate<V: Vect, const FRICTION: bool>(
         damping += t.damping_part;
         diss.stiffness = t.stiffness_loss;
         if t.sliding {
-            diss.slip = -0.5 * (*spring + t.force).dot(vt) * dt - (t.energy - t.rescaled_energy);
+            diss.slip = -0.5 * (old_spring + t.force).dot(vt) * dt - (t.energy - t.rescaled_energy);
         }
         tangential_energy = t.energy;
-        *spring = t.elastic;
         h.sliding = t.sliding;
     }
     diss.dashpot = -0.5 * (h.damping + damping).dot(v) * dt;
@@ -163,16 +180,14 @@ pub fn evaluate<V: Vect, const FRICTION: bool>(
 #[inline(never)]
 pub fn open<V: Vect, const FRICTION: bool>(
     law: &ContactLaw,
-    rstar: f64,
     v: V,
     h: &mut History<V>,
-    spring: &mut V,
+    spring: &mut Spring<V>,
 ) -> Dissipation {
     let mut d = Dissipation { dashpot: -0.5 * h.damping.dot(v) * law.dt, ..Dissipation::default() };
-    if FRICTION && h.overlap > 0.0 {
-        let kt_old = law.kt_factor * (rstar * h.overlap).sqrt();
-        d.stiffness = spring.norm2() / (2.0 * kt_old);
-        *spring = V::default();
+    if FRICTION {
+        d.stiffness = spring.force.norm2() * spring.inv_radius * (0.5 / law.kt_factor);
+        *spring = Spring::default();
     }
     *h = History::default();
     d
@@ -189,11 +204,12 @@ mod tests {
         let mut h = History::default();
         let n = V3 { x: 1.0, y: 0.0, z: 0.0 };
         let v = V3 { x: -0.01, y: 0.02, z: 0.0 };
-        let mut s = V3::default();
-        let o = evaluate::<V3, false>(&law, n, 1e-3, 0.25, 0.5, v, &mut h, &mut s);
+        let mut s = Spring::default();
+        let pc = PairConst::new(&law, 0.5, 0.5, 1.0, 1.0);
+        let o = evaluate::<V3, false>(&law, n, 1e-3, pc, v, &mut h, &mut s);
         assert_eq!(o.force.y, 0.0);
         assert!(o.force.x > 0.0);
-        let o = evaluate::<V3, true>(&law, n, 1e-3, 0.25, 0.5, v, &mut History::default(), &mut s);
+        let o = evaluate::<V3, true>(&law, n, 1e-3, pc, v, &mut History::default(), &mut s);
         assert!(o.force.y < 0.0, "friction opposes the tangential motion");
     }
 }

@@ -5,8 +5,6 @@
 pub struct NormalForce {
     /// Contact radius `a = √(R* δ)`.
     pub contact_radius: f64,
-    /// Normal stiffness `k_n = (4/3) E* a`.
-    pub stiffness: f64,
     /// Dashpot coefficient `γ_n = β √(m* k_n)`.
     pub damping: f64,
     /// Applied normal force magnitude `max(0, k_n δ − γ_n v·n)` (along `n`, on i).
@@ -17,22 +15,23 @@ pub struct NormalForce {
     pub energy: f64,
 }
 
-/// Hertz–Tsuji normal force. `vn = v·n` (negative on approach), `beta = c·A(e)`.
+/// Hertz–Tsuji normal force, `k_n = (4/3) E* a`. `vn = v·n` (negative on
+/// approach); `damping_prefactor = β √((4/3) E* m*)`, so that
+/// `γ_n = β √(m* k_n) = damping_prefactor · √a`.
 #[inline(always)]
-pub fn hertz_tsuji(e_star: f64, beta: f64, delta: f64, rstar: f64, mstar: f64, vn: f64) -> NormalForce {
+pub fn hertz_tsuji(e_star: f64, damping_prefactor: f64, delta: f64, rstar: f64, vn: f64) -> NormalForce {
     let a = (rstar * delta).sqrt();
     let kn = (4.0 / 3.0) * e_star * a;
     let elastic = kn * delta;
-    let gn = beta * (mstar * kn).sqrt();
+    let gn = damping_prefactor * a.sqrt();
     let magnitude = (elastic - gn * vn).max(0.0);
-    NormalForce {
-        contact_radius: a,
-        stiffness: kn,
-        damping: gn,
-        magnitude,
-        damping_part: magnitude - elastic,
-        energy: 0.4 * kn * delta * delta,
-    }
+    NormalForce { contact_radius: a, damping: gn, magnitude, damping_part: magnitude - elastic, energy: 0.4 * kn * delta * delta }
+}
+
+/// `β √((4/3) E* m*)` of a pair.
+#[inline(always)]
+pub fn damping_prefactor(beta: f64, e_star: f64, mstar: f64) -> f64 {
+    beta * ((4.0 / 3.0) * e_star * mstar).sqrt()
 }
 
 #[cfg(test)]
@@ -42,7 +41,7 @@ mod tests {
     #[test]
     fn hertz_force_and_energy_match_closed_forms() {
         let (e, r, d) = (1.0, 0.25, 1e-3);
-        let f = hertz_tsuji(e, 0.0, d, r, 0.5, 0.0);
+        let f = hertz_tsuji(e, 0.0, d, r, 0.0);
         let hertz = 4.0 / 3.0 * e * r.sqrt() * d.powf(1.5);
         assert!((f.magnitude - hertz).abs() < 1e-15);
         let u = 8.0 / 15.0 * e * r.sqrt() * d.powf(2.5);
@@ -50,9 +49,17 @@ mod tests {
     }
 
     #[test]
+    fn dashpot_coefficient_is_beta_sqrt_mk() {
+        let (e, r, d, m, beta) = (1.0, 0.25, 1e-3, 0.5, 0.6);
+        let f = hertz_tsuji(e, damping_prefactor(beta, e, m), d, r, 0.0);
+        let kn = 4.0 / 3.0 * e * (r * d).sqrt();
+        assert!((f.damping - beta * (m * kn).sqrt()).abs() < 1e-15);
+    }
+
+    #[test]
     fn clamp_prevents_attraction() {
         // Fast separation: the dashpot would pull; the clamp gives zero force.
-        let f = hertz_tsuji(1.0, 1.0, 1e-4, 0.25, 0.5, 10.0);
+        let f = hertz_tsuji(1.0, damping_prefactor(1.0, 1.0, 0.5), 1e-4, 0.25, 10.0);
         assert_eq!(f.magnitude, 0.0);
         assert!(f.damping_part < 0.0);
     }

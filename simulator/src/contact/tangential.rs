@@ -1,19 +1,30 @@
 //! Mindlin tangential force with history, unloading rescale and the Coulomb cap
 //! on the total tangential force (SPEC §2, steps 1–5).
+//!
+//! With `k_t = 8G* a` and `a = √(R* δ)`, the unloading factor is
+//! `B = min(1, √(δ/δ_old)) = min(1, a/a_old)`, so the history keeps `1/a` and
+//! every stiffness ratio becomes a product. The rotation onto the tangent
+//! plane rescales the projection by `(1 − x)^{−1/2}`, `x = (F·n)²/|F|²`, by its
+//! series to `x³` when `x < 1e-4` (truncation below 3e-17) and exactly otherwise.
 
 use crate::math::Vect;
+
+/// Tangential state of one contact (frictional scenes only).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Spring<V> {
+    /// Elastic spring force `F_te`.
+    pub force: V,
+    /// `1/a` of the last step (0 when there is no contact).
+    pub inv_radius: f64,
+}
 
 /// Result of the tangential update of one contact.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TangentialForce<V> {
     /// Applied tangential force on i.
     pub force: V,
-    /// New elastic spring force `F_te`.
-    pub elastic: V,
     /// Applied tangential damping force (`−γ_t v_t` while stuck, zero while sliding).
     pub damping_part: V,
-    /// Spring force after rotation and rescale, `F_res = B F_te`.
-    pub rescaled: V,
     /// True when the Coulomb cap is active.
     pub sliding: bool,
     /// Energy lost by the rotation/rescale (stiffness change), `≥ 0`.
@@ -24,17 +35,15 @@ pub struct TangentialForce<V> {
     pub rescaled_energy: f64,
 }
 
-/// One Mindlin step. `fte_old` is the previous spring force (zero for a new
-/// contact), `delta_old` the previous overlap, `kt_old` its stiffness, `n` the
-/// current normal, `vt` the tangential relative velocity (half step),
-/// `fn_mag` the applied normal force magnitude.
+/// One Mindlin step, updating `spring` in place. `a` is the contact radius and
+/// `inv_a` its inverse, `kt_factor = 8G*`, `gt = γ_t`, `fn_mag` the applied
+/// normal force magnitude, `vt` the tangential relative velocity (half step).
 #[inline(always)]
 pub fn mindlin<V: Vect>(
-    fte_old: V,
-    delta_old: f64,
-    kt_old: f64,
-    delta: f64,
-    kt: f64,
+    spring: &mut Spring<V>,
+    a: f64,
+    inv_a: f64,
+    kt_factor: f64,
     gt: f64,
     mu: f64,
     fn_mag: f64,
@@ -42,49 +51,57 @@ pub fn mindlin<V: Vect>(
     vt: V,
     dt: f64,
 ) -> TangentialForce<V> {
-    // 1. rotate onto the current tangent plane, keeping the magnitude.
-    let mag2 = fte_old.norm2();
+    let half_inv_kf = 0.5 / kt_factor;
+    let old = spring.force;
+    let mag2 = old.norm2();
     let mut rescaled = V::default();
     let mut stiffness_loss = 0.0;
+    let mut rescaled_energy = 0.0;
     if mag2 > 0.0 {
-        let p = fte_old - n * fte_old.dot(n);
-        let pm2 = p.norm2();
-        if pm2 > 0.0 {
-            // 2. unloading rescale B = min(1, √(δ/δ_old)).
-            let b = if delta < delta_old { (delta / delta_old).sqrt() } else { 1.0 };
-            rescaled = p * (b * (mag2 / pm2).sqrt());
+        // 1. rotate onto the current tangent plane, keeping the magnitude;
+        // 2. unloading rescale B = min(1, a/a_old).
+        let fnrm = old.dot(n);
+        let x = fnrm * fnrm / mag2;
+        let ratio = a * spring.inv_radius;
+        let b = if ratio < 1.0 { ratio } else { 1.0 };
+        if x < 1e-4 {
+            let scale = 1.0 + x * (0.5 + x * (0.375 + x * 0.3125));
+            rescaled = (old - n * fnrm) * (b * scale);
+        } else if x < 1.0 - 1e-12 {
+            rescaled = (old - n * fnrm) * (b / (1.0 - x).sqrt());
         }
-        stiffness_loss = (mag2 / (2.0 * kt_old) - rescaled.norm2() / (2.0 * kt)).max(0.0);
+        let res2 = if x < 1.0 - 1e-12 { b * b * mag2 } else { 0.0 };
+        stiffness_loss = (half_inv_kf * (mag2 * spring.inv_radius - res2 * inv_a)).max(0.0);
+        rescaled_energy = half_inv_kf * res2 * inv_a;
     }
-    let rescaled_energy = rescaled.norm2() / (2.0 * kt);
     // 3.–4. incremental update and dashpot.
+    let kt = kt_factor * a;
     let trial_elastic = rescaled - vt * (kt * dt);
     let damping = vt * (-gt);
     let trial = trial_elastic + damping;
+    spring.inv_radius = inv_a;
     // 5. Coulomb on the total tangential force.
     let cap = mu * fn_mag;
     let t2 = trial.norm2();
     if t2 <= cap * cap {
+        spring.force = trial_elastic;
         TangentialForce {
             force: trial,
-            elastic: trial_elastic,
             damping_part: damping,
-            rescaled,
             sliding: false,
             stiffness_loss,
-            energy: trial_elastic.norm2() / (2.0 * kt),
+            energy: half_inv_kf * trial_elastic.norm2() * inv_a,
             rescaled_energy,
         }
     } else {
         let force = if t2 > 0.0 { trial * (cap / t2.sqrt()) } else { V::default() };
+        spring.force = force;
         TangentialForce {
             force,
-            elastic: force,
             damping_part: V::default(),
-            rescaled,
             sliding: true,
             stiffness_loss,
-            energy: force.norm2() / (2.0 * kt),
+            energy: half_inv_kf * cap * cap * inv_a,
             rescaled_energy,
         }
     }
@@ -99,19 +116,25 @@ mod tests {
     fn coulomb_caps_the_total_force() {
         let n = V3 { x: 1.0, y: 0.0, z: 0.0 };
         let vt = V3 { x: 0.0, y: 1.0, z: 0.0 };
-        let t = mindlin(V3::default(), 0.0, 1.0, 1e-3, 0.05, 0.1, 0.15, 1e-3, n, vt, 0.2);
+        let mut s = Spring::default();
+        let t = mindlin(&mut s, 0.03, 1.0 / 0.03, 1.647, 0.1, 0.15, 1e-3, n, vt, 0.2);
         assert!(t.sliding);
         assert!((t.force.norm() - 0.15e-3).abs() < 1e-18);
-        assert_eq!(t.elastic, t.force);
+        assert_eq!(s.force, t.force);
     }
 
     #[test]
     fn rotation_keeps_the_magnitude_and_unloading_scales_it() {
+        // Old force partly along the new normal, contact radius halved.
         let n = V3 { x: 0.0, y: 0.0, z: 1.0 };
-        let old = V3 { x: 1e-4, y: 0.0, z: 1e-4 };
-        let t = mindlin(old, 1e-3, 0.1, 0.25e-3, 0.05, 0.0, 10.0, 1.0, n, V3::default(), 0.2);
-        assert!(t.rescaled.z.abs() < 1e-20);
-        assert!((t.rescaled.norm() - 0.5 * old.norm()).abs() < 1e-18);
-        assert!(t.stiffness_loss >= 0.0);
+        for old in [V3 { x: 1e-4, y: 0.0, z: 1e-4 }, V3 { x: 1e-4, y: 2e-5, z: 1e-7 }] {
+            let mut s = Spring { force: old, inv_radius: 1.0 / 0.02 };
+            let t = mindlin(&mut s, 0.01, 100.0, 1.647, 0.0, 10.0, 1.0, n, V3::default(), 0.2);
+            assert!(s.force.z.abs() < 1e-20);
+            assert!((s.force.norm() / (0.5 * old.norm()) - 1.0).abs() < 1e-14);
+            // Stiffness loss: |F|²/(2 kt_old) − |B F|²/(2 kt).
+            let want = old.norm2() / (2.0 * 1.647 * 0.02) - 0.25 * old.norm2() / (2.0 * 1.647 * 0.01);
+            assert!((t.stiffness_loss - want).abs() < 1e-14 * want);
+        }
     }
 }

@@ -302,18 +302,26 @@ fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
             let rs = ri + rj;
             let d2 = dx.norm2();
             let h = &mut out.hist[kk];
+            // Contact velocity through the previous step's branch vectors (for
+            // the Verlet-consistent booking of the old forces): the old
+            // separation is exactly `dx − (v_i − v_j) Δt`.
+            let v_through_old = |h: &History<D::Vector>| -> D::Vector {
+                let vtr = vi - ctx.vel[j];
+                if !FRICTION || h.overlap <= 0.0 {
+                    return vtr;
+                }
+                let dxo = dx - vtr * law.dt;
+                let no = dxo * (1.0 / dxo.norm());
+                let half = 0.5 * h.overlap;
+                vtr + D::ang_cross(wi, no * (-(ri - half))) - D::ang_cross(ctx.omega[j], no * (rj - half))
+            };
             if d2 >= rs * rs {
                 if h.overlap > 0.0 {
                     // The contact opens on this step.
-                    let d = d2.sqrt();
-                    let n = dx * (1.0 / d);
-                    let mut v = vi - ctx.vel[j];
-                    if FRICTION {
-                        v += D::ang_cross(wi, n * (-ri)) - D::ang_cross(ctx.omega[j], n * rj);
-                    }
+                    let v_old = v_through_old(h);
                     let mut dummy = Spring::default();
                     let sp = if FRICTION { &mut out.spring[kk] } else { &mut dummy };
-                    let dd = contact::open::<D::Vector, FRICTION>(law, v, h, sp);
+                    let dd = contact::open::<D::Vector, FRICTION>(law, v_old, h, sp);
                     a.diss.dashpot += dd.dashpot;
                     a.diss.stiffness += dd.stiffness;
                 }
@@ -335,7 +343,8 @@ fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
             }
             let mut dummy = Spring::default();
             let sp = if FRICTION { &mut out.spring[kk] } else { &mut dummy };
-            let o = contact::evaluate::<D::Vector, FRICTION>(law, n, delta, ctx.pair_const[k], v, h, sp);
+            let v_old = if FRICTION && h.overlap > 0.0 { v_through_old(h) } else { v };
+            let o = contact::evaluate::<D::Vector, FRICTION>(law, n, delta, ctx.pair_const[k], v, v_old, h, sp);
             a.force += o.force;
             out.force[kk] = o.force;
             if FRICTION {
@@ -887,7 +896,7 @@ impl<D: Dim> System<D> {
                                 if hst.overlap > 0.0 {
                                     let mut vc = v[k];
                                     if FRICTION {
-                                        vc += D::ang_cross(w[k], nrm * (-r));
+                                        vc += D::ang_cross(w[k], nrm * (-(r - 0.5 * hst.overlap)));
                                     }
                                     let d = contact::open::<D::Vector, FRICTION>(&law, vc, hst, sp);
                                     p.diss.dashpot += d.dashpot;
@@ -900,8 +909,13 @@ impl<D: Dim> System<D> {
                             if FRICTION {
                                 vc += D::ang_cross(w[k], li);
                             }
+                            let mut vc_old = vc;
+                            if FRICTION && hst.overlap > 0.0 {
+                                vc_old = v[k] + D::ang_cross(w[k], nrm * (-(r - 0.5 * hst.overlap)));
+                            }
                             let pc = PairConst::new(&law, r, f64::INFINITY, inv_mass[i], 0.0);
-                            let o = contact::evaluate::<D::Vector, FRICTION>(&law, nrm, delta, pc, vc, hst, sp);
+                            let o =
+                                contact::evaluate::<D::Vector, FRICTION>(&law, nrm, delta, pc, vc, vc_old, hst, sp);
                             fi += o.force;
                             if FRICTION {
                                 ti += D::moment(li, o.force);

@@ -3,19 +3,28 @@
 //! Coulomb cap ([`tangential`]), and the per-contact dissipation booking.
 //!
 //! Dissipation is booked consistently with velocity Verlet: over a step the
-//! energy a force exchanges is the average of its old and new values times the
-//! half-step velocity. With `F_d` the applied damping force (normal after the
-//! clamp, plus `−γ_t v_t` while stuck):
-//! - dashpot `χ_dash Δt = −½ (F_d(t) + F_d(t+Δt))·v Δt`;
-//! - slip (sliding only) `χ_slip Δt = −½ (F_te(t) + F_t(t+Δt))·v_t Δt − ΔU_t`,
+//! energy a force exchanges with the grains is half its old value times the
+//! half-step contact velocity *seen through the old branch vectors* plus half
+//! its new value times the same velocity through the new branch vectors
+//! (that is exactly what the translational and rotational half-kicks do with
+//! the old and new forces and torques). With `F_d` the applied damping force
+//! (normal after the clamp, plus `−γ_t v_t` while stuck), `v°` the contact
+//! velocity with the old branch vectors and `v` with the new ones:
+//! - dashpot `χ_dash Δt = −½ (F_d(t)·v° + F_d(t+Δt)·v) Δt`;
+//! - slip (sliding only) `χ_slip Δt = −½ (F_te(t)·v° + F_t(t+Δt)·v) Δt − ΔU_t`,
 //!   where `F_te(t)` is the old spring force (the old applied tangential force
 //!   less its damping part, which the dashpot term already books; this avoids
 //!   counting the old dashpot twice on a stuck→sliding step) and
 //!   `ΔU_t = |F_te(t+Δt)|²/2k_t − |F_res|²/2k_t`;
-//! - stiffness change `|F_te(t)|²/2k_t(t) − |F_res|²/2k_t(t+Δt) ≥ 0`.
+//! - stiffness change `|F_te(t)|²/2k_t(t) − |F_res|²/2k_t(t+Δt)` (SPEC §2),
+//!   plus, while stuck, `−½ (F_te(t)·v° − F_res·v) Δt`: the grains felt the old
+//!   spring force, not the rescaled one, over the first half-step. This term
+//!   is of relative order `|ΔF_te|/|F_te|` per step; without it (and without
+//!   the old branch vectors in `v°`) the ledger error of a frictional
+//!   collision falls only at first order in `Δt`.
 //!
 //! On the step a contact opens, the dashpot work of the old force
-//! (`−½ F_d(t)·v Δt`) and the spring energy that vanishes are booked, then
+//! (`−½ F_d(t)·v° Δt`) and the spring energy that vanishes are booked, then
 //! the state is forgotten.
 //!
 //! All energies here are per step (`χ Δt`); divide by `Δt` for rates.
@@ -124,7 +133,9 @@ impl PairConst {
 }
 
 /// Evaluates one contact with `δ > 0`: `n` points from j to i, `v` is the
-/// relative contact velocity (half step), `h` and the tangential state
+/// relative contact velocity (half step) through the current branch vectors
+/// and `v_old` through the previous step's (equal to `v` for a new or a
+/// frictionless contact), `h` and the tangential state
 /// `spring` are updated in place. `FRICTION = false` skips the tangential law
 /// entirely and never touches `spring`.
 #[inline(always)]
@@ -134,6 +145,7 @@ pub fn evaluate<V: Vect, const FRICTION: bool>(
     delta: f64,
     pc: PairConst,
     v: V,
+    v_old: V,
     h: &mut History<V>,
     spring: &mut Spring<V>,
 ) -> PairOutcome<V> {
@@ -164,27 +176,30 @@ pub fn evaluate<V: Vect, const FRICTION: bool>(
         damping += t.damping_part;
         diss.stiffness = t.stiffness_loss;
         if t.sliding {
-            diss.slip = -0.5 * (old_spring + t.force).dot(vt) * dt - (t.energy - t.rescaled_energy);
+            diss.slip = -0.5 * (old_spring.dot(v_old) + t.force.dot(v)) * dt - (t.energy - t.rescaled_energy);
+        } else {
+            diss.stiffness -= 0.5 * (old_spring.dot(v_old) - t.rescaled.dot(v)) * dt;
         }
         tangential_energy = t.energy;
         h.sliding = t.sliding;
     }
-    diss.dashpot = -0.5 * (h.damping + damping).dot(v) * dt;
+    diss.dashpot = -0.5 * (h.damping.dot(v_old) + damping.dot(v)) * dt;
     h.damping = damping;
     h.overlap = delta;
     PairOutcome { force, dissipation: diss, normal_energy: nf.energy, tangential_energy }
 }
 
 /// Books the step on which a contact opens (`δ ≤ 0` with a live history) and
-/// resets the history. `v` is the relative contact velocity.
+/// resets the history. `v_old` is the relative contact velocity through the
+/// previous step's branch vectors.
 #[inline(never)]
 pub fn open<V: Vect, const FRICTION: bool>(
     law: &ContactLaw,
-    v: V,
+    v_old: V,
     h: &mut History<V>,
     spring: &mut Spring<V>,
 ) -> Dissipation {
-    let mut d = Dissipation { dashpot: -0.5 * h.damping.dot(v) * law.dt, ..Dissipation::default() };
+    let mut d = Dissipation { dashpot: -0.5 * h.damping.dot(v_old) * law.dt, ..Dissipation::default() };
     if FRICTION {
         d.stiffness = spring.force.norm2() * spring.inv_radius * (0.5 / law.kt_factor);
         *spring = Spring::default();
@@ -206,10 +221,10 @@ mod tests {
         let v = V3 { x: -0.01, y: 0.02, z: 0.0 };
         let mut s = Spring::default();
         let pc = PairConst::new(&law, 0.5, 0.5, 1.0, 1.0);
-        let o = evaluate::<V3, false>(&law, n, 1e-3, pc, v, &mut h, &mut s);
+        let o = evaluate::<V3, false>(&law, n, 1e-3, pc, v, v, &mut h, &mut s);
         assert_eq!(o.force.y, 0.0);
         assert!(o.force.x > 0.0);
-        let o = evaluate::<V3, true>(&law, n, 1e-3, pc, v, &mut History::default(), &mut s);
+        let o = evaluate::<V3, true>(&law, n, 1e-3, pc, v, v, &mut History::default(), &mut s);
         assert!(o.force.y < 0.0, "friction opposes the tangential motion");
     }
 }

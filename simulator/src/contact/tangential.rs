@@ -25,6 +25,8 @@ pub struct TangentialForce<V> {
     pub force: V,
     /// Applied tangential damping force (`−γ_t v_t` while stuck, zero while sliding).
     pub damping_part: V,
+    /// Spring force after rotation and rescale, `F_res = B F_te`.
+    pub rescaled: V,
     /// True when the Coulomb cap is active.
     pub sliding: bool,
     /// Energy lost by the rotation/rescale (stiffness change), `≥ 0`.
@@ -88,6 +90,7 @@ pub fn mindlin<V: Vect>(
         TangentialForce {
             force: trial,
             damping_part: damping,
+            rescaled,
             sliding: false,
             stiffness_loss,
             energy: half_inv_kf * trial_elastic.norm2() * inv_a,
@@ -99,6 +102,7 @@ pub fn mindlin<V: Vect>(
         TangentialForce {
             force,
             damping_part: V::default(),
+            rescaled,
             sliding: true,
             stiffness_loss,
             energy: half_inv_kf * cap * cap * inv_a,

@@ -1,0 +1,700 @@
+//! Command-line integration tests of `grainflow-sim` (`check` and `run`).
+//!
+//! Every test runs the real binary. Scenes are written to a fresh directory
+//! under `std::env::temp_dir()`; the bad-input scenes live in
+//! `tests/fixtures/*.toml`, each starting with one or more
+//! `# expect: <substring>` comment lines that must all appear on stderr.
+//!
+//! Tests marked `#[ignore]` document behaviour of the CLI that does not yet
+//! meet the issue's specification (run them with `--ignored`).
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+const BIN: &str = env!("CARGO_BIN_EXE_grainflow-sim");
+
+/// A fresh scratch directory, removed on drop.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(tag: &str) -> Self {
+        static COUNTER: AtomicUsize = AtomicUsize::new(0);
+        let n = COUNTER.fetch_add(1, Ordering::SeqCst);
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or(0);
+        let dir = std::env::temp_dir().join(format!(
+            "grainflow-cli-{tag}-{}-{n}-{nanos}",
+            std::process::id()
+        ));
+        std::fs::create_dir_all(&dir).expect("create temp dir");
+        Self(dir)
+    }
+
+    fn path(&self, name: &str) -> PathBuf {
+        self.0.join(name)
+    }
+
+    fn write(&self, name: &str, text: &str) -> PathBuf {
+        let p = self.path(name);
+        std::fs::write(&p, text).expect("write scene");
+        p
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Runs the binary with `args` (no backtrace variable, so that a panic would
+/// print its `RUST_BACKTRACE` hint).
+fn sim(args: &[&str]) -> Output {
+    Command::new(BIN)
+        .args(args)
+        .env_remove("RUST_BACKTRACE")
+        .env_remove("RUST_LIB_BACKTRACE")
+        .output()
+        .expect("run grainflow-sim")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf-8 path")
+}
+
+/// Asserts a clean failure: non-zero exit that is not a panic (101), a
+/// message on stderr, and no panic or backtrace text.
+fn assert_clean_failure(o: &Output, what: &str) {
+    let err = stderr(o);
+    assert!(
+        !o.status.success(),
+        "{what}: expected failure, got {:?}\nstdout:\n{}\nstderr:\n{err}",
+        o.status,
+        stdout(o)
+    );
+    assert_ne!(
+        o.status.code(),
+        Some(101),
+        "{what}: exit 101 is a panic\n{err}"
+    );
+    assert!(!err.trim().is_empty(), "{what}: no message on stderr");
+    assert!(!err.contains("panicked"), "{what}: panic on stderr:\n{err}");
+    assert!(
+        !err.contains("RUST_BACKTRACE"),
+        "{what}: backtrace hint on stderr:\n{err}"
+    );
+}
+
+/// The number that follows the first occurrence of `key` in `text`.
+fn number_after(text: &str, key: &str) -> f64 {
+    let i = text
+        .find(key)
+        .unwrap_or_else(|| panic!("{key:?} not found in:\n{text}"));
+    let rest = text[i + key.len()..].trim_start();
+    let end = rest
+        .find(|c: char| !(c.is_ascii_digit() || "+-.eE".contains(c)))
+        .unwrap_or(rest.len());
+    rest[..end]
+        .parse()
+        .unwrap_or_else(|e| panic!("no number after {key:?} ({e}) in:\n{text}"))
+}
+
+/// The number just before the first occurrence of `key` in `text`.
+fn number_before(text: &str, key: &str) -> f64 {
+    let i = text
+        .find(key)
+        .unwrap_or_else(|| panic!("{key:?} not found in:\n{text}"));
+    let head = text[..i].trim_end();
+    let start = head
+        .rfind(|c: char| !(c.is_ascii_digit() || "+-.eE".contains(c)))
+        .map_or(0, |k| k + 1);
+    head[start..]
+        .parse()
+        .unwrap_or_else(|e| panic!("no number before {key:?} ({e}) in:\n{text}"))
+}
+
+fn num(v: &Value, path: &str) -> f64 {
+    let mut cur = v;
+    for k in path.split('.') {
+        cur = cur
+            .get(k)
+            .unwrap_or_else(|| panic!("missing field {path} in {v}"));
+    }
+    cur.as_f64()
+        .unwrap_or_else(|| panic!("field {path} is not a number: {cur}"))
+}
+
+fn read_json(p: &Path) -> Value {
+    let text = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: invalid JSON: {e}", p.display()))
+}
+
+/// Checks `energy.drift = (final + dissipated - external_work - initial)/initial`
+/// to 1e-12 relative, from the summary's own numbers; returns (initial, drift).
+///
+/// The numbers are read from the JSON text with Rust's correctly rounded
+/// `str::parse` rather than through `serde_json::Value`: without its
+/// `float_roundtrip` feature serde_json may parse a float 1 ulp off, which the
+/// cancellation in the drift amplifies far beyond 1e-12.
+fn assert_drift_consistent(summary: &Path) -> (f64, f64) {
+    let text = std::fs::read_to_string(summary).expect("summary file");
+    let energy = &text[text.find("\"energy\"").expect("energy field")..];
+    let get = |k: &str| number_after(energy, &format!("\"{k}\":"));
+    let (initial, fin, dissipated, work, drift) = (
+        get("initial"),
+        get("final"),
+        get("dissipated"),
+        get("external_work"),
+        get("drift"),
+    );
+    assert!(initial > 0.0, "initial energy {initial}");
+    let recomputed = (fin + dissipated - work - initial) / initial;
+    assert!(
+        (drift - recomputed).abs() <= 1e-12 * recomputed.abs(),
+        "drift {drift} vs recomputed {recomputed}"
+    );
+    (initial, drift)
+}
+
+/// Two unit grains on the x axis approaching at relative speed 0.2 (P = 0,
+/// g = 0), default material (E* = 1, rho = 6/pi, e = 0.7, paper damping).
+const TWO_GRAINS: &str = r#"version = 1
+name = "two-grains"
+dim = 3
+[time]
+dt = 0.05
+steps = 400
+[box]
+lengths = [6.0, 6.0, 6.0]
+periodic = [false, false, false]
+[[grain]]
+position = [2.0, 3.0, 3.0]
+velocity = [0.1, 0.0, 0.0]
+diameter = 1.0
+[[grain]]
+position = [4.0, 3.0, 3.0]
+velocity = [-0.1, 0.0, 0.0]
+diameter = 1.0
+[output]
+thermo_every = 50
+"#;
+
+/// A small generated shear cell (3D, 200 free grains).
+const CELL: &str = r#"version = 1
+name = "small-cell"
+dim = 3
+[time]
+dt = 0.2
+steps = 300
+[cell]
+cross_section = [6.0, 6.0]
+grains = 200
+[drive]
+pressure = 1e-5
+bottom_velocity = 1e-4
+[output]
+thermo_every = 50
+"#;
+
+const RHO: f64 = 6.0 / std::f64::consts::PI;
+
+fn fixtures() -> Vec<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    let mut v: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .map(|e| e.expect("dir entry").path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    v.sort();
+    v
+}
+
+/// The `# expect:` lines at the top of a fixture.
+fn expectations(p: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(p).expect("read fixture");
+    text.lines()
+        .take_while(|l| l.starts_with('#'))
+        .filter_map(|l| l.strip_prefix("# expect:"))
+        .map(|e| e.trim().to_string())
+        .collect()
+}
+
+#[test]
+fn bad_input_fixtures_fail_cleanly_naming_file_and_problem() {
+    let tmp = TempDir::new("fixtures");
+    let cache = tmp.path("cache");
+    let all = fixtures();
+    assert!(
+        all.len() >= 14,
+        "expected at least 14 fixtures, found {}",
+        all.len()
+    );
+    for f in &all {
+        let name = f.file_name().unwrap().to_str().unwrap();
+        let expect = expectations(f);
+        assert!(!expect.is_empty(), "{name}: no `# expect:` line");
+        for args in [
+            vec!["check", s(f)],
+            vec!["run", s(f), "--quiet", "--cache-dir", s(&cache)],
+        ] {
+            let o = sim(&args);
+            let what = format!("{name} ({})", args[0]);
+            assert_clean_failure(&o, &what);
+            let err = stderr(&o);
+            assert!(
+                err.contains(name),
+                "{what}: stderr does not name the file:\n{err}"
+            );
+            for e in &expect {
+                assert!(
+                    err.contains(e.as_str()),
+                    "{what}: stderr lacks {e:?}:\n{err}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn missing_scene_file_is_a_clean_error() {
+    let tmp = TempDir::new("missing");
+    let p = tmp.path("does-not-exist.toml");
+    let o = sim(&["check", s(&p)]);
+    assert_clean_failure(&o, "missing file");
+    assert!(stderr(&o).contains("does-not-exist.toml"), "{}", stderr(&o));
+}
+
+#[test]
+fn check_two_grain_scene_prints_derived_numbers() {
+    let tmp = TempDir::new("check-two");
+    let p = tmp.write("two.toml", TWO_GRAINS);
+    let o = sim(&["check", s(&p)]);
+    let out = stdout(&o);
+    assert!(o.status.success(), "{:?}\n{out}\n{}", o.status, stderr(&o));
+    assert!(out.contains("valid"), "{out}");
+
+    // Paper damping at e = 0.7: effective (clamped) restitution 0.7877.
+    let e_eff = number_after(&out, "effective restitution");
+    assert!(
+        (e_eff - 0.7877).abs() < 5e-4,
+        "effective restitution {e_eff}"
+    );
+
+    // Hertz collision time t_c = 2.868 (m*^2 / (R* E*^2 v))^(1/5) at the
+    // relative speed v = 0.2, m* = m/2 = 1/2, R* = 1/4, E* = 1.
+    let tc = number_after(&out, "contact time");
+    let (mstar, rstar, v) = (0.5f64, 0.25, 0.2);
+    let tc_hertz = 2.868 * (mstar * mstar / (rstar * v)).powf(0.2);
+    assert!(
+        (tc - tc_hertz).abs() < 1e-3 * tc_hertz,
+        "contact time {tc} vs Hertz {tc_hertz}"
+    );
+
+    let spc = number_before(&out, "steps per contact");
+    assert!(
+        (spc - tc / 0.05).abs() < 0.1,
+        "steps per contact {spc} vs {}",
+        tc / 0.05
+    );
+    let limit = number_after(&out, "limit dt <=");
+    assert!((limit - tc / 10.0).abs() < 1e-4, "dt limit {limit}");
+
+    let mib = number_after(&out, "memory about");
+    assert!(mib >= 0.0 && out.contains("MiB"), "{out}");
+    // No plates, no pressure: no inertial number.
+    assert!(!out.contains("inertial number"), "{out}");
+}
+
+#[test]
+fn check_cell_scene_prints_derived_numbers() {
+    let tmp = TempDir::new("check-cell");
+    let p = tmp.write("cell.toml", CELL);
+    let o = sim(&["check", s(&p)]);
+    let out = stdout(&o);
+    assert!(o.status.success(), "{:?}\n{out}\n{}", o.status, stderr(&o));
+
+    let e_eff = number_after(&out, "effective restitution");
+    assert!(
+        (e_eff - 0.7877).abs() < 5e-4,
+        "effective restitution {e_eff}"
+    );
+
+    // Contact time of the Hertz spring linearised at the force P d^2 (d = 1):
+    // delta = (F / (4/3 E* sqrt(R*)))^(2/3), k = 2 E* sqrt(R* delta), t_c = pi sqrt(m*/k).
+    let (pressure, u) = (1e-5, 1e-4);
+    let (rstar, mstar) = (0.25f64, 0.5 * RHO * std::f64::consts::PI / 6.0);
+    let delta = (pressure / (4.0 / 3.0 * rstar.sqrt())).powf(2.0 / 3.0);
+    let k = 2.0 * (rstar * delta).sqrt();
+    let tc_expected = std::f64::consts::PI * (mstar / k).sqrt();
+    let tc = number_after(&out, "contact time");
+    assert!(
+        (tc - tc_expected).abs() < 1e-3 * tc_expected,
+        "contact time {tc} vs {tc_expected}"
+    );
+    let spc = number_before(&out, "steps per contact");
+    assert!((spc - tc / 0.2).abs() < 0.1, "steps per contact {spc}");
+
+    // Expected inertial number I = U/H d sqrt(rho/P), H = N (pi/6) d^3 / (phi Lx Lz).
+    // The packing fraction of a sheared dense packing lies between loose
+    // (~0.55) and random close packing (~0.64); with phi = 0.6 as the nominal
+    // value, H (and I) is then within +-10 %; a factor 1.15 covers it.
+    let i_printed = number_after(&out, "sqrt(rho/P) =");
+    let h = 200.0 * std::f64::consts::PI / 6.0 / (0.6 * 36.0);
+    let i_analytic = u / h * (RHO / pressure).sqrt();
+    assert!(i_printed > 0.0, "{out}");
+    let ratio = i_printed / i_analytic;
+    assert!(
+        (1.0 / 1.15..1.15).contains(&ratio),
+        "I = {i_printed} vs analytic {i_analytic}"
+    );
+
+    let mib = number_after(&out, "memory about");
+    assert!(mib > 0.0 && out.contains("MiB"), "{out}");
+    let grains = number_before(&out, "grains,");
+    assert!(grains >= 200.0, "estimated grains {grains}");
+}
+
+#[test]
+fn check_refuses_large_dt_unless_allowed() {
+    let tmp = TempDir::new("large-dt");
+    let p = tmp.write("cell.toml", &CELL.replace("dt = 0.2", "dt = 5.0"));
+    let good = tmp.write("good.toml", CELL);
+    let tc = number_after(&stdout(&sim(&["check", s(&good)])), "contact time");
+
+    let o = sim(&["check", s(&p)]);
+    assert_clean_failure(&o, "check dt = 5");
+    let err = stderr(&o);
+    assert!(
+        err.contains("cell.toml") && err.contains("time.dt"),
+        "{err}"
+    );
+    assert!(err.contains("--allow-large-dt"), "{err}");
+    let suggested = number_after(&err, "use dt <=");
+    assert!(
+        (suggested - tc / 10.0).abs() < 1e-3,
+        "suggested dt {suggested}, t_c {tc}"
+    );
+
+    // `run` has the same guard (refused before any packing is generated).
+    let cache = tmp.path("cache");
+    let o = sim(&["run", s(&p), "--quiet", "--cache-dir", s(&cache)]);
+    assert_clean_failure(&o, "run dt = 5");
+    assert!(stderr(&o).contains("--allow-large-dt"), "{}", stderr(&o));
+    assert!(
+        !cache.exists(),
+        "the packing was generated before the dt guard"
+    );
+
+    let o = sim(&["check", s(&p), "--allow-large-dt"]);
+    let out = stdout(&o);
+    assert!(o.status.success(), "{:?}\n{out}\n{}", o.status, stderr(&o));
+    let spc = number_before(&out, "steps per contact");
+    assert!((spc - tc / 5.0).abs() < 0.1, "steps per contact {spc}");
+}
+
+#[test]
+fn run_two_grains_writes_thermo_summary_and_final_state() {
+    let tmp = TempDir::new("run-two");
+    let p = tmp.write("two.toml", TWO_GRAINS);
+    let (thermo, summary, fin) = (
+        tmp.path("thermo.jsonl"),
+        tmp.path("summary.json"),
+        tmp.path("final.json"),
+    );
+    let steps = 400u64;
+    let o = sim(&[
+        "run",
+        s(&p),
+        "--steps",
+        &steps.to_string(),
+        "--threads",
+        "1",
+        "--thermo",
+        s(&thermo),
+        "--summary",
+        s(&summary),
+        "--final-state",
+        s(&fin),
+    ]);
+    assert!(o.status.success(), "{:?}\n{}", o.status, stderr(&o));
+    assert!(!stderr(&o).contains("panicked"));
+
+    // Thermo: JSON lines, strictly increasing step, from 0 to the last step.
+    let text = std::fs::read_to_string(&thermo).expect("thermo file");
+    let records: Vec<Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("bad thermo line {l:?}: {e}")))
+        .collect();
+    assert!(records.len() >= 3, "{} thermo records", records.len());
+    let st: Vec<u64> = records
+        .iter()
+        .map(|r| r["step"].as_u64().expect("step"))
+        .collect();
+    assert!(
+        st.windows(2).all(|w| w[0] < w[1]),
+        "steps not increasing: {st:?}"
+    );
+    assert_eq!(st[0], 0);
+    assert_eq!(*st.last().unwrap(), steps);
+
+    // Summary: all fields; drift recomputed from its own numbers.
+    let sm = read_json(&summary);
+    assert_eq!(sm["steps"].as_u64(), Some(steps), "{sm}");
+    assert!(
+        (num(&sm, "time") - steps as f64 * 0.05).abs() < 1e-9,
+        "{sm}"
+    );
+    assert!(num(&sm, "wall_seconds") >= 0.0);
+    assert_eq!(sm["threads"].as_u64(), Some(1), "{sm}");
+    assert!(num(&sm, "grain_steps_per_second") > 0.0);
+    let (initial, drift) = assert_drift_consistent(&summary);
+    let dissipated = num(&sm, "energy.dissipated");
+    assert!(num(&sm, "energy.final").is_finite() && num(&sm, "energy.external_work") == 0.0);
+    // Initial kinetic energy: 2 * 1/2 m v^2 with m = rho pi/6 = 1, v = 0.1.
+    assert!((initial - 0.01).abs() < 1e-12, "initial energy {initial}");
+    assert!(drift.abs() < 1e-3, "energy drift {drift}");
+    assert!(dissipated > 0.0, "the collision dissipates: {sm}");
+    // The summary is also printed on stdout.
+    let printed: Value = serde_json::from_str(&stdout(&o)).expect("summary on stdout");
+    assert_eq!(printed, sm);
+
+    // Final state: both grains, all fields.
+    let fs = read_json(&fin);
+    let grains = fs["grains"].as_array().expect("grains array");
+    assert_eq!(grains.len(), 2, "{fs}");
+    let ids: Vec<u64> = grains
+        .iter()
+        .map(|g| g["id"].as_u64().expect("id"))
+        .collect();
+    assert_eq!(ids, [0, 1]);
+    for g in grains {
+        assert_eq!(g["kind"].as_str(), Some("free"), "{g}");
+        assert_eq!(g["diameter"].as_f64(), Some(1.0), "{g}");
+        for k in ["position", "velocity", "angular_velocity"] {
+            let a = g[k]
+                .as_array()
+                .unwrap_or_else(|| panic!("{k} missing in {g}"));
+            assert_eq!(a.len(), 3, "{k} in {g}");
+            assert!(
+                a.iter().all(|x| x.as_f64().is_some_and(f64::is_finite)),
+                "{g}"
+            );
+        }
+    }
+    // After the head-on collision the grains separate with speed e_eff * 0.1.
+    let e_eff = number_after(&stdout(&sim(&["check", s(&p)])), "effective restitution");
+    let v0 = grains[0]["velocity"][0].as_f64().unwrap();
+    let v1 = grains[1]["velocity"][0].as_f64().unwrap();
+    assert!(v0 < 0.0 && v1 > 0.0, "grains did not bounce: {v0}, {v1}");
+    let e_sim = (v1 - v0) / 0.2;
+    assert!(
+        (e_sim - e_eff).abs() < 3e-3,
+        "simulated restitution {e_sim} vs {e_eff}"
+    );
+}
+
+#[test]
+fn run_small_cell_reports_plate_friction_and_packing_fraction() {
+    let tmp = TempDir::new("run-cell");
+    let p = tmp.write("cell.toml", CELL);
+    let cache = tmp.path("cache");
+    let summary = tmp.path("summary.json");
+    let o = sim(&[
+        "run",
+        s(&p),
+        "--steps",
+        "300",
+        "--quiet",
+        "--cache-dir",
+        s(&cache),
+        "--summary",
+        s(&summary),
+    ]);
+    assert!(o.status.success(), "{:?}\n{}", o.status, stderr(&o));
+    let sm = read_json(&summary);
+    assert_eq!(sm["steps"].as_u64(), Some(300));
+    let mu = num(&sm, "mu_plate");
+    let phi = num(&sm, "phi_bulk");
+    assert!(mu.is_finite(), "mu_plate {mu}");
+    assert!((0.4..0.75).contains(&phi), "phi_bulk {phi}");
+    assert_drift_consistent(&summary);
+    // The packing went to the given cache directory.
+    let cached = std::fs::read_dir(&cache).map(|d| d.count()).unwrap_or(0);
+    assert!(cached > 0, "no packing cached in {}", cache.display());
+}
+
+/// Two unit grains overlapping by 0.9 in a periodic box with dt = 50 (far
+/// above the contact time): the energy grows without bound until it overflows.
+const BLOW_UP: &str = r#"version = 1
+name = "blow-up"
+dim = 3
+[time]
+dt = 50.0
+steps = 500
+[box]
+lengths = [6.0, 6.0, 6.0]
+periodic = [true, true, true]
+[[grain]]
+position = [2.0, 3.0, 3.0]
+diameter = 1.0
+[[grain]]
+position = [2.1, 3.0, 3.0]
+diameter = 1.0
+[output]
+thermo_every = 1
+"#;
+
+#[test]
+fn non_finite_state_aborts_the_run_naming_step_grain_and_contacts() {
+    let tmp = TempDir::new("nan");
+    let p = tmp.write("blowup.toml", BLOW_UP);
+    let (thermo, summary) = (tmp.path("thermo.jsonl"), tmp.path("summary.json"));
+    let o = sim(&[
+        "run",
+        s(&p),
+        "--allow-large-dt",
+        "--quiet",
+        "--thermo",
+        s(&thermo),
+        "--summary",
+        s(&summary),
+    ]);
+    assert_clean_failure(&o, "blow-up run");
+    let err = stderr(&o);
+    assert!(
+        err.contains("blowup.toml") && err.contains("non-finite"),
+        "{err}"
+    );
+    let step = number_after(&err, "at step");
+    assert!(
+        (1.0..=500.0).contains(&step) && step.fract() == 0.0,
+        "step {step}: {err}"
+    );
+    let grain = number_after(&err, "grain id");
+    assert!(grain == 0.0 || grain == 1.0, "grain id {grain}: {err}");
+    // The contacts of the offending grain name its partner and the overlap.
+    let other = if grain == 0.0 {
+        "1(overlap"
+    } else {
+        "0(overlap"
+    };
+    assert!(err.contains("contacts:") && err.contains(other), "{err}");
+    // No summary for a failed run; the thermo records stop before the failure.
+    assert!(!summary.exists(), "summary written for a failed run");
+    let text = std::fs::read_to_string(&thermo).expect("thermo file");
+    let last: Value = serde_json::from_str(text.lines().last().expect("thermo lines")).unwrap();
+    assert!((last["step"].as_u64().unwrap() as f64) < step, "{last}");
+}
+
+// ---------------------------------------------------------------------------
+// Behaviour that does not (yet) meet the issue's specification.
+
+#[test]
+#[ignore = "bug: [[grain]] errors report line 0 instead of the line of the key"]
+fn grain_errors_name_the_line() {
+    let f = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/negative_diameter.toml");
+    let o = sim(&["check", s(&f)]);
+    let err = stderr(&o);
+    assert!(
+        !err.contains("negative_diameter.toml:0:"),
+        "line 0 reported:\n{err}"
+    );
+    // The negative diameter is on line 14 of the fixture.
+    assert!(err.contains(":14:"), "{err}");
+}
+
+#[test]
+#[ignore = "bug: setup and I/O errors print their cause twice (`{file}: {source}` plus the anyhow chain)"]
+fn errors_are_not_repeated() {
+    let tmp = TempDir::new("repeat");
+    let f = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/same_position.toml");
+    let missing = tmp.path("missing.toml");
+    for (p, needle) in [
+        (f.as_path(), "at the same position"),
+        (missing.as_path(), "No such file"),
+    ] {
+        let err = stderr(&sim(&["check", s(p)]));
+        assert_eq!(err.matches(needle).count(), 1, "repeated message:\n{err}");
+    }
+}
+
+#[test]
+#[ignore = "bug: check prints `valid` on stdout before failing on grain/setup errors"]
+fn check_does_not_call_an_invalid_scene_valid() {
+    let f = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/same_position.toml");
+    let o = sim(&["check", s(&f)]);
+    assert!(!o.status.success());
+    assert!(!stdout(&o).contains("valid"), "{}", stdout(&o));
+}
+
+#[test]
+#[ignore = "bug: setup-level errors (wall on a periodic axis) name neither the key nor the line"]
+fn setup_errors_name_key_and_line() {
+    let f = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/wall_on_periodic_axis.toml");
+    let err = stderr(&sim(&["check", s(&f)]));
+    assert!(err.contains("box.walls") && err.contains(":11:"), "{err}");
+}
+
+#[test]
+#[ignore = "bug: a table header with a trailing comment (or a dotted key) loses the line (reports 0)"]
+fn header_comment_keeps_the_line() {
+    let tmp = TempDir::new("header");
+    let text = TWO_GRAINS.replace("[time]", "[material] # glass\nrestitution = 1.5\n[time]");
+    let p = tmp.write("hdr.toml", &text);
+    let err = stderr(&sim(&["check", s(&p)]));
+    assert!(
+        err.contains("hdr.toml:5: key `material.restitution`"),
+        "{err}"
+    );
+}
+
+#[test]
+#[ignore = "bug: an overflowing initial energy is reported for grain id 4294967295 with no contacts, at `step 1` while setting up"]
+fn overflowing_initial_velocity_names_a_real_grain() {
+    let tmp = TempDir::new("overflow");
+    let text = TWO_GRAINS.replace("velocity = [0.1, 0.0, 0.0]", "velocity = [1e300, 0.0, 0.0]");
+    let p = tmp.write("overflow.toml", &text);
+    let o = sim(&["run", s(&p), "--allow-large-dt", "--quiet"]);
+    assert_clean_failure(&o, "overflow");
+    let err = stderr(&o);
+    assert!(!err.contains("4294967295"), "sentinel grain id:\n{err}");
+    assert!(err.contains("grain id 0"), "{err}");
+}
+
+#[test]
+#[ignore = "bug: a packing read back from the cache differs by 1 ulp from the freshly generated one (serde_json float parsing), so the first run differs from later ones"]
+fn cached_packing_reproduces_the_fresh_run() {
+    let tmp = TempDir::new("cache-repro");
+    let p = tmp.write("cell.toml", CELL);
+    let cache = tmp.path("cache");
+    let mut states = Vec::new();
+    for n in 0..2 {
+        let out = tmp.path(&format!("state{n}.json"));
+        let o = sim(&[
+            "run",
+            s(&p),
+            "--steps",
+            "0",
+            "--quiet",
+            "--cache-dir",
+            s(&cache),
+            "--final-state",
+            s(&out),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        states.push(std::fs::read_to_string(&out).expect("final state"));
+    }
+    assert!(states[0] == states[1], "fresh and cached packings differ");
+}

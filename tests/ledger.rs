@@ -15,17 +15,29 @@ use grainflow_sim::system::System;
 #[test]
 fn settling_ledger_drift_is_second_order() {
     let dts = [0.8, 0.4, 0.2, 0.1];
-    let drifts: Vec<f64> = dts.iter().map(|&dt| settling_drift(dt, 4e4).unwrap().0).collect();
+    let drifts: Vec<f64> = dts
+        .iter()
+        .map(|&dt| settling_drift(dt, 4e4).unwrap().0)
+        .collect();
     println!("| dt | drift | order |");
     for k in 0..dts.len() {
-        let order = if k > 0 { format!("{:.2}", (drifts[k - 1] / drifts[k]).abs().ln() / 2f64.ln()) } else { "-".into() };
+        let order = if k > 0 {
+            format!("{:.2}", (drifts[k - 1] / drifts[k]).abs().ln() / 2f64.ln())
+        } else {
+            "-".into()
+        };
         println!("| {} | {:.3e} | {} |", dts[k], drifts[k], order);
     }
     // SPEC/issue: below 0.1 % at dt = 0.2 (the paper reports 0.5 %).
     assert!(drifts[2].abs() < 1e-3, "drift at dt = 0.2: {}", drifts[2]);
     for k in 1..dts.len() {
         let order = (drifts[k - 1] / drifts[k]).abs().ln() / 2f64.ln();
-        assert!(order >= 1.8, "observed order {order} between dt = {} and {}", dts[k - 1], dts[k]);
+        assert!(
+            order >= 1.8,
+            "observed order {order} between dt = {} and {}",
+            dts[k - 1],
+            dts[k]
+        );
     }
 }
 
@@ -52,7 +64,9 @@ fn oblique(theta_deg: f64, dt: f64) -> Impact {
     ];
     let setup = open_box::<D3>(10.0, dt, DampingConvention::Paper, 0.7, g);
     let mut s = System::new(&setup, 1).unwrap();
-    let ledger = |s: &System<D3>| s.stored().total() + s.cumulative.dissipated() - s.cumulative.external_work();
+    let ledger = |s: &System<D3>| {
+        s.stored().total() + s.cumulative.dissipated() - s.cumulative.external_work()
+    };
     let l0 = ledger(&s);
     let impact = 0.5 * 0.5 * v * v;
     let mu = Material::default().friction;
@@ -69,7 +83,10 @@ fn oblique(theta_deg: f64, dt: f64) -> Impact {
                 sliding_steps += 1;
                 cap_error = cap_error.max((ft - mu * fnm.abs()).abs() / fnm.abs());
             } else {
-                assert!(ft <= mu * fnm.abs() * (1.0 + 1e-12), "stuck contact above the cap");
+                assert!(
+                    ft <= mu * fnm.abs() * (1.0 + 1e-12),
+                    "stuck contact above the cap"
+                );
             }
         });
         if n_contacts > 0 {
@@ -79,22 +96,40 @@ fn oblique(theta_deg: f64, dt: f64) -> Impact {
         }
     }
     let rebound_speed = (s.vel[1] - s.vel[0]).norm();
-    Impact { ledger_error: (ledger(&s) - l0) / impact, cap_error, sliding_steps, rebound_speed }
+    Impact {
+        ledger_error: (ledger(&s) - l0) / impact,
+        cap_error,
+        sliding_steps,
+        rebound_speed,
+    }
 }
 
 #[test]
 fn oblique_impacts_cap_the_tangential_force_and_close_the_ledger() {
-    println!("| angle | ledger error / impact energy | sliding steps | max cap error | rebound speed |");
+    println!(
+        "| angle | ledger error / impact energy | sliding steps | max cap error | rebound speed |"
+    );
     for theta in [0.0, 10.0, 20.0, 30.0, 45.0, 60.0, 70.0, 80.0] {
         let r = oblique(theta, 0.002);
         println!(
             "| {theta} | {:.3e} | {} | {:.1e} | {:.6e} |",
             r.ledger_error, r.sliding_steps, r.cap_error, r.rebound_speed
         );
-        assert!(r.ledger_error.abs() < 1e-5, "ledger at {theta} deg: {}", r.ledger_error);
-        assert!(r.cap_error < 1e-12, "Coulomb cap at {theta} deg: {}", r.cap_error);
+        assert!(
+            r.ledger_error.abs() < 1e-5,
+            "ledger at {theta} deg: {}",
+            r.ledger_error
+        );
+        assert!(
+            r.cap_error < 1e-12,
+            "Coulomb cap at {theta} deg: {}",
+            r.cap_error
+        );
         if theta >= 45.0 {
-            assert!(r.sliding_steps > 0, "a {theta} deg impact at mu = 0.15 must slide");
+            assert!(
+                r.sliding_steps > 0,
+                "a {theta} deg impact at mu = 0.15 must slide"
+            );
         }
     }
 }
@@ -103,11 +138,20 @@ fn oblique_impacts_cap_the_tangential_force_and_close_the_ledger() {
 fn oblique_impact_ledger_error_falls_at_second_order() {
     let dts = [0.2, 0.1, 0.05, 0.01];
     for theta in [30.0, 60.0] {
-        let errs: Vec<f64> = dts.iter().map(|&dt| oblique(theta, dt).ledger_error).collect();
+        let errs: Vec<f64> = dts
+            .iter()
+            .map(|&dt| oblique(theta, dt).ledger_error)
+            .collect();
         println!("angle {theta}: | dt | ledger error / impact energy | order |");
         for k in 0..dts.len() {
-            let order =
-                if k > 0 { format!("{:.2}", (errs[k - 1] / errs[k]).abs().ln() / (dts[k - 1] / dts[k]).ln()) } else { "-".into() };
+            let order = if k > 0 {
+                format!(
+                    "{:.2}",
+                    (errs[k - 1] / errs[k]).abs().ln() / (dts[k - 1] / dts[k]).ln()
+                )
+            } else {
+                "-".into()
+            };
             println!("| {} | {:.3e} | {} |", dts[k], errs[k], order);
         }
         // Overall order from the coarsest to the finest step.

@@ -29,7 +29,10 @@ fn roll<D: Dim>() -> (f64, f64) {
         dt: 0.01,
         box_lengths: lengths,
         periodic: [true, false, true],
-        walls: vec![Wall { axis: 1, min_side: true }],
+        walls: vec![Wall {
+            axis: 1,
+            min_side: true,
+        }],
         grains: vec![GrainInit {
             id: 0,
             kind: Kind::Free,
@@ -55,7 +58,10 @@ fn roll<D: Dim>() -> (f64, f64) {
 #[test]
 fn sliding_sphere_reaches_rolling_at_five_sevenths() {
     let (ratio, slip) = roll::<D3>();
-    println!("sphere: v_final/v0 = {ratio:.5} (5/7 = {:.5}), slip velocity {slip:.2e}", 5.0 / 7.0);
+    println!(
+        "sphere: v_final/v0 = {ratio:.5} (5/7 = {:.5}), slip velocity {slip:.2e}",
+        5.0 / 7.0
+    );
     assert!((ratio / (5.0 / 7.0) - 1.0).abs() < 0.01);
     assert!(slip.abs() < 1e-3 * 1e-2, "still slipping: {slip}");
 }
@@ -63,7 +69,10 @@ fn sliding_sphere_reaches_rolling_at_five_sevenths() {
 #[test]
 fn sliding_disk_reaches_rolling_at_two_thirds() {
     let (ratio, slip) = roll::<D2>();
-    println!("disk: v_final/v0 = {ratio:.5} (2/3 = {:.5}), slip velocity {slip:.2e}", 2.0 / 3.0);
+    println!(
+        "disk: v_final/v0 = {ratio:.5} (2/3 = {:.5}), slip velocity {slip:.2e}",
+        2.0 / 3.0
+    );
     assert!((ratio / (2.0 / 3.0) - 1.0).abs() < 0.01);
     assert!(slip.abs() < 1e-3 * 1e-2, "still slipping: {slip}");
 }

@@ -11,15 +11,29 @@ fn main() {
     let steps: u64 = a.get(2).map_or(2000, |s| s.parse().unwrap());
     let friction: f64 = a.get(3).map_or(0.15, |s| s.parse().unwrap());
     let m = Material::default();
-    let p = CellParams { dim: 3, cross_section: vec![8.0, 8.0], grains: 1000, polydispersity: 0.15, plate_thickness: 1.5, seed: 1, pressure: 1e-5, effective_youngs_modulus: m.effective_youngs_modulus, density: m.density };
+    let p = CellParams {
+        dim: 3,
+        cross_section: vec![8.0, 8.0],
+        grains: 1000,
+        polydispersity: 0.15,
+        plate_thickness: 1.5,
+        seed: 1,
+        pressure: 1e-5,
+        effective_youngs_modulus: m.effective_youngs_modulus,
+        density: m.density,
+    };
     let c = cell::<D3>(&p, Some(std::path::Path::new("/tmp/gfcache")), 2).unwrap();
     let c = tile(&c, 3, 3);
     let setup = sheared_setup(&c, friction);
     let mut s = System::new(&setup, threads).unwrap();
-    for _ in 0..500 { s.step().unwrap(); }
+    for _ in 0..500 {
+        s.step().unwrap();
+    }
     let t = std::time::Instant::now();
     let r0 = s.rebuilds;
-    for _ in 0..steps { s.step().unwrap(); }
+    for _ in 0..steps {
+        s.step().unwrap();
+    }
     let el = t.elapsed().as_secs_f64();
     println!("{} grains, {:.3e} grain-steps/s, pairs listed/grain?, contacts/grain {:.2}, rebuild every {:.1} steps",
         s.len(), steps as f64 * s.len() as f64 / el, s.contact_count() as f64 / s.len() as f64, steps as f64 / (s.rebuilds - r0).max(1) as f64);

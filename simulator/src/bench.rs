@@ -26,9 +26,11 @@ pub fn tile<D: Dim>(c: &Cell<D>, nx: usize, nz: usize) -> Cell<D> {
             for iz in 0..nz {
                 for g in c.grains.iter().filter(|g| g.kind == kind) {
                     let mut g = *g;
-                    g.position.set(0, g.position.get(0) + ix as f64 * c.box_lengths.get(0));
+                    g.position
+                        .set(0, g.position.get(0) + ix as f64 * c.box_lengths.get(0));
                     if D::DIM == 3 {
-                        g.position.set(2, g.position.get(2) + iz as f64 * c.box_lengths.get(2));
+                        g.position
+                            .set(2, g.position.get(2) + iz as f64 * c.box_lengths.get(2));
                     }
                     g.id = id;
                     id += 1;
@@ -42,31 +44,51 @@ pub fn tile<D: Dim>(c: &Cell<D>, nx: usize, nz: usize) -> Cell<D> {
     if D::DIM == 3 {
         l.set(2, l.get(2) * nz as f64);
     }
-    Cell { box_lengths: l, periodic: c.periodic, grains }
+    Cell {
+        box_lengths: l,
+        periodic: c.periodic,
+        grains,
+    }
 }
 
 /// A sheared-cell setup at inertial number about 1e-2 (`P = 1e-5`).
 pub fn sheared_setup<D: Dim>(c: &Cell<D>, friction: f64) -> Setup<D> {
     let free = c.grains.iter().filter(|g| g.kind == Kind::Free).count();
-    let cross: f64 = (0..D::DIM).filter(|&k| k != 1).map(|k| c.box_lengths.get(k)).product();
+    let cross: f64 = (0..D::DIM)
+        .filter(|&k| k != 1)
+        .map(|k| c.box_lengths.get(k))
+        .product();
     let phi = if D::DIM == 3 { 0.6 } else { 0.8 };
     let h = free as f64 * D::grain_volume(0.5) / (phi * cross);
     let p = 1e-5;
     let rho = Material::default().density;
     let u = 1e-2 * h / (rho / p).sqrt();
     Setup {
-        material: Material { friction, ..Material::default() },
+        material: Material {
+            friction,
+            ..Material::default()
+        },
         dt: 0.2,
         box_lengths: c.box_lengths,
         periodic: c.periodic,
         walls: Vec::new(),
         grains: c.grains.clone(),
-        drive: Drive { bottom_velocity: u, pressure: p, servo_damping: 10.0, gravity: gravity_vector::<D>(0.0, 0.0) },
+        drive: Drive {
+            bottom_velocity: u,
+            pressure: p,
+            servo_damping: 10.0,
+            gravity: gravity_vector::<D>(0.0, 0.0),
+        },
         skin: 0.15,
     }
 }
 
-fn measure<D: Dim>(setup: &Setup<D>, threads: usize, warm: u64, steps: u64) -> Result<(f64, f64, f64), String> {
+fn measure<D: Dim>(
+    setup: &Setup<D>,
+    threads: usize,
+    warm: u64,
+    steps: u64,
+) -> Result<(f64, f64, f64), String> {
     let mut s = System::new(setup, threads).map_err(|e| e.to_string())?;
     for _ in 0..warm {
         s.step().map_err(|e| e.to_string())?;
@@ -101,31 +123,52 @@ fn params(dim: usize, cross: Vec<f64>, n: usize) -> CellParams {
 
 /// Runs every benchmark and prints the tables (Markdown).
 pub fn run_all(quick: bool, cache: Option<&Path>) -> Result<(), String> {
-    let (n3, l3, n2, l2, warm, steps) =
-        if quick { (1000, 8.0, 1000, 60.0, 200, 300) } else { (8000, 20.0, 8000, 200.0, 2000, 2000) };
+    let (n3, l3, n2, l2, warm, steps) = if quick {
+        (1000, 8.0, 1000, 60.0, 200, 300)
+    } else {
+        (8000, 20.0, 8000, 200.0, 2000, 2000)
+    };
     eprintln!("preparing cells (cached after the first run)...");
     let c3 = cell::<D3>(&params(3, vec![l3, l3], n3), cache, 2)?;
     let c3big = tile(&c3, 2, 2);
     let c2 = cell::<D2>(&params(2, vec![l2], n2), cache, 2)?;
-    println!("| case | grains (all) | contacts/grain | threads | grain-steps/s | per core | speed-up |");
+    println!(
+        "| case | grains (all) | contacts/grain | threads | grain-steps/s | per core | speed-up |"
+    );
     println!("|---|---|---|---|---|---|---|");
-    let cases: Vec<(String, Box<dyn Fn(usize) -> Result<(f64, f64, f64, usize), String>>)> = vec![
-        (format!("3D sheared, {n3} free"), Box::new(|t| {
-            let s = sheared_setup(&c3, 0.15);
-            measure(&s, t, warm, steps).map(|r| (r.0, r.1, r.2, s.grains.len()))
-        })),
-        (format!("3D sheared, {} free (tiled 2x2)", 4 * n3), Box::new(|t| {
-            let s = sheared_setup(&c3big, 0.15);
-            measure(&s, t, warm / 2, steps / 2).map(|r| (r.0, r.1, r.2, s.grains.len()))
-        })),
-        (format!("2D sheared, {n2} free"), Box::new(|t| {
-            let s = sheared_setup(&c2, 0.15);
-            measure(&s, t, warm, steps).map(|r| (r.0, r.1, r.2, s.grains.len()))
-        })),
-        (format!("3D sheared frictionless, {n3} free"), Box::new(|t| {
-            let s = sheared_setup(&c3, 0.0);
-            measure(&s, t, warm, steps).map(|r| (r.0, r.1, r.2, s.grains.len()))
-        })),
+    type Case<'a> = (
+        String,
+        Box<dyn Fn(usize) -> Result<(f64, f64, f64, usize), String> + 'a>,
+    );
+    let cases: Vec<Case> = vec![
+        (
+            format!("3D sheared, {n3} free"),
+            Box::new(|t| {
+                let s = sheared_setup(&c3, 0.15);
+                measure(&s, t, warm, steps).map(|r| (r.0, r.1, r.2, s.grains.len()))
+            }),
+        ),
+        (
+            format!("3D sheared, {} free (tiled 2x2)", 4 * n3),
+            Box::new(|t| {
+                let s = sheared_setup(&c3big, 0.15);
+                measure(&s, t, warm / 2, steps / 2).map(|r| (r.0, r.1, r.2, s.grains.len()))
+            }),
+        ),
+        (
+            format!("2D sheared, {n2} free"),
+            Box::new(|t| {
+                let s = sheared_setup(&c2, 0.15);
+                measure(&s, t, warm, steps).map(|r| (r.0, r.1, r.2, s.grains.len()))
+            }),
+        ),
+        (
+            format!("3D sheared frictionless, {n3} free"),
+            Box::new(|t| {
+                let s = sheared_setup(&c3, 0.0);
+                measure(&s, t, warm, steps).map(|r| (r.0, r.1, r.2, s.grains.len()))
+            }),
+        ),
     ];
     for (name, f) in &cases {
         let mut base = 0.0;

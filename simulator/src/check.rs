@@ -37,10 +37,16 @@ pub fn derive(scene: &Scene) -> Derived {
     let rho = m.density;
     let beta = m.damping_beta();
     let (tc, basis) = if f.drive.pressure > 0.0 {
-        (Some(contact_time_at_pressure(dim, f.drive.pressure, e, rho)), format!("pressure P = {:e}", f.drive.pressure))
+        (
+            Some(contact_time_at_pressure(dim, f.drive.pressure, e, rho)),
+            format!("pressure P = {:e}", f.drive.pressure),
+        )
     } else if f.cell.is_some() {
         let p = 1e-5 * e;
-        (Some(contact_time_at_pressure(dim, p, e, rho)), format!("preparation pressure {p:e}"))
+        (
+            Some(contact_time_at_pressure(dim, p, e, rho)),
+            format!("preparation pressure {p:e}"),
+        )
     } else {
         // Hertz collision time at the fastest initial relative speed (d = mean).
         let vmax = f
@@ -50,7 +56,11 @@ pub fn derive(scene: &Scene) -> Derived {
             .fold(0.0, f64::max)
             * 2.0;
         let d = scene.mean_diameter();
-        let mass = if dim == 3 { rho * std::f64::consts::PI * d.powi(3) / 6.0 } else { rho * std::f64::consts::PI * d * d / 4.0 };
+        let mass = if dim == 3 {
+            rho * std::f64::consts::PI * d.powi(3) / 6.0
+        } else {
+            rho * std::f64::consts::PI * d * d / 4.0
+        };
         let (ms, rs) = (0.5 * mass, 0.25 * d);
         if f.drive.gravity > 0.0 {
             // Static contact under the grain's weight.
@@ -60,17 +70,30 @@ pub fn derive(scene: &Scene) -> Derived {
             let t_static = std::f64::consts::PI * (ms / k).sqrt();
             let t_impact = (vmax > 0.0).then(|| 2.868 * (ms * ms / (rs * e * e * vmax)).powf(0.2));
             let t = t_impact.map_or(t_static, |ti| ti.min(t_static));
-            (Some(t), format!("weight m g = {fw:e} (and impacts at {vmax:e})"))
+            (
+                Some(t),
+                format!("weight m g = {fw:e} (and impacts at {vmax:e})"),
+            )
         } else if vmax > 0.0 {
-            (Some(2.868 * (ms * ms / (rs * e * e * vmax)).powf(0.2)), format!("Hertz collision at relative speed {vmax:e}"))
+            (
+                Some(2.868 * (ms * ms / (rs * e * e * vmax)).powf(0.2)),
+                format!("Hertz collision at relative speed {vmax:e}"),
+            )
         } else {
-            (None, "no pressure, gravity or motion: no contact time scale".into())
+            (
+                None,
+                "no pressure, gravity or motion: no contact time scale".into(),
+            )
         }
     };
     let (est, h_free) = match &f.cell {
         Some(c) => {
             let area: f64 = c.cross_section.iter().product();
-            let vbar = if dim == 3 { std::f64::consts::PI / 6.0 } else { std::f64::consts::PI / 4.0 };
+            let vbar = if dim == 3 {
+                std::f64::consts::PI / 6.0
+            } else {
+                std::f64::consts::PI / 4.0
+            };
             let phi = if dim == 3 { 0.6 } else { 0.8 };
             let h_free = c.grains as f64 * vbar / (phi * area);
             let tp = c.plate_thickness * (1.0 + c.polydispersity);

@@ -10,7 +10,11 @@ use std::io::Write;
 use std::path::PathBuf;
 
 #[derive(Parser)]
-#[command(name = "grainflow-sim", version, about = "Discrete element simulator of dense granular flows")]
+#[command(
+    name = "grainflow-sim",
+    version,
+    about = "Discrete element simulator of dense granular flows"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -69,10 +73,31 @@ enum Command {
 fn main() {
     let cli = Cli::parse();
     let r = match cli.command {
-        Command::Check { scene, allow_large_dt } => check(&scene, allow_large_dt),
-        Command::Run { scene, steps, threads, thermo, summary, final_state, allow_large_dt, cache_dir, quiet } => {
-            run_cmd(&scene, steps, threads, thermo, summary, final_state, allow_large_dt, cache_dir, quiet)
-        }
+        Command::Check {
+            scene,
+            allow_large_dt,
+        } => check(&scene, allow_large_dt),
+        Command::Run {
+            scene,
+            steps,
+            threads,
+            thermo,
+            summary,
+            final_state,
+            allow_large_dt,
+            cache_dir,
+            quiet,
+        } => run_cmd(
+            &scene,
+            steps,
+            threads,
+            thermo,
+            summary,
+            final_state,
+            allow_large_dt,
+            cache_dir,
+            quiet,
+        ),
         Command::Bench { quick, cache_dir } => {
             let dir = cache_dir.or_else(default_cache_dir);
             grainflow_sim::bench::run_all(quick, dir.as_deref()).map_err(anyhow::Error::msg)
@@ -104,10 +129,24 @@ fn dt_guard(scene: &Scene, allow: bool) -> Result<grainflow_sim::check::Derived>
 fn check(path: &std::path::Path, allow: bool) -> Result<()> {
     let scene = Scene::load(path)?;
     let d = dt_guard(&scene, allow)?;
+    // Explicit scenes: build the setup first so that grain errors are reported.
+    if scene.file.box_.is_some() {
+        match scene.file.dim {
+            2 => drop(scene.setup::<D2>(None, 1)?),
+            _ => drop(scene.setup::<D3>(None, 1)?),
+        }
+    }
     let f = &scene.file;
-    println!("scene {:?} ({}D) from {}: valid", f.name, f.dim, path.display());
-    println!("  material: damping {} (beta = c*A = {:.5}), effective restitution {:.4} (target e = {})",
-        f.material.damping, d.damping_beta, d.effective_restitution, f.material.restitution);
+    println!(
+        "scene {:?} ({}D) from {}: valid",
+        f.name,
+        f.dim,
+        path.display()
+    );
+    println!(
+        "  material: damping {} (beta = c*A = {:.5}), effective restitution {:.4} (target e = {})",
+        f.material.damping, d.damping_beta, d.effective_restitution, f.material.restitution
+    );
     match d.contact_time {
         Some(tc) => println!(
             "  contact time {:.4} ({}), dt = {} -> {:.1} steps per contact (limit dt <= {:.4})",
@@ -128,13 +167,6 @@ fn check(path: &std::path::Path, allow: bool) -> Result<()> {
         d.memory_bytes as f64 / (1024.0 * 1024.0),
         f.time.steps
     );
-    // Explicit scenes: build the setup so that grain errors are reported too.
-    if scene.file.box_.is_some() {
-        match f.dim {
-            2 => drop(scene.setup::<D2>(None, 1)?),
-            _ => drop(scene.setup::<D3>(None, 1)?),
-        }
-    }
     Ok(())
 }
 
@@ -153,8 +185,26 @@ fn run_cmd(
     dt_guard(&scene, allow)?;
     let cache = cache_dir.or_else(default_cache_dir);
     match scene.file.dim {
-        2 => run_dim::<D2>(&scene, steps, threads, thermo, summary, final_state, cache, quiet),
-        _ => run_dim::<D3>(&scene, steps, threads, thermo, summary, final_state, cache, quiet),
+        2 => run_dim::<D2>(
+            &scene,
+            steps,
+            threads,
+            thermo,
+            summary,
+            final_state,
+            cache,
+            quiet,
+        ),
+        _ => run_dim::<D3>(
+            &scene,
+            steps,
+            threads,
+            thermo,
+            summary,
+            final_state,
+            cache,
+            quiet,
+        ),
     }
 }
 
@@ -169,7 +219,8 @@ fn run_dim<D: Dim>(
     quiet: bool,
 ) -> Result<()> {
     let setup = scene.setup::<D>(cache.as_deref(), threads)?;
-    let mut sys = System::new(&setup, threads).with_context(|| format!("{}: setting up", scene.path))?;
+    let mut sys =
+        System::new(&setup, threads).with_context(|| format!("{}: setting up", scene.path))?;
     let opts = RunOptions {
         steps: steps.unwrap_or(scene.file.time.steps),
         thermo_every: scene.file.output.thermo_every,
@@ -177,7 +228,8 @@ fn run_dim<D: Dim>(
     };
     let mut out: Option<std::io::BufWriter<std::fs::File>> = match &thermo {
         Some(p) => Some(std::io::BufWriter::new(
-            std::fs::File::create(p).with_context(|| format!("creating thermo file {}", p.display()))?,
+            std::fs::File::create(p)
+                .with_context(|| format!("creating thermo file {}", p.display()))?,
         )),
         None => None,
     };
@@ -196,7 +248,8 @@ fn run_dim<D: Dim>(
     }
     if let Some(p) = final_state {
         let v = serde_json::json!({ "grains": run::final_state(&sys) });
-        std::fs::write(&p, serde_json::to_string(&v)?).with_context(|| format!("writing final state {}", p.display()))?;
+        std::fs::write(&p, serde_json::to_string(&v)?)
+            .with_context(|| format!("writing final state {}", p.display()))?;
     }
     Ok(())
 }

@@ -256,8 +256,17 @@ mod tests {
 
     #[test]
     fn unphysical_materials_are_rejected() {
-        let mut m = Material { restitution: 1.2, ..Material::default() };
-        assert!(matches!(m.validate(), Err(MaterialError::OutOfRange { key: "restitution", .. })));
+        let mut m = Material {
+            restitution: 1.2,
+            ..Material::default()
+        };
+        assert!(matches!(
+            m.validate(),
+            Err(MaterialError::OutOfRange {
+                key: "restitution",
+                ..
+            })
+        ));
         m.restitution = 0.7;
         m.poisson_ratio = 0.5;
         assert!(m.validate().is_err());

@@ -143,7 +143,10 @@ impl Dim for D2 {
     const INERTIA_FACTOR: f64 = 0.5;
     #[inline(always)]
     fn ang_cross(w: f64, l: V2) -> V2 {
-        V2 { x: -w * l.y, y: w * l.x }
+        V2 {
+            x: -w * l.y,
+            y: w * l.x,
+        }
     }
     #[inline(always)]
     fn moment(l: V2, f: V2) -> f64 {
@@ -189,13 +192,28 @@ mod tests {
     #[test]
     fn cross_products_agree_between_dimensions() {
         // ω = ω_z ẑ: ω × ℓ in 3D must equal the 2D formula.
-        let l = V3 { x: 0.3, y: -0.7, z: 0.0 };
-        let w = V3 { x: 0.0, y: 0.0, z: 1.3 };
+        let l = V3 {
+            x: 0.3,
+            y: -0.7,
+            z: 0.0,
+        };
+        let w = V3 {
+            x: 0.0,
+            y: 0.0,
+            z: 1.3,
+        };
         let c3 = D3::ang_cross(w, l);
         let c2 = D2::ang_cross(1.3, V2 { x: 0.3, y: -0.7 });
         assert_eq!((c3.x, c3.y, c3.z), (c2.x, c2.y, 0.0));
-        let f = V3 { x: 2.0, y: 0.5, z: 0.0 };
-        assert_eq!(D3::moment(l, f).z, D2::moment(V2 { x: 0.3, y: -0.7 }, V2 { x: 2.0, y: 0.5 }));
+        let f = V3 {
+            x: 2.0,
+            y: 0.5,
+            z: 0.0,
+        };
+        assert_eq!(
+            D3::moment(l, f).z,
+            D2::moment(V2 { x: 0.3, y: -0.7 }, V2 { x: 2.0, y: 0.5 })
+        );
     }
 
     #[test]
@@ -203,7 +221,14 @@ mod tests {
         let mut v = V3::default();
         v.set(2, 4.0);
         v.set(0, 1.0);
-        assert_eq!(v, V3 { x: 1.0, y: 0.0, z: 4.0 });
+        assert_eq!(
+            v,
+            V3 {
+                x: 1.0,
+                y: 0.0,
+                z: 4.0
+            }
+        );
         assert_eq!(v.get(2), 4.0);
         assert_eq!(V2::from_slice(&[1.0, 2.0, 3.0]), V2 { x: 1.0, y: 2.0 });
     }

@@ -33,7 +33,11 @@ pub fn image_code(s: [i32; 3]) -> u8 {
 pub fn shift_table<D: Dim>(l: D::Vector) -> [D::Vector; IMAGE_CODES] {
     let mut t = [D::Vector::default(); IMAGE_CODES];
     for (code, slot) in t.iter_mut().enumerate() {
-        let s = [(code % 3) as i32 - 1, ((code / 3) % 3) as i32 - 1, (code / 9) as i32 - 1];
+        let s = [
+            (code % 3) as i32 - 1,
+            ((code / 3) % 3) as i32 - 1,
+            (code / 9) as i32 - 1,
+        ];
         for k in 0..D::DIM {
             slot.set(k, -(s[k] as f64) * l.get(k));
         }
@@ -173,7 +177,10 @@ impl NeighborList {
                 for &cy in &oy[..my] {
                     for &cx in &ox[..mx] {
                         let cell = cx + nc[0] * (cy + nc[1] * cz);
-                        let (a, b) = (self.cell_start[cell] as usize, self.cell_start[cell + 1] as usize);
+                        let (a, b) = (
+                            self.cell_start[cell] as usize,
+                            self.cell_start[cell + 1] as usize,
+                        );
                         for &j in &self.cell_grains[a..b] {
                             let j = j as usize;
                             if j <= i || (plate_i && g.kind[j] != Kind::Free) {
@@ -191,7 +198,10 @@ impl NeighborList {
                             }
                             let rc = ri + g.radius[j] + g.skin;
                             if dx.norm2() < rc * rc {
-                                self.entries.push(Neighbor { j: j as u32, image: image_code(s) });
+                                self.entries.push(Neighbor {
+                                    j: j as u32,
+                                    image: image_code(s),
+                                });
                             }
                         }
                     }
@@ -239,19 +249,38 @@ mod tests {
     #[test]
     fn finds_the_same_pairs_as_brute_force_across_periodic_boundaries() {
         // Pseudo-random grains in a periodic 6 x 5 x 6 box.
-        let l = V3 { x: 6.0, y: 5.0, z: 6.0 };
+        let l = V3 {
+            x: 6.0,
+            y: 5.0,
+            z: 6.0,
+        };
         let mut s = 12345u64;
         let mut rnd = || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (s >> 11) as f64 / (1u64 << 53) as f64
         };
         let n = 150;
-        let pos: Vec<V3> = (0..n).map(|_| V3 { x: 6.0 * rnd(), y: 5.0 * rnd(), z: 6.0 * rnd() }).collect();
+        let pos: Vec<V3> = (0..n)
+            .map(|_| V3 {
+                x: 6.0 * rnd(),
+                y: 5.0 * rnd(),
+                z: 6.0 * rnd(),
+            })
+            .collect();
         let radius: Vec<f64> = (0..n).map(|_| 0.4 + 0.2 * rnd()).collect();
         let kind = vec![Kind::Free; n];
         let periodic = [true, false, true];
         let mut nl = NeighborList::default();
-        nl.build::<D3>(&BuildGeometry { pos: &pos, radius: &radius, kind: &kind, box_lengths: l, periodic, skin: 0.2 });
+        nl.build::<D3>(&BuildGeometry {
+            pos: &pos,
+            radius: &radius,
+            kind: &kind,
+            box_lengths: l,
+            periodic,
+            skin: 0.2,
+        });
         let mut brute = Vec::new();
         for i in 0..n {
             for j in i + 1..n {

@@ -132,14 +132,21 @@ fn fnv1a(s: &str) -> u64 {
 }
 
 /// Loads the cell from the cache or generates (and caches) it.
-pub fn cell<D: Dim>(p: &CellParams, cache_dir: Option<&Path>, threads: usize) -> Result<Cell<D>, String> {
+pub fn cell<D: Dim>(
+    p: &CellParams,
+    cache_dir: Option<&Path>,
+    threads: usize,
+) -> Result<Cell<D>, String> {
     let key = p.key();
     let file = cache_dir.map(|d| d.join(format!("cell-{:016x}.json", fnv1a(&key))));
     if let Some(f) = &file {
         if let Ok(text) = std::fs::read_to_string(f) {
             match serde_json::from_str::<CacheFile>(&text) {
                 Ok(c) if c.key == key => return Ok(from_cache::<D>(&c)),
-                _ => eprintln!("warning: ignoring unreadable or foreign packing cache {}", f.display()),
+                _ => eprintln!(
+                    "warning: ignoring unreadable or foreign packing cache {}",
+                    f.display()
+                ),
             }
         }
     }
@@ -191,7 +198,11 @@ fn from_cache<D: Dim>(c: &CacheFile) -> Cell<D> {
         .collect();
     let mut periodic = [true; 3];
     periodic[1] = false;
-    Cell { box_lengths: D::Vector::from_slice(&c.box_lengths), periodic, grains }
+    Cell {
+        box_lengths: D::Vector::from_slice(&c.box_lengths),
+        periodic,
+        grains,
+    }
 }
 
 /// Oscillation half-period of a d = 1 contact loaded by `P d^{dim−1}` (the
@@ -218,7 +229,10 @@ fn generate<D: Dim>(p: &CellParams, threads: usize) -> Result<Cell<D>, String> {
     let phi_est = if D::DIM == 3 { 0.62 } else { 0.82 };
     let vbar = {
         // Mean grain volume for diameters uniform in [a, b].
-        let (a, b) = (0.5 * (1.0 - p.polydispersity), 0.5 * (1.0 + p.polydispersity));
+        let (a, b) = (
+            0.5 * (1.0 - p.polydispersity),
+            0.5 * (1.0 + p.polydispersity),
+        );
         if b - a < 1e-12 {
             D::grain_volume(0.5)
         } else if D::DIM == 3 {
@@ -230,7 +244,9 @@ fn generate<D: Dim>(p: &CellParams, threads: usize) -> Result<Cell<D>, String> {
     let h_free = p.grains as f64 * vbar / (phi_est * area);
     let h_total = h_free + 2.0 * tp + 2.0 * dmax;
     let m = (phi_est * area * h_total / vbar).ceil() as usize;
-    let diam: Vec<f64> = (0..m).map(|_| 1.0 + p.polydispersity * (2.0 * rng.uniform() - 1.0)).collect();
+    let diam: Vec<f64> = (0..m)
+        .map(|_| 1.0 + p.polydispersity * (2.0 * rng.uniform() - 1.0))
+        .collect();
     let vol: f64 = diam.iter().map(|d| D::grain_volume(0.5 * d)).sum();
     let phi0 = if D::DIM == 3 { 0.30 } else { 0.45 };
     let h0 = vol / (phi0 * area);
@@ -302,10 +318,21 @@ fn generate<D: Dim>(p: &CellParams, threads: usize) -> Result<Cell<D>, String> {
             settled = 0;
         }
         if std::env::var_os("GRAINFLOW_PACKING_TRACE").is_some() && cyc % 20 == 0 {
-            eprintln!("cycle {cyc}: sigma_yy/P = {ratio:.4}, ke/grain = {ke_per_grain:.3e}, L_y = {:.4}", sys.box_lengths.get(1));
+            eprintln!(
+                "cycle {cyc}: sigma_yy/P = {ratio:.4}, ke/grain = {ke_per_grain:.3e}, L_y = {:.4}",
+                sys.box_lengths.get(1)
+            );
         }
-        let rate = if ratio < 1.0 { 2e-3 * (1.0 - ratio).min(1.0) } else { -2e-4 * (ratio - 1.0).min(1.0) };
-        let rate = if ratio < 0.9 { rate } else { rate.clamp(-2e-5, 2e-5) * 5.0 };
+        let rate = if ratio < 1.0 {
+            2e-3 * (1.0 - ratio).min(1.0)
+        } else {
+            -2e-4 * (ratio - 1.0).min(1.0)
+        };
+        let rate = if ratio < 0.9 {
+            rate
+        } else {
+            rate.clamp(-2e-5, 2e-5) * 5.0
+        };
         sys.scale_axis(1, 1.0 - rate);
         for v in sys.vel.iter_mut() {
             *v = *v * 0.8;
@@ -329,7 +356,11 @@ fn generate<D: Dim>(p: &CellParams, threads: usize) -> Result<Cell<D>, String> {
     all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.2.get(0).total_cmp(&b.2.get(0))));
     let bottom_count = all.iter().take_while(|g| g.0 < tp).count();
     if bottom_count + p.grains >= all.len() {
-        return Err(format!("packing too small: {} grains for {} free", all.len(), p.grains));
+        return Err(format!(
+            "packing too small: {} grains for {} free",
+            all.len(),
+            p.grains
+        ));
     }
     let first_top = all[bottom_count + p.grains].0;
     if h - first_top < tp {
@@ -353,12 +384,24 @@ fn generate<D: Dim>(p: &CellParams, threads: usize) -> Result<Cell<D>, String> {
             id += 1;
         }
     };
-    push(bottom_count..bottom_count + p.grains, Kind::Free, &mut grains);
+    push(
+        bottom_count..bottom_count + p.grains,
+        Kind::Free,
+        &mut grains,
+    );
     push(0..bottom_count, Kind::BottomPlate, &mut grains);
-    push(bottom_count + p.grains..all.len(), Kind::TopPlate, &mut grains);
+    push(
+        bottom_count + p.grains..all.len(),
+        Kind::TopPlate,
+        &mut grains,
+    );
     let mut periodic = [true; 3];
     periodic[1] = false;
-    Ok(Cell { box_lengths: sys.box_lengths, periodic, grains })
+    Ok(Cell {
+        box_lengths: sys.box_lengths,
+        periodic,
+        grains,
+    })
 }
 
 /// Random sequential addition of non-overlapping grains in a periodic box
@@ -398,7 +441,11 @@ fn random_sequential_addition<D: Dim>(
                         let off = [dx, dy, dz];
                         let mut cc = [0usize; 3];
                         for k in 0..3 {
-                            cc[k] = if k < D::DIM { (c[k] + nc[k] + off[k] - 1) % nc[k] } else { 0 };
+                            cc[k] = if k < D::DIM {
+                                (c[k] + nc[k] + off[k] - 1) % nc[k]
+                            } else {
+                                0
+                            };
                         }
                         for &j in &cells[cc[0] + nc[0] * (cc[1] + nc[1] * cc[2])] {
                             let mut d = x - pos[j];
@@ -423,7 +470,10 @@ fn random_sequential_addition<D: Dim>(
             }
         }
         if !placed {
-            return Err(format!("random sequential addition could not place grain {i} of {}", diam.len()));
+            return Err(format!(
+                "random sequential addition could not place grain {i} of {}",
+                diam.len()
+            ));
         }
     }
     Ok(pos)

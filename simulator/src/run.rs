@@ -73,7 +73,8 @@ pub fn thermo<D: Dim>(s: &System<D>) -> Thermo {
     let st = s.stored();
     let c = s.cumulative;
     let vb = -s.drive.bottom_velocity;
-    let wall_power = -(s.plates.bottom_force.get(0) * vb + s.plates.top_force.get(1) * s.plates.top_velocity);
+    let wall_power =
+        -(s.plates.bottom_force.get(0) * vb + s.plates.top_force.get(1) * s.plates.top_velocity);
     Thermo {
         step: s.step,
         time: s.time,
@@ -163,7 +164,10 @@ pub struct RunOptions {
 
 /// Packing fraction of free grains in the slab `y0 ≤ y ≤ y1` (exact intersection volumes).
 pub fn slab_packing_fraction<D: Dim>(s: &System<D>, y0: f64, y1: f64) -> f64 {
-    let cross: f64 = (0..D::DIM).filter(|&k| k != 1).map(|k| s.box_lengths.get(k)).product();
+    let cross: f64 = (0..D::DIM)
+        .filter(|&k| k != 1)
+        .map(|k| s.box_lengths.get(k))
+        .product();
     let mut v = 0.0;
     for i in 0..s.len() {
         if s.kind[i] != Kind::Free {
@@ -217,7 +221,10 @@ pub fn run<D: Dim>(
     let end = s.step + opts.steps;
     let (mut fx, mut fy, mut nsamp) = (0.0, 0.0, 0u64);
     let (mut phi, mut nphi) = (0.0, 0u64);
-    let cross: f64 = (0..D::DIM).filter(|&k| k != 1).map(|k| s.box_lengths.get(k)).product();
+    let cross: f64 = (0..D::DIM)
+        .filter(|&k| k != 1)
+        .map(|k| s.box_lengths.get(k))
+        .product();
     let faces = inner_faces(s);
     let tty = std::io::stderr().is_terminal();
     let t0 = Instant::now();
@@ -231,7 +238,7 @@ pub fn run<D: Dim>(
             fy += s.plates.top_force.get(1);
             nsamp += 1;
         }
-        let th = s.step % opts.thermo_every.max(1) == 0 || s.step == end;
+        let th = s.step.is_multiple_of(opts.thermo_every.max(1)) || s.step == end;
         if th {
             on_thermo(&thermo(s)).map_err(RunError::Output)?;
             if s.step > half {
@@ -243,7 +250,7 @@ pub fn run<D: Dim>(
                 }
             }
         }
-        if opts.progress && s.step % 64 == 0 {
+        if opts.progress && s.step.is_multiple_of(64) {
             let now = Instant::now();
             let done = s.step - (end - opts.steps);
             let frac = done as f64 / opts.steps.max(1) as f64;
@@ -266,7 +273,14 @@ pub fn run<D: Dim>(
                 );
                 last_print = now;
             } else if !tty && decile > last_decile {
-                eprintln!("{:3.0}% step {}/{}  {:.2e} grain-steps/s  ETA {:.0}s", 100.0 * frac, s.step, end, rate, eta);
+                eprintln!(
+                    "{:3.0}% step {}/{}  {:.2e} grain-steps/s  ETA {:.0}s",
+                    100.0 * frac,
+                    s.step,
+                    end,
+                    rate,
+                    eta
+                );
                 last_decile = decile;
             }
         }
@@ -291,7 +305,13 @@ pub fn run<D: Dim>(
         grain_steps_per_second: opts.steps as f64 * n / wall.max(1e-12),
         rebuilds: s.rebuilds,
         contacts: s.contact_count(),
-        energy: EnergySummary { initial, r#final: fin, dissipated, external_work: work, drift },
+        energy: EnergySummary {
+            initial,
+            r#final: fin,
+            dissipated,
+            external_work: work,
+            drift,
+        },
         mu_plate: (nsamp > 0 && fy != 0.0).then(|| fx / fy),
         top_pressure: (nsamp > 0).then(|| fy / nsamp as f64 / cross),
         phi_bulk: (nphi > 0).then(|| phi / nphi as f64),

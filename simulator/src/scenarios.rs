@@ -15,7 +15,11 @@ pub fn settling<D: Dim>(n: usize, dt: f64, seed: u64) -> Setup<D> {
     let l = 5.0;
     let per_row = 4usize;
     let spacing = l / per_row as f64;
-    let per_layer = if D::DIM == 3 { per_row * per_row } else { per_row };
+    let per_layer = if D::DIM == 3 {
+        per_row * per_row
+    } else {
+        per_row
+    };
     let amp = 1e-4 * 3f64.sqrt();
     let grains = (0..n)
         .map(|i| {
@@ -57,7 +61,10 @@ pub fn settling<D: Dim>(n: usize, dt: f64, seed: u64) -> Setup<D> {
         dt,
         box_lengths: lengths,
         periodic,
-        walls: vec![Wall { axis: 1, min_side: true }],
+        walls: vec![Wall {
+            axis: 1,
+            min_side: true,
+        }],
         grains,
         drive,
         skin: 0.15,

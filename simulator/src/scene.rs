@@ -22,12 +22,12 @@ pub const SCENE_VERSION: u32 = 1;
 #[derive(Debug, Error)]
 pub enum SceneError {
     /// The file cannot be read.
-    #[error("{file}: cannot read: {source}")]
+    #[error("{file}: cannot read: {error}")]
     Io {
         /// File.
         file: String,
         /// Cause.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// TOML syntax, unknown key or wrong type (the message carries line and key).
     #[error("{file}: {message}")]
@@ -50,12 +50,12 @@ pub enum SceneError {
         message: String,
     },
     /// The setup derived from the scene is not simulable.
-    #[error("{file}: {source}")]
+    #[error("{file}: {error}")]
     Setup {
         /// File.
         file: String,
         /// Cause.
-        source: SetupError,
+        error: SetupError,
     },
     /// Packing generation failed.
     #[error("{file}: generating the cell: {message}")]
@@ -310,20 +310,45 @@ pub struct Scene {
 }
 
 /// Line (1-based) where `key` is assigned inside `[table]` (or at top level
-/// when `table` is empty); 0 if it is not written.
+/// when `table` is empty; dotted keys `table.key = ...` count too); 0 if it is
+/// not written. Comments are ignored.
 pub fn locate(text: &str, table: &str, key: &str) -> usize {
+    locate_nth(text, table, 0, key)
+}
+
+/// Like [`locate`], inside the `nth` (0-based) `[[table]]` entry of an array
+/// of tables; with an empty `key`, the line of that entry's header.
+pub fn locate_nth(text: &str, table: &str, nth: usize, key: &str) -> usize {
     let mut current = String::new();
+    let mut seen: usize = 0;
+    let mut in_entry = false;
+    let dotted = format!("{table}.{key}");
     for (n, raw) in text.lines().enumerate() {
-        let line = raw.trim();
+        let line = raw.split('#').next().unwrap_or("").trim();
         if line.starts_with('[') {
-            current = line.trim_matches(|c| c == '[' || c == ']').trim().to_string();
-            continue;
-        }
-        if current == table {
-            if let Some((k, _)) = line.split_once('=') {
-                if k.trim() == key {
+            let array = line.starts_with("[[");
+            current = line
+                .trim_matches(|c| c == '[' || c == ']')
+                .trim()
+                .to_string();
+            if array && current == table {
+                in_entry = seen == nth;
+                seen += 1;
+                if in_entry && key.is_empty() {
                     return n + 1;
                 }
+            } else {
+                in_entry = !array && current == table && nth == 0;
+            }
+            continue;
+        }
+        if let Some((k, _)) = line.split_once('=') {
+            let k = k.trim();
+            if (in_entry || (table.is_empty() && current.is_empty())) && k == key {
+                return n + 1;
+            }
+            if current.is_empty() && !table.is_empty() && k == dotted {
+                return n + 1;
             }
         }
     }
@@ -333,23 +358,92 @@ pub fn locate(text: &str, table: &str, key: &str) -> usize {
 impl Scene {
     /// Reads and parses a scene file.
     pub fn load(path: &Path) -> Result<Self, SceneError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| SceneError::Io { file: path.display().to_string(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|error| SceneError::Io {
+            file: path.display().to_string(),
+            error,
+        })?;
         Self::parse(&text, &path.display().to_string())
     }
 
     /// Parses scene text; `origin` names it in messages.
     pub fn parse(text: &str, origin: &str) -> Result<Self, SceneError> {
-        let file: SceneFile =
-            toml::from_str(text).map_err(|e| SceneError::Parse { file: origin.into(), message: e.to_string() })?;
-        let s = Self { file, path: origin.into(), text: text.into() };
+        let file: SceneFile = toml::from_str(text).map_err(|e| SceneError::Parse {
+            file: origin.into(),
+            message: e.to_string(),
+        })?;
+        let s = Self {
+            file,
+            path: origin.into(),
+            text: text.into(),
+        };
         s.check()?;
         Ok(s)
     }
 
     fn invalid(&self, table: &str, key: &str, message: impl Into<String>) -> SceneError {
-        let dotted = if table.is_empty() { key.to_string() } else { format!("{table}.{key}") };
-        SceneError::Invalid { file: self.path.clone(), line: locate(&self.text, table, key), key: dotted, message: message.into() }
+        let dotted = if table.is_empty() {
+            key.to_string()
+        } else {
+            format!("{table}.{key}")
+        };
+        SceneError::Invalid {
+            file: self.path.clone(),
+            line: locate(&self.text, table, key),
+            key: dotted,
+            message: message.into(),
+        }
+    }
+
+    fn grain_error(&self, n: usize, key: &str, message: impl Into<String>) -> SceneError {
+        let mut line = locate_nth(&self.text, "grain", n, key);
+        if line == 0 {
+            line = locate_nth(&self.text, "grain", n, "");
+        }
+        SceneError::Invalid {
+            file: self.path.clone(),
+            line,
+            key: format!("grain[{n}].{key}"),
+            message: message.into(),
+        }
+    }
+
+    /// Maps a setup error to the scene key (and line) that caused it.
+    fn setup_error(&self, e: SetupError) -> SceneError {
+        let grain_index = |id: u32| {
+            self.file
+                .grains
+                .iter()
+                .enumerate()
+                .position(|(n, g)| g.id.unwrap_or(n as u32) == id)
+        };
+        let explicit = self.file.box_.is_some();
+        match &e {
+            SetupError::WallOnPeriodicAxis { .. } => self.invalid("box", "walls", e.to_string()),
+            SetupError::BoxTooSmall { .. } if explicit => {
+                self.invalid("box", "lengths", e.to_string())
+            }
+            SetupError::BoxTooSmall { .. } => self.invalid("cell", "cross_section", e.to_string()),
+            SetupError::SamePosition { b, .. } if explicit => match grain_index(*b) {
+                Some(n) => self.grain_error(n, "position", e.to_string()),
+                None => SceneError::Setup {
+                    file: self.path.clone(),
+                    error: e,
+                },
+            },
+            SetupError::DuplicateId { id } if explicit => {
+                match self.file.grains.iter().rposition(|g| g.id == Some(*id)) {
+                    Some(n) => self.grain_error(n, "id", e.to_string()),
+                    None => SceneError::Setup {
+                        file: self.path.clone(),
+                        error: e,
+                    },
+                }
+            }
+            _ => SceneError::Setup {
+                file: self.path.clone(),
+                error: e,
+            },
+        }
     }
 
     fn check(&self) -> Result<(), SceneError> {
@@ -358,7 +452,10 @@ impl Scene {
             return Err(self.invalid(
                 "",
                 "version",
-                format!("scene version {} is not supported (this build reads version {SCENE_VERSION})", f.version),
+                format!(
+                    "scene version {} is not supported (this build reads version {SCENE_VERSION})",
+                    f.version
+                ),
             ));
         }
         if f.dim != 2 && f.dim != 3 {
@@ -368,7 +465,10 @@ impl Scene {
             return Err(self.invalid(
                 "material",
                 "damping",
-                format!("unknown damping convention {:?} (expected paper, tsuji, exact or none)", f.material.damping),
+                format!(
+                    "unknown damping convention {:?} (expected paper, tsuji, exact or none)",
+                    f.material.damping
+                ),
             ));
         }
         self.material().validate().map_err(|e| {
@@ -382,15 +482,39 @@ impl Scene {
             return Err(self.invalid("output", "thermo_every", "must be at least 1"));
         }
         if !(f.neighbor.skin > 0.0 && f.neighbor.skin <= 1.0) {
-            return Err(self.invalid("neighbor", "skin", format!("skin = {} must be in (0, 1]", f.neighbor.skin)));
+            return Err(self.invalid(
+                "neighbor",
+                "skin",
+                format!("skin = {} must be in (0, 1]", f.neighbor.skin),
+            ));
         }
         let d = &f.drive;
         for (k, v, ok) in [
-            ("bottom_velocity", d.bottom_velocity, d.bottom_velocity.is_finite()),
-            ("pressure", d.pressure, d.pressure >= 0.0 && d.pressure.is_finite()),
-            ("servo_damping", d.servo_damping, d.servo_damping > 0.0 && d.servo_damping.is_finite()),
-            ("gravity", d.gravity, d.gravity >= 0.0 && d.gravity.is_finite()),
-            ("gravity_angle_deg", d.gravity_angle_deg, d.gravity_angle_deg.is_finite()),
+            (
+                "bottom_velocity",
+                d.bottom_velocity,
+                d.bottom_velocity.is_finite(),
+            ),
+            (
+                "pressure",
+                d.pressure,
+                d.pressure >= 0.0 && d.pressure.is_finite(),
+            ),
+            (
+                "servo_damping",
+                d.servo_damping,
+                d.servo_damping > 0.0 && d.servo_damping.is_finite(),
+            ),
+            (
+                "gravity",
+                d.gravity,
+                d.gravity >= 0.0 && d.gravity.is_finite(),
+            ),
+            (
+                "gravity_angle_deg",
+                d.gravity_angle_deg,
+                d.gravity_angle_deg.is_finite(),
+            ),
         ] {
             if !ok {
                 return Err(self.invalid("drive", k, format!("{k} = {v} is out of range")));
@@ -399,63 +523,114 @@ impl Scene {
         let dim = f.dim as usize;
         match (&f.box_, &f.cell) {
             (Some(_), Some(_)) => {
-                return Err(self.invalid("cell", "grains", "a scene has either [box] with [[grain]] or [cell], not both"))
+                return Err(self.invalid(
+                    "cell",
+                    "grains",
+                    "a scene has either [box] with [[grain]] or [cell], not both",
+                ))
             }
             (None, None) => {
                 return Err(SceneError::Invalid {
                     file: self.path.clone(),
                     line: 0,
                     key: "box".into(),
-                    message: "the scene needs [box] with [[grain]] entries or a generated [cell]".into(),
+                    message: "the scene needs [box] with [[grain]] entries or a generated [cell]"
+                        .into(),
                 })
             }
             (Some(b), None) => {
                 if b.lengths.len() != dim {
-                    return Err(self.invalid("box", "lengths", format!("needs {dim} entries, has {}", b.lengths.len())));
+                    return Err(self.invalid(
+                        "box",
+                        "lengths",
+                        format!("needs {dim} entries, has {}", b.lengths.len()),
+                    ));
                 }
                 if b.periodic.len() != dim {
-                    return Err(self.invalid("box", "periodic", format!("needs {dim} entries, has {}", b.periodic.len())));
+                    return Err(self.invalid(
+                        "box",
+                        "periodic",
+                        format!("needs {dim} entries, has {}", b.periodic.len()),
+                    ));
                 }
                 for w in &b.walls {
                     if parse_wall(w, dim).is_none() {
-                        return Err(self.invalid("box", "walls", format!("unknown wall {w:?} (expected e.g. \"y-min\")")));
+                        return Err(self.invalid(
+                            "box",
+                            "walls",
+                            format!("unknown wall {w:?} (expected e.g. \"y-min\")"),
+                        ));
                     }
                 }
                 if f.grains.is_empty() {
-                    return Err(self.invalid("box", "lengths", "[box] needs at least one [[grain]]"));
+                    return Err(self.invalid(
+                        "box",
+                        "lengths",
+                        "[box] needs at least one [[grain]]",
+                    ));
                 }
                 let ang = if dim == 3 { 3 } else { 1 };
                 for (n, g) in f.grains.iter().enumerate() {
-                    let what = format!("grain[{n}]");
-                    let bad = |m: String| SceneError::Invalid {
-                        file: self.path.clone(),
-                        line: 0,
-                        key: what.clone(),
-                        message: m,
-                    };
                     if g.position.len() != dim {
-                        return Err(bad(format!("position needs {dim} entries")));
+                        return Err(self.grain_error(
+                            n,
+                            "position",
+                            format!("needs {dim} entries"),
+                        ));
                     }
                     if !g.velocity.is_empty() && g.velocity.len() != dim {
-                        return Err(bad(format!("velocity needs {dim} entries")));
+                        return Err(self.grain_error(
+                            n,
+                            "velocity",
+                            format!("needs {dim} entries"),
+                        ));
                     }
                     let w = &g.angular_velocity;
-                    let ok = w.is_empty() || w.len() == ang || (dim == 2 && w.len() == 3 && w[0] == 0.0 && w[1] == 0.0);
+                    let ok = w.is_empty()
+                        || w.len() == ang
+                        || (dim == 2 && w.len() == 3 && w[0] == 0.0 && w[1] == 0.0);
                     if !ok {
-                        return Err(bad(format!("angular_velocity needs {ang} entries")));
+                        return Err(self.grain_error(
+                            n,
+                            "angular_velocity",
+                            format!("needs {ang} entries"),
+                        ));
                     }
                     if !(g.diameter > 0.0 && g.diameter.is_finite()) {
-                        return Err(bad(format!("diameter {} must be positive", g.diameter)));
+                        return Err(self.grain_error(
+                            n,
+                            "diameter",
+                            format!("diameter {} must be positive", g.diameter),
+                        ));
+                    }
+                    let ke: f64 =
+                        g.velocity.iter().map(|v| v * v).sum::<f64>() * g.diameter.powi(3);
+                    if !ke.is_finite() || g.position.iter().any(|x| !x.is_finite()) {
+                        return Err(self.grain_error(
+                            n,
+                            "velocity",
+                            "position or velocity is not finite (or its kinetic energy overflows)",
+                        ));
                     }
                 }
             }
             (None, Some(c)) => {
                 if !f.grains.is_empty() {
-                    return Err(self.invalid("cell", "grains", "[[grain]] entries need [box], not [cell]"));
+                    return Err(self.invalid(
+                        "cell",
+                        "grains",
+                        "[[grain]] entries need [box], not [cell]",
+                    ));
                 }
                 let want = dim - 1;
-                if c.cross_section.len() != want || c.cross_section.iter().any(|l| !(*l > 0.0 && l.is_finite())) {
-                    return Err(self.invalid("cell", "cross_section", format!("needs {want} positive entries")));
+                if c.cross_section.len() != want
+                    || c.cross_section.iter().any(|l| !(*l > 0.0 && l.is_finite()))
+                {
+                    return Err(self.invalid(
+                        "cell",
+                        "cross_section",
+                        format!("needs {want} positive entries"),
+                    ));
                 }
                 if c.grains == 0 {
                     return Err(self.invalid("cell", "grains", "must be at least 1"));
@@ -467,7 +642,10 @@ impl Scene {
                     return Err(self.invalid(
                         "cell",
                         "plate_thickness",
-                        format!("{} is below 1.5 (plates must be at least 1.5 largest diameters thick)", c.plate_thickness),
+                        format!(
+                            "{} is below 1.5 (plates must be at least 1.5 largest diameters thick)",
+                            c.plate_thickness
+                        ),
                     ));
                 }
             }
@@ -499,7 +677,11 @@ impl Scene {
     }
 
     /// Builds the physics-level setup (generating or loading a cached cell).
-    pub fn setup<D: Dim>(&self, cache_dir: Option<&Path>, threads: usize) -> Result<Setup<D>, SceneError> {
+    pub fn setup<D: Dim>(
+        &self,
+        cache_dir: Option<&Path>,
+        threads: usize,
+    ) -> Result<Setup<D>, SceneError> {
         assert_eq!(D::DIM, self.file.dim as usize, "dimension dispatch");
         let f = &self.file;
         let drive = Drive::<D> {
@@ -514,14 +696,22 @@ impl Scene {
             for (k, p) in b.periodic.iter().enumerate() {
                 periodic[k] = *p;
             }
-            let walls: Vec<Wall> = b.walls.iter().filter_map(|w| parse_wall(w, D::DIM)).collect();
+            let walls: Vec<Wall> = b
+                .walls
+                .iter()
+                .filter_map(|w| parse_wall(w, D::DIM))
+                .collect();
             let grains = f
                 .grains
                 .iter()
                 .enumerate()
                 .map(|(n, g)| {
                     let w = &g.angular_velocity;
-                    let ang = if D::DIM == 2 && w.len() == 3 { vec![w[2]] } else { w.clone() };
+                    let ang = if D::DIM == 2 && w.len() == 3 {
+                        vec![w[2]]
+                    } else {
+                        w.clone()
+                    };
                     GrainInit::<D> {
                         id: g.id.unwrap_or(n as u32),
                         kind: Kind::Free,
@@ -546,12 +736,25 @@ impl Scene {
                 effective_youngs_modulus: material.effective_youngs_modulus,
                 density: material.density,
             };
-            let cell = packing::cell::<D>(&params, cache_dir, threads)
-                .map_err(|message| SceneError::Packing { file: self.path.clone(), message })?;
+            let cell = packing::cell::<D>(&params, cache_dir, threads).map_err(|message| {
+                SceneError::Packing {
+                    file: self.path.clone(),
+                    message,
+                }
+            })?;
             (cell.box_lengths, cell.periodic, Vec::new(), cell.grains)
         };
-        let setup = Setup { material, dt: f.time.dt, box_lengths, periodic, walls, grains, drive, skin: f.neighbor.skin };
-        setup.validate().map_err(|source| SceneError::Setup { file: self.path.clone(), source })?;
+        let setup = Setup {
+            material,
+            dt: f.time.dt,
+            box_lengths,
+            periodic,
+            walls,
+            grains,
+            drive,
+            skin: f.neighbor.skin,
+        };
+        setup.validate().map_err(|e| self.setup_error(e))?;
         Ok(setup)
     }
 }
@@ -602,14 +805,20 @@ mod tests {
     fn unknown_key_names_the_key_and_line() {
         let text = MINIMAL.replace("[time]\n", "[time]\nstep = 3\n");
         let e = Scene::parse(&text, "bad.toml").unwrap_err().to_string();
-        assert!(e.contains("bad.toml") && e.contains("step") && e.contains("line 5"), "{e}");
+        assert!(
+            e.contains("bad.toml") && e.contains("step") && e.contains("line 5"),
+            "{e}"
+        );
     }
 
     #[test]
     fn out_of_range_value_names_file_key_and_line() {
         let text = MINIMAL.replace("[time]\n", "[material]\nrestitution = 1.5\n[time]\n");
         let e = Scene::parse(&text, "bad.toml").unwrap_err().to_string();
-        assert!(e.starts_with("bad.toml:5: key `material.restitution`"), "{e}");
+        assert!(
+            e.starts_with("bad.toml:5: key `material.restitution`"),
+            "{e}"
+        );
     }
 
     #[test]

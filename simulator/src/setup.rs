@@ -52,7 +52,11 @@ pub struct Wall {
 impl Wall {
     /// Name as in scene files (`"y-min"`).
     pub fn name(&self) -> String {
-        format!("{}-{}", ["x", "y", "z"][self.axis], if self.min_side { "min" } else { "max" })
+        format!(
+            "{}-{}",
+            ["x", "y", "z"][self.axis],
+            if self.min_side { "min" } else { "max" }
+        )
     }
 }
 
@@ -71,7 +75,12 @@ pub struct Drive<D: Dim> {
 
 impl<D: Dim> Default for Drive<D> {
     fn default() -> Self {
-        Self { bottom_velocity: 0.0, pressure: 0.0, servo_damping: 10.0, gravity: D::Vector::default() }
+        Self {
+            bottom_velocity: 0.0,
+            pressure: 0.0,
+            servo_damping: 10.0,
+            gravity: D::Vector::default(),
+        }
     }
 }
 
@@ -177,7 +186,12 @@ impl<D: Dim> Setup<D> {
 
     /// Mean grain diameter (of free grains; of all grains if none is free).
     pub fn mean_diameter(&self) -> f64 {
-        let free: Vec<f64> = self.grains.iter().filter(|g| g.kind == Kind::Free).map(|g| g.diameter).collect();
+        let free: Vec<f64> = self
+            .grains
+            .iter()
+            .filter(|g| g.kind == Kind::Free)
+            .map(|g| g.diameter)
+            .collect();
         let all: Vec<f64>;
         let v = if free.is_empty() {
             all = self.grains.iter().map(|g| g.diameter).collect();
@@ -196,24 +210,40 @@ impl<D: Dim> Setup<D> {
     pub fn validate(&self) -> Result<(), SetupError> {
         self.material.validate()?;
         if !(self.dt > 0.0 && self.dt.is_finite()) {
-            return Err(SetupError::Invalid { what: format!("time step dt = {} must be positive", self.dt) });
+            return Err(SetupError::Invalid {
+                what: format!("time step dt = {} must be positive", self.dt),
+            });
         }
         if !(self.skin > 0.0 && self.skin.is_finite()) {
-            return Err(SetupError::Invalid { what: format!("skin = {} must be positive", self.skin) });
+            return Err(SetupError::Invalid {
+                what: format!("skin = {} must be positive", self.skin),
+            });
         }
         let mut ids = std::collections::HashSet::new();
         for g in &self.grains {
             if !(g.diameter > 0.0 && g.diameter.is_finite()) {
-                return Err(SetupError::BadDiameter { id: g.id, diameter: g.diameter });
+                return Err(SetupError::BadDiameter {
+                    id: g.id,
+                    diameter: g.diameter,
+                });
             }
             if !g.position.is_finite() {
-                return Err(SetupError::NotFinite { id: g.id, what: "position" });
+                return Err(SetupError::NotFinite {
+                    id: g.id,
+                    what: "position",
+                });
             }
             if !g.velocity.is_finite() {
-                return Err(SetupError::NotFinite { id: g.id, what: "velocity" });
+                return Err(SetupError::NotFinite {
+                    id: g.id,
+                    what: "velocity",
+                });
             }
             if !g.angular_velocity.is_finite() {
-                return Err(SetupError::NotFinite { id: g.id, what: "angular velocity" });
+                return Err(SetupError::NotFinite {
+                    id: g.id,
+                    what: "angular velocity",
+                });
             }
             if !ids.insert(g.id) {
                 return Err(SetupError::DuplicateId { id: g.id });
@@ -223,18 +253,29 @@ impl<D: Dim> Setup<D> {
         for k in 0..D::DIM {
             let l = self.box_lengths.get(k);
             if !(l > 0.0 && l.is_finite()) {
-                return Err(SetupError::Invalid { what: format!("box length {l} along axis {k} must be positive") });
+                return Err(SetupError::Invalid {
+                    what: format!("box length {l} along axis {k} must be positive"),
+                });
             }
             if self.periodic[k] && l < 2.0 * cutoff {
-                return Err(SetupError::BoxTooSmall { axis: k, length: l, cutoff });
+                return Err(SetupError::BoxTooSmall {
+                    axis: k,
+                    length: l,
+                    cutoff,
+                });
             }
         }
         for w in &self.walls {
             if w.axis >= D::DIM {
-                return Err(SetupError::Invalid { what: format!("wall {} is outside a {}D box", w.name(), D::DIM) });
+                return Err(SetupError::Invalid {
+                    what: format!("wall {} is outside a {}D box", w.name(), D::DIM),
+                });
             }
             if self.periodic[w.axis] {
-                return Err(SetupError::WallOnPeriodicAxis { wall: w.name(), axis: w.axis });
+                return Err(SetupError::WallOnPeriodicAxis {
+                    wall: w.name(),
+                    axis: w.axis,
+                });
             }
         }
         // Coincident grains (exact same position, periodic images included).
@@ -258,11 +299,17 @@ impl<D: Dim> Setup<D> {
         for w in keys.windows(2) {
             if w[0].0 == w[1].0 {
                 let position = w[0].0.iter().map(|b| f64::from_bits(*b)).collect();
-                return Err(SetupError::SamePosition { a: w[0].1, b: w[1].1, position });
+                return Err(SetupError::SamePosition {
+                    a: w[0].1,
+                    b: w[1].1,
+                    position,
+                });
             }
         }
         if self.drive.servo_damping <= 0.0 && self.grains.iter().any(|g| g.kind == Kind::TopPlate) {
-            return Err(SetupError::Invalid { what: "drive.servo-damping must be positive".into() });
+            return Err(SetupError::Invalid {
+                what: "drive.servo-damping must be positive".into(),
+            });
         }
         Ok(())
     }

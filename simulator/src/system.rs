@@ -100,7 +100,11 @@ pub struct Stored {
 impl Stored {
     /// Sum of all stored energies.
     pub fn total(&self) -> f64 {
-        self.kinetic + self.rotational + self.gravitational + self.normal_elastic + self.tangential_elastic
+        self.kinetic
+            + self.rotational
+            + self.gravitational
+            + self.normal_elastic
+            + self.tangential_elastic
     }
 }
 
@@ -271,7 +275,14 @@ fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
                     ctx,
                     lo,
                     mid,
-                    PairOut { acc: a0, hist: h0, spring: s0, force: f0, torque: t0, diss: d0 },
+                    PairOut {
+                        acc: a0,
+                        hist: h0,
+                        spring: s0,
+                        force: f0,
+                        torque: t0,
+                        diss: d0,
+                    },
                 )
             },
             || {
@@ -279,7 +290,14 @@ fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
                     ctx,
                     mid,
                     hi,
-                    PairOut { acc: a1, hist: h1, spring: s1, force: f1, torque: t1, diss: d1 },
+                    PairOut {
+                        acc: a1,
+                        hist: h1,
+                        spring: s1,
+                        force: f1,
+                        torque: t1,
+                        diss: d1,
+                    },
                 )
             },
         );
@@ -313,14 +331,19 @@ fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
                 let dxo = dx - vtr * law.dt;
                 let no = dxo * (1.0 / dxo.norm());
                 let half = 0.5 * h.overlap;
-                vtr + D::ang_cross(wi, no * (-(ri - half))) - D::ang_cross(ctx.omega[j], no * (rj - half))
+                vtr + D::ang_cross(wi, no * (-(ri - half)))
+                    - D::ang_cross(ctx.omega[j], no * (rj - half))
             };
             if d2 >= rs * rs {
                 if h.overlap > 0.0 {
                     // The contact opens on this step.
                     let v_old = v_through_old(h);
                     let mut dummy = Spring::default();
-                    let sp = if FRICTION { &mut out.spring[kk] } else { &mut dummy };
+                    let sp = if FRICTION {
+                        &mut out.spring[kk]
+                    } else {
+                        &mut dummy
+                    };
                     let dd = contact::open::<D::Vector, FRICTION>(law, v_old, h, sp);
                     a.diss.dashpot += dd.dashpot;
                     a.diss.stiffness += dd.stiffness;
@@ -342,9 +365,26 @@ fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
                 v += D::ang_cross(wi, li) - D::ang_cross(ctx.omega[j], lj);
             }
             let mut dummy = Spring::default();
-            let sp = if FRICTION { &mut out.spring[kk] } else { &mut dummy };
-            let v_old = if FRICTION && h.overlap > 0.0 { v_through_old(h) } else { v };
-            let o = contact::evaluate::<D::Vector, FRICTION>(law, n, delta, ctx.pair_const[k], v, v_old, h, sp);
+            let sp = if FRICTION {
+                &mut out.spring[kk]
+            } else {
+                &mut dummy
+            };
+            let v_old = if FRICTION && h.overlap > 0.0 {
+                v_through_old(h)
+            } else {
+                v
+            };
+            let o = contact::evaluate::<D::Vector, FRICTION>(
+                law,
+                n,
+                delta,
+                ctx.pair_const[k],
+                v,
+                v_old,
+                h,
+                sp,
+            );
             a.force += o.force;
             out.force[kk] = o.force;
             if FRICTION {
@@ -373,10 +413,20 @@ impl<D: Dim> System<D> {
         let mut grains = setup.grains.clone();
         // Spatial order (y slabs, then z, then x) for memory locality; deterministic.
         let key = |p: &D::Vector| {
-            let b = |k: usize| if k < D::DIM { (p.get(k) / 2.0).floor() as i64 } else { 0 };
+            let b = |k: usize| {
+                if k < D::DIM {
+                    (p.get(k) / 2.0).floor() as i64
+                } else {
+                    0
+                }
+            };
             (b(1), b(2), b(0))
         };
-        grains.sort_by(|a, b| key(&a.position).cmp(&key(&b.position)).then(a.id.cmp(&b.id)));
+        grains.sort_by(|a, b| {
+            key(&a.position)
+                .cmp(&key(&b.position))
+                .then(a.id.cmp(&b.id))
+        });
         let n = grains.len();
         let rho = setup.material.density;
         let mut sys_mass = Vec::with_capacity(n);
@@ -398,11 +448,17 @@ impl<D: Dim> System<D> {
         }
         let friction = setup.material.friction > 0.0;
         let gravity = setup.drive.gravity.norm2() > 0.0;
-        let threads = if threads == 0 { rayon::current_num_threads() } else { threads };
+        let threads = if threads == 0 {
+            rayon::current_num_threads()
+        } else {
+            threads
+        };
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
-            .map_err(|e| SetupError::Invalid { what: format!("cannot start {threads} threads: {e}") })?;
+            .map_err(|e| SetupError::Invalid {
+                what: format!("cannot start {threads} threads: {e}"),
+            })?;
         let bottom_v = -setup.drive.bottom_velocity;
         let mut vel: Vec<D::Vector> = grains.iter().map(|g| g.velocity).collect();
         let mut omega: Vec<D::AngVector> = grains.iter().map(|g| g.angular_velocity).collect();
@@ -422,7 +478,10 @@ impl<D: Dim> System<D> {
         let mean_d = setup.mean_diameter();
         let has_bottom = grains.iter().any(|g| g.kind == Kind::BottomPlate);
         let has_top = grains.iter().any(|g| g.kind == Kind::TopPlate);
-        let cross_section: f64 = (0..D::DIM).filter(|&k| k != 1).map(|k| setup.box_lengths.get(k)).product();
+        let cross_section: f64 = (0..D::DIM)
+            .filter(|&k| k != 1)
+            .map(|k| setup.box_lengths.get(k))
+            .product();
         let initial_gap = if has_bottom && has_top {
             let top = grains
                 .iter()
@@ -504,12 +563,15 @@ impl<D: Dim> System<D> {
         let r = s.forces_dispatch(false);
         s.law = law;
         if let Err(e) = r {
-            return Err(SetupError::Invalid { what: e.to_string() });
+            return Err(SetupError::Invalid {
+                what: e.to_string(),
+            });
         }
         s.plates.bottom_force = s.last.bottom_force;
         s.plates.top_force = s.last.top_force;
         if has_top {
-            s.plates.top_velocity = (s.plates.top_force.get(1) - s.plates.target_force) / s.drive.servo_damping;
+            s.plates.top_velocity =
+                (s.plates.top_force.get(1) - s.plates.target_force) / s.drive.servo_damping;
         }
         Ok(s)
     }
@@ -572,7 +634,11 @@ impl<D: Dim> System<D> {
 
     /// Stored energies now (velocities at full step).
     pub fn stored(&self) -> Stored {
-        let gravitational = if self.gravity { self.gravitational_energy() } else { 0.0 };
+        let gravitational = if self.gravity {
+            self.gravitational_energy()
+        } else {
+            0.0
+        };
         Stored {
             kinetic: self.last.kinetic,
             rotational: self.last.rotational,
@@ -608,7 +674,10 @@ impl<D: Dim> System<D> {
     pub fn unwrapped_position(&self, i: usize) -> D::Vector {
         let mut x = self.pos[i];
         for k in 0..D::DIM {
-            x.set(k, x.get(k) + self.image_count[i][k] as f64 * self.box_lengths.get(k));
+            x.set(
+                k,
+                x.get(k) + self.image_count[i][k] as f64 * self.box_lengths.get(k),
+            );
         }
         x
     }
@@ -650,7 +719,10 @@ impl<D: Dim> System<D> {
         // Merge old rows into new rows (both sorted by j).
         if !self.old_nl.start.is_empty() {
             for i in 0..self.len() {
-                let (a0, a1) = (self.old_nl.start[i] as usize, self.old_nl.start[i + 1] as usize);
+                let (a0, a1) = (
+                    self.old_nl.start[i] as usize,
+                    self.old_nl.start[i + 1] as usize,
+                );
                 let (b0, b1) = (self.nl.start[i] as usize, self.nl.start[i + 1] as usize);
                 let (mut a, mut b) = (a0, b0);
                 while a < a1 && b < b1 {
@@ -740,7 +812,8 @@ impl<D: Dim> System<D> {
         self.plates.bottom_displacement += vb * dt;
         self.plates.top_displacement += vt * dt;
         if self.kind.contains(&Kind::TopPlate) {
-            self.plates.top_velocity = (nt.get(1) - self.plates.target_force) / self.drive.servo_damping;
+            self.plates.top_velocity =
+                (nt.get(1) - self.plates.target_force) / self.drive.servo_damping;
         }
         self.step += 1;
         self.time += dt;
@@ -753,8 +826,14 @@ impl<D: Dim> System<D> {
         let h = 0.5 * dt;
         let vb = D::unit(0) * (-self.drive.bottom_velocity);
         let vt = D::unit(1) * self.plates.top_velocity;
-        let (force, torque, kind, inv_mass, inv_inertia, pab) =
-            (&self.force, &self.torque, &self.kind, &self.inv_mass, &self.inv_inertia, &self.pos_at_build);
+        let (force, torque, kind, inv_mass, inv_inertia, pab) = (
+            &self.force,
+            &self.torque,
+            &self.kind,
+            &self.inv_mass,
+            &self.inv_inertia,
+            &self.pos_at_build,
+        );
         let pos = &mut self.pos;
         let vel = &mut self.vel;
         let omega = &mut self.omega;
@@ -814,7 +893,8 @@ impl<D: Dim> System<D> {
             torque: &mut self.pair_torque,
             diss: &mut self.pair_diss,
         };
-        self.pool.install(|| pair_pass::<D, FRICTION, RECORD>(&ctx, 0, n, out));
+        self.pool
+            .install(|| pair_pass::<D, FRICTION, RECORD>(&ctx, 0, n, out));
 
         // Gather pass.
         let dt = self.law.dt;
@@ -824,10 +904,21 @@ impl<D: Dim> System<D> {
         let walls = &self.walls;
         let nwp = walls.len().max(1);
         let lengths = self.box_lengths;
-        let (acc, pf, pt, rs, rp) =
-            (&self.acc, &self.pair_force, &self.pair_torque, &self.nl.rev_start, &self.nl.rev_pair);
-        let (kind, inv_mass, inv_inertia, mass, radius, pos) =
-            (&self.kind, &self.inv_mass, &self.inv_inertia, &self.mass, &self.radius, &self.pos);
+        let (acc, pf, pt, rs, rp) = (
+            &self.acc,
+            &self.pair_force,
+            &self.pair_torque,
+            &self.nl.rev_start,
+            &self.nl.rev_pair,
+        );
+        let (kind, inv_mass, inv_inertia, mass, radius, pos) = (
+            &self.kind,
+            &self.inv_mass,
+            &self.inv_inertia,
+            &self.mass,
+            &self.radius,
+            &self.pos,
+        );
         let force = &mut self.force;
         let torque = &mut self.torque;
         let vel = &mut self.vel;
@@ -885,8 +976,11 @@ impl<D: Dim> System<D> {
                             let slot = k * nwp + wi;
                             let r = radius[i];
                             let x = pos[i].get(wall.axis);
-                            let (dist, sign) =
-                                if wall.min_side { (x, 1.0) } else { (lengths.get(wall.axis) - x, -1.0) };
+                            let (dist, sign) = if wall.min_side {
+                                (x, 1.0)
+                            } else {
+                                (lengths.get(wall.axis) - x, -1.0)
+                            };
                             let nrm = D::unit(wall.axis) * sign;
                             let delta = r - dist;
                             let hst = &mut wh[slot];
@@ -911,11 +1005,13 @@ impl<D: Dim> System<D> {
                             }
                             let mut vc_old = vc;
                             if FRICTION && hst.overlap > 0.0 {
-                                vc_old = v[k] + D::ang_cross(w[k], nrm * (-(r - 0.5 * hst.overlap)));
+                                vc_old =
+                                    v[k] + D::ang_cross(w[k], nrm * (-(r - 0.5 * hst.overlap)));
                             }
                             let pc = PairConst::new(&law, r, f64::INFINITY, inv_mass[i], 0.0);
-                            let o =
-                                contact::evaluate::<D::Vector, FRICTION>(&law, nrm, delta, pc, vc, vc_old, hst, sp);
+                            let o = contact::evaluate::<D::Vector, FRICTION>(
+                                &law, nrm, delta, pc, vc, vc_old, hst, sp,
+                            );
                             fi += o.force;
                             if FRICTION {
                                 ti += D::moment(li, o.force);
@@ -945,7 +1041,9 @@ impl<D: Dim> System<D> {
                             p.rotational += 0.5 / inv_inertia[i] * w[k].norm2();
                         }
                     }
-                    p.bad = !(p.kinetic.is_finite() && p.rotational.is_finite() && p.diss.total().is_finite());
+                    p.bad = !(p.kinetic.is_finite()
+                        && p.rotational.is_finite()
+                        && p.diss.total().is_finite());
                     *part = p;
                 });
         });
@@ -971,6 +1069,8 @@ impl<D: Dim> System<D> {
     }
 
     fn diagnose(&self) -> StepError {
+        // The initial force evaluation runs with Δt = 0 (see `new`): step 0.
+        let step = if self.law.dt == 0.0 { 0 } else { self.step + 1 };
         for i in 0..self.len() {
             let what = if !self.pos[i].is_finite() {
                 "a non-finite position"
@@ -980,11 +1080,13 @@ impl<D: Dim> System<D> {
                 "a non-finite force"
             } else if !self.omega[i].is_finite() {
                 "a non-finite angular velocity"
+            } else if !(self.mass[i] * self.vel[i].norm2()).is_finite() {
+                "a kinetic energy that overflows"
             } else {
                 continue;
             };
             return StepError::NotFinite {
-                step: self.step + 1,
+                step,
                 grain: self.id[i],
                 kind: self.kind[i],
                 what: what.to_string(),
@@ -992,7 +1094,7 @@ impl<D: Dim> System<D> {
             };
         }
         StepError::NotFinite {
-            step: self.step + 1,
+            step,
             grain: u32::MAX,
             kind: Kind::Free,
             what: "a non-finite energy or dissipation".into(),
@@ -1005,14 +1107,22 @@ impl<D: Dim> System<D> {
         for k in self.nl.start[i] as usize..self.nl.start[i + 1] as usize {
             if self.hist[k].overlap != 0.0 || !self.pair_force[k].is_finite() {
                 let j = self.nl.entries[k].j as usize;
-                s.push(format!("{}(overlap {:e})", self.id[j], self.hist[k].overlap));
+                s.push(format!(
+                    "{}(overlap {:e})",
+                    self.id[j], self.hist[k].overlap
+                ));
             }
         }
-        for &k in &self.nl.rev_pair[self.nl.rev_start[i] as usize..self.nl.rev_start[i + 1] as usize] {
+        for &k in
+            &self.nl.rev_pair[self.nl.rev_start[i] as usize..self.nl.rev_start[i + 1] as usize]
+        {
             let k = k as usize;
             if self.hist[k].overlap != 0.0 || !self.pair_force[k].is_finite() {
                 let owner = self.nl.start.partition_point(|&st| st as usize <= k) - 1;
-                s.push(format!("{}(overlap {:e})", self.id[owner], self.hist[k].overlap));
+                s.push(format!(
+                    "{}(overlap {:e})",
+                    self.id[owner], self.hist[k].overlap
+                ));
             }
         }
         if s.is_empty() {
@@ -1054,7 +1164,8 @@ impl<D: Dim> System<D> {
     /// the neighbour list. Contact histories are kept.
     pub fn scale_axis(&mut self, axis: usize, factor: f64) {
         for i in 0..self.len() {
-            let x = self.pos[i].get(axis) + self.image_count[i][axis] as f64 * self.box_lengths.get(axis);
+            let x = self.pos[i].get(axis)
+                + self.image_count[i][axis] as f64 * self.box_lengths.get(axis);
             self.pos[i].set(axis, x * factor);
             self.image_count[i][axis] = 0;
         }

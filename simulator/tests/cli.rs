@@ -5,8 +5,6 @@
 //! `tests/fixtures/*.toml`, each starting with one or more
 //! `# expect: <substring>` comment lines that must all appear on stderr.
 //!
-//! Tests marked `#[ignore]` document behaviour of the CLI that does not yet
-//! meet the specification (run them with `--ignored`).
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -602,7 +600,6 @@ fn non_finite_state_aborts_the_run_naming_step_grain_and_contacts() {
 // Behaviour that does not (yet) meet the specification.
 
 #[test]
-#[ignore = "bug: [[grain]] errors report line 0 instead of the line of the key"]
 fn grain_errors_name_the_line() {
     let f = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/negative_diameter.toml");
     let o = sim(&["check", s(&f)]);
@@ -616,7 +613,6 @@ fn grain_errors_name_the_line() {
 }
 
 #[test]
-#[ignore = "bug: setup and I/O errors print their cause twice (`{file}: {source}` plus the anyhow chain)"]
 fn errors_are_not_repeated() {
     let tmp = TempDir::new("repeat");
     let f = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/same_position.toml");
@@ -631,7 +627,6 @@ fn errors_are_not_repeated() {
 }
 
 #[test]
-#[ignore = "bug: check prints `valid` on stdout before failing on grain/setup errors"]
 fn check_does_not_call_an_invalid_scene_valid() {
     let f = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/same_position.toml");
     let o = sim(&["check", s(&f)]);
@@ -640,7 +635,6 @@ fn check_does_not_call_an_invalid_scene_valid() {
 }
 
 #[test]
-#[ignore = "bug: setup-level errors (wall on a periodic axis) name neither the key nor the line"]
 fn setup_errors_name_key_and_line() {
     let f = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/wall_on_periodic_axis.toml");
     let err = stderr(&sim(&["check", s(&f)]));
@@ -648,7 +642,6 @@ fn setup_errors_name_key_and_line() {
 }
 
 #[test]
-#[ignore = "bug: a table header with a trailing comment (or a dotted key) loses the line (reports 0)"]
 fn header_comment_keeps_the_line() {
     let tmp = TempDir::new("header");
     let text = TWO_GRAINS.replace("[time]", "[material] # glass\nrestitution = 1.5\n[time]");
@@ -661,7 +654,6 @@ fn header_comment_keeps_the_line() {
 }
 
 #[test]
-#[ignore = "bug: an overflowing initial energy is reported for grain id 4294967295 with no contacts, at `step 1` while setting up"]
 fn overflowing_initial_velocity_names_a_real_grain() {
     let tmp = TempDir::new("overflow");
     let text = TWO_GRAINS.replace("velocity = [0.1, 0.0, 0.0]", "velocity = [1e300, 0.0, 0.0]");
@@ -670,11 +662,14 @@ fn overflowing_initial_velocity_names_a_real_grain() {
     assert_clean_failure(&o, "overflow");
     let err = stderr(&o);
     assert!(!err.contains("4294967295"), "sentinel grain id:\n{err}");
-    assert!(err.contains("grain id 0"), "{err}");
+    // Refused before the run, naming the grain entry and its key.
+    assert!(
+        err.contains("overflow.toml:12: key `grain[0].velocity`"),
+        "{err}"
+    );
 }
 
 #[test]
-#[ignore = "bug: a packing read back from the cache differs by 1 ulp from the freshly generated one (serde_json float parsing), so the first run differs from later ones"]
 fn cached_packing_reproduces_the_fresh_run() {
     let tmp = TempDir::new("cache-repro");
     let p = tmp.write("cell.toml", CELL);

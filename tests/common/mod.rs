@@ -18,9 +18,19 @@ pub fn grain<D: Dim>(id: u32, d: f64, pos: &[f64], vel: &[f64]) -> GrainInit<D> 
 }
 
 /// A setup in a non-periodic box of side `l` (grains placed by the caller).
-pub fn open_box<D: Dim>(l: f64, dt: f64, damping: DampingConvention, e: f64, grains: Vec<GrainInit<D>>) -> Setup<D> {
+pub fn open_box<D: Dim>(
+    l: f64,
+    dt: f64,
+    damping: DampingConvention,
+    e: f64,
+    grains: Vec<GrainInit<D>>,
+) -> Setup<D> {
     Setup {
-        material: Material { damping, restitution: e, ..Material::default() },
+        material: Material {
+            damping,
+            restitution: e,
+            ..Material::default()
+        },
         dt,
         box_lengths: D::Vector::from_slice(&[l, l, l]),
         periodic: [false; 3],

@@ -126,9 +126,16 @@ impl PairConst {
     /// Constants of a pair of radii and inverse masses (0 for a plate or wall).
     #[inline]
     pub fn new(law: &ContactLaw, ri: f64, rj: f64, inv_mi: f64, inv_mj: f64) -> Self {
-        let rstar = if rj.is_finite() { ri * rj / (ri + rj) } else { ri };
+        let rstar = if rj.is_finite() {
+            ri * rj / (ri + rj)
+        } else {
+            ri
+        };
         let mstar = 1.0 / (inv_mi + inv_mj);
-        Self { rstar, damping_prefactor: normal::damping_prefactor(law.beta, law.e_star, mstar) }
+        Self {
+            rstar,
+            damping_prefactor: normal::damping_prefactor(law.beta, law.e_star, mstar),
+        }
     }
 }
 
@@ -176,7 +183,8 @@ pub fn evaluate<V: Vect, const FRICTION: bool>(
         damping += t.damping_part;
         diss.stiffness = t.stiffness_loss;
         if t.sliding {
-            diss.slip = -0.5 * (old_spring.dot(v_old) + t.force.dot(v)) * dt - (t.energy - t.rescaled_energy);
+            diss.slip = -0.5 * (old_spring.dot(v_old) + t.force.dot(v)) * dt
+                - (t.energy - t.rescaled_energy);
         } else {
             diss.stiffness -= 0.5 * (old_spring.dot(v_old) - t.rescaled.dot(v)) * dt;
         }
@@ -186,7 +194,12 @@ pub fn evaluate<V: Vect, const FRICTION: bool>(
     diss.dashpot = -0.5 * (h.damping.dot(v_old) + damping.dot(v)) * dt;
     h.damping = damping;
     h.overlap = delta;
-    PairOutcome { force, dissipation: diss, normal_energy: nf.energy, tangential_energy }
+    PairOutcome {
+        force,
+        dissipation: diss,
+        normal_energy: nf.energy,
+        tangential_energy,
+    }
 }
 
 /// Books the step on which a contact opens (`δ ≤ 0` with a live history) and
@@ -199,7 +212,10 @@ pub fn open<V: Vect, const FRICTION: bool>(
     h: &mut History<V>,
     spring: &mut Spring<V>,
 ) -> Dissipation {
-    let mut d = Dissipation { dashpot: -0.5 * h.damping.dot(v_old) * law.dt, ..Dissipation::default() };
+    let mut d = Dissipation {
+        dashpot: -0.5 * h.damping.dot(v_old) * law.dt,
+        ..Dissipation::default()
+    };
     if FRICTION {
         d.stiffness = spring.force.norm2() * spring.inv_radius * (0.5 / law.kt_factor);
         *spring = Spring::default();
@@ -217,8 +233,16 @@ mod tests {
     fn frictionless_evaluation_has_no_tangential_force() {
         let law = ContactLaw::new(&Material::default(), 0.2);
         let mut h = History::default();
-        let n = V3 { x: 1.0, y: 0.0, z: 0.0 };
-        let v = V3 { x: -0.01, y: 0.02, z: 0.0 };
+        let n = V3 {
+            x: 1.0,
+            y: 0.0,
+            z: 0.0,
+        };
+        let v = V3 {
+            x: -0.01,
+            y: 0.02,
+            z: 0.0,
+        };
         let mut s = Spring::default();
         let pc = PairConst::new(&law, 0.5, 0.5, 1.0, 1.0);
         let o = evaluate::<V3, false>(&law, n, 1e-3, pc, v, v, &mut h, &mut s);

@@ -19,13 +19,25 @@ pub struct NormalForce {
 /// approach); `damping_prefactor = β √((4/3) E* m*)`, so that
 /// `γ_n = β √(m* k_n) = damping_prefactor · √a`.
 #[inline(always)]
-pub fn hertz_tsuji(e_star: f64, damping_prefactor: f64, delta: f64, rstar: f64, vn: f64) -> NormalForce {
+pub fn hertz_tsuji(
+    e_star: f64,
+    damping_prefactor: f64,
+    delta: f64,
+    rstar: f64,
+    vn: f64,
+) -> NormalForce {
     let a = (rstar * delta).sqrt();
     let kn = (4.0 / 3.0) * e_star * a;
     let elastic = kn * delta;
     let gn = damping_prefactor * a.sqrt();
     let magnitude = (elastic - gn * vn).max(0.0);
-    NormalForce { contact_radius: a, damping: gn, magnitude, damping_part: magnitude - elastic, energy: 0.4 * kn * delta * delta }
+    NormalForce {
+        contact_radius: a,
+        damping: gn,
+        magnitude,
+        damping_part: magnitude - elastic,
+        energy: 0.4 * kn * delta * delta,
+    }
 }
 
 /// `β √((4/3) E* m*)` of a pair.

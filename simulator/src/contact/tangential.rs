@@ -97,7 +97,11 @@ pub fn mindlin<V: Vect>(
             rescaled_energy,
         }
     } else {
-        let force = if t2 > 0.0 { trial * (cap / t2.sqrt()) } else { V::default() };
+        let force = if t2 > 0.0 {
+            trial * (cap / t2.sqrt())
+        } else {
+            V::default()
+        };
         spring.force = force;
         TangentialForce {
             force,
@@ -118,8 +122,16 @@ mod tests {
 
     #[test]
     fn coulomb_caps_the_total_force() {
-        let n = V3 { x: 1.0, y: 0.0, z: 0.0 };
-        let vt = V3 { x: 0.0, y: 1.0, z: 0.0 };
+        let n = V3 {
+            x: 1.0,
+            y: 0.0,
+            z: 0.0,
+        };
+        let vt = V3 {
+            x: 0.0,
+            y: 1.0,
+            z: 0.0,
+        };
         let mut s = Spring::default();
         let t = mindlin(&mut s, 0.03, 1.0 / 0.03, 1.647, 0.1, 0.15, 1e-3, n, vt, 0.2);
         assert!(t.sliding);
@@ -130,14 +142,44 @@ mod tests {
     #[test]
     fn rotation_keeps_the_magnitude_and_unloading_scales_it() {
         // Old force partly along the new normal, contact radius halved.
-        let n = V3 { x: 0.0, y: 0.0, z: 1.0 };
-        for old in [V3 { x: 1e-4, y: 0.0, z: 1e-4 }, V3 { x: 1e-4, y: 2e-5, z: 1e-7 }] {
-            let mut s = Spring { force: old, inv_radius: 1.0 / 0.02 };
-            let t = mindlin(&mut s, 0.01, 100.0, 1.647, 0.0, 10.0, 1.0, n, V3::default(), 0.2);
+        let n = V3 {
+            x: 0.0,
+            y: 0.0,
+            z: 1.0,
+        };
+        for old in [
+            V3 {
+                x: 1e-4,
+                y: 0.0,
+                z: 1e-4,
+            },
+            V3 {
+                x: 1e-4,
+                y: 2e-5,
+                z: 1e-7,
+            },
+        ] {
+            let mut s = Spring {
+                force: old,
+                inv_radius: 1.0 / 0.02,
+            };
+            let t = mindlin(
+                &mut s,
+                0.01,
+                100.0,
+                1.647,
+                0.0,
+                10.0,
+                1.0,
+                n,
+                V3::default(),
+                0.2,
+            );
             assert!(s.force.z.abs() < 1e-20);
             assert!((s.force.norm() / (0.5 * old.norm()) - 1.0).abs() < 1e-14);
             // Stiffness loss: |F|²/(2 kt_old) − |B F|²/(2 kt).
-            let want = old.norm2() / (2.0 * 1.647 * 0.02) - 0.25 * old.norm2() / (2.0 * 1.647 * 0.01);
+            let want =
+                old.norm2() / (2.0 * 1.647 * 0.02) - 0.25 * old.norm2() / (2.0 * 1.647 * 0.01);
             assert!((t.stiffness_loss - want).abs() < 1e-14 * want);
         }
     }

@@ -1,0 +1,1076 @@
+//! Robustness: conservation laws, periodic boundaries, determinism and hard
+//! cases (stiff contacts, size ratio 3, grains starting exactly in contact,
+//! fast grains, a 10^7-step run). Every test prints its figures.
+//!
+//! The energy ledger is `L = stored().total() + dissipated − external work`
+//! (SPEC §3); its drift `(L_end − L_start)/L_start` is the accuracy figure.
+
+mod common;
+
+use common::{grain, open_box};
+use grainflow_sim::bench::sheared_setup;
+use grainflow_sim::material::{DampingConvention, Material};
+use grainflow_sim::math::{Dim, Vect, D2, D3};
+use grainflow_sim::packing::{cell, contact_time_at_pressure, Cell, CellParams, SplitMix64};
+use grainflow_sim::setup::{Drive, GrainInit, Kind, Setup};
+use grainflow_sim::system::System;
+use std::collections::HashSet;
+use std::sync::OnceLock;
+use std::time::Instant;
+
+// ---------------------------------------------------------------- helpers
+
+/// Storage index of grain `id`.
+fn idx<D: Dim>(s: &System<D>, id: u32) -> usize {
+    s.id.iter()
+        .position(|&x| x == id)
+        .expect("grain id present")
+}
+
+/// The energy ledger `stored + dissipated − external work`.
+fn ledger<D: Dim>(s: &System<D>) -> f64 {
+    s.stored().total() + s.cumulative.dissipated() - s.cumulative.external_work()
+}
+
+/// `Σ m |v|` over free grains (the momentum normalisation).
+fn sum_m_abs_v<D: Dim>(s: &System<D>) -> f64 {
+    (0..s.len())
+        .filter(|&i| s.kind[i] == Kind::Free)
+        .map(|i| s.mass[i] * s.vel[i].norm())
+        .sum()
+}
+
+/// Largest component of `a − b`.
+fn max_abs_diff<V: Vect>(a: V, b: V) -> f64 {
+    (0..V::LEN)
+        .map(|k| (a.get(k) - b.get(k)).abs())
+        .fold(0.0, f64::max)
+}
+
+/// A box periodic on every axis, no walls, no plates, no gravity, default material.
+fn periodic_box<D: Dim>(lengths: &[f64], dt: f64, grains: Vec<GrainInit<D>>) -> Setup<D> {
+    Setup {
+        material: Material::default(),
+        dt,
+        box_lengths: D::Vector::from_slice(lengths),
+        periodic: [true; 3],
+        walls: Vec::new(),
+        grains,
+        drive: Drive::default(),
+        skin: 0.15,
+    }
+}
+
+/// Minimum-image separation of two points in a box periodic on every axis.
+fn min_image<D: Dim>(a: D::Vector, b: D::Vector, l: D::Vector) -> D::Vector {
+    let mut d = a - b;
+    for k in 0..D::DIM {
+        let lk = l.get(k);
+        d.set(k, d.get(k) - lk * (d.get(k) / lk).round());
+    }
+    d
+}
+
+/// Uniform in `[-a, a]`.
+fn sym(rng: &mut SplitMix64, a: f64) -> f64 {
+    a * (2.0 * rng.uniform() - 1.0)
+}
+
+/// Random vector with components uniform of standard deviation `sd`.
+fn random_vec<V: Vect>(rng: &mut SplitMix64, sd: f64) -> V {
+    let a = sd * 3f64.sqrt();
+    let c = [sym(rng, a), sym(rng, a), sym(rng, a)];
+    V::from_slice(&c)
+}
+
+/// Counts contact starts: call once per step with the system.
+#[derive(Default)]
+struct CollisionCounter {
+    live: HashSet<(u32, u32)>,
+    starts: u64,
+}
+
+impl CollisionCounter {
+    fn update<D: Dim>(&mut self, s: &System<D>) {
+        let mut now = HashSet::with_capacity(self.live.len() + 8);
+        s.for_each_contact(|c| {
+            let (a, b) = (s.id[c.i], s.id[c.j]);
+            now.insert((a.min(b), a.max(b)));
+        });
+        self.starts += now.difference(&self.live).count() as u64;
+        self.live = now;
+    }
+}
+
+/// A granular gas of polydisperse grains (diameters uniform in [0.85, 1.15])
+/// on a jittered lattice, fully periodic: FCC 4 × 4 × 5 cells (320 grains) at
+/// packing fraction 0.47 in 3D, a triangular lattice 16 × 18 (288 disks) at
+/// area fraction 0.65 in 2D. Each grain is displaced by up to `jitter` per
+/// axis, a displacement being rejected when it would create an overlap.
+/// Velocity and angular velocity components uniform with standard deviation
+/// `sd_v` (net momentum not removed).
+fn lattice_gas<D: Dim>(seed: u64, jitter: f64, sd_v: f64, dt: f64) -> Setup<D> {
+    let mut rng = SplitMix64(seed);
+    let three = D::DIM == 3;
+    let n = if three { 4 * 4 * 4 * 5 } else { 16 * 18 };
+    let diam: Vec<f64> = (0..n).map(|_| 1.0 + sym(&mut rng, 0.15)).collect();
+    let vol: f64 = diam.iter().map(|d| D::grain_volume(0.5 * d)).sum();
+    let (mut sites, lengths): (Vec<[f64; 3]>, [f64; 3]) = if three {
+        let (nx, ny, nz) = (4usize, 4usize, 5usize);
+        let a = (vol / 0.47 / (nx * ny * nz) as f64).cbrt();
+        let basis = [
+            [0.0, 0.0, 0.0],
+            [0.5, 0.5, 0.0],
+            [0.5, 0.0, 0.5],
+            [0.0, 0.5, 0.5],
+        ];
+        let mut s = Vec::new();
+        for ix in 0..nx {
+            for iy in 0..ny {
+                for iz in 0..nz {
+                    for b in &basis {
+                        s.push([
+                            (ix as f64 + b[0] + 0.25) * a,
+                            (iy as f64 + b[1] + 0.25) * a,
+                            (iz as f64 + b[2] + 0.25) * a,
+                        ]);
+                    }
+                }
+            }
+        }
+        (s, [nx as f64 * a, ny as f64 * a, nz as f64 * a])
+    } else {
+        let (nc, nr) = (16usize, 18usize);
+        let b = (vol / 0.65 / (nc * nr) as f64 / (0.75f64).sqrt()).sqrt();
+        let h = b * 0.75f64.sqrt();
+        let mut s = Vec::new();
+        for r in 0..nr {
+            for c in 0..nc {
+                s.push([
+                    (c as f64 + 0.5 * (r % 2) as f64 + 0.25) * b,
+                    (r as f64 + 0.5) * h,
+                    0.0,
+                ]);
+            }
+        }
+        (s, [nc as f64 * b, nr as f64 * h, 1.0])
+    };
+    let l = D::Vector::from_slice(&lengths);
+    let overlaps = |sites: &[[f64; 3]], i: usize, p: [f64; 3]| -> bool {
+        (0..sites.len()).any(|j| {
+            j != i && {
+                let d = min_image::<D>(
+                    D::Vector::from_slice(&p),
+                    D::Vector::from_slice(&sites[j]),
+                    l,
+                );
+                d.norm() < 0.5 * (diam[i] + diam[j])
+            }
+        })
+    };
+    for i in 0..n {
+        assert!(
+            !overlaps(&sites, i, sites[i]),
+            "lattice site {i} overlaps before jitter"
+        );
+        for _ in 0..20 {
+            let mut p = sites[i];
+            for c in p.iter_mut().take(D::DIM) {
+                *c += sym(&mut rng, jitter);
+            }
+            if !overlaps(&sites, i, p) {
+                sites[i] = p;
+                break;
+            }
+        }
+    }
+    let grains = (0..n)
+        .map(|i| GrainInit {
+            id: i as u32,
+            kind: Kind::Free,
+            diameter: diam[i],
+            position: D::Vector::from_slice(&sites[i]),
+            velocity: random_vec(&mut rng, sd_v),
+            angular_velocity: random_vec(&mut rng, sd_v),
+        })
+        .collect();
+    periodic_box::<D>(&lengths, dt, grains)
+}
+
+/// Shear-cell parameters of the small test cells (cross-section 6 × 6, 300 free).
+fn cell_params(seed: u64, pressure: f64) -> CellParams {
+    let m = Material::default();
+    CellParams {
+        dim: 3,
+        cross_section: vec![6.0, 6.0],
+        grains: 300,
+        polydispersity: 0.15,
+        plate_thickness: 1.5,
+        seed,
+        pressure,
+        effective_youngs_modulus: m.effective_youngs_modulus,
+        density: m.density,
+    }
+}
+
+/// Cache folder of this file's generated cells (reused across runs).
+fn cache_dir() -> std::path::PathBuf {
+    std::env::temp_dir().join("grainflow-robustness-test-cells")
+}
+
+/// Generates (or loads) a cell once per process.
+fn cached_cell(slot: &'static OnceLock<Cell<D3>>, seed: u64, pressure: f64) -> &'static Cell<D3> {
+    slot.get_or_init(|| {
+        let t = Instant::now();
+        let c = cell::<D3>(&cell_params(seed, pressure), Some(&cache_dir()), 1).expect("cell generation");
+        let free = c.grains.iter().filter(|g| g.kind == Kind::Free).count();
+        println!(
+            "cell seed {seed}, P = {pressure:e}: {} grains ({free} free), box {:?}, ready in {:.2} s",
+            c.grains.len(),
+            c.box_lengths.to_vec(),
+            t.elapsed().as_secs_f64()
+        );
+        c
+    })
+}
+
+static CELL_SEED3: OnceLock<Cell<D3>> = OnceLock::new();
+static CELL_SEED4: OnceLock<Cell<D3>> = OnceLock::new();
+static CELL_STIFF: OnceLock<Cell<D3>> = OnceLock::new();
+
+// ------------------------------------------------ 1. momentum conservation
+
+/// Runs the lattice gas and returns (max relative momentum error, collisions).
+fn momentum_run<D: Dim>(label: &str, dt: f64, steps: u64) -> (f64, u64) {
+    let setup = lattice_gas::<D>(11, 0.05, 1e-3, dt);
+    let mut s = System::new(&setup, 1).unwrap();
+    let p0 = s.momentum();
+    let norm = sum_m_abs_v(&s);
+    let mut counter = CollisionCounter::default();
+    counter.update(&s);
+    let mut worst = 0.0f64;
+    for _ in 0..steps {
+        s.step().unwrap();
+        counter.update(&s);
+        worst = worst.max(max_abs_diff(s.momentum(), p0) / norm);
+    }
+    let p1 = s.momentum();
+    println!(
+        "{label}: {} grains, dt {dt}, {steps} steps, {} collisions ({:.2} per grain), {} rebuilds; \
+         P0 = {:?}, P_end = {:?}, sum m|v| at t = 0: {norm:.4e} (at end {:.4e}); \
+         max_t max_k |P_k(t) − P_k(0)| / sum m|v|(0) = {worst:.3e}",
+        s.len(),
+        counter.starts,
+        counter.starts as f64 / s.len() as f64,
+        s.rebuilds,
+        p0.to_vec(),
+        p1.to_vec(),
+        sum_m_abs_v(&s),
+    );
+    (worst, counter.starts)
+}
+
+/// Pair forces are applied as `+F` on i and `−F` on j and the kicks are
+/// linear, so momentum is conserved up to rounding: each step adds a relative
+/// error of order 1e-16 of `Σ m|v|`, a random walk over 10^4 steps stays near
+/// 1e-14; 1e-12 leaves a factor 100.
+#[test]
+fn momentum_is_conserved_in_a_periodic_gas_3d() {
+    let (err, collisions) = momentum_run::<D3>("3D gas", 0.05, 20_000);
+    assert!(collisions > 320, "too few collisions: {collisions}");
+    assert!(err < 1e-12, "momentum error {err:e}");
+}
+
+#[test]
+fn momentum_is_conserved_in_a_periodic_gas_2d() {
+    let (err, collisions) = momentum_run::<D2>("2D gas", 0.05, 20_000);
+    assert!(collisions > 288, "too few collisions: {collisions}");
+    assert!(err < 1e-12, "momentum error {err:e}");
+}
+
+// ------------------------------------------ 2. periodic boundary straddle
+
+/// Largest absolute disagreement of a per-grain quantity between two systems
+/// (grains matched by id), and its largest magnitude in the first system.
+fn disagreement<D: Dim, V: Vect>(
+    a: &System<D>,
+    b: &System<D>,
+    get: impl Fn(&System<D>, usize) -> V,
+) -> (f64, f64) {
+    let scale = (0..a.len()).map(|i| get(a, i).norm()).fold(0.0, f64::max);
+    let worst =
+        a.id.iter()
+            .enumerate()
+            .map(|(i, &id)| max_abs_diff(get(a, i), get(b, idx(b, id))))
+            .fold(0.0, f64::max);
+    (worst, scale)
+}
+
+/// Relative differences (force, torque, velocity, angular velocity,
+/// position) between the two systems. Each absolute difference is divided by
+/// the peak magnitude of its quantity seen so far in `peak` (updated): the
+/// force by max |F_i|, the torque by max r_i |F_i| (lever arm times force,
+/// since the torque passes through zero), velocities by max |v_i|, spins by
+/// max |ω_i|, positions (modulo the translation) by L.
+fn compare_pair<D: Dim>(
+    a: &System<D>,
+    b: &System<D>,
+    sv: D::Vector,
+    lv: D::Vector,
+    peak: &mut [f64; 4],
+) -> [f64; 5] {
+    let f = disagreement(a, b, |s, i| s.forces()[i]);
+    let t = disagreement(a, b, |s, i| s.torques()[i]);
+    let v = disagreement(a, b, |s, i| s.vel[i]);
+    let w = disagreement(a, b, |s, i| s.omega[i]);
+    let lever = (0..a.len())
+        .map(|i| a.radius[i] * a.forces()[i].norm())
+        .fold(0.0, f64::max);
+    for (p, x) in peak.iter_mut().zip([f.1, lever, v.1, w.1]) {
+        *p = p.max(x);
+    }
+    let rel = |d: f64, p: f64| if p > 0.0 { d / p } else { d };
+    let mut x = 0.0f64;
+    for (i, &id) in a.id.iter().enumerate() {
+        let d = min_image::<D>(a.pos[i] + sv, b.pos[idx(b, id)], lv);
+        x = x.max(d.norm() / lv.get(0));
+    }
+    [
+        rel(f.0, peak[0]),
+        rel(t.0, peak[1]),
+        rel(v.0, peak[2]),
+        rel(w.0, peak[3]),
+        x,
+    ]
+}
+
+/// Runs a pair in contact across the periodic boundaries and the same pair
+/// translated by `shift` (wrapped into the box) side by side for 200 steps;
+/// returns the worst relative differences.
+fn straddle_case<D: Dim>(
+    label: &str,
+    l: f64,
+    pair: [GrainInit<D>; 2],
+    shift: [f64; 3],
+    dt: f64,
+) -> [f64; 5] {
+    let lengths = [l, l, l];
+    let lv = D::Vector::from_slice(&lengths);
+    let sv = D::Vector::from_slice(&shift);
+    let moved: Vec<GrainInit<D>> = pair
+        .iter()
+        .map(|g| {
+            let mut g = *g;
+            for k in 0..D::DIM {
+                g.position
+                    .set(k, (g.position.get(k) + sv.get(k)).rem_euclid(l));
+            }
+            g
+        })
+        .collect();
+    // Sanity: the straddling pair overlaps only through the boundary.
+    let direct = (pair[0].position - pair[1].position).norm();
+    let image = min_image::<D>(pair[0].position, pair[1].position, lv).norm();
+    let rs = 0.5 * (pair[0].diameter + pair[1].diameter);
+    assert!(
+        direct > 2.0 && image < rs,
+        "{label}: direct {direct}, image {image}, r_i + r_j {rs}"
+    );
+    let mut a = System::new(&periodic_box::<D>(&lengths, dt, pair.to_vec()), 1).unwrap();
+    let mut b = System::new(&periodic_box::<D>(&lengths, dt, moved), 1).unwrap();
+    println!(
+        "{label}: overlap {:.4e}, storage order straddle {:?} / interior {:?}",
+        rs - image,
+        a.id,
+        b.id
+    );
+    let mut peak = [0.0f64; 4];
+    let mut worst = compare_pair(&a, &b, sv, lv, &mut peak);
+    println!(
+        "  t = 0: relative differences force {:.2e}, torque {:.2e}",
+        worst[0], worst[1]
+    );
+    let names = [
+        "force",
+        "torque",
+        "velocity",
+        "angular velocity",
+        "position",
+    ];
+    for step in 1..=200u64 {
+        a.step().unwrap();
+        b.step().unwrap();
+        let e = compare_pair(&a, &b, sv, lv, &mut peak);
+        for k in 0..5 {
+            worst[k] = worst[k].max(e[k]);
+        }
+        assert_eq!(
+            a.contact_count(),
+            b.contact_count(),
+            "{label}: contact count at step {step}"
+        );
+        if step == 1 || step == 50 || step == 200 {
+            let i0 = idx(&a, pair[0].id);
+            println!(
+                "  step {step}: contacts {}, |F_0| = {:.3e}, |T_0| = {:.3e}; relative differences: \
+                 force {:.2e}, torque {:.2e}, velocity {:.2e}, angular velocity {:.2e}, position/L {:.2e}",
+                a.contact_count(),
+                a.forces()[i0].norm(),
+                a.torques()[i0].norm(),
+                e[0],
+                e[1],
+                e[2],
+                e[3],
+                e[4],
+            );
+            if step == 1 {
+                assert_eq!(
+                    a.contact_count(),
+                    1,
+                    "{label}: the pair must be in contact after one step"
+                );
+            }
+        }
+    }
+    println!(
+        "  worst over 200 steps: force {:.2e}, torque {:.2e}, velocity {:.2e}, angular velocity {:.2e}, position/L {:.2e}",
+        worst[0], worst[1], worst[2], worst[3], worst[4]
+    );
+    for (name, e) in names.iter().zip(worst) {
+        assert!(e < 1e-12, "{label}: {name} differs by {e:e}");
+    }
+    worst
+}
+
+fn spinning<D: Dim>(id: u32, d: f64, pos: &[f64], vel: &[f64], w: &[f64]) -> GrainInit<D> {
+    GrainInit {
+        angular_velocity: D::AngVector::from_slice(w),
+        ..grain::<D>(id, d, pos, vel)
+    }
+}
+
+/// A contact across the x boundary, across the x and z boundaries (a box
+/// corner) and, in 2D, across x, against the same pair in the interior
+/// (overlap ~1e-2, sliding and spinning, dt = 0.02, 200 steps): forces,
+/// torques, velocities and spins agree to 1e-12 relative to their peak
+/// magnitudes and positions modulo the translation to 1e-12 L. The only
+/// difference between the runs is rounding: positions of size L carry
+/// ~1e-15 absolute error, which the overlap δ ~ 1e-2 amplifies to ~1e-13 in
+/// the Hertz force; the storage order (which grain is i) also differs.
+#[test]
+fn contact_across_the_periodic_boundary_matches_the_interior() {
+    let l = 8.0;
+    let w_a = [1e-3, -2e-3, 3e-3];
+    let w_b = [-2e-3, 1e-3, 5e-4];
+    straddle_case::<D3>(
+        "3D across x",
+        l,
+        [
+            spinning::<D3>(7, 1.0, &[0.2, 4.0, 4.0], &[-1e-3, 2e-3, 0.0], &w_a),
+            spinning::<D3>(3, 0.96, &[l - 0.7, 4.3, 3.8], &[1e-3, -1e-3, 5e-4], &w_b),
+        ],
+        [4.0, 0.0, 0.0],
+        0.02,
+    );
+    straddle_case::<D3>(
+        "3D across x and z (corner)",
+        l,
+        [
+            spinning::<D3>(1, 1.1, &[0.1, 4.0, l - 0.2], &[-1e-3, 2e-3, 1e-3], &w_a),
+            spinning::<D3>(2, 0.9, &[l - 0.8, 3.9, 0.2], &[1e-3, -1e-3, -5e-4], &w_b),
+        ],
+        [3.0, 1.5, 2.5],
+        0.02,
+    );
+    straddle_case::<D2>(
+        "2D across x",
+        l,
+        [
+            spinning::<D2>(5, 1.0, &[0.2, 4.0], &[-1e-3, 2e-3], &[3e-3]),
+            spinning::<D2>(4, 0.96, &[l - 0.7, 4.3], &[1e-3, -1e-3], &[-2e-3]),
+        ],
+        [4.0, 0.0, 0.0],
+        0.02,
+    );
+}
+
+// ------------------------------------------------------- 3. determinism
+
+fn snapshot(s: &System<D3>) -> Vec<u64> {
+    let mut out = Vec::with_capacity(s.len() * 10);
+    for i in 0..s.len() {
+        out.push(s.id[i] as u64);
+        for v in [s.pos[i], s.vel[i], s.omega[i]] {
+            out.extend(v.to_vec().into_iter().map(f64::to_bits));
+        }
+    }
+    out
+}
+
+/// The same sheared cell run twice on 1 thread and once on 2 threads gives a
+/// bitwise identical state after 2000 steps; a different seed gives a
+/// different packing.
+#[test]
+fn sheared_cell_is_bitwise_deterministic_for_any_thread_count() {
+    let c = cached_cell(&CELL_SEED3, 3, 1e-5);
+    let setup = sheared_setup(c, 0.15);
+    let run = |threads: usize| {
+        let t = Instant::now();
+        let mut s = System::new(&setup, threads).unwrap();
+        for _ in 0..2000 {
+            s.step().unwrap();
+        }
+        println!(
+            "  {threads} thread(s): 2000 steps of {} grains in {:.2} s, {} contacts, {} rebuilds, ledger {:.6e}",
+            s.len(),
+            t.elapsed().as_secs_f64(),
+            s.contact_count(),
+            s.rebuilds,
+            ledger(&s)
+        );
+        (
+            snapshot(&s),
+            ledger(&s).to_bits(),
+            s.plates.top_displacement.to_bits(),
+        )
+    };
+    let a = run(1);
+    let b = run(1);
+    let c2 = run(2);
+    let differing = |x: &[u64], y: &[u64]| x.iter().zip(y).filter(|(p, q)| p != q).count();
+    println!(
+        "determinism: {} words compared; differing 1t/1t: {}, 1t/2t: {}",
+        a.0.len(),
+        differing(&a.0, &b.0),
+        differing(&a.0, &c2.0)
+    );
+    assert!(a == b, "two 1-thread runs differ");
+    assert!(a == c2, "1-thread and 2-thread runs differ");
+
+    let other = cached_cell(&CELL_SEED4, 4, 1e-5);
+    let same_free = c
+        .grains
+        .iter()
+        .zip(&other.grains)
+        .filter(|(p, q)| p.position == q.position && p.diameter == q.diameter)
+        .count();
+    println!(
+        "seed 3 vs seed 4: {} vs {} grains, box y {:.4} vs {:.4}, identical grains {same_free}",
+        c.grains.len(),
+        other.grains.len(),
+        c.box_lengths.get(1),
+        other.box_lengths.get(1)
+    );
+    assert_eq!(
+        same_free, 0,
+        "a different seed must give a different packing"
+    );
+}
+
+// ------------------------------------------------------- 4. hard cases
+
+/// 4a. Stiffness ratio E*/P = 1e7: a sheared cell prepared at P = 1e-7 and
+/// sheared at inertial number 1e-2, dt = t_c/50 (t_c from
+/// `contact_time_at_pressure`). Finite, the top plate pressure settles near
+/// P, and the ledger closes.
+#[test]
+fn stiff_contacts_at_e_over_p_1e7() {
+    let p = 1e-7;
+    let c = cached_cell(&CELL_STIFF, 3, p);
+    let mut setup = sheared_setup(c, 0.15);
+    let tc = contact_time_at_pressure(3, p, 1.0, 6.0 / std::f64::consts::PI);
+    // sheared_setup targets P = 1e-5; rescale the drive to P = 1e-7 at the
+    // same inertial number (U ∝ √P).
+    setup.drive.pressure = p;
+    setup.drive.bottom_velocity *= (p / 1e-5f64).sqrt();
+    setup.dt = tc / 50.0;
+    let mut s = System::new(&setup, 2).unwrap();
+    let cross = c.box_lengths.get(0) * c.box_lengths.get(2);
+    let l0 = ledger(&s);
+    let steps = 4000u64;
+    let mut p_sum = 0.0;
+    let mut p_n = 0;
+    let mut throughput = 0.0f64;
+    for k in 0..steps {
+        if let Err(e) = s.step() {
+            panic!("stiff cell: step {} failed: {e}", k + 1);
+        }
+        assert!(ledger(&s).is_finite());
+        if k >= steps / 2 {
+            p_sum += s.plates.top_force.get(1) / cross;
+            p_n += 1;
+        }
+        throughput =
+            throughput.max(s.cumulative.dissipated().abs() + s.cumulative.external_work().abs());
+    }
+    let l1 = ledger(&s);
+    let p_mean = p_sum / p_n as f64;
+    let drift = (l1 - l0) / l0;
+    println!(
+        "stiff cell: t_c = {tc:.4}, dt = {:.4}, {steps} steps (t = {:.1}, strain {:.2e}), {} contacts; \
+         stored at start {l0:.4e}, dissipated {:.4e}, external work {:.4e}; ledger drift / L0 = {drift:.3e}, \
+         / (|W| + |D|) = {:.3e}; top plate pressure (second half mean) {p_mean:.4e} = {:.4} P, \
+         gap {:.4} -> {:.4}",
+        setup.dt,
+        s.time,
+        setup.drive.bottom_velocity * s.time / s.plate_gap(),
+        s.contact_count(),
+        s.cumulative.dissipated(),
+        s.cumulative.external_work(),
+        (l1 - l0) / throughput,
+        p_mean / p,
+        s.plates.initial_gap,
+        s.plate_gap(),
+    );
+    assert!(
+        p_mean > 0.5 * p && p_mean < 2.0 * p,
+        "top plate pressure {p_mean:e} vs P = {p:e}"
+    );
+    assert!(drift.abs() < 1e-3, "ledger drift {drift:e}");
+}
+
+/// One binary collision in an open box; returns (restitution of the normal
+/// relative velocity, relative ledger error, relative momentum error).
+fn binary<D: Dim>(
+    label: &str,
+    da: f64,
+    db: f64,
+    angle_deg: f64,
+    v: f64,
+    dt: f64,
+) -> (f64, f64, f64) {
+    let rs = 0.5 * (da + db);
+    let th = angle_deg.to_radians();
+    // b moves along −x towards a; the impact normal makes `angle` with x.
+    let a = grain::<D>(0, da, &[10.0, 10.0, 10.0], &[0.0, 0.0, 0.0]);
+    let pb = [
+        10.0 + (rs + 1e-3) * th.cos(),
+        10.0 + (rs + 1e-3) * th.sin(),
+        10.0,
+    ];
+    let b = grain::<D>(1, db, &[pb[0] + 2e-3, pb[1], pb[2]], &[-v, 0.0, 0.0]);
+    let setup = open_box::<D>(20.0, dt, DampingConvention::Paper, 0.7, vec![a, b]);
+    let mut s = System::new(&setup, 1).unwrap();
+    let l0 = ledger(&s);
+    let p0 = s.momentum();
+    let (ia, ib) = (idx(&s, 0), idx(&s, 1));
+    let (mut touched, mut steps) = (false, 0u64);
+    let mut n0 = D::Vector::default();
+    while steps < 10_000_000 {
+        s.step().unwrap();
+        steps += 1;
+        let c = s.contact_count();
+        if c > 0 && !touched {
+            touched = true;
+            let d = s.pos[ib] - s.pos[ia];
+            n0 = d * (1.0 / d.norm());
+        }
+        if touched && c == 0 {
+            break;
+        }
+    }
+    let l1 = ledger(&s);
+    let dv0 = (D::Vector::from_slice(&[-v, 0.0, 0.0])).dot(n0);
+    let dv1 = (s.vel[ib] - s.vel[ia]).dot(n0);
+    let e = -dv1 / dv0;
+    let dp = max_abs_diff(s.momentum(), p0) / sum_m_abs_v(&s).max(1e-300);
+    let err = (l1 - l0) / l0;
+    println!(
+        "  {label}: d {da}/{db}, angle {angle_deg}°, v {v}, dt {dt}: {steps} steps, normal restitution {e:.5}, \
+         ledger error {err:.3e} (dissipated {:.3e} of {l0:.3e}; slip {:.3e}), momentum error {dp:.2e}",
+        s.cumulative.dissipated(),
+        s.cumulative.slip,
+    );
+    (e, err, dp)
+}
+
+/// 4b. Size ratio 3 (diameters 0.5 and 1.5; mass ratio 27): head-on and
+/// oblique impacts in an open box, small grain onto large and large onto
+/// small, then a periodic bidisperse mixture.
+///
+/// Tolerances: the head-on restitution of this law depends on β only (SPEC
+/// §2), so it must be the paper value 0.7877 ± 0.002 as for equal grains
+/// (collisions.rs); the ledger error of one collision is second order in dt
+/// (SPEC: < 1e-5 of the impact energy at dt = 0.002 for d = 1); at dt = 0.01
+/// with ~600 steps per contact we allow 1e-4.
+#[test]
+fn size_ratio_three_collisions_close_the_ledger() {
+    let dt = 0.01;
+    for (da, db) in [(1.5, 0.5), (0.5, 1.5)] {
+        for angle in [0.0, 30.0, 60.0] {
+            let (e, err, dp) = binary::<D3>("3D", da, db, angle, 1e-3, dt);
+            if angle == 0.0 {
+                assert!((e - 0.7877).abs() < 0.002, "head-on restitution {e}");
+            }
+            assert!(err.abs() < 1e-4, "ledger error {err:e}");
+            assert!(dp < 1e-12, "momentum error {dp:e}");
+        }
+        let (e, err, _) = binary::<D2>("2D", da, db, 45.0, 1e-3, dt);
+        assert!(
+            err.abs() < 1e-4,
+            "2D ledger error {err:e} (restitution {e})"
+        );
+    }
+
+    // Periodic mixture: 30 grains of d = 1.5 and 100 of d = 0.5 in a 6^3
+    // box (packing fraction 0.28), random sequential placement.
+    let mut rng = SplitMix64(5);
+    let l = 6.0;
+    let lv = <D3 as Dim>::Vector::from_slice(&[l, l, l]);
+    let mut grains: Vec<GrainInit<D3>> = Vec::new();
+    for id in 0..130u32 {
+        let d = if id < 30 { 1.5 } else { 0.5 };
+        loop {
+            let p = [l * rng.uniform(), l * rng.uniform(), l * rng.uniform()];
+            let pv = <D3 as Dim>::Vector::from_slice(&p);
+            if grains
+                .iter()
+                .all(|g| min_image::<D3>(pv, g.position, lv).norm() > 0.5 * (d + g.diameter) + 0.01)
+            {
+                let v: [f64; 3] = [
+                    sym(&mut rng, 2e-3),
+                    sym(&mut rng, 2e-3),
+                    sym(&mut rng, 2e-3),
+                ];
+                grains.push(grain::<D3>(id, d, &p, &v));
+                break;
+            }
+        }
+    }
+    let dt = 0.05;
+    let mut s = System::new(&periodic_box::<D3>(&[l, l, l], dt, grains), 1).unwrap();
+    let l0 = ledger(&s);
+    let p0 = s.momentum();
+    let norm = sum_m_abs_v(&s);
+    let mut counter = CollisionCounter::default();
+    for _ in 0..10_000 {
+        s.step().unwrap();
+        counter.update(&s);
+    }
+    let err = (ledger(&s) - l0) / l0;
+    let dp = max_abs_diff(s.momentum(), p0) / norm;
+    println!(
+        "periodic mixture: 130 grains, dt {dt}, 10000 steps, {} collisions; kinetic {:.3e} -> {:.3e}, \
+         dissipated {:.3e}; ledger drift {err:.3e}; momentum error {dp:.2e}",
+        counter.starts,
+        l0,
+        s.stored().kinetic,
+        s.cumulative.dissipated()
+    );
+    assert!(counter.starts > 100);
+    // Each collision contributes a second-order error; at ~100 steps per
+    // small-small contact the total over many collisions stays below 1e-3.
+    assert!(err.abs() < 1e-3, "mixture ledger drift {err:e}");
+    assert!(dp < 1e-12, "mixture momentum error {dp:e}");
+}
+
+/// Finds a placement of grain b at nominal distance `r_a + r_b` from grain a
+/// (direction in the x–y plane) for which the simulator's own arithmetic
+/// (`d² = 0 + dx² + dy² + dz²`) gives `d² < (r_a + r_b)²` while
+/// `sqrt(d²) == r_a + r_b`: a listed contact with overlap exactly 0.
+fn degenerate_touching_position(xa: [f64; 3], rs: f64) -> [f64; 3] {
+    for k in 0..100_000 {
+        let th = 0.3 + 1e-4 * k as f64;
+        let xb = [xa[0] + rs * th.cos(), xa[1] + rs * th.sin(), xa[2]];
+        let dx = [xa[0] - xb[0], xa[1] - xb[1], xa[2] - xb[2]];
+        let d2 = 0.0 + dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2];
+        if d2 < rs * rs && d2.sqrt() == rs {
+            return xb;
+        }
+    }
+    panic!("no degenerate placement found");
+}
+
+/// 4c. Grains starting exactly in contact (centre distance r_i + r_j, either
+/// exactly representable along an axis or the nearest representable oblique
+/// placement), at rest or approaching: every step Ok, the ledger finite at
+/// every step, repulsion along +n on the grain that is pushed, ledger closed
+/// to 1e-4 after the collision (see 4b).
+#[test]
+fn grains_starting_exactly_in_contact() {
+    let dt = 0.01;
+    let (da, db) = (1.0, 0.9);
+    let rs = 0.5 * (da + db);
+    let xa = [10.0, 10.0, 10.0];
+    let axis = [xa[0] + rs, xa[1], xa[2]];
+    let oblique = degenerate_touching_position(xa, rs);
+    let d = [oblique[0] - xa[0], oblique[1] - xa[1], 0.0];
+    println!(
+        "oblique placement: b at {oblique:?}, computed d² = {:.17e} < (r_a + r_b)² = {:.17e}, sqrt(d²) = r_a + r_b = {rs}",
+        0.0 + d[0] * d[0] + d[1] * d[1],
+        rs * rs
+    );
+    let mut failures = Vec::new();
+    for (place, xb) in [("axis", axis), ("oblique", oblique)] {
+        let dir = {
+            let v = [xb[0] - xa[0], xb[1] - xa[1], xb[2] - xa[2]];
+            let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            [v[0] / n, v[1] / n, v[2] / n]
+        };
+        for speed in [0.0, 1e-3] {
+            // b approaches a along the line of centres, with a tangential
+            // component and a spin so that the Mindlin spring is loaded.
+            let vb = [
+                -speed * dir[0] + 0.3 * speed * dir[1],
+                -speed * dir[1] - 0.3 * speed * dir[0],
+                0.0,
+            ];
+            let a = grain::<D3>(0, da, &xa, &[0.0, 0.0, 0.0]);
+            let b = GrainInit {
+                angular_velocity: <D3 as Dim>::AngVector::from_slice(&[0.0, 0.0, speed]),
+                ..grain::<D3>(1, db, &xb, &vb)
+            };
+            let label = format!("{place}, approach speed {speed}");
+            let mut s = System::new(
+                &open_box::<D3>(20.0, dt, DampingConvention::Paper, 0.7, vec![a, b]),
+                1,
+            )
+            .unwrap();
+            let l0 = ledger(&s);
+            println!(
+                "  {label}: at t = 0 stored {:?}, contacts {}",
+                s.stored(),
+                s.contact_count()
+            );
+            let mut outcome = Ok(());
+            let mut first_force = None;
+            for k in 0..3000u64 {
+                if let Err(e) = s.step() {
+                    outcome = Err(format!("step {} returned an error: {e}", k + 1));
+                    break;
+                }
+                let l = ledger(&s);
+                let ib = idx(&s, 1);
+                if first_force.is_none() && s.forces()[ib].norm() > 0.0 {
+                    first_force = Some((k + 1, s.forces()[ib]));
+                }
+                if !l.is_finite() || !s.pos[ib].is_finite() || !s.vel[ib].is_finite() {
+                    outcome = Err(format!(
+                        "non-finite ledger {l} at step {} (stored {:?})",
+                        k + 1,
+                        s.stored()
+                    ));
+                    break;
+                }
+            }
+            if outcome.is_ok() && !l0.is_finite() {
+                outcome = Err(format!(
+                    "non-finite ledger at t = 0 (stored {:?})",
+                    s.stored()
+                ));
+            }
+            if let Err(msg) = outcome {
+                println!("  {label}: FAILED: {msg}");
+                failures.push(format!("{label}: {msg}"));
+                continue;
+            }
+            let (ia, ib) = (idx(&s, 0), idx(&s, 1));
+            if speed == 0.0 {
+                // Nothing may happen: no force, no motion.
+                let moved = (s.pos[ib] - <D3 as Dim>::Vector::from_slice(&xb)).norm();
+                println!(
+                    "  {label}: after 3000 steps |F_b| = {:e}, b moved {moved:e}, ledger {:e}",
+                    s.forces()[ib].norm(),
+                    ledger(&s)
+                );
+                if moved > 1e-12 || s.forces()[ib].norm() > 1e-12 {
+                    failures.push(format!("{label}: resting grains moved by {moved:e}"));
+                }
+            } else {
+                let (k1, f1) = first_force.expect("the approaching pair must collide");
+                let n_ab = <D3 as Dim>::Vector::from_slice(&dir);
+                let err = (ledger(&s) - l0) / l0;
+                let e = -((s.vel[ib] - s.vel[ia]).dot(n_ab)) / speed;
+                println!(
+                    "  {label}: first force on b at step {k1}: {:?} (F·n_ab = {:.3e} > 0 pushes b away), \
+                     normal restitution {e:.5}, ledger error {err:.3e}, contacts at end {}",
+                    f1.to_vec(),
+                    f1.dot(n_ab),
+                    s.contact_count()
+                );
+                if f1.dot(n_ab) <= 0.0 {
+                    failures.push(format!("{label}: first force on b points towards a"));
+                }
+                if err.abs() >= 1e-4 || s.contact_count() != 0 {
+                    failures.push(format!(
+                        "{label}: ledger error {err:e}, contacts {}",
+                        s.contact_count()
+                    ));
+                }
+            }
+        }
+    }
+    assert!(failures.is_empty(), "failures:\n{}", failures.join("\n"));
+}
+
+/// 4d. Fast grains across the periodic boundary.
+///
+/// (i) Galilean boost: a pair moving together at 0.5 along x (relative
+/// approach 0.01, oblique, spinning) in a periodic box of length 6 at
+/// dt = 0.28, i.e. 0.14 per step against a skin of 0.15: the list is rebuilt
+/// on every step, the pair crosses the boundary dozens of times, collides
+/// while straddling it, and its relative motion, spins and dissipation agree
+/// with the same collision in the rest frame to 1e-9 (rounding of positions
+/// of size L; the boost is exact otherwise); momentum conserved to 1e-12.
+///
+/// (ii) A grain at 0.5 hitting a resting grain across the boundary
+/// (dt = 0.02, ~160 steps per contact): ledger closes to 1e-4 of the impact
+/// energy, momentum to 1e-12.
+#[test]
+fn fast_grains_across_the_periodic_boundary() {
+    let l = 6.0;
+    let dt = 0.28;
+    let boost = 0.5;
+    let make = |u: f64| {
+        // Contact starts at t ≈ 0.5/0.01 = 50 when a's front is near x = L.
+        let a = spinning::<D3>(
+            0,
+            1.0,
+            &[2.45, 3.0, 3.0],
+            &[u + 0.005, 0.0, 0.0],
+            &[0.0, 0.0, 2e-3],
+        );
+        let b = spinning::<D3>(
+            1,
+            0.9,
+            &[2.45 + 0.95 + 0.5, 3.25, 3.0],
+            &[u - 0.005, 0.0, 0.0],
+            &[0.0, 1e-3, 0.0],
+        );
+        periodic_box::<D3>(&[l, l, l], dt, vec![a, b])
+    };
+    let mut s = System::new(&make(boost), 1).unwrap();
+    let mut r = System::new(&make(0.0), 1).unwrap();
+    let r_l0 = ledger(&r);
+    let p0 = s.momentum();
+    let norm = sum_m_abs_v(&s);
+    let (mut steps_in_contact, mut straddling_contact_steps) = (0u64, 0u64);
+    let steps = 1500u64;
+    let mut worst_rel_v = 0.0f64;
+    for _ in 0..steps {
+        s.step().unwrap();
+        r.step().unwrap();
+        let (ia, ib) = (idx(&s, 0), idx(&s, 1));
+        if s.contact_count() > 0 {
+            steps_in_contact += 1;
+            // Straddling: the centres are on either side of the x boundary.
+            if (s.pos[ia].get(0) - s.pos[ib].get(0)).abs() > 0.5 * l {
+                straddling_contact_steps += 1;
+            }
+        }
+        let (ja, jb) = (idx(&r, 0), idx(&r, 1));
+        let rel_s = s.vel[ia] - s.vel[ib];
+        let rel_r = r.vel[ja] - r.vel[jb];
+        worst_rel_v = worst_rel_v.max(max_abs_diff(rel_s, rel_r) / 0.01);
+        assert_eq!(s.contact_count(), r.contact_count());
+    }
+    let (ia, ja) = (idx(&s, 0), idx(&r, 0));
+    let crossings = ((s.unwrapped_position(ia).get(0) - s.pos[ia].get(0)) / l).round();
+    let dw = max_abs_diff(s.omega[ia], r.omega[ja]) / r.omega[ja].norm();
+    let diss_s = s.cumulative.dissipated();
+    let diss_r = r.cumulative.dissipated();
+    let dp = max_abs_diff(s.momentum(), p0) / norm;
+    let e_rel = 0.5 * (s.mass[0] * s.mass[1] / (s.mass[0] + s.mass[1])) * 0.01f64.powi(2);
+    let err_r = (ledger(&r) - r_l0) / e_rel;
+    println!(
+        "boosted pair: dt {dt}, speed {boost} ({:.3} per step, skin 0.15), {steps} steps, {} rebuilds, \
+         grain a crossed the x boundary {crossings} times; {steps_in_contact} steps in contact, \
+         {straddling_contact_steps} of them straddling the boundary; relative velocity boosted vs rest frame \
+         {worst_rel_v:.2e} (of 0.01), spin {dw:.2e}; dissipated {diss_s:.6e} vs {diss_r:.6e} (rel {:.2e}); \
+         momentum error {dp:.2e}; rest-frame ledger error / impact energy {err_r:.3e}",
+        boost * dt,
+        s.rebuilds,
+        (diss_s - diss_r).abs() / diss_r,
+    );
+    assert!(s.rebuilds >= steps, "the list must be rebuilt every step");
+    assert!(crossings >= 30.0);
+    assert!(steps_in_contact > 10 && straddling_contact_steps > 0);
+    assert!(worst_rel_v < 1e-9 && dw < 1e-9 && (diss_s - diss_r).abs() < 1e-9 * diss_r);
+    assert!(dp < 1e-12);
+
+    // (ii) fast impact across the boundary.
+    let dt = 0.02;
+    let a = spinning::<D3>(
+        0,
+        1.0,
+        &[l - 2.0, 3.0, 3.0],
+        &[boost, 0.0, 0.0],
+        &[0.0, 0.0, 0.0],
+    );
+    let b = spinning::<D3>(1, 1.0, &[0.3, 3.2, 3.0], &[0.0, 0.0, 0.0], &[0.0, 0.0, 0.0]);
+    let mut s = System::new(&periodic_box::<D3>(&[l, l, l], dt, vec![a, b]), 1).unwrap();
+    let l0 = ledger(&s);
+    let p0 = s.momentum();
+    let norm = sum_m_abs_v(&s);
+    let mut counter = CollisionCounter::default();
+    let mut max_overlap = 0.0f64;
+    for _ in 0..400 {
+        s.step().unwrap();
+        counter.update(&s);
+        s.for_each_contact(|c| max_overlap = max_overlap.max(c.overlap));
+    }
+    let err = (ledger(&s) - l0) / l0;
+    let dp = max_abs_diff(s.momentum(), p0) / norm;
+    println!(
+        "fast impact: speed {boost}, dt {dt}, {} contact(s), max overlap {max_overlap:.3}, contacts at end {}, \
+         dissipated {:.3e} of {l0:.3e}; ledger error {err:.3e}, momentum error {dp:.2e}; velocities a {:?} b {:?}",
+        counter.starts,
+        s.contact_count(),
+        s.cumulative.dissipated(),
+        s.vel[idx(&s, 0)].to_vec(),
+        s.vel[idx(&s, 1)].to_vec()
+    );
+    assert_eq!(counter.starts, 1);
+    assert_eq!(s.contact_count(), 0);
+    assert!(err.abs() < 1e-4, "fast impact ledger error {err:e}");
+    assert!(dp < 1e-12);
+}
+
+/// 4e. 10^7 steps of the SI settling scene with 16 grains (one layer on the
+/// floor of a 5 × 5 periodic cross-section, g = 1e-7, dt = 0.2; t = 2e6,
+/// 40 times the SI's 5e4). The ledger drift is normalised, as in the SI, by
+/// the initial total energy with the floor at y = 0; the SI reports 0.5 % at
+/// dt = 0.2 for the settling itself; after the grains come to rest the
+/// ledger must stop drifting, so we require |drift| < 1e-2 and the drift over
+/// the last half of the run below 1e-3.
+#[test]
+fn ten_million_steps_stay_bounded() {
+    let n = 16;
+    let setup = grainflow_sim::scenarios::settling::<D3>(n, 0.2, 9);
+    let mut s = System::new(&setup, 1).unwrap();
+    let l0 = ledger(&s);
+    let total = 10_000_000u64;
+    let t = Instant::now();
+    let mut at_half = 0.0;
+    let mut worst = 0.0f64;
+    for k in 0..total {
+        if let Err(e) = s.step() {
+            panic!("long run: step {} failed: {e}", k + 1);
+        }
+        if k % 100_000 == 99_999 {
+            let d = (ledger(&s) - l0) / l0;
+            assert!(d.is_finite());
+            worst = worst.max(d.abs());
+            if k + 1 == total / 2 {
+                at_half = d;
+            }
+        }
+    }
+    let el = t.elapsed().as_secs_f64();
+    let drift = (ledger(&s) - l0) / l0;
+    println!(
+        "long run: {n} grains, {total} steps (t = {:.3e}) in {el:.1} s ({:.3e} steps/s), {} rebuilds, {} contacts; \
+         ledger L0 = {l0:.4e}; drift at half {at_half:.3e}, at end {drift:.3e}, max |drift| {worst:.3e}; \
+         kinetic at end {:.3e}",
+        s.time,
+        total as f64 / el,
+        s.rebuilds,
+        s.contact_count(),
+        s.stored().kinetic
+    );
+    assert!(drift.abs() < 1e-2, "long-run drift {drift:e}");
+    assert!(
+        (drift - at_half).abs() < 1e-3,
+        "drift still moving: {at_half:e} -> {drift:e}"
+    );
+}

@@ -1,0 +1,72 @@
+//! A generated 3D shear cell at an inertial number near 1e-2: the servo holds
+//! the imposed pressure (validation item 6) and the steady flow has the plate
+//! friction and bulk packing fraction of the literature for μ_g ≈ 0.15
+//! (item 7: `mu_plate` in [0.25, 0.45], `phi_bulk` in [0.55, 0.63]; e.g.
+//! da Cruz et al., PRE 72, 021309 (2005); Chialvo et al., PRE 85, 021305 (2012)).
+
+use grainflow_sim::material::Material;
+use grainflow_sim::math::D3;
+use grainflow_sim::packing::{cell, CellParams};
+use grainflow_sim::run::{run, RunOptions};
+use grainflow_sim::setup::{Drive, Setup};
+use grainflow_sim::system::System;
+
+#[test]
+fn sheared_cell_holds_pressure_and_has_literature_friction_and_packing() {
+    let m = Material::default();
+    let (p, n) = (1e-5, 600usize);
+    let params = CellParams {
+        dim: 3,
+        cross_section: vec![6.0, 6.0],
+        grains: n,
+        polydispersity: 0.15,
+        plate_thickness: 1.5,
+        seed: 11,
+        pressure: p,
+        effective_youngs_modulus: m.effective_youngs_modulus,
+        density: m.density,
+    };
+    let cache = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("packings");
+    let c = cell::<D3>(&params, Some(&cache), 2).unwrap();
+    // Free height H ≈ N V/(φ A) with φ ≈ 0.58; I = (U/H) d √(ρ/P) = 1e-2.
+    let h = n as f64 * std::f64::consts::PI / 6.0 / (0.58 * 36.0);
+    let u = 1e-2 * h / (m.density / p).sqrt();
+    let setup = Setup {
+        material: m,
+        dt: 0.2,
+        box_lengths: c.box_lengths,
+        periodic: c.periodic,
+        walls: vec![],
+        grains: c.grains.clone(),
+        drive: Drive {
+            bottom_velocity: u,
+            pressure: p,
+            servo_damping: 10.0,
+            ..Drive::default()
+        },
+        skin: 0.15,
+    };
+    let mut s = System::new(&setup, 2).unwrap();
+    // Shear strain 4 (U t / H): the second half (strain 2 to 4) is steady.
+    let steps = (4.0 * h / u / 0.2) as u64;
+    let opts = RunOptions {
+        steps,
+        thermo_every: 1000,
+        progress: false,
+    };
+    let sum = run(&mut s, "shear", &opts, |_| Ok(())).unwrap();
+    let mu = sum.mu_plate.unwrap();
+    let phi = sum.phi_bulk.unwrap();
+    let ptop = sum.top_pressure.unwrap();
+    println!(
+        "steps {steps}, U = {u:.3e}, H = {h:.2}: mu_plate = {mu:.4}, phi_bulk = {phi:.4}, top pressure / P = {:.5}, drift {:.2e}",
+        ptop / p,
+        sum.energy.drift
+    );
+    assert!(
+        (ptop / p - 1.0).abs() < 0.01,
+        "servo: top pressure {ptop} vs P = {p}"
+    );
+    assert!((0.25..=0.45).contains(&mu), "mu_plate = {mu}");
+    assert!((0.55..=0.63).contains(&phi), "phi_bulk = {phi}");
+}

@@ -210,6 +210,7 @@ fn cell_params(seed: u64, pressure: f64) -> CellParams {
         pressure,
         effective_youngs_modulus: m.effective_youngs_modulus,
         density: m.density,
+        friction: m.friction,
     }
 }
 
@@ -656,10 +657,21 @@ fn binary<D: Dim>(
     let (ia, ib) = (idx(&s, 0), idx(&s, 1));
     let (mut touched, mut steps) = (false, 0u64);
     let mut n0 = D::Vector::default();
+    let (mut min_diss, mut min_slip) = (f64::INFINITY, f64::INFINITY);
+    let (mut min_step, mut first_step) = (0u64, 0u64);
     while steps < 10_000_000 {
         s.step().unwrap();
         steps += 1;
+        let dd = s.last_step_dissipation();
+        if dd.total() < min_diss {
+            min_step = steps;
+        }
+        min_diss = min_diss.min(dd.total());
+        min_slip = min_slip.min(dd.slip);
         let c = s.contact_count();
+        if c > 0 && !touched {
+            first_step = steps;
+        }
         if c > 0 && !touched {
             touched = true;
             let d = s.pos[ib] - s.pos[ia];
@@ -677,9 +689,11 @@ fn binary<D: Dim>(
     let err = (l1 - l0) / l0;
     println!(
         "  {label}: d {da}/{db}, angle {angle_deg}°, v {v}, dt {dt}: {steps} steps, normal restitution {e:.5}, \
-         ledger error {err:.3e} (dissipated {:.3e} of {l0:.3e}; slip {:.3e}), momentum error {dp:.2e}",
+         ledger error {err:.3e} (dissipated {:.3e} of {l0:.3e}; slip {:.3e}), momentum error {dp:.2e}; \
+         most negative one-step dissipation {min_diss:.3e} (slip part {min_slip:.3e}) at contact step {}",
         s.cumulative.dissipated(),
         s.cumulative.slip,
+        min_step as i64 - first_step as i64 + 1,
     );
     (e, err, dp)
 }
@@ -1073,4 +1087,57 @@ fn ten_million_steps_stay_bounded() {
         (drift - at_half).abs() < 1e-3,
         "drift still moving: {at_half:e} -> {drift:e}"
     );
+}
+
+#[test]
+fn zz_scratch_packing() {
+    let p: f64 = std::env::var("ZP").unwrap().parse().unwrap();
+    let cs: f64 = std::env::var("ZC").unwrap().parse().unwrap();
+    let n: usize = std::env::var("ZN").unwrap().parse().unwrap();
+    let mut prm = cell_params(3, p);
+    let dim: usize = std::env::var("ZD").unwrap().parse().unwrap();
+    prm.dim = dim;
+    prm.cross_section = if dim == 3 { vec![cs, cs] } else { vec![cs] };
+    prm.grains = n;
+    let t = Instant::now();
+    let r = if dim == 3 { cell::<D3>(&prm, None, 1).map(|c| c.grains.len()) } else { cell::<D2>(&prm, None, 1).map(|c| c.grains.len()) };
+    println!("P {p}: {:?} in {:.1} s", r, t.elapsed().as_secs_f64());
+}
+
+#[test]
+fn zz_scratch_speed() {
+    for n in [1usize, 4, 16] {
+        for th in [1usize, 2] {
+            let setup = grainflow_sim::scenarios::settling::<D3>(n, 0.2, 9);
+            let mut s = System::new(&setup, th).unwrap();
+            let t = Instant::now();
+            let cpu0 = std::fs::read_to_string("/proc/self/stat").unwrap();
+            for _ in 0..200_000 {
+                s.step().unwrap();
+            }
+            let cpu1 = std::fs::read_to_string("/proc/self/stat").unwrap();
+            let f = |x: &str| { let v: Vec<&str> = x.split(' ').collect(); (v[13].parse::<f64>().unwrap(), v[14].parse::<f64>().unwrap()) };
+            let (u0, s0) = f(&cpu0); let (u1, s1) = f(&cpu1);
+            println!("n {n} threads {th}: {:.2} us/step, utime {:.2} s stime {:.2} s", t.elapsed().as_secs_f64() / 2e5 * 1e6, (u1-u0)/100.0, (s1-s0)/100.0);
+        }
+    }
+}
+
+#[test]
+fn zz_scratch_drop() {
+    for (v, dt) in [(0.5, 0.28), (0.5, 0.2), (0.3, 0.28), (0.05, 0.5)] {
+        let mut res = Vec::new();
+        for skin in [0.15, 3.0] {
+            let a = grain::<D3>(0, 1.0, &[8.0, 10.0, 10.0], &[v, 0.0, 0.0]);
+            let b = grain::<D3>(1, 1.0, &[9.5, 10.3, 10.0], &[-v, 0.0, 0.0]);
+            let mut setup = open_box::<D3>(20.0, dt, DampingConvention::Paper, 0.7, vec![a, b]);
+            setup.skin = skin;
+            let mut s = System::new(&setup, 1).unwrap();
+            let l0 = ledger(&s);
+            let mut st = 0;
+            for _ in 0..100 { s.step().unwrap(); if s.contact_count() > 0 { st += 1; } }
+            res.push((skin, st, s.rebuilds, (ledger(&s) - l0) / l0, s.cumulative.dashpot, s.cumulative.stiffness, s.vel[0].to_vec()));
+        }
+        println!("v {v} dt {dt}: {res:?}");
+    }
 }

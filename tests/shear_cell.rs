@@ -14,10 +14,10 @@ use grainflow_sim::system::System;
 #[test]
 fn sheared_cell_holds_pressure_and_has_literature_friction_and_packing() {
     let m = Material::default();
-    let (p, n) = (1e-5, 600usize);
+    let (p, n) = (1e-5, 1000usize);
     let params = CellParams {
         dim: 3,
-        cross_section: vec![6.0, 6.0],
+        cross_section: vec![8.0, 8.0],
         grains: n,
         polydispersity: 0.15,
         plate_thickness: 1.5,
@@ -25,11 +25,12 @@ fn sheared_cell_holds_pressure_and_has_literature_friction_and_packing() {
         pressure: p,
         effective_youngs_modulus: m.effective_youngs_modulus,
         density: m.density,
+        friction: m.friction,
     };
     let cache = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("packings");
     let c = cell::<D3>(&params, Some(&cache), 2).unwrap();
-    // Free height H ≈ N V/(φ A) with φ ≈ 0.58; I = (U/H) d √(ρ/P) = 1e-2.
-    let h = n as f64 * std::f64::consts::PI / 6.0 / (0.58 * 36.0);
+    // Free height H ≈ N V/(φ A) with φ ≈ 0.60; I = (U/H) d √(ρ/P) = 1e-2.
+    let h = n as f64 * std::f64::consts::PI / 6.0 / (0.60 * 64.0);
     let u = 1e-2 * h / (m.density / p).sqrt();
     let setup = Setup {
         material: m,
@@ -47,13 +48,14 @@ fn sheared_cell_holds_pressure_and_has_literature_friction_and_packing() {
         skin: 0.15,
     };
     let mut s = System::new(&setup, 2).unwrap();
-    // Shear strain 4 (U t / H): the second half (strain 2 to 4) is steady.
-    let steps = (4.0 * h / u / 0.2) as u64;
-    let opts = RunOptions {
-        steps,
-        thermo_every: 1000,
-        progress: false,
-    };
+    // The transient from the prepared packing lasts about 0.3 of shear strain
+    // (U t / H); average over strains 0.5 to 3.5. The servo gives
+    // ⟨F_y⟩ − P A = γ_sc Δgap / T exactly, so the window must be long against
+    // the gap fluctuations (about 0.03 d here).
+    let per_strain = h / u / 0.2;
+    let transient = (0.5 * per_strain) as u64;
+    let steps = transient + (3.0 * per_strain) as u64;
+    let opts = RunOptions { steps, thermo_every: 1000, progress: false, average_after: Some(transient) };
     let sum = run(&mut s, "shear", &opts, |_| Ok(())).unwrap();
     let mu = sum.mu_plate.unwrap();
     let phi = sum.phi_bulk.unwrap();

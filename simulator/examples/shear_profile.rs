@@ -21,6 +21,7 @@ fn main() {
         pressure: 1e-5,
         effective_youngs_modulus: m.effective_youngs_modulus,
         density: m.density,
+        friction: m.friction,
     };
     let c = cell::<D3>(&p, Some(std::path::Path::new("/tmp/gfcache")), 2).unwrap();
     let c = tile(&c, 3, 3);

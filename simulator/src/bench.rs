@@ -2,8 +2,9 @@
 //!
 //! 1. Grain-steps per second (all grains, plates included, as LAMMPS counts
 //!    atoms) of dense sheared cells: 3D with 8 000 and 32 000 free grains, a 2D
-//!    cell of 8 000, and a frictionless 3D variant, each at 1 and 2 threads,
-//!    after a shear warm-up. The 32 000 cell is the 8 000 cell tiled 2 × 2 in
+//!    cell of 8 000, a frictionless 3D variant and a 3D variant with gravity
+//!    (what friction and gravity cost), each at 1 and 2 threads, after a
+//!    shear warm-up. The 32 000 cell is the 8 000 cell tiled 2 × 2 in
 //!    x and z (a periodic packing tiles exactly), which saves its preparation.
 //! 2. Speed against error: the SI settling test at `dt` ∈ {0.8, 0.4, 0.2, 0.1},
 //!    its ledger drift and the wall time per unit simulated time.
@@ -118,6 +119,7 @@ fn params(dim: usize, cross: Vec<f64>, n: usize) -> CellParams {
         pressure: 1e-5,
         effective_youngs_modulus: m.effective_youngs_modulus,
         density: m.density,
+        friction: m.friction,
     }
 }
 
@@ -166,6 +168,14 @@ pub fn run_all(quick: bool, cache: Option<&Path>) -> Result<(), String> {
             format!("3D sheared frictionless, {n3} free"),
             Box::new(|t| {
                 let s = sheared_setup(&c3, 0.0);
+                measure(&s, t, warm, steps).map(|r| (r.0, r.1, r.2, s.grains.len()))
+            }),
+        ),
+        (
+            format!("3D sheared with gravity (g = 1e-7, psi = 0), {n3} free"),
+            Box::new(|t| {
+                let mut s = sheared_setup(&c3, 0.15);
+                s.drive.gravity = gravity_vector::<D3>(1e-7, 0.0);
                 measure(&s, t, warm, steps).map(|r| (r.0, r.1, r.2, s.grains.len()))
             }),
         ),

@@ -225,6 +225,7 @@ fn run_dim<D: Dim>(
         steps: steps.unwrap_or(scene.file.time.steps),
         thermo_every: scene.file.output.thermo_every,
         progress: !quiet,
+        average_after: None,
     };
     let mut out: Option<std::io::BufWriter<std::fs::File>> = match &thermo {
         Some(p) => Some(std::io::BufWriter::new(

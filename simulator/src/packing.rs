@@ -7,7 +7,8 @@
 //!    `plate_thickness · d_max` thick, with one diameter of margin;
 //! 2. random sequential addition without overlaps at packing fraction 0.30
 //!    (3D) or 0.45 (2D) in a box periodic on every axis, cross-section fixed;
-//! 3. frictionless, strongly damped (`exact` damping at `e = 0.2`) DEM with
+//! 3. strongly damped (`exact` damping at `e = 0.2`) DEM with the scene's
+//!    grain friction and
 //!    uniaxial affine compression along y, the rate proportional to the
 //!    shortfall of the contact stress `σ_yy` below the preparation pressure
 //!    (the scene's `P`, or `1e-5 E*` when it has none), with a velocity quench
@@ -17,9 +18,10 @@
 //!    thickness form the bottom plate, the next `grains` grains in y order are
 //!    free, the rest form the top plate.
 //!
-//! Unlike the SI (gravitational settling of a large pile), the packing is
-//! frictionless and isotropic in the plane: it starts denser than the sheared
-//! steady state, which then dilates to its own packing fraction.
+//! Unlike the SI (gravitational settling of a large pile), the compression is
+//! uniaxial without gravity; with the grains' own friction it ends close to
+//! (slightly denser than) the sheared steady state, which then dilates a little
+//! to its own packing fraction.
 
 use crate::material::{DampingConvention, Material};
 use crate::math::{Dim, Vect};
@@ -48,15 +50,17 @@ pub struct CellParams {
     pub effective_youngs_modulus: f64,
     /// `ρ`.
     pub density: f64,
+    /// Grain friction used during the compression (the scene's `μ_g`).
+    pub friction: f64,
 }
 
 /// Version of the generation protocol (part of the cache key).
-pub const PACKING_VERSION: u32 = 1;
+pub const PACKING_VERSION: u32 = 2;
 
 impl CellParams {
     fn key(&self) -> String {
         format!(
-            "v{PACKING_VERSION} dim={} cross={:?} n={} poly={:e} plate={:e} seed={} p={:e} E={:e} rho={:e}",
+            "v{PACKING_VERSION} dim={} cross={:?} n={} poly={:e} plate={:e} seed={} p={:e} E={:e} rho={:e} mu={:e}",
             self.dim,
             self.cross_section,
             self.grains,
@@ -65,7 +69,8 @@ impl CellParams {
             self.seed,
             self.pressure,
             self.effective_youngs_modulus,
-            self.density
+            self.density,
+            self.friction
         )
     }
     /// Preparation pressure.
@@ -261,7 +266,7 @@ fn generate<D: Dim>(p: &CellParams, threads: usize) -> Result<Cell<D>, String> {
     let material = Material {
         restitution: 0.2,
         damping: DampingConvention::Exact,
-        friction: 0.0,
+        friction: p.friction,
         effective_youngs_modulus: p.effective_youngs_modulus,
         density: p.density,
         ..Material::default()
@@ -336,6 +341,9 @@ fn generate<D: Dim>(p: &CellParams, threads: usize) -> Result<Cell<D>, String> {
         sys.scale_axis(1, 1.0 - rate);
         for v in sys.vel.iter_mut() {
             *v = *v * 0.8;
+        }
+        for w in sys.omega.iter_mut() {
+            *w = *w * 0.8;
         }
     }
     if !done {

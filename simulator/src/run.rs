@@ -6,11 +6,12 @@
 //! external_work, drift}` with
 //! `drift = (final + dissipated − external_work − initial)/initial`, and for
 //! cells `mu_plate` (mean bottom-plate x-force over mean top-plate y-force over
-//! the second half of the run), `top_pressure` (mean top-plate y-force per
-//! unit cross-section over the second half) and `phi_bulk` (packing fraction
-//! of the middle half of the gap between the plates' inner faces, exact
-//! grain–slab intersection volumes, averaged over thermo samples of the
-//! second half).
+//! the second half of the run, every step), `top_pressure` (mean top-plate
+//! y-force per unit cross-section over the second half, every step) and
+//! `phi_bulk` (packing fraction of the middle half of the gap between the
+//! plates' inner faces, exact grain–slab intersection volumes, averaged over
+//! the thermo samples of the second half). "Second half" can be changed with
+//! [`RunOptions::average_after`].
 
 use crate::math::{Dim, Vect};
 use crate::setup::Kind;
@@ -160,6 +161,9 @@ pub struct RunOptions {
     pub thermo_every: u64,
     /// Progress bar on stderr.
     pub progress: bool,
+    /// Steps (from the start of this run) after which `mu_plate`,
+    /// `top_pressure` and `phi_bulk` are averaged; default: half of `steps`.
+    pub average_after: Option<u64>,
 }
 
 /// Packing fraction of free grains in the slab `y0 ≤ y ≤ y1` (exact intersection volumes).
@@ -217,7 +221,7 @@ pub fn run<D: Dim>(
     let initial = s.stored().total();
     let c0 = s.cumulative;
     on_thermo(&thermo(s)).map_err(RunError::Output)?;
-    let half = s.step + opts.steps / 2;
+    let half = s.step + opts.average_after.unwrap_or(opts.steps / 2).min(opts.steps.saturating_sub(1));
     let end = s.step + opts.steps;
     let (mut fx, mut fy, mut nsamp) = (0.0, 0.0, 0u64);
     let (mut phi, mut nphi) = (0.0, 0u64);

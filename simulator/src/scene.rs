@@ -735,6 +735,7 @@ impl Scene {
                 pressure: f.drive.pressure,
                 effective_youngs_modulus: material.effective_youngs_modulus,
                 density: material.density,
+                friction: material.friction,
             };
             let cell = packing::cell::<D>(&params, cache_dir, threads).map_err(|message| {
                 SceneError::Packing {

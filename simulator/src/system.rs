@@ -328,11 +328,12 @@ fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
                 if !FRICTION || h.overlap <= 0.0 {
                     return vtr;
                 }
+                // |dx_old| = r_i + r_j − δ_old: no square root needed.
                 let dxo = dx - vtr * law.dt;
-                let no = dxo * (1.0 / dxo.norm());
+                let inv_d_old = 1.0 / (rs - h.overlap);
                 let half = 0.5 * h.overlap;
-                vtr + D::ang_cross(wi, no * (-(ri - half)))
-                    - D::ang_cross(ctx.omega[j], no * (rj - half))
+                vtr + D::ang_cross(wi, dxo * (-(ri - half) * inv_d_old))
+                    - D::ang_cross(ctx.omega[j], dxo * ((rj - half) * inv_d_old))
             };
             if d2 >= rs * rs {
                 if h.overlap > 0.0 {

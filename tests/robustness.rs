@@ -577,7 +577,7 @@ fn sheared_cell_is_bitwise_deterministic_for_any_thread_count() {
 #[test]
 fn stiff_contacts_at_e_over_p_1e7() {
     let p = 1e-7;
-    let c = cached_cell(&CELL_STIFF, 3, p);
+    let c = cached_cell(&CELL_SEED3, 3, 1e-5);
     let mut setup = sheared_setup(c, 0.15);
     let tc = contact_time_at_pressure(3, p, 1.0, 6.0 / std::f64::consts::PI);
     // sheared_setup targets P = 1e-5; rescale the drive to P = 1e-7 at the
@@ -597,6 +597,17 @@ fn stiff_contacts_at_e_over_p_1e7() {
             panic!("stiff cell: step {} failed: {e}", k + 1);
         }
         assert!(ledger(&s).is_finite());
+        if (k + 1) % 250 == 0 {
+            println!(
+                "  step {}: top plate pressure {:.4e} ({:.3} P), gap {:.5}, kinetic {:.3e}, ledger drift {:.3e}",
+                k + 1,
+                s.plates.top_force.get(1) / cross,
+                s.plates.top_force.get(1) / cross / p,
+                s.plate_gap(),
+                s.stored().kinetic,
+                (ledger(&s) - l0) / l0
+            );
+        }
         if k >= steps / 2 {
             p_sum += s.plates.top_force.get(1) / cross;
             p_n += 1;
@@ -1099,6 +1110,8 @@ fn zz_scratch_packing() {
     prm.dim = dim;
     prm.cross_section = if dim == 3 { vec![cs, cs] } else { vec![cs] };
     prm.grains = n;
+    prm.friction = std::env::var("ZF").unwrap().parse().unwrap();
+    prm.seed = std::env::var("ZS").unwrap().parse().unwrap();
     let t = Instant::now();
     let r = if dim == 3 { cell::<D3>(&prm, None, 1).map(|c| c.grains.len()) } else { cell::<D2>(&prm, None, 1).map(|c| c.grains.len()) };
     println!("P {p}: {:?} in {:.1} s", r, t.elapsed().as_secs_f64());

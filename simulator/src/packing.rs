@@ -12,8 +12,9 @@
 //!    uniaxial affine compression along y, the rate proportional to the
 //!    shortfall of the contact stress `σ_yy` below the preparation pressure
 //!    (the scene's `P`, or `1e-5 E*` when it has none), with a velocity quench
-//!    every cycle, until `σ_yy` is within 3 % of it and the kinetic energy is
-//!    below 1 % of the stored elastic energy for five consecutive cycles;
+//!    every cycle of 50 steps; inside ±3 % of it the box is held still, and the
+//!    preparation ends when the kinetic energy has stayed below 1 % of the
+//!    stored elastic energy for five consecutive cycles inside the band;
 //! 4. y-periodicity is dropped at `y = 0`: grains with centres below the plate
 //!    thickness form the bottom plate, the next `grains` grains in y order are
 //!    free, the rest form the top plate.
@@ -313,7 +314,9 @@ fn generate<D: Dim>(p: &CellParams, threads: usize) -> Result<Cell<D>, String> {
         let ke_per_grain = sys.stored().kinetic / sys.len() as f64;
         // Kinetic energy below 1 % of the stored elastic energy.
         let quiet = sys.stored().kinetic < 1e-2 * sys.stored().normal_elastic;
-        if (ratio - 1.0).abs() < 0.03 && quiet {
+        // Inside the ±3 % band the box is held still so the packing can relax.
+        let in_band = (ratio - 1.0).abs() < 0.03;
+        if in_band && quiet {
             settled += 1;
             if settled >= 5 {
                 done = true;
@@ -324,21 +327,23 @@ fn generate<D: Dim>(p: &CellParams, threads: usize) -> Result<Cell<D>, String> {
         }
         if std::env::var_os("GRAINFLOW_PACKING_TRACE").is_some() && cyc % 20 == 0 {
             eprintln!(
-                "cycle {cyc}: sigma_yy/P = {ratio:.4}, ke/grain = {ke_per_grain:.3e}, L_y = {:.4}",
+                "cycle {cyc}: sigma_yy/P = {ratio:.4}, ke/grain = {ke_per_grain:.3e}, elastic/grain = {:.3e}, L_y = {:.4}",
+                sys.stored().normal_elastic / sys.len() as f64,
                 sys.box_lengths.get(1)
             );
         }
-        let rate = if ratio < 1.0 {
+        let rate = if in_band {
+            0.0
+        } else if ratio < 0.9 {
             2e-3 * (1.0 - ratio).min(1.0)
+        } else if ratio < 1.0 {
+            1e-4
         } else {
-            -2e-4 * (ratio - 1.0).min(1.0)
+            -1e-4
         };
-        let rate = if ratio < 0.9 {
-            rate
-        } else {
-            rate.clamp(-2e-5, 2e-5) * 5.0
-        };
-        sys.scale_axis(1, 1.0 - rate);
+        if rate != 0.0 {
+            sys.scale_axis(1, 1.0 - rate);
+        }
         for v in sys.vel.iter_mut() {
             *v = *v * 0.8;
         }

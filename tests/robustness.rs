@@ -1113,7 +1113,11 @@ fn zz_scratch_packing() {
     prm.friction = std::env::var("ZF").unwrap().parse().unwrap();
     prm.seed = std::env::var("ZS").unwrap().parse().unwrap();
     let t = Instant::now();
-    let r = if dim == 3 { cell::<D3>(&prm, None, 1).map(|c| c.grains.len()) } else { cell::<D2>(&prm, None, 1).map(|c| c.grains.len()) };
+    let r = if dim == 3 {
+        cell::<D3>(&prm, None, 1).map(|c| c.grains.len())
+    } else {
+        cell::<D2>(&prm, None, 1).map(|c| c.grains.len())
+    };
     println!("P {p}: {:?} in {:.1} s", r, t.elapsed().as_secs_f64());
 }
 
@@ -1129,9 +1133,18 @@ fn zz_scratch_speed() {
                 s.step().unwrap();
             }
             let cpu1 = std::fs::read_to_string("/proc/self/stat").unwrap();
-            let f = |x: &str| { let v: Vec<&str> = x.split(' ').collect(); (v[13].parse::<f64>().unwrap(), v[14].parse::<f64>().unwrap()) };
-            let (u0, s0) = f(&cpu0); let (u1, s1) = f(&cpu1);
-            println!("n {n} threads {th}: {:.2} us/step, utime {:.2} s stime {:.2} s", t.elapsed().as_secs_f64() / 2e5 * 1e6, (u1-u0)/100.0, (s1-s0)/100.0);
+            let f = |x: &str| {
+                let v: Vec<&str> = x.split(' ').collect();
+                (v[13].parse::<f64>().unwrap(), v[14].parse::<f64>().unwrap())
+            };
+            let (u0, s0) = f(&cpu0);
+            let (u1, s1) = f(&cpu1);
+            println!(
+                "n {n} threads {th}: {:.2} us/step, utime {:.2} s stime {:.2} s",
+                t.elapsed().as_secs_f64() / 2e5 * 1e6,
+                (u1 - u0) / 100.0,
+                (s1 - s0) / 100.0
+            );
         }
     }
 }
@@ -1148,8 +1161,21 @@ fn zz_scratch_drop() {
             let mut s = System::new(&setup, 1).unwrap();
             let l0 = ledger(&s);
             let mut st = 0;
-            for _ in 0..100 { s.step().unwrap(); if s.contact_count() > 0 { st += 1; } }
-            res.push((skin, st, s.rebuilds, (ledger(&s) - l0) / l0, s.cumulative.dashpot, s.cumulative.stiffness, s.vel[0].to_vec()));
+            for _ in 0..100 {
+                s.step().unwrap();
+                if s.contact_count() > 0 {
+                    st += 1;
+                }
+            }
+            res.push((
+                skin,
+                st,
+                s.rebuilds,
+                (ledger(&s) - l0) / l0,
+                s.cumulative.dashpot,
+                s.cumulative.stiffness,
+                s.vel[0].to_vec(),
+            ));
         }
         println!("v {v} dt {dt}: {res:?}");
     }

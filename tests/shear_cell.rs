@@ -49,13 +49,18 @@ fn sheared_cell_holds_pressure_and_has_literature_friction_and_packing() {
     };
     let mut s = System::new(&setup, 2).unwrap();
     // The transient from the prepared packing lasts about 0.3 of shear strain
-    // (U t / H); average over strains 0.5 to 3.5. The servo gives
+    // (U t / H); average over strains 0.5 to 4.5. The servo gives
     // ⟨F_y⟩ − P A = γ_sc Δgap / T exactly, so the window must be long against
     // the gap fluctuations (about 0.03 d here).
     let per_strain = h / u / 0.2;
     let transient = (0.5 * per_strain) as u64;
-    let steps = transient + (3.0 * per_strain) as u64;
-    let opts = RunOptions { steps, thermo_every: 1000, progress: false, average_after: Some(transient) };
+    let steps = transient + (4.0 * per_strain) as u64;
+    let opts = RunOptions {
+        steps,
+        thermo_every: 1000,
+        progress: false,
+        average_after: Some(transient),
+    };
     let sum = run(&mut s, "shear", &opts, |_| Ok(())).unwrap();
     let mu = sum.mu_plate.unwrap();
     let phi = sum.phi_bulk.unwrap();

@@ -1,8 +1,7 @@
 //! Profiling driver: a tiled sheared 3D cell (`cargo run --release --example shear_profile -- THREADS STEPS FRICTION`).
-use grainflow_sim::bench::{sheared_setup, tile};
-use grainflow_sim::material::Material;
+use grainflow_sim::bench::{cell_params, sheared_setup, tile};
 use grainflow_sim::math::D3;
-use grainflow_sim::packing::{cell, CellParams};
+use grainflow_sim::packing::cell;
 use grainflow_sim::system::System;
 
 fn main() {
@@ -10,19 +9,7 @@ fn main() {
     let threads: usize = a.get(1).map_or(1, |s| s.parse().unwrap());
     let steps: u64 = a.get(2).map_or(2000, |s| s.parse().unwrap());
     let friction: f64 = a.get(3).map_or(0.15, |s| s.parse().unwrap());
-    let m = Material::default();
-    let p = CellParams {
-        dim: 3,
-        cross_section: vec![8.0, 8.0],
-        grains: 1000,
-        polydispersity: 0.15,
-        plate_thickness: 1.5,
-        seed: 1,
-        pressure: 1e-5,
-        effective_youngs_modulus: m.effective_youngs_modulus,
-        density: m.density,
-        friction: m.friction,
-    };
+    let p = cell_params(3, vec![8.0, 8.0], 1000);
     let c = cell::<D3>(&p, Some(std::path::Path::new("/tmp/gfcache")), 2).unwrap();
     let c = tile(&c, 3, 3);
     let setup = sheared_setup(&c, friction);

@@ -107,7 +107,8 @@ fn measure<D: Dim>(
     ))
 }
 
-fn params(dim: usize, cross: Vec<f64>, n: usize) -> CellParams {
+/// Cell parameters of the benchmark cells (default material, `P = 1e-5`, seed 1).
+pub fn cell_params(dim: usize, cross: Vec<f64>, n: usize) -> CellParams {
     let m = Material::default();
     CellParams {
         dim,
@@ -131,9 +132,9 @@ pub fn run_all(quick: bool, cache: Option<&Path>) -> Result<(), String> {
         (8000, 20.0, 8000, 200.0, 2000, 2000)
     };
     eprintln!("preparing cells (cached after the first run)...");
-    let c3 = cell::<D3>(&params(3, vec![l3, l3], n3), cache, 2)?;
+    let c3 = cell::<D3>(&cell_params(3, vec![l3, l3], n3), cache, 2)?;
     let c3big = tile(&c3, 2, 2);
-    let c2 = cell::<D2>(&params(2, vec![l2], n2), cache, 2)?;
+    let c2 = cell::<D2>(&cell_params(2, vec![l2], n2), cache, 2)?;
     println!(
         "| case | grains (all) | contacts/grain | threads | grain-steps/s | per core | speed-up |"
     );

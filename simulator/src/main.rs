@@ -20,6 +20,36 @@ struct Cli {
     command: Command,
 }
 
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Scene file (TOML).
+    scene: PathBuf,
+    /// Steps (default: the scene's `time.steps`).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Worker threads (default: all cores).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// Thermo records as JSON lines.
+    #[arg(long)]
+    thermo: Option<PathBuf>,
+    /// Run summary as JSON (also printed on stdout).
+    #[arg(long)]
+    summary: Option<PathBuf>,
+    /// Final grain states as JSON.
+    #[arg(long)]
+    final_state: Option<PathBuf>,
+    /// Accept a time step above a tenth of the contact time.
+    #[arg(long)]
+    allow_large_dt: bool,
+    /// Directory of cached packings (default: $GRAINFLOW_CACHE or ~/.cache/grainflow).
+    #[arg(long)]
+    cache_dir: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Validate a scene and print its derived numbers.
@@ -31,34 +61,7 @@ enum Command {
         allow_large_dt: bool,
     },
     /// Run a scene.
-    Run {
-        /// Scene file (TOML).
-        scene: PathBuf,
-        /// Steps (default: the scene's `time.steps`).
-        #[arg(long)]
-        steps: Option<u64>,
-        /// Worker threads (default: all cores).
-        #[arg(long, default_value_t = 0)]
-        threads: usize,
-        /// Thermo records as JSON lines.
-        #[arg(long)]
-        thermo: Option<PathBuf>,
-        /// Run summary as JSON (also printed on stdout).
-        #[arg(long)]
-        summary: Option<PathBuf>,
-        /// Final grain states as JSON.
-        #[arg(long)]
-        final_state: Option<PathBuf>,
-        /// Accept a time step above a tenth of the contact time.
-        #[arg(long)]
-        allow_large_dt: bool,
-        /// Directory of cached packings (default: $GRAINFLOW_CACHE or ~/.cache/grainflow).
-        #[arg(long)]
-        cache_dir: Option<PathBuf>,
-        /// No progress bar.
-        #[arg(long)]
-        quiet: bool,
-    },
+    Run(RunArgs),
     /// Benchmark: grain-steps per second and ledger drift against dt.
     Bench {
         /// Smaller cells (a quick look; not the reported figures).
@@ -77,27 +80,7 @@ fn main() {
             scene,
             allow_large_dt,
         } => check(&scene, allow_large_dt),
-        Command::Run {
-            scene,
-            steps,
-            threads,
-            thermo,
-            summary,
-            final_state,
-            allow_large_dt,
-            cache_dir,
-            quiet,
-        } => run_cmd(
-            &scene,
-            steps,
-            threads,
-            thermo,
-            summary,
-            final_state,
-            allow_large_dt,
-            cache_dir,
-            quiet,
-        ),
+        Command::Run(args) => run_cmd(args),
         Command::Bench { quick, cache_dir } => {
             let dir = cache_dir.or_else(default_cache_dir);
             grainflow_sim::bench::run_all(quick, dir.as_deref()).map_err(anyhow::Error::msg)
@@ -170,64 +153,27 @@ fn check(path: &std::path::Path, allow: bool) -> Result<()> {
     Ok(())
 }
 
-fn run_cmd(
-    path: &std::path::Path,
-    steps: Option<u64>,
-    threads: usize,
-    thermo: Option<PathBuf>,
-    summary: Option<PathBuf>,
-    final_state: Option<PathBuf>,
-    allow: bool,
-    cache_dir: Option<PathBuf>,
-    quiet: bool,
-) -> Result<()> {
-    let scene = Scene::load(path)?;
-    dt_guard(&scene, allow)?;
-    let cache = cache_dir.or_else(default_cache_dir);
+fn run_cmd(args: RunArgs) -> Result<()> {
+    let scene = Scene::load(&args.scene)?;
+    dt_guard(&scene, args.allow_large_dt)?;
+    let cache = args.cache_dir.clone().or_else(default_cache_dir);
     match scene.file.dim {
-        2 => run_dim::<D2>(
-            &scene,
-            steps,
-            threads,
-            thermo,
-            summary,
-            final_state,
-            cache,
-            quiet,
-        ),
-        _ => run_dim::<D3>(
-            &scene,
-            steps,
-            threads,
-            thermo,
-            summary,
-            final_state,
-            cache,
-            quiet,
-        ),
+        2 => run_dim::<D2>(&scene, &args, cache),
+        _ => run_dim::<D3>(&scene, &args, cache),
     }
 }
 
-fn run_dim<D: Dim>(
-    scene: &Scene,
-    steps: Option<u64>,
-    threads: usize,
-    thermo: Option<PathBuf>,
-    summary: Option<PathBuf>,
-    final_state: Option<PathBuf>,
-    cache: Option<PathBuf>,
-    quiet: bool,
-) -> Result<()> {
-    let setup = scene.setup::<D>(cache.as_deref(), threads)?;
+fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Result<()> {
+    let setup = scene.setup::<D>(cache.as_deref(), args.threads)?;
     let mut sys =
-        System::new(&setup, threads).with_context(|| format!("{}: setting up", scene.path))?;
+        System::new(&setup, args.threads).with_context(|| format!("{}: setting up", scene.path))?;
     let opts = RunOptions {
-        steps: steps.unwrap_or(scene.file.time.steps),
+        steps: args.steps.unwrap_or(scene.file.time.steps),
         thermo_every: scene.file.output.thermo_every,
-        progress: !quiet,
+        progress: !args.quiet,
         average_after: None,
     };
-    let mut out: Option<std::io::BufWriter<std::fs::File>> = match &thermo {
+    let mut out: Option<std::io::BufWriter<std::fs::File>> = match &args.thermo {
         Some(p) => Some(std::io::BufWriter::new(
             std::fs::File::create(p)
                 .with_context(|| format!("creating thermo file {}", p.display()))?,
@@ -244,10 +190,10 @@ fn run_dim<D: Dim>(
     let s = result.with_context(|| format!("{}: run failed", scene.path))?;
     let json = serde_json::to_string_pretty(&s)?;
     println!("{json}");
-    if let Some(p) = summary {
-        std::fs::write(&p, &json).with_context(|| format!("writing summary {}", p.display()))?;
+    if let Some(p) = &args.summary {
+        std::fs::write(p, &json).with_context(|| format!("writing summary {}", p.display()))?;
     }
-    if let Some(p) = final_state {
+    if let Some(p) = &args.final_state {
         let v = serde_json::json!({ "grains": run::final_state(&sys) });
         std::fs::write(&p, serde_json::to_string(&v)?)
             .with_context(|| format!("writing final state {}", p.display()))?;

@@ -221,7 +221,11 @@ pub fn run<D: Dim>(
     let initial = s.stored().total();
     let c0 = s.cumulative;
     on_thermo(&thermo(s)).map_err(RunError::Output)?;
-    let half = s.step + opts.average_after.unwrap_or(opts.steps / 2).min(opts.steps.saturating_sub(1));
+    let half = s.step
+        + opts
+            .average_after
+            .unwrap_or(opts.steps / 2)
+            .min(opts.steps.saturating_sub(1));
     let end = s.step + opts.steps;
     let (mut fx, mut fy, mut nsamp) = (0.0, 0.0, 0u64);
     let (mut phi, mut nphi) = (0.0, 0u64);

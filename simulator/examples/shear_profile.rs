@@ -1,4 +1,4 @@
-//! Profiling driver: a tiled sheared 3D cell (`cargo run --release --example shear_profile -- THREADS STEPS FRICTION`).
+//! Profiling driver: a tiled sheared 3D cell (`cargo run --release --example shear_profile -- THREADS STEPS FRICTION [SKIN]`).
 use grainflow_sim::bench::{cell_params, sheared_setup, tile};
 use grainflow_sim::math::D3;
 use grainflow_sim::packing::cell;
@@ -12,7 +12,10 @@ fn main() {
     let p = cell_params(3, vec![8.0, 8.0], 1000);
     let c = cell::<D3>(&p, Some(std::path::Path::new("/tmp/gfcache")), 2).unwrap();
     let c = tile(&c, 3, 3);
-    let setup = sheared_setup(&c, friction);
+    let mut setup = sheared_setup(&c, friction);
+    if let Some(skin) = a.get(4) {
+        setup.skin = skin.parse().unwrap();
+    }
     let mut s = System::new(&setup, threads).unwrap();
     for _ in 0..500 {
         s.step().unwrap();

@@ -62,28 +62,32 @@ pub fn derive(scene: &Scene) -> Derived {
             rho * std::f64::consts::PI * d * d / 4.0
         };
         let (ms, rs) = (0.5 * mass, 0.25 * d);
+        let half_period =
+            |delta: f64| std::f64::consts::PI * (ms / (2.0 * e * (rs * delta).sqrt())).sqrt();
+        let mut scales: Vec<(f64, String)> = Vec::new();
         if f.drive.gravity > 0.0 {
             // Static contact under the grain's weight.
             let fw = mass * f.drive.gravity;
             let delta = (fw / (4.0 / 3.0 * e * rs.sqrt())).powf(2.0 / 3.0);
-            let k = 2.0 * e * (rs * delta).sqrt();
-            let t_static = std::f64::consts::PI * (ms / k).sqrt();
-            let t_impact = (vmax > 0.0).then(|| 2.868 * (ms * ms / (rs * e * e * vmax)).powf(0.2));
-            let t = t_impact.map_or(t_static, |ti| ti.min(t_static));
-            (
-                Some(t),
-                format!("weight m g = {fw:e} (and impacts at {vmax:e})"),
-            )
-        } else if vmax > 0.0 {
-            (
-                Some(2.868 * (ms * ms / (rs * e * e * vmax)).powf(0.2)),
+            scales.push((half_period(delta), format!("weight m g = {fw:e}")));
+        }
+        if vmax > 0.0 && vmax.is_finite() {
+            scales.push((
+                2.868 * (ms * ms / (rs * e * e * vmax)).powf(0.2),
                 format!("Hertz collision at relative speed {vmax:e}"),
-            )
-        } else {
-            (
+            ));
+        }
+        // Grains that start overlapping (explicit scenes are small: pairwise).
+        let overlap = initial_overlap(scene);
+        if overlap > 0.0 {
+            scales.push((half_period(overlap), format!("initial overlap {overlap:e}")));
+        }
+        match scales.into_iter().min_by(|a, b| a.0.total_cmp(&b.0)) {
+            Some((t, why)) => (Some(t), why),
+            None => (
                 None,
-                "no pressure, gravity or motion: no contact time scale".into(),
-            )
+                "no pressure, gravity, motion or overlap: no contact time scale".into(),
+            ),
         }
     };
     let (est, h_free) = match &f.cell {
@@ -122,4 +126,30 @@ pub fn derive(scene: &Scene) -> Derived {
         estimated_grains: est,
         memory_bytes: memory,
     }
+}
+
+/// Largest initial overlap between explicit grains (minimum image on periodic
+/// axes); 0 for generated cells or scenes of more than 5000 grains.
+fn initial_overlap(scene: &Scene) -> f64 {
+    let f = &scene.file;
+    let Some(b) = &f.box_ else { return 0.0 };
+    if f.grains.len() > 5000 {
+        return 0.0;
+    }
+    let mut worst = 0.0f64;
+    for (n, a) in f.grains.iter().enumerate() {
+        for c in &f.grains[n + 1..] {
+            let mut d2 = 0.0;
+            for k in 0..a.position.len().min(c.position.len()) {
+                let mut dx = a.position[k] - c.position[k];
+                if b.periodic.get(k).copied().unwrap_or(false) {
+                    let l = b.lengths[k];
+                    dx -= l * (dx / l).round();
+                }
+                d2 += dx * dx;
+            }
+            worst = worst.max(0.5 * (a.diameter + c.diameter) - d2.sqrt());
+        }
+    }
+    worst
 }

@@ -332,8 +332,10 @@ fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
                 let dxo = dx - vtr * law.dt;
                 let inv_d_old = 1.0 / (rs - h.overlap);
                 let half = 0.5 * h.overlap;
-                vtr + D::ang_cross(wi, dxo * (-(ri - half) * inv_d_old))
-                    - D::ang_cross(ctx.omega[j], dxo * ((rj - half) * inv_d_old))
+                // ω_i × ℓ_i − ω_j × ℓ_j with ℓ_i = −c_i x, ℓ_j = c_j x is
+                // −(c_i ω_i + c_j ω_j) × x: one cross product.
+                let w = wi * ((ri - half) * inv_d_old) + ctx.omega[j] * ((rj - half) * inv_d_old);
+                vtr - D::ang_cross(w, dxo)
             };
             if d2 >= rs * rs {
                 if h.overlap > 0.0 {
@@ -360,10 +362,11 @@ fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
             let n = dx * (1.0 / d);
             let delta = rs - d;
             let mut v = vi - ctx.vel[j];
-            let li = n * (-(ri - 0.5 * delta));
-            let lj = n * (rj - 0.5 * delta);
+            // Branch vectors ℓ_i = −b_i n, ℓ_j = b_j n.
+            let bi = ri - 0.5 * delta;
+            let bj = rj - 0.5 * delta;
             if FRICTION {
-                v += D::ang_cross(wi, li) - D::ang_cross(ctx.omega[j], lj);
+                v -= D::ang_cross(wi * bi + ctx.omega[j] * bj, n);
             }
             let mut dummy = Spring::default();
             let sp = if FRICTION {
@@ -389,8 +392,10 @@ fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
             a.force += o.force;
             out.force[kk] = o.force;
             if FRICTION {
-                a.torque += D::moment(li, o.force);
-                out.torque[kk] = -D::moment(lj, o.force);
+                // ℓ_i × F = −b_i (n × F); −ℓ_j × F = −b_j (n × F).
+                let nf = D::moment(n, o.force);
+                a.torque -= nf * bi;
+                out.torque[kk] = -(nf * bj);
             }
             if RECORD {
                 out.diss[kk] = o.dissipation;

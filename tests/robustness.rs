@@ -1,9 +1,19 @@
 //! Robustness: conservation laws, periodic boundaries, determinism and hard
 //! cases (stiff contacts, size ratio 3, grains starting exactly in contact,
-//! fast grains, a 10^7-step run). Every test prints its figures.
+//! fast grains, a 10^7-step run), plus three checks that hard cases exposed
+//! (cell generation at low pressure, contacts dropped by a rebuild before
+//! their opening step is booked, negative one-step dissipation). Every test
+//! prints its figures (`cargo test --release --test robustness --
+//! --nocapture`); no test asserts on wall-clock time.
 //!
 //! The energy ledger is `L = stored().total() + dissipated − external work`
 //! (SPEC §3); its drift `(L_end − L_start)/L_start` is the accuracy figure.
+//!
+//! Runtime: the 10^7-step run dominates (about 4 minutes on the 2-core
+//! machine): `System::step` has a fixed cost of 15–25 µs whatever the grain
+//! count (from 1 grain to 32), mostly kernel time, so fewer grains do not
+//! make it faster. Generated cells are cached in
+//! `$TMPDIR/grainflow-robustness-test-cells`.
 
 mod common;
 
@@ -197,20 +207,21 @@ fn lattice_gas<D: Dim>(seed: u64, jitter: f64, sd_v: f64, dt: f64) -> Setup<D> {
     periodic_box::<D>(&lengths, dt, grains)
 }
 
-/// Shear-cell parameters of the small test cells (cross-section 6 × 6, 300 free).
-fn cell_params(seed: u64, pressure: f64) -> CellParams {
+/// Shear-cell parameters: 3D, cross-section `cross × cross`, `free` free
+/// grains, default material apart from the preparation friction `mu`.
+fn cell_params(cross: f64, free: usize, seed: u64, pressure: f64, mu: f64) -> CellParams {
     let m = Material::default();
     CellParams {
         dim: 3,
-        cross_section: vec![6.0, 6.0],
-        grains: 300,
+        cross_section: vec![cross, cross],
+        grains: free,
         polydispersity: 0.15,
         plate_thickness: 1.5,
         seed,
         pressure,
         effective_youngs_modulus: m.effective_youngs_modulus,
         density: m.density,
-        friction: m.friction,
+        friction: mu,
     }
 }
 
@@ -219,14 +230,16 @@ fn cache_dir() -> std::path::PathBuf {
     std::env::temp_dir().join("grainflow-robustness-test-cells")
 }
 
-/// Generates (or loads) a cell once per process.
-fn cached_cell(slot: &'static OnceLock<Cell<D3>>, seed: u64, pressure: f64) -> &'static Cell<D3> {
+/// The test cell of `seed` (6 × 6, 300 free grains, P = 1e-5, compressed
+/// with friction `mu`), generated once per process and cached on disk.
+fn cached_cell(slot: &'static OnceLock<Cell<D3>>, seed: u64, mu: f64) -> &'static Cell<D3> {
     slot.get_or_init(|| {
         let t = Instant::now();
-        let c = cell::<D3>(&cell_params(seed, pressure), Some(&cache_dir()), 1).expect("cell generation");
+        let p = cell_params(6.0, 300, seed, 1e-5, mu);
+        let c = cell::<D3>(&p, Some(&cache_dir()), 1).expect("cell generation");
         let free = c.grains.iter().filter(|g| g.kind == Kind::Free).count();
         println!(
-            "cell seed {seed}, P = {pressure:e}: {} grains ({free} free), box {:?}, ready in {:.2} s",
+            "cell seed {seed}, μ = {mu}: {} grains ({free} free), box {:?}, ready in {:.2} s",
             c.grains.len(),
             c.box_lengths.to_vec(),
             t.elapsed().as_secs_f64()
@@ -237,7 +250,7 @@ fn cached_cell(slot: &'static OnceLock<Cell<D3>>, seed: u64, pressure: f64) -> &
 
 static CELL_SEED3: OnceLock<Cell<D3>> = OnceLock::new();
 static CELL_SEED4: OnceLock<Cell<D3>> = OnceLock::new();
-static CELL_STIFF: OnceLock<Cell<D3>> = OnceLock::new();
+static CELL_SEED3_FRICTIONLESS: OnceLock<Cell<D3>> = OnceLock::new();
 
 // ------------------------------------------------ 1. momentum conservation
 
@@ -508,12 +521,14 @@ fn snapshot(s: &System<D3>) -> Vec<u64> {
     out
 }
 
-/// The same sheared cell run twice on 1 thread and once on 2 threads gives a
-/// bitwise identical state after 2000 steps; a different seed gives a
-/// different packing.
+/// The same sheared cell (seed 3, 6 × 6 cross-section, 300 free grains,
+/// P = 1e-5, μ_g = 0.15, dt = 0.2) run twice on 1 thread and once on 2
+/// threads gives a bitwise identical state (positions, velocities, spins,
+/// ledger, plate displacement) after 2000 steps; seed 4 gives a different
+/// packing (no grain with the same position and diameter).
 #[test]
 fn sheared_cell_is_bitwise_deterministic_for_any_thread_count() {
-    let c = cached_cell(&CELL_SEED3, 3, 1e-5);
+    let c = cached_cell(&CELL_SEED3, 3, 0.15);
     let setup = sheared_setup(c, 0.15);
     let run = |threads: usize| {
         let t = Instant::now();
@@ -548,7 +563,7 @@ fn sheared_cell_is_bitwise_deterministic_for_any_thread_count() {
     assert!(a == b, "two 1-thread runs differ");
     assert!(a == c2, "1-thread and 2-thread runs differ");
 
-    let other = cached_cell(&CELL_SEED4, 4, 1e-5);
+    let other = cached_cell(&CELL_SEED4, 4, 0.15);
     let same_free = c
         .grains
         .iter()
@@ -570,75 +585,104 @@ fn sheared_cell_is_bitwise_deterministic_for_any_thread_count() {
 
 // ------------------------------------------------------- 4. hard cases
 
-/// 4a. Stiffness ratio E*/P = 1e7: a sheared cell prepared at P = 1e-7 and
-/// sheared at inertial number 1e-2, dt = t_c/50 (t_c from
-/// `contact_time_at_pressure`). Finite, the top plate pressure settles near
-/// P, and the ledger closes.
+/// 4a. Stiffness ratio E*/P = 1e7 (P = 1e-7, E* = 1), sheared at inertial
+/// number 1e-2, dt = t_c/50 with t_c = `contact_time_at_pressure(3, 1e-7, 1,
+/// 6/π)` = 30.5. `packing::cell` cannot prepare a cell at P = 1e-7 (see
+/// `cell_generation_converges`), so the seed-3 cell prepared at 1e-5 is
+/// decompressed by the servo first: 2000 steps of relaxation, then 4000
+/// measured steps. The servo damping is 1 instead of 10: at this pressure the
+/// packing is so soft that γ_sc = 10 relaxes the plate on a time scale of
+/// ~10^4 (the pressure is still 12 P after 4000 steps).
+///
+/// Checks: every step Ok and the ledger finite; mean top-plate pressure over
+/// the measured phase within a factor 2 of P; ledger drift over the measured
+/// phase below 1e-3 of the energy that flowed through the ledger in that
+/// phase (dissipation plus plate work), the second-order integration error
+/// at 50 steps per contact time being ~1e-4.
 #[test]
 fn stiff_contacts_at_e_over_p_1e7() {
     let p = 1e-7;
-    let c = cached_cell(&CELL_SEED3, 3, 1e-5);
+    let c = cached_cell(&CELL_SEED3_FRICTIONLESS, 3, 0.0);
     let mut setup = sheared_setup(c, 0.15);
     let tc = contact_time_at_pressure(3, p, 1.0, 6.0 / std::f64::consts::PI);
     // sheared_setup targets P = 1e-5; rescale the drive to P = 1e-7 at the
     // same inertial number (U ∝ √P).
     setup.drive.pressure = p;
     setup.drive.bottom_velocity *= (p / 1e-5f64).sqrt();
+    setup.drive.servo_damping = 1.0;
     setup.dt = tc / 50.0;
     let mut s = System::new(&setup, 2).unwrap();
     let cross = c.box_lengths.get(0) * c.box_lengths.get(2);
     let l0 = ledger(&s);
-    let steps = 4000u64;
-    let mut p_sum = 0.0;
-    let mut p_n = 0;
-    let mut throughput = 0.0f64;
-    for k in 0..steps {
+    let (relax, measure) = (2000u64, 4000u64);
+    let (mut p_sum, mut p_min, mut p_max) = (0.0, f64::INFINITY, 0.0f64);
+    let (mut l1, mut d1, mut w1, mut e1) = (0.0, 0.0, 0.0, 0.0);
+    for k in 0..relax + measure {
         if let Err(e) = s.step() {
             panic!("stiff cell: step {} failed: {e}", k + 1);
         }
-        assert!(ledger(&s).is_finite());
-        if (k + 1) % 250 == 0 {
+        assert!(
+            ledger(&s).is_finite(),
+            "stiff cell: ledger at step {}",
+            k + 1
+        );
+        let pt = s.plates.top_force.get(1) / cross;
+        if (k + 1) % 500 == 0 {
             println!(
-                "  step {}: top plate pressure {:.4e} ({:.3} P), gap {:.5}, kinetic {:.3e}, ledger drift {:.3e}",
+                "  step {}: top plate pressure {pt:.4e} ({:.3} P), gap {:.5}, kinetic {:.3e}, \
+                 normal elastic {:.3e}, (L − L0)/L0 = {:.3e}",
                 k + 1,
-                s.plates.top_force.get(1) / cross,
-                s.plates.top_force.get(1) / cross / p,
+                pt / p,
                 s.plate_gap(),
                 s.stored().kinetic,
+                s.stored().normal_elastic,
                 (ledger(&s) - l0) / l0
             );
         }
-        if k >= steps / 2 {
-            p_sum += s.plates.top_force.get(1) / cross;
-            p_n += 1;
+        if k + 1 == relax {
+            l1 = ledger(&s);
+            d1 = s.cumulative.dissipated();
+            w1 = s.cumulative.external_work();
+            e1 = s.stored().total();
         }
-        throughput =
-            throughput.max(s.cumulative.dissipated().abs() + s.cumulative.external_work().abs());
+        if k >= relax {
+            p_sum += pt;
+            p_min = p_min.min(pt);
+            p_max = p_max.max(pt);
+        }
     }
-    let l1 = ledger(&s);
-    let p_mean = p_sum / p_n as f64;
-    let drift = (l1 - l0) / l0;
+    let l2 = ledger(&s);
+    let flow = (s.cumulative.dissipated() - d1).abs() + (s.cumulative.external_work() - w1).abs();
+    let p_mean = p_sum / measure as f64;
+    let drift_flow = (l2 - l1) / flow;
     println!(
-        "stiff cell: t_c = {tc:.4}, dt = {:.4}, {steps} steps (t = {:.1}, strain {:.2e}), {} contacts; \
-         stored at start {l0:.4e}, dissipated {:.4e}, external work {:.4e}; ledger drift / L0 = {drift:.3e}, \
-         / (|W| + |D|) = {:.3e}; top plate pressure (second half mean) {p_mean:.4e} = {:.4} P, \
-         gap {:.4} -> {:.4}",
+        "stiff cell: E*/P = 1e7, t_c = {tc:.4}, dt = {:.4}, {} steps (t = {:.1}, strain {:.2e}), {} contacts; \
+         relaxation: (L − L0)/L0 = {:.3e} (L0 = {l0:.4e}, the elastic energy at P = 1e-5); \
+         measured phase: stored at start {e1:.4e}, dissipated {:.4e}, plate work {:.4e}, \
+         ledger drift {:.3e} = {drift_flow:.3e} of the flow = {:.3e} of the stored energy; \
+         top plate pressure mean {p_mean:.4e} = {:.3} P (min {:.3} P, max {:.3} P)",
         setup.dt,
+        s.step,
         s.time,
         setup.drive.bottom_velocity * s.time / s.plate_gap(),
         s.contact_count(),
-        s.cumulative.dissipated(),
-        s.cumulative.external_work(),
-        (l1 - l0) / throughput,
+        (l1 - l0) / l0,
+        s.cumulative.dissipated() - d1,
+        s.cumulative.external_work() - w1,
+        l2 - l1,
+        (l2 - l1) / e1,
         p_mean / p,
-        s.plates.initial_gap,
-        s.plate_gap(),
+        p_min / p,
+        p_max / p,
     );
     assert!(
         p_mean > 0.5 * p && p_mean < 2.0 * p,
         "top plate pressure {p_mean:e} vs P = {p:e}"
     );
-    assert!(drift.abs() < 1e-3, "ledger drift {drift:e}");
+    assert!(
+        drift_flow.abs() < 1e-3,
+        "ledger drift {drift_flow:e} of the flow"
+    );
 }
 
 /// One binary collision in an open box; returns (restitution of the normal
@@ -783,9 +827,10 @@ fn size_ratio_three_collisions_close_the_ledger() {
         s.cumulative.dissipated()
     );
     assert!(counter.starts > 100);
-    // Each collision contributes a second-order error; at ~100 steps per
-    // small-small contact the total over many collisions stays below 1e-3.
-    assert!(err.abs() < 1e-3, "mixture ledger drift {err:e}");
+    // Each collision contributes a second-order error of order 1e-6 of its
+    // energy at ~600 steps per contact (above), (600/100)^2 more at the ~100
+    // steps per small–small contact here: ~4e-5; allow 1e-4.
+    assert!(err.abs() < 1e-4, "mixture ledger drift {err:e}");
     assert!(dp < 1e-12, "mixture momentum error {dp:e}");
 }
 
@@ -806,27 +851,44 @@ fn degenerate_touching_position(xa: [f64; 3], rs: f64) -> [f64; 3] {
     panic!("no degenerate placement found");
 }
 
-/// 4c. Grains starting exactly in contact (centre distance r_i + r_j, either
-/// exactly representable along an axis or the nearest representable oblique
-/// placement), at rest or approaching: every step Ok, the ledger finite at
-/// every step, repulsion along +n on the grain that is pushed, ledger closed
-/// to 1e-4 after the collision (see 4b).
+/// 4c. Grains starting exactly in contact, centre distance r_a + r_b:
+/// along x with exactly representable numbers (d = 1 and 0.875 at x = 10
+/// and 10.9375: `d² == (r_a + r_b)²`, no contact), along x with d = 1 and
+/// 0.9 at 10 and 10.95 (rounded: overlap ~1e-15), and obliquely (the
+/// nearest representable placement for which the simulator computes
+/// `d² < (r_a + r_b)²` but `sqrt(d²) == r_a + r_b`, an overlap of exactly 0);
+/// at rest or approaching at 1e-3 with a tangential component and a spin.
+/// Every step Ok and the ledger finite at t = 0 and at every step; at rest
+/// nothing moves; when approaching, the first force on b pushes it away
+/// from a (F_b·n_ab > 0) and the ledger closes to 1e-4 of the initial
+/// energy after the collision (as in 4b).
 #[test]
 fn grains_starting_exactly_in_contact() {
     let dt = 0.01;
-    let (da, db) = (1.0, 0.9);
-    let rs = 0.5 * (da + db);
     let xa = [10.0, 10.0, 10.0];
-    let axis = [xa[0] + rs, xa[1], xa[2]];
-    let oblique = degenerate_touching_position(xa, rs);
+    let exact = [10.9375, 10.0, 10.0];
+    let dx = xa[0] - exact[0];
+    assert!(
+        0.0 + dx * dx == 0.9375f64 * 0.9375,
+        "the exact placement is exact"
+    );
+    let rounded = [xa[0] + 0.95, 10.0, 10.0];
+    let oblique = degenerate_touching_position(xa, 0.95);
     let d = [oblique[0] - xa[0], oblique[1] - xa[1], 0.0];
     println!(
-        "oblique placement: b at {oblique:?}, computed d² = {:.17e} < (r_a + r_b)² = {:.17e}, sqrt(d²) = r_a + r_b = {rs}",
+        "oblique placement: b at {oblique:?}, computed d² = {:.17e} < (r_a + r_b)² = {:.17e}, \
+         sqrt(d²) = r_a + r_b = 0.95",
         0.0 + d[0] * d[0] + d[1] * d[1],
-        rs * rs
+        0.95f64 * 0.95
     );
+    let placements = [
+        ("axis exact", 0.875, exact),
+        ("axis rounded", 0.9, rounded),
+        ("oblique", 0.9, oblique),
+    ];
+    let da = 1.0;
     let mut failures = Vec::new();
-    for (place, xb) in [("axis", axis), ("oblique", oblique)] {
+    for (place, db, xb) in placements {
         let dir = {
             let v = [xb[0] - xa[0], xb[1] - xa[1], xb[2] - xa[2]];
             let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
@@ -851,43 +913,47 @@ fn grains_starting_exactly_in_contact() {
                 1,
             )
             .unwrap();
-            let l0 = ledger(&s);
+            let st0 = s.stored();
             println!(
-                "  {label}: at t = 0 stored {:?}, contacts {}",
-                s.stored(),
+                "  {label}: at t = 0 stored {st0:?}, contacts {}",
                 s.contact_count()
             );
-            let mut outcome = Ok(());
+            if !st0.total().is_finite() {
+                failures.push(format!(
+                    "{label}: non-finite stored energy at t = 0: {st0:?}"
+                ));
+            }
+            // The ledger reference (without the non-finite part if any).
+            let l0 = if st0.total().is_finite() {
+                st0.total()
+            } else {
+                st0.kinetic + st0.rotational + st0.normal_elastic
+            };
             let mut first_force = None;
+            let mut first_bad = None;
             for k in 0..3000u64 {
                 if let Err(e) = s.step() {
-                    outcome = Err(format!("step {} returned an error: {e}", k + 1));
+                    failures.push(format!("{label}: step {} returned an error: {e}", k + 1));
                     break;
                 }
-                let l = ledger(&s);
                 let ib = idx(&s, 1);
                 if first_force.is_none() && s.forces()[ib].norm() > 0.0 {
                     first_force = Some((k + 1, s.forces()[ib]));
                 }
-                if !l.is_finite() || !s.pos[ib].is_finite() || !s.vel[ib].is_finite() {
-                    outcome = Err(format!(
-                        "non-finite ledger {l} at step {} (stored {:?})",
+                let l = ledger(&s);
+                if first_bad.is_none()
+                    && !(l.is_finite() && s.pos[ib].is_finite() && s.vel[ib].is_finite())
+                {
+                    first_bad = Some(k + 1);
+                    failures.push(format!(
+                        "{label}: non-finite ledger {l} at step {} (stored {:?})",
                         k + 1,
                         s.stored()
                     ));
-                    break;
                 }
             }
-            if outcome.is_ok() && !l0.is_finite() {
-                outcome = Err(format!(
-                    "non-finite ledger at t = 0 (stored {:?})",
-                    s.stored()
-                ));
-            }
-            if let Err(msg) = outcome {
-                println!("  {label}: FAILED: {msg}");
-                failures.push(format!("{label}: {msg}"));
-                continue;
+            if let Some(k) = first_bad {
+                println!("  {label}: FAILED: non-finite ledger from step {k} on");
             }
             let (ia, ib) = (idx(&s, 0), idx(&s, 1));
             if speed == 0.0 {
@@ -904,8 +970,8 @@ fn grains_starting_exactly_in_contact() {
             } else {
                 let (k1, f1) = first_force.expect("the approaching pair must collide");
                 let n_ab = <D3 as Dim>::Vector::from_slice(&dir);
-                let err = (ledger(&s) - l0) / l0;
-                let e = -((s.vel[ib] - s.vel[ia]).dot(n_ab)) / speed;
+                let err = (s.stored().total() + s.cumulative.dissipated() - l0) / l0;
+                let e = (s.vel[ib] - s.vel[ia]).dot(n_ab) / speed;
                 println!(
                     "  {label}: first force on b at step {k1}: {:?} (F·n_ab = {:.3e} > 0 pushes b away), \
                      normal restitution {e:.5}, ledger error {err:.3e}, contacts at end {}",
@@ -916,7 +982,7 @@ fn grains_starting_exactly_in_contact() {
                 if f1.dot(n_ab) <= 0.0 {
                     failures.push(format!("{label}: first force on b points towards a"));
                 }
-                if err.abs() >= 1e-4 || s.contact_count() != 0 {
+                if err.is_nan() || err.abs() >= 1e-4 || s.contact_count() != 0 {
                     failures.push(format!(
                         "{label}: ledger error {err:e}, contacts {}",
                         s.contact_count()
@@ -967,6 +1033,7 @@ fn fast_grains_across_the_periodic_boundary() {
     let mut s = System::new(&make(boost), 1).unwrap();
     let mut r = System::new(&make(0.0), 1).unwrap();
     let r_l0 = ledger(&r);
+    let s_l0 = ledger(&s);
     let p0 = s.momentum();
     let norm = sum_m_abs_v(&s);
     let (mut steps_in_contact, mut straddling_contact_steps) = (0u64, 0u64);
@@ -1012,6 +1079,15 @@ fn fast_grains_across_the_periodic_boundary() {
     assert!(steps_in_contact > 10 && straddling_contact_steps > 0);
     assert!(worst_rel_v < 1e-9 && dw < 1e-9 && (diss_s - diss_r).abs() < 1e-9 * diss_r);
     assert!(dp < 1e-12);
+    // ~25 steps per contact: second-order error ~(700/25)^2 × 1e-6 (4b at
+    // ~700 steps per contact) ≈ 1e-3 of the impact energy; allow 5e-3.
+    assert!(err_r.abs() < 5e-3, "rest-frame ledger error {err_r:e}");
+    let err_s = (ledger(&s) - s_l0) / e_rel;
+    println!("  boosted-frame ledger error / impact energy {err_s:.3e}");
+    assert!(
+        (err_s - err_r).abs() < 1e-6,
+        "boosted ledger {err_s:e} vs rest frame {err_r:e}"
+    );
 
     // (ii) fast impact across the boundary.
     let dt = 0.02;
@@ -1051,16 +1127,191 @@ fn fast_grains_across_the_periodic_boundary() {
     assert!(dp < 1e-12);
 }
 
-/// 4e. 10^7 steps of the SI settling scene with 16 grains (one layer on the
-/// floor of a 5 × 5 periodic cross-section, g = 1e-7, dt = 0.2; t = 2e6,
-/// 40 times the SI's 5e4). The ledger drift is normalised, as in the SI, by
-/// the initial total energy with the floor at y = 0; the SI reports 0.5 % at
-/// dt = 0.2 for the settling itself; after the grains come to rest the
-/// ledger must stop drifting, so we require |drift| < 1e-2 and the drift over
-/// the last half of the run below 1e-3.
+/// 4d (iii). A pair separating faster than the skin per step: two d = 1
+/// grains at ±0.5 (relative speed 1, oblique) in an open box at dt = 0.28,
+/// i.e. t_c/10.2 for the Hertz contact time at this speed (admissible by the
+/// t_c/10 guard of `check`). With the default skin (0.15) the pair moves
+/// apart by 0.22 in the step on which the contact opens, so the rebuild on
+/// that step no longer lists it; with skin 3 it stays listed. The
+/// trajectories are bitwise identical (open box: rebuilds do not move
+/// grains), so the booked dissipation must be identical too (to 1e-12
+/// relative): the list is an implementation detail of the ledger.
+#[test]
+fn fast_separation_books_the_opening_step_whatever_the_skin() {
+    let dt = 0.28;
+    let run = |skin: f64| {
+        let a = grain::<D3>(0, 1.0, &[8.0, 10.0, 10.0], &[0.5, 0.0, 0.0]);
+        let b = grain::<D3>(1, 1.0, &[9.5, 10.3, 10.0], &[-0.5, 0.0, 0.0]);
+        let mut setup = open_box::<D3>(20.0, dt, DampingConvention::Paper, 0.7, vec![a, b]);
+        setup.skin = skin;
+        let mut s = System::new(&setup, 1).unwrap();
+        let l0 = ledger(&s);
+        let mut contact_steps = 0;
+        for _ in 0..100 {
+            s.step().unwrap();
+            contact_steps += s.contact_count();
+        }
+        let state: Vec<u64> = (0..2)
+            .flat_map(|i| [s.pos[i], s.vel[i], s.omega[i]])
+            .flat_map(|v| v.to_vec())
+            .map(f64::to_bits)
+            .collect();
+        println!(
+            "  skin {skin}: {contact_steps} steps in contact, {} rebuilds, dashpot {:.6e}, slip {:.6e}, \
+             stiffness {:.6e}, ledger error / impact energy {:.3e}",
+            s.rebuilds,
+            s.cumulative.dashpot,
+            s.cumulative.slip,
+            s.cumulative.stiffness,
+            (ledger(&s) - l0) / l0
+        );
+        (state, s.cumulative)
+    };
+    let (state_a, ca) = run(0.15);
+    let (state_b, cb) = run(3.0);
+    assert!(state_a == state_b, "the skin changed the trajectory");
+    let rel = (ca.dissipated() - cb.dissipated()).abs() / cb.dissipated();
+    println!(
+        "fast separation: dissipation with skin 0.15 {:.6e}, with skin 3 {:.6e} (relative difference {rel:.3e})",
+        ca.dissipated(),
+        cb.dissipated()
+    );
+    assert!(rel < 1e-12, "dissipation depends on the skin: {rel:e}");
+}
+
+/// One oblique impact of two d = 1 spheres (SPEC §2 reference case:
+/// relative speed 0.01 at `angle` from the normal, default material, paper
+/// damping); returns (most negative one-step dissipation / impact energy,
+/// its contact step, its parts, the collision's total dissipation / impact energy).
+fn one_step_dissipation(angle_deg: f64, dt: f64) -> (f64, u64, [f64; 3], f64) {
+    let th = angle_deg.to_radians();
+    let v = 0.01;
+    let a = grain::<D3>(
+        0,
+        1.0,
+        &[10.0, 10.0, 10.0],
+        &[0.5 * v * th.cos(), 0.5 * v * th.sin(), 0.0],
+    );
+    let b = grain::<D3>(
+        1,
+        1.0,
+        &[11.0 + 1e-9, 10.0, 10.0],
+        &[-0.5 * v * th.cos(), -0.5 * v * th.sin(), 0.0],
+    );
+    let mut s = System::new(
+        &open_box::<D3>(20.0, dt, DampingConvention::Paper, 0.7, vec![a, b]),
+        1,
+    )
+    .unwrap();
+    let e_imp = s.stored().kinetic;
+    let (mut worst, mut at, mut parts) = (f64::INFINITY, 0u64, [0.0; 3]);
+    let mut k = 0u64;
+    let mut touched = false;
+    let mut total = 0.0;
+    for _ in 0..1_000_000 {
+        s.step().unwrap();
+        total += s.last_step_dissipation().total();
+        if s.contact_count() > 0 {
+            touched = true;
+            k += 1;
+        } else if touched {
+            break;
+        }
+        let d = s.last_step_dissipation();
+        if d.total() < worst {
+            worst = d.total();
+            at = k;
+            parts = [d.dashpot, d.slip, d.stiffness];
+        }
+    }
+    (worst / e_imp, at, parts, total / e_imp)
+}
+
+/// SPEC §2 states `χ_c = χ_dash + χ_slip + χ_stiff ≥ 0`, but its sliding
+/// rule ("the spring holds exactly the friction force", `F_te = F_t`) makes a
+/// sliding step store more spring energy than the step's work when the
+/// dashpot dominates the trial force (first touch, stick→slip switches), so
+/// single steps book a small negative slip term. The ledger still closes
+/// (`tests/ledger.rs`). This test measures the most negative one-step value
+/// in oblique impacts at 30°, 45° and 60° (dt = 0.002) and bounds it at 1e-3
+/// of the impact energy (measured: about −3.7e-4 at 30°), so that a change of
+/// the booking that makes it worse is caught; the dissipation summed over the
+/// whole collision is positive.
+#[test]
+fn one_step_dissipation_is_bounded_below_and_the_collision_total_is_positive() {
+    for angle in [30.0, 45.0, 60.0] {
+        let (w, at, parts, total) = one_step_dissipation(angle, 0.002);
+        println!(
+            "oblique impact {angle}°: smallest one-step dissipation {w:.3e} of the impact energy at contact step {at} \
+             (dashpot {:.3e}, slip {:.3e}, stiffness {:.3e}); collision total {total:.4}",
+            parts[0], parts[1], parts[2]
+        );
+        assert!(
+            w > -1e-3,
+            "{angle}°: one-step dissipation {w:e} of the impact energy"
+        );
+        assert!(total > 0.0, "{angle}°: collision dissipation {total}");
+    }
+}
+
+/// `packing::cell` must prepare a cell for every seed and for every
+/// pressure of the hard cases. Small cells (3D, 4 × 4 cross-section, 60
+/// free grains, 167 grains in all): the frictionless preparation of seed 4
+/// at P = 1e-5 is the control (converges in ~1 s); the preparation with the
+/// scene's friction μ_g = 0.15 of the same seed (it did not converge before
+/// commit 523224d) and the frictionless one at P = 1e-7 (seed 3,
+/// E*/P = 1e7) must converge as well. The two run in parallel (each gives
+/// up after 10^6 steps, ~60 s).
+#[test]
+fn cell_generation_converges() {
+    let run = |label: &str, seed: u64, p: f64, mu: f64| {
+        let t = Instant::now();
+        let r = cell::<D3>(&cell_params(4.0, 60, seed, p, mu), None, 1);
+        let line = format!(
+            "{label} (seed {seed}, P = {p:e}, μ = {mu}): {} in {:.1} s",
+            match &r {
+                Ok(c) => format!(
+                    "Ok, {} grains, L_y = {:.4}",
+                    c.grains.len(),
+                    c.box_lengths.get(1)
+                ),
+                Err(e) => format!("Err({e})"),
+            },
+            t.elapsed().as_secs_f64()
+        );
+        println!("{line}");
+        (r.is_ok(), line)
+    };
+    let control = run("control", 4, 1e-5, 0.0);
+    assert!(control.0, "the control must converge: {}", control.1);
+    let (frictional, stiff) = std::thread::scope(|sc| {
+        let a = sc.spawn(|| run("frictional preparation", 4, 1e-5, 0.15));
+        let b = sc.spawn(|| run("low pressure", 3, 1e-7, 0.0));
+        (a.join().unwrap(), b.join().unwrap())
+    });
+    let failed: Vec<String> = [frictional, stiff]
+        .into_iter()
+        .filter(|r| !r.0)
+        .map(|r| r.1)
+        .collect();
+    assert!(
+        failed.is_empty(),
+        "cell generation failed:\n{}",
+        failed.join("\n")
+    );
+}
+
+/// 4e. 10^7 steps of the SI settling scene with 32 grains (two layers
+/// settling onto the floor of a 5 × 5 periodic cross-section, g = 1e-7,
+/// dt = 0.2; t = 2e6, 40 times the SI's 5e4). The drift is normalised as in
+/// the SI by the initial total energy with the floor at y = 0. Tolerances:
+/// |drift| < 1e-3 (tests/ledger.rs requires this of the 200-grain settling at
+/// dt = 0.2; the SI reports 5e-3); once the grains are at rest (t ≫ 1e4) the
+/// ledger must not move, so the drift over the second half of the run must
+/// stay below 1e-5. The wall time is measured and printed, not asserted.
 #[test]
 fn ten_million_steps_stay_bounded() {
-    let n = 16;
+    let n = 32;
     let setup = grainflow_sim::scenarios::settling::<D3>(n, 0.2, 9);
     let mut s = System::new(&setup, 1).unwrap();
     let l0 = ledger(&s);
@@ -1084,99 +1335,19 @@ fn ten_million_steps_stay_bounded() {
     let el = t.elapsed().as_secs_f64();
     let drift = (ledger(&s) - l0) / l0;
     println!(
-        "long run: {n} grains, {total} steps (t = {:.3e}) in {el:.1} s ({:.3e} steps/s), {} rebuilds, {} contacts; \
+        "long run: {n} grains, {total} steps (t = {:.3e}) in {el:.1} s ({:.3e} steps/s, {:.2} µs/step), {} rebuilds, {} contacts; \
          ledger L0 = {l0:.4e}; drift at half {at_half:.3e}, at end {drift:.3e}, max |drift| {worst:.3e}; \
          kinetic at end {:.3e}",
         s.time,
         total as f64 / el,
+        el / total as f64 * 1e6,
         s.rebuilds,
         s.contact_count(),
         s.stored().kinetic
     );
-    assert!(drift.abs() < 1e-2, "long-run drift {drift:e}");
+    assert!(drift.abs() < 1e-3, "long-run drift {drift:e}");
     assert!(
-        (drift - at_half).abs() < 1e-3,
+        (drift - at_half).abs() < 1e-5,
         "drift still moving: {at_half:e} -> {drift:e}"
     );
-}
-
-#[test]
-fn zz_scratch_packing() {
-    let p: f64 = std::env::var("ZP").unwrap().parse().unwrap();
-    let cs: f64 = std::env::var("ZC").unwrap().parse().unwrap();
-    let n: usize = std::env::var("ZN").unwrap().parse().unwrap();
-    let mut prm = cell_params(3, p);
-    let dim: usize = std::env::var("ZD").unwrap().parse().unwrap();
-    prm.dim = dim;
-    prm.cross_section = if dim == 3 { vec![cs, cs] } else { vec![cs] };
-    prm.grains = n;
-    prm.friction = std::env::var("ZF").unwrap().parse().unwrap();
-    prm.seed = std::env::var("ZS").unwrap().parse().unwrap();
-    let t = Instant::now();
-    let r = if dim == 3 {
-        cell::<D3>(&prm, None, 1).map(|c| c.grains.len())
-    } else {
-        cell::<D2>(&prm, None, 1).map(|c| c.grains.len())
-    };
-    println!("P {p}: {:?} in {:.1} s", r, t.elapsed().as_secs_f64());
-}
-
-#[test]
-fn zz_scratch_speed() {
-    for n in [1usize, 4, 16] {
-        for th in [1usize, 2] {
-            let setup = grainflow_sim::scenarios::settling::<D3>(n, 0.2, 9);
-            let mut s = System::new(&setup, th).unwrap();
-            let t = Instant::now();
-            let cpu0 = std::fs::read_to_string("/proc/self/stat").unwrap();
-            for _ in 0..200_000 {
-                s.step().unwrap();
-            }
-            let cpu1 = std::fs::read_to_string("/proc/self/stat").unwrap();
-            let f = |x: &str| {
-                let v: Vec<&str> = x.split(' ').collect();
-                (v[13].parse::<f64>().unwrap(), v[14].parse::<f64>().unwrap())
-            };
-            let (u0, s0) = f(&cpu0);
-            let (u1, s1) = f(&cpu1);
-            println!(
-                "n {n} threads {th}: {:.2} us/step, utime {:.2} s stime {:.2} s",
-                t.elapsed().as_secs_f64() / 2e5 * 1e6,
-                (u1 - u0) / 100.0,
-                (s1 - s0) / 100.0
-            );
-        }
-    }
-}
-
-#[test]
-fn zz_scratch_drop() {
-    for (v, dt) in [(0.5, 0.28), (0.5, 0.2), (0.3, 0.28), (0.05, 0.5)] {
-        let mut res = Vec::new();
-        for skin in [0.15, 3.0] {
-            let a = grain::<D3>(0, 1.0, &[8.0, 10.0, 10.0], &[v, 0.0, 0.0]);
-            let b = grain::<D3>(1, 1.0, &[9.5, 10.3, 10.0], &[-v, 0.0, 0.0]);
-            let mut setup = open_box::<D3>(20.0, dt, DampingConvention::Paper, 0.7, vec![a, b]);
-            setup.skin = skin;
-            let mut s = System::new(&setup, 1).unwrap();
-            let l0 = ledger(&s);
-            let mut st = 0;
-            for _ in 0..100 {
-                s.step().unwrap();
-                if s.contact_count() > 0 {
-                    st += 1;
-                }
-            }
-            res.push((
-                skin,
-                st,
-                s.rebuilds,
-                (ledger(&s) - l0) / l0,
-                s.cumulative.dashpot,
-                s.cumulative.stiffness,
-                s.vel[0].to_vec(),
-            ));
-        }
-        println!("v {v} dt {dt}: {res:?}");
-    }
 }

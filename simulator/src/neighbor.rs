@@ -75,6 +75,9 @@ pub struct BuildGeometry<'a, D: Dim> {
     pub periodic: [bool; 3],
     /// Skin (absolute).
     pub skin: f64,
+    /// Pairs `(i, j)`, `i < j`, sorted, listed whatever their distance
+    /// (contacts of the last step).
+    pub keep: &'a [(u32, u32)],
 }
 
 impl NeighborList {
@@ -163,6 +166,7 @@ impl NeighborList {
         self.start.clear();
         self.start.push(0);
         self.entries.clear();
+        let mut kp = 0usize;
         for i in 0..n {
             let xi = g.pos[i];
             let ri = g.radius[i];
@@ -206,6 +210,28 @@ impl NeighborList {
                         }
                     }
                 }
+            }
+            // Contacts of the last step stay listed (minimum image).
+            while kp < g.keep.len() && g.keep[kp].0 as usize == i {
+                let j = g.keep[kp].1 as usize;
+                kp += 1;
+                if self.entries[row..].iter().any(|e| e.j as usize == j) {
+                    continue;
+                }
+                let mut dx = xi - g.pos[j];
+                let mut s = [0i32; 3];
+                for k in 0..D::DIM {
+                    if g.periodic[k] {
+                        let lk = l.get(k);
+                        let sk = (dx.get(k) / lk).round();
+                        s[k] = sk as i32;
+                        dx.set(k, dx.get(k) - sk * lk);
+                    }
+                }
+                self.entries.push(Neighbor {
+                    j: j as u32,
+                    image: image_code(s),
+                });
             }
             self.entries[row..].sort_unstable_by_key(|e| e.j);
             self.start.push(self.entries.len() as u32);
@@ -280,6 +306,7 @@ mod tests {
             box_lengths: l,
             periodic,
             skin: 0.2,
+            keep: &[],
         });
         let mut brute = Vec::new();
         for i in 0..n {

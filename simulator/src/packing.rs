@@ -173,7 +173,9 @@ pub fn cell<D: Dim>(
         };
         let write = || -> std::io::Result<()> {
             std::fs::create_dir_all(f.parent().unwrap_or(Path::new(".")))?;
-            let tmp = f.with_extension(format!("tmp{}", std::process::id()));
+            static WRITERS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+            let n = WRITERS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let tmp = f.with_extension(format!("tmp{}-{n}", std::process::id()));
             std::fs::write(&tmp, serde_json::to_string(&cf).expect("serialisable"))?;
             std::fs::rename(&tmp, f)
         };
@@ -332,14 +334,19 @@ fn generate<D: Dim>(p: &CellParams, threads: usize) -> Result<Cell<D>, String> {
                 sys.box_lengths.get(1)
             );
         }
+        // Strain steps scale with the overlap at the preparation pressure,
+        // (P/E*)^{2/3}, so that soft and stiff preparations both converge.
+        let fine = (0.2 * (prep_p / p.effective_youngs_modulus).powf(2.0 / 3.0)).min(1e-4);
         let rate = if in_band {
             0.0
-        } else if ratio < 0.9 {
-            2e-3 * (1.0 - ratio).min(1.0)
+        } else if ratio < 1e-3 {
+            2e-3
+        } else if ratio < 0.5 {
+            10.0 * fine
         } else if ratio < 1.0 {
-            1e-4
+            fine
         } else {
-            -1e-4
+            -fine
         };
         if rate != 0.0 {
             sys.scale_axis(1, 1.0 - rate);

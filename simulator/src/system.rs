@@ -186,6 +186,7 @@ pub struct System<D: Dim> {
     old_nl: NeighborList,
     old_hist: Vec<History<D::Vector>>,
     old_spring: Vec<Spring<D::Vector>>,
+    keep: Vec<(u32, u32)>,
     acc: Vec<GrainAcc<D>>,
     partials: Vec<Partial<D>>,
     disp_partials: Vec<f64>,
@@ -217,7 +218,8 @@ pub struct System<D: Dim> {
     friction: bool,
     gravity: bool,
     record: bool,
-    pool: rayon::ThreadPool,
+    /// Worker pool (`None`: one thread, every pass runs inline).
+    pool: Option<std::sync::Arc<rayon::ThreadPool>>,
     threads: usize,
 }
 
@@ -303,6 +305,16 @@ fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
         );
         return;
     }
+    pair_leaf::<D, FRICTION, RECORD>(ctx, lo, hi, out);
+}
+
+/// Serial pair forces of grains `lo..hi` (the recursion's leaf).
+fn pair_leaf<D: Dim, const FRICTION: bool, const RECORD: bool>(
+    ctx: &PairCtx<'_, D>,
+    lo: usize,
+    hi: usize,
+    out: PairOut<'_, D>,
+) {
     let base = ctx.start[lo] as usize;
     let law = &ctx.law;
     for i in lo..hi {
@@ -337,7 +349,13 @@ fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
                 let w = wi * ((ri - half) * inv_d_old) + ctx.omega[j] * ((rj - half) * inv_d_old);
                 vtr - D::ang_cross(w, dxo)
             };
-            if d2 >= rs * rs {
+            // δ = r_i + r_j − d must be positive (d² < rs² can still round to δ = 0).
+            let d = if d2 < rs * rs {
+                d2.sqrt()
+            } else {
+                f64::INFINITY
+            };
+            if d >= rs {
                 if h.overlap > 0.0 {
                     // The contact opens on this step.
                     let v_old = v_through_old(h);
@@ -358,7 +376,6 @@ fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
                 }
                 continue;
             }
-            let d = d2.sqrt();
             let n = dx * (1.0 / d);
             let delta = rs - d;
             let mut v = vi - ctx.vel[j];
@@ -459,12 +476,18 @@ impl<D: Dim> System<D> {
         } else {
             threads
         };
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .map_err(|e| SetupError::Invalid {
-                what: format!("cannot start {threads} threads: {e}"),
-            })?;
+        let pool = if threads == 1 {
+            None
+        } else {
+            Some(std::sync::Arc::new(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .map_err(|e| SetupError::Invalid {
+                        what: format!("cannot start {threads} threads: {e}"),
+                    })?,
+            ))
+        };
         let bottom_v = -setup.drive.bottom_velocity;
         let mut vel: Vec<D::Vector> = grains.iter().map(|g| g.velocity).collect();
         let mut omega: Vec<D::AngVector> = grains.iter().map(|g| g.angular_velocity).collect();
@@ -529,6 +552,7 @@ impl<D: Dim> System<D> {
             old_nl: NeighborList::default(),
             old_hist: Vec::new(),
             old_spring: Vec::new(),
+            keep: Vec::new(),
             acc: vec![GrainAcc::default(); n],
             partials: vec![Partial::default(); nchunks],
             disp_partials: vec![0.0; nchunks],
@@ -566,7 +590,10 @@ impl<D: Dim> System<D> {
         // and no dissipation are booked for a step that did not happen.
         let law = s.law;
         s.law.dt = 0.0;
-        let r = s.forces_dispatch(false);
+        let r = match s.pool.clone() {
+            Some(pool) => pool.install(|| s.forces_dispatch(false)),
+            None => s.forces_dispatch(false),
+        };
         s.law = law;
         if let Err(e) = r {
             return Err(SetupError::Invalid {
@@ -707,6 +734,20 @@ impl<D: Dim> System<D> {
         std::mem::swap(&mut self.nl, &mut self.old_nl);
         std::mem::swap(&mut self.hist, &mut self.old_hist);
         std::mem::swap(&mut self.spring, &mut self.old_spring);
+        // Pairs in contact on the last step stay listed even if they moved
+        // apart by more than the skin in one step, so that their opening is
+        // booked (contact::open) on the next force evaluation.
+        let mut keep = std::mem::take(&mut self.keep);
+        keep.clear();
+        if !self.old_nl.start.is_empty() {
+            for i in 0..self.len() {
+                for k in self.old_nl.start[i] as usize..self.old_nl.start[i + 1] as usize {
+                    if self.old_hist[k].overlap > 0.0 {
+                        keep.push((i as u32, self.old_nl.entries[k].j));
+                    }
+                }
+            }
+        }
         self.nl.build::<D>(&BuildGeometry {
             pos: &self.pos,
             radius: &self.radius,
@@ -714,7 +755,9 @@ impl<D: Dim> System<D> {
             box_lengths: l,
             periodic: self.periodic,
             skin: self.skin,
+            keep: &keep,
         });
+        self.keep = keep;
         let m = self.nl.len();
         self.hist.clear();
         self.hist.resize(m, History::default());
@@ -791,6 +834,13 @@ impl<D: Dim> System<D> {
 
     /// Advances one step.
     pub fn step(&mut self) -> Result<(), StepError> {
+        match self.pool.clone() {
+            Some(pool) => pool.install(|| self.step_inner()),
+            None => self.step_inner(),
+        }
+    }
+
+    fn step_inner(&mut self) -> Result<(), StepError> {
         match self.friction {
             true => self.drift::<true>(),
             false => self.drift::<false>(),
@@ -844,34 +894,49 @@ impl<D: Dim> System<D> {
         let vel = &mut self.vel;
         let omega = &mut self.omega;
         let dp = &mut self.disp_partials;
-        self.pool.install(|| {
+        let serial = self.pool.is_none();
+        let body = |(c, (((p, v), w), d)): (
+            usize,
+            (
+                ((&mut [D::Vector], &mut [D::Vector]), &mut [D::AngVector]),
+                &mut f64,
+            ),
+        )| {
+            let base = c * CHUNK;
+            let mut m = 0.0f64;
+            for k in 0..p.len() {
+                let i = base + k;
+                match kind[i] {
+                    Kind::Free => {
+                        v[k] += force[i] * (inv_mass[i] * h);
+                        if FRICTION {
+                            w[k] += torque[i] * (inv_inertia[i] * h);
+                        }
+                    }
+                    Kind::BottomPlate => v[k] = vb,
+                    Kind::TopPlate => v[k] = vt,
+                }
+                p[k] += v[k] * dt;
+                m = m.max((p[k] - pab[i]).norm2());
+            }
+            *d = m;
+        };
+        if serial {
+            pos.chunks_mut(CHUNK)
+                .zip(vel.chunks_mut(CHUNK))
+                .zip(omega.chunks_mut(CHUNK))
+                .zip(dp.iter_mut())
+                .enumerate()
+                .for_each(body);
+        } else {
             use rayon::prelude::*;
             pos.par_chunks_mut(CHUNK)
                 .zip(vel.par_chunks_mut(CHUNK))
                 .zip(omega.par_chunks_mut(CHUNK))
                 .zip(dp.par_iter_mut())
                 .enumerate()
-                .for_each(|(c, (((p, v), w), d))| {
-                    let base = c * CHUNK;
-                    let mut m = 0.0f64;
-                    for k in 0..p.len() {
-                        let i = base + k;
-                        match kind[i] {
-                            Kind::Free => {
-                                v[k] += force[i] * (inv_mass[i] * h);
-                                if FRICTION {
-                                    w[k] += torque[i] * (inv_inertia[i] * h);
-                                }
-                            }
-                            Kind::BottomPlate => v[k] = vb,
-                            Kind::TopPlate => v[k] = vt,
-                        }
-                        p[k] += v[k] * dt;
-                        m = m.max((p[k] - pab[i]).norm2());
-                    }
-                    *d = m;
-                });
-        });
+                .for_each(body);
+        }
     }
 
     /// Pair forces, gather, walls, gravity and (if `kick`) the second half-kick.
@@ -899,8 +964,11 @@ impl<D: Dim> System<D> {
             torque: &mut self.pair_torque,
             diss: &mut self.pair_diss,
         };
-        self.pool
-            .install(|| pair_pass::<D, FRICTION, RECORD>(&ctx, 0, n, out));
+        if self.pool.is_none() {
+            pair_leaf::<D, FRICTION, RECORD>(&ctx, 0, n, out);
+        } else {
+            pair_pass::<D, FRICTION, RECORD>(&ctx, 0, n, out);
+        }
 
         // Gather pass.
         let dt = self.law.dt;
@@ -932,7 +1000,142 @@ impl<D: Dim> System<D> {
         let wall_hist = &mut self.wall_hist;
         let wall_spring = &mut self.wall_spring;
         let partials = &mut self.partials;
-        self.pool.install(|| {
+        let serial = self.pool.is_none();
+        type Slices<'a, D> = (
+            (
+                (
+                    (
+                        (
+                            (&'a mut Partial<D>, &'a mut [<D as Dim>::Vector]),
+                            &'a mut [<D as Dim>::AngVector],
+                        ),
+                        &'a mut [<D as Dim>::Vector],
+                    ),
+                    &'a mut [<D as Dim>::AngVector],
+                ),
+                &'a mut [History<<D as Dim>::Vector>],
+            ),
+            &'a mut [Spring<<D as Dim>::Vector>],
+        );
+        let body = |(c, ((((((part, f), t), v), w), wh), ws)): (usize, Slices<'_, D>)| {
+            let base = c * CHUNK;
+            let mut p = Partial::<D>::default();
+            for k in 0..f.len() {
+                let i = base + k;
+                let a = &acc[i];
+                let mut fi = a.force;
+                let mut ti = a.torque;
+                for &pk in &rp[rs[i] as usize..rs[i + 1] as usize] {
+                    let pk = pk as usize;
+                    fi -= pf[pk];
+                    if FRICTION {
+                        ti += pt[pk];
+                    }
+                }
+                p.diss.dashpot += a.diss.dashpot;
+                p.diss.slip += a.diss.slip;
+                p.diss.stiffness += a.diss.stiffness;
+                p.normal_energy += a.normal_energy;
+                p.tangential_energy += a.tangential_energy;
+                p.contacts += a.contacts as u64;
+                match kind[i] {
+                    Kind::BottomPlate => {
+                        p.bottom_force += fi;
+                        f[k] = fi;
+                        continue;
+                    }
+                    Kind::TopPlate => {
+                        p.top_force += fi;
+                        f[k] = fi;
+                        continue;
+                    }
+                    Kind::Free => {}
+                }
+                // Flat walls (static, infinite mass and radius).
+                for (wi, wall) in walls.iter().enumerate() {
+                    let slot = k * nwp + wi;
+                    let r = radius[i];
+                    let x = pos[i].get(wall.axis);
+                    let (dist, sign) = if wall.min_side {
+                        (x, 1.0)
+                    } else {
+                        (lengths.get(wall.axis) - x, -1.0)
+                    };
+                    let nrm = D::unit(wall.axis) * sign;
+                    let delta = r - dist;
+                    let hst = &mut wh[slot];
+                    let mut dummy = Spring::default();
+                    let sp = if FRICTION { &mut ws[slot] } else { &mut dummy };
+                    if delta <= 0.0 {
+                        if hst.overlap > 0.0 {
+                            let mut vc = v[k];
+                            if FRICTION {
+                                vc += D::ang_cross(w[k], nrm * (-(r - 0.5 * hst.overlap)));
+                            }
+                            let d = contact::open::<D::Vector, FRICTION>(&law, vc, hst, sp);
+                            p.diss.dashpot += d.dashpot;
+                            p.diss.stiffness += d.stiffness;
+                        }
+                        continue;
+                    }
+                    let li = nrm * (-(r - 0.5 * delta));
+                    let mut vc = v[k];
+                    if FRICTION {
+                        vc += D::ang_cross(w[k], li);
+                    }
+                    let mut vc_old = vc;
+                    if FRICTION && hst.overlap > 0.0 {
+                        vc_old = v[k] + D::ang_cross(w[k], nrm * (-(r - 0.5 * hst.overlap)));
+                    }
+                    let pc = PairConst::new(&law, r, f64::INFINITY, inv_mass[i], 0.0);
+                    let o = contact::evaluate::<D::Vector, FRICTION>(
+                        &law, nrm, delta, pc, vc, vc_old, hst, sp,
+                    );
+                    fi += o.force;
+                    if FRICTION {
+                        ti += D::moment(li, o.force);
+                    }
+                    p.diss.dashpot += o.dissipation.dashpot;
+                    p.diss.slip += o.dissipation.slip;
+                    p.diss.stiffness += o.dissipation.stiffness;
+                    p.normal_energy += o.normal_energy;
+                    p.tangential_energy += o.tangential_energy;
+                    p.contacts += 1;
+                }
+                if GRAVITY {
+                    fi += g * mass[i];
+                }
+                f[k] = fi;
+                if FRICTION {
+                    t[k] = ti;
+                }
+                if kick {
+                    v[k] += fi * (inv_mass[i] * h);
+                    if FRICTION {
+                        w[k] += ti * (inv_inertia[i] * h);
+                    }
+                }
+                p.kinetic += 0.5 * mass[i] * v[k].norm2();
+                if FRICTION {
+                    p.rotational += 0.5 / inv_inertia[i] * w[k].norm2();
+                }
+            }
+            p.bad =
+                !(p.kinetic.is_finite() && p.rotational.is_finite() && p.diss.total().is_finite());
+            *part = p;
+        };
+        if serial {
+            partials
+                .iter_mut()
+                .zip(force.chunks_mut(CHUNK))
+                .zip(torque.chunks_mut(CHUNK))
+                .zip(vel.chunks_mut(CHUNK))
+                .zip(omega.chunks_mut(CHUNK))
+                .zip(wall_hist.chunks_mut(CHUNK * nwp))
+                .zip(wall_spring.chunks_mut(CHUNK * nwp))
+                .enumerate()
+                .for_each(body);
+        } else {
             use rayon::prelude::*;
             partials
                 .par_iter_mut()
@@ -943,116 +1146,8 @@ impl<D: Dim> System<D> {
                 .zip(wall_hist.par_chunks_mut(CHUNK * nwp))
                 .zip(wall_spring.par_chunks_mut(CHUNK * nwp))
                 .enumerate()
-                .for_each(|(c, ((((((part, f), t), v), w), wh), ws))| {
-                    let base = c * CHUNK;
-                    let mut p = Partial::<D>::default();
-                    for k in 0..f.len() {
-                        let i = base + k;
-                        let a = &acc[i];
-                        let mut fi = a.force;
-                        let mut ti = a.torque;
-                        for &pk in &rp[rs[i] as usize..rs[i + 1] as usize] {
-                            let pk = pk as usize;
-                            fi -= pf[pk];
-                            if FRICTION {
-                                ti += pt[pk];
-                            }
-                        }
-                        p.diss.dashpot += a.diss.dashpot;
-                        p.diss.slip += a.diss.slip;
-                        p.diss.stiffness += a.diss.stiffness;
-                        p.normal_energy += a.normal_energy;
-                        p.tangential_energy += a.tangential_energy;
-                        p.contacts += a.contacts as u64;
-                        match kind[i] {
-                            Kind::BottomPlate => {
-                                p.bottom_force += fi;
-                                f[k] = fi;
-                                continue;
-                            }
-                            Kind::TopPlate => {
-                                p.top_force += fi;
-                                f[k] = fi;
-                                continue;
-                            }
-                            Kind::Free => {}
-                        }
-                        // Flat walls (static, infinite mass and radius).
-                        for (wi, wall) in walls.iter().enumerate() {
-                            let slot = k * nwp + wi;
-                            let r = radius[i];
-                            let x = pos[i].get(wall.axis);
-                            let (dist, sign) = if wall.min_side {
-                                (x, 1.0)
-                            } else {
-                                (lengths.get(wall.axis) - x, -1.0)
-                            };
-                            let nrm = D::unit(wall.axis) * sign;
-                            let delta = r - dist;
-                            let hst = &mut wh[slot];
-                            let mut dummy = Spring::default();
-                            let sp = if FRICTION { &mut ws[slot] } else { &mut dummy };
-                            if delta <= 0.0 {
-                                if hst.overlap > 0.0 {
-                                    let mut vc = v[k];
-                                    if FRICTION {
-                                        vc += D::ang_cross(w[k], nrm * (-(r - 0.5 * hst.overlap)));
-                                    }
-                                    let d = contact::open::<D::Vector, FRICTION>(&law, vc, hst, sp);
-                                    p.diss.dashpot += d.dashpot;
-                                    p.diss.stiffness += d.stiffness;
-                                }
-                                continue;
-                            }
-                            let li = nrm * (-(r - 0.5 * delta));
-                            let mut vc = v[k];
-                            if FRICTION {
-                                vc += D::ang_cross(w[k], li);
-                            }
-                            let mut vc_old = vc;
-                            if FRICTION && hst.overlap > 0.0 {
-                                vc_old =
-                                    v[k] + D::ang_cross(w[k], nrm * (-(r - 0.5 * hst.overlap)));
-                            }
-                            let pc = PairConst::new(&law, r, f64::INFINITY, inv_mass[i], 0.0);
-                            let o = contact::evaluate::<D::Vector, FRICTION>(
-                                &law, nrm, delta, pc, vc, vc_old, hst, sp,
-                            );
-                            fi += o.force;
-                            if FRICTION {
-                                ti += D::moment(li, o.force);
-                            }
-                            p.diss.dashpot += o.dissipation.dashpot;
-                            p.diss.slip += o.dissipation.slip;
-                            p.diss.stiffness += o.dissipation.stiffness;
-                            p.normal_energy += o.normal_energy;
-                            p.tangential_energy += o.tangential_energy;
-                            p.contacts += 1;
-                        }
-                        if GRAVITY {
-                            fi += g * mass[i];
-                        }
-                        f[k] = fi;
-                        if FRICTION {
-                            t[k] = ti;
-                        }
-                        if kick {
-                            v[k] += fi * (inv_mass[i] * h);
-                            if FRICTION {
-                                w[k] += ti * (inv_inertia[i] * h);
-                            }
-                        }
-                        p.kinetic += 0.5 * mass[i] * v[k].norm2();
-                        if FRICTION {
-                            p.rotational += 0.5 / inv_inertia[i] * w[k].norm2();
-                        }
-                    }
-                    p.bad = !(p.kinetic.is_finite()
-                        && p.rotational.is_finite()
-                        && p.diss.total().is_finite());
-                    *part = p;
-                });
-        });
+                .for_each(body);
+        }
         let mut tot = Partial::<D>::default();
         for p in &self.partials {
             tot.diss.dashpot += p.diss.dashpot;

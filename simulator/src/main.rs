@@ -195,7 +195,7 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
     }
     if let Some(p) = &args.final_state {
         let v = serde_json::json!({ "grains": run::final_state(&sys) });
-        std::fs::write(&p, serde_json::to_string(&v)?)
+        std::fs::write(p, serde_json::to_string(&v)?)
             .with_context(|| format!("writing final state {}", p.display()))?;
     }
     Ok(())

@@ -56,7 +56,7 @@ pub struct CellParams {
 }
 
 /// Version of the generation protocol (part of the cache key).
-pub const PACKING_VERSION: u32 = 2;
+pub const PACKING_VERSION: u32 = 3;
 
 impl CellParams {
     fn key(&self) -> String {

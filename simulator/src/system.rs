@@ -895,13 +895,14 @@ impl<D: Dim> System<D> {
         let omega = &mut self.omega;
         let dp = &mut self.disp_partials;
         let serial = self.pool.is_none();
-        let body = |(c, (((p, v), w), d)): (
-            usize,
+        type Slices<'a, D> = (
             (
-                ((&mut [D::Vector], &mut [D::Vector]), &mut [D::AngVector]),
-                &mut f64,
+                (&'a mut [<D as Dim>::Vector], &'a mut [<D as Dim>::Vector]),
+                &'a mut [<D as Dim>::AngVector],
             ),
-        )| {
+            &'a mut f64,
+        );
+        let body = |(c, (((p, v), w), d)): (usize, Slices<'_, D>)| {
             let base = c * CHUNK;
             let mut m = 0.0f64;
             for k in 0..p.len() {

@@ -19,6 +19,8 @@
 //!    thickness form the bottom plate, the next `grains` grains in y order are
 //!    free, the rest form the top plate.
 //!
+//! Set `GRAINFLOW_PACKING_TRACE=1` to print the compression every 20 cycles.
+//!
 //! Unlike the SI (gravitational settling of a large pile), the compression is
 //! uniaxial without gravity; with the grains' own friction it ends close to
 //! (slightly denser than) the sheared steady state, which then dilates a little

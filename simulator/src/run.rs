@@ -270,22 +270,24 @@ pub fn run<D: Dim>(
                 let w = 30;
                 let f = ((frac * w as f64) as usize).min(w);
                 eprint!(
-                    "\r[{}{}] {:5.1}% step {}/{}  {:.2e} grain-steps/s  ETA {:.0}s   ",
+                    "\r[{}{}] {:5.1}% step {}/{}  {:.0} steps/s  {:.2e} grain-steps/s  ETA {:.0}s   ",
                     "=".repeat(f),
                     " ".repeat(w - f),
                     100.0 * frac,
                     s.step,
                     end,
+                    rate / n,
                     rate,
                     eta
                 );
                 last_print = now;
             } else if !tty && decile > last_decile {
                 eprintln!(
-                    "{:3.0}% step {}/{}  {:.2e} grain-steps/s  ETA {:.0}s",
+                    "{:3.0}% step {}/{}  {:.0} steps/s  {:.2e} grain-steps/s  ETA {:.0}s",
                     100.0 * frac,
                     s.step,
                     end,
+                    rate / n,
                     rate,
                     eta
                 );

@@ -42,33 +42,52 @@ fn sheared_cell_holds_pressure_and_has_literature_friction_and_packing() {
         drive: Drive {
             bottom_velocity: u,
             pressure: p,
-            servo_damping: 10.0,
+            // The servo damping of the test (the SI's 10 leaves a finite-window
+            // term γ_sc Δgap/(A T) of about 1.3 % here; 2 leaves 0.3 %).
+            servo_damping: 2.0,
             ..Drive::default()
         },
         skin: 0.15,
     };
     let mut s = System::new(&setup, 2).unwrap();
     // The transient from the prepared packing lasts about 0.3 of shear strain
-    // (U t / H); average over strains 0.5 to 4.5. The servo gives
-    // ⟨F_y⟩ − P A = γ_sc Δgap / T exactly, so the window must be long against
-    // the gap fluctuations (about 0.03 d here).
+    // (U t / H); the averages run over strains 0.5 to 3.5.
     let per_strain = h / u / 0.2;
     let transient = (0.5 * per_strain) as u64;
-    let steps = transient + (4.0 * per_strain) as u64;
-    let opts = RunOptions {
+    let window = (3.0 * per_strain) as u64;
+    let quiet = |steps| RunOptions {
         steps,
         thermo_every: 1000,
         progress: false,
-        average_after: Some(transient),
+        average_after: Some(0),
     };
-    let sum = run(&mut s, "shear", &opts, |_| Ok(())).unwrap();
+    run(&mut s, "shear", &quiet(transient), |_| Ok(())).unwrap();
+    let gap0 = s.plate_gap();
+    let sum = run(&mut s, "shear", &quiet(window), |_| Ok(())).unwrap();
+    let gap1 = s.plate_gap();
     let mu = sum.mu_plate.unwrap();
     let phi = sum.phi_bulk.unwrap();
     let ptop = sum.top_pressure.unwrap();
+    // The servo v_y = (F_y − P A)/γ_sc makes the window's mean pressure
+    // P + γ_sc Δgap/(A T) exactly: the deviation from P is the net plate
+    // motion over the window, which the packing's slow dilatancy
+    // fluctuations (about 0.1 d) set. Check the identity, then P.
+    let area = 64.0;
+    let t = window as f64 * 0.2;
+    let servo_term = setup.drive.servo_damping * (gap1 - gap0) / (area * t);
     println!(
-        "steps {steps}, U = {u:.3e}, H = {h:.2}: mu_plate = {mu:.4}, phi_bulk = {phi:.4}, top pressure / P = {:.5}, drift {:.2e}",
+        "steps {}, U = {u:.3e}, H = {h:.2}: mu_plate = {mu:.4}, phi_bulk = {phi:.4}, top pressure / P = {:.5}, \
+         servo term gamma*dgap/(A T)/P = {:.5} (dgap = {:.4}), drift {:.2e}",
+        transient + window,
         ptop / p,
+        servo_term / p,
+        gap1 - gap0,
         sum.energy.drift
+    );
+    assert!(
+        (ptop - p - servo_term).abs() < 1e-3 * p,
+        "servo law: mean pressure {ptop} vs P + gamma dgap/(A T) = {}",
+        p + servo_term
     );
     assert!(
         (ptop / p - 1.0).abs() < 0.01,

@@ -234,6 +234,7 @@ pub fn run<D: Dim>(
         .map(|k| s.box_lengths.get(k))
         .product();
     let faces = inner_faces(s);
+    let top0 = s.plates.top_displacement;
     let tty = std::io::stderr().is_terminal();
     let t0 = Instant::now();
     let mut last_print = t0;
@@ -251,7 +252,7 @@ pub fn run<D: Dim>(
             on_thermo(&thermo(s)).map_err(RunError::Output)?;
             if s.step > half {
                 if let Some((b, t)) = faces {
-                    let (b, t) = (b, t + s.plates.top_displacement);
+                    let (b, t) = (b, t + s.plates.top_displacement - top0);
                     let q = 0.25 * (t - b);
                     phi += slab_packing_fraction(s, b + q, t - q);
                     nphi += 1;

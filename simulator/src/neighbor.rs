@@ -29,6 +29,21 @@ pub fn image_code(s: [i32; 3]) -> u8 {
     ((s[0] + 1) + 3 * (s[1] + 1) + 9 * (s[2] + 1)) as u8
 }
 
+/// Minimum-image separation of `dx` and its image code.
+#[inline]
+fn minimum_image<D: Dim>(mut dx: D::Vector, l: D::Vector, periodic: [bool; 3]) -> (D::Vector, u8) {
+    let mut s = [0i32; 3];
+    for k in 0..D::DIM {
+        if periodic[k] {
+            let lk = l.get(k);
+            let sk = (dx.get(k) / lk).round();
+            s[k] = sk as i32;
+            dx.set(k, dx.get(k) - sk * lk);
+        }
+    }
+    (dx, image_code(s))
+}
+
 /// The shift vector of every image code for box lengths `l`.
 pub fn shift_table<D: Dim>(l: D::Vector) -> [D::Vector; IMAGE_CODES] {
     let mut t = [D::Vector::default(); IMAGE_CODES];
@@ -190,22 +205,10 @@ impl NeighborList {
                             if j <= i || (plate_i && g.kind[j] != Kind::Free) {
                                 continue;
                             }
-                            let mut dx = xi - g.pos[j];
-                            let mut s = [0i32; 3];
-                            for k in 0..D::DIM {
-                                if g.periodic[k] {
-                                    let lk = l.get(k);
-                                    let sk = (dx.get(k) / lk).round();
-                                    s[k] = sk as i32;
-                                    dx.set(k, dx.get(k) - sk * lk);
-                                }
-                            }
+                            let (dx, image) = minimum_image::<D>(xi - g.pos[j], l, g.periodic);
                             let rc = ri + g.radius[j] + g.skin;
                             if dx.norm2() < rc * rc {
-                                self.entries.push(Neighbor {
-                                    j: j as u32,
-                                    image: image_code(s),
-                                });
+                                self.entries.push(Neighbor { j: j as u32, image });
                             }
                         }
                     }
@@ -218,20 +221,8 @@ impl NeighborList {
                 if self.entries[row..].iter().any(|e| e.j as usize == j) {
                     continue;
                 }
-                let mut dx = xi - g.pos[j];
-                let mut s = [0i32; 3];
-                for k in 0..D::DIM {
-                    if g.periodic[k] {
-                        let lk = l.get(k);
-                        let sk = (dx.get(k) / lk).round();
-                        s[k] = sk as i32;
-                        dx.set(k, dx.get(k) - sk * lk);
-                    }
-                }
-                self.entries.push(Neighbor {
-                    j: j as u32,
-                    image: image_code(s),
-                });
+                let (_, image) = minimum_image::<D>(xi - g.pos[j], l, g.periodic);
+                self.entries.push(Neighbor { j: j as u32, image });
             }
             self.entries[row..].sort_unstable_by_key(|e| e.j);
             self.start.push(self.entries.len() as u32);

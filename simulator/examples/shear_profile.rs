@@ -11,7 +11,11 @@ fn main() {
     let friction: f64 = a.get(3).map_or(0.15, |s| s.parse().unwrap());
     let p = cell_params(3, vec![8.0, 8.0], 1000);
     let c = cell::<D3>(&p, Some(std::path::Path::new("/tmp/gfcache")), 2).unwrap();
-    let c = tile(&c, 3, 3);
+    let reps: usize = std::env::var("TILE")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(3);
+    let c = tile(&c, reps, reps);
     let mut setup = sheared_setup(&c, friction);
     if let Some(skin) = a.get(4) {
         setup.skin = skin.parse().unwrap();

@@ -29,16 +29,23 @@ pub fn image_code(s: [i32; 3]) -> u8 {
     ((s[0] + 1) + 3 * (s[1] + 1) + 9 * (s[2] + 1)) as u8
 }
 
-/// Minimum-image separation of `dx` and its image code.
+/// Minimum-image separation of `dx` and its image code. Positions are
+/// wrapped into `[0, L)` before a build, so `|dx| < L` and one comparison per
+/// side replaces a rounding (a libm call on baseline x86-64).
 #[inline]
 fn minimum_image<D: Dim>(mut dx: D::Vector, l: D::Vector, periodic: [bool; 3]) -> (D::Vector, u8) {
     let mut s = [0i32; 3];
     for k in 0..D::DIM {
         if periodic[k] {
             let lk = l.get(k);
-            let sk = (dx.get(k) / lk).round();
-            s[k] = sk as i32;
-            dx.set(k, dx.get(k) - sk * lk);
+            let x = dx.get(k);
+            if x > 0.5 * lk {
+                s[k] = 1;
+                dx.set(k, x - lk);
+            } else if x < -0.5 * lk {
+                s[k] = -1;
+                dx.set(k, x + lk);
+            }
         }
     }
     (dx, image_code(s))
@@ -93,7 +100,12 @@ pub struct BuildGeometry<'a, D: Dim> {
     /// Pairs `(i, j)`, `i < j`, sorted, listed whatever their distance
     /// (contacts of the last step).
     pub keep: &'a [(u32, u32)],
+    /// Build the rows with rayon (in the caller's pool); the list is the same.
+    pub parallel: bool,
 }
+
+/// Grains per parallel build chunk.
+const BUILD_CHUNK: usize = 1024;
 
 impl NeighborList {
     /// Rebuilds the list in place (buffers are reused).
@@ -178,54 +190,83 @@ impl NeighborList {
             (out, m)
         };
         let l = g.box_lengths;
-        self.start.clear();
-        self.start.push(0);
-        self.entries.clear();
-        let mut kp = 0usize;
-        for i in 0..n {
-            let xi = g.pos[i];
-            let ri = g.radius[i];
-            let plate_i = g.kind[i] != Kind::Free;
-            let c = self.grain_cell[i] as usize;
-            let cc = [c % nc[0], (c / nc[0]) % nc[1], c / (nc[0] * nc[1])];
-            let row = self.entries.len();
-            let (ox, mx) = offsets(0, cc[0]);
-            let (oy, my) = offsets(1, cc[1]);
-            let (oz, mz) = offsets(2, cc[2]);
-            for &cz in &oz[..mz] {
-                for &cy in &oy[..my] {
-                    for &cx in &ox[..mx] {
-                        let cell = cx + nc[0] * (cy + nc[1] * cz);
-                        let (a, b) = (
-                            self.cell_start[cell] as usize,
-                            self.cell_start[cell + 1] as usize,
-                        );
-                        for &j in &self.cell_grains[a..b] {
-                            let j = j as usize;
-                            if j <= i || (plate_i && g.kind[j] != Kind::Free) {
-                                continue;
-                            }
-                            let (dx, image) = minimum_image::<D>(xi - g.pos[j], l, g.periodic);
-                            let rc = ri + g.radius[j] + g.skin;
-                            if dx.norm2() < rc * rc {
-                                self.entries.push(Neighbor { j: j as u32, image });
+        let (cell_start, cell_grains, grain_cell) =
+            (&self.cell_start, &self.cell_grains, &self.grain_cell);
+        // Rows of grains lo..hi into `out` (sorted by j), their lengths into `lens`.
+        let rows = |lo: usize, hi: usize, out: &mut Vec<Neighbor>, lens: &mut Vec<u32>| {
+            let mut kp = g.keep.partition_point(|p| (p.0 as usize) < lo);
+            for i in lo..hi {
+                let xi = g.pos[i];
+                let ri = g.radius[i];
+                let plate_i = g.kind[i] != Kind::Free;
+                let c = grain_cell[i] as usize;
+                let cc = [c % nc[0], (c / nc[0]) % nc[1], c / (nc[0] * nc[1])];
+                let row = out.len();
+                let (ox, mx) = offsets(0, cc[0]);
+                let (oy, my) = offsets(1, cc[1]);
+                let (oz, mz) = offsets(2, cc[2]);
+                for &cz in &oz[..mz] {
+                    for &cy in &oy[..my] {
+                        for &cx in &ox[..mx] {
+                            let cell = cx + nc[0] * (cy + nc[1] * cz);
+                            let (a, b) = (cell_start[cell] as usize, cell_start[cell + 1] as usize);
+                            for &j in &cell_grains[a..b] {
+                                let j = j as usize;
+                                if j <= i || (plate_i && g.kind[j] != Kind::Free) {
+                                    continue;
+                                }
+                                let (dx, image) = minimum_image::<D>(xi - g.pos[j], l, g.periodic);
+                                let rc = ri + g.radius[j] + g.skin;
+                                if dx.norm2() < rc * rc {
+                                    out.push(Neighbor { j: j as u32, image });
+                                }
                             }
                         }
                     }
                 }
-            }
-            // Contacts of the last step stay listed (minimum image).
-            while kp < g.keep.len() && g.keep[kp].0 as usize == i {
-                let j = g.keep[kp].1 as usize;
-                kp += 1;
-                if self.entries[row..].iter().any(|e| e.j as usize == j) {
-                    continue;
+                // Contacts of the last step stay listed (minimum image).
+                while kp < g.keep.len() && g.keep[kp].0 as usize == i {
+                    let j = g.keep[kp].1 as usize;
+                    kp += 1;
+                    if out[row..].iter().any(|e| e.j as usize == j) {
+                        continue;
+                    }
+                    let (_, image) = minimum_image::<D>(xi - g.pos[j], l, g.periodic);
+                    out.push(Neighbor { j: j as u32, image });
                 }
-                let (_, image) = minimum_image::<D>(xi - g.pos[j], l, g.periodic);
-                self.entries.push(Neighbor { j: j as u32, image });
+                out[row..].sort_unstable_by_key(|e| e.j);
+                lens.push((out.len() - row) as u32);
             }
-            self.entries[row..].sort_unstable_by_key(|e| e.j);
-            self.start.push(self.entries.len() as u32);
+        };
+        self.entries.clear();
+        let mut lens: Vec<u32> = Vec::with_capacity(n);
+        if g.parallel && n > 4 * BUILD_CHUNK {
+            // Rows are independent: build fixed chunks in parallel, concatenate in order.
+            use rayon::prelude::*;
+            let parts: Vec<(Vec<Neighbor>, Vec<u32>)> = (0..n.div_ceil(BUILD_CHUNK))
+                .into_par_iter()
+                .map(|c| {
+                    let (lo, hi) = (c * BUILD_CHUNK, ((c + 1) * BUILD_CHUNK).min(n));
+                    let (mut out, mut ls) = (Vec::new(), Vec::with_capacity(hi - lo));
+                    rows(lo, hi, &mut out, &mut ls);
+                    (out, ls)
+                })
+                .collect();
+            for (out, ls) in parts {
+                self.entries.extend_from_slice(&out);
+                lens.extend_from_slice(&ls);
+            }
+        } else {
+            let mut out = std::mem::take(&mut self.entries);
+            rows(0, n, &mut out, &mut lens);
+            self.entries = out;
+        }
+        self.start.clear();
+        self.start.push(0);
+        let mut acc = 0u32;
+        for len in lens {
+            acc += len;
+            self.start.push(acc);
         }
         // Reverse index.
         self.rev_start.clear();
@@ -298,6 +339,7 @@ mod tests {
             periodic,
             skin: 0.2,
             keep: &[],
+            parallel: false,
         });
         let mut brute = Vec::new();
         for i in 0..n {

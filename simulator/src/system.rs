@@ -756,6 +756,7 @@ impl<D: Dim> System<D> {
             periodic: self.periodic,
             skin: self.skin,
             keep: &keep,
+            parallel: self.pool.is_some(),
         });
         self.keep = keep;
         let m = self.nl.len();

@@ -363,4 +363,58 @@ mod tests {
         // Reverse index covers every pair once.
         assert_eq!(nl.rev_pair.len(), listed.len());
     }
+
+    #[test]
+    fn parallel_build_gives_the_same_list() {
+        let l = V3 {
+            x: 30.0,
+            y: 12.0,
+            z: 30.0,
+        };
+        let mut s = 99u64;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let n = 6000;
+        let pos: Vec<V3> = (0..n)
+            .map(|_| V3 {
+                x: 30.0 * rnd(),
+                y: 12.0 * rnd(),
+                z: 30.0 * rnd(),
+            })
+            .collect();
+        let radius: Vec<f64> = (0..n).map(|_| 0.4 + 0.2 * rnd()).collect();
+        let kind = vec![Kind::Free; n];
+        let keep = [(3u32, 5000u32), (10, 11)];
+        let build = |parallel| {
+            let mut nl = NeighborList::default();
+            let g = BuildGeometry::<D3> {
+                pos: &pos,
+                radius: &radius,
+                kind: &kind,
+                box_lengths: l,
+                periodic: [true, false, true],
+                skin: 0.2,
+                keep: &keep,
+                parallel,
+            };
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(2)
+                .build()
+                .unwrap()
+                .install(|| nl.build::<D3>(&g));
+            nl
+        };
+        let (a, b) = (build(false), build(true));
+        assert_eq!(a.start, b.start);
+        assert_eq!(a.entries, b.entries);
+        assert_eq!(a.rev_pair, b.rev_pair);
+        // The kept far pair is listed.
+        assert!(a.entries[a.start[3] as usize..a.start[4] as usize]
+            .iter()
+            .any(|e| e.j == 5000));
+    }
 }

@@ -304,30 +304,37 @@ mod tests {
     use super::*;
     use crate::math::{D3, V3};
 
-    #[test]
-    fn finds_the_same_pairs_as_brute_force_across_periodic_boundaries() {
-        // Pseudo-random grains in a periodic 6 x 5 x 6 box.
-        let l = V3 {
-            x: 6.0,
-            y: 5.0,
-            z: 6.0,
-        };
-        let mut s = 12345u64;
+    /// `n` pseudo-random grains (radii 0.4–0.6) in a box of lengths `l`.
+    fn random_grains(seed: u64, n: usize, l: V3) -> (Vec<V3>, Vec<f64>) {
+        let mut s = seed;
         let mut rnd = || {
             s = s
                 .wrapping_mul(6364136223846793005)
                 .wrapping_add(1442695040888963407);
             (s >> 11) as f64 / (1u64 << 53) as f64
         };
-        let n = 150;
-        let pos: Vec<V3> = (0..n)
+        let pos = (0..n)
             .map(|_| V3 {
-                x: 6.0 * rnd(),
-                y: 5.0 * rnd(),
-                z: 6.0 * rnd(),
+                x: l.x * rnd(),
+                y: l.y * rnd(),
+                z: l.z * rnd(),
             })
             .collect();
-        let radius: Vec<f64> = (0..n).map(|_| 0.4 + 0.2 * rnd()).collect();
+        let radius = (0..n).map(|_| 0.4 + 0.2 * rnd()).collect();
+        (pos, radius)
+    }
+
+    #[test]
+    fn finds_the_same_pairs_as_brute_force_across_periodic_boundaries() {
+        // Pseudo-random grains in a periodic 6 x 5 x 6 box.
+        // Pseudo-random grains in a periodic 6 x 5 x 6 box.
+        let l = V3 {
+            x: 6.0,
+            y: 5.0,
+            z: 6.0,
+        };
+        let n = 150;
+        let (pos, radius) = random_grains(12345, n, l);
         let kind = vec![Kind::Free; n];
         let periodic = [true, false, true];
         let mut nl = NeighborList::default();
@@ -371,22 +378,8 @@ mod tests {
             y: 12.0,
             z: 30.0,
         };
-        let mut s = 99u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64
-        };
         let n = 6000;
-        let pos: Vec<V3> = (0..n)
-            .map(|_| V3 {
-                x: 30.0 * rnd(),
-                y: 12.0 * rnd(),
-                z: 30.0 * rnd(),
-            })
-            .collect();
-        let radius: Vec<f64> = (0..n).map(|_| 0.4 + 0.2 * rnd()).collect();
+        let (pos, radius) = random_grains(99, n, l);
         let kind = vec![Kind::Free; n];
         let keep = [(3u32, 5000u32), (10, 11)];
         let build = |parallel| {

@@ -10,7 +10,8 @@
 //! (the pure contact law), [`neighbor`] (cell and Verlet lists), [`system`]
 //! (state and time step), [`setup`] (the physics-level description of a run),
 //! [`packing`] (generated shear cells), [`scene`] (the TOML input layer),
-//! [`run`] (the run loop, thermo and summary) and [`bench`].
+//! [`run`] (the run loop, thermo and summary), [`publish`] (frames over
+//! iceoryx2 shared memory) and [`bench`].
 //!
 //! Units are arbitrary and consistent (SPEC §0). Sign conventions: `n` points
 //! from grain j to grain i, forces are forces on i; the bottom plate moves to
@@ -24,6 +25,7 @@ pub mod material;
 pub mod math;
 pub mod neighbor;
 pub mod packing;
+pub mod publish;
 pub mod run;
 pub mod scenarios;
 pub mod scene;

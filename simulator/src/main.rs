@@ -3,11 +3,15 @@
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use grainflow_sim::math::{Dim, D2, D3};
-use grainflow_sim::run::{self, RunOptions};
+use grainflow_schemas::records::end_reason;
+use grainflow_schemas::{Delivery, RunId};
+use grainflow_sim::publish::{self, FramePublisher, PublishOptions};
+use grainflow_sim::run::{self, Observer, RunOptions};
 use grainflow_sim::scene::{default_cache_dir, Scene};
 use grainflow_sim::system::System;
 use std::io::Write;
 use std::path::PathBuf;
+use std::time::Duration;
 
 #[derive(Parser)]
 #[command(
@@ -48,6 +52,45 @@ struct RunArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    #[command(flatten)]
+    publish: PublishArgs,
+}
+
+#[derive(clap::Args)]
+struct PublishArgs {
+    /// Publish frames and thermo records over iceoryx2 shared memory.
+    #[arg(long)]
+    publish: bool,
+    /// Run id that scopes the services (default: unique per run, printed).
+    #[arg(long, requires = "publish")]
+    run_id: Option<String>,
+    /// A frame every K steps.
+    #[arg(long, value_name = "K", default_value_t = 100, requires = "publish")]
+    frames_every: u64,
+    /// lossless: wait for slow subscribers; lossy: never wait.
+    #[arg(long, value_parser = ["lossless", "lossy"], default_value = "lossless", requires = "publish")]
+    delivery: String,
+    /// Subscribers to wait for before the first frame (default: 1 lossless, 0 lossy).
+    #[arg(long, requires = "publish")]
+    subscribers: Option<usize>,
+    /// Seconds to wait for them.
+    #[arg(long, value_name = "SECS", default_value_t = 60.0, requires = "publish")]
+    wait_subscribers: f64,
+    /// Lossless: seconds a frame may wait for a full subscriber before the run fails.
+    #[arg(long, value_name = "SECS", default_value_t = 30.0, requires = "publish")]
+    send_timeout: f64,
+    /// Most subscribers at once (sizes the shared memory).
+    #[arg(long, default_value_t = 2, requires = "publish")]
+    max_subscribers: usize,
+    /// Frames a subscriber can queue.
+    #[arg(long, default_value_t = 4, requires = "publish")]
+    buffer: usize,
+    /// Contacts a frame can hold (default: max(4 N in 3D / 3 N in 2D, twice the initial contacts)).
+    #[arg(long, requires = "publish")]
+    contact_capacity: Option<u64>,
+    /// Put a checksum of every frame's payload into its header.
+    #[arg(long, requires = "publish")]
+    checksum: bool,
 }
 
 #[derive(Subcommand)]
@@ -163,7 +206,86 @@ fn run_cmd(args: RunArgs) -> Result<()> {
     }
 }
 
+fn publish_options(a: &PublishArgs) -> Result<PublishOptions> {
+    let run_id = match &a.run_id {
+        Some(id) => RunId::new(id)?,
+        None => RunId::generate(),
+    };
+    let delivery = Delivery::parse(&a.delivery).context("--delivery")?;
+    if a.frames_every == 0 {
+        bail!("--frames-every must be at least 1");
+    }
+    let secs = |v: f64, name: &str| -> Result<Duration> {
+        if v.is_finite() && v >= 0.0 {
+            Ok(Duration::from_secs_f64(v))
+        } else {
+            bail!("{name} = {v}: use a non-negative number of seconds")
+        }
+    };
+    let mut o = PublishOptions::new(run_id, delivery);
+    o.frames_every = a.frames_every;
+    if let Some(n) = a.subscribers {
+        o.subscribers = n;
+    }
+    o.wait_subscribers = secs(a.wait_subscribers, "--wait-subscribers")?;
+    o.send_timeout = secs(a.send_timeout, "--send-timeout")?;
+    if a.max_subscribers == 0 || a.buffer == 0 {
+        bail!("--max-subscribers and --buffer must be at least 1");
+    }
+    if o.subscribers > a.max_subscribers {
+        bail!(
+            "--subscribers {} exceeds --max-subscribers {}",
+            o.subscribers,
+            a.max_subscribers
+        );
+    }
+    o.max_subscribers = a.max_subscribers;
+    o.buffer = a.buffer;
+    o.contact_capacity = a.contact_capacity;
+    o.checksum = a.checksum;
+    Ok(o)
+}
+
+/// Thermo file and frame publishing, as one run observer.
+struct Outputs {
+    thermo: Option<std::io::BufWriter<std::fs::File>>,
+    publisher: Option<FramePublisher>,
+    dim: usize,
+}
+
+impl<D: Dim> Observer<D> for Outputs {
+    fn before_step(&mut self, s: &mut System<D>) {
+        if let Some(p) = &self.publisher {
+            // Per-contact dissipation only for the step that produces a frame.
+            s.set_record((s.step + 1).is_multiple_of(p.frames_every()));
+        }
+    }
+    fn after_step(&mut self, s: &System<D>) -> std::result::Result<bool, String> {
+        let Some(p) = self.publisher.as_mut() else {
+            return Ok(false);
+        };
+        if s.step.is_multiple_of(p.frames_every()) {
+            p.publish_frame(s).map_err(|e| e.to_string())?;
+        }
+        Ok(publish::termination_requested())
+    }
+    fn thermo(&mut self, t: &run::Thermo) -> std::result::Result<(), String> {
+        if let Some(w) = self.thermo.as_mut() {
+            run::write_thermo_line(w, t).map_err(|e| format!("writing thermo output: {e}"))?;
+        }
+        if let Some(p) = self.publisher.as_mut() {
+            p.publish_thermo(t, self.dim).map_err(|e| e.to_string())?;
+        }
+        Ok(())
+    }
+}
+
 fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Result<()> {
+    let publish_opts = if args.publish.publish {
+        Some(publish_options(&args.publish)?)
+    } else {
+        None
+    };
     let setup = scene.setup::<D>(cache.as_deref(), args.threads)?;
     let mut sys =
         System::new(&setup, args.threads).with_context(|| format!("{}: setting up", scene.path))?;
@@ -173,22 +295,68 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
         progress: !args.quiet,
         average_after: None,
     };
-    let mut out: Option<std::io::BufWriter<std::fs::File>> = match &args.thermo {
+    let thermo = match &args.thermo {
         Some(p) => Some(std::io::BufWriter::new(
             std::fs::File::create(p)
                 .with_context(|| format!("creating thermo file {}", p.display()))?,
         )),
         None => None,
     };
-    let result = run::run(&mut sys, &scene.file.name, &opts, |t| match out.as_mut() {
-        Some(w) => run::write_thermo_line(w, t),
-        None => Ok(()),
-    });
-    if let Some(w) = out.as_mut() {
+    let publisher = match publish_opts {
+        Some(o) => {
+            let p = FramePublisher::create(&sys, &scene.file.name, o)
+                .with_context(|| format!("{}: publishing", scene.path))?;
+            let (slot, slots) = p.shared_memory();
+            eprintln!(
+                "publishing run {} ({} grains, up to {} contacts per frame, {} slots of {:.2} MiB = {:.1} MiB of shared memory); analyze with: grainflow-analyze live --run-id {}",
+                p.run_id(),
+                sys.len(),
+                p.contact_capacity(),
+                slots,
+                slot as f64 / 1048576.0,
+                (slot * slots) as f64 / 1048576.0,
+                p.run_id()
+            );
+            p.wait_for_subscribers()?;
+            Some(p)
+        }
+        None => None,
+    };
+    let mut out = Outputs {
+        thermo,
+        publisher,
+        dim: D::DIM,
+    };
+    let result = run::run_observed(&mut sys, &scene.file.name, &opts, &mut out);
+    if let Some(w) = out.thermo.as_mut() {
         w.flush().context("writing thermo file")?;
     }
+    let mut publish_stats = None;
+    if let Some(p) = out.publisher.as_mut() {
+        let reason = match &result {
+            Ok(s) if s.stopped_early => end_reason::INTERRUPTED,
+            Ok(_) => end_reason::COMPLETED,
+            Err(_) => end_reason::FAILED,
+        };
+        let marker = p.end_of_run(sys.step, sys.time, reason);
+        publish_stats = Some(p.stats());
+        if result.is_ok() {
+            marker.with_context(|| format!("{}: publishing the end-of-run marker", scene.path))?;
+        }
+    }
     let s = result.with_context(|| format!("{}: run failed", scene.path))?;
-    let json = serde_json::to_string_pretty(&s)?;
+    let mut v = serde_json::to_value(&s)?;
+    if let (Some(st), Some(obj)) = (publish_stats, v.as_object_mut()) {
+        let mut pj = serde_json::to_value(st)?;
+        if let Some(o) = pj.as_object_mut() {
+            o.insert(
+                "fraction_of_wall_time".into(),
+                serde_json::json!(st.seconds / s.wall_seconds.max(1e-12)),
+            );
+        }
+        obj.insert("publish".into(), pj);
+    }
+    let json = serde_json::to_string_pretty(&v)?;
     println!("{json}");
     if let Some(p) = &args.summary {
         std::fs::write(p, &json).with_context(|| format!("writing summary {}", p.display()))?;
@@ -197,6 +365,10 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
         let v = serde_json::json!({ "grains": run::final_state(&sys) });
         std::fs::write(p, serde_json::to_string(&v)?)
             .with_context(|| format!("writing final state {}", p.display()))?;
+    }
+    if s.stopped_early {
+        eprintln!("interrupted at step {}", sys.step);
+        std::process::exit(130);
     }
     Ok(())
 }

@@ -57,6 +57,20 @@ pub trait Vect:
     fn to_vec(self) -> Vec<f64> {
         (0..Self::LEN).map(|k| self.get(k)).collect()
     }
+    /// Components as a 3-array: a 2D vector gets `z = 0`; a scalar (the 2D
+    /// angular velocity, about z) goes to the z slot.
+    #[inline]
+    fn to_array3(self) -> [f64; 3] {
+        let mut a = [0.0; 3];
+        if Self::LEN == 1 {
+            a[2] = self.get(0);
+        } else {
+            for k in 0..Self::LEN.min(3) {
+                a[k] = self.get(k);
+            }
+        }
+        a
+    }
     /// True when every component is finite.
     fn is_finite(self) -> bool {
         (0..Self::LEN).all(|k| self.get(k).is_finite())

@@ -126,6 +126,8 @@ pub struct Summary {
     pub dim: usize,
     /// Steps run.
     pub steps: u64,
+    /// True when an observer stopped the run before `opts.steps` (Ctrl-C).
+    pub stopped_early: bool,
     /// Simulated time at the end.
     pub time: f64,
     /// Wall time of the stepping.
@@ -210,17 +212,52 @@ fn inner_faces<D: Dim>(s: &System<D>) -> Option<(f64, f64)> {
     (bot.is_finite() && top.is_finite()).then_some((bot, top))
 }
 
+/// What the run loop tells an observer (frame publishing, thermo output) and
+/// what it lets the observer decide. Errors stop the run.
+pub trait Observer<D: Dim> {
+    /// Called before every step; may switch per-contact records on for the
+    /// step that precedes a frame ([`System::set_record`]).
+    fn before_step(&mut self, _s: &mut System<D>) {}
+    /// Called after every step. `Ok(true)` stops the run cleanly (the summary
+    /// reports the steps done).
+    fn after_step(&mut self, _s: &System<D>) -> Result<bool, String> {
+        Ok(false)
+    }
+    /// Every thermo record (step 0, every `thermo_every` steps, the last step).
+    fn thermo(&mut self, t: &Thermo) -> Result<(), String>;
+}
+
+struct ThermoFn<F>(F);
+
+impl<D: Dim, F: FnMut(&Thermo) -> std::io::Result<()>> Observer<D> for ThermoFn<F> {
+    fn thermo(&mut self, t: &Thermo) -> Result<(), String> {
+        (self.0)(t).map_err(|e| format!("writing thermo output: {e}"))
+    }
+}
+
 /// Runs `opts.steps` steps, calling `on_thermo` with every thermo record
 /// (including step 0 and the last step).
 pub fn run<D: Dim>(
     s: &mut System<D>,
     scene: &str,
     opts: &RunOptions,
-    mut on_thermo: impl FnMut(&Thermo) -> std::io::Result<()>,
+    on_thermo: impl FnMut(&Thermo) -> std::io::Result<()>,
+) -> Result<Summary, RunError> {
+    run_observed(s, scene, opts, &mut ThermoFn(on_thermo))
+}
+
+/// Runs up to `opts.steps` steps with an [`Observer`].
+pub fn run_observed<D: Dim>(
+    s: &mut System<D>,
+    scene: &str,
+    opts: &RunOptions,
+    obs: &mut impl Observer<D>,
 ) -> Result<Summary, RunError> {
     let initial = s.stored().total();
     let c0 = s.cumulative;
-    on_thermo(&thermo(s)).map_err(RunError::Output)?;
+    let start = s.step;
+    let mut stopped = false;
+    obs.thermo(&thermo(s)).map_err(RunError::Output)?;
     let half = s.step
         + opts
             .average_after
@@ -240,16 +277,18 @@ pub fn run<D: Dim>(
     let mut last_print = t0;
     let mut last_decile = 0;
     let n = s.len() as f64;
-    while s.step < end {
+    while s.step < end && !stopped {
+        obs.before_step(s);
         s.step().map_err(RunError::Step)?;
+        stopped = obs.after_step(s).map_err(RunError::Output)?;
         if s.step > half && s.plates.present {
             fx += s.plates.bottom_force.get(0);
             fy += s.plates.top_force.get(1);
             nsamp += 1;
         }
-        let th = s.step.is_multiple_of(opts.thermo_every.max(1)) || s.step == end;
+        let th = s.step.is_multiple_of(opts.thermo_every.max(1)) || s.step == end || stopped;
         if th {
-            on_thermo(&thermo(s)).map_err(RunError::Output)?;
+            obs.thermo(&thermo(s)).map_err(RunError::Output)?;
             if s.step > half {
                 if let Some((b, t)) = faces {
                     let (b, t) = (b, t + s.plates.top_displacement - top0);
@@ -304,16 +343,18 @@ pub fn run<D: Dim>(
     let dissipated = s.cumulative.dissipated() - c0.dissipated();
     let work = s.cumulative.external_work() - c0.external_work();
     let drift = (fin + dissipated - work - initial) / initial;
+    let done = s.step - start;
     Ok(Summary {
         scene: scene.to_string(),
         dim: D::DIM,
-        steps: opts.steps,
+        steps: done,
+        stopped_early: stopped,
         time: s.time,
         wall_seconds: wall,
         threads: s.threads(),
         grains: s.len(),
         free_grains: s.free_count(),
-        grain_steps_per_second: opts.steps as f64 * n / wall.max(1e-12),
+        grain_steps_per_second: done as f64 * n / wall.max(1e-12),
         rebuilds: s.rebuilds,
         contacts: s.contact_count(),
         energy: EnergySummary {
@@ -335,9 +376,9 @@ pub enum RunError {
     /// Numerical failure.
     #[error(transparent)]
     Step(StepError),
-    /// Writing thermo output failed.
-    #[error("writing thermo output: {0}")]
-    Output(std::io::Error),
+    /// An observer (thermo output, frame publishing) failed.
+    #[error("{0}")]
+    Output(String),
 }
 
 /// Final state of every grain, for `--final-state`.

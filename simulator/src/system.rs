@@ -1235,6 +1235,13 @@ impl<D: Dim> System<D> {
         }
     }
 
+    /// Number of grain–grain contacts with positive overlap, i.e. of the
+    /// contacts [`System::for_each_contact`] visits (flat-wall contacts are
+    /// not included; [`System::contact_count`] includes them).
+    pub fn pair_contact_count(&self) -> u64 {
+        self.hist.iter().filter(|h| h.overlap > 0.0).count() as u64
+    }
+
     /// Visits every contact with positive overlap: `(i, j, force on i, ℓ_i, ℓ_j,
     /// overlap, dissipation over the last step (if recording), sliding)`, storage indices.
     pub fn for_each_contact(&self, mut f: impl FnMut(ContactView<D>)) {

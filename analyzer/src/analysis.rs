@@ -1,0 +1,1 @@
+//! The streaming analysis: a frame consumer that coarse-grains, averages and reports.

@@ -1,0 +1,1 @@
+//! Coarse-graining of frames into y-profiles (SPEC §6).

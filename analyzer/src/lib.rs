@@ -1,0 +1,15 @@
+//! grainflow's streaming analyzer.
+//!
+//! Layers: [`source`] (frame sources and the consumer trait they push into),
+//! [`cg`] (coarse-graining kernels, SPEC §6), [`stats`] (streaming ensemble
+//! averages, error bars, steady state), [`fit`] (coefficient fits and the
+//! exponent r, SPEC §8), [`analysis`] (the consumer that ties them together)
+//! and [`report`] (profiles.json and the dashboard).
+#![warn(missing_docs)]
+
+pub mod analysis;
+pub mod cg;
+pub mod fit;
+pub mod report;
+pub mod source;
+pub mod stats;

@@ -1,0 +1,1 @@
+//! Reports: profiles.json and the terminal dashboard.

@@ -1,0 +1,1 @@
+//! The live iceoryx2 subscriber (in progress).

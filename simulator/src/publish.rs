@@ -1,0 +1,603 @@
+//! Publishing frames and thermo records over iceoryx2 shared memory.
+//!
+//! Responsibilities: create the run's services (sized from the scene, never
+//! from library defaults), wait for the expected subscribers, write every
+//! frame straight into a loaned shared-memory sample (no intermediate copy,
+//! no allocation per frame), notify the event service after every send, and
+//! publish the end-of-run marker. The record layout and the service contract
+//! come from `grainflow-schemas`; this is the only simulator module that
+//! knows iceoryx2.
+//!
+//! Delivery: `lossless` disables iceoryx2's safe overflow and retries a send
+//! to a full subscriber until it has room or `send_timeout` has passed (then
+//! the run fails with a message naming the frame); `lossy` keeps safe overflow
+//! (a slow subscriber loses its oldest frames, which it detects from the frame
+//! index) and never waits.
+
+use crate::math::{Dim, Vect};
+use crate::run::Thermo;
+use crate::setup::Kind;
+use crate::system::System;
+use grainflow_schemas::records::{contact_flags, end_reason, kind, message};
+use grainflow_schemas::service::{self, event, FrameServiceInfo};
+use grainflow_schemas::{
+    payload_checksum, payload_words, split_payload_uninit, ContactRecord, Delivery, FrameHeader,
+    GrainRecord, RunId, ThermoRecord, SCHEMA_VERSION,
+};
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
+use iceoryx2::prelude::*;
+use std::time::{Duration, Instant};
+
+/// Publishing options (`grainflow-sim run --publish ...`).
+#[derive(Clone, Debug)]
+pub struct PublishOptions {
+    /// Run id (scopes the service names).
+    pub run_id: RunId,
+    /// A frame every this many steps.
+    pub frames_every: u64,
+    /// Delivery mode.
+    pub delivery: Delivery,
+    /// Subscribers to wait for before the first frame.
+    pub subscribers: usize,
+    /// How long to wait for them.
+    pub wait_subscribers: Duration,
+    /// Lossless: how long a send may wait for a full subscriber.
+    pub send_timeout: Duration,
+    /// Most subscribers the service accepts (sizes shared memory).
+    pub max_subscribers: usize,
+    /// Frames a subscriber can queue.
+    pub buffer: usize,
+    /// Contact capacity per frame (default: from the grain count, see
+    /// [`default_contact_capacity`]).
+    pub contact_capacity: Option<u64>,
+    /// Compute a checksum of every payload (into the header).
+    pub checksum: bool,
+}
+
+impl PublishOptions {
+    /// Defaults for a run id and delivery mode.
+    pub fn new(run_id: RunId, delivery: Delivery) -> Self {
+        PublishOptions {
+            run_id,
+            frames_every: 100,
+            delivery,
+            subscribers: usize::from(delivery == Delivery::Lossless),
+            wait_subscribers: Duration::from_secs(60),
+            send_timeout: Duration::from_secs(30),
+            max_subscribers: 2,
+            buffer: 4,
+            contact_capacity: None,
+            checksum: false,
+        }
+    }
+}
+
+/// Default contact capacity: at least twice the contacts of the initial state
+/// and at least `4 N` in 3D (`3 N` in 2D), i.e. a mean coordination of 8 (6),
+/// above that of any dense frictional packing.
+pub fn default_contact_capacity(dim: usize, grains: usize, contacts_now: u64) -> u64 {
+    let per = if dim == 3 { 4 } else { 3 };
+    (per * grains as u64).max(2 * contacts_now).max(16)
+}
+
+/// A publishing failure.
+#[derive(Debug, thiserror::Error)]
+pub enum PublishError {
+    /// An iceoryx2 call failed.
+    #[error("run {run}: {what}: {detail}")]
+    Transport {
+        /// Run id.
+        run: String,
+        /// What was attempted.
+        what: &'static str,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// The run id is in use by a live process.
+    #[error("run id {0} is already publishing (another simulator is alive); choose another --run-id")]
+    RunIdInUse(String),
+    /// Not enough subscribers arrived in time.
+    #[error("run {run}: waited {secs:.1} s for {want} subscriber(s), {have} connected; start `grainflow-analyze live --run-id {run}` or pass --subscribers 0")]
+    NoSubscribers {
+        /// Run id.
+        run: String,
+        /// Seconds waited.
+        secs: f64,
+        /// Wanted.
+        want: usize,
+        /// Connected.
+        have: usize,
+    },
+    /// A frame has more contacts than the shared memory holds.
+    #[error("run {run}: frame {frame} at step {step} has {contacts} contacts but the shared memory holds {capacity} per frame; rerun with --contact-capacity {suggest}")]
+    FrameTooLarge {
+        /// Run id.
+        run: String,
+        /// Frame index.
+        frame: u64,
+        /// Step.
+        step: u64,
+        /// Contacts.
+        contacts: u64,
+        /// Capacity.
+        capacity: u64,
+        /// Suggested capacity.
+        suggest: u64,
+    },
+    /// A lossless subscriber did not take a frame in time.
+    #[error("run {run}: lossless delivery of frame {frame} failed: a subscriber did not read for {secs:.1} s (--send-timeout); giving up")]
+    Stalled {
+        /// Run id.
+        run: String,
+        /// Frame index.
+        frame: u64,
+        /// Timeout in seconds.
+        secs: f64,
+    },
+}
+
+type FramePub = iceoryx2::port::publisher::Publisher<ipc::Service, [u64], FrameHeader>;
+type FrameService =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u64], FrameHeader>;
+type ThermoPub = iceoryx2::port::publisher::Publisher<ipc::Service, ThermoRecord, ()>;
+
+/// Counters of what was published.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct PublishStats {
+    /// Frames sent.
+    pub frames: u64,
+    /// Thermo records sent.
+    pub thermo: u64,
+    /// Payload bytes of the frames.
+    pub bytes: u64,
+    /// Wall seconds spent writing and sending frames and thermo records
+    /// (includes waiting for lossless subscribers).
+    pub seconds: f64,
+    /// Largest contact count of a frame.
+    pub max_contacts: u64,
+}
+
+/// The publishing side of a run.
+pub struct FramePublisher {
+    run: RunId,
+    opts: PublishOptions,
+    // Field order = drop order: ports before services before the node.
+    frames_pub: FramePub,
+    thermo_pub: ThermoPub,
+    notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
+    frames: FrameService,
+    _thermo: iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        ipc::Service,
+        ThermoRecord,
+        (),
+    >,
+    _events: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+    _node: Node<ipc::Service>,
+    header: FrameHeader,
+    grain_capacity: u64,
+    contact_capacity: u64,
+    next_frame: u64,
+    stats: PublishStats,
+    ended: bool,
+}
+
+fn transport(run: &RunId, what: &'static str, e: impl std::fmt::Debug) -> PublishError {
+    PublishError::Transport {
+        run: run.to_string(),
+        what,
+        detail: format!("{e:?}"),
+    }
+}
+
+fn backpressure(timeout: Duration) -> impl Fn(&BackpressureInfo) -> BackpressureAction + Send {
+    move |info: &BackpressureInfo| {
+        if info.elapsed_time < timeout {
+            // Yield instead of spinning hot while a subscriber catches up.
+            std::thread::sleep(Duration::from_micros(50));
+            BackpressureAction::Retry
+        } else {
+            BackpressureAction::DiscardDataAndFail
+        }
+    }
+}
+
+impl FramePublisher {
+    /// Creates the run's services for `sys` (its grain count fixes the frame
+    /// size) and the publishers. Cleans up stale resources of dead processes
+    /// first.
+    pub fn create<D: Dim>(
+        sys: &System<D>,
+        scene: &str,
+        opts: PublishOptions,
+    ) -> Result<Self, PublishError> {
+        let run = opts.run_id.clone();
+        let cfg = service::config();
+        service::cleanup_dead_nodes(&cfg);
+        let node_name = NodeName::new(&format!("grainflow-sim/{run}"))
+            .map_err(|e| transport(&run, "node name", e))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(&cfg)
+            .create::<ipc::Service>()
+            .map_err(|e| transport(&run, "creating the iceoryx2 node", e))?;
+        let frames_name = ServiceName::new(&run.frames_service())
+            .map_err(|e| transport(&run, "service name", e))?;
+        let thermo_name = ServiceName::new(&run.thermo_service())
+            .map_err(|e| transport(&run, "service name", e))?;
+        if ipc::Service::does_exist(&frames_name, node.config(), MessagingPattern::PublishSubscribe)
+            .unwrap_or(false)
+        {
+            return Err(PublishError::RunIdInUse(run.to_string()));
+        }
+        let grains = sys.len() as u64;
+        let contacts_now = sys.pair_contact_count();
+        let contact_capacity = opts
+            .contact_capacity
+            .unwrap_or_else(|| default_contact_capacity(D::DIM, sys.len(), contacts_now));
+        let info = FrameServiceInfo {
+            schema_version: SCHEMA_VERSION,
+            dim: D::DIM as u32,
+            delivery: opts.delivery,
+            grain_capacity: grains,
+            contact_capacity,
+            scene: scene.to_string(),
+            pid: std::process::id(),
+        };
+        let lossy = opts.delivery == Delivery::Lossy;
+        let subs = opts.max_subscribers.max(1);
+        let frames = node
+            .service_builder(&frames_name)
+            .publish_subscribe::<[u64]>()
+            .user_header::<FrameHeader>()
+            .enable_safe_overflow(lossy)
+            .subscriber_max_buffer_size(opts.buffer.max(1))
+            .subscriber_max_borrowed_samples(1)
+            .history_size(0)
+            .max_publishers(1)
+            .max_subscribers(subs)
+            .max_nodes(subs + 2)
+            .create_with_attributes(&info.attributes())
+            .map_err(|e| match e {
+                iceoryx2::service::builder::publish_subscribe::PublishSubscribeCreateError::AlreadyExists => {
+                    PublishError::RunIdInUse(run.to_string())
+                }
+                e => transport(&run, "creating the frame service", e),
+            })?;
+        let thermo = node
+            .service_builder(&thermo_name)
+            .publish_subscribe::<ThermoRecord>()
+            .enable_safe_overflow(lossy)
+            .subscriber_max_buffer_size(256)
+            .subscriber_max_borrowed_samples(1)
+            .history_size(0)
+            .max_publishers(1)
+            .max_subscribers(subs)
+            .max_nodes(subs + 2)
+            .create()
+            .map_err(|e| transport(&run, "creating the thermo service", e))?;
+        let events = node
+            .service_builder(&frames_name)
+            .event()
+            .max_notifiers(1)
+            .max_listeners(subs + 2)
+            .max_nodes(subs + 2)
+            .event_id_max_value(event::MAX)
+            .notifier_dropped_event(EventId::new(event::NOTIFIER_DROPPED))
+            .notifier_dead_event(EventId::new(event::NOTIFIER_DEAD))
+            .open_or_create()
+            .map_err(|e| transport(&run, "creating the event service", e))?;
+        let max_words = payload_words(grains as usize, contact_capacity as usize);
+        let mut fb = frames
+            .publisher_builder()
+            .initial_max_slice_len(max_words)
+            .allocation_strategy(AllocationStrategy::Static)
+            .max_loaned_samples(1);
+        let mut tb = thermo.publisher_builder().max_loaned_samples(1);
+        if !lossy {
+            fb = fb
+                .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+                .set_backpressure_handler(backpressure(opts.send_timeout));
+            tb = tb
+                .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+                .set_backpressure_handler(backpressure(opts.send_timeout));
+        }
+        let frames_pub = fb
+            .create()
+            .map_err(|e| transport(&run, "creating the frame publisher", e))?;
+        let thermo_pub = tb
+            .create()
+            .map_err(|e| transport(&run, "creating the thermo publisher", e))?;
+        let notifier = events
+            .notifier_builder()
+            .create()
+            .map_err(|e| transport(&run, "creating the notifier", e))?;
+        let mut header = FrameHeader {
+            schema_version: SCHEMA_VERSION,
+            dim: D::DIM as u32,
+            run_id: grainflow_schemas::records::run_id_bytes(run.as_str()),
+            dt: sys.dt(),
+            pressure: sys.drive.pressure,
+            ..Default::default()
+        };
+        header.gravity = sys.drive.gravity.to_array3();
+        Ok(FramePublisher {
+            run,
+            opts,
+            frames_pub,
+            thermo_pub,
+            notifier,
+            frames,
+            _thermo: thermo,
+            _events: events,
+            _node: node,
+            header,
+            grain_capacity: grains,
+            contact_capacity,
+            next_frame: 0,
+            stats: PublishStats::default(),
+            ended: false,
+        })
+    }
+
+    /// Run id.
+    pub fn run_id(&self) -> &RunId {
+        &self.run
+    }
+
+    /// Frame cadence.
+    pub fn frames_every(&self) -> u64 {
+        self.opts.frames_every.max(1)
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> PublishStats {
+        self.stats
+    }
+
+    /// Contact capacity of a frame.
+    pub fn contact_capacity(&self) -> u64 {
+        self.contact_capacity
+    }
+
+    /// Shared memory of the frame service: bytes of one sample slot and the
+    /// number of slots iceoryx2 reserves for this publisher
+    /// (`max_subscribers × (buffer + borrowed) + history + loaned`).
+    pub fn shared_memory(&self) -> (u64, u64) {
+        let words = payload_words(self.grain_capacity as usize, self.contact_capacity as usize);
+        let slot = (words * 8 + std::mem::size_of::<FrameHeader>()) as u64;
+        let slots = (self.opts.max_subscribers.max(1) * (self.opts.buffer.max(1) + 1) + 1) as u64;
+        (slot, slots)
+    }
+
+    /// Subscribers connected now.
+    pub fn subscribers(&self) -> usize {
+        self.frames.dynamic_config().number_of_subscribers()
+    }
+
+    /// Waits until `opts.subscribers` subscribers are connected, or fails
+    /// after `opts.wait_subscribers`.
+    pub fn wait_for_subscribers(&self) -> Result<(), PublishError> {
+        let want = self.opts.subscribers;
+        let t0 = Instant::now();
+        loop {
+            let have = self.subscribers();
+            if have >= want {
+                return Ok(());
+            }
+            if t0.elapsed() >= self.opts.wait_subscribers || termination_requested() {
+                return Err(PublishError::NoSubscribers {
+                    run: self.run.to_string(),
+                    secs: t0.elapsed().as_secs_f64(),
+                    want,
+                    have,
+                });
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// Publishes the current state of `sys` as one frame. The per-contact
+    /// dissipation is that of the last step, so `sys` should have recorded
+    /// it ([`System::set_record`]) for that step.
+    pub fn publish_frame<D: Dim>(&mut self, sys: &System<D>) -> Result<(), PublishError> {
+        let t0 = Instant::now();
+        let grains = sys.len();
+        let contacts = sys.pair_contact_count();
+        if contacts > self.contact_capacity {
+            return Err(PublishError::FrameTooLarge {
+                run: self.run.to_string(),
+                frame: self.next_frame,
+                step: sys.step,
+                contacts,
+                capacity: self.contact_capacity,
+                suggest: (contacts * 3).div_ceil(2),
+            });
+        }
+        let words = payload_words(grains, contacts as usize);
+        let mut sample = self
+            .frames_pub
+            .loan_slice_uninit(words)
+            .map_err(|e| transport(&self.run, "loaning a frame sample", e))?;
+        let inv_dt = 1.0 / sys.dt();
+        let (g, c) = split_payload_uninit(sample.payload_mut(), grains, contacts as usize);
+        for i in 0..grains {
+            let mut x = sys.pos[i];
+            for k in 0..D::DIM {
+                if sys.periodic[k] {
+                    x.set(k, x.get(k).rem_euclid(sys.box_lengths.get(k)));
+                }
+            }
+            g[i].write(GrainRecord {
+                id: sys.id[i],
+                kind: match sys.kind[i] {
+                    Kind::Free => kind::FREE,
+                    Kind::BottomPlate => kind::BOTTOM_PLATE,
+                    Kind::TopPlate => kind::TOP_PLATE,
+                },
+                radius: sys.radius[i],
+                mass: sys.mass[i],
+                position: x.to_array3(),
+                velocity: sys.vel[i].to_array3(),
+                angular_velocity: sys.omega[i].to_array3(),
+            });
+        }
+        let mut n = 0usize;
+        sys.for_each_contact(|v| {
+            let d = v.dissipation;
+            c[n].write(ContactRecord {
+                i: sys.id[v.i],
+                j: sys.id[v.j],
+                flags: if v.sliding { contact_flags::SLIDING } else { 0 },
+                reserved: 0,
+                force: v.force.to_array3(),
+                branch_i: v.branch_i.to_array3(),
+                branch_j: v.branch_j.to_array3(),
+                overlap: v.overlap,
+                dissipation: (d.dashpot + d.slip + d.stiffness) * inv_dt,
+                dissipation_dashpot: d.dashpot * inv_dt,
+                dissipation_slip: d.slip * inv_dt,
+                dissipation_stiffness: d.stiffness * inv_dt,
+            });
+            n += 1;
+        });
+        // `pair_contact_count` and `for_each_contact` select the same pairs
+        // (positive overlap); a mismatch would leave words uninitialised.
+        assert_eq!(n as u64, contacts, "contact count changed while writing a frame");
+        // SAFETY: `split_payload_uninit` covers the whole payload with exactly
+        // `grains` grain slots and `contacts` contact slots, and every slot was
+        // written above (the loop over `0..grains` and `n == contacts` checked
+        // by the assertion), so every payload word is initialised.
+        #[allow(unsafe_code)]
+        let mut sample = unsafe { sample.assume_init() };
+        let checksum = if self.opts.checksum {
+            payload_checksum(sample.payload())
+        } else {
+            0
+        };
+        let h = sample.user_header_mut();
+        *h = self.frame_header(sys, grains as u64, contacts);
+        h.checksum = checksum;
+        sample.send().map_err(|e| self.send_error(e))?;
+        let _ = self
+            .notifier
+            .notify_with_custom_event_id(EventId::new(event::FRAME));
+        self.next_frame += 1;
+        self.stats.frames += 1;
+        self.stats.bytes += (words * 8) as u64;
+        self.stats.max_contacts = self.stats.max_contacts.max(contacts);
+        self.stats.seconds += t0.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    fn send_error(&self, e: iceoryx2::port::SendError) -> PublishError {
+        match e {
+            iceoryx2::port::SendError::UnableToDeliver => PublishError::Stalled {
+                run: self.run.to_string(),
+                frame: self.next_frame,
+                secs: self.opts.send_timeout.as_secs_f64(),
+            },
+            e => transport(&self.run, "sending", e),
+        }
+    }
+
+    fn frame_header<D: Dim>(&self, sys: &System<D>, grains: u64, contacts: u64) -> FrameHeader {
+        let p = &sys.plates;
+        let mut h = self.header;
+        h.message = message::FRAME;
+        h.end_reason = end_reason::NONE;
+        h.frame_index = self.next_frame;
+        h.step = sys.step;
+        h.time = sys.time;
+        h.box_lengths = sys.box_lengths.to_array3();
+        h.bottom_displacement = [p.bottom_displacement, 0.0, 0.0];
+        h.top_displacement = [0.0, p.top_displacement, 0.0];
+        h.bottom_velocity = [-sys.drive.bottom_velocity, 0.0, 0.0];
+        h.top_velocity = [0.0, p.top_velocity, 0.0];
+        h.bottom_force = p.bottom_force.to_array3();
+        h.top_force = p.top_force.to_array3();
+        h.plate_gap = if p.present { sys.plate_gap() } else { 0.0 };
+        h.grain_count = grains;
+        h.contact_count = contacts;
+        h.checksum = 0;
+        h
+    }
+
+    /// Publishes one thermo record.
+    pub fn publish_thermo(&mut self, t: &Thermo, dim: usize) -> Result<(), PublishError> {
+        let t0 = Instant::now();
+        let arr = |v: &[f64]| {
+            let mut a = [0.0; 3];
+            for (k, x) in v.iter().take(3).enumerate() {
+                a[k] = *x;
+            }
+            a
+        };
+        let rec = ThermoRecord {
+            schema_version: SCHEMA_VERSION,
+            dim: dim as u32,
+            step: t.step,
+            time: t.time,
+            kinetic: t.kinetic,
+            rotational: t.rotational,
+            gravitational: t.gravitational,
+            normal_elastic: t.normal_elastic,
+            tangential_elastic: t.tangential_elastic,
+            stored: t.stored,
+            dissipated_dashpot: t.dissipated_dashpot,
+            dissipated_friction: t.dissipated_friction,
+            dissipated_slip: t.dissipated_slip,
+            dissipated_stiffness: t.dissipated_stiffness,
+            work_bottom: t.work_bottom,
+            work_top: t.work_top,
+            ledger: t.ledger,
+            wall_power: t.wall_power,
+            dissipation_rate: t.dissipation_rate,
+            plate_gap: t.plate_gap,
+            bottom_force: arr(&t.bottom_force),
+            top_force: arr(&t.top_force),
+            top_velocity: t.top_velocity,
+            contacts: t.contacts,
+        };
+        self.thermo_pub
+            .send_copy(rec)
+            .map_err(|e| self.send_error(e))?;
+        let _ = self
+            .notifier
+            .notify_with_custom_event_id(EventId::new(event::THERMO));
+        self.stats.thermo += 1;
+        self.stats.seconds += t0.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    /// Publishes the end-of-run marker (once; later calls do nothing).
+    pub fn end_of_run(&mut self, step: u64, time: f64, reason: u32) -> Result<(), PublishError> {
+        if self.ended {
+            return Ok(());
+        }
+        self.ended = true;
+        let sample = self
+            .frames_pub
+            .loan_slice_uninit(0)
+            .map_err(|e| transport(&self.run, "loaning the end-of-run marker", e))?;
+        // An empty payload has no words to initialise.
+        let mut sample = sample.write_from_fn(|_| 0u64);
+        let h = sample.user_header_mut();
+        *h = self.header;
+        h.message = message::END_OF_RUN;
+        h.end_reason = reason;
+        h.frame_index = self.next_frame;
+        h.step = step;
+        h.time = time;
+        sample.send().map_err(|e| self.send_error(e))?;
+        let _ = self
+            .notifier
+            .notify_with_custom_event_id(EventId::new(event::END));
+        Ok(())
+    }
+}
+
+/// True once SIGINT or SIGTERM was received (iceoryx2's signal handler, which
+/// a publishing run installs instead of the default that kills the process).
+pub fn termination_requested() -> bool {
+    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+}

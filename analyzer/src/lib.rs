@@ -10,6 +10,7 @@
 pub mod analysis;
 pub mod cg;
 pub mod fit;
+pub mod framelog;
 pub mod report;
 pub mod source;
 pub mod stats;

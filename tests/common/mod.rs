@@ -1,6 +1,8 @@
 //! Helpers shared by the validation tests: small explicit setups.
 #![allow(dead_code)]
 
+pub mod procs;
+
 use grainflow_sim::material::{DampingConvention, Material};
 use grainflow_sim::math::{Dim, Vect};
 use grainflow_sim::setup::{Drive, GrainInit, Kind, Setup, Wall};

@@ -1,1 +1,383 @@
-//! The live iceoryx2 subscriber (in progress).
+//! The live source: subscribes to a running simulator over iceoryx2.
+//!
+//! Connecting: waits (without a deadline unless one is given) for the run's
+//! frame service to appear, reads the publisher's attributes and refuses a
+//! schema version other than its own with a message naming both, then opens
+//! the frame, thermo and event services. Receiving: sleeps on the event
+//! listener (no polling loop; an idle subscriber wakes twice a second to check
+//! that the publisher is alive and for Ctrl-C), drains the thermo and frame
+//! queues, hands every frame to the consumer as borrowed slices of the
+//! shared-memory sample and releases the sample right after. Gaps in the frame
+//! index are counted as missed frames (lossy delivery); frames before the
+//! first one received (a subscriber joining midway) are not.
+//!
+//! Ending: the end-of-run marker; the publisher gone without a marker
+//! (SIGKILL: noticed within about a second through iceoryx2's dead-node
+//! cleanup, at most [`LiveOptions::liveness_interval`] plus the cleanup); a
+//! consumer stop; SIGINT/SIGTERM.
+
+use super::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats};
+use anyhow::{anyhow, bail, Context};
+use grainflow_schemas::records::{end_reason, message};
+use grainflow_schemas::service::{self, FrameServiceInfo};
+use grainflow_schemas::{split_payload, FrameHeader, RunId, ThermoRecord, SCHEMA_VERSION};
+use iceoryx2::prelude::*;
+use std::time::{Duration, Instant};
+
+/// Options of the live source.
+#[derive(Clone, Debug)]
+pub struct LiveOptions {
+    /// Run to attach to; `None`: the only run publishing (an error if there
+    /// are several), waiting for one to appear.
+    pub run_id: Option<RunId>,
+    /// Give up waiting for the run after this long (`None`: wait forever).
+    pub wait: Option<Duration>,
+    /// The schema version this subscriber was built for.
+    pub schema_version: u32,
+    /// Frames to queue (capped by the service's maximum).
+    pub buffer: usize,
+    /// How often to check that the publisher is alive while no data arrive.
+    pub liveness_interval: Duration,
+}
+
+impl Default for LiveOptions {
+    fn default() -> Self {
+        LiveOptions {
+            run_id: None,
+            wait: None,
+            schema_version: SCHEMA_VERSION,
+            buffer: 4,
+            liveness_interval: Duration::from_millis(500),
+        }
+    }
+}
+
+/// A schema version mismatch between publisher and subscriber.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("run {run}: the simulator publishes schema version {theirs}, this analyzer reads schema version {ours}; use tools built from the same grainflow version")]
+pub struct SchemaMismatch {
+    /// Run id.
+    pub run: String,
+    /// Ours.
+    pub ours: u32,
+    /// The publisher's.
+    pub theirs: u32,
+}
+
+type FrameSub = iceoryx2::port::subscriber::Subscriber<ipc::Service, [u64], FrameHeader>;
+type ThermoSub = iceoryx2::port::subscriber::Subscriber<ipc::Service, ThermoRecord, ()>;
+type FrameService =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u64], FrameHeader>;
+
+/// A connected live source.
+pub struct LiveSource {
+    // Field order = drop order: ports before services before the node.
+    frames_sub: FrameSub,
+    thermo_sub: ThermoSub,
+    listener: iceoryx2::port::listener::Listener<ipc::Service>,
+    frames: FrameService,
+    _thermo: iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        ipc::Service,
+        ThermoRecord,
+        (),
+    >,
+    _events: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+    node: Node<ipc::Service>,
+    run: RunId,
+    info: FrameServiceInfo,
+    opts: LiveOptions,
+}
+
+/// True once SIGINT or SIGTERM was received (iceoryx2's handler is installed
+/// by the node).
+pub fn termination_requested() -> bool {
+    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+}
+
+fn pick_run(opts: &LiveOptions, cfg: &iceoryx2::config::Config) -> anyhow::Result<Option<RunId>> {
+    if let Some(r) = &opts.run_id {
+        return Ok(Some(r.clone()));
+    }
+    let runs = service::list_runs(cfg).map_err(|e| anyhow!(e))?;
+    match runs.len() {
+        0 => Ok(None),
+        1 => Ok(Some(RunId::new(&runs[0].run_id)?)),
+        _ => bail!(
+            "{} runs are publishing ({}); choose one with --run-id",
+            runs.len(),
+            runs.iter()
+                .map(|r| r.run_id.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
+}
+
+impl LiveSource {
+    /// Waits for the run and connects. Fails on a schema mismatch (the error
+    /// is a [`SchemaMismatch`]), on timeout, or on Ctrl-C while waiting.
+    pub fn connect(opts: LiveOptions) -> anyhow::Result<Self> {
+        let cfg = service::config();
+        let t0 = Instant::now();
+        let mut announced = false;
+        let timed_out = |what: &str| -> anyhow::Result<()> {
+            if let Some(w) = opts.wait {
+                if t0.elapsed() >= w {
+                    bail!("no {what} after waiting {:.1} s", w.as_secs_f64());
+                }
+            }
+            if termination_requested() {
+                bail!("interrupted while waiting for {what}");
+            }
+            Ok(())
+        };
+        // The node installs the SIGINT/SIGTERM handler, so create it first.
+        let node = NodeBuilder::new()
+            .config(&cfg)
+            .create::<ipc::Service>()
+            .context("creating the iceoryx2 node")?;
+        let run = loop {
+            if let Some(r) = pick_run(&opts, &cfg)? {
+                break r;
+            }
+            if !announced {
+                eprintln!("waiting for a simulator to publish (grainflow-sim run SCENE --publish)");
+                announced = true;
+            }
+            timed_out("run publishing")?;
+            std::thread::sleep(Duration::from_millis(100));
+        };
+        let frames_name = ServiceName::new(&run.frames_service())?;
+        let thermo_name = ServiceName::new(&run.thermo_service())?;
+        let info = loop {
+            let d = ipc::Service::details(&frames_name, &cfg, MessagingPattern::PublishSubscribe)
+                .map_err(|e| anyhow!("run {run}: reading service details: {e:?}"))?;
+            if let Some(d) = d {
+                let info = FrameServiceInfo::from_attributes(d.static_details.attributes())
+                    .map_err(|e| anyhow!("run {run}: frame service: {e}"))?;
+                if info.schema_version != opts.schema_version {
+                    return Err(SchemaMismatch {
+                        run: run.to_string(),
+                        ours: opts.schema_version,
+                        theirs: info.schema_version,
+                    }
+                    .into());
+                }
+                break info;
+            }
+            if !announced {
+                eprintln!("waiting for run {run} to start publishing");
+                announced = true;
+            }
+            timed_out(&format!("run {run}"))?;
+            std::thread::sleep(Duration::from_millis(100));
+        };
+        // The simulator creates the frame, thermo and event services one after
+        // the other: retry the opens for a moment.
+        let t_open = Instant::now();
+        let (frames, thermo, events) = loop {
+            let f = node
+                .service_builder(&frames_name)
+                .publish_subscribe::<[u64]>()
+                .user_header::<FrameHeader>()
+                .open();
+            let t = node
+                .service_builder(&thermo_name)
+                .publish_subscribe::<ThermoRecord>()
+                .open();
+            let e = node.service_builder(&frames_name).event().open();
+            match (f, t, e) {
+                (Ok(f), Ok(t), Ok(e)) => break (f, t, e),
+                (f, t, e) => {
+                    if t_open.elapsed() > Duration::from_secs(5) {
+                        bail!(
+                            "run {run}: opening its services failed: frames {:?}, thermo {:?}, events {:?}",
+                            f.err(),
+                            t.err(),
+                            e.err()
+                        );
+                    }
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+            }
+        };
+        let max_buf = frames.static_config().subscriber_max_buffer_size();
+        let frames_sub = frames
+            .subscriber_builder()
+            .buffer_size(opts.buffer.clamp(1, max_buf.max(1)))
+            .create()
+            .map_err(|e| anyhow!("run {run}: creating the frame subscriber: {e:?} (too many subscribers? the simulator's --max-subscribers)"))?;
+        let thermo_sub = thermo
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow!("run {run}: creating the thermo subscriber: {e:?}"))?;
+        let listener = events
+            .listener_builder()
+            .create()
+            .map_err(|e| anyhow!("run {run}: creating the event listener: {e:?}"))?;
+        Ok(LiveSource {
+            frames_sub,
+            thermo_sub,
+            listener,
+            frames,
+            _thermo: thermo,
+            _events: events,
+            node,
+            run,
+            info,
+            opts,
+        })
+    }
+
+    /// The run attached to.
+    pub fn run_id(&self) -> &RunId {
+        &self.run
+    }
+
+    /// What the publisher states about its service.
+    pub fn info(&self) -> &FrameServiceInfo {
+        &self.info
+    }
+
+    fn publisher_alive(&self) -> bool {
+        // Dead nodes (SIGKILL) keep their ports registered until someone cleans
+        // up after them; do it here, then count.
+        let _ = self.node.try_cleanup_dead_nodes();
+        self.frames.dynamic_config().number_of_publishers() > 0
+    }
+}
+
+impl FrameSource for LiveSource {
+    fn run(&mut self, consumer: &mut dyn Consumer) -> anyhow::Result<(End, SourceStats)> {
+        let info = RunInfo {
+            run_id: self.run.to_string(),
+            dim: self.info.dim,
+            scene: self.info.scene.clone(),
+            schema_version: self.info.schema_version,
+            delivery: self.info.delivery.name().to_string(),
+        };
+        let mut stats = SourceStats::default();
+        let mut last_index: Option<u64> = None;
+        let mut last_step: Option<u64> = None;
+        let mut failure: Option<anyhow::Error> = None;
+        let mut last_data = Instant::now();
+        if let Err(e) = consumer.begin(&info) {
+            let _ = consumer.finish(&End::Stopped, &stats);
+            return Err(e);
+        }
+        let end = 'outer: loop {
+            // Thermo records first: they are small and cumulative.
+            loop {
+                match self.thermo_sub.receive() {
+                    Ok(Some(s)) => {
+                        stats.thermo += 1;
+                        last_data = Instant::now();
+                        match consumer.thermo(s.payload()) {
+                            Ok(Flow::Continue) => {}
+                            Ok(Flow::Stop) => break 'outer End::Stopped,
+                            Err(e) => {
+                                failure = Some(e);
+                                break 'outer End::Stopped;
+                            }
+                        }
+                    }
+                    Ok(None) => break,
+                    Err(e) => {
+                        failure = Some(anyhow!("run {}: receiving thermo: {e:?}", self.run));
+                        break 'outer End::Stopped;
+                    }
+                }
+            }
+            loop {
+                let sample = match self.frames_sub.receive() {
+                    Ok(Some(s)) => s,
+                    Ok(None) => break,
+                    Err(e) => {
+                        failure = Some(anyhow!("run {}: receiving a frame: {e:?}", self.run));
+                        break 'outer End::Stopped;
+                    }
+                };
+                last_data = Instant::now();
+                let h = *sample.user_header();
+                if h.schema_version != self.opts.schema_version {
+                    failure = Some(
+                        SchemaMismatch {
+                            run: self.run.to_string(),
+                            ours: self.opts.schema_version,
+                            theirs: h.schema_version,
+                        }
+                        .into(),
+                    );
+                    break 'outer End::Stopped;
+                }
+                if let Some(l) = last_index {
+                    if h.frame_index > l + 1 {
+                        stats.missed += h.frame_index - l - 1;
+                    }
+                }
+                last_index = Some(h.frame_index);
+                if h.message == message::END_OF_RUN {
+                    // Hand over the thermo records sent before the marker.
+                    while let Ok(Some(s)) = self.thermo_sub.receive() {
+                        stats.thermo += 1;
+                        if let Err(e) = consumer.thermo(s.payload()) {
+                            failure = Some(e);
+                            break;
+                        }
+                    }
+                    break 'outer End::Marker {
+                        step: h.step,
+                        reason: end_reason::name(h.end_reason).to_string(),
+                    };
+                }
+                if stats.frames == 0 {
+                    stats.first_frame = Some(h.frame_index);
+                }
+                let (grains, contacts) = match split_payload(&h, sample.payload()) {
+                    Ok(x) => x,
+                    Err(e) => {
+                        failure = Some(anyhow!("run {}: {e}", self.run));
+                        break 'outer End::Stopped;
+                    }
+                };
+                stats.frames += 1;
+                last_step = Some(h.step);
+                let flow = consumer.frame(&Frame {
+                    header: &h,
+                    grains,
+                    contacts,
+                });
+                drop(sample);
+                match flow {
+                    Ok(Flow::Continue) => {}
+                    Ok(Flow::Stop) => break 'outer End::Stopped,
+                    Err(e) => {
+                        failure = Some(e);
+                        break 'outer End::Stopped;
+                    }
+                }
+            }
+            if termination_requested() {
+                break End::Stopped;
+            }
+            let _ = self
+                .listener
+                .timed_wait(|_| {}, self.opts.liveness_interval);
+            if last_data.elapsed() >= self.opts.liveness_interval && !self.publisher_alive() {
+                // Samples already queued survive the publisher: drain them first.
+                if self.frames_sub.has_samples().unwrap_or(false)
+                    || self.thermo_sub.has_samples().unwrap_or(false)
+                {
+                    continue;
+                }
+                break End::PublisherLost { last_step };
+            }
+        };
+        let fin = consumer.finish(&end, &stats);
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        fin?;
+        Ok((end, stats))
+    }
+}

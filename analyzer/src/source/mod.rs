@@ -83,6 +83,9 @@ pub struct SourceStats {
     pub frames: u64,
     /// Frames known missing (gaps in the frame index).
     pub missed: u64,
+    /// Frame index of the first frame received (a subscriber that joined
+    /// midway starts above 0; those earlier frames are not "missed").
+    pub first_frame: Option<u64>,
     /// Thermo records delivered.
     pub thermo: u64,
     /// Thermo records known missing (gaps in the step sequence are not

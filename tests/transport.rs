@@ -1,0 +1,333 @@
+//! Multi-process tests of the iceoryx2 frame transport (issue 3): real
+//! `grainflow-sim run --publish` and `grainflow-analyze live` processes.
+//!
+//! Content check: the simulator writes a checksum of every payload into the
+//! frame header (`--checksum`); the analyzer recomputes it from the records it
+//! received; and the last frame's grain records are compared, value by value,
+//! with the simulator's `--final-state` file (written from the simulator's own
+//! arrays, not from shared memory).
+
+mod common;
+
+use common::procs::*;
+use std::time::Duration;
+
+const T: Duration = Duration::from_secs(240);
+
+/// Frame lines of a frame log (without the first and the last line).
+fn frames(log: &[serde_json::Value]) -> Vec<&serde_json::Value> {
+    log.iter().filter(|v| v.get("frame").is_some()).collect()
+}
+
+fn end_line(log: &[serde_json::Value]) -> &serde_json::Value {
+    log.last().expect("frame log has an end line")
+}
+
+#[test]
+fn lossless_500_frames_arrive_in_order_and_intact() {
+    let dir = scratch("lossless");
+    let run = run_id("lossless");
+    // Subscriber first.
+    let mut an = spawn_analyzer(
+        &run,
+        &dir,
+        &["--last-frame", dir.join("last.json").to_str().unwrap()],
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let fin = dir.join("final.json");
+    let mut sim = spawn_sim(
+        &small_scene(),
+        &run,
+        &dir,
+        &[
+            "--frames-every",
+            "1",
+            "--steps",
+            "500",
+            "--checksum",
+            "--final-state",
+            fin.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(wait(&mut sim, "simulator", T), 0, "{}", text(&dir.join(format!("{run}-sim.err"))));
+    assert_eq!(wait(&mut an, "analyzer", T), 0, "{}", text(&dir.join(format!("{run}-an.err"))));
+    let log = json_lines(&dir.join(format!("{run}-frames.jsonl")));
+    let fr = frames(&log);
+    assert_eq!(fr.len(), 500);
+    for (k, f) in fr.iter().enumerate() {
+        assert_eq!(f["frame"], k as u64, "frame order");
+        assert_eq!(f["step"], k as u64 + 1, "one frame per step");
+        assert_ne!(f["header_checksum"], 0u64, "the simulator computed a checksum");
+        assert_eq!(f["checksum"], f["header_checksum"], "frame {k}: payload changed in transit");
+    }
+    let end = end_line(&log);
+    assert_eq!(end["missed"], 0);
+    assert_eq!(end["checksum_errors"], 0);
+    assert!(end["end"].as_str().unwrap().contains("completed"), "{end}");
+    // Last frame (step 500) against the simulator's own final state.
+    let last: serde_json::Value =
+        serde_json::from_str(&text(&dir.join("last.json"))).expect("last frame JSON");
+    let fin: serde_json::Value = serde_json::from_str(&text(&fin)).expect("final state JSON");
+    assert_eq!(last["step"], 500);
+    let mut lg: Vec<&serde_json::Value> = last["grains"].as_array().unwrap().iter().collect();
+    lg.sort_by_key(|g| g["id"].as_u64().unwrap());
+    let fg = fin["grains"].as_array().unwrap();
+    assert_eq!(lg.len(), fg.len());
+    let mut compared = 0;
+    for (a, b) in lg.iter().zip(fg) {
+        assert_eq!(a["id"], b["id"]);
+        assert_eq!(a["position"], b["position"], "grain {}", a["id"]);
+        assert_eq!(a["velocity"], b["velocity"], "grain {}", a["id"]);
+        let w = a["angular_velocity"].as_array().unwrap();
+        assert_eq!(w.len(), 3);
+        assert_eq!(
+            serde_json::Value::Array(w.clone()),
+            b["angular_velocity"],
+            "grain {}",
+            a["id"]
+        );
+        assert_eq!(a["radius"].as_f64().unwrap() * 2.0, b["diameter"].as_f64().unwrap());
+        compared += 1;
+    }
+    assert!(compared > 150);
+    // Contacts of the last frame: as many as the simulator counted at the end.
+    let summary: serde_json::Value =
+        serde_json::from_str(&text(&dir.join(format!("{run}-summary.json")))).unwrap();
+    assert_eq!(
+        last["contacts"].as_array().unwrap().len() as u64,
+        summary["contacts"].as_u64().unwrap()
+    );
+    assert_eq!(summary["publish"]["frames"], 500);
+}
+
+#[test]
+fn simulator_first_waits_for_its_subscriber() {
+    let dir = scratch("simfirst");
+    let run = run_id("simfirst");
+    let mut sim = spawn_sim(
+        &small_scene(),
+        &run,
+        &dir,
+        &["--frames-every", "5", "--steps", "300", "--checksum"],
+    );
+    // The simulator is up and waiting before the analyzer starts.
+    let err = dir.join(format!("{run}-sim.err"));
+    let t0 = std::time::Instant::now();
+    while !text(&err).contains("publishing run") {
+        assert!(t0.elapsed() < T, "simulator did not start: {}", text(&err));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    let mut an = spawn_analyzer(&run, &dir, &[]);
+    assert_eq!(wait(&mut sim, "simulator", T), 0, "{}", text(&err));
+    assert_eq!(wait(&mut an, "analyzer", T), 0);
+    let log = json_lines(&dir.join(format!("{run}-frames.jsonl")));
+    let fr = frames(&log);
+    assert_eq!(fr.len(), 60, "every frame of a lossless run arrives");
+    assert_eq!(fr[0]["frame"], 0);
+    assert_eq!(end_line(&log)["checksum_errors"], 0);
+}
+
+#[test]
+fn subscriber_joining_midway_gets_the_rest_and_ctrl_c_ends_the_run() {
+    let dir = scratch("midway");
+    let run = run_id("midway");
+    // Lossless, but the simulator does not wait for anyone; it runs until
+    // interrupted.
+    let mut sim = spawn_sim(
+        &small_scene(),
+        &run,
+        &dir,
+        &["--frames-every", "1", "--steps", "100000000", "--subscribers", "0"],
+    );
+    let err = dir.join(format!("{run}-sim.err"));
+    let t0 = std::time::Instant::now();
+    while !text(&err).contains("publishing run") {
+        assert!(t0.elapsed() < T, "simulator did not start: {}", text(&err));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let mut an = spawn_analyzer(&run, &dir, &[]);
+    let log = dir.join(format!("{run}-frames.jsonl"));
+    wait_lines(&log, 200, T);
+    // Ctrl-C: the simulator finishes its step, publishes the end-of-run
+    // marker, writes its summary and exits with 130.
+    let st = std::process::Command::new("kill")
+        .args(["-INT", &sim.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    assert_eq!(wait(&mut sim, "simulator", T), 130, "{}", text(&err));
+    assert_eq!(wait(&mut an, "analyzer", T), 0, "{}", text(&dir.join(format!("{run}-an.err"))));
+    let l = json_lines(&log);
+    let fr = frames(&l);
+    let first = fr[0]["frame"].as_u64().unwrap();
+    let end = end_line(&l);
+    assert!(first > 0, "joined after the first frame");
+    assert!(end["end"].as_str().unwrap().contains("interrupted"), "{end}");
+    assert_eq!(end["first_frame"], first);
+    assert_eq!(end["missed"], 0, "lossless after joining");
+    let summary: serde_json::Value =
+        serde_json::from_str(&text(&dir.join(format!("{run}-summary.json")))).unwrap();
+    assert_eq!(summary["stopped_early"], true);
+    let published = summary["publish"]["frames"].as_u64().unwrap();
+    assert_eq!(fr.len() as u64, published - first);
+    for w in fr.windows(2) {
+        assert_eq!(w[1]["frame"].as_u64().unwrap(), w[0]["frame"].as_u64().unwrap() + 1);
+    }
+}
+
+#[test]
+fn lossy_slow_subscriber_counts_its_gaps() {
+    let dir = scratch("lossy");
+    let run = run_id("lossy");
+    let mut an = spawn_analyzer(&run, &dir, &["--delay-ms", "3"]);
+    std::thread::sleep(Duration::from_millis(300));
+    let mut sim = spawn_sim(
+        &small_scene(),
+        &run,
+        &dir,
+        &[
+            "--frames-every",
+            "1",
+            "--steps",
+            "3000",
+            "--delivery",
+            "lossy",
+            "--subscribers",
+            "1",
+        ],
+    );
+    assert_eq!(wait(&mut sim, "simulator", T), 0);
+    assert_eq!(wait(&mut an, "analyzer", T), 0, "{}", text(&dir.join(format!("{run}-an.err"))));
+    let log = json_lines(&dir.join(format!("{run}-frames.jsonl")));
+    let fr = frames(&log);
+    let end = end_line(&log);
+    let missed = end["missed"].as_u64().unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&text(&dir.join(format!("{run}-summary.json")))).unwrap();
+    let published = summary["publish"]["frames"].as_u64().unwrap();
+    assert_eq!(published, 3000);
+    // A subscriber cannot tell frames lost before its first one from frames
+    // published before it attached: those are reported as `first_frame`, the
+    // gaps after it as `missed`.
+    let first = end["first_frame"].as_u64().unwrap();
+    assert_eq!(fr[0]["frame"], first);
+    // A 3 ms reader cannot keep up with ~0.1 ms steps: frames were lost...
+    assert!(missed > 0, "the slow subscriber lost nothing?");
+    // ...and the gap count is exactly what did not arrive after the first.
+    assert_eq!(first + fr.len() as u64 + missed, published);
+    let mut expect_missing = 0;
+    for w in fr.windows(2) {
+        expect_missing += w[1]["frame"].as_u64().unwrap() - w[0]["frame"].as_u64().unwrap() - 1;
+    }
+    expect_missing += published - 1 - fr.last().unwrap()["frame"].as_u64().unwrap();
+    assert_eq!(missed, expect_missing);
+    println!(
+        "lossy: published {published}, first received {first}, received {}, missed {missed}; simulator {} steps/s",
+        fr.len(),
+        summary["grain_steps_per_second"].as_f64().unwrap() / summary["grains"].as_f64().unwrap()
+    );
+}
+
+#[test]
+fn killed_simulator_is_noticed_and_the_next_run_starts_clean() {
+    let dir = scratch("sigkill");
+    let run = run_id("sigkill");
+    let mut an = spawn_analyzer(&run, &dir, &[]);
+    std::thread::sleep(Duration::from_millis(300));
+    let mut sim = spawn_sim(
+        &small_scene(),
+        &run,
+        &dir,
+        &["--frames-every", "10", "--steps", "100000000"],
+    );
+    let log = dir.join(format!("{run}-frames.jsonl"));
+    wait_lines(&log, 6, T);
+    let st = std::process::Command::new("kill")
+        .args(["-KILL", &sim.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let _ = sim.wait();
+    let t_kill = std::time::Instant::now();
+    let code = wait(&mut an, "analyzer after SIGKILL", Duration::from_secs(30));
+    let noticed = t_kill.elapsed();
+    let err = text(&dir.join(format!("{run}-an.err")));
+    assert_eq!(code, 3, "distinct exit status for a vanished simulator: {err}");
+    assert!(err.contains("vanished"), "{err}");
+    let l = json_lines(&log);
+    assert!(end_line(&l)["end"].as_str().unwrap().contains("PublisherLost"));
+    println!("SIGKILL noticed after {:.2} s", noticed.as_secs_f64());
+    // The same run id again: the dead process's resources are cleaned up.
+    let dir2 = scratch("sigkill2");
+    let mut an = spawn_analyzer(&run, &dir2, &[]);
+    std::thread::sleep(Duration::from_millis(300));
+    let mut sim = spawn_sim(&small_scene(), &run, &dir2, &["--frames-every", "10", "--steps", "200"]);
+    assert_eq!(
+        wait(&mut sim, "second simulator", T),
+        0,
+        "{}",
+        text(&dir2.join(format!("{run}-sim.err")))
+    );
+    assert_eq!(wait(&mut an, "second analyzer", T), 0);
+    let l = json_lines(&dir2.join(format!("{run}-frames.jsonl")));
+    assert_eq!(frames(&l).len(), 20);
+}
+
+#[test]
+fn two_concurrent_runs_stay_separate() {
+    let dir = scratch("two");
+    let (ra, rb) = (run_id("two-a"), run_id("two-b"));
+    let mut aa = spawn_analyzer(&ra, &dir, &[]);
+    let mut ab = spawn_analyzer(&rb, &dir, &[]);
+    std::thread::sleep(Duration::from_millis(300));
+    let mut sa = spawn_sim(&small_scene(), &ra, &dir, &["--frames-every", "2", "--steps", "400"]);
+    let mut sb = spawn_sim(&small_scene(), &rb, &dir, &["--frames-every", "5", "--steps", "400"]);
+    for (c, w) in [(&mut sa, "sim a"), (&mut sb, "sim b"), (&mut aa, "an a"), (&mut ab, "an b")] {
+        assert_eq!(wait(c, w, T), 0, "{w}");
+    }
+    for (r, n, every) in [(&ra, 200, 2), (&rb, 80, 5)] {
+        let l = json_lines(&dir.join(format!("{r}-frames.jsonl")));
+        assert_eq!(l[0]["run"], r.as_str());
+        let fr = frames(&l);
+        assert_eq!(fr.len(), n, "run {r}");
+        assert!(fr.iter().all(|f| f["step"].as_u64().unwrap() % every == 0));
+    }
+}
+
+#[test]
+fn subscriber_of_another_schema_version_refuses_to_connect() {
+    use grainflow_analyzer::source::live::{LiveOptions, LiveSource, SchemaMismatch};
+    use grainflow_schemas::{RunId, SCHEMA_VERSION};
+    let dir = scratch("schema");
+    let run = run_id("schema");
+    let mut sim = spawn_sim(
+        &small_scene(),
+        &run,
+        &dir,
+        &["--frames-every", "10", "--steps", "100", "--wait-subscribers", "60"],
+    );
+    let opts = LiveOptions {
+        run_id: Some(RunId::new(&run).unwrap()),
+        wait: Some(Duration::from_secs(120)),
+        schema_version: SCHEMA_VERSION + 1,
+        ..Default::default()
+    };
+    let e = match LiveSource::connect(opts) {
+        Ok(_) => panic!("connected despite a schema mismatch"),
+        Err(e) => e,
+    };
+    let m = e.downcast_ref::<SchemaMismatch>().expect("a SchemaMismatch error");
+    assert_eq!((m.ours, m.theirs), (SCHEMA_VERSION + 1, SCHEMA_VERSION));
+    let msg = e.to_string();
+    assert!(
+        msg.contains(&format!("schema version {SCHEMA_VERSION}"))
+            && msg.contains(&format!("schema version {}", SCHEMA_VERSION + 1)),
+        "{msg}"
+    );
+    // The simulator is still waiting for a subscriber; a matching one finishes the run.
+    let mut an = spawn_analyzer(&run, &dir, &[]);
+    assert_eq!(wait(&mut sim, "simulator", T), 0);
+    assert_eq!(wait(&mut an, "analyzer", T), 0);
+}

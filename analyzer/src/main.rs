@@ -35,6 +35,8 @@ struct Cli {
 enum Command {
     /// Attach to a running (or not yet started) simulator.
     Live(LiveArgs),
+    /// Benchmark the frame transport against a Unix-socket baseline.
+    BenchTransport(grainflow_analyzer::bench::TransportBenchArgs),
 }
 
 #[derive(clap::Args)]
@@ -67,6 +69,7 @@ fn main() {
     let cli = Cli::parse();
     let r = match cli.command {
         Command::Live(a) => live(a),
+        Command::BenchTransport(a) => grainflow_analyzer::bench::transport(&a).map(|()| 0),
     };
     match r {
         Ok(code) => std::process::exit(code),

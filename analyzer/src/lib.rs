@@ -12,6 +12,7 @@ pub mod bench;
 pub mod cg;
 pub mod fit;
 pub mod framelog;
+pub mod record;
 pub mod report;
 pub mod source;
 pub mod stats;

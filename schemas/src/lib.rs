@@ -2,6 +2,8 @@
 //!
 //! * [`records`]: the `#[repr(C)]` frame, grain, contact and thermo records
 //!   (SPEC §5) as they lie in shared memory, with their safety contract;
+//! * [`proto`]: the protobuf schemas of a recording (MCAP) and their
+//!   conversions to and from the records;
 //! * [`service`]: service names, attributes and event ids of a run, and the
 //!   iceoryx2 configuration both sides use.
 //!
@@ -9,6 +11,7 @@
 //! crate and the two transport modules (`grainflow_sim::publish`,
 //! `grainflow_analyzer::source::live`) knows iceoryx2.
 
+pub mod proto;
 pub mod records;
 pub mod service;
 

@@ -10,6 +10,7 @@
 pub mod analysis;
 pub mod bench;
 pub mod cg;
+pub mod cli;
 pub mod fit;
 pub mod framelog;
 pub mod record;

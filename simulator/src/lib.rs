@@ -20,6 +20,7 @@
 
 pub mod bench;
 pub mod check;
+pub mod cli;
 pub mod contact;
 pub mod material;
 pub mod math;

@@ -1,0 +1,269 @@
+//! Launch files: which scene, how to run the simulator and the analyzer,
+//! whether to record, where the run directory goes.
+//!
+//! ```toml
+//! version = 1
+//! name = "quickstart"
+//! scene = "scenes/quickstart.toml"     # relative to the launch file; or
+//! # scene_inline = """ ...scene TOML... """
+//! run_dir = "runs"                     # parent of runs/<name>-<timestamp>/
+//!
+//! [simulator]
+//! threads = 0          # 0: all cores
+//! frames_every = 100   # a frame every K steps
+//! delivery = "lossless"
+//! steps = 200000       # optional: overrides the scene's time.steps
+//!
+//! [analyzer]
+//! fluctuation = "ensemble"   # or "frame"
+//! start = "auto"             # or "step:N", "frame:N"
+//! bin_spacing = 0.5          # in mean diameters
+//! target_mu = 0.05           # relative standard errors for `converged`
+//! target_temperature = 0.05
+//! target_residual = 0.1
+//! report_every = 1.0         # seconds between dashboard refreshes
+//!
+//! [record]
+//! enabled = false
+//! file = "run.mcap"          # inside the run directory
+//! ```
+//! Keys are snake_case like the scenes'; unknown keys are errors naming the
+//! file and the key.
+
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// Newest launch-file version this launcher reads.
+pub const VERSION: u32 = 1;
+
+/// A parsed launch file.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LaunchFile {
+    /// Format version.
+    pub version: u32,
+    /// Run name (the run directory is `<run_dir>/<name>-<timestamp>`).
+    pub name: String,
+    /// Scene file, relative to the launch file.
+    pub scene: Option<PathBuf>,
+    /// Scene TOML inline.
+    pub scene_inline: Option<String>,
+    /// Parent of the run directories.
+    #[serde(default = "default_run_dir")]
+    pub run_dir: PathBuf,
+    /// Simulator options.
+    #[serde(default)]
+    pub simulator: SimulatorOptions,
+    /// Analyzer options.
+    #[serde(default)]
+    pub analyzer: AnalyzerOptions,
+    /// Recording.
+    #[serde(default)]
+    pub record: RecordOptions,
+}
+
+fn default_run_dir() -> PathBuf {
+    PathBuf::from("runs")
+}
+
+/// `[simulator]`.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimulatorOptions {
+    /// Worker threads (0: all cores).
+    pub threads: usize,
+    /// A frame every K steps.
+    pub frames_every: u64,
+    /// `lossless` or `lossy`.
+    pub delivery: String,
+    /// Steps (default: the scene's).
+    pub steps: Option<u64>,
+}
+
+impl Default for SimulatorOptions {
+    fn default() -> Self {
+        SimulatorOptions {
+            threads: 0,
+            frames_every: 100,
+            delivery: "lossless".into(),
+            steps: None,
+        }
+    }
+}
+
+/// `[analyzer]`.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AnalyzerOptions {
+    /// `ensemble` or `frame`.
+    pub fluctuation: String,
+    /// `auto`, `step:N` or `frame:N`.
+    pub start: String,
+    /// Bin spacing in mean diameters.
+    pub bin_spacing: f64,
+    /// Target relative standard error of the bulk μ.
+    pub target_mu: f64,
+    /// Target relative standard error of the bulk T.
+    pub target_temperature: f64,
+    /// Target relative standard error of the bulk residual.
+    pub target_residual: f64,
+    /// Seconds between dashboard refreshes.
+    pub report_every: f64,
+}
+
+impl Default for AnalyzerOptions {
+    fn default() -> Self {
+        AnalyzerOptions {
+            fluctuation: "ensemble".into(),
+            start: "auto".into(),
+            bin_spacing: 0.5,
+            target_mu: 0.05,
+            target_temperature: 0.05,
+            target_residual: 0.1,
+            report_every: 1.0,
+        }
+    }
+}
+
+/// `[record]`.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecordOptions {
+    /// Record to MCAP.
+    pub enabled: bool,
+    /// File name inside the run directory.
+    pub file: Option<String>,
+}
+
+/// A launch-file error, naming the file.
+#[derive(Debug, thiserror::Error)]
+#[error("{file}: {msg}")]
+pub struct LaunchError {
+    /// The launch file.
+    pub file: String,
+    /// What is wrong.
+    pub msg: String,
+}
+
+impl LaunchFile {
+    /// Parses launch-file text; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<Self, LaunchError> {
+        let err = |msg: String| LaunchError {
+            file: origin.to_string(),
+            msg,
+        };
+        let f: LaunchFile =
+            toml::from_str(text).map_err(|e| err(e.to_string().trim_end().to_string()))?;
+        if f.version == 0 || f.version > VERSION {
+            return Err(err(format!(
+                "version = {}: this launcher reads launch files up to version {VERSION}",
+                f.version
+            )));
+        }
+        match (&f.scene, &f.scene_inline) {
+            (Some(_), Some(_)) => {
+                return Err(err("give either scene or scene_inline, not both".into()))
+            }
+            (None, None) => return Err(err("scene (a path) or scene_inline is required".into())),
+            _ => {}
+        }
+        if f.name.is_empty()
+            || !f
+                .name
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+        {
+            return Err(err(format!(
+                "name = {:?}: use letters, digits, - and _",
+                f.name
+            )));
+        }
+        if !matches!(f.simulator.delivery.as_str(), "lossless" | "lossy") {
+            return Err(err(format!(
+                "simulator.delivery = {:?}: use \"lossless\" or \"lossy\"",
+                f.simulator.delivery
+            )));
+        }
+        if f.simulator.frames_every == 0 {
+            return Err(err("simulator.frames_every must be at least 1".into()));
+        }
+        if !matches!(f.analyzer.fluctuation.as_str(), "ensemble" | "frame") {
+            return Err(err(format!(
+                "analyzer.fluctuation = {:?}: use \"ensemble\" or \"frame\"",
+                f.analyzer.fluctuation
+            )));
+        }
+        let st = f.analyzer.start.as_str();
+        let start_ok = st == "auto"
+            || st
+                .strip_prefix("step:")
+                .or_else(|| st.strip_prefix("frame:"))
+                .is_some_and(|n| n.parse::<u64>().is_ok());
+        if !start_ok {
+            return Err(err(format!(
+                "analyzer.start = {st:?}: use \"auto\", \"step:N\" or \"frame:N\""
+            )));
+        }
+        for (k, v) in [
+            ("analyzer.bin_spacing", f.analyzer.bin_spacing),
+            ("analyzer.target_mu", f.analyzer.target_mu),
+            ("analyzer.target_temperature", f.analyzer.target_temperature),
+            ("analyzer.target_residual", f.analyzer.target_residual),
+            ("analyzer.report_every", f.analyzer.report_every),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(err(format!("{k} = {v}: must be positive")));
+            }
+        }
+        Ok(f)
+    }
+
+    /// Loads a launch file.
+    pub fn load(path: &Path) -> Result<Self, LaunchError> {
+        let text = std::fs::read_to_string(path).map_err(|e| LaunchError {
+            file: path.display().to_string(),
+            msg: format!("cannot read: {e}"),
+        })?;
+        Self::parse(&text, &path.display().to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_key_names_file_and_key() {
+        let e = LaunchFile::parse(
+            "version = 1\nname = \"a\"\nscene = \"s.toml\"\n[simulator]\nframes = 3\n",
+            "x.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.starts_with("x.toml:") && e.contains("frames"), "{e}");
+    }
+
+    #[test]
+    fn bad_values_are_refused() {
+        let base = "version = 1\nname = \"a\"\nscene = \"s.toml\"\n";
+        for (extra, key) in [
+            ("[simulator]\ndelivery = \"sometimes\"\n", "simulator.delivery"),
+            ("[analyzer]\nstart = \"later\"\n", "analyzer.start"),
+            ("[analyzer]\nbin_spacing = -1.0\n", "analyzer.bin_spacing"),
+            ("[simulator]\nframes_every = 0\n", "simulator.frames_every"),
+        ] {
+            let e = LaunchFile::parse(&format!("{base}{extra}"), "x.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{e}");
+        }
+        let e = LaunchFile::parse("version = 2\nname = \"a\"\nscene = \"s\"\n", "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("version = 2"), "{e}");
+        let e = LaunchFile::parse("version = 1\nname = \"a\"\n", "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("scene"), "{e}");
+    }
+}

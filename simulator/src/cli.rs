@@ -1,0 +1,383 @@
+//! The `grainflow-sim` command line (check, run, bench): the input/output
+//! edge of the simulator. The `grainflow-sim` binary and the launcher's
+//! `grainflow sim ...` both call [`main_with`].
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use crate::math::{Dim, D2, D3};
+use grainflow_schemas::records::end_reason;
+use grainflow_schemas::{Delivery, RunId};
+use crate::publish::{self, FramePublisher, PublishOptions};
+use crate::run::{self, Observer, RunOptions};
+use crate::scene::{default_cache_dir, Scene};
+use crate::system::System;
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(
+    name = "grainflow-sim",
+    version,
+    about = "Discrete element simulator of dense granular flows"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Scene file (TOML).
+    scene: PathBuf,
+    /// Steps (default: the scene's `time.steps`).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Worker threads (default: all cores).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// Thermo records as JSON lines.
+    #[arg(long)]
+    thermo: Option<PathBuf>,
+    /// Run summary as JSON (also printed on stdout).
+    #[arg(long)]
+    summary: Option<PathBuf>,
+    /// Final grain states as JSON.
+    #[arg(long)]
+    final_state: Option<PathBuf>,
+    /// Accept a time step above a tenth of the contact time.
+    #[arg(long)]
+    allow_large_dt: bool,
+    /// Directory of cached packings (default: $GRAINFLOW_CACHE or ~/.cache/grainflow).
+    #[arg(long)]
+    cache_dir: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+    #[command(flatten)]
+    publish: PublishArgs,
+}
+
+#[derive(clap::Args)]
+struct PublishArgs {
+    /// Publish frames and thermo records over iceoryx2 shared memory.
+    #[arg(long)]
+    publish: bool,
+    /// Run id that scopes the services (default: unique per run, printed).
+    #[arg(long, requires = "publish")]
+    run_id: Option<String>,
+    /// A frame every K steps.
+    #[arg(long, value_name = "K", default_value_t = 100, requires = "publish")]
+    frames_every: u64,
+    /// lossless: wait for slow subscribers; lossy: never wait.
+    #[arg(long, value_parser = ["lossless", "lossy"], default_value = "lossless", requires = "publish")]
+    delivery: String,
+    /// Subscribers to wait for before the first frame (default: 1 lossless, 0 lossy).
+    #[arg(long, requires = "publish")]
+    subscribers: Option<usize>,
+    /// Seconds to wait for them.
+    #[arg(long, value_name = "SECS", default_value_t = 60.0, requires = "publish")]
+    wait_subscribers: f64,
+    /// Lossless: seconds a frame may wait for a full subscriber before the run fails.
+    #[arg(long, value_name = "SECS", default_value_t = 30.0, requires = "publish")]
+    send_timeout: f64,
+    /// Most subscribers at once (sizes the shared memory).
+    #[arg(long, default_value_t = 2, requires = "publish")]
+    max_subscribers: usize,
+    /// Frames a subscriber can queue.
+    #[arg(long, default_value_t = 4, requires = "publish")]
+    buffer: usize,
+    /// Contacts a frame can hold (default: max(4 N in 3D / 3 N in 2D, twice the initial contacts)).
+    #[arg(long, requires = "publish")]
+    contact_capacity: Option<u64>,
+    /// Put a checksum of every frame's payload into its header.
+    #[arg(long, requires = "publish")]
+    checksum: bool,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Validate a scene and print its derived numbers.
+    Check {
+        /// Scene file (TOML).
+        scene: PathBuf,
+        /// Accept a time step above a tenth of the contact time.
+        #[arg(long)]
+        allow_large_dt: bool,
+    },
+    /// Run a scene.
+    Run(RunArgs),
+    /// Benchmark: grain-steps per second and ledger drift against dt.
+    Bench {
+        /// Smaller cells (a quick look; not the reported figures).
+        #[arg(long)]
+        quick: bool,
+        /// Directory of cached packings.
+        #[arg(long)]
+        cache_dir: Option<PathBuf>,
+    },
+}
+
+/// Parses `args` (the first is the program name) and runs the command;
+/// exits the process with its status.
+pub fn main_with<I, T>(args: I) -> !
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let cli = Cli::parse_from(args);
+    let r = match cli.command {
+        Command::Check {
+            scene,
+            allow_large_dt,
+        } => check(&scene, allow_large_dt),
+        Command::Run(args) => run_cmd(args),
+        Command::Bench { quick, cache_dir } => {
+            let dir = cache_dir.or_else(default_cache_dir);
+            crate::bench::run_all(quick, dir.as_deref()).map_err(anyhow::Error::msg)
+        }
+    };
+    if let Err(e) = r {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+    std::process::exit(0)
+}
+
+fn dt_guard(scene: &Scene, allow: bool) -> Result<crate::check::Derived> {
+    let d = crate::check::derive(scene);
+    if let Some(max) = d.max_dt {
+        if scene.file.time.dt > max && !allow {
+            bail!(
+                "{}: time.dt = {} is above a tenth of the contact time {:.4} ({}); use dt <= {:.4} or pass --allow-large-dt",
+                scene.path,
+                scene.file.time.dt,
+                d.contact_time.unwrap_or(0.0),
+                d.contact_time_basis,
+                max
+            );
+        }
+    }
+    Ok(d)
+}
+
+fn check(path: &std::path::Path, allow: bool) -> Result<()> {
+    let scene = Scene::load(path)?;
+    let d = dt_guard(&scene, allow)?;
+    // Explicit scenes: build the setup first so that grain errors are reported.
+    if scene.file.box_.is_some() {
+        match scene.file.dim {
+            2 => drop(scene.setup::<D2>(None, 1)?),
+            _ => drop(scene.setup::<D3>(None, 1)?),
+        }
+    }
+    let f = &scene.file;
+    println!(
+        "scene {:?} ({}D) from {}: valid",
+        f.name,
+        f.dim,
+        path.display()
+    );
+    println!(
+        "  material: damping {} (beta = c*A = {:.5}), effective restitution {:.4} (target e = {})",
+        f.material.damping, d.damping_beta, d.effective_restitution, f.material.restitution
+    );
+    match d.contact_time {
+        Some(tc) => println!(
+            "  contact time {:.4} ({}), dt = {} -> {:.1} steps per contact (limit dt <= {:.4})",
+            tc,
+            d.contact_time_basis,
+            f.time.dt,
+            d.steps_per_contact.unwrap_or(0.0),
+            d.max_dt.unwrap_or(0.0)
+        ),
+        None => println!("  contact time: {}", d.contact_time_basis),
+    }
+    if let Some(i) = d.expected_inertial_number {
+        println!("  expected inertial number I = U/H d sqrt(rho/P) = {i:.3e}");
+    }
+    println!(
+        "  about {} grains, memory about {:.1} MiB, {} steps",
+        d.estimated_grains,
+        d.memory_bytes as f64 / (1024.0 * 1024.0),
+        f.time.steps
+    );
+    Ok(())
+}
+
+fn run_cmd(args: RunArgs) -> Result<()> {
+    let scene = Scene::load(&args.scene)?;
+    dt_guard(&scene, args.allow_large_dt)?;
+    let cache = args.cache_dir.clone().or_else(default_cache_dir);
+    match scene.file.dim {
+        2 => run_dim::<D2>(&scene, &args, cache),
+        _ => run_dim::<D3>(&scene, &args, cache),
+    }
+}
+
+fn publish_options(a: &PublishArgs) -> Result<PublishOptions> {
+    let run_id = match &a.run_id {
+        Some(id) => RunId::new(id)?,
+        None => RunId::generate(),
+    };
+    let delivery = Delivery::parse(&a.delivery).context("--delivery")?;
+    if a.frames_every == 0 {
+        bail!("--frames-every must be at least 1");
+    }
+    let secs = |v: f64, name: &str| -> Result<Duration> {
+        if v.is_finite() && v >= 0.0 {
+            Ok(Duration::from_secs_f64(v))
+        } else {
+            bail!("{name} = {v}: use a non-negative number of seconds")
+        }
+    };
+    let mut o = PublishOptions::new(run_id, delivery);
+    o.frames_every = a.frames_every;
+    if let Some(n) = a.subscribers {
+        o.subscribers = n;
+    }
+    o.wait_subscribers = secs(a.wait_subscribers, "--wait-subscribers")?;
+    o.send_timeout = secs(a.send_timeout, "--send-timeout")?;
+    if a.max_subscribers == 0 || a.buffer == 0 {
+        bail!("--max-subscribers and --buffer must be at least 1");
+    }
+    if o.subscribers > a.max_subscribers {
+        bail!(
+            "--subscribers {} exceeds --max-subscribers {}",
+            o.subscribers,
+            a.max_subscribers
+        );
+    }
+    o.max_subscribers = a.max_subscribers;
+    o.buffer = a.buffer;
+    o.contact_capacity = a.contact_capacity;
+    o.checksum = a.checksum;
+    Ok(o)
+}
+
+/// Thermo file and frame publishing, as one run observer.
+struct Outputs {
+    thermo: Option<std::io::BufWriter<std::fs::File>>,
+    publisher: Option<FramePublisher>,
+    dim: usize,
+}
+
+impl<D: Dim> Observer<D> for Outputs {
+    fn before_step(&mut self, s: &mut System<D>) {
+        if let Some(p) = &self.publisher {
+            // Per-contact dissipation only for the step that produces a frame.
+            s.set_record((s.step + 1).is_multiple_of(p.frames_every()));
+        }
+    }
+    fn after_step(&mut self, s: &System<D>) -> std::result::Result<bool, String> {
+        let Some(p) = self.publisher.as_mut() else {
+            return Ok(false);
+        };
+        if s.step.is_multiple_of(p.frames_every()) {
+            p.publish_frame(s).map_err(|e| e.to_string())?;
+        }
+        Ok(publish::termination_requested())
+    }
+    fn thermo(&mut self, t: &run::Thermo) -> std::result::Result<(), String> {
+        if let Some(w) = self.thermo.as_mut() {
+            run::write_thermo_line(w, t).map_err(|e| format!("writing thermo output: {e}"))?;
+        }
+        if let Some(p) = self.publisher.as_mut() {
+            p.publish_thermo(t, self.dim).map_err(|e| e.to_string())?;
+        }
+        Ok(())
+    }
+}
+
+fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Result<()> {
+    let publish_opts = if args.publish.publish {
+        Some(publish_options(&args.publish)?)
+    } else {
+        None
+    };
+    let setup = scene.setup::<D>(cache.as_deref(), args.threads)?;
+    let mut sys =
+        System::new(&setup, args.threads).with_context(|| format!("{}: setting up", scene.path))?;
+    let opts = RunOptions {
+        steps: args.steps.unwrap_or(scene.file.time.steps),
+        thermo_every: scene.file.output.thermo_every,
+        progress: !args.quiet,
+        average_after: None,
+    };
+    let thermo = match &args.thermo {
+        Some(p) => Some(std::io::BufWriter::new(
+            std::fs::File::create(p)
+                .with_context(|| format!("creating thermo file {}", p.display()))?,
+        )),
+        None => None,
+    };
+    let publisher = match publish_opts {
+        Some(o) => {
+            let p = FramePublisher::create(&sys, &scene.file.name, o)
+                .with_context(|| format!("{}: publishing", scene.path))?;
+            let (slot, slots) = p.shared_memory();
+            eprintln!(
+                "publishing run {} ({} grains, up to {} contacts per frame, {} slots of {:.2} MiB = {:.1} MiB of shared memory); analyze with: grainflow-analyze live --run-id {}",
+                p.run_id(),
+                sys.len(),
+                p.contact_capacity(),
+                slots,
+                slot as f64 / 1048576.0,
+                (slot * slots) as f64 / 1048576.0,
+                p.run_id()
+            );
+            p.wait_for_subscribers()?;
+            Some(p)
+        }
+        None => None,
+    };
+    let mut out = Outputs {
+        thermo,
+        publisher,
+        dim: D::DIM,
+    };
+    let result = run::run_observed(&mut sys, &scene.file.name, &opts, &mut out);
+    if let Some(w) = out.thermo.as_mut() {
+        w.flush().context("writing thermo file")?;
+    }
+    let mut publish_stats = None;
+    if let Some(p) = out.publisher.as_mut() {
+        let reason = match &result {
+            Ok(s) if s.stopped_early => end_reason::INTERRUPTED,
+            Ok(_) => end_reason::COMPLETED,
+            Err(_) => end_reason::FAILED,
+        };
+        let marker = p.end_of_run(sys.step, sys.time, reason);
+        publish_stats = Some(p.stats());
+        if result.is_ok() {
+            marker.with_context(|| format!("{}: publishing the end-of-run marker", scene.path))?;
+        }
+    }
+    let s = result.with_context(|| format!("{}: run failed", scene.path))?;
+    let mut v = serde_json::to_value(&s)?;
+    if let (Some(st), Some(obj)) = (publish_stats, v.as_object_mut()) {
+        let mut pj = serde_json::to_value(st)?;
+        if let Some(o) = pj.as_object_mut() {
+            o.insert(
+                "fraction_of_wall_time".into(),
+                serde_json::json!(st.seconds / s.wall_seconds.max(1e-12)),
+            );
+        }
+        obj.insert("publish".into(), pj);
+    }
+    let json = serde_json::to_string_pretty(&v)?;
+    println!("{json}");
+    if let Some(p) = &args.summary {
+        std::fs::write(p, &json).with_context(|| format!("writing summary {}", p.display()))?;
+    }
+    if let Some(p) = &args.final_state {
+        let v = serde_json::json!({ "grains": run::final_state(&sys) });
+        std::fs::write(p, serde_json::to_string(&v)?)
+            .with_context(|| format!("writing final state {}", p.display()))?;
+    }
+    if s.stopped_early {
+        eprintln!("interrupted at step {}", sys.step);
+        std::process::exit(130);
+    }
+    Ok(())
+}

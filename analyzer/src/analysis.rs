@@ -1,1 +1,771 @@
-//! The streaming analysis: a frame consumer that coarse-grains, averages and reports.
+//! The streaming analysis: a frame consumer that coarse-grains, averages and
+//! reports (issue 4).
+//!
+//! Per frame: the grid is fixed from the first frame with free grains
+//! ([`Grid::from_frame`]); the frame is coarse-grained by
+//! [`Ensemble::process`], which returns the frame's own profile; that profile
+//! feeds the steady-state detector and, for accepted frames, the per-frame
+//! time series behind the error bars. Accepted frames are folded into the
+//! exact ensemble totals; transient frames are counted, never mixed in.
+//!
+//! # Steady state (SPEC §7)
+//! Two imbalances `Ė`: from the thermo records (wall power against the
+//! dissipation rate, [`SteadyDetector`]) and from the profiles (the frames'
+//! `∫P dy` against `∫χ dy`, through a second [`SteadyDetector`]; the report
+//! also gives [`energy_imbalance`] of the ensemble profiles). With
+//! [`StartPolicy::Auto`] a frame is accepted once the detector says steady as
+//! of the data received *before* the frame: the thermo-based one when any
+//! thermo record arrived, else the profile-based one. Acceptance is latched:
+//! once the run is steady every later frame is used. `Step(n)` accepts frames
+//! with `step ≥ n`, `Frame(n)` those with `frame_index ≥ n`.
+//!
+//! # Bulk and error bars
+//! The bulk is the middle half of the gap ([`Grid::is_bulk`]). Bulk values of
+//! the ensemble profile: `φ`, `T`, `ρ`, `p`, `σ_xy`, `γ̇`, `χ`, `R` are averaged
+//! over the bulk bins (defined values only), then `μ = σ_xy/p`,
+//! `I = γ̇ d̄ √(ρ/p)`, `Θ = ρT/p`. The same bulk values are formed for every
+//! accepted frame from its own profile (frame fluctuations: the ensemble mean
+//! is not final while streaming) and pushed into [`BlockAverager`]s, whose
+//! plateau standard error, integrated autocorrelation time and effective
+//! number of frames are reported with the ensemble values. Per bin, the frame
+//! values of the main fields are block-averaged the same way (`*_se` in the
+//! profiles). Convergence: `se(μ)/|μ| < rel_err_mu`, `se(T)/T < rel_err_t`,
+//! and `se(R_bulk)/χ_bulk < rel_err_residual` (the residual is near zero, so
+//! its error is measured against the dissipation).
+//!
+//! # Coefficients
+//! A run with zero gravity and plates is homogeneous shear: one point (the
+//! bulk values) marked homogeneous, which [`fit_coefficients`] reports as
+//! insufficient data. Otherwise every bin inside the gap with all inputs
+//! defined is a point; SPEC §8's filters are applied by the fit.
+
+use crate::cg::{derive_profile, BinProfile, Grid};
+use crate::fit::exponent::{fit_coefficients, CoefficientPoint, CoefficientReport, FitSettings};
+use crate::source::{Consumer, End, Flow, Frame, RunInfo, SourceStats};
+use crate::stats::block::BlockAverager;
+use crate::stats::ensemble::Ensemble;
+pub use crate::stats::ensemble::Fluctuation;
+use crate::stats::steady::{energy_imbalance, SteadyDetector, DEFAULT_WINDOW_STEPS};
+use grainflow_schemas::records::kind;
+use grainflow_schemas::ThermoRecord;
+use serde::{Deserialize, Serialize};
+
+/// When frames start to enter the ensemble.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StartPolicy {
+    /// Once the flow is steady (SPEC §7).
+    #[default]
+    Auto,
+    /// From this simulation step on.
+    Step(u64),
+    /// From this frame index on.
+    Frame(u64),
+}
+
+/// Convergence targets on relative standard errors.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", default)]
+pub struct Targets {
+    /// On `se(μ_bulk)/|μ_bulk|` (default 0.05).
+    pub rel_err_mu: f64,
+    /// On `se(T_bulk)/T_bulk` (default 0.05).
+    pub rel_err_t: f64,
+    /// On `se(R_bulk)/χ_bulk` (default 0.1, the SPEC §8 `|R|/χ` cut).
+    pub rel_err_residual: f64,
+}
+
+impl Default for Targets {
+    fn default() -> Self {
+        Self {
+            rel_err_mu: 0.05,
+            rel_err_t: 0.05,
+            rel_err_residual: 0.1,
+        }
+    }
+}
+
+/// Settings of an [`Analysis`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", default)]
+pub struct Settings {
+    /// Fluctuation definition (default ensemble).
+    pub fluctuation: Fluctuation,
+    /// Start of the accumulation (default auto).
+    pub start: StartPolicy,
+    /// Bin spacing in units of `d̄` (default 0.5).
+    pub bin_spacing: Option<f64>,
+    /// Convergence targets.
+    pub targets: Targets,
+    /// Threshold on `|Ė|` (default 0.1, SPEC §7).
+    pub steady_threshold: f64,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Self {
+            fluctuation: Fluctuation::Ensemble,
+            start: StartPolicy::Auto,
+            bin_spacing: None,
+            targets: Targets::default(),
+            steady_threshold: 0.1,
+        }
+    }
+}
+
+/// A value with its block-averaging error bar.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Estimate {
+    /// The ensemble value.
+    pub value: Option<f64>,
+    /// Its standard error (plateau of the blocking analysis).
+    pub se: Option<f64>,
+    /// Integrated autocorrelation time of the per-frame series, in frames.
+    pub tau_int: Option<f64>,
+    /// Effective number of independent frames.
+    pub n_eff: Option<f64>,
+}
+
+/// Frame counters.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct FrameCounts {
+    /// Frames received.
+    pub received: u64,
+    /// Frames in the ensemble.
+    pub used: u64,
+    /// Frames the source knows missing.
+    pub missed: u64,
+    /// Frames discarded as transient.
+    pub transient: u64,
+    /// Frames without a free grain before the grid could be fixed.
+    pub unusable: u64,
+    /// Thermo records received.
+    pub thermo: u64,
+    /// Contacts naming unknown grains (all frames).
+    pub unknown_contacts: u64,
+}
+
+/// Steady-state figures (SPEC §7).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Steadiness {
+    /// `Ė` of the thermo ledger over the detector window.
+    pub imbalance_thermo: Option<f64>,
+    /// `Ė` of the frames' profiles over the detector window.
+    pub imbalance_frames: Option<f64>,
+    /// `Ė` of the ensemble profiles (bins inside the gap).
+    pub imbalance_ensemble: Option<f64>,
+    /// Whether frames are being accepted.
+    pub steady: bool,
+    /// Step of the first accepted frame.
+    pub steady_from_step: Option<u64>,
+}
+
+/// Bulk values.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Bulk {
+    /// Packing fraction `φ`.
+    pub packing_fraction: Estimate,
+    /// Friction `μ = σ_xy/p`.
+    pub friction: Estimate,
+    /// Inertial number `I`.
+    pub inertial_number: Estimate,
+    /// Scaled temperature `Θ = ρT/p`.
+    pub scaled_temperature: Estimate,
+    /// Granular temperature `T`.
+    pub granular_temperature: Estimate,
+    /// Bulk-mean residual `R`.
+    pub residual: Estimate,
+    /// Bulk-mean dissipation `χ`.
+    pub dissipation: Option<f64>,
+    /// Bulk pressure `p`.
+    pub pressure: Option<f64>,
+    /// rms of `|R|/χ` over the bulk bins.
+    pub residual_ratio_rms: Option<f64>,
+    /// max of `|R|/χ` over the bulk bins.
+    pub residual_ratio_max: Option<f64>,
+}
+
+/// Convergence flags.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Convergence {
+    /// `se(μ)/|μ|`.
+    pub rel_err_mu: Option<f64>,
+    /// `se(T)/T`.
+    pub rel_err_t: Option<f64>,
+    /// `se(R)/χ` in the bulk.
+    pub rel_err_residual: Option<f64>,
+    /// `rel_err_mu` under its target.
+    pub mu: bool,
+    /// `rel_err_t` under its target.
+    pub temperature: bool,
+    /// `rel_err_residual` under its target.
+    pub residual: bool,
+    /// All three.
+    pub converged: bool,
+    /// The targets.
+    pub targets: Targets,
+}
+
+/// Standard errors of one bin (block averages of the frame values).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct BinErrors {
+    /// Of `φ`.
+    pub packing_fraction: Option<f64>,
+    /// Of `⟨u_x⟩`.
+    pub velocity_x: Option<f64>,
+    /// Of `T`.
+    pub granular_temperature: Option<f64>,
+    /// Of `p`.
+    pub pressure: Option<f64>,
+    /// Of `σ_xy`.
+    pub stress_xy: Option<f64>,
+    /// Of `σ_yy`.
+    pub stress_yy: Option<f64>,
+    /// Of `q_y`.
+    pub energy_flux: Option<f64>,
+    /// Of `χ`.
+    pub dissipation: Option<f64>,
+    /// Of `μ`.
+    pub friction: Option<f64>,
+    /// Of `P`.
+    pub production: Option<f64>,
+    /// Of `D`.
+    pub diffusion: Option<f64>,
+    /// Of `R`.
+    pub residual: Option<f64>,
+}
+
+/// Everything the dashboard and profiles.json show.
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    /// Run id.
+    pub run_id: String,
+    /// Dimension (0 before the first frame).
+    pub dim: u32,
+    /// Fluctuation definition.
+    pub fluctuation: Fluctuation,
+    /// Mean diameter `d̄`.
+    pub mean_diameter: Option<f64>,
+    /// Bin spacing (absolute).
+    pub bin_spacing: Option<f64>,
+    /// Plane size `A`.
+    pub plane_size: Option<f64>,
+    /// Whether the run is homogeneous shear (no gravity, plates).
+    pub homogeneous: bool,
+    /// Frame counters.
+    pub frames: FrameCounts,
+    /// Last step seen (frames or thermo).
+    pub last_step: Option<u64>,
+    /// Steady state.
+    pub steady: Steadiness,
+    /// Bulk values.
+    pub bulk: Bulk,
+    /// Cell integral `A ∫χ dy` of the ensemble dissipation (bin sum).
+    pub dissipation_total: Option<f64>,
+    /// Mean thermo dissipation rate over the accepted part of the run.
+    pub dissipation_rate_thermo: Option<f64>,
+    /// Mean thermo wall power over the accepted part of the run.
+    pub wall_power_thermo: Option<f64>,
+    /// Convergence.
+    pub convergence: Convergence,
+    /// Live coefficients and r (SPEC §8).
+    pub coefficients: Option<CoefficientReport>,
+    /// Per-bin ensemble profiles.
+    pub profiles: Vec<BinProfile>,
+    /// Per-bin standard errors, parallel to `profiles`.
+    pub profile_errors: Vec<BinErrors>,
+    /// How the stream ended, once it has.
+    pub end: Option<String>,
+}
+
+const BIN_SERIES: usize = 12;
+
+/// The frame consumer.
+#[derive(Debug)]
+pub struct Analysis {
+    settings: Settings,
+    info: RunInfo,
+    ensemble: Option<Ensemble>,
+    counts: FrameCounts,
+    thermo_steady: SteadyDetector,
+    frame_steady: SteadyDetector,
+    accepting: bool,
+    steady_from_step: Option<u64>,
+    homogeneous: bool,
+    dim: u32,
+    last_step: Option<u64>,
+    bulk_series: [BlockAverager; 6],
+    bin_series: Vec<[BlockAverager; BIN_SERIES]>,
+    thermo_power: crate::stats::ensemble::Neumaier,
+    thermo_dissipation: crate::stats::ensemble::Neumaier,
+    thermo_accepted: u64,
+    end: Option<End>,
+}
+
+/// Bulk values of one profile: φ, μ, I, Θ, T, R, χ, p.
+#[derive(Clone, Copy, Debug, Default)]
+struct BulkValues {
+    phi: Option<f64>,
+    mu: Option<f64>,
+    inertial: Option<f64>,
+    theta: Option<f64>,
+    temperature: Option<f64>,
+    residual: Option<f64>,
+    dissipation: Option<f64>,
+    pressure: Option<f64>,
+    shear_rate: Option<f64>,
+    diffusion: Option<f64>,
+    temperature_derivative: Option<f64>,
+    energy_flux: Option<f64>,
+}
+
+fn mean_of(it: impl Iterator<Item = Option<f64>>) -> Option<f64> {
+    let (mut s, mut n) = (0.0, 0usize);
+    for x in it.flatten() {
+        s += x;
+        n += 1;
+    }
+    (n > 0).then(|| s / n as f64)
+}
+
+fn bulk_values(profile: &[BinProfile], d: f64) -> BulkValues {
+    let bulk = || profile.iter().filter(|b| b.bulk);
+    let phi = mean_of(bulk().map(|b| Some(b.packing_fraction)));
+    let temperature = mean_of(bulk().map(|b| b.granular_temperature.get()));
+    let rho = mean_of(bulk().map(|b| b.grain_density.get()));
+    let pressure = mean_of(bulk().map(|b| Some(b.pressure)));
+    let sxy = mean_of(bulk().map(|b| Some(b.stress[1])));
+    let shear_rate = mean_of(bulk().map(|b| b.shear_rate.get()));
+    let residual = mean_of(bulk().map(|b| b.residual.get()));
+    let dissipation = mean_of(bulk().map(|b| Some(b.dissipation)));
+    let diffusion = mean_of(bulk().map(|b| b.diffusion.get()));
+    let temperature_derivative = mean_of(bulk().map(|b| b.temperature_derivative.get()));
+    let energy_flux = mean_of(bulk().map(|b| Some(b.energy_flux)));
+    let p = pressure.filter(|&p| p > 0.0);
+    let mu = p.zip(sxy).map(|(p, s)| s / p);
+    let inertial = p
+        .zip(shear_rate)
+        .zip(rho)
+        .map(|((p, g), r)| g * d * (r / p).sqrt());
+    let theta = p.zip(temperature).zip(rho).map(|((p, t), r)| r * t / p);
+    BulkValues {
+        phi,
+        mu,
+        inertial,
+        theta,
+        temperature,
+        residual,
+        dissipation,
+        pressure,
+        shear_rate,
+        diffusion,
+        temperature_derivative,
+        energy_flux,
+    }
+}
+
+fn estimate(value: Option<f64>, series: &BlockAverager) -> Estimate {
+    Estimate {
+        value: value.filter(|x| x.is_finite()),
+        se: series.std_error(),
+        tau_int: series.tau_int(),
+        n_eff: series.n_eff(),
+    }
+}
+
+impl Analysis {
+    /// A new analysis.
+    pub fn new(settings: Settings) -> Self {
+        let steady = || SteadyDetector::new(DEFAULT_WINDOW_STEPS, settings.steady_threshold);
+        Self {
+            settings,
+            info: RunInfo::default(),
+            ensemble: None,
+            counts: FrameCounts::default(),
+            thermo_steady: steady(),
+            frame_steady: steady(),
+            accepting: false,
+            steady_from_step: None,
+            homogeneous: false,
+            dim: 0,
+            last_step: None,
+            bulk_series: Default::default(),
+            bin_series: Vec::new(),
+            thermo_power: Default::default(),
+            thermo_dissipation: Default::default(),
+            thermo_accepted: 0,
+            end: None,
+        }
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &Settings {
+        &self.settings
+    }
+
+    /// The grid, once fixed.
+    pub fn grid(&self) -> Option<&Grid> {
+        self.ensemble.as_ref().map(Ensemble::grid)
+    }
+
+    /// The ensemble accumulator, once the grid is fixed.
+    pub fn ensemble(&self) -> Option<&Ensemble> {
+        self.ensemble.as_ref()
+    }
+
+    fn accept(&self, frame: &Frame<'_>) -> bool {
+        match self.settings.start {
+            StartPolicy::Step(n) => frame.header.step >= n,
+            StartPolicy::Frame(n) => frame.header.frame_index >= n,
+            StartPolicy::Auto => {
+                self.accepting
+                    || if self.counts.thermo > 0 {
+                        self.thermo_steady.is_steady()
+                    } else {
+                        self.frame_steady.is_steady()
+                    }
+            }
+        }
+    }
+
+    /// Coarse-grains one frame (the body of [`Consumer::frame`]).
+    pub fn push_frame(&mut self, frame: &Frame<'_>) -> anyhow::Result<()> {
+        self.counts.received += 1;
+        self.last_step = Some(
+            self.last_step
+                .map_or(frame.header.step, |s| s.max(frame.header.step)),
+        );
+        if self.ensemble.is_none() {
+            let spacing = self
+                .settings
+                .bin_spacing
+                .unwrap_or(crate::cg::streamlines::DEFAULT_BIN_SPACING);
+            match Grid::from_frame(frame, spacing) {
+                Ok(grid) => {
+                    let rmax = frame
+                        .grains
+                        .iter()
+                        .filter(|g| g.kind == kind::FREE)
+                        .map(|g| g.radius)
+                        .fold(0.0, f64::max);
+                    self.dim = grid.dim;
+                    self.homogeneous =
+                        grid.plates && frame.header.gravity.iter().all(|&g| g == 0.0);
+                    self.bin_series = vec![Default::default(); grid.n_bins];
+                    self.ensemble = Some(Ensemble::new(grid, rmax));
+                }
+                Err(crate::cg::GridError::NoFreeGrains { .. }) => {
+                    self.counts.unusable += 1;
+                    return Ok(());
+                }
+                Err(e) => return Err(e.into()),
+            }
+        }
+        let accept = self.accept(frame);
+        let ens = self.ensemble.as_mut().expect("grid fixed above");
+        ens.process(frame, accept)?;
+        let grid = ens.grid();
+        let profile = derive_profile(ens.frame_primary(), grid);
+        self.counts.unknown_contacts += ens.grain_terms().unknown_contacts;
+        // Profile-based imbalance of this frame (bins inside the gap).
+        let area_s = grid.plane_size * grid.bin_spacing;
+        let (mut p_int, mut chi_int) = (0.0, 0.0);
+        for b in profile.iter().filter(|b| b.inside_gap) {
+            p_int += b.production.get().unwrap_or(0.0) * area_s;
+            chi_int += b.dissipation * area_s;
+        }
+        self.frame_steady.push(frame.header.step, p_int, chi_int);
+        if !accept {
+            self.counts.transient += 1;
+            return Ok(());
+        }
+        if !self.accepting {
+            self.accepting = true;
+            self.steady_from_step = Some(frame.header.step);
+        }
+        self.counts.used += 1;
+        let bv = bulk_values(&profile, grid.mean_diameter);
+        for (s, x) in self.bulk_series.iter_mut().zip([
+            bv.phi,
+            bv.mu,
+            bv.inertial,
+            bv.theta,
+            bv.temperature,
+            bv.residual,
+        ]) {
+            if let Some(x) = x {
+                s.push(x);
+            }
+        }
+        for (series, b) in self.bin_series.iter_mut().zip(&profile) {
+            let values = [
+                Some(b.packing_fraction),
+                b.velocity[0].get(),
+                b.granular_temperature.get(),
+                Some(b.pressure),
+                Some(b.stress[1]),
+                Some(b.stress[4]),
+                Some(b.energy_flux),
+                Some(b.dissipation),
+                b.friction.get(),
+                b.production.get(),
+                b.diffusion.get(),
+                b.residual.get(),
+            ];
+            for (s, x) in series.iter_mut().zip(values) {
+                if let Some(x) = x {
+                    s.push(x);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Takes one thermo record (the body of [`Consumer::thermo`]).
+    pub fn push_thermo(&mut self, t: &ThermoRecord) {
+        self.counts.thermo += 1;
+        self.last_step = Some(self.last_step.map_or(t.step, |s| s.max(t.step)));
+        self.thermo_steady
+            .push(t.step, t.wall_power, t.dissipation_rate);
+        if self.accepting && t.wall_power.is_finite() && t.dissipation_rate.is_finite() {
+            self.thermo_power.add(t.wall_power);
+            self.thermo_dissipation.add(t.dissipation_rate);
+            self.thermo_accepted += 1;
+        }
+    }
+
+    /// Whether bulk `μ`, `T` and the residual meet their targets.
+    pub fn is_converged(&self) -> bool {
+        self.report_convergence(&self.ensemble_profile()).converged
+    }
+
+    fn ensemble_profile(&self) -> Vec<BinProfile> {
+        self.ensemble
+            .as_ref()
+            .and_then(|e| {
+                e.primary(self.settings.fluctuation)
+                    .map(|p| derive_profile(&p, e.grid()))
+            })
+            .unwrap_or_default()
+    }
+
+    fn report_convergence(&self, profile: &[BinProfile]) -> Convergence {
+        let d = self.grid().map_or(1.0, |g| g.mean_diameter);
+        let bv = bulk_values(profile, d);
+        let rel = |se: Option<f64>, v: Option<f64>| {
+            se.zip(v.filter(|v| *v != 0.0)).map(|(s, v)| s / v.abs())
+        };
+        let t = self.settings.targets;
+        let rel_err_mu = rel(self.bulk_series[1].std_error(), bv.mu);
+        let rel_err_t = rel(self.bulk_series[4].std_error(), bv.temperature);
+        let rel_err_residual = rel(self.bulk_series[5].std_error(), bv.dissipation);
+        let under = |x: Option<f64>, target: f64| x.is_some_and(|x| x < target);
+        let mu = under(rel_err_mu, t.rel_err_mu);
+        let temperature = under(rel_err_t, t.rel_err_t);
+        let residual = under(rel_err_residual, t.rel_err_residual);
+        Convergence {
+            rel_err_mu,
+            rel_err_t,
+            rel_err_residual,
+            mu,
+            temperature,
+            residual,
+            converged: mu && temperature && residual,
+            targets: t,
+        }
+    }
+
+    /// The current report.
+    pub fn report(&self) -> Report {
+        let profile = self.ensemble_profile();
+        let grid = self.grid();
+        let d = grid.map_or(1.0, |g| g.mean_diameter);
+        let bv = bulk_values(&profile, d);
+        let ratios: Vec<f64> = profile
+            .iter()
+            .filter(|b| b.bulk && b.dissipation > 0.0)
+            .filter_map(|b| b.residual.get().map(|r| (r / b.dissipation).abs()))
+            .collect();
+        let residual_ratio_rms = (!ratios.is_empty())
+            .then(|| (ratios.iter().map(|x| x * x).sum::<f64>() / ratios.len() as f64).sqrt());
+        let residual_ratio_max = ratios.iter().copied().reduce(f64::max);
+        let s = &self.bulk_series;
+        let bulk = Bulk {
+            packing_fraction: estimate(bv.phi, &s[0]),
+            friction: estimate(bv.mu, &s[1]),
+            inertial_number: estimate(bv.inertial, &s[2]),
+            scaled_temperature: estimate(bv.theta, &s[3]),
+            granular_temperature: estimate(bv.temperature, &s[4]),
+            residual: estimate(bv.residual, &s[5]),
+            dissipation: bv.dissipation,
+            pressure: bv.pressure,
+            residual_ratio_rms,
+            residual_ratio_max,
+        };
+        let inside: Vec<&BinProfile> = profile.iter().filter(|b| b.inside_gap).collect();
+        let imbalance_ensemble = grid.and_then(|g| {
+            let p: Vec<f64> = inside
+                .iter()
+                .map(|b| b.production.get().unwrap_or(0.0))
+                .collect();
+            let x: Vec<f64> = inside.iter().map(|b| b.dissipation).collect();
+            energy_imbalance(&p, &x, g.bin_spacing)
+        });
+        let dissipation_total = grid.filter(|_| !profile.is_empty()).map(|g| {
+            profile.iter().map(|b| b.dissipation).sum::<f64>() * g.bin_spacing * g.plane_size
+        });
+        let n_thermo = self.thermo_accepted as f64;
+        let coefficients = (!profile.is_empty()).then(|| {
+            let points = self.coefficient_points(&profile, &bv, d);
+            fit_coefficients(&points, &FitSettings::default())
+        });
+        let profile_errors = self
+            .bin_series
+            .iter()
+            .map(|s| BinErrors {
+                packing_fraction: s[0].std_error(),
+                velocity_x: s[1].std_error(),
+                granular_temperature: s[2].std_error(),
+                pressure: s[3].std_error(),
+                stress_xy: s[4].std_error(),
+                stress_yy: s[5].std_error(),
+                energy_flux: s[6].std_error(),
+                dissipation: s[7].std_error(),
+                friction: s[8].std_error(),
+                production: s[9].std_error(),
+                diffusion: s[10].std_error(),
+                residual: s[11].std_error(),
+            })
+            .collect();
+        Report {
+            run_id: self.info.run_id.clone(),
+            dim: self.dim,
+            fluctuation: self.settings.fluctuation,
+            mean_diameter: grid.map(|g| g.mean_diameter),
+            bin_spacing: grid.map(|g| g.bin_spacing),
+            plane_size: grid.map(|g| g.plane_size),
+            homogeneous: self.homogeneous,
+            frames: self.counts,
+            last_step: self.last_step,
+            steady: Steadiness {
+                imbalance_thermo: self.thermo_steady.imbalance(),
+                imbalance_frames: self.frame_steady.imbalance(),
+                imbalance_ensemble,
+                steady: self.accepting,
+                steady_from_step: self.steady_from_step,
+            },
+            bulk,
+            dissipation_total,
+            dissipation_rate_thermo: (n_thermo > 0.0)
+                .then(|| self.thermo_dissipation.value() / n_thermo),
+            wall_power_thermo: (n_thermo > 0.0).then(|| self.thermo_power.value() / n_thermo),
+            convergence: self.report_convergence(&profile),
+            coefficients,
+            profiles: profile,
+            profile_errors,
+            end: self.end.as_ref().map(end_name),
+        }
+    }
+
+    fn coefficient_points(
+        &self,
+        profile: &[BinProfile],
+        bv: &BulkValues,
+        d: f64,
+    ) -> Vec<CoefficientPoint> {
+        if self.homogeneous {
+            // One point: the bulk averages.
+            let point = (|| {
+                let p = bv.pressure.filter(|&p| p > 0.0)?;
+                let t = bv.temperature.filter(|&t| t > 0.0)?;
+                let chi = bv.dissipation.filter(|&c| c > 0.0)?;
+                let mu = bv.mu.filter(|&m| m != 0.0)?;
+                let g = bv.shear_rate?;
+                let kappa = bv
+                    .temperature_derivative
+                    .filter(|&dt| dt != 0.0)
+                    .zip(bv.energy_flux)
+                    .map(|(dt, q)| -q / dt);
+                Some(CoefficientPoint {
+                    phi: bv.phi?,
+                    inertial_number: bv.inertial?,
+                    relative_diffusion: bv.diffusion? / chi,
+                    residual_ratio: (bv.residual?).abs() / chi,
+                    fluidity_scaled: g / mu * d / t.sqrt(),
+                    dissipation_scaled: chi * d / (p * t.sqrt()),
+                    conductivity_scaled: kappa.map(|k| k * t.sqrt() / (p * d)),
+                    temperature_gradient_ratio: bv
+                        .temperature_derivative
+                        .map_or(0.0, |x| x.abs() * d / t),
+                    mu,
+                    homogeneous: true,
+                })
+            })();
+            return point.into_iter().collect();
+        }
+        profile
+            .iter()
+            .filter(|b| b.inside_gap)
+            .filter_map(|b| {
+                Some(CoefficientPoint {
+                    phi: b.packing_fraction,
+                    inertial_number: b.inertial_number.get()?,
+                    relative_diffusion: b.relative_diffusion.get()?,
+                    residual_ratio: (b.residual.get()? / b.dissipation).abs(),
+                    fluidity_scaled: b.fluidity_scaled.get()?,
+                    dissipation_scaled: b.dissipation_scaled.get()?,
+                    conductivity_scaled: b.conductivity_scaled.get(),
+                    temperature_gradient_ratio: b.temperature_gradient_ratio.get()?,
+                    mu: b.friction.get()?,
+                    homogeneous: false,
+                })
+            })
+            .collect()
+    }
+
+    /// profiles.json (see [`crate::report::profiles`]); deterministic.
+    pub fn profiles_json(&self) -> serde_json::Value {
+        crate::report::profiles::profiles_json(&self.report())
+    }
+}
+
+fn end_name(e: &End) -> String {
+    match e {
+        End::Marker { step, reason } => format!("end-of-run at step {step} ({reason})"),
+        End::PublisherLost { last_step } => match last_step {
+            Some(s) => format!("publisher lost after step {s}"),
+            None => "publisher lost".to_string(),
+        },
+        End::Stopped => "stopped".to_string(),
+        End::EndOfFile { complete } => {
+            if *complete {
+                "end of recording".to_string()
+            } else {
+                "truncated recording".to_string()
+            }
+        }
+    }
+}
+
+impl Consumer for Analysis {
+    fn begin(&mut self, info: &RunInfo) -> anyhow::Result<()> {
+        self.info = info.clone();
+        Ok(())
+    }
+
+    fn frame(&mut self, frame: &Frame<'_>) -> anyhow::Result<Flow> {
+        self.push_frame(frame)?;
+        Ok(Flow::Continue)
+    }
+
+    fn thermo(&mut self, t: &ThermoRecord) -> anyhow::Result<Flow> {
+        self.push_thermo(t);
+        Ok(Flow::Continue)
+    }
+
+    fn finish(&mut self, end: &End, stats: &SourceStats) -> anyhow::Result<()> {
+        self.end = Some(end.clone());
+        self.counts.missed = stats.missed;
+        Ok(())
+    }
+}

@@ -1,1 +1,24 @@
 //! Coarse-graining of frames into y-profiles (SPEC §6).
+//!
+//! Responsibilities, one file each:
+//! * [`streamlines`]: the geometry — streamline planes every `h = 0.2 d̄`,
+//!   grain–plane overlap sizes `S_g`, bins of 11 planes with triangular
+//!   weights, the hat basis on the bin centres;
+//! * [`grains`]: per-grain contact terms from the contact records — contact
+//!   stress `σ_g^con = (1/V_g) Σ_c F_c ⊗ ℓ_c` and dissipation `χ_g = ½ Σ_c χ_c`;
+//! * [`derivatives`]: `d/dy` on the bin grid;
+//! * [`fields`]: the primary bin fields and everything derived from them
+//!   (`γ̇`, `P`, `D`, `R`, `α`, `κ`, `μ`, `I`, `Θ`, `g d̄/√T`, `𝒳`, `𝒦`).
+//!
+//! The accumulation over frames (and the fluctuation moments) lives in
+//! [`crate::stats::ensemble`]; this module only has per-frame kernels and the
+//! algebra that turns averaged primary fields into the derived ones.
+
+pub mod derivatives;
+pub mod fields;
+pub mod grains;
+pub mod streamlines;
+
+pub use fields::{derive_profile, BinProfile, Primary, Value};
+pub use grains::GrainTerms;
+pub use streamlines::{Grid, GridError};

@@ -1,1 +1,815 @@
-//! (in progress)
+//! Exact streaming ensemble averages of the bin fields (SPEC §6, §7).
+//!
+//! # Two fluctuation definitions
+//! `u'_g = u_g − ⟨u⟩(y_g)`, the mean profile evaluated at the grain centre
+//! with the hat basis of [`crate::cg::streamlines`] (linear between bin
+//! centres, constant beyond the ends; a node whose bin holds no grain takes
+//! the value of the nearest filled node, the lower one on a tie):
+//! * [`Fluctuation::Ensemble`] (default, the paper's): `⟨u⟩` is the time
+//!   average over all accepted frames, `⟨u⟩_b = Σ_f Σ_g W_gb u_g / Σ_f Σ_g W_gb`;
+//! * [`Fluctuation::Frame`]: `⟨u⟩` is the same frame's profile.
+//!
+//! Ensemble averages: per-volume fields are the mean over accepted frames of
+//! the frame's `[f]_b`; per-mass fields are the ratio of the summed weighted
+//! numerators and denominators, `{f}_b = Σ_f Σ_g W_gb f_g / Σ_f Σ_g W_gb`.
+//!
+//! # One pass, exactly
+//! The ensemble mean is not known while streaming, but it is a combination of
+//! the hat functions, so every fluctuation moment expands into raw moments
+//! weighted by polynomials in the grain's interval fraction `t`. Velocities
+//! are first shifted by a reference profile `R(y)` (the first accepted
+//! frame's own profile, in the same basis): `v_g = u_g − R(y_g)`, so with
+//! `δ_b = ⟨u⟩_b − R_b`, `u'_g = v_g − a − t b` where, for the grain's
+//! interval `j`, `a = δ_j`, `b = δ_{j+1} − δ_j`. Per bin `B` and interval `j`
+//! the accumulator holds, with `W = W_gB` and `ρ = m_g/V_g`,
+//! `ΣW t^k (k ≤ 2)`, `ΣW t^k v (k ≤ 1)`, `ΣW|v|²`; `ΣρW t^k (k ≤ 3)`,
+//! `ΣρW t^k v (k ≤ 2)`, `ΣρW v⊗v`, `ΣρW t v v_y`, `ΣρW t^k |v|² (k ≤ 1)`,
+//! `ΣρW|v|² v_y`; `ΣW σ_iy v_i`, `ΣW t^k σ_iy (k ≤ 1)` — 45 numbers, enough
+//! for `T` (quadratic), the kinetic stress (quadratic), the kinetic part of
+//! `q_y` (cubic) and its contact part (linear). At report time `δ` is formed
+//! from the same moments and contracted with them ([`contract`]).
+//!
+//! Numerics: within a frame the moments are plain `f64` sums of shifted
+//! (small) velocities; the run totals are Neumaier-compensated sums of the
+//! frame totals, so the result does not degrade with the number of frames or
+//! with the size of the mean velocity relative to the fluctuations.
+//! [`TwoPass`] is the straightforward two-pass reference used by the tests.
+//!
+//! Frame mode uses the same moments: each frame's are contracted with that
+//! frame's own `δ` and the contracted values are summed over frames.
+
+use crate::cg::{GrainTerms, Grid, Primary};
+use crate::source::Frame;
+use grainflow_schemas::records::kind;
+
+/// Which mean the fluctuations are taken about.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Fluctuation {
+    /// About the time-averaged profile (the paper's choice).
+    #[default]
+    Ensemble,
+    /// About the same frame's profile.
+    Frame,
+}
+
+/// A Neumaier-compensated sum.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Neumaier {
+    sum: f64,
+    c: f64,
+}
+
+impl Neumaier {
+    /// Adds `x`.
+    #[inline]
+    pub fn add(&mut self, x: f64) {
+        let t = self.sum + x;
+        if self.sum.abs() >= x.abs() {
+            self.c += (self.sum - t) + x;
+        } else {
+            self.c += (x - t) + self.sum;
+        }
+        self.sum = t;
+    }
+    /// The sum.
+    #[inline]
+    pub fn value(&self) -> f64 {
+        self.sum + self.c
+    }
+}
+
+/// Errors of the accumulation.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EnsembleError {
+    /// A grain larger than the band of the accumulators allows (twice the
+    /// largest radius of the first frame).
+    #[error("frame {frame}: grain {id} has radius {radius}, more than the bound {bound} fixed from the first frame")]
+    RadiusTooLarge {
+        /// Frame index.
+        frame: u64,
+        /// Grain id.
+        id: u32,
+        /// Its radius.
+        radius: f64,
+        /// The bound.
+        bound: f64,
+    },
+}
+
+// Moment layout per (bin, interval).
+const W0: usize = 0;
+const WV0: usize = 3;
+const WV1: usize = 6;
+const WE: usize = 9;
+const R0: usize = 10;
+const RV0: usize = 14;
+const RV1: usize = 17;
+const RV2: usize = 20;
+const RVV: usize = 23;
+const RVVY1: usize = 32;
+const RE0: usize = 35;
+const RE1: usize = 36;
+const REY: usize = 37;
+const SV: usize = 38;
+const SY0: usize = 39;
+const SY1: usize = 42;
+/// Moments per (bin, interval).
+pub const MOMENTS: usize = 45;
+/// Plain per-bin sums: `ΣW σ_g` (9) and `ΣW χ_g/V_g`.
+const PLAIN: usize = 10;
+/// Frame-mode contracted values per bin: T numerator, K (9), q_kin, q_con.
+const FRAME_VALUES: usize = 12;
+
+/// Fluctuation sums of one bin after contraction (before normalisation).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Contracted {
+    /// `ΣW ½|u'|²`.
+    pub temperature: f64,
+    /// `ΣρW u'_i u'_j`.
+    pub kinetic: [f64; 9],
+    /// `ΣρW ½|u'|² u'_y`.
+    pub flux_kinetic: f64,
+    /// `−ΣW σ_iy u'_i`.
+    pub flux_contact: f64,
+}
+
+/// Contracts the moments `m` of one (bin, interval) entry with the interval's
+/// mean-minus-reference `a + t b`, adding to `out`.
+pub fn contract(m: &[f64], a: [f64; 3], b: [f64; 3], out: &mut Contracted) {
+    let dot = |x: [f64; 3], y: [f64; 3]| x[0] * y[0] + x[1] * y[1] + x[2] * y[2];
+    let (aa, ab, bb) = (dot(a, a), dot(a, b), dot(b, b));
+    let mut t = m[WE] + aa * m[W0] + 2.0 * ab * m[W0 + 1] + bb * m[W0 + 2];
+    for i in 0..3 {
+        t -= 2.0 * (a[i] * m[WV0 + i] + b[i] * m[WV1 + i]);
+    }
+    out.temperature += 0.5 * t;
+    for i in 0..3 {
+        for j in 0..3 {
+            out.kinetic[3 * i + j] += m[RVV + 3 * i + j]
+                - a[j] * m[RV0 + i]
+                - b[j] * m[RV1 + i]
+                - a[i] * m[RV0 + j]
+                - b[i] * m[RV1 + j]
+                + a[i] * a[j] * m[R0]
+                + (a[i] * b[j] + b[i] * a[j]) * m[R0 + 1]
+                + b[i] * b[j] * m[R0 + 2];
+        }
+    }
+    // ½ Σ ρW |v − c|² (v_y − c_y), c = a + t b.
+    let (ay, by) = (a[1], b[1]);
+    let t1 = m[REY];
+    let t2 = ay * m[RE0] + by * m[RE1];
+    let mut t3 = 0.0;
+    let mut t4 = 0.0;
+    for i in 0..3 {
+        t3 += a[i] * m[RVV + 3 * i + 1] + b[i] * m[RVVY1 + i];
+        t4 +=
+            a[i] * ay * m[RV0 + i] + (a[i] * by + b[i] * ay) * m[RV1 + i] + b[i] * by * m[RV2 + i];
+    }
+    let t5 = aa * m[RV0 + 1] + 2.0 * ab * m[RV1 + 1] + bb * m[RV2 + 1];
+    let t6 = aa * ay * m[R0]
+        + (aa * by + 2.0 * ab * ay) * m[R0 + 1]
+        + (2.0 * ab * by + bb * ay) * m[R0 + 2]
+        + bb * by * m[R0 + 3];
+    out.flux_kinetic += 0.5 * (t1 - t2 - 2.0 * t3 + 2.0 * t4 + t5 - t6);
+    let mut c = m[SV];
+    for i in 0..3 {
+        c -= a[i] * m[SY0 + i] + b[i] * m[SY1 + i];
+    }
+    out.flux_contact -= c;
+}
+
+/// Fills the nodes whose weight is zero with the nearest filled node (the
+/// lower one on a tie). Returns false when no node is filled.
+pub fn fill_empty_nodes(nodes: &mut [[f64; 3]], weight: &[f64]) -> bool {
+    let filled: Vec<usize> = (0..nodes.len()).filter(|&b| weight[b] > 0.0).collect();
+    if filled.is_empty() {
+        return false;
+    }
+    let mut k = 0;
+    for b in 0..nodes.len() {
+        if weight[b] > 0.0 {
+            continue;
+        }
+        while k + 1 < filled.len() && filled[k + 1] < b {
+            k += 1;
+        }
+        let lo = filled[k];
+        let pick = if lo > b {
+            lo
+        } else if k + 1 < filled.len() && filled[k + 1] - b < b - lo {
+            filled[k + 1]
+        } else {
+            lo
+        };
+        nodes[b] = nodes[pick];
+    }
+    true
+}
+
+/// The streaming accumulator of one run.
+#[derive(Clone, Debug)]
+pub struct Ensemble {
+    grid: Grid,
+    half_band: usize,
+    radius_bound: f64,
+    terms: GrainTerms,
+    // Per-frame scratch, reused.
+    weights: Vec<(u32, f64)>,
+    spans: Vec<(u32, u32)>,
+    frame_moments: Vec<f64>,
+    frame_plain: Vec<f64>,
+    frame_weight: Vec<f64>,
+    frame_density: Vec<f64>,
+    frame_momentum: Vec<[f64; 3]>,
+    frame_profile: Vec<[f64; 3]>,
+    shift: Vec<[f64; 3]>,
+    frame_primary: Vec<Primary>,
+    // Run totals.
+    reference: Option<Vec<[f64; 3]>>,
+    run_moments: Vec<Neumaier>,
+    run_plain: Vec<Neumaier>,
+    run_frame_values: Vec<Neumaier>,
+    frames: u64,
+}
+
+impl Ensemble {
+    /// An empty accumulator on `grid`; `max_radius` is the largest free-grain
+    /// radius of the first frame (grains up to twice it are accepted).
+    pub fn new(grid: Grid, max_radius: f64) -> Self {
+        let radius_bound = (2.0 * max_radius).max(grid.mean_diameter);
+        let half_band =
+            ((grid.mean_diameter + radius_bound) / grid.bin_spacing).ceil() as usize + 2;
+        let n = grid.n_bins;
+        let slots = 2 * half_band + 1;
+        Self {
+            half_band,
+            radius_bound,
+            terms: GrainTerms::new(),
+            weights: Vec::new(),
+            spans: Vec::new(),
+            frame_moments: vec![0.0; n * slots * MOMENTS],
+            frame_plain: vec![0.0; n * PLAIN],
+            frame_weight: vec![0.0; n],
+            frame_density: vec![0.0; n],
+            frame_momentum: vec![[0.0; 3]; n],
+            frame_profile: vec![[0.0; 3]; n],
+            shift: vec![[0.0; 3]; n],
+            frame_primary: vec![Primary::default(); n],
+            reference: None,
+            run_moments: vec![Neumaier::default(); n * slots * MOMENTS],
+            run_plain: vec![Neumaier::default(); n * PLAIN],
+            run_frame_values: vec![Neumaier::default(); n * FRAME_VALUES],
+            frames: 0,
+            grid,
+        }
+    }
+
+    /// The grid.
+    pub fn grid(&self) -> &Grid {
+        &self.grid
+    }
+
+    /// Accepted frames so far.
+    pub fn frames(&self) -> u64 {
+        self.frames
+    }
+
+    /// The per-grain contact terms of the last processed frame.
+    pub fn grain_terms(&self) -> &GrainTerms {
+        &self.terms
+    }
+
+    fn slots(&self) -> usize {
+        2 * self.half_band + 1
+    }
+
+    /// Coarse-grains `frame`; when `accept`, folds it into the run totals.
+    /// Returns the frame's own primary fields (frame fluctuations).
+    pub fn process(
+        &mut self,
+        frame: &Frame<'_>,
+        accept: bool,
+    ) -> Result<&[Primary], EnsembleError> {
+        let grid = &self.grid;
+        let n = grid.n_bins;
+        let slots = 2 * self.half_band + 1;
+        self.terms.compute(grid, frame);
+        self.weights.clear();
+        self.spans.clear();
+        self.frame_weight.iter_mut().for_each(|x| *x = 0.0);
+        self.frame_density.iter_mut().for_each(|x| *x = 0.0);
+        self.frame_momentum.iter_mut().for_each(|x| *x = [0.0; 3]);
+        self.frame_plain.iter_mut().for_each(|x| *x = 0.0);
+        self.frame_moments.iter_mut().for_each(|x| *x = 0.0);
+        // Pass 1 over the grains: weights, raw momentum, plain sums.
+        for (k, g) in frame.grains.iter().enumerate() {
+            let start = self.weights.len() as u32;
+            if g.kind == kind::FREE && g.radius > 0.0 {
+                if g.radius > self.radius_bound {
+                    return Err(EnsembleError::RadiusTooLarge {
+                        frame: frame.header.frame_index,
+                        id: g.id,
+                        radius: g.radius,
+                        bound: self.radius_bound,
+                    });
+                }
+                grid.bin_weights(g.position[1], g.radius, &mut self.weights);
+                let vol = grid.volume(g.radius);
+                let rho = g.mass / vol;
+                let chi = self.terms.dissipation[k] / vol;
+                let sigma = &self.terms.stress[k];
+                for &(b, w) in &self.weights[start as usize..] {
+                    let b = b as usize;
+                    self.frame_weight[b] += w;
+                    self.frame_density[b] += w * rho;
+                    for i in 0..3 {
+                        self.frame_momentum[b][i] += w * g.velocity[i];
+                    }
+                    let p = &mut self.frame_plain[b * PLAIN..(b + 1) * PLAIN];
+                    for i in 0..9 {
+                        p[i] += w * sigma[i];
+                    }
+                    p[9] += w * chi;
+                }
+            }
+            self.spans.push((start, self.weights.len() as u32));
+        }
+        for b in 0..n {
+            let w = self.frame_weight[b];
+            self.frame_profile[b] = if w > 0.0 {
+                self.frame_momentum[b].map(|m| m / w)
+            } else {
+                [0.0; 3]
+            };
+        }
+        let any = fill_empty_nodes(&mut self.frame_profile, &self.frame_weight);
+        if any {
+            let shift = if accept {
+                self.reference
+                    .get_or_insert_with(|| self.frame_profile.clone())
+            } else {
+                &self.frame_profile
+            };
+            self.shift.copy_from_slice(shift);
+            // Pass 2: shifted moments.
+            let h = self.half_band as isize;
+            for (k, g) in frame.grains.iter().enumerate() {
+                let (s0, s1) = self.spans[k];
+                if s0 == s1 {
+                    continue;
+                }
+                let y = g.position[1];
+                let (j, t) = grid.interval(y);
+                let r = grid.interpolate(&self.shift, y);
+                let v = [
+                    g.velocity[0] - r[0],
+                    g.velocity[1] - r[1],
+                    g.velocity[2] - r[2],
+                ];
+                let rho = g.mass / grid.volume(g.radius);
+                let unit = unit_moments(v, t, rho, &self.terms.stress[k]);
+                for &(b, w) in &self.weights[s0 as usize..s1 as usize] {
+                    let slot = j as isize - b as isize + h;
+                    debug_assert!(slot >= 0 && (slot as usize) < slots);
+                    let base = (b as usize * slots + slot as usize) * MOMENTS;
+                    let m = &mut self.frame_moments[base..base + MOMENTS];
+                    for (mi, ui) in m.iter_mut().zip(unit.iter()) {
+                        *mi += w * ui;
+                    }
+                }
+            }
+        }
+        // Frame-mode contraction: δ = frame profile − shift.
+        let area = grid.plane_size;
+        for b in 0..n {
+            let mut c = Contracted::default();
+            if any {
+                contract_bin(
+                    &self.frame_moments,
+                    b,
+                    self.half_band,
+                    n,
+                    |j| sub(self.frame_profile[j], self.shift[j]),
+                    &mut c,
+                );
+            }
+            let w = self.frame_weight[b];
+            let p = &self.frame_plain[b * PLAIN..(b + 1) * PLAIN];
+            let mut contact = [0.0; 9];
+            for i in 0..9 {
+                contact[i] = p[i] / area;
+            }
+            self.frame_primary[b] = Primary {
+                y: grid.bin_centre(b),
+                packing_fraction: w / area,
+                grain_density: (w > 0.0).then(|| self.frame_density[b] / w),
+                velocity: (w > 0.0).then_some(self.frame_profile[b]),
+                granular_temperature: (w > 0.0).then(|| c.temperature / w),
+                contact_stress: contact,
+                kinetic_stress: c.kinetic.map(|x| -x / area),
+                flux_contact: c.flux_contact / area,
+                flux_kinetic: c.flux_kinetic / area,
+                dissipation: p[9] / area,
+            };
+            if accept {
+                let fv = &mut self.run_frame_values[b * FRAME_VALUES..(b + 1) * FRAME_VALUES];
+                fv[0].add(c.temperature);
+                for i in 0..9 {
+                    fv[1 + i].add(c.kinetic[i]);
+                }
+                fv[10].add(c.flux_kinetic);
+                fv[11].add(c.flux_contact);
+                let rp = &mut self.run_plain[b * PLAIN..(b + 1) * PLAIN];
+                for i in 0..PLAIN {
+                    rp[i].add(p[i]);
+                }
+            }
+        }
+        if accept {
+            for (r, &x) in self.run_moments.iter_mut().zip(self.frame_moments.iter()) {
+                if x != 0.0 {
+                    r.add(x);
+                }
+            }
+            self.frames += 1;
+        }
+        Ok(&self.frame_primary)
+    }
+
+    /// The primary fields of the last processed frame (frame fluctuations).
+    pub fn frame_primary(&self) -> &[Primary] {
+        &self.frame_primary
+    }
+
+    /// Summed per-bin weights `Σ_f Σ_g W_gb` of the accepted frames.
+    fn run_weight(&self, b: usize) -> f64 {
+        let slots = self.slots();
+        (0..slots)
+            .map(|s| self.run_moments[(b * slots + s) * MOMENTS + W0].value())
+            .sum()
+    }
+
+    /// The ensemble mean profile on the bin centres (`None` before the first
+    /// accepted frame or when no bin ever held a grain), empty nodes filled.
+    pub fn mean_profile(&self) -> Option<Vec<[f64; 3]>> {
+        let delta = self.mean_offset()?;
+        let r = self.reference.as_ref()?;
+        Some(
+            (0..self.grid.n_bins)
+                .map(|b| add(r[b], delta.0[b]))
+                .collect(),
+        )
+    }
+
+    /// `δ_b = ⟨u⟩_b − R_b` from the moments, and the bin weights.
+    fn mean_offset(&self) -> Option<(Vec<[f64; 3]>, Vec<f64>)> {
+        let r = self.reference.as_ref()?;
+        let n = self.grid.n_bins;
+        let slots = self.slots();
+        let h = self.half_band as isize;
+        let mut delta = vec![[0.0; 3]; n];
+        let mut weight = vec![0.0; n];
+        for b in 0..n {
+            let mut num = [Neumaier::default(); 3];
+            let mut w = Neumaier::default();
+            for s in 0..slots {
+                let j = b as isize + s as isize - h;
+                if j < 0 || j as usize > n - 2 {
+                    continue;
+                }
+                let j = j as usize;
+                let m = &self.run_moments[(b * slots + s) * MOMENTS..(b * slots + s + 1) * MOMENTS];
+                let (w0, w1) = (m[W0].value(), m[W0 + 1].value());
+                w.add(w0);
+                for i in 0..3 {
+                    num[i].add(m[WV0 + i].value());
+                    num[i].add((r[j][i] - r[b][i]) * w0);
+                    num[i].add((r[j + 1][i] - r[j][i]) * w1);
+                }
+            }
+            weight[b] = w.value();
+            if weight[b] > 0.0 {
+                delta[b] = num.map(|x| x.value() / weight[b]);
+            }
+        }
+        fill_empty_nodes(&mut delta, &weight).then_some((delta, weight))
+    }
+
+    /// The ensemble-averaged primary fields of the accepted frames with the
+    /// chosen fluctuation definition (`None` before the first accepted frame).
+    pub fn primary(&self, mode: Fluctuation) -> Option<Vec<Primary>> {
+        if self.frames == 0 {
+            return None;
+        }
+        let n = self.grid.n_bins;
+        let nf = self.frames as f64;
+        let area = self.grid.plane_size;
+        let r = self.reference.as_ref()?;
+        let (delta, weight) = self.mean_offset()?;
+        let slots = self.slots();
+        let moments: Vec<f64> = self.run_moments.iter().map(Neumaier::value).collect();
+        Some(
+            (0..n)
+                .map(|b| {
+                    let c = match mode {
+                        Fluctuation::Ensemble => {
+                            let mut c = Contracted::default();
+                            contract_bin(&moments, b, self.half_band, n, |j| delta[j], &mut c);
+                            c
+                        }
+                        Fluctuation::Frame => {
+                            let fv =
+                                &self.run_frame_values[b * FRAME_VALUES..(b + 1) * FRAME_VALUES];
+                            let mut kinetic = [0.0; 9];
+                            for i in 0..9 {
+                                kinetic[i] = fv[1 + i].value();
+                            }
+                            Contracted {
+                                temperature: fv[0].value(),
+                                kinetic,
+                                flux_kinetic: fv[10].value(),
+                                flux_contact: fv[11].value(),
+                            }
+                        }
+                    };
+                    let w = weight[b];
+                    let rho: f64 = (0..slots)
+                        .map(|s| moments[(b * slots + s) * MOMENTS + R0])
+                        .sum();
+                    let p = &self.run_plain[b * PLAIN..(b + 1) * PLAIN];
+                    let mut contact = [0.0; 9];
+                    for i in 0..9 {
+                        contact[i] = p[i].value() / (nf * area);
+                    }
+                    Primary {
+                        y: self.grid.bin_centre(b),
+                        packing_fraction: w / (nf * area),
+                        grain_density: (w > 0.0).then(|| rho / w),
+                        velocity: (w > 0.0).then(|| add(r[b], delta[b])),
+                        granular_temperature: (w > 0.0).then(|| c.temperature / w),
+                        contact_stress: contact,
+                        kinetic_stress: c.kinetic.map(|x| -x / (nf * area)),
+                        flux_contact: c.flux_contact / (nf * area),
+                        flux_kinetic: c.flux_kinetic / (nf * area),
+                        dissipation: p[9].value() / (nf * area),
+                    }
+                })
+                .collect(),
+        )
+    }
+
+    /// Whether a bin's summed weight is positive.
+    pub fn bin_filled(&self, b: usize) -> bool {
+        self.run_weight(b) > 0.0
+    }
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+
+/// Contracts all intervals of bin `b` with the node offsets `delta(j)`.
+fn contract_bin(
+    moments: &[f64],
+    b: usize,
+    half_band: usize,
+    n: usize,
+    delta: impl Fn(usize) -> [f64; 3],
+    out: &mut Contracted,
+) {
+    let slots = 2 * half_band + 1;
+    let h = half_band as isize;
+    for s in 0..slots {
+        let j = b as isize + s as isize - h;
+        if j < 0 || j as usize > n - 2 {
+            continue;
+        }
+        let base = (b * slots + s) * MOMENTS;
+        let m = &moments[base..base + MOMENTS];
+        if m[W0] == 0.0 {
+            continue;
+        }
+        let a = delta(j as usize);
+        let bb = sub(delta(j as usize + 1), a);
+        contract(m, a, bb, out);
+    }
+}
+
+/// The 45 moments of one grain with unit bin weight.
+#[inline]
+fn unit_moments(v: [f64; 3], t: f64, rho: f64, sigma: &[f64; 9]) -> [f64; MOMENTS] {
+    let mut u = [0.0; MOMENTS];
+    let t2 = t * t;
+    let vv = v[0] * v[0] + v[1] * v[1] + v[2] * v[2];
+    u[W0] = 1.0;
+    u[W0 + 1] = t;
+    u[W0 + 2] = t2;
+    u[WE] = vv;
+    u[R0] = rho;
+    u[R0 + 1] = rho * t;
+    u[R0 + 2] = rho * t2;
+    u[R0 + 3] = rho * t2 * t;
+    u[RE0] = rho * vv;
+    u[RE1] = rho * t * vv;
+    u[REY] = rho * vv * v[1];
+    let mut sv = 0.0;
+    for i in 0..3 {
+        u[WV0 + i] = v[i];
+        u[WV1 + i] = t * v[i];
+        u[RV0 + i] = rho * v[i];
+        u[RV1 + i] = rho * t * v[i];
+        u[RV2 + i] = rho * t2 * v[i];
+        for j in 0..3 {
+            u[RVV + 3 * i + j] = rho * v[i] * v[j];
+        }
+        u[RVVY1 + i] = rho * t * v[i] * v[1];
+        let siy = sigma[3 * i + 1];
+        sv += siy * v[i];
+        u[SY0 + i] = siy;
+        u[SY1 + i] = t * siy;
+    }
+    u[SV] = sv;
+    u
+}
+
+/// The straightforward two-pass reference (for tests): pass 1 sums the mean
+/// profile over all frames, pass 2 (the caller replays the same frames)
+/// evaluates each grain's fluctuation about it and sums the fluctuation
+/// statistics directly, with compensated sums. In frame mode pass 1 is not
+/// needed and pass 2 uses each frame's own profile.
+#[derive(Clone, Debug)]
+pub struct TwoPass {
+    grid: Grid,
+    mode: Fluctuation,
+    terms: GrainTerms,
+    weights: Vec<(u32, f64)>,
+    mean_w: Vec<Neumaier>,
+    mean_wu: Vec<[Neumaier; 3]>,
+    mean: Option<Vec<[f64; 3]>>,
+    w: Vec<Neumaier>,
+    rho: Vec<Neumaier>,
+    plain: Vec<[Neumaier; PLAIN]>,
+    values: Vec<[Neumaier; FRAME_VALUES]>,
+    frames: u64,
+}
+
+impl TwoPass {
+    /// An empty reference on `grid` with fluctuation definition `mode`.
+    pub fn new(grid: Grid, mode: Fluctuation) -> Self {
+        let n = grid.n_bins;
+        Self {
+            mode,
+            terms: GrainTerms::new(),
+            weights: Vec::new(),
+            mean_w: vec![Neumaier::default(); n],
+            mean_wu: vec![[Neumaier::default(); 3]; n],
+            mean: None,
+            w: vec![Neumaier::default(); n],
+            rho: vec![Neumaier::default(); n],
+            plain: vec![[Neumaier::default(); PLAIN]; n],
+            values: vec![[Neumaier::default(); FRAME_VALUES]; n],
+            frames: 0,
+            grid,
+        }
+    }
+
+    /// Profile sums of one frame into `w`, `wu`.
+    fn profile_sums(&mut self, frame: &Frame<'_>, w: &mut [Neumaier], wu: &mut [[Neumaier; 3]]) {
+        for g in frame
+            .grains
+            .iter()
+            .filter(|g| g.kind == kind::FREE && g.radius > 0.0)
+        {
+            self.weights.clear();
+            self.grid
+                .bin_weights(g.position[1], g.radius, &mut self.weights);
+            for &(b, x) in &self.weights {
+                w[b as usize].add(x);
+                for i in 0..3 {
+                    wu[b as usize][i].add(x * g.velocity[i]);
+                }
+            }
+        }
+    }
+
+    fn nodes(w: &[Neumaier], wu: &[[Neumaier; 3]]) -> Option<Vec<[f64; 3]>> {
+        let weight: Vec<f64> = w.iter().map(Neumaier::value).collect();
+        let mut nodes: Vec<[f64; 3]> = (0..w.len())
+            .map(|b| {
+                if weight[b] > 0.0 {
+                    wu[b].map(|x| x.value() / weight[b])
+                } else {
+                    [0.0; 3]
+                }
+            })
+            .collect();
+        fill_empty_nodes(&mut nodes, &weight).then_some(nodes)
+    }
+
+    /// Pass 1: the mean profile.
+    pub fn pass1(&mut self, frame: &Frame<'_>) {
+        let mut w = std::mem::take(&mut self.mean_w);
+        let mut wu = std::mem::take(&mut self.mean_wu);
+        self.profile_sums(frame, &mut w, &mut wu);
+        self.mean_w = w;
+        self.mean_wu = wu;
+    }
+
+    /// Pass 2: the fluctuation statistics (replay the frames of pass 1).
+    pub fn pass2(&mut self, frame: &Frame<'_>) {
+        let n = self.grid.n_bins;
+        let profile = match self.mode {
+            Fluctuation::Ensemble => {
+                if self.mean.is_none() {
+                    self.mean = Self::nodes(&self.mean_w, &self.mean_wu);
+                }
+                self.mean.clone()
+            }
+            Fluctuation::Frame => {
+                let mut w = vec![Neumaier::default(); n];
+                let mut wu = vec![[Neumaier::default(); 3]; n];
+                self.profile_sums(frame, &mut w, &mut wu);
+                Self::nodes(&w, &wu)
+            }
+        };
+        self.terms.compute(&self.grid, frame);
+        self.frames += 1;
+        for (k, g) in frame.grains.iter().enumerate() {
+            if g.kind != kind::FREE || g.radius <= 0.0 {
+                continue;
+            }
+            self.weights.clear();
+            self.grid
+                .bin_weights(g.position[1], g.radius, &mut self.weights);
+            let vol = self.grid.volume(g.radius);
+            let rho = g.mass / vol;
+            let sigma = self.terms.stress[k];
+            let up = profile.as_ref().map(|p| {
+                let m = self.grid.interpolate(p, g.position[1]);
+                sub(g.velocity, m)
+            });
+            for &(b, x) in &self.weights {
+                let b = b as usize;
+                self.w[b].add(x);
+                self.rho[b].add(x * rho);
+                for i in 0..9 {
+                    self.plain[b][i].add(x * sigma[i]);
+                }
+                self.plain[b][9].add(x * self.terms.dissipation[k] / vol);
+                if let Some(u) = up {
+                    let uu = u[0] * u[0] + u[1] * u[1] + u[2] * u[2];
+                    let v = &mut self.values[b];
+                    v[0].add(0.5 * x * uu);
+                    for i in 0..3 {
+                        for j in 0..3 {
+                            v[1 + 3 * i + j].add(x * rho * u[i] * u[j]);
+                        }
+                    }
+                    v[10].add(0.5 * x * rho * uu * u[1]);
+                    for i in 0..3 {
+                        v[11].add(-x * sigma[3 * i + 1] * u[i]);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The averaged primary fields after pass 2.
+    pub fn primary(&self) -> Vec<Primary> {
+        let nf = self.frames.max(1) as f64;
+        let area = self.grid.plane_size;
+        // The reported mean profile is the pass-1 mean in both modes.
+        let mean = Self::nodes(&self.mean_w, &self.mean_wu);
+        (0..self.grid.n_bins)
+            .map(|b| {
+                let w = self.w[b].value();
+                let v = &self.values[b];
+                let p = &self.plain[b];
+                let mut kinetic = [0.0; 9];
+                let mut contact = [0.0; 9];
+                for i in 0..9 {
+                    kinetic[i] = -v[1 + i].value() / (nf * area);
+                    contact[i] = p[i].value() / (nf * area);
+                }
+                Primary {
+                    y: self.grid.bin_centre(b),
+                    packing_fraction: w / (nf * area),
+                    grain_density: (w > 0.0).then(|| self.rho[b].value() / w),
+                    velocity: (w > 0.0).then(|| mean.as_ref().map(|m| m[b]).unwrap_or([0.0; 3])),
+                    granular_temperature: (w > 0.0).then(|| v[0].value() / w),
+                    contact_stress: contact,
+                    kinetic_stress: kinetic,
+                    flux_contact: v[11].value() / (nf * area),
+                    flux_kinetic: v[10].value() / (nf * area),
+                    dissipation: p[9].value() / (nf * area),
+                }
+            })
+            .collect()
+    }
+}

@@ -1,0 +1,95 @@
+//! Per-grain contact terms from a frame's contact records (SPEC §6).
+//!
+//! * Contact stress `σ_g^con = (1/V_g) Σ_c F_c ⊗ ℓ_c`, stored row-major as
+//!   `σ_ij = (1/V_g) Σ_c F_i ℓ_j` (`i` the force component, `j` the branch
+//!   component, so that `t_i = σ_ij n_j`). A record's `force` is the force on
+//!   grain `i` with branch `branch_i`; grain `j` gets `−force` with
+//!   `branch_j`. Tensile positive: a compressive contact pushes `i` away from
+//!   `j` while `ℓ_i` points towards `j`, so `F·ℓ < 0`.
+//! * Dissipation `χ_g = ½ Σ_c χ_c` over the grain's contacts with other free
+//!   grains, plus all of `χ_c` of its contacts with plate grains.
+//! * Plate grains (kind ≠ free) get nothing: they are excluded from the
+//!   fields, but their contacts count in the free grains' terms.
+//!   Contacts naming an unknown grain id are skipped and counted.
+
+use super::streamlines::Grid;
+use crate::source::Frame;
+use grainflow_schemas::records::kind;
+
+/// Per-grain contact stress and dissipation of one frame, indexed like the
+/// frame's grain records. Buffers are reused from frame to frame.
+#[derive(Clone, Debug, Default)]
+pub struct GrainTerms {
+    index: Vec<u32>,
+    /// `σ_g^con` (row-major, `σ_ij = Σ F_i ℓ_j / V_g`).
+    pub stress: Vec<[f64; 9]>,
+    /// `χ_g` (energy per time, not divided by the volume).
+    pub dissipation: Vec<f64>,
+    /// Contacts of this frame that named a grain id not in the frame.
+    pub unknown_contacts: u64,
+}
+
+impl GrainTerms {
+    /// Empty buffers.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Computes the terms of `frame`.
+    pub fn compute(&mut self, grid: &Grid, frame: &Frame<'_>) {
+        let n = frame.grains.len();
+        self.stress.clear();
+        self.stress.resize(n, [0.0; 9]);
+        self.dissipation.clear();
+        self.dissipation.resize(n, 0.0);
+        self.unknown_contacts = 0;
+        let max_id = frame.grains.iter().map(|g| g.id).max().unwrap_or(0) as usize;
+        self.index.clear();
+        self.index.resize(max_id + 1, u32::MAX);
+        for (k, g) in frame.grains.iter().enumerate() {
+            self.index[g.id as usize] = k as u32;
+        }
+        let lookup = |id: u32, index: &[u32]| -> Option<usize> {
+            index
+                .get(id as usize)
+                .copied()
+                .filter(|&k| k != u32::MAX)
+                .map(|k| k as usize)
+        };
+        for c in frame.contacts {
+            let (Some(a), Some(b)) = (lookup(c.i, &self.index), lookup(c.j, &self.index)) else {
+                self.unknown_contacts += 1;
+                continue;
+            };
+            let free_a = frame.grains[a].kind == kind::FREE;
+            let free_b = frame.grains[b].kind == kind::FREE;
+            let share = if free_a && free_b { 0.5 } else { 1.0 };
+            if free_a {
+                let s = &mut self.stress[a];
+                for i in 0..3 {
+                    for j in 0..3 {
+                        s[3 * i + j] += c.force[i] * c.branch_i[j];
+                    }
+                }
+                self.dissipation[a] += share * c.dissipation;
+            }
+            if free_b {
+                let s = &mut self.stress[b];
+                for i in 0..3 {
+                    for j in 0..3 {
+                        s[3 * i + j] -= c.force[i] * c.branch_j[j];
+                    }
+                }
+                self.dissipation[b] += share * c.dissipation;
+            }
+        }
+        for (k, g) in frame.grains.iter().enumerate() {
+            if g.kind == kind::FREE && g.radius > 0.0 {
+                let inv = 1.0 / grid.volume(g.radius);
+                for s in self.stress[k].iter_mut() {
+                    *s *= inv;
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,338 @@
+//! Streamline planes, bins and the hat basis (SPEC §6).
+//!
+//! * Planes `y_s` every `h = 0.2 d̄`; a grain of radius `r` at height `y_g`
+//!   overlaps plane `y_s` with size `S_g = π(r² − (y_s − y_g)²)` in 3D (an
+//!   area) or `2√(r² − (y_s − y_g)²)` in 2D (a chord). The plane size is
+//!   `A = L_x L_z` (3D) or `L_x` (2D), from the header's box lengths.
+//! * A bin centred at `y_b` is made of the 11 planes `y_b + k h`,
+//!   `k = −5..5`, with weights `w_k = (6 − |k|)/36` (they sum to 1), so a bin
+//!   is `2 d̄` wide. A grain's *bin weight* is `W_gb = Σ_k w_k S_g(y_b + k h)`.
+//!   Per-volume bin fields are `[f]_b = (1/A) Σ_g f_g W_gb` (exactly the
+//!   triangular mean of the planes' `[f]_s`); per-mass bin fields are
+//!   `{f}_b = Σ_g f_g W_gb / Σ_g W_gb`. **Choice** (the SPEC is silent on
+//!   how a per-mass plane ratio is averaged over a bin): the planes are
+//!   weighted by `w_k` times their grain content, i.e. the ratio of the
+//!   weighted sums rather than the mean of the 11 ratios. This is defined
+//!   whenever the bin holds any grain (an empty plane does not give 0/0) and
+//!   keeps `{f}` exactly `f` for uniform `f`; the two differ at second order in
+//!   the density variation across a bin.
+//! * Bin centres: `y_b = y_lo − d̄ + b s`, `b = 0..n`, spacing `s` (default
+//!   `d̄/2`), where `[y_lo, y_hi]` is the range between the plates' inner faces
+//!   (bottom: max of `y + r` over bottom-plate grains; top: min of `y − r` over
+//!   top-plate grains, as the simulator defines them) or, without plates, the
+//!   free grains' `[min(y − r), max(y + r)]`. **Choice**: the bin centres
+//!   extend `d̄` beyond each face (the last centre is the first at or above
+//!   `y_hi + d̄`) so that every free grain lies entirely inside the coarse-
+//!   graining window of the bins and `s Σ_b [f]_b A` is the grain sum of
+//!   `f_g V_g` up to the plane quadrature error; bins outside the gap hold
+//!   fewer grains and are flagged by [`Grid::inside_gap`]. The grid is fixed
+//!   from the first frame (`d̄` is the mean diameter of its free grains).
+//! * Hat basis: `φ_b(y)` is the piecewise linear interpolation between bin
+//!   centres, constant beyond the ends. A grain at `y` lies in interval `j`
+//!   (between centres `j` and `j + 1`) at fraction `t ∈ [0, 1]` (clamped), so a
+//!   profile `U(y) = Σ_b U_b φ_b(y) = U_j + t (U_{j+1} − U_j)`.
+
+use crate::source::Frame;
+use grainflow_schemas::records::kind;
+
+/// Planes per bin.
+pub const PLANES_PER_BIN: usize = 11;
+/// Plane spacing in units of `d̄`.
+pub const PLANE_SPACING: f64 = 0.2;
+/// Default bin spacing in units of `d̄`.
+pub const DEFAULT_BIN_SPACING: f64 = 0.5;
+
+/// Why a grid cannot be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GridError {
+    /// The first frame has no free grain with positive radius.
+    #[error("frame {frame}: no free grain with positive radius, the mean diameter is undefined")]
+    NoFreeGrains {
+        /// Frame index.
+        frame: u64,
+    },
+    /// Dimension other than 2 or 3.
+    #[error("frame {frame}: dimension {dim} (expected 2 or 3)")]
+    Dimension {
+        /// Frame index.
+        frame: u64,
+        /// The header's dimension.
+        dim: u32,
+    },
+    /// Non-positive plane size or bin spacing, or an empty y range.
+    #[error("bad grid: {0}")]
+    Geometry(String),
+}
+
+/// The plane weights `w_k = (6 − |k|)/36`, `k = −5..5`.
+pub fn plane_weights() -> [f64; PLANES_PER_BIN] {
+    let mut w = [0.0; PLANES_PER_BIN];
+    for (i, wi) in w.iter_mut().enumerate() {
+        let k = i as i64 - 5;
+        *wi = (6 - k.abs()) as f64 / 36.0;
+    }
+    w
+}
+
+/// The streamline geometry of a run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Grid {
+    /// 2 or 3.
+    pub dim: u32,
+    /// Mean diameter `d̄` of the free grains of the first frame.
+    pub mean_diameter: f64,
+    /// Plane spacing `h = 0.2 d̄`.
+    pub plane_spacing: f64,
+    /// Bin spacing `s`.
+    pub bin_spacing: f64,
+    /// First bin centre.
+    pub y_first: f64,
+    /// Number of bins.
+    pub n_bins: usize,
+    /// Plane size `A`.
+    pub plane_size: f64,
+    /// Lower end of the range (bottom plate's inner face).
+    pub y_lo: f64,
+    /// Upper end of the range (top plate's inner face).
+    pub y_hi: f64,
+    /// Whether the range comes from plates.
+    pub plates: bool,
+    weights: [f64; PLANES_PER_BIN],
+}
+
+impl Grid {
+    /// A grid for dimension `dim`, mean diameter `d̄`, bin spacing `s`
+    /// (absolute), range `[y_lo, y_hi]` and plane size `A`.
+    pub fn new(
+        dim: u32,
+        mean_diameter: f64,
+        bin_spacing: f64,
+        y_lo: f64,
+        y_hi: f64,
+        plane_size: f64,
+        plates: bool,
+    ) -> Result<Self, GridError> {
+        if dim != 2 && dim != 3 {
+            return Err(GridError::Dimension { frame: 0, dim });
+        }
+        let ok = |x: f64| x.is_finite() && x > 0.0;
+        if !ok(mean_diameter) || !ok(bin_spacing) || !ok(plane_size) {
+            return Err(GridError::Geometry(format!(
+                "mean diameter {mean_diameter}, bin spacing {bin_spacing}, plane size {plane_size} must be positive"
+            )));
+        }
+        if !(y_lo.is_finite() && y_hi.is_finite() && y_hi >= y_lo) {
+            return Err(GridError::Geometry(format!("y range [{y_lo}, {y_hi}]")));
+        }
+        let y_first = y_lo - mean_diameter;
+        let span = y_hi - y_lo + 2.0 * mean_diameter;
+        let n_bins = ((span / bin_spacing) * (1.0 - 1e-12)).ceil() as usize + 1;
+        if n_bins > 1_000_000 {
+            return Err(GridError::Geometry(format!("{n_bins} bins")));
+        }
+        Ok(Self {
+            dim,
+            mean_diameter,
+            plane_spacing: PLANE_SPACING * mean_diameter,
+            bin_spacing,
+            y_first,
+            n_bins: n_bins.max(2),
+            plane_size,
+            y_lo,
+            y_hi,
+            plates,
+            weights: plane_weights(),
+        })
+    }
+
+    /// The grid of a run from its first frame; `bin_spacing` in units of `d̄`.
+    pub fn from_frame(frame: &Frame<'_>, bin_spacing: f64) -> Result<Self, GridError> {
+        let h = frame.header;
+        let dim = h.dim;
+        if dim != 2 && dim != 3 {
+            return Err(GridError::Dimension {
+                frame: h.frame_index,
+                dim,
+            });
+        }
+        let (mut n, mut dsum) = (0usize, 0.0);
+        let (mut gmin, mut gmax) = (f64::INFINITY, f64::NEG_INFINITY);
+        let (mut bot, mut top) = (f64::NEG_INFINITY, f64::INFINITY);
+        for g in frame.grains {
+            let y = g.position[1];
+            match g.kind {
+                kind::FREE if g.radius > 0.0 => {
+                    n += 1;
+                    dsum += 2.0 * g.radius;
+                    gmin = gmin.min(y - g.radius);
+                    gmax = gmax.max(y + g.radius);
+                }
+                kind::BOTTOM_PLATE => bot = bot.max(y + g.radius),
+                kind::TOP_PLATE => top = top.min(y - g.radius),
+                _ => {}
+            }
+        }
+        if n == 0 {
+            return Err(GridError::NoFreeGrains {
+                frame: h.frame_index,
+            });
+        }
+        let d = dsum / n as f64;
+        let plates = bot.is_finite() && top.is_finite() && top > bot;
+        let (lo, hi) = if plates { (bot, top) } else { (gmin, gmax) };
+        let area = if dim == 3 {
+            h.box_lengths[0] * h.box_lengths[2]
+        } else {
+            h.box_lengths[0]
+        };
+        Self::new(dim, d, bin_spacing * d, lo, hi, area, plates)
+    }
+
+    /// Centre of bin `b`.
+    #[inline]
+    pub fn bin_centre(&self, b: usize) -> f64 {
+        self.y_first + b as f64 * self.bin_spacing
+    }
+
+    /// Whether bin `b`'s centre lies between the faces.
+    pub fn inside_gap(&self, b: usize) -> bool {
+        let y = self.bin_centre(b);
+        y >= self.y_lo - 1e-12 && y <= self.y_hi + 1e-12
+    }
+
+    /// Whether bin `b` is in the bulk: the middle half of the range,
+    /// `y_lo + L/4 ≤ y_b ≤ y_hi − L/4` with `L = y_hi − y_lo`.
+    pub fn is_bulk(&self, b: usize) -> bool {
+        let q = 0.25 * (self.y_hi - self.y_lo);
+        let y = self.bin_centre(b);
+        y >= self.y_lo + q - 1e-12 && y <= self.y_hi - q + 1e-12
+    }
+
+    /// Grain volume `V_g` (area in 2D).
+    #[inline]
+    pub fn volume(&self, r: f64) -> f64 {
+        if self.dim == 3 {
+            4.0 / 3.0 * std::f64::consts::PI * r * r * r
+        } else {
+            std::f64::consts::PI * r * r
+        }
+    }
+
+    /// Overlap size `S_g` of a grain of radius `r` with a plane at distance
+    /// `dy` from its centre (0 when the plane misses the grain).
+    #[inline]
+    pub fn slice_size(&self, r: f64, dy: f64) -> f64 {
+        let s2 = r * r - dy * dy;
+        if s2 <= 0.0 {
+            0.0
+        } else if self.dim == 3 {
+            std::f64::consts::PI * s2
+        } else {
+            2.0 * s2.sqrt()
+        }
+    }
+
+    /// Pushes `(b, W_gb)` for every bin with a positive weight for a grain of
+    /// radius `r` at height `y`.
+    pub fn bin_weights(&self, y: f64, r: f64, out: &mut Vec<(u32, f64)>) {
+        let reach = self.mean_diameter + r;
+        let s = self.bin_spacing;
+        let lo = ((y - reach - self.y_first) / s).ceil().max(0.0);
+        let hi = ((y + reach - self.y_first) / s).floor();
+        if hi < 0.0 || !lo.is_finite() || !hi.is_finite() {
+            return;
+        }
+        let hi = (hi as usize).min(self.n_bins - 1);
+        for b in lo as usize..=hi {
+            let yb = self.bin_centre(b);
+            let mut w = 0.0;
+            for (i, wk) in self.weights.iter().enumerate() {
+                let ys = yb + (i as f64 - 5.0) * self.plane_spacing;
+                w += wk * self.slice_size(r, ys - y);
+            }
+            if w > 0.0 {
+                out.push((b as u32, w));
+            }
+        }
+    }
+
+    /// The hat-basis interval `j` and fraction `t ∈ [0, 1]` of height `y`.
+    #[inline]
+    pub fn interval(&self, y: f64) -> (usize, f64) {
+        let x = (y - self.y_first) / self.bin_spacing;
+        let last = self.n_bins - 2;
+        if !(x > 0.0) {
+            return (0, 0.0);
+        }
+        let j = x.floor();
+        if j as usize > last {
+            return (last, 1.0);
+        }
+        let j = j as usize;
+        (j, (x - j as f64).min(1.0))
+    }
+
+    /// A profile given on the bin centres evaluated at `y` (hat basis).
+    #[inline]
+    pub fn interpolate(&self, nodes: &[[f64; 3]], y: f64) -> [f64; 3] {
+        let (j, t) = self.interval(y);
+        let (a, b) = (nodes[j], nodes[j + 1]);
+        [
+            a[0] + t * (b[0] - a[0]),
+            a[1] + t * (b[1] - a[1]),
+            a[2] + t * (b[2] - a[2]),
+        ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn weights_sum_to_one_and_are_triangular() {
+        let w = plane_weights();
+        let s: f64 = w.iter().sum();
+        assert!((s - 1.0).abs() < 1e-15, "{s}");
+        assert_eq!(w[5], 6.0 / 36.0);
+        assert_eq!(w[0], 1.0 / 36.0);
+    }
+
+    #[test]
+    fn interval_is_clamped_and_interpolates_linearly() {
+        let g = Grid::new(3, 1.0, 0.5, 0.0, 4.0, 1.0, true).unwrap();
+        assert_eq!(g.y_first, -1.0);
+        assert!(g.bin_centre(g.n_bins - 1) >= 5.0 - 1e-12);
+        assert_eq!(g.interval(-3.0), (0, 0.0));
+        assert_eq!(g.interval(100.0), (g.n_bins - 2, 1.0));
+        let nodes: Vec<[f64; 3]> = (0..g.n_bins)
+            .map(|b| [2.0 * g.bin_centre(b) + 1.0, 0.0, 0.0])
+            .collect();
+        let u = g.interpolate(&nodes, 1.3);
+        assert!((u[0] - 3.6).abs() < 1e-12, "{u:?}");
+    }
+
+    #[test]
+    fn bin_weight_of_a_grain_integrates_to_its_volume_on_average() {
+        // Σ_b s W_gb averaged over the grain's offset equals V_g; for a
+        // single position it is within the plane quadrature error (few %).
+        for dim in [2, 3] {
+            let g = Grid::new(dim, 1.0, 0.5, 0.0, 10.0, 1.0, true).unwrap();
+            let r = 0.5;
+            let m = 400;
+            let mut mean = 0.0;
+            let mut out = Vec::new();
+            for i in 0..m {
+                let y = 4.0 + g.bin_spacing * i as f64 / m as f64;
+                out.clear();
+                g.bin_weights(y, r, &mut out);
+                let s: f64 = out.iter().map(|&(_, w)| w * g.bin_spacing).sum();
+                assert!((s / g.volume(r) - 1.0).abs() < 0.05, "dim {dim} {s}");
+                mean += s / m as f64;
+            }
+            // Offset average: exact up to aliasing of a kinked periodic
+            // function sampled at 400 points (tolerance 1e-4).
+            assert!((mean / g.volume(r) - 1.0).abs() < 1e-4, "dim {dim} {mean}");
+        }
+    }
+}

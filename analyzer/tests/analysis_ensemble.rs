@@ -1,0 +1,369 @@
+//! Streaming ensemble averages equal the two-pass offline computation
+//! (issue 4, "Ensemble averaging, in one pass"; validation item 2).
+//!
+//! Relative differences: `T` and `⟨u⟩` per bin, `|Δ|/|ref|`; the kinetic
+//! stress and both parts of `q_y`, the largest difference over bins and
+//! components divided by the largest magnitude of the reference profile
+//! (per-bin ratios are meaningless where a component crosses zero).
+//! Tolerance 1e-9 throughout.
+
+use grainflow_analyzer::cg::{Grid, Primary};
+use grainflow_analyzer::source::Frame;
+use grainflow_analyzer::stats::ensemble::{Ensemble, Fluctuation, TwoPass};
+use grainflow_schemas::records::kind;
+use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord};
+
+/// SplitMix64: a small deterministic generator.
+struct Rng(u64);
+
+impl Rng {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in [0, 1).
+    fn uniform(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+    /// Standard normal (Box–Muller).
+    fn normal(&mut self) -> f64 {
+        let u = 1.0 - self.uniform();
+        let v = self.uniform();
+        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
+    }
+}
+
+struct Owned {
+    header: FrameHeader,
+    grains: Vec<GrainRecord>,
+    contacts: Vec<ContactRecord>,
+}
+
+impl Owned {
+    fn frame(&self) -> Frame<'_> {
+        Frame {
+            header: &self.header,
+            grains: &self.grains,
+            contacts: &self.contacts,
+        }
+    }
+}
+
+struct Scene {
+    dim: u32,
+    grains: usize,
+    height: f64,
+    mean_velocity: f64,
+    shear_rate: f64,
+    fluctuation: f64,
+}
+
+/// A random frame: plates at y < 0 and y > height, free grains in between,
+/// velocities `(U + γ̇ y, 0, 0)` plus skewed fluctuations (so that `q_y` is
+/// not zero), random contacts whose forces are correlated with the
+/// velocities (so that the contact part of `q_y` is not zero either).
+fn random_frame(scene: &Scene, index: u64, seed: u64) -> Owned {
+    let mut rng = Rng(seed ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03));
+    let dim = scene.dim;
+    let lx = 4.0;
+    let rho = 6.0 / std::f64::consts::PI;
+    let volume = |r: f64| {
+        if dim == 3 {
+            4.0 / 3.0 * std::f64::consts::PI * r * r * r
+        } else {
+            std::f64::consts::PI * r * r
+        }
+    };
+    let mut grains = Vec::new();
+    for (k, (y, kd)) in [
+        (-0.5, kind::BOTTOM_PLATE),
+        (scene.height + 0.5, kind::TOP_PLATE),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        grains.push(GrainRecord {
+            id: k as u32,
+            kind: kd,
+            radius: 0.5,
+            mass: 1.0,
+            position: [1.0, y, 0.0],
+            ..Default::default()
+        });
+    }
+    for k in 0..scene.grains {
+        let r = 0.5 * (0.85 + 0.3 * rng.uniform());
+        let y = r + (scene.height - 2.0 * r) * rng.uniform();
+        let f = scene.fluctuation;
+        // Skewed y fluctuation: exponential minus its mean.
+        let e = -(1.0 - rng.uniform()).ln() - 1.0;
+        let uy = f * e;
+        let ux = scene.mean_velocity + scene.shear_rate * y + f * (rng.normal() + 0.5 * e);
+        let uz = if dim == 3 { f * rng.normal() } else { 0.0 };
+        grains.push(GrainRecord {
+            id: 10 + k as u32,
+            kind: kind::FREE,
+            radius: r,
+            mass: rho * volume(r),
+            position: [
+                lx * rng.uniform(),
+                y,
+                if dim == 3 { lx * rng.uniform() } else { 0.0 },
+            ],
+            velocity: [ux, uy, uz],
+            angular_velocity: [0.0; 3],
+        });
+    }
+    let mut contacts = Vec::new();
+    let n = grains.len();
+    for _ in 0..2 * scene.grains {
+        let a = 2 + (rng.next_u64() as usize % scene.grains);
+        let b = if rng.uniform() < 0.15 {
+            rng.next_u64() as usize % 2
+        } else {
+            2 + (rng.next_u64() as usize % scene.grains)
+        };
+        if a == b || b >= n {
+            continue;
+        }
+        let (ga, gb) = (grains[a], grains[b]);
+        let mut dir = [
+            rng.normal(),
+            rng.normal(),
+            if dim == 3 { rng.normal() } else { 0.0 },
+        ];
+        let norm = (dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]).sqrt();
+        dir.iter_mut().for_each(|x| *x /= norm);
+        let scale = 1.0 / scene.fluctuation.max(1e-300);
+        let mut force = [0.0; 3];
+        for i in 0..3 {
+            // Deviations of the velocities from the imposed profile, so that
+            // forces stay O(1) when the mean velocity is huge.
+            let dv = (ga.velocity[i]
+                - gb.velocity[i]
+                - if i == 0 {
+                    scene.shear_rate * (ga.position[1] - gb.position[1])
+                } else {
+                    0.0
+                })
+                * scale;
+            let dv = if gb.kind == kind::FREE {
+                dv
+            } else {
+                ga.velocity[i] * 0.0 + rng.normal()
+            };
+            force[i] = -0.3 * dir[i] + 0.2 * dv + 0.1 * rng.normal();
+        }
+        if dim == 2 {
+            force[2] = 0.0;
+        }
+        let branch_i = dir.map(|x| -x * ga.radius);
+        let branch_j = dir.map(|x| x * gb.radius);
+        contacts.push(ContactRecord {
+            i: ga.id,
+            j: gb.id,
+            force,
+            branch_i,
+            branch_j,
+            overlap: 1e-3,
+            dissipation: rng.uniform(),
+            ..Default::default()
+        });
+    }
+    let header = FrameHeader {
+        dim,
+        frame_index: index,
+        step: 10 * index,
+        box_lengths: [lx, scene.height + 2.0, lx],
+        grain_count: grains.len() as u64,
+        contact_count: contacts.len() as u64,
+        ..Default::default()
+    };
+    Owned {
+        header,
+        grains,
+        contacts,
+    }
+}
+
+#[derive(Debug, Default)]
+struct Differences {
+    velocity: f64,
+    temperature: f64,
+    kinetic_stress: f64,
+    flux_kinetic: f64,
+    flux_contact: f64,
+    contact_stress: f64,
+    dissipation: f64,
+}
+
+fn max_norm_rel(a: &[f64], b: &[f64]) -> f64 {
+    let scale = b.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    let diff = a
+        .iter()
+        .zip(b)
+        .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+    if scale == 0.0 {
+        diff
+    } else {
+        diff / scale
+    }
+}
+
+fn compare(stream: &[Primary], reference: &[Primary]) -> Differences {
+    assert_eq!(stream.len(), reference.len());
+    let mut d = Differences::default();
+    let collect = |p: &[Primary], f: &dyn Fn(&Primary) -> Vec<f64>| -> Vec<f64> {
+        p.iter().flat_map(f).collect()
+    };
+    for (s, r) in stream.iter().zip(reference) {
+        assert_eq!(s.velocity.is_some(), r.velocity.is_some());
+        if let (Some(us), Some(ur)) = (s.velocity, r.velocity) {
+            for i in 0..3 {
+                let scale = ur[i].abs().max(1e-300);
+                if ur[i] != 0.0 {
+                    d.velocity = d.velocity.max((us[i] - ur[i]).abs() / scale);
+                }
+            }
+        }
+        if let (Some(ts), Some(tr)) = (s.granular_temperature, r.granular_temperature) {
+            assert!(tr > 0.0);
+            d.temperature = d.temperature.max((ts - tr).abs() / tr);
+        }
+    }
+    d.kinetic_stress = max_norm_rel(
+        &collect(stream, &|p| p.kinetic_stress.to_vec()),
+        &collect(reference, &|p| p.kinetic_stress.to_vec()),
+    );
+    d.contact_stress = max_norm_rel(
+        &collect(stream, &|p| p.contact_stress.to_vec()),
+        &collect(reference, &|p| p.contact_stress.to_vec()),
+    );
+    d.flux_kinetic = max_norm_rel(
+        &collect(stream, &|p| vec![p.flux_kinetic]),
+        &collect(reference, &|p| vec![p.flux_kinetic]),
+    );
+    d.flux_contact = max_norm_rel(
+        &collect(stream, &|p| vec![p.flux_contact]),
+        &collect(reference, &|p| vec![p.flux_contact]),
+    );
+    d.dissipation = max_norm_rel(
+        &collect(stream, &|p| vec![p.dissipation]),
+        &collect(reference, &|p| vec![p.dissipation]),
+    );
+    d
+}
+
+/// Runs the streaming accumulator over `frames` frames (every `transient`-th
+/// frame offered as not accepted, which must change nothing) and the two-pass
+/// reference over the accepted ones; returns the differences.
+fn run(scene: &Scene, frames: u64, seed: u64, mode: Fluctuation, transient: u64) -> Differences {
+    let first = random_frame(scene, 0, seed);
+    let grid = Grid::from_frame(&first.frame(), 0.5).unwrap();
+    let rmax = first.grains.iter().map(|g| g.radius).fold(0.0, f64::max);
+    let mut stream = Ensemble::new(grid.clone(), rmax);
+    let mut reference = TwoPass::new(grid, mode);
+    let accepted = |k: u64| transient == 0 || k % transient != 1;
+    for k in 0..frames {
+        let f = random_frame(scene, k, seed);
+        stream.process(&f.frame(), accepted(k)).unwrap();
+        if accepted(k) {
+            reference.pass1(&f.frame());
+        }
+    }
+    for k in (0..frames).filter(|&k| accepted(k)) {
+        reference.pass2(&random_frame(scene, k, seed).frame());
+    }
+    let s = stream.primary(mode).unwrap();
+    // The reference sees only the accepted frames.
+    assert_eq!(
+        stream.frames(),
+        (0..frames).filter(|&k| accepted(k)).count() as u64
+    );
+    compare(&s, &reference.primary())
+}
+
+fn check(d: &Differences, what: &str) {
+    eprintln!("{what}: {d:?}");
+    let tol = 1e-9;
+    for (name, x) in [
+        ("velocity", d.velocity),
+        ("temperature", d.temperature),
+        ("kinetic_stress", d.kinetic_stress),
+        ("flux_kinetic", d.flux_kinetic),
+        ("flux_contact", d.flux_contact),
+        ("contact_stress", d.contact_stress),
+        ("dissipation", d.dissipation),
+    ] {
+        assert!(
+            x <= tol,
+            "{what}: {name} differs by {x:e} (tolerance {tol:e})"
+        );
+    }
+}
+
+#[test]
+fn streaming_equals_two_pass_on_random_frames_3d_and_2d() {
+    for dim in [3, 2] {
+        let scene = Scene {
+            dim,
+            grains: 80,
+            height: 6.0,
+            mean_velocity: 0.3,
+            shear_rate: 0.2,
+            fluctuation: 0.05,
+        };
+        for mode in [Fluctuation::Ensemble, Fluctuation::Frame] {
+            let d = run(&scene, 300, 7 + dim as u64, mode, 5);
+            check(&d, &format!("dim {dim} {mode:?}"));
+        }
+    }
+}
+
+#[test]
+fn streaming_equals_two_pass_when_the_mean_is_a_million_times_the_fluctuation() {
+    // 1e5 frames of 20 grains; mean velocity 1e6, fluctuation 1, shear 1e3
+    // per unit height, so the mean profile dwarfs the fluctuations.
+    let scene = Scene {
+        dim: 3,
+        grains: 20,
+        height: 4.0,
+        mean_velocity: 1e6,
+        shear_rate: 1e3,
+        fluctuation: 1.0,
+    };
+    let d = run(&scene, 100_000, 99, Fluctuation::Ensemble, 0);
+    check(&d, "hard case");
+}
+
+#[test]
+fn transient_frames_are_not_mixed_in() {
+    // Frames offered with accept = false leave the totals unchanged.
+    let scene = Scene {
+        dim: 3,
+        grains: 30,
+        height: 5.0,
+        mean_velocity: 0.0,
+        shear_rate: 0.1,
+        fluctuation: 0.1,
+    };
+    let first = random_frame(&scene, 0, 3);
+    let grid = Grid::from_frame(&first.frame(), 0.5).unwrap();
+    let mut a = Ensemble::new(grid.clone(), 0.6);
+    let mut b = Ensemble::new(grid, 0.6);
+    for k in 0..50 {
+        let f = random_frame(&scene, k, 3);
+        a.process(&f.frame(), true).unwrap();
+        b.process(&f.frame(), true).unwrap();
+        let noise = random_frame(&scene, 1000 + k, 4);
+        b.process(&noise.frame(), false).unwrap();
+    }
+    assert_eq!(
+        a.primary(Fluctuation::Ensemble),
+        b.primary(Fluctuation::Ensemble)
+    );
+    assert_eq!(a.primary(Fluctuation::Frame), b.primary(Fluctuation::Frame));
+}

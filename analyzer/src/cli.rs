@@ -10,7 +10,11 @@
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use crate::analysis::{Analysis, Fluctuation, Settings, StartPolicy, Targets};
 use crate::framelog::FrameLog;
+use crate::report;
+use std::io::{IsTerminal, Write};
+use std::time::Instant;
 use crate::source::live::{LiveOptions, LiveSource};
 use crate::source::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats};
 use grainflow_schemas::{service, RunId, ThermoRecord};
@@ -61,6 +65,8 @@ struct LiveArgs {
     /// Write the last frame's grain and contact records as JSON at the end.
     #[arg(long, value_name = "FILE")]
     last_frame: Option<PathBuf>,
+    #[command(flatten)]
+    analysis: AnalysisArgs,
     /// Sleep this many milliseconds after every frame (a deliberately slow
     /// subscriber, for testing lossy delivery).
     #[arg(long, value_name = "MS", hide = true)]
@@ -85,6 +91,196 @@ where
             eprintln!("error: {e:#}");
             std::process::exit(1);
         }
+    }
+}
+
+/// Analysis options shared by `live` and `replay`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct AnalysisArgs {
+    /// Directory for profiles.json and report.json (written at the end).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Fluctuation definition: about the time-averaged profile (ensemble) or
+    /// the same frame's profile (frame).
+    #[arg(long, value_parser = ["ensemble", "frame"], default_value = "ensemble")]
+    pub fluctuation: String,
+    /// When frames enter the ensemble: auto (once steady), step:N, frame:N.
+    #[arg(long, default_value = "auto")]
+    pub start: String,
+    /// Bin spacing in mean diameters.
+    #[arg(long, default_value_t = 0.5)]
+    pub bin_spacing: f64,
+    /// Target relative standard error of the bulk μ.
+    #[arg(long, default_value_t = 0.05)]
+    pub target_mu: f64,
+    /// Target relative standard error of the bulk T.
+    #[arg(long, default_value_t = 0.05)]
+    pub target_temperature: f64,
+    /// Target standard error of the bulk residual over the bulk χ.
+    #[arg(long, default_value_t = 0.1)]
+    pub target_residual: f64,
+    /// Steady when |Ė| averaged over 100 steps is below this (SPEC §7).
+    #[arg(long, default_value_t = 0.1)]
+    pub steady_threshold: f64,
+    /// Seconds between dashboard refreshes (at least 1).
+    #[arg(long, default_value_t = 1.0)]
+    pub report_every: f64,
+    /// End the stream once the convergence targets are met.
+    #[arg(long)]
+    pub stop_when_converged: bool,
+    /// No dashboard or log lines.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl AnalysisArgs {
+    /// The analysis settings these options give; errors name the option.
+    pub fn settings(&self) -> Result<Settings> {
+        let start = match self.start.as_str() {
+            "auto" => StartPolicy::Auto,
+            s => {
+                let parse = |n: &str| {
+                    n.parse::<u64>()
+                        .map_err(|_| anyhow::anyhow!("--start {s}: use auto, step:N or frame:N"))
+                };
+                if let Some(n) = s.strip_prefix("step:") {
+                    StartPolicy::Step(parse(n)?)
+                } else if let Some(n) = s.strip_prefix("frame:") {
+                    StartPolicy::Frame(parse(n)?)
+                } else {
+                    anyhow::bail!("--start {s}: use auto, step:N or frame:N")
+                }
+            }
+        };
+        for (k, v) in [
+            ("--bin-spacing", self.bin_spacing),
+            ("--target-mu", self.target_mu),
+            ("--target-temperature", self.target_temperature),
+            ("--target-residual", self.target_residual),
+            ("--steady-threshold", self.steady_threshold),
+            ("--report-every", self.report_every),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                anyhow::bail!("{k} {v}: must be positive");
+            }
+        }
+        Ok(Settings {
+            fluctuation: if self.fluctuation == "frame" {
+                Fluctuation::Frame
+            } else {
+                Fluctuation::Ensemble
+            },
+            start,
+            bin_spacing: Some(self.bin_spacing),
+            targets: Targets {
+                rel_err_mu: self.target_mu,
+                rel_err_t: self.target_temperature,
+                rel_err_residual: self.target_residual,
+            },
+            steady_threshold: self.steady_threshold,
+        })
+    }
+}
+
+/// The analysis with its live dashboard and its output files.
+pub struct LiveReport {
+    /// The analysis.
+    pub analysis: Analysis,
+    out: Option<PathBuf>,
+    every: Duration,
+    last: Option<Instant>,
+    tty: bool,
+    quiet: bool,
+    stop_when_converged: bool,
+    drawn_lines: usize,
+    t0: Instant,
+    first_step: Option<u64>,
+}
+
+impl LiveReport {
+    /// From the options.
+    pub fn new(a: &AnalysisArgs) -> Result<Self> {
+        if let Some(d) = &a.out {
+            std::fs::create_dir_all(d)
+                .with_context(|| format!("creating output directory {}", d.display()))?;
+        }
+        Ok(LiveReport {
+            analysis: Analysis::new(a.settings()?),
+            out: a.out.clone(),
+            every: Duration::from_secs_f64(a.report_every.max(1.0)),
+            last: None,
+            tty: std::io::stderr().is_terminal(),
+            quiet: a.quiet,
+            stop_when_converged: a.stop_when_converged,
+            drawn_lines: 0,
+            t0: Instant::now(),
+            first_step: None,
+        })
+    }
+
+    fn draw(&mut self, last_step: u64) {
+        if self.quiet {
+            return;
+        }
+        let r = self.analysis.report();
+        let el = self.t0.elapsed().as_secs_f64().max(1e-9);
+        let rates = format!(
+            "rates: {:.1} frames/s, {:.0} simulator steps/s",
+            r.frames.received as f64 / el,
+            (last_step - self.first_step.unwrap_or(last_step)) as f64 / el
+        );
+        if self.tty {
+            let text = format!("{}\n{rates}", report::dashboard::dashboard(&r));
+            let mut err = std::io::stderr().lock();
+            if self.drawn_lines > 0 {
+                let _ = write!(err, "\x1b[{}F\x1b[J", self.drawn_lines);
+            }
+            let _ = writeln!(err, "{text}");
+            self.drawn_lines = text.lines().count();
+        } else {
+            eprintln!("{} | {rates}", report::dashboard::log_line(&r));
+        }
+    }
+
+    /// Writes profiles.json and report.json into the output directory.
+    pub fn write_outputs(&self) -> Result<()> {
+        let Some(d) = &self.out else { return Ok(()) };
+        let p = d.join("profiles.json");
+        std::fs::write(&p, serde_json::to_string_pretty(&self.analysis.profiles_json())?)
+            .with_context(|| format!("writing {}", p.display()))?;
+        let p = d.join("report.json");
+        std::fs::write(&p, serde_json::to_string_pretty(&self.analysis.report())?)
+            .with_context(|| format!("writing {}", p.display()))?;
+        Ok(())
+    }
+}
+
+impl Consumer for LiveReport {
+    fn begin(&mut self, info: &RunInfo) -> Result<()> {
+        self.analysis.begin(info)
+    }
+    fn frame(&mut self, f: &Frame<'_>) -> Result<Flow> {
+        let flow = self.analysis.frame(f)?;
+        self.first_step.get_or_insert(f.header.step);
+        if self.last.is_none_or(|t| t.elapsed() >= self.every) {
+            self.last = Some(Instant::now());
+            self.draw(f.header.step);
+        }
+        if self.stop_when_converged && self.analysis.is_converged() {
+            eprintln!("converged: stopping");
+            return Ok(Flow::Stop);
+        }
+        Ok(flow)
+    }
+    fn thermo(&mut self, t: &ThermoRecord) -> Result<Flow> {
+        self.analysis.thermo(t)
+    }
+    fn finish(&mut self, end: &End, stats: &SourceStats) -> Result<()> {
+        self.analysis.finish(end, stats)?;
+        if let Some(s) = self.analysis.report().last_step {
+            self.draw(s);
+        }
+        self.write_outputs()
     }
 }
 
@@ -170,7 +366,8 @@ fn live(a: LiveArgs) -> Result<i32> {
         ))),
         None => None,
     };
-    let mut consumers: Vec<&mut dyn Consumer> = Vec::new();
+    let mut report = LiveReport::new(&a.analysis)?;
+    let mut consumers: Vec<&mut dyn Consumer> = vec![&mut report];
     if let Some(l) = log.as_mut() {
         l.delay = Duration::from_millis(a.delay_ms.unwrap_or(0));
         l.last_frame_path = a.last_frame.clone();

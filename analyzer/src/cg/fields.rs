@@ -268,7 +268,7 @@ pub fn derive_profile(primary: &[Primary], grid: &Grid) -> Vec<BinProfile> {
                 u => u,
             };
             let fluidity_scaled = match (shear_rate.and(friction), sqrt_t) {
-                (Ok((_, m)), _) if m == 0.0 => Value::Undefined(NO_FRICTION),
+                (Ok((_, 0.0)), _) => Value::Undefined(NO_FRICTION),
                 (Ok((g, m)), Value::Defined(st)) => Value::finite(g / m * d / st, NO_FRICTION),
                 (Err(v), _) | (_, v) => v,
             };

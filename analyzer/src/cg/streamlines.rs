@@ -261,7 +261,7 @@ impl Grid {
     pub fn interval(&self, y: f64) -> (usize, f64) {
         let x = (y - self.y_first) / self.bin_spacing;
         let last = self.n_bins - 2;
-        if !(x > 0.0) {
+        if x.is_nan() || x <= 0.0 {
             return (0, 0.0);
         }
         let j = x.floor();

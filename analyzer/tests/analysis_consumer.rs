@@ -1,0 +1,397 @@
+//! The analysis as a frame consumer: steady-state gating, determinism of
+//! profiles.json, degenerate frames, error bars and the convergence flag,
+//! the dashboard (issue 4 validation item 4 and "Reporting").
+
+use grainflow_analyzer::analysis::{Analysis, Settings, StartPolicy, Targets};
+use grainflow_analyzer::report::{dashboard, log_line};
+use grainflow_analyzer::source::{Consumer, End, Frame, RunInfo, SourceStats};
+use grainflow_schemas::records::kind;
+use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord, ThermoRecord};
+
+/// SplitMix64.
+struct Rng(u64);
+
+impl Rng {
+    fn uniform(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn normal(&mut self) -> f64 {
+        let u = 1.0 - self.uniform();
+        let v = self.uniform();
+        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
+    }
+}
+
+struct Owned {
+    header: FrameHeader,
+    grains: Vec<GrainRecord>,
+    contacts: Vec<ContactRecord>,
+}
+
+impl Owned {
+    fn frame(&self) -> Frame<'_> {
+        Frame {
+            header: &self.header,
+            grains: &self.grains,
+            contacts: &self.contacts,
+        }
+    }
+}
+
+/// A sheared slab: a plate row below and above, free grains at random
+/// heights, velocities `(γ̇ y, 0, 0)` plus noise, compressive contacts with
+/// a shear component between random pairs.
+fn frame(index: u64, n: usize, seed: u64) -> Owned {
+    let mut rng = Rng(seed.wrapping_mul(31).wrapping_add(index));
+    let (lx, h) = (6.0, 10.0);
+    let mut grains = Vec::new();
+    for k in 0..6 {
+        for (y, kd) in [(-0.5, kind::BOTTOM_PLATE), (h + 0.5, kind::TOP_PLATE)] {
+            grains.push(GrainRecord {
+                id: grains.len() as u32,
+                kind: kd,
+                radius: 0.5,
+                mass: 1.0,
+                position: [k as f64 + 0.5, y, 3.0],
+                ..Default::default()
+            });
+        }
+    }
+    let first = grains.len();
+    for _ in 0..n {
+        let r = 0.5 * (0.85 + 0.3 * rng.uniform());
+        let y = r + (h - 2.0 * r) * rng.uniform();
+        grains.push(GrainRecord {
+            id: grains.len() as u32,
+            kind: kind::FREE,
+            radius: r,
+            mass: 4.0 / 3.0 * std::f64::consts::PI * r.powi(3) * 6.0 / std::f64::consts::PI,
+            position: [lx * rng.uniform(), y, lx * rng.uniform()],
+            velocity: [
+                0.1 * y + 0.05 * rng.normal(),
+                0.05 * rng.normal(),
+                0.05 * rng.normal(),
+            ],
+            angular_velocity: [0.0; 3],
+        });
+    }
+    let mut contacts = Vec::new();
+    for _ in 0..3 * n {
+        let a = first + (rng.uniform() * n as f64) as usize % n;
+        let b = first + (rng.uniform() * n as f64) as usize % n;
+        if a == b {
+            continue;
+        }
+        let (upper, lower) = if grains[a].position[1] > grains[b].position[1] {
+            (a, b)
+        } else {
+            (b, a)
+        };
+        contacts.push(ContactRecord {
+            i: grains[upper].id,
+            j: grains[lower].id,
+            force: [-0.3 - 0.1 * rng.uniform(), 1.0 + 0.1 * rng.normal(), 0.0],
+            branch_i: [0.0, -grains[upper].radius, 0.0],
+            branch_j: [0.0, grains[lower].radius, 0.0],
+            dissipation: 0.01 * rng.uniform(),
+            ..Default::default()
+        });
+    }
+    let header = FrameHeader {
+        dim: 3,
+        frame_index: index,
+        step: 100 * index,
+        box_lengths: [lx, h + 2.0, lx],
+        grain_count: grains.len() as u64,
+        contact_count: contacts.len() as u64,
+        ..Default::default()
+    };
+    Owned {
+        header,
+        grains,
+        contacts,
+    }
+}
+
+fn thermo(step: u64, power: f64, dissipation: f64) -> ThermoRecord {
+    ThermoRecord {
+        dim: 3,
+        step,
+        wall_power: power,
+        dissipation_rate: dissipation,
+        ..Default::default()
+    }
+}
+
+/// Frames every 100 steps, thermo every 50; the ledger is out of balance
+/// (Ė = 0.5) until step 2000, balanced after.
+fn run(settings: Settings, frames: u64) -> Analysis {
+    let mut a = Analysis::new(settings);
+    a.begin(&RunInfo {
+        run_id: "test-run".into(),
+        dim: 3,
+        ..Default::default()
+    })
+    .unwrap();
+    for k in 0..frames {
+        for s in [100 * k, 100 * k + 50] {
+            let (p, d) = if s < 2000 { (3.0, 1.0) } else { (1.0, 1.0) };
+            a.thermo(&thermo(s, p, d)).unwrap();
+        }
+        a.frame(&frame(k, 60, 5).frame()).unwrap();
+    }
+    a.finish(
+        &End::Marker {
+            step: 100 * frames,
+            reason: "completed".into(),
+        },
+        &SourceStats {
+            frames,
+            missed: 3,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    a
+}
+
+#[test]
+fn auto_start_waits_for_the_thermo_ledger_and_counts_transient_frames() {
+    let a = run(Settings::default(), 60);
+    let r = a.report();
+    assert_eq!(r.frames.received, 60);
+    assert_eq!(r.frames.missed, 3, "from finish()");
+    // Steady once the 100-step window holds only balanced samples: the
+    // thermo records of steps 2000 and 2050, pushed before the frame of
+    // step 2000, which is the first one used.
+    let from = r.steady.steady_from_step.unwrap();
+    assert_eq!(from, 2000, "steady from step {from}");
+    assert_eq!(r.frames.transient + r.frames.used, 60);
+    assert_eq!(r.frames.used, (6000 - from) / 100);
+    assert!(r.steady.steady);
+    assert!(r.steady.imbalance_thermo.unwrap().abs() < 1e-12);
+}
+
+#[test]
+fn explicit_start_policies() {
+    let r = run(
+        Settings {
+            start: StartPolicy::Step(1000),
+            ..Settings::default()
+        },
+        30,
+    )
+    .report();
+    assert_eq!((r.frames.transient, r.frames.used), (10, 20));
+    let r = run(
+        Settings {
+            start: StartPolicy::Frame(25),
+            ..Settings::default()
+        },
+        30,
+    )
+    .report();
+    assert_eq!((r.frames.transient, r.frames.used), (25, 5));
+}
+
+#[test]
+fn profiles_json_is_deterministic_and_free_of_nan() {
+    let settings = Settings {
+        start: StartPolicy::Frame(0),
+        ..Settings::default()
+    };
+    let a = run(settings, 40).profiles_json().to_string();
+    let b = run(settings, 40).profiles_json().to_string();
+    assert_eq!(a, b, "same frames, same bytes");
+    assert!(!a.contains("NaN") && !a.contains("inf"));
+    let v: serde_json::Value = serde_json::from_str(&a).unwrap();
+    let bins = v["bins"].as_array().unwrap();
+    assert!(bins.len() > 10);
+    for key in [
+        "y",
+        "phi",
+        "u",
+        "T",
+        "p",
+        "sigma",
+        "q_y",
+        "chi",
+        "production",
+        "diffusion",
+        "residual",
+        "alpha",
+        "kappa",
+        "mu",
+        "I",
+        "Theta",
+        "gd_sqrtT",
+        "X",
+        "K",
+        "phi_se",
+        "mu_se",
+    ] {
+        assert!(bins[10].get(key).is_some(), "bin lacks {key}");
+    }
+    let s = &v["summary"];
+    for key in [
+        "frames_used",
+        "frames_missed",
+        "frames_transient",
+        "steady_from_step",
+        "mu_bulk",
+        "phi_bulk",
+        "I_bulk",
+        "residual_rms_bulk",
+        "dissipation_total",
+        "converged",
+        "fits",
+        "r",
+    ] {
+        assert!(s.get(key).is_some(), "summary lacks {key}");
+    }
+    assert_eq!(s["frames_used"], 40);
+    assert!(s["mu_bulk"].as_f64().unwrap() > 0.0);
+    // Homogeneous shear: one point at most, marked insufficient.
+    assert!(
+        s["fits"]["status"].get("InsufficientData").is_some(),
+        "{}",
+        s["fits"]
+    );
+}
+
+#[test]
+fn error_bars_and_convergence() {
+    let settings = Settings {
+        start: StartPolicy::Frame(0),
+        targets: Targets {
+            rel_err_mu: 0.05,
+            rel_err_t: 0.05,
+            rel_err_residual: 10.0,
+        },
+        ..Settings::default()
+    };
+    let a = run(settings, 300);
+    let r = a.report();
+    let mu = r.bulk.friction;
+    let (v, se) = (mu.value.unwrap(), mu.se.unwrap());
+    eprintln!(
+        "mu {v} ± {se}, tau_int {:?}, n_eff {:?}",
+        mu.tau_int, mu.n_eff
+    );
+    // Independent frames: τ_int ≈ ½ (within the blocking estimate's ~25 %).
+    let tau = mu.tau_int.unwrap();
+    assert!(tau > 0.25 && tau < 1.0, "tau_int {tau}");
+    assert!(se > 0.0 && se / v < 0.05, "relative error {}", se / v);
+    assert!(
+        r.convergence.mu && r.convergence.temperature,
+        "{:?}",
+        r.convergence
+    );
+    assert!(a.is_converged());
+    // A target of zero is never met.
+    let strict = run(
+        Settings {
+            start: StartPolicy::Frame(0),
+            targets: Targets {
+                rel_err_mu: 0.0,
+                ..Targets::default()
+            },
+            ..Settings::default()
+        },
+        50,
+    );
+    assert!(!strict.is_converged());
+    let text = dashboard(&r);
+    assert!(
+        text.contains("used 300") && text.contains("missed 3"),
+        "{text}"
+    );
+    assert!(text.contains("INSUFFICIENT DATA"), "{text}");
+    let line = log_line(&r);
+    assert!(!line.contains('\n') && line.contains("used=300"), "{line}");
+}
+
+fn degenerate(grains: Vec<GrainRecord>, contacts: Vec<ContactRecord>, index: u64) -> Owned {
+    Owned {
+        header: FrameHeader {
+            dim: 3,
+            frame_index: index,
+            step: index,
+            box_lengths: [4.0, 6.0, 4.0],
+            grain_count: grains.len() as u64,
+            contact_count: contacts.len() as u64,
+            ..Default::default()
+        },
+        grains,
+        contacts,
+    }
+}
+
+#[test]
+fn degenerate_frames_give_nulls_with_reasons_never_nan() {
+    let single = GrainRecord {
+        id: 3,
+        kind: kind::FREE,
+        radius: 0.5,
+        mass: 0.5,
+        position: [1.0, 2.0, 1.0],
+        velocity: [0.1, 0.0, 0.0],
+        ..Default::default()
+    };
+    let frames = vec![
+        degenerate(vec![], vec![], 0),
+        degenerate(vec![single], vec![], 1),
+        degenerate(
+            vec![single],
+            vec![ContactRecord {
+                i: 3,
+                j: 99,
+                ..Default::default()
+            }],
+            2,
+        ),
+        degenerate(vec![], vec![], 3),
+    ];
+    let mut a = Analysis::new(Settings {
+        start: StartPolicy::Frame(0),
+        ..Settings::default()
+    });
+    a.begin(&RunInfo::default()).unwrap();
+    for f in &frames {
+        a.frame(&f.frame()).unwrap();
+    }
+    a.finish(&End::Stopped, &SourceStats::default()).unwrap();
+    let r = a.report();
+    assert_eq!(
+        r.frames.unusable, 1,
+        "the empty first frame cannot fix the grid"
+    );
+    assert_eq!(r.frames.unknown_contacts, 1);
+    let text = a.profiles_json().to_string();
+    assert!(!text.contains("NaN"));
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let bins = v["bins"].as_array().unwrap();
+    // A single grain at rest relative to itself: T = 0, so Θ, 𝒳 ... are null
+    // with a reason; no contacts: p = 0, μ null.
+    let b = bins
+        .iter()
+        .find(|b| !b["T"].is_null())
+        .expect("a bin with the grain");
+    assert_eq!(b["mu"], serde_json::Value::Null);
+    assert_eq!(b["mu_reason"], "p <= 0");
+    assert!(b["kappa_reason"].is_string());
+    let empty = bins
+        .iter()
+        .find(|b| b["T"].is_null())
+        .expect("an empty bin");
+    assert_eq!(empty["T_reason"], "empty bin");
+    let _ = dashboard(&r);
+    // An analysis that never saw a frame reports too.
+    let none = Analysis::new(Settings::default()).report();
+    assert!(none.profiles.is_empty() && none.bulk.friction.value.is_none());
+    assert!(dashboard(&none).contains("received 0"));
+}

@@ -1,0 +1,258 @@
+//! [`info()`]: what a recording holds, from one linear pass (so it works on a
+//! truncated file too, and reports the truncation).
+
+use super::read::{read_recording, Item, ReadEnd};
+use super::{topics, META_END, META_RUN};
+use crate::source::Flow;
+use anyhow::anyhow;
+use grainflow_schemas::proto::{self, PackedRecords};
+use grainflow_schemas::SCHEMA_VERSION;
+use prost::Message;
+use std::collections::BTreeMap;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+/// Messages on one channel.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct ChannelInfo {
+    /// Topic.
+    pub topic: String,
+    /// Messages.
+    pub messages: u64,
+    /// Message bytes (encoded, uncompressed).
+    pub bytes: u64,
+}
+
+/// What a recording holds.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct InfoReport {
+    /// The file.
+    pub path: PathBuf,
+    /// File size in bytes.
+    pub file_bytes: u64,
+    /// Whether the file was finalised (summary and end magic present).
+    pub complete: bool,
+    /// Why it is not, for a truncated file.
+    pub truncation: Option<String>,
+    /// grainflow version of the recorder.
+    pub software_version: Option<String>,
+    /// Schema version of the records (metadata, else the first header).
+    pub schema_version: Option<u32>,
+    /// Run id.
+    pub run_id: String,
+    /// Scene name.
+    pub scene: String,
+    /// Bytes of the embedded scene file text (0: none).
+    pub scene_text_bytes: usize,
+    /// Dimension.
+    pub dim: u32,
+    /// How the recorder received the run (`lossless`, `lossy`, …).
+    pub delivery: String,
+    /// Channels in order of appearance.
+    pub channels: Vec<ChannelInfo>,
+    /// Complete frames (header, grains and contacts all present).
+    pub frames: u64,
+    /// First and last frame index.
+    pub frame_range: Option<(u64, u64)>,
+    /// First and last step.
+    pub step_range: Option<(u64, u64)>,
+    /// First and last simulation time of the frames.
+    pub time_range: Option<(f64, f64)>,
+    /// First and last MCAP log time of the messages, ns.
+    pub log_time_range: Option<(u64, u64)>,
+    /// Grains in the last frame.
+    pub grains: u64,
+    /// Thermo records.
+    pub thermo: u64,
+    /// Report names present (`profiles`, `summary`).
+    pub reports: Vec<String>,
+    /// The end-of-stream metadata, if the recorder wrote it.
+    pub end: BTreeMap<String, String>,
+}
+
+fn range<T: Copy>(r: &mut Option<(T, T)>, v: T) {
+    *r = Some(match *r {
+        None => (v, v),
+        Some((a, _)) => (a, v),
+    });
+}
+
+/// Reads `path` once and describes it. A truncated file is described up to
+/// the cut; a non-MCAP or corrupted file is an error naming the file.
+pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
+    let mut r = InfoReport {
+        path: path.to_path_buf(),
+        file_bytes: std::fs::metadata(path).map(|m| m.len()).unwrap_or(0),
+        ..Default::default()
+    };
+    let mut channels: Vec<ChannelInfo> = Vec::new();
+    let mut parts: Option<(u64, u8)> = None;
+    let corrupt = |topic: &str, e: prost::DecodeError| {
+        anyhow!("{}: corrupted message on {topic}: {e}", path.display())
+    };
+    let end = read_recording(path, |item| {
+        match item {
+            Item::Metadata(m) if m.name == META_RUN => {
+                let g = |k: &str| m.metadata.get(k).cloned().unwrap_or_default();
+                r.software_version = m.metadata.get("software_version").cloned();
+                r.schema_version = g("schema_version").parse().ok();
+                r.run_id = g("run_id");
+                r.scene = g("scene");
+                r.dim = g("dim").parse().unwrap_or(0);
+                r.delivery = g("delivery");
+                r.scene_text_bytes = m.metadata.get("scene_text").map_or(0, |t| t.len());
+            }
+            Item::Metadata(m) if m.name == META_END => r.end = m.metadata,
+            Item::Metadata(_) => {}
+            Item::Message {
+                topic,
+                data,
+                log_time,
+            } => {
+                range(&mut r.log_time_range, log_time);
+                match channels.iter_mut().find(|c| c.topic == topic) {
+                    Some(c) => {
+                        c.messages += 1;
+                        c.bytes += data.len() as u64;
+                    }
+                    None => channels.push(ChannelInfo {
+                        topic: topic.to_string(),
+                        messages: 1,
+                        bytes: data.len() as u64,
+                    }),
+                }
+                match topic {
+                    topics::HEADER => {
+                        let h = proto::FrameHeader::decode(data).map_err(|e| corrupt(topic, e))?;
+                        if r.schema_version.is_none() {
+                            r.schema_version = Some(h.schema_version);
+                        }
+                        if r.run_id.is_empty() {
+                            r.run_id = h.run_id.clone();
+                        }
+                        parts = Some((h.frame_index, 0));
+                        range(&mut r.frame_range, h.frame_index);
+                        range(&mut r.step_range, h.step);
+                        range(&mut r.time_range, h.time.unwrap_or(0.0));
+                        r.grains = h.grain_count;
+                    }
+                    topics::GRAINS | topics::CONTACTS => {
+                        let p = PackedRecords::decode(data).map_err(|e| corrupt(topic, e))?;
+                        if let Some((idx, bits)) = parts.as_mut() {
+                            if *idx == p.frame_index {
+                                *bits |= if topic == topics::GRAINS { 1 } else { 2 };
+                                if *bits == 3 {
+                                    r.frames += 1;
+                                    parts = None;
+                                }
+                            }
+                        }
+                    }
+                    topics::THERMO => r.thermo += 1,
+                    t => {
+                        if let Some(name) = t.strip_prefix(topics::REPORT_PREFIX) {
+                            if t != topics::POINT_CLOUD && !r.reports.iter().any(|n| n == name) {
+                                r.reports.push(name.to_string());
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        Ok(Flow::Continue)
+    })?;
+    r.channels = channels;
+    match end {
+        ReadEnd::Complete => r.complete = true,
+        ReadEnd::Truncated { reason } => r.truncation = Some(reason),
+        ReadEnd::Stopped => {}
+    }
+    Ok(r)
+}
+
+impl fmt::Display for InfoReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "file:           {} ({} bytes)",
+            self.path.display(),
+            self.file_bytes
+        )?;
+        match &self.truncation {
+            None => writeln!(f, "state:          complete (summary and indexes present)")?,
+            Some(t) => writeln!(
+                f,
+                "state:          TRUNCATED ({t}); replay recovers the frames counted below"
+            )?,
+        }
+        writeln!(f, "run id:         {}", self.run_id)?;
+        writeln!(
+            f,
+            "scene:          {}{}",
+            self.scene,
+            if self.scene_text_bytes > 0 {
+                format!(
+                    " (scene file text embedded, {} bytes)",
+                    self.scene_text_bytes
+                )
+            } else {
+                String::new()
+            }
+        )?;
+        writeln!(f, "dimension:      {}", self.dim)?;
+        match self.schema_version {
+            Some(v) if v > SCHEMA_VERSION => writeln!(
+                f,
+                "schema version: {v} (newer than this build's {SCHEMA_VERSION}: replay refuses it)"
+            )?,
+            Some(v) if v < SCHEMA_VERSION => writeln!(
+                f,
+                "schema version: {v} (older than this build's {SCHEMA_VERSION}: replay refuses it)"
+            )?,
+            Some(v) => writeln!(f, "schema version: {v}")?,
+            None => writeln!(f, "schema version: unknown")?,
+        }
+        if let Some(s) = &self.software_version {
+            writeln!(
+                f,
+                "recorded by:    grainflow {s} ({} delivery)",
+                self.delivery
+            )?;
+        }
+        write!(f, "frames:         {}", self.frames)?;
+        if let (Some((f0, f1)), Some((s0, s1))) = (self.frame_range, self.step_range) {
+            write!(
+                f,
+                " (index {f0}..={f1}, steps {s0}..={s1}, {} grains in the last)",
+                self.grains
+            )?;
+        }
+        writeln!(f)?;
+        if let Some((t0, t1)) = self.time_range {
+            writeln!(f, "time range:     {t0} .. {t1} (simulation units)")?;
+        }
+        if let Some((l0, l1)) = self.log_time_range {
+            writeln!(
+                f,
+                "log time:       {l0} .. {l1} ns (= simulation time x 1e9)"
+            )?;
+        }
+        writeln!(f, "thermo records: {}", self.thermo)?;
+        if !self.reports.is_empty() {
+            writeln!(f, "reports:        {}", self.reports.join(", "))?;
+        }
+        if !self.end.is_empty() {
+            let e: Vec<String> = self.end.iter().map(|(k, v)| format!("{k}={v}")).collect();
+            writeln!(f, "stream end:     {}", e.join(" "))?;
+        }
+        writeln!(f, "channels:")?;
+        for c in &self.channels {
+            writeln!(
+                f,
+                "  {:<32} {:>8} messages {:>14} bytes",
+                c.topic, c.messages, c.bytes
+            )?;
+        }
+        Ok(())
+    }
+}

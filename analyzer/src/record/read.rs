@@ -1,0 +1,147 @@
+//! One linear pass over a recording, shared by replay and `info`.
+//!
+//! Reads the file front to back through mcap's sans-io `LinearReader` with a
+//! bounded buffer (memory scales with one chunk, not the file). Every chunk's
+//! CRC is checked before any of its messages is handed out, so a chunk is
+//! delivered whole or not at all. The pass ends:
+//! * [`ReadEnd::Complete`]: at the end magic of a finalised file;
+//! * [`ReadEnd::Truncated`]: the file ends inside a record (a recorder
+//!   killed mid-write, a copy cut short): everything before the cut record
+//!   was delivered;
+//! * [`ReadEnd::Stopped`]: the callback asked to stop;
+//! * an error naming the file: not an MCAP file, or corrupted data (a CRC
+//!   mismatch, an unparsable record, a failed decompression).
+
+use crate::source::Flow;
+use anyhow::{anyhow, Context};
+use mcap::records::{Metadata, Record};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use mcap::McapError;
+use std::collections::HashMap;
+use std::fs::File;
+use std::io::Read;
+use std::path::Path;
+
+/// One item of the pass.
+pub(crate) enum Item<'a> {
+    /// A metadata record.
+    Metadata(Metadata),
+    /// A message on `topic`.
+    Message {
+        topic: &'a str,
+        log_time: u64,
+        data: &'a [u8],
+    },
+}
+
+/// How a pass ended.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub(crate) enum ReadEnd {
+    Complete,
+    Truncated { reason: String },
+    Stopped,
+}
+
+/// Reads `path` front to back, calling `f` for every metadata record and
+/// message, in file order.
+pub(crate) fn read_recording(
+    path: &Path,
+    mut f: impl FnMut(Item<'_>) -> anyhow::Result<Flow>,
+) -> anyhow::Result<ReadEnd> {
+    let mut file =
+        File::open(path).with_context(|| format!("opening recording {}", path.display()))?;
+    let file_len = file.metadata().map(|m| m.len()).unwrap_or(0);
+    // A chunk (or record) is never larger than the file, and a chunk
+    // decompresses to at most 256× its size here: a length field beyond that
+    // is corruption, refused before any allocation.
+    let limit = usize::try_from(file_len.saturating_mul(256).max(64 << 20)).unwrap_or(usize::MAX);
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_prevalidate_chunk_crcs(true)
+            .with_validate_data_section_crc(true)
+            .with_record_length_limit(limit),
+    );
+    let mut topics: HashMap<u16, String> = HashMap::new();
+    let mut bytes_read: u64 = 0;
+    let mut seen_header = false;
+    let fail = |e: McapError, bytes_read: u64, seen_header: bool| -> anyhow::Result<ReadEnd> {
+        match e {
+            McapError::UnexpectedEof if seen_header => Ok(ReadEnd::Truncated {
+                reason: format!("the file ends inside a record after {bytes_read} bytes"),
+            }),
+            McapError::UnexpectedEof if !seen_header => Err(anyhow!(
+                "{}: not an MCAP file (only {bytes_read} bytes, shorter than an MCAP header)",
+                path.display()
+            )),
+            McapError::BadMagic => Err(anyhow!(
+                "{}: not an MCAP file (it does not start with the MCAP magic bytes{})",
+                path.display(),
+                if seen_header {
+                    " or its end magic is damaged"
+                } else {
+                    ""
+                }
+            )),
+            e => Err(anyhow!(
+                "{}: corrupted MCAP data (after {bytes_read} bytes read): {e}",
+                path.display()
+            )),
+        }
+    };
+    while let Some(event) = reader.next_event() {
+        let event = match event {
+            Ok(ev) => ev,
+            Err(e) => return fail(e, bytes_read, seen_header),
+        };
+        match event {
+            LinearReadEvent::ReadRequest(need) => {
+                let buf = reader.insert(need);
+                let n = loop {
+                    match file.read(buf) {
+                        Ok(n) => break n,
+                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                        Err(e) => return Err(anyhow!("reading recording {}: {e}", path.display())),
+                    }
+                };
+                bytes_read += n as u64;
+                reader.notify_read(n);
+            }
+            LinearReadEvent::Record { opcode, data } => {
+                let rec = match mcap::parse_record(opcode, data) {
+                    Ok(r) => r,
+                    Err(e) => return fail(e, bytes_read, seen_header),
+                };
+                let flow = match rec {
+                    Record::Header(_) => {
+                        seen_header = true;
+                        Flow::Continue
+                    }
+                    Record::Channel(c) => {
+                        topics.insert(c.id, c.topic);
+                        Flow::Continue
+                    }
+                    Record::Metadata(m) => f(Item::Metadata(m))?,
+                    Record::Message { header, data } => {
+                        let Some(topic) = topics.get(&header.channel_id) else {
+                            return Err(anyhow!(
+                                "{}: corrupted MCAP data: a message on unknown channel {}",
+                                path.display(),
+                                header.channel_id
+                            ));
+                        };
+                        f(Item::Message {
+                            topic,
+                            log_time: header.log_time,
+                            data: &data,
+                        })?
+                    }
+                    _ => Flow::Continue,
+                };
+                if flow == Flow::Stop {
+                    return Ok(ReadEnd::Stopped);
+                }
+            }
+        }
+    }
+    Ok(ReadEnd::Complete)
+}

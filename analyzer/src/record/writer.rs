@@ -1,0 +1,467 @@
+//! [`McapRecorder`]: records a frame stream into an MCAP file (layout in the
+//! [module doc](super)).
+//!
+//! Lossless: every frame and thermo record the source delivers is written.
+//! Each frame ends its chunk (`flush`, which also flushes the file buffer), so
+//! what was recorded survives a SIGKILL of the process up to the last whole
+//! frame; [`Consumer::finish`] finalises the file (summary, indexes) whatever
+//! ended the stream, including Ctrl-C and SIGTERM, on which the live source
+//! ends the stream. Compression (zstd level 1 by default, lz4, none) runs on
+//! [`RecordOptions::compression_threads`] threads.
+//!
+//! Errors name the file. After an error the recorder refuses further writes
+//! (the file then reads as a truncated recording).
+
+use super::{topics, META_END, META_RUN};
+use crate::source::{Consumer, End, Flow, Frame, RunInfo, SourceStats};
+use anyhow::{anyhow, bail, Context};
+use grainflow_schemas::proto::{self, foxglove, names, NumericType, PackedRecords};
+use grainflow_schemas::{GrainRecord, ThermoRecord, SCHEMA_VERSION};
+use mcap::records::{MessageHeader, Metadata};
+use prost::Message;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::mem::offset_of;
+use std::path::{Path, PathBuf};
+
+/// Chunk compression.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum Compression {
+    /// zstd (level [`RecordOptions::compression_level`]).
+    #[default]
+    Zstd,
+    /// lz4.
+    Lz4,
+    /// None.
+    None,
+}
+
+/// Options of a recording.
+#[derive(Clone, Debug)]
+pub struct RecordOptions {
+    /// Chunk compression.
+    pub compression: Compression,
+    /// Compression level (zstd: 1 by default; lz4: 0 = default).
+    pub compression_level: u32,
+    /// zstd worker threads (0: compress in the calling thread). Default 1.
+    pub compression_threads: u32,
+    /// Also write the grains as `foxglove.PointCloud` (doubles the grain
+    /// data in the file).
+    pub point_cloud: bool,
+    /// The scene file's full text, stored in the run metadata.
+    pub scene_text: Option<String>,
+    /// When true, [`Consumer::finish`] only ends the current chunk and
+    /// records how the stream ended; the caller then adds reports with
+    /// [`McapRecorder::write_report`] and finalises with
+    /// [`McapRecorder::close`] (or the drop does, ignoring errors).
+    pub defer_close: bool,
+}
+
+impl Default for RecordOptions {
+    fn default() -> Self {
+        RecordOptions {
+            compression: Compression::Zstd,
+            compression_level: 1,
+            compression_threads: 1,
+            point_cloud: false,
+            scene_text: None,
+            defer_close: false,
+        }
+    }
+}
+
+/// What a recorder wrote.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RecorderStats {
+    /// Frames written.
+    pub frames: u64,
+    /// Thermo records written.
+    pub thermo: u64,
+    /// Raw record bytes of the frames (header + grain + contact records).
+    pub raw_bytes: u64,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Channels {
+    header: u16,
+    grains: u16,
+    contacts: u16,
+    thermo: u16,
+    point_cloud: Option<u16>,
+    report_schema: u16,
+}
+
+/// Records a stream into an MCAP file; see the [module doc](self).
+pub struct McapRecorder {
+    path: PathBuf,
+    opts: RecordOptions,
+    writer: Option<mcap::Writer<BufWriter<File>>>,
+    channels: Option<Channels>,
+    reports: BTreeMap<String, u16>,
+    sequence: u32,
+    last_time_ns: u64,
+    buf: Vec<u8>,
+    stats: RecorderStats,
+    failed: bool,
+}
+
+/// `round(time × 1e9)`, 0 for a negative or non-finite time, saturating.
+pub fn sim_time_ns(time: f64) -> u64 {
+    if time.is_finite() && time > 0.0 {
+        let ns = (time * 1e9).round();
+        if ns >= u64::MAX as f64 {
+            u64::MAX
+        } else {
+            ns as u64
+        }
+    } else {
+        0
+    }
+}
+
+impl McapRecorder {
+    /// Creates (truncates) the file at `path`.
+    pub fn create(path: &Path, opts: RecordOptions) -> anyhow::Result<Self> {
+        let file =
+            File::create(path).with_context(|| format!("creating recording {}", path.display()))?;
+        let compression = match opts.compression {
+            Compression::Zstd => Some(mcap::Compression::Zstd),
+            Compression::Lz4 => Some(mcap::Compression::Lz4),
+            Compression::None => None,
+        };
+        let writer = mcap::WriteOptions::new()
+            .compression(compression)
+            .compression_level(opts.compression_level)
+            .compression_threads(opts.compression_threads)
+            .chunk_size(None)
+            .profile("grainflow")
+            .library(concat!("grainflow-analyzer/", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::with_capacity(1 << 20, file))
+            .with_context(|| format!("starting recording {}", path.display()))?;
+        Ok(McapRecorder {
+            path: path.to_path_buf(),
+            opts,
+            writer: Some(writer),
+            channels: None,
+            reports: BTreeMap::new(),
+            sequence: 0,
+            last_time_ns: 0,
+            buf: Vec::new(),
+            stats: RecorderStats::default(),
+            failed: false,
+        })
+    }
+
+    /// The file being written.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// What was written so far.
+    pub fn stats(&self) -> RecorderStats {
+        self.stats
+    }
+
+    fn err(&self, what: &str, e: impl std::fmt::Display) -> anyhow::Error {
+        anyhow!("recording {}: {what}: {e}", self.path.display())
+    }
+
+    fn writer(&mut self) -> anyhow::Result<&mut mcap::Writer<BufWriter<File>>> {
+        if self.failed {
+            bail!("recording {}: an earlier write failed", self.path.display());
+        }
+        match self.writer.as_mut() {
+            Some(w) => Ok(w),
+            None => bail!("recording {}: already closed", self.path.display()),
+        }
+    }
+
+    fn check<T>(&mut self, what: &str, r: mcap::McapResult<T>) -> anyhow::Result<T> {
+        r.map_err(|e| {
+            self.failed = true;
+            self.err(what, e)
+        })
+    }
+
+    fn add_channels(&mut self) -> anyhow::Result<Channels> {
+        if let Some(c) = self.channels {
+            return Ok(c);
+        }
+        let fds = proto::FILE_DESCRIPTOR_SET;
+        let no_meta = BTreeMap::new();
+        let point_cloud = self.opts.point_cloud;
+        let w = self.writer()?;
+        let r = (|| -> mcap::McapResult<Channels> {
+            let header_s = w.add_schema(names::FRAME_HEADER, "protobuf", fds)?;
+            let packed_s = w.add_schema(names::PACKED_RECORDS, "protobuf", fds)?;
+            let thermo_s = w.add_schema(names::THERMO, "protobuf", fds)?;
+            let report_s = w.add_schema(names::REPORT, "protobuf", fds)?;
+            let header = w.add_channel(header_s, topics::HEADER, "protobuf", &no_meta)?;
+            let grains = w.add_channel(packed_s, topics::GRAINS, "protobuf", &no_meta)?;
+            let contacts = w.add_channel(packed_s, topics::CONTACTS, "protobuf", &no_meta)?;
+            let thermo = w.add_channel(thermo_s, topics::THERMO, "protobuf", &no_meta)?;
+            let point_cloud = if point_cloud {
+                let s = w.add_schema(names::POINT_CLOUD, "protobuf", fds)?;
+                Some(w.add_channel(s, topics::POINT_CLOUD, "protobuf", &no_meta)?)
+            } else {
+                None
+            };
+            Ok(Channels {
+                header,
+                grains,
+                contacts,
+                thermo,
+                point_cloud,
+                report_schema: report_s,
+            })
+        })();
+        let c = self.check("adding the channels", r)?;
+        self.channels = Some(c);
+        Ok(c)
+    }
+
+    fn time_ns(&mut self, time: f64) -> u64 {
+        self.last_time_ns = self.last_time_ns.max(sim_time_ns(time));
+        self.last_time_ns
+    }
+
+    /// Encodes `msg` and writes it on `channel` at `log_time`.
+    fn put(&mut self, channel: u16, log_time: u64, msg: &impl Message) -> anyhow::Result<()> {
+        let mut buf = std::mem::take(&mut self.buf);
+        buf.clear();
+        msg.encode(&mut buf)
+            .map_err(|e| self.err("encoding a message", e))?;
+        let header = MessageHeader {
+            channel_id: channel,
+            sequence: self.sequence,
+            log_time,
+            publish_time: log_time,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        let w = self.writer()?;
+        let r = w.write_to_known_channel(&header, &buf);
+        self.buf = buf;
+        self.check("writing a message", r)
+    }
+
+    fn metadata(&mut self, name: &str, metadata: BTreeMap<String, String>) -> anyhow::Result<()> {
+        let w = self.writer()?;
+        let r = w.write_metadata(&Metadata {
+            name: name.to_string(),
+            metadata,
+        });
+        self.check("writing metadata", r)
+    }
+
+    /// Adds an analyzer report (`name`: `profiles`, `summary` or another
+    /// `[A-Za-z0-9_-]` name) as a `grainflow.Report` message on topic
+    /// `/grainflow/<name>`, at the time of the last frame. Before
+    /// [`close`](Self::close) (see [`RecordOptions::defer_close`]).
+    pub fn write_report(&mut self, name: &str, json: &serde_json::Value) -> anyhow::Result<()> {
+        let valid = !name.is_empty()
+            && name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+            && ![
+                "header",
+                "grains",
+                "contacts",
+                "thermo",
+                "grains_pointcloud",
+            ]
+            .contains(&name);
+        if !valid {
+            bail!(
+                "recording {}: invalid report name {name:?} (letters, digits, '_', '-'; not a frame channel)",
+                self.path.display()
+            );
+        }
+        let c = self.add_channels()?;
+        let channel = match self.reports.get(name) {
+            Some(&id) => id,
+            None => {
+                let topic = format!("{}{name}", topics::REPORT_PREFIX);
+                let w = self.writer()?;
+                let r = w.add_channel(c.report_schema, &topic, "protobuf", &BTreeMap::new());
+                let id = self.check("adding a report channel", r)?;
+                self.reports.insert(name.to_string(), id);
+                id
+            }
+        };
+        let msg = proto::Report {
+            name: name.to_string(),
+            json: serde_json::to_string(json).map_err(|e| self.err("serialising a report", e))?,
+        };
+        let t = self.last_time_ns;
+        self.put(channel, t, &msg)?;
+        let r = self.writer()?.flush();
+        self.check("flushing", r)
+    }
+
+    /// Finalises the file (summary, indexes) if not done yet. Idempotent.
+    pub fn close(&mut self) -> anyhow::Result<()> {
+        if let Some(mut w) = self.writer.take() {
+            if self.failed {
+                bail!(
+                    "recording {}: not finalised after an earlier write error",
+                    self.path.display()
+                );
+            }
+            w.finish().map_err(|e| self.err("writing the summary", e))?;
+            let mut inner = w.into_inner();
+            std::io::Write::flush(&mut inner).map_err(|e| self.err("flushing", e))?;
+        }
+        Ok(())
+    }
+
+    fn point_cloud(&self, h_time: f64, grains: &[GrainRecord]) -> foxglove::PointCloud {
+        let f = |name: &str, offset: usize, t: NumericType| foxglove::PackedElementField {
+            name: name.to_string(),
+            offset: offset as u32,
+            r#type: t as i32,
+        };
+        let p = offset_of!(GrainRecord, position);
+        let v = offset_of!(GrainRecord, velocity);
+        let w = offset_of!(GrainRecord, angular_velocity);
+        use NumericType::{Float64, Uint32};
+        let secs = h_time.max(0.0).floor();
+        foxglove::PointCloud {
+            timestamp: Some(foxglove::Timestamp {
+                seconds: secs as i64,
+                nanos: ((h_time.max(0.0) - secs) * 1e9).round().min(999_999_999.0) as i32,
+            }),
+            frame_id: "grainflow".to_string(),
+            pose: None,
+            point_stride: std::mem::size_of::<GrainRecord>() as u32,
+            fields: vec![
+                f("x", p, Float64),
+                f("y", p + 8, Float64),
+                f("z", p + 16, Float64),
+                f("id", offset_of!(GrainRecord, id), Uint32),
+                f("kind", offset_of!(GrainRecord, kind), Uint32),
+                f("radius", offset_of!(GrainRecord, radius), Float64),
+                f("mass", offset_of!(GrainRecord, mass), Float64),
+                f("vx", v, Float64),
+                f("vy", v + 8, Float64),
+                f("vz", v + 16, Float64),
+                f("wx", w, Float64),
+                f("wy", w + 8, Float64),
+                f("wz", w + 16, Float64),
+            ],
+            data: bytemuck::cast_slice(grains).to_vec(),
+        }
+    }
+}
+
+impl Drop for McapRecorder {
+    fn drop(&mut self) {
+        if self.writer.is_some() && !self.failed {
+            if let Err(e) = self.close() {
+                eprintln!("warning: {e:#}");
+            }
+        }
+    }
+}
+
+impl Consumer for McapRecorder {
+    fn begin(&mut self, info: &RunInfo) -> anyhow::Result<()> {
+        self.add_channels()?;
+        let mut m = BTreeMap::new();
+        m.insert(
+            "software_version".to_string(),
+            env!("CARGO_PKG_VERSION").to_string(),
+        );
+        m.insert("schema_version".to_string(), SCHEMA_VERSION.to_string());
+        m.insert("run_id".to_string(), info.run_id.clone());
+        m.insert("scene".to_string(), info.scene.clone());
+        m.insert("dim".to_string(), info.dim.to_string());
+        m.insert("delivery".to_string(), info.delivery.clone());
+        m.insert(
+            "time_unit".to_string(),
+            "log_time = round(simulation time x 1e9); 1 simulation time unit shows as 1 s"
+                .to_string(),
+        );
+        if let Some(t) = &self.opts.scene_text {
+            m.insert("scene_text".to_string(), t.clone());
+        }
+        if info.schema_version != 0 && info.schema_version != SCHEMA_VERSION {
+            bail!(
+                "recording {}: the source delivers schema version {}, this recorder writes schema version {SCHEMA_VERSION}",
+                self.path.display(),
+                info.schema_version
+            );
+        }
+        self.metadata(META_RUN, m)
+    }
+
+    fn frame(&mut self, f: &Frame<'_>) -> anyhow::Result<Flow> {
+        let c = self.add_channels()?;
+        let h = f.header;
+        let t = self.time_ns(h.time);
+        self.put(c.header, t, &proto::FrameHeader::from(h))?;
+        let g = PackedRecords::pack(h.frame_index, h.step, f.grains);
+        self.put(c.grains, t, &g)?;
+        drop(g);
+        let k = PackedRecords::pack(h.frame_index, h.step, f.contacts);
+        self.put(c.contacts, t, &k)?;
+        drop(k);
+        if let Some(pc) = c.point_cloud {
+            let msg = self.point_cloud(h.time, f.grains);
+            self.put(pc, t, &msg)?;
+        }
+        let r = self.writer()?.flush();
+        self.check("ending a chunk", r)?;
+        self.stats.frames += 1;
+        self.stats.raw_bytes += (std::mem::size_of_val(h)
+            + std::mem::size_of_val(f.grains)
+            + std::mem::size_of_val(f.contacts)) as u64;
+        Ok(Flow::Continue)
+    }
+
+    fn thermo(&mut self, rec: &ThermoRecord) -> anyhow::Result<Flow> {
+        let c = self.add_channels()?;
+        let t = self.time_ns(rec.time);
+        self.put(c.thermo, t, &proto::Thermo::from(rec))?;
+        self.stats.thermo += 1;
+        Ok(Flow::Continue)
+    }
+
+    fn finish(&mut self, end: &End, stats: &SourceStats) -> anyhow::Result<()> {
+        if self.writer.is_none() || self.failed {
+            return self.close();
+        }
+        let mut m = BTreeMap::new();
+        let (kind, step, reason) = match end {
+            End::Marker { step, reason } => ("marker", Some(*step), reason.clone()),
+            End::PublisherLost { last_step } => ("publisher_lost", *last_step, String::new()),
+            End::Stopped => ("stopped", None, String::new()),
+            End::EndOfFile { complete } => (
+                "end_of_file",
+                None,
+                if *complete { "complete" } else { "truncated" }.to_string(),
+            ),
+        };
+        m.insert("end".to_string(), kind.to_string());
+        if let Some(s) = step {
+            m.insert("step".to_string(), s.to_string());
+        }
+        m.insert("reason".to_string(), reason);
+        m.insert("frames".to_string(), self.stats.frames.to_string());
+        m.insert("thermo".to_string(), self.stats.thermo.to_string());
+        m.insert("source_frames".to_string(), stats.frames.to_string());
+        m.insert("missed".to_string(), stats.missed.to_string());
+        if let Some(f) = stats.first_frame {
+            m.insert("first_frame".to_string(), f.to_string());
+        }
+        m.insert("thermo_missed".to_string(), stats.thermo_missed.to_string());
+        self.metadata(META_END, m)?;
+        let r = self.writer()?.flush();
+        self.check("flushing", r)?;
+        if self.opts.defer_close {
+            Ok(())
+        } else {
+            self.close()
+        }
+    }
+}

@@ -93,10 +93,13 @@ fn lossless_500_frames_arrive_in_order_and_intact() {
     // Contacts of the last frame: as many as the simulator counted at the end.
     let summary: serde_json::Value =
         serde_json::from_str(&text(&dir.join(format!("{run}-summary.json")))).unwrap();
-    assert_eq!(
-        last["contacts"].as_array().unwrap().len() as u64,
-        summary["contacts"].as_u64().unwrap()
-    );
+    let touching = last["contacts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c["overlap"].as_f64().unwrap() > 0.0)
+        .count();
+    assert_eq!(touching as u64, summary["contacts"].as_u64().unwrap());
     assert_eq!(summary["publish"]["frames"], 500);
 }
 

@@ -184,7 +184,10 @@ pub struct GrainRecord {
     pub angular_velocity: [f64; 3],
 }
 
-/// One contact with positive overlap (SPEC §5).
+/// One contact (SPEC §5): every contact with positive overlap, and the
+/// contacts that opened during the frame's step (overlap ≤ 0, zero force)
+/// whose dissipation in that step is non-zero, so that the contacts'
+/// dissipation adds up to the simulator's dissipation rate.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable, ZeroCopySend)]
 #[type_name("grainflow::ContactRecord")]
@@ -346,7 +349,10 @@ pub fn split_payload_uninit(
     words: &mut [MaybeUninit<u64>],
     grains: usize,
     contacts: usize,
-) -> (&mut [MaybeUninit<GrainRecord>], &mut [MaybeUninit<ContactRecord>]) {
+) -> (
+    &mut [MaybeUninit<GrainRecord>],
+    &mut [MaybeUninit<ContactRecord>],
+) {
     assert_eq!(words.len(), payload_words(grains, contacts));
     let (g, c) = words.split_at_mut(grains * GRAIN_WORDS);
     // SAFETY: `MaybeUninit<T>` has no validity invariant, so any memory of the
@@ -358,7 +364,10 @@ pub fn split_payload_uninit(
     // mutably for their lifetime, so no alias exists.
     unsafe {
         (
-            std::slice::from_raw_parts_mut(g.as_mut_ptr().cast::<MaybeUninit<GrainRecord>>(), grains),
+            std::slice::from_raw_parts_mut(
+                g.as_mut_ptr().cast::<MaybeUninit<GrainRecord>>(),
+                grains,
+            ),
             std::slice::from_raw_parts_mut(
                 c.as_mut_ptr().cast::<MaybeUninit<ContactRecord>>(),
                 contacts,

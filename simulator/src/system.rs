@@ -368,6 +368,11 @@ fn pair_leaf<D: Dim, const FRICTION: bool, const RECORD: bool>(
                     let dd = contact::open::<D::Vector, FRICTION>(law, v_old, h, sp);
                     a.diss.dashpot += dd.dashpot;
                     a.diss.stiffness += dd.stiffness;
+                    if RECORD {
+                        out.diss[kk] = dd;
+                    }
+                } else if RECORD {
+                    out.diss[kk] = Dissipation::default();
                 }
                 // Zero pair force: the gather then needs no contact test.
                 out.force[kk] = D::Vector::default();
@@ -660,8 +665,14 @@ impl<D: Dim> System<D> {
     /// Enables per-contact dissipation records (for frames).
     pub fn set_record(&mut self, on: bool) {
         self.record = on;
-        if on && self.pair_diss.len() != self.nl.len() {
-            self.pair_diss = vec![Dissipation::default(); self.nl.len()];
+        // The pair pass expects the records to be sized to the list when on
+        // and empty when off (it splits them with the list); clearing keeps
+        // the capacity, so toggling allocates nothing after the first time.
+        if !on {
+            self.pair_diss.clear();
+        } else if self.pair_diss.len() != self.nl.len() {
+            self.pair_diss.clear();
+            self.pair_diss.resize(self.nl.len(), Dissipation::default());
         }
     }
 
@@ -1235,20 +1246,32 @@ impl<D: Dim> System<D> {
         }
     }
 
-    /// Number of grain–grain contacts with positive overlap, i.e. of the
-    /// contacts [`System::for_each_contact`] visits (flat-wall contacts are
-    /// not included; [`System::contact_count`] includes them).
+    /// Number of the grain–grain contacts [`System::for_each_contact`]
+    /// visits (flat-wall contacts are not included; [`System::contact_count`]
+    /// includes them).
     pub fn pair_contact_count(&self) -> u64 {
-        self.hist.iter().filter(|h| h.overlap > 0.0).count() as u64
+        if self.record && self.pair_diss.len() == self.hist.len() {
+            self.hist
+                .iter()
+                .zip(&self.pair_diss)
+                .filter(|(h, d)| h.overlap > 0.0 || d.total() != 0.0)
+                .count() as u64
+        } else {
+            self.hist.iter().filter(|h| h.overlap > 0.0).count() as u64
+        }
     }
 
-    /// Visits every contact with positive overlap: `(i, j, force on i, ℓ_i, ℓ_j,
-    /// overlap, dissipation over the last step (if recording), sliding)`, storage indices.
+    /// Visits every contact with positive overlap and, while recording, every
+    /// contact that opened during the last step with a non-zero dissipation
+    /// in it (overlap ≤ 0, zero force; without them the contacts' dissipation
+    /// would not add up to the step's): `(i, j, force on i, ℓ_i, ℓ_j, overlap,
+    /// dissipation over the last step (if recording), sliding)`, storage indices.
     pub fn for_each_contact(&self, mut f: impl FnMut(ContactView<D>)) {
         for i in 0..self.len() {
             for k in self.nl.start[i] as usize..self.nl.start[i + 1] as usize {
                 let h = &self.hist[k];
-                if h.overlap <= 0.0 {
+                let diss = self.pair_diss.get(k).copied().unwrap_or_default();
+                if h.overlap <= 0.0 && diss.total() == 0.0 {
                     continue;
                 }
                 let e = self.nl.entries[k];
@@ -1262,7 +1285,7 @@ impl<D: Dim> System<D> {
                     branch_i: n * (-(self.radius[i] - 0.5 * h.overlap)),
                     branch_j: n * (self.radius[j] - 0.5 * h.overlap),
                     overlap: h.overlap,
-                    dissipation: self.pair_diss.get(k).copied().unwrap_or_default(),
+                    dissipation: diss,
                     sliding: h.sliding,
                 });
             }

@@ -296,8 +296,8 @@ const _: () = {
     assert!(align_of::<GrainRecord>() == 8);
     assert!(align_of::<ContactRecord>() == 8);
     assert!(align_of::<ThermoRecord>() == 8);
-    assert!(size_of::<GrainRecord>() % 8 == 0);
-    assert!(size_of::<ContactRecord>() % 8 == 0);
+    assert!(size_of::<GrainRecord>().is_multiple_of(8));
+    assert!(size_of::<ContactRecord>().is_multiple_of(8));
 };
 
 /// Payload words of a frame with `grains` grains and `contacts` contacts.

@@ -106,7 +106,7 @@ enum Command {
         allow_large_dt: bool,
     },
     /// Run a scene.
-    Run(RunArgs),
+    Run(Box<RunArgs>),
     /// Benchmark: grain-steps per second and ledger drift against dt.
     Bench {
         /// Smaller cells (a quick look; not the reported figures).
@@ -131,7 +131,7 @@ where
             scene,
             allow_large_dt,
         } => check(&scene, allow_large_dt),
-        Command::Run(args) => run_cmd(args),
+        Command::Run(args) => run_cmd(*args),
         Command::Bench { quick, cache_dir } => {
             let dir = cache_dir.or_else(default_cache_dir);
             crate::bench::run_all(quick, dir.as_deref()).map_err(anyhow::Error::msg)

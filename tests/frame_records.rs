@@ -53,7 +53,16 @@ fn contact_dissipation_records_toggled_per_frame_sum_to_the_step_dissipation() {
             );
         }
     }
-    assert!(s.rebuilds - rebuilds0 >= 6, "no rebuilds between frames in {k} steps");
-    assert!(recorded > 100 && checked_parts > recorded, "{recorded} {checked_parts}");
-    println!("{k} steps, {recorded} recorded, {} rebuilds", s.rebuilds - rebuilds0);
+    assert!(
+        s.rebuilds - rebuilds0 >= 6,
+        "no rebuilds between frames in {k} steps"
+    );
+    assert!(
+        recorded > 100 && checked_parts > recorded,
+        "{recorded} {checked_parts}"
+    );
+    println!(
+        "{k} steps, {recorded} recorded, {} rebuilds",
+        s.rebuilds - rebuilds0
+    );
 }

@@ -49,16 +49,32 @@ fn lossless_500_frames_arrive_in_order_and_intact() {
             fin.to_str().unwrap(),
         ],
     );
-    assert_eq!(wait(&mut sim, "simulator", T), 0, "{}", text(&dir.join(format!("{run}-sim.err"))));
-    assert_eq!(wait(&mut an, "analyzer", T), 0, "{}", text(&dir.join(format!("{run}-an.err"))));
+    assert_eq!(
+        wait(&mut sim, "simulator", T),
+        0,
+        "{}",
+        text(&dir.join(format!("{run}-sim.err")))
+    );
+    assert_eq!(
+        wait(&mut an, "analyzer", T),
+        0,
+        "{}",
+        text(&dir.join(format!("{run}-an.err")))
+    );
     let log = json_lines(&dir.join(format!("{run}-frames.jsonl")));
     let fr = frames(&log);
     assert_eq!(fr.len(), 500);
     for (k, f) in fr.iter().enumerate() {
         assert_eq!(f["frame"], k as u64, "frame order");
         assert_eq!(f["step"], k as u64 + 1, "one frame per step");
-        assert_ne!(f["header_checksum"], 0u64, "the simulator computed a checksum");
-        assert_eq!(f["checksum"], f["header_checksum"], "frame {k}: payload changed in transit");
+        assert_ne!(
+            f["header_checksum"], 0u64,
+            "the simulator computed a checksum"
+        );
+        assert_eq!(
+            f["checksum"], f["header_checksum"],
+            "frame {k}: payload changed in transit"
+        );
     }
     let end = end_line(&log);
     assert_eq!(end["missed"], 0);
@@ -86,7 +102,10 @@ fn lossless_500_frames_arrive_in_order_and_intact() {
             "grain {}",
             a["id"]
         );
-        assert_eq!(a["radius"].as_f64().unwrap() * 2.0, b["diameter"].as_f64().unwrap());
+        assert_eq!(
+            a["radius"].as_f64().unwrap() * 2.0,
+            b["diameter"].as_f64().unwrap()
+        );
         compared += 1;
     }
     assert!(compared > 150);
@@ -141,7 +160,14 @@ fn subscriber_joining_midway_gets_the_rest_and_ctrl_c_ends_the_run() {
         &small_scene(),
         &run,
         &dir,
-        &["--frames-every", "1", "--steps", "100000000", "--subscribers", "0"],
+        &[
+            "--frames-every",
+            "1",
+            "--steps",
+            "100000000",
+            "--subscribers",
+            "0",
+        ],
     );
     let err = dir.join(format!("{run}-sim.err"));
     let t0 = std::time::Instant::now();
@@ -161,13 +187,21 @@ fn subscriber_joining_midway_gets_the_rest_and_ctrl_c_ends_the_run() {
         .unwrap();
     assert!(st.success());
     assert_eq!(wait(&mut sim, "simulator", T), 130, "{}", text(&err));
-    assert_eq!(wait(&mut an, "analyzer", T), 0, "{}", text(&dir.join(format!("{run}-an.err"))));
+    assert_eq!(
+        wait(&mut an, "analyzer", T),
+        0,
+        "{}",
+        text(&dir.join(format!("{run}-an.err")))
+    );
     let l = json_lines(&log);
     let fr = frames(&l);
     let first = fr[0]["frame"].as_u64().unwrap();
     let end = end_line(&l);
     assert!(first > 0, "joined after the first frame");
-    assert!(end["end"].as_str().unwrap().contains("interrupted"), "{end}");
+    assert!(
+        end["end"].as_str().unwrap().contains("interrupted"),
+        "{end}"
+    );
     assert_eq!(end["first_frame"], first);
     assert_eq!(end["missed"], 0, "lossless after joining");
     let summary: serde_json::Value =
@@ -176,7 +210,10 @@ fn subscriber_joining_midway_gets_the_rest_and_ctrl_c_ends_the_run() {
     let published = summary["publish"]["frames"].as_u64().unwrap();
     assert_eq!(fr.len() as u64, published - first);
     for w in fr.windows(2) {
-        assert_eq!(w[1]["frame"].as_u64().unwrap(), w[0]["frame"].as_u64().unwrap() + 1);
+        assert_eq!(
+            w[1]["frame"].as_u64().unwrap(),
+            w[0]["frame"].as_u64().unwrap() + 1
+        );
     }
 }
 
@@ -202,7 +239,12 @@ fn lossy_slow_subscriber_counts_its_gaps() {
         ],
     );
     assert_eq!(wait(&mut sim, "simulator", T), 0);
-    assert_eq!(wait(&mut an, "analyzer", T), 0, "{}", text(&dir.join(format!("{run}-an.err"))));
+    assert_eq!(
+        wait(&mut an, "analyzer", T),
+        0,
+        "{}",
+        text(&dir.join(format!("{run}-an.err")))
+    );
     let log = json_lines(&dir.join(format!("{run}-frames.jsonl")));
     let fr = frames(&log);
     let end = end_line(&log);
@@ -257,16 +299,27 @@ fn killed_simulator_is_noticed_and_the_next_run_starts_clean() {
     let code = wait(&mut an, "analyzer after SIGKILL", Duration::from_secs(30));
     let noticed = t_kill.elapsed();
     let err = text(&dir.join(format!("{run}-an.err")));
-    assert_eq!(code, 3, "distinct exit status for a vanished simulator: {err}");
+    assert_eq!(
+        code, 3,
+        "distinct exit status for a vanished simulator: {err}"
+    );
     assert!(err.contains("vanished"), "{err}");
     let l = json_lines(&log);
-    assert!(end_line(&l)["end"].as_str().unwrap().contains("PublisherLost"));
+    assert!(end_line(&l)["end"]
+        .as_str()
+        .unwrap()
+        .contains("PublisherLost"));
     println!("SIGKILL noticed after {:.2} s", noticed.as_secs_f64());
     // The same run id again: the dead process's resources are cleaned up.
     let dir2 = scratch("sigkill2");
     let mut an = spawn_analyzer(&run, &dir2, &[]);
     std::thread::sleep(Duration::from_millis(300));
-    let mut sim = spawn_sim(&small_scene(), &run, &dir2, &["--frames-every", "10", "--steps", "200"]);
+    let mut sim = spawn_sim(
+        &small_scene(),
+        &run,
+        &dir2,
+        &["--frames-every", "10", "--steps", "200"],
+    );
     assert_eq!(
         wait(&mut sim, "second simulator", T),
         0,
@@ -285,9 +338,24 @@ fn two_concurrent_runs_stay_separate() {
     let mut aa = spawn_analyzer(&ra, &dir, &[]);
     let mut ab = spawn_analyzer(&rb, &dir, &[]);
     std::thread::sleep(Duration::from_millis(300));
-    let mut sa = spawn_sim(&small_scene(), &ra, &dir, &["--frames-every", "2", "--steps", "400"]);
-    let mut sb = spawn_sim(&small_scene(), &rb, &dir, &["--frames-every", "5", "--steps", "400"]);
-    for (c, w) in [(&mut sa, "sim a"), (&mut sb, "sim b"), (&mut aa, "an a"), (&mut ab, "an b")] {
+    let mut sa = spawn_sim(
+        &small_scene(),
+        &ra,
+        &dir,
+        &["--frames-every", "2", "--steps", "400"],
+    );
+    let mut sb = spawn_sim(
+        &small_scene(),
+        &rb,
+        &dir,
+        &["--frames-every", "5", "--steps", "400"],
+    );
+    for (c, w) in [
+        (&mut sa, "sim a"),
+        (&mut sb, "sim b"),
+        (&mut aa, "an a"),
+        (&mut ab, "an b"),
+    ] {
         assert_eq!(wait(c, w, T), 0, "{w}");
     }
     for (r, n, every) in [(&ra, 200, 2), (&rb, 80, 5)] {
@@ -309,7 +377,14 @@ fn subscriber_of_another_schema_version_refuses_to_connect() {
         &small_scene(),
         &run,
         &dir,
-        &["--frames-every", "10", "--steps", "100", "--wait-subscribers", "60"],
+        &[
+            "--frames-every",
+            "10",
+            "--steps",
+            "100",
+            "--wait-subscribers",
+            "60",
+        ],
     );
     let opts = LiveOptions {
         run_id: Some(RunId::new(&run).unwrap()),
@@ -321,7 +396,9 @@ fn subscriber_of_another_schema_version_refuses_to_connect() {
         Ok(_) => panic!("connected despite a schema mismatch"),
         Err(e) => e,
     };
-    let m = e.downcast_ref::<SchemaMismatch>().expect("a SchemaMismatch error");
+    let m = e
+        .downcast_ref::<SchemaMismatch>()
+        .expect("a SchemaMismatch error");
     assert_eq!((m.ours, m.theirs), (SCHEMA_VERSION + 1, SCHEMA_VERSION));
     let msg = e.to_string();
     assert!(

@@ -3,23 +3,26 @@
 //! `grainflow analyze ...` both call [`main_with`].
 //!
 //! Exit status: 0 the run ended with the simulator's end-of-run marker
-//! (completed or interrupted) or the user stopped the analyzer; 1 an error
-//! (bad input, schema mismatch, transport failure); 2 bad command line;
-//! 3 the simulator vanished without an end-of-run marker (killed); 4 the
-//! simulator reported a failed run.
+//! (completed or interrupted), the user stopped the analyzer, or a replay
+//! read a complete recording; 1 an error (bad input, schema mismatch,
+//! transport failure); 2 bad command line; 3 the simulator vanished without
+//! an end-of-run marker (killed); 4 the simulator reported a failed run;
+//! 5 a replayed recording was truncated (every complete chunk was read).
 
-use anyhow::{Context, Result};
-use clap::{Parser, Subcommand};
 use crate::analysis::{Analysis, Fluctuation, Settings, StartPolicy, Targets};
 use crate::framelog::FrameLog;
+use crate::record::cli as reccli;
+use crate::record::McapRecorder;
 use crate::report;
-use std::io::{IsTerminal, Write};
-use std::time::Instant;
 use crate::source::live::{LiveOptions, LiveSource};
 use crate::source::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats};
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
 use grainflow_schemas::{service, RunId, ThermoRecord};
+use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 use std::time::Duration;
+use std::time::Instant;
 
 /// Exit status when the publisher vanished without an end-of-run marker.
 const EXIT_PUBLISHER_LOST: i32 = 3;
@@ -41,6 +44,13 @@ struct Cli {
 enum Command {
     /// Attach to a running (or not yet started) simulator.
     Live(LiveArgs),
+    /// Record a run into an MCAP file (a recorder process beside the analyzer).
+    Record(reccli::RecordArgs),
+    /// Run the analyzer on a recording, as fast as it can.
+    Replay(ReplayCmd),
+    /// Describe a recording: channels, counts, frames, time range, run, scene,
+    /// schema version.
+    Info(reccli::InfoArgs),
     /// Benchmark the frame transport against a Unix-socket baseline.
     BenchTransport(crate::bench::TransportBenchArgs),
 }
@@ -67,6 +77,8 @@ struct LiveArgs {
     last_frame: Option<PathBuf>,
     #[command(flatten)]
     analysis: AnalysisArgs,
+    #[command(flatten)]
+    record: reccli::RecordOutputArgs,
     /// Sleep this many milliseconds after every frame (a deliberately slow
     /// subscriber, for testing lossy delivery).
     #[arg(long, value_name = "MS", hide = true)]
@@ -83,6 +95,9 @@ where
     let cli = Cli::parse_from(args);
     let r = match cli.command {
         Command::Live(a) => live(a),
+        Command::Record(a) => reccli::record(&a),
+        Command::Replay(a) => replay(a),
+        Command::Info(a) => reccli::info(&a),
         Command::BenchTransport(a) => crate::bench::transport(&a).map(|()| 0),
     };
     match r {
@@ -246,8 +261,11 @@ impl LiveReport {
     pub fn write_outputs(&self) -> Result<()> {
         let Some(d) = &self.out else { return Ok(()) };
         let p = d.join("profiles.json");
-        std::fs::write(&p, serde_json::to_string_pretty(&self.analysis.profiles_json())?)
-            .with_context(|| format!("writing {}", p.display()))?;
+        std::fs::write(
+            &p,
+            serde_json::to_string_pretty(&self.analysis.profiles_json())?,
+        )
+        .with_context(|| format!("writing {}", p.display()))?;
         let p = d.join("report.json");
         std::fs::write(&p, serde_json::to_string_pretty(&self.analysis.report())?)
             .with_context(|| format!("writing {}", p.display()))?;
@@ -281,6 +299,33 @@ impl Consumer for LiveReport {
             self.draw(s);
         }
         self.write_outputs()
+    }
+}
+
+/// `replay FILE [analysis options]`.
+#[derive(clap::Args)]
+struct ReplayCmd {
+    #[command(flatten)]
+    replay: reccli::ReplayArgs,
+    #[command(flatten)]
+    analysis: AnalysisArgs,
+}
+
+fn replay(a: ReplayCmd) -> Result<i32> {
+    let mut report = LiveReport::new(&a.analysis)?;
+    reccli::replay(&a.replay, &mut report)
+}
+
+/// The recorder of `live --record`, finalised after the analysis has added
+/// its reports (profiles, summary) to the recording.
+fn live_recorder(a: &reccli::RecordOutputArgs) -> Result<Option<McapRecorder>> {
+    match &a.record {
+        Some(p) => {
+            let mut o = a.options.options()?;
+            o.defer_close = true;
+            Ok(Some(McapRecorder::create(p, o)?))
+        }
+        None => Ok(None),
     }
 }
 
@@ -373,8 +418,19 @@ fn live(a: LiveArgs) -> Result<i32> {
         l.last_frame_path = a.last_frame.clone();
         consumers.push(l);
     }
+    let mut recorder = live_recorder(&a.record)?;
+    if let Some(r) = recorder.as_mut() {
+        consumers.push(r);
+    }
     let mut tee = Tee(consumers);
-    let (end, stats) = source.run(&mut tee)?;
+    let result = source.run(&mut tee);
+    drop(tee);
+    if let Some(mut r) = recorder {
+        r.write_report("profiles", &report.analysis.profiles_json())?;
+        r.write_report("summary", &serde_json::to_value(report.analysis.report())?)?;
+        r.close()?;
+    }
+    let (end, stats) = result?;
     eprintln!(
         "run {} ended: {:?}; {} frames received, {} missed, {} thermo records",
         source.run_id(),

@@ -247,7 +247,10 @@ mod tests {
     fn bad_values_are_refused() {
         let base = "version = 1\nname = \"a\"\nscene = \"s.toml\"\n";
         for (extra, key) in [
-            ("[simulator]\ndelivery = \"sometimes\"\n", "simulator.delivery"),
+            (
+                "[simulator]\ndelivery = \"sometimes\"\n",
+                "simulator.delivery",
+            ),
             ("[analyzer]\nstart = \"later\"\n", "analyzer.start"),
             ("[analyzer]\nbin_spacing = -1.0\n", "analyzer.bin_spacing"),
             ("[simulator]\nframes_every = 0\n", "simulator.frames_every"),

@@ -3,6 +3,8 @@
 //!
 //! * `grainflow` (no arguments): the embedded quickstart launch file.
 //! * `grainflow launch FILE [--steps N] [--run-dir DIR] [--stop-when converged]`.
+//! * `grainflow check FILE`: the launch file parses and its scene passes
+//!   `grainflow-sim check`.
 //! * `grainflow sim ...` and `grainflow analyze ...`: the simulator's and the
 //!   analyzer's own command lines (`grainflow-sim`, `grainflow-analyze`); the
 //!   launcher starts its two processes this way, so one binary is enough.
@@ -51,13 +53,14 @@ fn main() {
 /// Options of `grainflow launch`.
 #[derive(Debug, Default)]
 struct LaunchArgs {
+    check_only: bool,
     file: Option<PathBuf>,
     steps: Option<u64>,
     run_dir: Option<PathBuf>,
     stop_when_converged: bool,
 }
 
-const USAGE: &str = "usage: grainflow [launch FILE [--steps N] [--run-dir DIR] [--stop-when converged]]\n       grainflow sim ...      (the simulator's command line)\n       grainflow analyze ...  (the analyzer's command line)";
+const USAGE: &str = "usage: grainflow [launch FILE [--steps N] [--run-dir DIR] [--stop-when converged]]\n       grainflow check FILE   (validate a launch file and its scene)\n       grainflow sim ...      (the simulator's command line)\n       grainflow analyze ...  (the analyzer's command line)";
 
 fn parse_args(args: &[std::ffi::OsString]) -> Result<Option<LaunchArgs>> {
     let a: Vec<String> = args
@@ -75,6 +78,7 @@ fn parse_args(args: &[std::ffi::OsString]) -> Result<Option<LaunchArgs>> {
             return Ok(None);
         }
         "launch" => {}
+        "check" => out.check_only = true,
         other => bail!("unknown command {other:?}\n{USAGE}"),
     }
     let mut i = 1;
@@ -94,7 +98,10 @@ fn parse_args(args: &[std::ffi::OsString]) -> Result<Option<LaunchArgs>> {
             }
             "--stop-when" => {
                 if val(i)? != "converged" {
-                    bail!("--stop-when {}: the only condition is \"converged\"", a[i + 1]);
+                    bail!(
+                        "--stop-when {}: the only condition is \"converged\"",
+                        a[i + 1]
+                    );
                 }
                 out.stop_when_converged = true;
                 i += 1;
@@ -110,7 +117,7 @@ fn parse_args(args: &[std::ffi::OsString]) -> Result<Option<LaunchArgs>> {
         i += 1;
     }
     if out.file.is_none() {
-        bail!("launch needs a FILE\n{USAGE}");
+        bail!("{} needs a FILE\n{USAGE}", a[0]);
     }
     Ok(Some(out))
 }
@@ -119,7 +126,7 @@ fn real_main(args: &[std::ffi::OsString]) -> Result<i32> {
     let Some(la) = parse_args(args)? else {
         return Ok(0);
     };
-    let (launch, launch_text, scene_text, scene_origin) = match &la.file {
+    let (launch, launch_text, scene_text, scene_origin, scene_file) = match &la.file {
         None => {
             let l = LaunchFile::parse(QUICKSTART_LAUNCH, "launch/quickstart.toml (embedded)")?;
             (
@@ -127,30 +134,74 @@ fn real_main(args: &[std::ffi::OsString]) -> Result<i32> {
                 QUICKSTART_LAUNCH.to_string(),
                 QUICKSTART_SCENE.to_string(),
                 "launch/scenes/quickstart.toml (embedded)".to_string(),
+                None,
             )
         }
         Some(p) => {
             let l = LaunchFile::load(p)?;
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("reading {}", p.display()))?;
-            let (scene, origin) = match (&l.scene, &l.scene_inline) {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            let (scene, origin, scene_path) = match (&l.scene, &l.scene_inline) {
                 (Some(s), _) => {
                     let sp = p.parent().unwrap_or(Path::new(".")).join(s);
-                    (
-                        std::fs::read_to_string(&sp).with_context(|| {
-                            format!("{}: scene = {:?}: cannot read {}", p.display(), s, sp.display())
-                        })?,
-                        sp.display().to_string(),
-                    )
+                    let text = std::fs::read_to_string(&sp).with_context(|| {
+                        format!(
+                            "{}: scene = {:?}: cannot read {}",
+                            p.display(),
+                            s,
+                            sp.display()
+                        )
+                    })?;
+                    (text, sp.display().to_string(), Some(sp))
                 }
-                (None, Some(inline)) => (inline.clone(), format!("{} (scene_inline)", p.display())),
+                (None, Some(inline)) => (
+                    inline.clone(),
+                    format!("{} (scene_inline)", p.display()),
+                    None,
+                ),
                 (None, None) => unreachable!("checked by LaunchFile::parse"),
             };
-            (l, text, scene, origin)
+            (l, text, scene, origin, scene_path)
         }
     };
     // The scene must parse before anything starts.
     let scene = grainflow_sim::scene::Scene::parse(&scene_text, &scene_origin)?;
+    let exe = std::env::current_exe().context("locating the grainflow executable")?;
+    if la.check_only {
+        // An inline scene is checked from a copy named after the launch file.
+        let (path, tmp) = match &scene_file {
+            Some(p) => (p.clone(), None),
+            None => {
+                let t = std::env::temp_dir().join(format!(
+                    "{}-scene_inline-{}.toml",
+                    launch.name,
+                    std::process::id()
+                ));
+                std::fs::write(&t, &scene_text)
+                    .with_context(|| format!("writing {}", t.display()))?;
+                (t.clone(), Some(t))
+            }
+        };
+        let st = Command::new(&exe)
+            .arg("sim")
+            .arg("check")
+            .arg(&path)
+            .status();
+        if let Some(t) = tmp {
+            let _ = std::fs::remove_file(t);
+        }
+        let st = st.context("running the scene check")?;
+        return Ok(if st.success() {
+            println!("launch file {} ({}): valid", launch.name, scene_origin);
+            0
+        } else {
+            eprintln!(
+                "grainflow: {}: its scene {scene_origin} failed the check",
+                launch.name
+            );
+            1
+        });
+    }
     let stamp = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_secs())
@@ -170,17 +221,19 @@ fn real_main(args: &[std::ffi::OsString]) -> Result<i32> {
         scene.file.dim,
         dir.display()
     );
-    let exe = std::env::current_exe().context("locating the grainflow executable")?;
     let steps = la.steps.or(launch.simulator.steps);
     let mut an = spawn_analyzer(&exe, &launch, &run_id, &dir, la.stop_when_converged)?;
     let mut sim = spawn_simulator(&exe, &launch, &run_id, &dir, steps)?;
     let an_log = forward_stderr(an.stderr.take(), dir.join("analyzer.log"), true);
     let sim_log = forward_stderr(sim.stderr.take(), dir.join("simulator.log"), false);
-    let (sim_code, an_code, interrupted) = supervise(&mut sim, &mut an, la.stop_when_converged);
+    let (sim_code, an_code, interrupted, an_stopped) =
+        supervise(&mut sim, &mut an, la.stop_when_converged);
     let _ = an_log.join();
     let _ = sim_log.join();
     let sim_ok = matches!(sim_code, Some(0)) || (la.stop_when_converged && sim_code == Some(130));
-    let an_ok = matches!(an_code, Some(0));
+    // An analyzer the launcher stopped because the simulator was gone
+    // without ever publishing has not failed.
+    let an_ok = matches!(an_code, Some(0)) || an_stopped;
     if !sim_ok && !interrupted {
         eprintln!(
             "grainflow: the simulator failed (status {}):\n{}",
@@ -203,6 +256,7 @@ fn real_main(args: &[std::ffi::OsString]) -> Result<i32> {
         "summary.json",
         "profiles.json",
         "report.json",
+        "run.mcap",
         "simulator.log",
         "analyzer.log",
     ] {
@@ -322,7 +376,11 @@ fn signal(child: &Child, sig: &str) {
 /// analyzer noticing (it failed before publishing) gets the analyzer a
 /// SIGTERM after a grace period; with `stop_when_converged`, an analyzer that
 /// ends first stops the simulator with SIGINT.
-fn supervise(sim: &mut Child, an: &mut Child, stop: bool) -> (Option<i32>, Option<i32>, bool) {
+fn supervise(
+    sim: &mut Child,
+    an: &mut Child,
+    stop: bool,
+) -> (Option<i32>, Option<i32>, bool, bool) {
     let mut sim_code: Option<Option<i32>> = None;
     let mut an_code: Option<Option<i32>> = None;
     let mut sim_end: Option<Instant> = None;
@@ -345,7 +403,7 @@ fn supervise(sim: &mut Child, an: &mut Child, stop: bool) -> (Option<i32>, Optio
             }
         }
         if let (Some(s), Some(a)) = (sim_code, an_code) {
-            return (s, a, interrupted);
+            return (s, a, interrupted, term_sent);
         }
         if !forwarded && grainflow_analyzer::source::live::termination_requested() {
             interrupted = true;
@@ -357,7 +415,7 @@ fn supervise(sim: &mut Child, an: &mut Child, stop: bool) -> (Option<i32>, Optio
         // The simulator is gone but the analyzer is still waiting: if it
         // never connected (the simulator failed first), stop it.
         if let (Some(t), None, false) = (sim_end, an_code, term_sent) {
-            if t.elapsed() > Duration::from_secs(10) {
+            if t.elapsed() > Duration::from_secs(3) {
                 signal(an, "-TERM");
                 term_sent = true;
             }

@@ -98,8 +98,7 @@ impl RunId {
     pub fn new(s: &str) -> Result<Self, RunIdError> {
         let ok = !s.is_empty()
             && s.len() <= crate::RUN_ID_LEN
-            && s
-                .bytes()
+            && s.bytes()
                 .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
         if ok {
             Ok(RunId(s.to_string()))
@@ -159,7 +158,8 @@ pub fn config() -> Config {
 /// Builds an attribute key or value from a string (keys and values here are
 /// short literals or numbers; a too long string is cut).
 fn key(s: &str) -> AttributeKey {
-    AttributeKey::try_from(s).unwrap_or_else(|_| AttributeKey::try_from("grainflow.invalid").unwrap())
+    AttributeKey::try_from(s)
+        .unwrap_or_else(|_| AttributeKey::try_from("grainflow.invalid").unwrap())
 }
 
 fn value(s: &str) -> AttributeValue {
@@ -206,7 +206,9 @@ impl FrameServiceInfo {
         for (k, v) in pairs {
             // Seven attributes are within iceoryx2's limit; `define` fails only
             // beyond it.
-            a = a.define(&key(k), &value(&v)).unwrap_or_else(|_| AttributeSpecifier::new());
+            a = a
+                .define(&key(k), &value(&v))
+                .unwrap_or_else(|_| AttributeSpecifier::new());
         }
         a
     }
@@ -259,7 +261,9 @@ pub fn list_runs(cfg: &Config) -> Result<Vec<RunListing>, String> {
         let name = s.static_details.name().as_str().to_string();
         let is_frames = matches!(
             s.static_details.messaging_pattern(),
-            iceoryx2::service::static_config::messaging_pattern::MessagingPattern::PublishSubscribe(_)
+            iceoryx2::service::static_config::messaging_pattern::MessagingPattern::PublishSubscribe(
+                _
+            )
         ) && name.starts_with(&format!("{PREFIX}/"))
             && name.ends_with("/frames");
         if is_frames {

@@ -2,15 +2,15 @@
 //! edge of the simulator. The `grainflow-sim` binary and the launcher's
 //! `grainflow sim ...` both call [`main_with`].
 
-use anyhow::{bail, Context, Result};
-use clap::{Parser, Subcommand};
 use crate::math::{Dim, D2, D3};
-use grainflow_schemas::records::end_reason;
-use grainflow_schemas::{Delivery, RunId};
 use crate::publish::{self, FramePublisher, PublishOptions};
 use crate::run::{self, Observer, RunOptions};
 use crate::scene::{default_cache_dir, Scene};
 use crate::system::System;
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use grainflow_schemas::records::end_reason;
+use grainflow_schemas::{Delivery, RunId};
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -76,10 +76,20 @@ struct PublishArgs {
     #[arg(long, requires = "publish")]
     subscribers: Option<usize>,
     /// Seconds to wait for them.
-    #[arg(long, value_name = "SECS", default_value_t = 60.0, requires = "publish")]
+    #[arg(
+        long,
+        value_name = "SECS",
+        default_value_t = 60.0,
+        requires = "publish"
+    )]
     wait_subscribers: f64,
     /// Lossless: seconds a frame may wait for a full subscriber before the run fails.
-    #[arg(long, value_name = "SECS", default_value_t = 30.0, requires = "publish")]
+    #[arg(
+        long,
+        value_name = "SECS",
+        default_value_t = 30.0,
+        requires = "publish"
+    )]
     send_timeout: f64,
     /// Most subscribers at once (sizes the shared memory).
     #[arg(long, default_value_t = 2, requires = "publish")]

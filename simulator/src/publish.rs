@@ -94,7 +94,9 @@ pub enum PublishError {
         detail: String,
     },
     /// The run id is in use by a live process.
-    #[error("run id {0} is already publishing (another simulator is alive); choose another --run-id")]
+    #[error(
+        "run id {0} is already publishing (another simulator is alive); choose another --run-id"
+    )]
     RunIdInUse(String),
     /// Not enough subscribers arrived in time.
     #[error("run {run}: waited {secs:.1} s for {want} subscriber(s), {have} connected; start `grainflow-analyze live --run-id {run}` or pass --subscribers 0")]
@@ -137,8 +139,11 @@ pub enum PublishError {
 }
 
 type FramePub = iceoryx2::port::publisher::Publisher<ipc::Service, [u64], FrameHeader>;
-type FrameService =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u64], FrameHeader>;
+type FrameService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+    ipc::Service,
+    [u64],
+    FrameHeader,
+>;
 type ThermoPub = iceoryx2::port::publisher::Publisher<ipc::Service, ThermoRecord, ()>;
 
 /// Counters of what was published.
@@ -224,8 +229,12 @@ impl FramePublisher {
             .map_err(|e| transport(&run, "service name", e))?;
         let thermo_name = ServiceName::new(&run.thermo_service())
             .map_err(|e| transport(&run, "service name", e))?;
-        if ipc::Service::does_exist(&frames_name, node.config(), MessagingPattern::PublishSubscribe)
-            .unwrap_or(false)
+        if ipc::Service::does_exist(
+            &frames_name,
+            node.config(),
+            MessagingPattern::PublishSubscribe,
+        )
+        .unwrap_or(false)
         {
             return Err(PublishError::RunIdInUse(run.to_string()));
         }
@@ -462,7 +471,10 @@ impl FramePublisher {
         });
         // `pair_contact_count` and `for_each_contact` select the same pairs
         // (positive overlap); a mismatch would leave words uninitialised.
-        assert_eq!(n as u64, contacts, "contact count changed while writing a frame");
+        assert_eq!(
+            n as u64, contacts,
+            "contact count changed while writing a frame"
+        );
         // SAFETY: `split_payload_uninit` covers the whole payload with exactly
         // `grains` grain slots and `contacts` contact slots, and every slot was
         // written above (the loop over `0..grains` and `n == contacts` checked

@@ -34,7 +34,8 @@ pub fn bin(name: &str) -> PathBuf {
             let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
             let release = dir.file_name().is_some_and(|n| n == "release");
             let mut c = Command::new(cargo);
-            c.current_dir(root()).args(["build", "--bins", "--workspace"]);
+            c.current_dir(root())
+                .args(["build", "--bins", "--workspace"]);
             if release {
                 c.arg("--release");
             }

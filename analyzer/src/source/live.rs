@@ -66,8 +66,11 @@ pub struct SchemaMismatch {
 
 type FrameSub = iceoryx2::port::subscriber::Subscriber<ipc::Service, [u64], FrameHeader>;
 type ThermoSub = iceoryx2::port::subscriber::Subscriber<ipc::Service, ThermoRecord, ()>;
-type FrameService =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u64], FrameHeader>;
+type FrameService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+    ipc::Service,
+    [u64],
+    FrameHeader,
+>;
 
 /// A connected live source.
 pub struct LiveSource {

@@ -1,0 +1,186 @@
+//! End-to-end tests of the launcher (`grainflow launch`), real processes:
+//! simulator and analyzer side by side, the run directory's outputs, Ctrl-C,
+//! a failing simulator, every launch file in `launch/`, and the MCAP
+//! recording replayed offline into the same analysis (identical
+//! profiles.json, issue 5).
+
+mod common;
+
+use common::procs::*;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+const T: Duration = Duration::from_secs(300);
+
+fn grainflow() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_grainflow"));
+    c.env("GRAINFLOW_CACHE", cache_dir());
+    c
+}
+
+fn json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(&text(p)).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+#[test]
+fn launch_file_runs_both_processes_and_leaves_every_output() {
+    let dir = scratch("launch-e2e").join("run");
+    let mut child = grainflow()
+        .arg("launch")
+        .arg(root().join("tests/launch/small.toml"))
+        .arg("--run-dir")
+        .arg(&dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let code = wait(&mut child, "launcher", T);
+    let mut err = String::new();
+    use std::io::Read;
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    assert_eq!(code, 0, "{err}");
+    for f in [
+        "scene.toml",
+        "launch.toml",
+        "thermo.jsonl",
+        "summary.json",
+        "profiles.json",
+        "report.json",
+        "run.mcap",
+        "simulator.log",
+        "analyzer.log",
+    ] {
+        assert!(dir.join(f).exists(), "{f} missing; launcher said:\n{err}");
+    }
+    assert_eq!(
+        text(&dir.join("launch.toml")),
+        text(&root().join("tests/launch/small.toml"))
+    );
+    let thermo = json_lines(&dir.join("thermo.jsonl"));
+    assert_eq!(thermo.last().unwrap()["step"], 3000);
+    let summary = json(&dir.join("summary.json"));
+    assert_eq!(summary["steps"], 3000);
+    assert_eq!(summary["publish"]["frames"], 300);
+    let report = json(&dir.join("report.json"));
+    assert_eq!(report["frames"]["received"], 300);
+    assert_eq!(report["frames"]["missed"], 0);
+    // start = "step:500": frames from step 500 on are used.
+    assert_eq!(report["frames"]["used"], 251);
+    let profiles = json(&dir.join("profiles.json"));
+    let bins = profiles["bins"].as_array().expect("bins");
+    assert!(bins.len() > 10);
+    let phi_max = bins
+        .iter()
+        .filter_map(|b| b["phi"].as_f64())
+        .fold(0.0, f64::max);
+    assert!((0.4..0.75).contains(&phi_max), "phi {phi_max}");
+    assert!(text(&dir.join("analyzer.log")).contains("completed"));
+
+    // Replay of the recording with the same analysis settings: the same
+    // profiles.json, byte for byte.
+    let out2 = dir.join("replayed");
+    let st = grainflow()
+        .args(["analyze", "replay"])
+        .arg(dir.join("run.mcap"))
+        .args(["--start", "step:500", "--quiet", "--out"])
+        .arg(&out2)
+        .stderr(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(st.success());
+    assert_eq!(
+        text(&out2.join("profiles.json")),
+        text(&dir.join("profiles.json")),
+        "replay differs from live"
+    );
+    // `info` sees the frames.
+    let o = grainflow()
+        .args(["analyze", "info", "--json"])
+        .arg(dir.join("run.mcap"))
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let info: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(info["frames"], 300, "{info}");
+}
+
+#[test]
+fn ctrl_c_finalises_both_processes() {
+    let dir = scratch("launch-ctrlc").join("run");
+    let mut child = grainflow()
+        .arg("launch")
+        .arg(root().join("tests/launch/small.toml"))
+        .args(["--steps", "100000000", "--run-dir"])
+        .arg(&dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_lines(&dir.join("thermo.jsonl"), 300, T);
+    let st = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let code = wait(&mut child, "launcher after Ctrl-C", T);
+    assert_eq!(code, 130, "{}", text(&dir.join("analyzer.log")));
+    let summary = json(&dir.join("summary.json"));
+    assert_eq!(summary["stopped_early"], true);
+    let steps = summary["steps"].as_u64().unwrap();
+    assert!(steps >= 3000, "{steps}");
+    let report = json(&dir.join("report.json"));
+    let received = report["frames"]["received"].as_u64().unwrap();
+    assert!(received > 0 && received <= steps / 10);
+    assert!(json(&dir.join("profiles.json"))["bins"].is_array());
+    let last = json_lines(&dir.join("thermo.jsonl"));
+    assert_eq!(last.last().unwrap()["step"].as_u64().unwrap(), steps);
+}
+
+#[test]
+fn failing_simulator_fails_the_launch_without_hanging_the_analyzer() {
+    let dir = scratch("launch-fail").join("run");
+    let o = grainflow()
+        .arg("launch")
+        .arg(root().join("tests/launch/bad_dt.toml"))
+        .arg("--run-dir")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(10), "{err}");
+    assert!(err.contains("the simulator failed"), "{err}");
+    assert!(err.contains("above a tenth of the contact time"), "{err}");
+}
+
+#[test]
+fn every_launch_file_passes_the_check() {
+    let mut n = 0;
+    for e in std::fs::read_dir(root().join("launch")).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_some_and(|x| x == "toml") {
+            let o = grainflow().arg("check").arg(&p).output().unwrap();
+            assert!(
+                o.status.success(),
+                "{}: {}",
+                p.display(),
+                String::from_utf8_lossy(&o.stderr)
+            );
+            n += 1;
+        }
+    }
+    assert!(n >= 1);
+    // And a broken one is refused with the file and the key named.
+    let o = grainflow()
+        .arg("check")
+        .arg(root().join("tests/launch/bad_dt.toml"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("time.dt"));
+}

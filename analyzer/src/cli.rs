@@ -146,6 +146,9 @@ pub struct AnalysisArgs {
     /// No dashboard or log lines.
     #[arg(long)]
     pub quiet: bool,
+    /// Also append the log lines (one per refresh) to this file.
+    #[arg(long, value_name = "FILE")]
+    pub log_file: Option<PathBuf>,
 }
 
 impl AnalysisArgs {
@@ -206,6 +209,7 @@ pub struct LiveReport {
     last: Option<Instant>,
     tty: bool,
     quiet: bool,
+    log_file: Option<std::fs::File>,
     stop_when_converged: bool,
     drawn_lines: usize,
     t0: Instant,
@@ -226,6 +230,16 @@ impl LiveReport {
             last: None,
             tty: std::io::stderr().is_terminal(),
             quiet: a.quiet,
+            log_file: match &a.log_file {
+                Some(p) => Some(
+                    std::fs::OpenOptions::new()
+                        .create(true)
+                        .append(true)
+                        .open(p)
+                        .with_context(|| format!("opening log file {}", p.display()))?,
+                ),
+                None => None,
+            },
             stop_when_converged: a.stop_when_converged,
             drawn_lines: 0,
             t0: Instant::now(),
@@ -234,7 +248,7 @@ impl LiveReport {
     }
 
     fn draw(&mut self, last_step: u64) {
-        if self.quiet {
+        if self.quiet && self.log_file.is_none() {
             return;
         }
         let r = self.analysis.report();
@@ -244,6 +258,13 @@ impl LiveReport {
             r.frames.received as f64 / el,
             (last_step - self.first_step.unwrap_or(last_step)) as f64 / el
         );
+        let line = format!("{} | {rates}", report::dashboard::log_line(&r));
+        if let Some(f) = self.log_file.as_mut() {
+            let _ = writeln!(f, "{line}");
+        }
+        if self.quiet {
+            return;
+        }
         if self.tty {
             let text = format!("{}\n{rates}", report::dashboard::dashboard(&r));
             let mut err = std::io::stderr().lock();
@@ -253,7 +274,7 @@ impl LiveReport {
             let _ = writeln!(err, "{text}");
             self.drawn_lines = text.lines().count();
         } else {
-            eprintln!("{} | {rates}", report::dashboard::log_line(&r));
+            eprintln!("{line}");
         }
     }
 

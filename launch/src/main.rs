@@ -17,7 +17,7 @@ mod launchfile;
 
 use anyhow::{bail, Context, Result};
 use launchfile::LaunchFile;
-use std::io::{BufRead, Write};
+use std::io::{BufRead, IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -339,7 +339,15 @@ fn spawn_analyzer(
     if stop_when_converged {
         c.arg("--stop-when-converged");
     }
-    c.stdout(Stdio::null()).stderr(Stdio::piped());
+    // On a terminal the analyzer draws its dashboard there itself and
+    // appends its log lines to analyzer.log; otherwise its stderr is copied
+    // into analyzer.log and onto ours.
+    if std::io::stderr().is_terminal() {
+        c.arg("--log-file").arg(dir.join("analyzer.log"));
+        c.stdout(Stdio::null()).stderr(Stdio::inherit());
+    } else {
+        c.stdout(Stdio::null()).stderr(Stdio::piped());
+    }
     c.spawn().context("starting the analyzer")
 }
 

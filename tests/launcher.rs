@@ -161,8 +161,11 @@ fn failing_simulator_fails_the_launch_without_hanging_the_analyzer() {
 #[test]
 fn every_launch_file_passes_the_check() {
     let mut n = 0;
-    for e in std::fs::read_dir(root().join("launch")).unwrap() {
-        let p = e.unwrap().path();
+    let files = ["launch", "launch/presets"]
+        .iter()
+        .flat_map(|d| std::fs::read_dir(root().join(d)).unwrap())
+        .map(|e| e.unwrap().path());
+    for p in files {
         if p.extension().is_some_and(|x| x == "toml") {
             let o = grainflow().arg("check").arg(&p).output().unwrap();
             assert!(
@@ -174,7 +177,7 @@ fn every_launch_file_passes_the_check() {
             n += 1;
         }
     }
-    assert!(n >= 1);
+    assert!(n >= 13, "{n} launch files");
     // And a broken one is refused with the file and the key named.
     let o = grainflow()
         .arg("check")

@@ -14,6 +14,18 @@ use std::time::Duration;
 
 const T: Duration = Duration::from_secs(240);
 
+/// Waits until the simulator of `run` says it is publishing; returns its
+/// stderr file.
+fn wait_publishing(dir: &std::path::Path, run: &str) -> std::path::PathBuf {
+    let err = dir.join(format!("{run}-sim.err"));
+    let t0 = std::time::Instant::now();
+    while !text(&err).contains("publishing run") {
+        assert!(t0.elapsed() < T, "simulator did not start: {}", text(&err));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    err
+}
+
 /// Frame lines of a frame log (without the first and the last line).
 fn frames(log: &[serde_json::Value]) -> Vec<&serde_json::Value> {
     log.iter().filter(|v| v.get("frame").is_some()).collect()
@@ -133,12 +145,7 @@ fn simulator_first_waits_for_its_subscriber() {
         &["--frames-every", "5", "--steps", "300", "--checksum"],
     );
     // The simulator is up and waiting before the analyzer starts.
-    let err = dir.join(format!("{run}-sim.err"));
-    let t0 = std::time::Instant::now();
-    while !text(&err).contains("publishing run") {
-        assert!(t0.elapsed() < T, "simulator did not start: {}", text(&err));
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let err = wait_publishing(&dir, &run);
     std::thread::sleep(Duration::from_millis(500));
     let mut an = spawn_analyzer(&run, &dir, &[]);
     assert_eq!(wait(&mut sim, "simulator", T), 0, "{}", text(&err));
@@ -169,12 +176,7 @@ fn subscriber_joining_midway_gets_the_rest_and_ctrl_c_ends_the_run() {
             "0",
         ],
     );
-    let err = dir.join(format!("{run}-sim.err"));
-    let t0 = std::time::Instant::now();
-    while !text(&err).contains("publishing run") {
-        assert!(t0.elapsed() < T, "simulator did not start: {}", text(&err));
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let err = wait_publishing(&dir, &run);
     std::thread::sleep(Duration::from_millis(300));
     let mut an = spawn_analyzer(&run, &dir, &[]);
     let log = dir.join(format!("{run}-frames.jsonl"));

@@ -299,6 +299,7 @@ pub struct Analysis {
     thermo_power: crate::stats::ensemble::Neumaier,
     thermo_dissipation: crate::stats::ensemble::Neumaier,
     thermo_accepted: u64,
+    last_thermo: Option<ThermoRecord>,
     end: Option<End>,
 }
 
@@ -394,6 +395,7 @@ impl Analysis {
             thermo_power: Default::default(),
             thermo_dissipation: Default::default(),
             thermo_accepted: 0,
+            last_thermo: None,
             end: None,
         }
     }
@@ -525,13 +527,37 @@ impl Analysis {
     pub fn push_thermo(&mut self, t: &ThermoRecord) {
         self.counts.thermo += 1;
         self.last_step = Some(self.last_step.map_or(t.step, |s| s.max(t.step)));
-        self.thermo_steady
-            .push(t.step, t.wall_power, t.dissipation_rate);
-        if self.accepting && t.wall_power.is_finite() && t.dissipation_rate.is_finite() {
-            self.thermo_power.add(t.wall_power);
-            self.thermo_dissipation.add(t.dissipation_rate);
+        let (power, dissipation) = self.interval_rates(t);
+        self.last_thermo = Some(*t);
+        self.thermo_steady.push(t.step, power, dissipation);
+        if self.accepting && power.is_finite() && dissipation.is_finite() {
+            self.thermo_power.add(power);
+            self.thermo_dissipation.add(dissipation);
             self.thermo_accepted += 1;
         }
+    }
+
+    /// Wall power and dissipation rate over the interval since the previous
+    /// thermo record, from the cumulative work and dissipation (exact means
+    /// over every step of the interval, where the instantaneous
+    /// `wall_power`/`dissipation_rate` are one step's values); the
+    /// instantaneous values when there is no usable previous record.
+    fn interval_rates(&self, t: &ThermoRecord) -> (f64, f64) {
+        let inst = (t.wall_power, t.dissipation_rate);
+        let Some(p) = &self.last_thermo else {
+            return inst;
+        };
+        let dt = t.time - p.time;
+        if t.step <= p.step || !(dt > 0.0) {
+            return inst;
+        }
+        let work = (t.work_bottom + t.work_top) - (p.work_bottom + p.work_top);
+        let diss = (t.dissipated_dashpot + t.dissipated_friction)
+            - (p.dissipated_dashpot + p.dissipated_friction);
+        if !(work.is_finite() && diss.is_finite()) || work == 0.0 && diss == 0.0 {
+            return inst;
+        }
+        (work / dt, diss / dt)
     }
 
     /// Whether bulk `μ`, `T` and the residual meet their targets.

@@ -395,3 +395,44 @@ fn degenerate_frames_give_nulls_with_reasons_never_nan() {
     assert!(none.profiles.is_empty() && none.bulk.friction.value.is_none());
     assert!(dashboard(&none).contains("received 0"));
 }
+
+/// The thermo-based steady state uses the interval means of the cumulative
+/// work and dissipation, not one step's instantaneous values: here the
+/// instantaneous fields say "out of balance" (power 3, dissipation 1) all
+/// along, while the cumulative ledger balances from step 3000 on (work and
+/// dissipation grow at the same rate), so the run is steady from there.
+#[test]
+fn steady_state_uses_interval_means_of_the_cumulative_ledger() {
+    let mut a = Analysis::new(Settings::default());
+    a.begin(&RunInfo {
+        run_id: "test-run".into(),
+        dim: 3,
+        ..Default::default()
+    })
+    .unwrap();
+    let (mut work, mut diss) = (0.0, 0.0);
+    for k in 0..60u64 {
+        for s in [100 * k, 100 * k + 50] {
+            let rec = ThermoRecord {
+                dim: 3,
+                step: s,
+                time: 0.2 * s as f64,
+                wall_power: 3.0,
+                dissipation_rate: 1.0,
+                work_bottom: work,
+                dissipated_dashpot: diss,
+                ..Default::default()
+            };
+            a.thermo(&rec).unwrap();
+            // Over the next 50 steps (time 10): work 10 × 2, dissipation
+            // 10 × 1 before step 3000, both 10 × 1 after.
+            work += if s < 3000 { 20.0 } else { 10.0 };
+            diss += 10.0;
+        }
+        a.frame(&frame(k, 60, 5).frame()).unwrap();
+    }
+    let r = a.report();
+    let from = r.steady.steady_from_step.expect("became steady");
+    assert!((3000..=3100).contains(&from), "steady from step {from}");
+    assert!(r.steady.imbalance_thermo.unwrap().abs() < 1e-12);
+}

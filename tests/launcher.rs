@@ -140,6 +140,72 @@ fn ctrl_c_finalises_both_processes() {
     assert!(json(&dir.join("profiles.json"))["bins"].is_array());
     let last = json_lines(&dir.join("thermo.jsonl"));
     assert_eq!(last.last().unwrap()["step"].as_u64().unwrap(), steps);
+    // The recording was finalised (summary and indexes written): `info`
+    // reads it as complete, with every frame the analyzer received.
+    let o = grainflow()
+        .args(["analyze", "info", "--json"])
+        .arg(dir.join("run.mcap"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let info: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(info["complete"], true, "{info}");
+    assert_eq!(info["frames"].as_u64().unwrap(), received, "{info}");
+}
+
+#[test]
+fn killed_recorder_leaves_a_replayable_file() {
+    let dir = scratch("recorder-kill");
+    let run = run_id("reckill");
+    let file = dir.join("killed.mcap");
+    let mut rec = Command::new(bin("grainflow-analyze"))
+        .args(["record", "--run-id", &run, "--wait", "120"])
+        .arg(&file)
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let mut sim = spawn_sim(
+        &small_scene(),
+        &run,
+        &dir,
+        &["--frames-every", "5", "--steps", "100000000"],
+    );
+    // Let some frames be recorded, then kill the recorder without warning.
+    let t0 = std::time::Instant::now();
+    while std::fs::metadata(&file).map_or(0, |m| m.len()) < 400_000 {
+        assert!(t0.elapsed() < T, "nothing recorded");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = rec.kill();
+    let _ = rec.wait();
+    let _ = sim.kill();
+    let _ = sim.wait();
+    let o = grainflow()
+        .args(["analyze", "replay", "--quiet"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(
+        o.status.code(),
+        Some(5),
+        "truncated-recording status: {err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    let o = grainflow()
+        .args(["analyze", "info", "--json"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    let info: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(info["complete"], false);
+    let n = info["frames"].as_u64().unwrap();
+    assert!(n >= 1, "{info}");
+    println!(
+        "killed recorder: {n} frames recovered from {} bytes",
+        std::fs::metadata(&file).unwrap().len()
+    );
 }
 
 #[test]

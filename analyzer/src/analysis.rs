@@ -548,7 +548,7 @@ impl Analysis {
             return inst;
         };
         let dt = t.time - p.time;
-        if t.step <= p.step || !(dt > 0.0) {
+        if t.step <= p.step || dt.is_nan() || dt <= 0.0 {
             return inst;
         }
         let work = (t.work_bottom + t.work_top) - (p.work_bottom + p.work_top);

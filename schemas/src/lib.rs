@@ -12,6 +12,7 @@
 //! `grainflow_analyzer::source::live`) knows iceoryx2.
 
 pub mod proto;
+pub mod publisher;
 pub mod records;
 pub mod service;
 

@@ -18,14 +18,12 @@ use crate::math::{Dim, Vect};
 use crate::run::Thermo;
 use crate::setup::Kind;
 use crate::system::System;
+use grainflow_schemas::publisher::{FramePorts, PortError, Sizing};
 use grainflow_schemas::records::{contact_flags, end_reason, kind, message};
-use grainflow_schemas::service::{self, event, FrameServiceInfo};
+use grainflow_schemas::service::FrameServiceInfo;
 use grainflow_schemas::{
-    payload_checksum, payload_words, split_payload_uninit, ContactRecord, Delivery, FrameHeader,
-    GrainRecord, RunId, ThermoRecord, SCHEMA_VERSION,
+    ContactRecord, Delivery, FrameHeader, GrainRecord, RunId, ThermoRecord, SCHEMA_VERSION,
 };
-use iceoryx2::port::{BackpressureAction, BackpressureInfo};
-use iceoryx2::prelude::*;
 use std::time::{Duration, Instant};
 
 /// Publishing options (`grainflow-sim run --publish ...`).
@@ -83,21 +81,10 @@ pub fn default_contact_capacity(dim: usize, grains: usize, contacts_now: u64) ->
 /// A publishing failure.
 #[derive(Debug, thiserror::Error)]
 pub enum PublishError {
-    /// An iceoryx2 call failed.
-    #[error("run {run}: {what}: {detail}")]
-    Transport {
-        /// Run id.
-        run: String,
-        /// What was attempted.
-        what: &'static str,
-        /// iceoryx2's error.
-        detail: String,
-    },
-    /// The run id is in use by a live process.
-    #[error(
-        "run id {0} is already publishing (another simulator is alive); choose another --run-id"
-    )]
-    RunIdInUse(String),
+    /// The services or ports failed (run id in use, a stalled lossless
+    /// subscriber, an iceoryx2 error).
+    #[error(transparent)]
+    Port(#[from] PortError),
     /// Not enough subscribers arrived in time.
     #[error("run {run}: waited {secs:.1} s for {want} subscriber(s), {have} connected; start `grainflow-analyze live --run-id {run}` or pass --subscribers 0")]
     NoSubscribers {
@@ -126,25 +113,7 @@ pub enum PublishError {
         /// Suggested capacity.
         suggest: u64,
     },
-    /// A lossless subscriber did not take a frame in time.
-    #[error("run {run}: lossless delivery of frame {frame} failed: a subscriber did not read for {secs:.1} s (--send-timeout); giving up")]
-    Stalled {
-        /// Run id.
-        run: String,
-        /// Frame index.
-        frame: u64,
-        /// Timeout in seconds.
-        secs: f64,
-    },
 }
-
-type FramePub = iceoryx2::port::publisher::Publisher<ipc::Service, [u64], FrameHeader>;
-type FrameService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-    ipc::Service,
-    [u64],
-    FrameHeader,
->;
-type ThermoPub = iceoryx2::port::publisher::Publisher<ipc::Service, ThermoRecord, ()>;
 
 /// Counters of what was published.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
@@ -166,44 +135,12 @@ pub struct PublishStats {
 pub struct FramePublisher {
     run: RunId,
     opts: PublishOptions,
-    // Field order = drop order: ports before services before the node.
-    frames_pub: FramePub,
-    thermo_pub: ThermoPub,
-    notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
-    frames: FrameService,
-    _thermo: iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-        ipc::Service,
-        ThermoRecord,
-        (),
-    >,
-    _events: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
-    _node: Node<ipc::Service>,
+    ports: FramePorts,
     header: FrameHeader,
-    grain_capacity: u64,
     contact_capacity: u64,
     next_frame: u64,
     stats: PublishStats,
     ended: bool,
-}
-
-fn transport(run: &RunId, what: &'static str, e: impl std::fmt::Debug) -> PublishError {
-    PublishError::Transport {
-        run: run.to_string(),
-        what,
-        detail: format!("{e:?}"),
-    }
-}
-
-fn backpressure(timeout: Duration) -> impl Fn(&BackpressureInfo) -> BackpressureAction + Send {
-    move |info: &BackpressureInfo| {
-        if info.elapsed_time < timeout {
-            // Yield instead of spinning hot while a subscriber catches up.
-            std::thread::sleep(Duration::from_micros(50));
-            BackpressureAction::Retry
-        } else {
-            BackpressureAction::DiscardDataAndFail
-        }
-    }
 }
 
 impl FramePublisher {
@@ -216,28 +153,6 @@ impl FramePublisher {
         opts: PublishOptions,
     ) -> Result<Self, PublishError> {
         let run = opts.run_id.clone();
-        let cfg = service::config();
-        service::cleanup_dead_nodes(&cfg);
-        let node_name = NodeName::new(&format!("grainflow-sim/{run}"))
-            .map_err(|e| transport(&run, "node name", e))?;
-        let node = NodeBuilder::new()
-            .name(&node_name)
-            .config(&cfg)
-            .create::<ipc::Service>()
-            .map_err(|e| transport(&run, "creating the iceoryx2 node", e))?;
-        let frames_name = ServiceName::new(&run.frames_service())
-            .map_err(|e| transport(&run, "service name", e))?;
-        let thermo_name = ServiceName::new(&run.thermo_service())
-            .map_err(|e| transport(&run, "service name", e))?;
-        if ipc::Service::does_exist(
-            &frames_name,
-            node.config(),
-            MessagingPattern::PublishSubscribe,
-        )
-        .unwrap_or(false)
-        {
-            return Err(PublishError::RunIdInUse(run.to_string()));
-        }
         let grains = sys.len() as u64;
         let contacts_now = sys.pair_contact_count();
         let contact_capacity = opts
@@ -252,74 +167,16 @@ impl FramePublisher {
             scene: scene.to_string(),
             pid: std::process::id(),
         };
-        let lossy = opts.delivery == Delivery::Lossy;
-        let subs = opts.max_subscribers.max(1);
-        let frames = node
-            .service_builder(&frames_name)
-            .publish_subscribe::<[u64]>()
-            .user_header::<FrameHeader>()
-            .enable_safe_overflow(lossy)
-            .subscriber_max_buffer_size(opts.buffer.max(1))
-            .subscriber_max_borrowed_samples(1)
-            .history_size(0)
-            .max_publishers(1)
-            .max_subscribers(subs)
-            .max_nodes(subs + 2)
-            .create_with_attributes(&info.attributes())
-            .map_err(|e| match e {
-                iceoryx2::service::builder::publish_subscribe::PublishSubscribeCreateError::AlreadyExists => {
-                    PublishError::RunIdInUse(run.to_string())
-                }
-                e => transport(&run, "creating the frame service", e),
-            })?;
-        let thermo = node
-            .service_builder(&thermo_name)
-            .publish_subscribe::<ThermoRecord>()
-            .enable_safe_overflow(lossy)
-            .subscriber_max_buffer_size(256)
-            .subscriber_max_borrowed_samples(1)
-            .history_size(0)
-            .max_publishers(1)
-            .max_subscribers(subs)
-            .max_nodes(subs + 2)
-            .create()
-            .map_err(|e| transport(&run, "creating the thermo service", e))?;
-        let events = node
-            .service_builder(&frames_name)
-            .event()
-            .max_notifiers(1)
-            .max_listeners(subs + 2)
-            .max_nodes(subs + 2)
-            .event_id_max_value(event::MAX)
-            .notifier_dropped_event(EventId::new(event::NOTIFIER_DROPPED))
-            .notifier_dead_event(EventId::new(event::NOTIFIER_DEAD))
-            .open_or_create()
-            .map_err(|e| transport(&run, "creating the event service", e))?;
-        let max_words = payload_words(grains as usize, contact_capacity as usize);
-        let mut fb = frames
-            .publisher_builder()
-            .initial_max_slice_len(max_words)
-            .allocation_strategy(AllocationStrategy::Static)
-            .max_loaned_samples(1);
-        let mut tb = thermo.publisher_builder().max_loaned_samples(1);
-        if !lossy {
-            fb = fb
-                .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-                .set_backpressure_handler(backpressure(opts.send_timeout));
-            tb = tb
-                .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-                .set_backpressure_handler(backpressure(opts.send_timeout));
-        }
-        let frames_pub = fb
-            .create()
-            .map_err(|e| transport(&run, "creating the frame publisher", e))?;
-        let thermo_pub = tb
-            .create()
-            .map_err(|e| transport(&run, "creating the thermo publisher", e))?;
-        let notifier = events
-            .notifier_builder()
-            .create()
-            .map_err(|e| transport(&run, "creating the notifier", e))?;
+        let ports = FramePorts::create(
+            &run,
+            "grainflow-sim",
+            &info,
+            Sizing {
+                max_subscribers: opts.max_subscribers,
+                buffer: opts.buffer,
+                send_timeout: opts.send_timeout,
+            },
+        )?;
         let mut header = FrameHeader {
             schema_version: SCHEMA_VERSION,
             dim: D::DIM as u32,
@@ -332,15 +189,8 @@ impl FramePublisher {
         Ok(FramePublisher {
             run,
             opts,
-            frames_pub,
-            thermo_pub,
-            notifier,
-            frames,
-            _thermo: thermo,
-            _events: events,
-            _node: node,
+            ports,
             header,
-            grain_capacity: grains,
             contact_capacity,
             next_frame: 0,
             stats: PublishStats::default(),
@@ -369,18 +219,14 @@ impl FramePublisher {
     }
 
     /// Shared memory of the frame service: bytes of one sample slot and the
-    /// number of slots iceoryx2 reserves for this publisher
-    /// (`max_subscribers × (buffer + borrowed) + history + loaned`).
+    /// number of slots iceoryx2 reserves for this publisher.
     pub fn shared_memory(&self) -> (u64, u64) {
-        let words = payload_words(self.grain_capacity as usize, self.contact_capacity as usize);
-        let slot = (words * 8 + std::mem::size_of::<FrameHeader>()) as u64;
-        let slots = (self.opts.max_subscribers.max(1) * (self.opts.buffer.max(1) + 1) + 1) as u64;
-        (slot, slots)
+        self.ports.shared_memory()
     }
 
     /// Subscribers connected now.
     pub fn subscribers(&self) -> usize {
-        self.frames.dynamic_config().number_of_subscribers()
+        self.ports.subscribers()
     }
 
     /// Waits until `opts.subscribers` subscribers are connected, or fails
@@ -422,94 +268,54 @@ impl FramePublisher {
                 suggest: (contacts * 3).div_ceil(2),
             });
         }
-        let words = payload_words(grains, contacts as usize);
-        let mut sample = self
-            .frames_pub
-            .loan_slice_uninit(words)
-            .map_err(|e| transport(&self.run, "loaning a frame sample", e))?;
         let inv_dt = 1.0 / sys.dt();
-        let (g, c) = split_payload_uninit(sample.payload_mut(), grains, contacts as usize);
-        for i in 0..grains {
-            let mut x = sys.pos[i];
-            for k in 0..D::DIM {
-                if sys.periodic[k] {
-                    x.set(k, x.get(k).rem_euclid(sys.box_lengths.get(k)));
+        let header = self.frame_header(sys, grains as u64, contacts);
+        let bytes = self.ports.send_frame(&header, self.opts.checksum, |w| {
+            for i in 0..grains {
+                let mut x = sys.pos[i];
+                for k in 0..D::DIM {
+                    if sys.periodic[k] {
+                        x.set(k, x.get(k).rem_euclid(sys.box_lengths.get(k)));
+                    }
                 }
+                w.grain(GrainRecord {
+                    id: sys.id[i],
+                    kind: match sys.kind[i] {
+                        Kind::Free => kind::FREE,
+                        Kind::BottomPlate => kind::BOTTOM_PLATE,
+                        Kind::TopPlate => kind::TOP_PLATE,
+                    },
+                    radius: sys.radius[i],
+                    mass: sys.mass[i],
+                    position: x.to_array3(),
+                    velocity: sys.vel[i].to_array3(),
+                    angular_velocity: sys.omega[i].to_array3(),
+                });
             }
-            g[i].write(GrainRecord {
-                id: sys.id[i],
-                kind: match sys.kind[i] {
-                    Kind::Free => kind::FREE,
-                    Kind::BottomPlate => kind::BOTTOM_PLATE,
-                    Kind::TopPlate => kind::TOP_PLATE,
-                },
-                radius: sys.radius[i],
-                mass: sys.mass[i],
-                position: x.to_array3(),
-                velocity: sys.vel[i].to_array3(),
-                angular_velocity: sys.omega[i].to_array3(),
+            sys.for_each_contact(|v| {
+                let d = v.dissipation;
+                w.contact(ContactRecord {
+                    i: sys.id[v.i],
+                    j: sys.id[v.j],
+                    flags: if v.sliding { contact_flags::SLIDING } else { 0 },
+                    reserved: 0,
+                    force: v.force.to_array3(),
+                    branch_i: v.branch_i.to_array3(),
+                    branch_j: v.branch_j.to_array3(),
+                    overlap: v.overlap,
+                    dissipation: (d.dashpot + d.slip + d.stiffness) * inv_dt,
+                    dissipation_dashpot: d.dashpot * inv_dt,
+                    dissipation_slip: d.slip * inv_dt,
+                    dissipation_stiffness: d.stiffness * inv_dt,
+                });
             });
-        }
-        let mut n = 0usize;
-        sys.for_each_contact(|v| {
-            let d = v.dissipation;
-            c[n].write(ContactRecord {
-                i: sys.id[v.i],
-                j: sys.id[v.j],
-                flags: if v.sliding { contact_flags::SLIDING } else { 0 },
-                reserved: 0,
-                force: v.force.to_array3(),
-                branch_i: v.branch_i.to_array3(),
-                branch_j: v.branch_j.to_array3(),
-                overlap: v.overlap,
-                dissipation: (d.dashpot + d.slip + d.stiffness) * inv_dt,
-                dissipation_dashpot: d.dashpot * inv_dt,
-                dissipation_slip: d.slip * inv_dt,
-                dissipation_stiffness: d.stiffness * inv_dt,
-            });
-            n += 1;
-        });
-        // `pair_contact_count` and `for_each_contact` select the same pairs
-        // (positive overlap); a mismatch would leave words uninitialised.
-        assert_eq!(
-            n as u64, contacts,
-            "contact count changed while writing a frame"
-        );
-        // SAFETY: `split_payload_uninit` covers the whole payload with exactly
-        // `grains` grain slots and `contacts` contact slots, and every slot was
-        // written above (the loop over `0..grains` and `n == contacts` checked
-        // by the assertion), so every payload word is initialised.
-        #[allow(unsafe_code)]
-        let mut sample = unsafe { sample.assume_init() };
-        let checksum = if self.opts.checksum {
-            payload_checksum(sample.payload())
-        } else {
-            0
-        };
-        let h = sample.user_header_mut();
-        *h = self.frame_header(sys, grains as u64, contacts);
-        h.checksum = checksum;
-        sample.send().map_err(|e| self.send_error(e))?;
-        let _ = self
-            .notifier
-            .notify_with_custom_event_id(EventId::new(event::FRAME));
+        })?;
         self.next_frame += 1;
         self.stats.frames += 1;
-        self.stats.bytes += (words * 8) as u64;
+        self.stats.bytes += bytes;
         self.stats.max_contacts = self.stats.max_contacts.max(contacts);
         self.stats.seconds += t0.elapsed().as_secs_f64();
         Ok(())
-    }
-
-    fn send_error(&self, e: iceoryx2::port::SendError) -> PublishError {
-        match e {
-            iceoryx2::port::SendError::UnableToDeliver => PublishError::Stalled {
-                run: self.run.to_string(),
-                frame: self.next_frame,
-                secs: self.opts.send_timeout.as_secs_f64(),
-            },
-            e => transport(&self.run, "sending", e),
-        }
     }
 
     fn frame_header<D: Dim>(&self, sys: &System<D>, grains: u64, contacts: u64) -> FrameHeader {
@@ -570,12 +376,7 @@ impl FramePublisher {
             top_velocity: t.top_velocity,
             contacts: t.contacts,
         };
-        self.thermo_pub
-            .send_copy(rec)
-            .map_err(|e| self.send_error(e))?;
-        let _ = self
-            .notifier
-            .notify_with_custom_event_id(EventId::new(event::THERMO));
+        self.ports.send_thermo(rec)?;
         self.stats.thermo += 1;
         self.stats.seconds += t0.elapsed().as_secs_f64();
         Ok(())
@@ -587,23 +388,13 @@ impl FramePublisher {
             return Ok(());
         }
         self.ended = true;
-        let sample = self
-            .frames_pub
-            .loan_slice_uninit(0)
-            .map_err(|e| transport(&self.run, "loaning the end-of-run marker", e))?;
-        // An empty payload has no words to initialise.
-        let mut sample = sample.write_from_fn(|_| 0u64);
-        let h = sample.user_header_mut();
-        *h = self.header;
+        let mut h = self.header;
         h.message = message::END_OF_RUN;
         h.end_reason = reason;
         h.frame_index = self.next_frame;
         h.step = step;
         h.time = time;
-        sample.send().map_err(|e| self.send_error(e))?;
-        let _ = self
-            .notifier
-            .notify_with_custom_event_id(EventId::new(event::END));
+        self.ports.send_marker(&h)?;
         Ok(())
     }
 }

@@ -99,6 +99,37 @@ fn launch_file_runs_both_processes_and_leaves_every_output() {
         text(&dir.join("profiles.json")),
         "replay differs from live"
     );
+    // Republished over iceoryx2 into a live analyzer: the same again.
+    let run = run_id("republish");
+    let out3 = dir.join("republished");
+    let mut an = Command::new(bin("grainflow-analyze"))
+        .args(["live", "--run-id", &run, "--wait", "120"])
+        .args(["--start", "step:500", "--quiet", "--out"])
+        .arg(&out3)
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let st = grainflow()
+        .args(["analyze", "replay"])
+        .arg(dir.join("run.mcap"))
+        .args(["--publish", "--run-id", &run])
+        .stderr(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(st.success());
+    assert_eq!(wait(&mut an, "live analyzer of the republished run", T), 0);
+    // The same numbers; only the run id differs (the republished stream
+    // has its own).
+    let strip = |p: &Path| {
+        let mut v = json(p);
+        let id = v["summary"]["run_id"].take();
+        (v, id)
+    };
+    let (live, live_id) = strip(&dir.join("profiles.json"));
+    let (repub, repub_id) = strip(&out3.join("profiles.json"));
+    assert_eq!(repub_id, run.as_str());
+    assert_ne!(live_id, repub_id);
+    assert!(live == repub, "republished run differs from live");
     // `info` sees the frames.
     let o = grainflow()
         .args(["analyze", "info", "--json"])

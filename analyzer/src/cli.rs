@@ -12,6 +12,7 @@
 use crate::analysis::{Analysis, Fluctuation, Settings, StartPolicy, Targets};
 use crate::framelog::FrameLog;
 use crate::record::cli as reccli;
+use crate::record::republish::{RepublishOptions, Republisher};
 use crate::record::McapRecorder;
 use crate::report;
 use crate::source::live::{LiveOptions, LiveSource};
@@ -330,9 +331,54 @@ struct ReplayCmd {
     replay: reccli::ReplayArgs,
     #[command(flatten)]
     analysis: AnalysisArgs,
+    /// Republish the recorded frames over iceoryx2 (lossless) instead of
+    /// analysing them, for a live analyzer or another tool.
+    #[arg(long)]
+    publish: bool,
+    /// Run id of the republished stream (default: a new one, printed).
+    #[arg(long, requires = "publish")]
+    run_id: Option<String>,
+    /// Subscribers to wait for before the first frame.
+    #[arg(long, default_value_t = 1, requires = "publish")]
+    subscribers: usize,
+    /// Seconds to wait for them.
+    #[arg(
+        long,
+        value_name = "SECS",
+        default_value_t = 60.0,
+        requires = "publish"
+    )]
+    wait_subscribers: f64,
+    /// Pace the frames by their simulation time (see --seconds-per-time-unit)
+    /// instead of as fast as the subscribers read.
+    #[arg(long, requires = "publish")]
+    realtime: bool,
+    /// With --realtime: wall seconds per unit of simulation time.
+    #[arg(long, default_value_t = 1e-3, requires = "realtime")]
+    seconds_per_time_unit: f64,
 }
 
 fn replay(a: ReplayCmd) -> Result<i32> {
+    if a.publish {
+        if !(a.seconds_per_time_unit.is_finite() && a.seconds_per_time_unit > 0.0) {
+            anyhow::bail!(
+                "--seconds-per-time-unit {}: must be positive",
+                a.seconds_per_time_unit
+            );
+        }
+        let run_id = match &a.run_id {
+            Some(r) => RunId::new(r)?,
+            None => RunId::generate(),
+        };
+        let mut rp = Republisher::new(RepublishOptions {
+            run_id,
+            subscribers: a.subscribers,
+            wait_subscribers: Duration::from_secs_f64(a.wait_subscribers.max(0.0)),
+            realtime: a.realtime,
+            seconds_per_time_unit: a.seconds_per_time_unit,
+        });
+        return reccli::replay(&a.replay, &mut rp);
+    }
     let mut report = LiveReport::new(&a.analysis)?;
     reccli::replay(&a.replay, &mut report)
 }

@@ -42,6 +42,7 @@ pub mod cli;
 pub mod info;
 mod read;
 pub mod replay;
+pub mod republish;
 pub mod writer;
 
 pub use info::{info, InfoReport};

@@ -284,3 +284,24 @@ fn every_launch_file_passes_the_check() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("time.dt"));
 }
+
+#[test]
+fn stop_when_converged_ends_the_run() {
+    let dir = scratch("launch-converged").join("run");
+    let mut child = grainflow()
+        .arg("launch")
+        .arg(root().join("tests/launch/small.toml"))
+        .args(["--steps", "100000000", "--stop-when", "converged", "--run-dir"])
+        .arg(&dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let code = wait(&mut child, "launcher with --stop-when converged", T);
+    assert_eq!(code, 0, "{}", text(&dir.join("analyzer.log")));
+    let report = json(&dir.join("report.json"));
+    assert_eq!(report["convergence"]["converged"], true);
+    let summary = json(&dir.join("summary.json"));
+    assert_eq!(summary["stopped_early"], true, "the simulator was stopped");
+    assert!(text(&dir.join("analyzer.log")).contains("converged"));
+}

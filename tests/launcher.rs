@@ -51,6 +51,7 @@ fn launch_file_runs_both_processes_and_leaves_every_output() {
         "thermo.jsonl",
         "summary.json",
         "profiles.json",
+        "profiles.svg",
         "report.json",
         "run.mcap",
         "simulator.log",
@@ -81,6 +82,7 @@ fn launch_file_runs_both_processes_and_leaves_every_output() {
         .fold(0.0, f64::max);
     assert!((0.4..0.75).contains(&phi_max), "phi {phi_max}");
     assert!(text(&dir.join("analyzer.log")).contains("completed"));
+    assert!(text(&dir.join("profiles.svg")).starts_with("<svg"));
 
     // Replay of the recording with the same analysis settings: the same
     // profiles.json, byte for byte.
@@ -291,7 +293,13 @@ fn stop_when_converged_ends_the_run() {
     let mut child = grainflow()
         .arg("launch")
         .arg(root().join("tests/launch/small.toml"))
-        .args(["--steps", "100000000", "--stop-when", "converged", "--run-dir"])
+        .args([
+            "--steps",
+            "100000000",
+            "--stop-when",
+            "converged",
+            "--run-dir",
+        ])
         .arg(&dir)
         .stdout(Stdio::null())
         .stderr(Stdio::null())

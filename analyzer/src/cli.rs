@@ -279,13 +279,20 @@ impl LiveReport {
         }
     }
 
-    /// Writes profiles.json and report.json into the output directory.
+    /// Writes profiles.json, profiles.svg and report.json into the output
+    /// directory.
     pub fn write_outputs(&self) -> Result<()> {
         let Some(d) = &self.out else { return Ok(()) };
         let p = d.join("profiles.json");
         std::fs::write(
             &p,
             serde_json::to_string_pretty(&self.analysis.profiles_json())?,
+        )
+        .with_context(|| format!("writing {}", p.display()))?;
+        let p = d.join("profiles.svg");
+        std::fs::write(
+            &p,
+            report::plot::profiles_svg(&self.analysis.profiles_json()),
         )
         .with_context(|| format!("writing {}", p.display()))?;
         let p = d.join("report.json");

@@ -3,6 +3,7 @@
 //! strings or JSON values; writing them out is the binary's business.
 
 pub mod dashboard;
+pub mod plot;
 pub mod profiles;
 
 pub use dashboard::{dashboard, log_line};

@@ -13,13 +13,10 @@
 
 use super::peer::{wait_with_timeout, PeerProcess, Plan};
 use super::report::{AnalyzerIdle, IdleCpu};
-use super::shm::{backpressure, ShmSender};
+use super::shm::ShmSender;
 use anyhow::{anyhow, bail, Context};
-use grainflow_schemas::service::{self, event};
-use grainflow_schemas::{
-    payload_words, Delivery, FrameHeader, FrameServiceInfo, RunId, ThermoRecord, SCHEMA_VERSION,
-};
-use iceoryx2::prelude::*;
+use grainflow_schemas::publisher::{FramePorts, Sizing};
+use grainflow_schemas::{payload_words, Delivery, FrameServiceInfo, RunId, SCHEMA_VERSION};
 use iceoryx2_bb_posix::system_configuration::SystemInfo;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -100,124 +97,34 @@ pub fn peer(seconds: f64, timeout: Duration) -> anyhow::Result<IdleCpu> {
     Ok(cpu)
 }
 
-/// A publisher holding a run's services open, as the simulator creates them,
-/// without publishing.
-struct IdleRun {
-    // Field order = drop order: ports, then services, then the node.
-    _frames_pub: iceoryx2::port::publisher::Publisher<ipc::Service, [u64], FrameHeader>,
-    _thermo_pub: iceoryx2::port::publisher::Publisher<ipc::Service, ThermoRecord, ()>,
-    _notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
-    frames: iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-        ipc::Service,
-        [u64],
-        FrameHeader,
-    >,
-    _thermo: iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-        ipc::Service,
-        ThermoRecord,
-        (),
-    >,
-    _events: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
-    _node: Node<ipc::Service>,
-}
-
-fn ice(what: &str, e: impl std::fmt::Debug) -> anyhow::Error {
-    anyhow!("iceoryx2: {what}: {e:?}")
-}
-
-impl IdleRun {
-    fn create(run: &RunId, timeout: Duration) -> anyhow::Result<Self> {
-        let cfg = service::config();
-        service::cleanup_dead_nodes(&cfg);
-        let node = NodeBuilder::new()
-            .config(&cfg)
-            .create::<ipc::Service>()
-            .map_err(|e| ice("creating the node", e))?;
-        let frames_name = ServiceName::new(&run.frames_service()).map_err(|e| ice("name", e))?;
-        let thermo_name = ServiceName::new(&run.thermo_service()).map_err(|e| ice("name", e))?;
-        let (grains, contacts) = (1000u64, 4000u64);
-        let info = FrameServiceInfo {
-            schema_version: SCHEMA_VERSION,
-            dim: 3,
-            delivery: Delivery::Lossless,
-            grain_capacity: grains,
-            contact_capacity: contacts,
-            scene: "bench-transport-idle".to_string(),
-            pid: std::process::id(),
-        };
-        let subs = 2;
-        let frames = node
-            .service_builder(&frames_name)
-            .publish_subscribe::<[u64]>()
-            .user_header::<FrameHeader>()
-            .enable_safe_overflow(false)
-            .subscriber_max_buffer_size(4)
-            .subscriber_max_borrowed_samples(1)
-            .history_size(0)
-            .max_publishers(1)
-            .max_subscribers(subs)
-            .max_nodes(subs + 2)
-            .create_with_attributes(&info.attributes())
-            .map_err(|e| ice("creating the frame service", e))?;
-        let thermo = node
-            .service_builder(&thermo_name)
-            .publish_subscribe::<ThermoRecord>()
-            .enable_safe_overflow(false)
-            .subscriber_max_buffer_size(256)
-            .subscriber_max_borrowed_samples(1)
-            .history_size(0)
-            .max_publishers(1)
-            .max_subscribers(subs)
-            .max_nodes(subs + 2)
-            .create()
-            .map_err(|e| ice("creating the thermo service", e))?;
-        let events = node
-            .service_builder(&frames_name)
-            .event()
-            .max_notifiers(1)
-            .max_listeners(subs + 2)
-            .max_nodes(subs + 2)
-            .event_id_max_value(event::MAX)
-            .notifier_dropped_event(EventId::new(event::NOTIFIER_DROPPED))
-            .notifier_dead_event(EventId::new(event::NOTIFIER_DEAD))
-            .open_or_create()
-            .map_err(|e| ice("creating the event service", e))?;
-        let frames_pub = frames
-            .publisher_builder()
-            .initial_max_slice_len(payload_words(grains as usize, contacts as usize))
-            .allocation_strategy(AllocationStrategy::Static)
-            .max_loaned_samples(1)
-            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-            .set_backpressure_handler(backpressure(timeout))
-            .create()
-            .map_err(|e| ice("creating the frame publisher", e))?;
-        let thermo_pub = thermo
-            .publisher_builder()
-            .max_loaned_samples(1)
-            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-            .set_backpressure_handler(backpressure(timeout))
-            .create()
-            .map_err(|e| ice("creating the thermo publisher", e))?;
-        let notifier = events
-            .notifier_builder()
-            .create()
-            .map_err(|e| ice("creating the notifier", e))?;
-        Ok(IdleRun {
-            _frames_pub: frames_pub,
-            _thermo_pub: thermo_pub,
-            _notifier: notifier,
-            frames,
-            _thermo: thermo,
-            _events: events,
-            _node: node,
-        })
-    }
+/// A publisher holding a run's services open, as the simulator creates them
+/// (the same `FramePorts`), without publishing.
+fn idle_run(run: &RunId, timeout: Duration) -> anyhow::Result<FramePorts> {
+    let info = FrameServiceInfo {
+        schema_version: SCHEMA_VERSION,
+        dim: 3,
+        delivery: Delivery::Lossless,
+        grain_capacity: 1000,
+        contact_capacity: 4000,
+        scene: "bench-transport-idle".to_string(),
+        pid: std::process::id(),
+    };
+    Ok(FramePorts::create(
+        run,
+        "grainflow-bench-idle",
+        &info,
+        Sizing {
+            max_subscribers: 2,
+            buffer: 4,
+            send_timeout: timeout,
+        },
+    )?)
 }
 
 /// The real `grainflow-analyze live` (this executable) on an idle run.
 pub fn analyzer(seconds: f64, timeout: Duration) -> anyhow::Result<AnalyzerIdle> {
     let run = RunId::new(&format!("bench-idle-{}", std::process::id()))?;
-    let publisher = IdleRun::create(&run, timeout)?;
+    let publisher = idle_run(&run, timeout)?;
     let exe = std::env::current_exe().context("locating this executable")?;
     let mut child = Command::new(exe)
         .args(["live", "--run-id", run.as_str(), "--wait", "60"])
@@ -228,7 +135,7 @@ pub fn analyzer(seconds: f64, timeout: Duration) -> anyhow::Result<AnalyzerIdle>
         .context("starting grainflow-analyze live")?;
     let result = (|| {
         let t0 = Instant::now();
-        while publisher.frames.dynamic_config().number_of_subscribers() == 0 {
+        while publisher.subscribers() == 0 {
             if t0.elapsed() >= timeout {
                 bail!(
                     "grainflow-analyze live did not subscribe within {:.1} s",

@@ -150,6 +150,10 @@ pub struct AnalysisArgs {
     /// Also append the log lines (one per refresh) to this file.
     #[arg(long, value_name = "FILE")]
     pub log_file: Option<PathBuf>,
+    /// Append one JSON line per report (every refresh and at the end) with
+    /// the full report, profiles included.
+    #[arg(long, value_name = "FILE")]
+    pub report: Option<PathBuf>,
 }
 
 impl AnalysisArgs {
@@ -201,6 +205,9 @@ impl AnalysisArgs {
     }
 }
 
+/// How often `--out DIR` is rewritten during a run.
+const OUTPUT_REFRESH: Duration = Duration::from_secs(5);
+
 /// The analysis with its live dashboard and its output files.
 pub struct LiveReport {
     /// The analysis.
@@ -211,6 +218,8 @@ pub struct LiveReport {
     tty: bool,
     quiet: bool,
     log_file: Option<std::fs::File>,
+    report_file: Option<std::io::BufWriter<std::fs::File>>,
+    last_outputs: Option<Instant>,
     stop_when_converged: bool,
     drawn_lines: usize,
     t0: Instant,
@@ -241,6 +250,14 @@ impl LiveReport {
                 ),
                 None => None,
             },
+            report_file: match &a.report {
+                Some(p) => Some(std::io::BufWriter::new(
+                    std::fs::File::create(p)
+                        .with_context(|| format!("creating report file {}", p.display()))?,
+                )),
+                None => None,
+            },
+            last_outputs: None,
             stop_when_converged: a.stop_when_converged,
             drawn_lines: 0,
             t0: Instant::now(),
@@ -249,7 +266,7 @@ impl LiveReport {
     }
 
     fn draw(&mut self, last_step: u64) {
-        if self.quiet && self.log_file.is_none() {
+        if self.quiet && self.log_file.is_none() && self.report_file.is_none() {
             return;
         }
         let r = self.analysis.report();
@@ -259,6 +276,12 @@ impl LiveReport {
             r.frames.received as f64 / el,
             (last_step - self.first_step.unwrap_or(last_step)) as f64 / el
         );
+        if let Some(f) = self.report_file.as_mut() {
+            if let Ok(j) = serde_json::to_string(&r) {
+                let _ = writeln!(f, "{j}");
+                let _ = f.flush();
+            }
+        }
         let line = format!("{} | {rates}", report::dashboard::log_line(&r));
         if let Some(f) = self.log_file.as_mut() {
             let _ = writeln!(f, "{line}");
@@ -312,6 +335,15 @@ impl Consumer for LiveReport {
         if self.last.is_none_or(|t| t.elapsed() >= self.every) {
             self.last = Some(Instant::now());
             self.draw(f.header.step);
+        }
+        // The output files are refreshed every few seconds during the run.
+        if self.out.is_some()
+            && self
+                .last_outputs
+                .is_none_or(|t| t.elapsed() >= OUTPUT_REFRESH)
+        {
+            self.last_outputs = Some(Instant::now());
+            self.write_outputs()?;
         }
         if self.stop_when_converged && self.analysis.is_converged() {
             eprintln!("converged: stopping");

@@ -1,8 +1,9 @@
 //! `profiles.svg`: the y-profiles of a report as a self-contained SVG, so
 //! that a run directory can be looked at without any plotting tool. Panels:
 //! packing fraction `φ`, mean velocity `⟨u_x⟩`, granular temperature `T`,
-//! friction `μ = σ_xy/p`, and the terms of the temperature equation
-//! (production `P`, diffusion `D`, dissipation `χ`, residual `R`), each
+//! friction `μ = σ_xy/p`, pressure `p`, and the terms of the temperature
+//! equation (production `P`, diffusion `D`, `−χ`, residual `R`) over the mean
+//! dissipation of the bins inside the gap (the paper's Fig. 1b,c), each
 //! against `y`. Undefined values (`null` in profiles.json) are gaps.
 
 use serde_json::Value as Json;
@@ -117,6 +118,24 @@ pub fn profiles_svg(profiles: &Json) -> String {
     let empty = Vec::new();
     let bins = profiles["bins"].as_array().unwrap_or(&empty);
     let f = |k: &'static str| move |b: &Json| b[k].as_f64();
+    // The terms of the temperature equation are shown over the mean
+    // dissipation of the bins inside the gap (the paper's Fig. 1b,c).
+    let chis: Vec<f64> = bins
+        .iter()
+        .filter(|b| b["inside_gap"].as_bool().unwrap_or(true))
+        .filter_map(|b| b["chi"].as_f64())
+        .filter(|v| v.is_finite())
+        .collect();
+    let chi_mean = if chis.is_empty() {
+        1.0
+    } else {
+        let m = chis.iter().sum::<f64>() / chis.len() as f64;
+        if m != 0.0 {
+            m
+        } else {
+            1.0
+        }
+    };
     let panels: Vec<(&str, Vec<Series<'_>>)> = vec![
         (
             "packing fraction φ",
@@ -128,13 +147,22 @@ pub fn profiles_svg(profiles: &Json) -> String {
         ),
         ("temperature T", vec![series(bins, "T", "#d62728", f("T"))]),
         ("friction μ", vec![series(bins, "μ", "#2ca02c", f("mu"))]),
+        ("pressure p", vec![series(bins, "p", "#9467bd", f("p"))]),
         (
-            "P, D, χ, R",
+            "P, D, −χ, R over ⟨χ⟩",
             vec![
-                series(bins, "P", "#1f77b4", f("production")),
-                series(bins, "D", "#ff7f0e", f("diffusion")),
-                series(bins, "χ", "#d62728", f("chi")),
-                series(bins, "R", "#7f7f7f", f("residual")),
+                series(bins, "P", "#1f77b4", move |b| {
+                    b["production"].as_f64().map(|v| v / chi_mean)
+                }),
+                series(bins, "D", "#ff7f0e", move |b| {
+                    b["diffusion"].as_f64().map(|v| v / chi_mean)
+                }),
+                series(bins, "−χ", "#d62728", move |b| {
+                    b["chi"].as_f64().map(|v| -v / chi_mean)
+                }),
+                series(bins, "R", "#7f7f7f", move |b| {
+                    b["residual"].as_f64().map(|v| v / chi_mean)
+                }),
             ],
         ),
     ];
@@ -156,16 +184,16 @@ mod tests {
     #[test]
     fn svg_has_one_path_per_series_and_gaps_for_nulls() {
         let p = serde_json::json!({"bins": [
-            {"y": 0.0, "phi": 0.5, "u": [0.0, 0.0, 0.0], "T": 1.0, "mu": 0.3,
+            {"y": 0.0, "phi": 0.5, "u": [0.0, 0.0, 0.0], "T": 1.0, "mu": 0.3, "p": 1.0,
              "production": 1.0, "diffusion": 0.0, "chi": 1.0, "residual": 0.0},
-            {"y": 1.0, "phi": 0.6, "u": [1.0, 0.0, 0.0], "T": null, "mu": 0.3,
+            {"y": 1.0, "phi": 0.6, "u": [1.0, 0.0, 0.0], "T": null, "mu": 0.3, "p": 1.0,
              "production": 1.0, "diffusion": 0.0, "chi": 1.0, "residual": 0.0},
-            {"y": 2.0, "phi": 0.6, "u": [2.0, 0.0, 0.0], "T": 2.0, "mu": 0.3,
+            {"y": 2.0, "phi": 0.6, "u": [2.0, 0.0, 0.0], "T": 2.0, "mu": 0.3, "p": 1.0,
              "production": 1.0, "diffusion": 0.0, "chi": 1.0, "residual": 0.0}
         ]});
         let s = profiles_svg(&p);
         assert!(s.starts_with("<svg") && s.ends_with("</svg>\n"));
-        assert_eq!(s.matches("<path").count(), 8);
+        assert_eq!(s.matches("<path").count(), 9);
         // T has a null in the middle: two separate moves, no line across it.
         let t = s.split("<title>T</title>").next().unwrap();
         let d = t.rsplit("d=\"").next().unwrap();

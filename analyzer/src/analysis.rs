@@ -43,8 +43,8 @@ use crate::cg::{derive_profile, BinProfile, Grid};
 use crate::fit::exponent::{fit_coefficients, CoefficientPoint, CoefficientReport, FitSettings};
 use crate::source::{Consumer, End, Flow, Frame, RunInfo, SourceStats};
 use crate::stats::block::BlockAverager;
-use crate::stats::ensemble::Ensemble;
 pub use crate::stats::ensemble::Fluctuation;
+use crate::stats::ensemble::{Ensemble, Neumaier};
 use crate::stats::steady::{energy_imbalance, SteadyDetector, DEFAULT_WINDOW_STEPS};
 use grainflow_schemas::records::kind;
 use grainflow_schemas::ThermoRecord;
@@ -262,6 +262,13 @@ pub struct Report {
     pub bulk: Bulk,
     /// Cell integral `A ∫χ dy` of the ensemble dissipation (bin sum).
     pub dissipation_total: Option<f64>,
+    /// The plates' stresses over the accepted frames, from the frame
+    /// headers (independent of the grain records): `σ_xy` at the bottom
+    /// plate (its x-force per area) and `σ_yy` at the top plate (minus its
+    /// y-force per area), to compare with the bulk `σ_xy`, `σ_yy`.
+    pub plate_stress_xy: Option<f64>,
+    /// See [`Report::plate_stress_xy`].
+    pub plate_stress_yy: Option<f64>,
     /// Mean thermo dissipation rate over the accepted part of the run.
     pub dissipation_rate_thermo: Option<f64>,
     /// Mean thermo wall power over the accepted part of the run.
@@ -300,6 +307,9 @@ pub struct Analysis {
     thermo_dissipation: crate::stats::ensemble::Neumaier,
     thermo_accepted: u64,
     last_thermo: Option<ThermoRecord>,
+    plate_force_x: Neumaier,
+    plate_force_y: Neumaier,
+    plate_frames: u64,
     end: Option<End>,
 }
 
@@ -396,6 +406,9 @@ impl Analysis {
             thermo_dissipation: Default::default(),
             thermo_accepted: 0,
             last_thermo: None,
+            plate_force_x: Neumaier::default(),
+            plate_force_y: Neumaier::default(),
+            plate_frames: 0,
             end: None,
         }
     }
@@ -486,6 +499,9 @@ impl Analysis {
             self.steady_from_step = Some(frame.header.step);
         }
         self.counts.used += 1;
+        self.plate_force_x.add(frame.header.bottom_force[0]);
+        self.plate_force_y.add(frame.header.top_force[1]);
+        self.plate_frames += 1;
         let bv = bulk_values(&profile, grid.mean_diameter);
         for (s, x) in self.bulk_series.iter_mut().zip([
             bv.phi,
@@ -682,6 +698,12 @@ impl Analysis {
             },
             bulk,
             dissipation_total,
+            plate_stress_xy: grid
+                .filter(|_| self.plate_frames > 0)
+                .map(|g| self.plate_force_x.value() / self.plate_frames as f64 / g.plane_size),
+            plate_stress_yy: grid
+                .filter(|_| self.plate_frames > 0)
+                .map(|g| -self.plate_force_y.value() / self.plate_frames as f64 / g.plane_size),
             dissipation_rate_thermo: (n_thermo > 0.0)
                 .then(|| self.thermo_dissipation.value() / n_thermo),
             wall_power_thermo: (n_thermo > 0.0).then(|| self.thermo_power.value() / n_thermo),

@@ -105,6 +105,23 @@ pub fn dashboard(r: &Report) -> String {
         g(r.dissipation_rate_thermo),
         g(r.wall_power_thermo)
     );
+    let bulk: Vec<&[f64; 9]> = r
+        .profiles
+        .iter()
+        .filter(|b| b.bulk)
+        .map(|b| &b.stress)
+        .collect();
+    let mean = |k: usize| {
+        (!bulk.is_empty()).then(|| bulk.iter().map(|x| x[k]).sum::<f64>() / bulk.len() as f64)
+    };
+    let _ = writeln!(
+        s,
+        "stress   σ_xy {} (bottom plate {})  σ_yy {} (top plate {})",
+        g(mean(1)),
+        g(r.plate_stress_xy),
+        g(mean(4)),
+        g(r.plate_stress_yy)
+    );
     let _ = writeln!(s, "coeffs   {}", coefficients(r));
     let c = &r.convergence;
     let _ = write!(

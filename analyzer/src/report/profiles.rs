@@ -137,6 +137,8 @@ pub fn profiles_json(r: &Report) -> Json {
     s.insert("residual_rms_bulk".into(), opt(r.bulk.residual_ratio_rms));
     s.insert("residual_max_bulk".into(), opt(r.bulk.residual_ratio_max));
     s.insert("dissipation_total".into(), opt(r.dissipation_total));
+    s.insert("plate_stress_xy".into(), opt(r.plate_stress_xy));
+    s.insert("plate_stress_yy".into(), opt(r.plate_stress_yy));
     s.insert("converged".into(), json!(r.convergence.converged));
     s.insert(
         "convergence".into(),

@@ -52,6 +52,12 @@ enum Command {
     /// Describe a recording: channels, counts, frames, time range, run, scene,
     /// schema version.
     Info(reccli::InfoArgs),
+    /// Benchmark the analysis: records per second on synthetic frames.
+    BenchAnalysis {
+        /// Smaller frames (2 000 and 30 000 grains; a quick look).
+        #[arg(long)]
+        quick: bool,
+    },
     /// Benchmark the frame transport against a Unix-socket baseline.
     BenchTransport(crate::bench::TransportBenchArgs),
 }
@@ -100,6 +106,7 @@ where
         Command::Replay(a) => replay(a),
         Command::Info(a) => reccli::info(&a),
         Command::BenchTransport(a) => crate::bench::transport(&a).map(|()| 0),
+        Command::BenchAnalysis { quick } => crate::bench::analysis::run(quick).map(|()| 0),
     };
     match r {
         Ok(code) => std::process::exit(code),

@@ -13,6 +13,7 @@
 //! two processes ([`clock`]). Then the idle CPU of a subscriber ([`idle`]).
 //! Output: a table on stderr and one JSON object on stdout ([`report`]).
 
+pub mod analysis;
 pub mod clock;
 pub mod codec;
 pub mod idle;

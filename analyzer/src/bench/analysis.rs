@@ -1,0 +1,234 @@
+//! `grainflow-analyze bench-analysis`: throughput of the analysis (coarse
+//! graining, one-pass ensemble, profiles) on synthetic sheared frames of
+//! 2 000, 30 000 and 100 000 grains, in grain and contact records per second
+//! on one core, and its cost against the simulator's time per frame at the
+//! default cadence (100 steps per frame at the simulator's measured 4.5 M
+//! grain-steps/s per core, README benchmark).
+//!
+//! A frame is a jittered cubic lattice of spacing 1 in a periodic
+//! `L × H × L` box, the bottom and top layers being plate grains, with three
+//! contacts per grain (to its +x, +y, +z neighbours, compressive along the
+//! branch with a small tangential part), a linear shear profile plus noise,
+//! and the step advancing by 100 per frame. Every frame is accepted
+//! (`start = step:0`).
+
+use crate::analysis::{Analysis, Settings, StartPolicy};
+use crate::bench::synth::SplitMix64;
+use crate::source::{Consumer, Frame, RunInfo};
+use grainflow_schemas::records::kind;
+use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord, SCHEMA_VERSION};
+use std::time::Instant;
+
+/// Simulator grain-steps per second per core used for the cost ratio.
+const SIM_GRAIN_STEPS_PER_CORE: f64 = 4.5e6;
+/// Steps per frame at the default cadence.
+const STEPS_PER_FRAME: f64 = 100.0;
+
+struct Synthetic {
+    header: FrameHeader,
+    grains: Vec<GrainRecord>,
+    contacts: Vec<ContactRecord>,
+}
+
+fn frame(n: usize, rng: &mut SplitMix64) -> Synthetic {
+    // L × L cross-section, H layers: n ≈ L² H.
+    let h = ((n as f64).cbrt() * 1.5).round().max(4.0) as usize;
+    let l = ((n as f64 / h as f64).sqrt().round() as usize).max(2);
+    let idx = |x: usize, y: usize, z: usize| (y * l + z) * l + x;
+    let mut grains = Vec::with_capacity(l * l * h);
+    for y in 0..h {
+        for z in 0..l {
+            for x in 0..l {
+                let k = if y == 0 {
+                    kind::BOTTOM_PLATE
+                } else if y == h - 1 {
+                    kind::TOP_PLATE
+                } else {
+                    kind::FREE
+                };
+                let r = 0.5 * rng.range(0.9, 1.0);
+                let ux = -1e-4 * (1.0 - y as f64 / (h - 1) as f64);
+                grains.push(GrainRecord {
+                    id: idx(x, y, z) as u32,
+                    kind: k,
+                    radius: r,
+                    mass: 1.909859317 * 4.0 / 3.0 * std::f64::consts::PI * r * r * r,
+                    position: [
+                        x as f64 + 0.5 + rng.range(-0.02, 0.02),
+                        y as f64 + 0.5,
+                        z as f64 + 0.5 + rng.range(-0.02, 0.02),
+                    ],
+                    velocity: [
+                        ux + rng.range(-1e-5, 1e-5),
+                        rng.range(-1e-5, 1e-5),
+                        rng.range(-1e-5, 1e-5),
+                    ],
+                    angular_velocity: [0.0; 3],
+                });
+            }
+        }
+    }
+    let mut contacts = Vec::with_capacity(3 * grains.len());
+    for y in 0..h {
+        for z in 0..l {
+            for x in 0..l {
+                let i = idx(x, y, z);
+                for (dir, j) in [
+                    (0usize, idx((x + 1) % l, y, z)),
+                    (
+                        1,
+                        if y + 1 < h {
+                            idx(x, y + 1, z)
+                        } else {
+                            usize::MAX
+                        },
+                    ),
+                    (2, idx(x, y, (z + 1) % l)),
+                ] {
+                    if j == usize::MAX {
+                        continue;
+                    }
+                    let mut branch_i = [0.0; 3];
+                    branch_i[dir] = 0.5;
+                    let mut branch_j = [0.0; 3];
+                    branch_j[dir] = -0.5;
+                    let mut force = [rng.range(-1e-7, 1e-7), 0.0, rng.range(-1e-7, 1e-7)];
+                    force[dir] = -1e-5 * rng.range(0.5, 1.5);
+                    let d = 1e-12 * rng.unit();
+                    contacts.push(ContactRecord {
+                        i: i as u32,
+                        j: j as u32,
+                        force,
+                        branch_i,
+                        branch_j,
+                        overlap: 1e-4,
+                        dissipation: d,
+                        dissipation_dashpot: d,
+                        ..Default::default()
+                    });
+                }
+            }
+        }
+    }
+    let header = FrameHeader {
+        schema_version: SCHEMA_VERSION,
+        dim: 3,
+        box_lengths: [l as f64, h as f64, l as f64],
+        plate_gap: (h - 2) as f64,
+        grain_count: grains.len() as u64,
+        contact_count: contacts.len() as u64,
+        dt: 0.2,
+        ..Default::default()
+    };
+    Synthetic {
+        header,
+        grains,
+        contacts,
+    }
+}
+
+/// One row of the table.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct AnalysisRow {
+    /// Grain records per frame.
+    pub grains: usize,
+    /// Contact records per frame.
+    pub contacts: usize,
+    /// Frames analysed.
+    pub frames: usize,
+    /// Milliseconds per frame.
+    pub ms_per_frame: f64,
+    /// Grain records per second (one core).
+    pub grain_records_per_s: f64,
+    /// Contact records per second (one core).
+    pub contact_records_per_s: f64,
+    /// Analysis time over the simulator's time per frame at the default cadence.
+    pub cost_fraction: f64,
+}
+
+/// Runs the benchmark and prints the table (stderr) and JSON (stdout).
+pub fn run(quick: bool) -> anyhow::Result<()> {
+    let sizes: &[(usize, usize)] = if quick {
+        &[(2000, 20), (30000, 3)]
+    } else {
+        &[(2000, 200), (30000, 20), (100000, 8)]
+    };
+    let mut rows = Vec::new();
+    for &(n, frames) in sizes {
+        let mut rng = SplitMix64::new(7);
+        let mut f = frame(n, &mut rng);
+        let mut a = Analysis::new(Settings {
+            start: StartPolicy::Step(0),
+            ..Settings::default()
+        });
+        a.begin(&RunInfo {
+            run_id: "bench".into(),
+            dim: 3,
+            ..Default::default()
+        })?;
+        // One warm-up frame (fixes the grid, allocates the buffers).
+        a.frame(&Frame {
+            header: &f.header,
+            grains: &f.grains,
+            contacts: &f.contacts,
+        })?;
+        let t0 = Instant::now();
+        for k in 0..frames {
+            f.header.frame_index = k as u64 + 1;
+            f.header.step = 100 * (k as u64 + 1);
+            f.header.time = 0.2 * f.header.step as f64;
+            a.frame(&Frame {
+                header: &f.header,
+                grains: &f.grains,
+                contacts: &f.contacts,
+            })?;
+        }
+        let s = t0.elapsed().as_secs_f64() / frames as f64;
+        let sim = STEPS_PER_FRAME * f.grains.len() as f64 / SIM_GRAIN_STEPS_PER_CORE;
+        rows.push(AnalysisRow {
+            grains: f.grains.len(),
+            contacts: f.contacts.len(),
+            frames,
+            ms_per_frame: 1e3 * s,
+            grain_records_per_s: f.grains.len() as f64 / s,
+            contact_records_per_s: f.contacts.len() as f64 / s,
+            cost_fraction: s / sim,
+        });
+    }
+    eprintln!("| grains | contacts | ms/frame | grain records/s | contact records/s | cost vs simulator (100 steps/frame) |");
+    eprintln!("|---|---|---|---|---|---|");
+    for r in &rows {
+        eprintln!(
+            "| {} | {} | {:.3} | {:.3e} | {:.3e} | {:.2} % |",
+            r.grains,
+            r.contacts,
+            r.ms_per_frame,
+            r.grain_records_per_s,
+            r.contact_records_per_s,
+            100.0 * r.cost_fraction
+        );
+    }
+    eprintln!("targets: at least 2.0e7 grain records/s per core; cost under 2 % of the simulator's time per frame");
+    println!("{}", serde_json::to_string_pretty(&rows)?);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn synthetic_frame_is_consistent() {
+        let mut rng = SplitMix64::new(1);
+        let f = frame(2000, &mut rng);
+        assert_eq!(f.header.grain_count as usize, f.grains.len());
+        assert_eq!(f.header.contact_count as usize, f.contacts.len());
+        let n = f.grains.len();
+        assert!(f
+            .contacts
+            .iter()
+            .all(|c| (c.i as usize) < n && (c.j as usize) < n));
+        assert!(f.grains.iter().any(|g| g.kind == kind::FREE));
+        assert!(f.contacts.len() > 2 * n);
+    }
+}

@@ -17,3 +17,5 @@ pub mod record;
 pub mod report;
 pub mod source;
 pub mod stats;
+#[cfg(test)]
+mod test_rng;

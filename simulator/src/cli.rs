@@ -283,10 +283,13 @@ impl<D: Dim> Observer<D> for Outputs {
         let Some(p) = self.publisher.as_mut() else {
             return Ok(false);
         };
-        if s.step.is_multiple_of(p.frames_every()) {
+        let frame = s.step.is_multiple_of(p.frames_every());
+        if frame {
             p.publish_frame(s).map_err(|e| e.to_string())?;
         }
-        Ok(publish::termination_requested())
+        // The signal flag sits behind a mutex: look at it on frame steps and
+        // every 64 steps, not on every step.
+        Ok((frame || s.step.is_multiple_of(64)) && publish::termination_requested())
     }
     fn thermo(&mut self, t: &run::Thermo) -> std::result::Result<(), String> {
         if let Some(w) = self.thermo.as_mut() {

@@ -10,6 +10,7 @@
 use grainflow_analyzer::cg::{Grid, Primary};
 use grainflow_analyzer::source::Frame;
 use grainflow_analyzer::stats::ensemble::{Ensemble, Fluctuation, TwoPass};
+use grainflow_analyzer::stats::isa::Isa;
 use grainflow_schemas::records::kind;
 use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord};
 
@@ -366,4 +367,45 @@ fn transient_frames_are_not_mixed_in() {
         b.primary(Fluctuation::Ensemble)
     );
     assert_eq!(a.primary(Fluctuation::Frame), b.primary(Fluctuation::Frame));
+}
+
+#[test]
+fn simd_and_baseline_grain_passes_give_identical_bits() {
+    // The AVX2 build of the grain passes performs the same IEEE operations
+    // in the same order as the baseline build, so every field of every
+    // frame profile and of the ensemble must be bit-identical (`==` on
+    // f64, no tolerance). On a CPU without AVX2 the AVX2 path cannot be
+    // chosen: `set_isa` must then refuse it.
+    for dim in [3, 2] {
+        let scene = Scene {
+            dim,
+            grains: 400,
+            height: 12.0,
+            mean_velocity: 3.0,
+            shear_rate: 0.2,
+            fluctuation: 0.05,
+        };
+        let first = random_frame(&scene, 0, 21);
+        let grid = Grid::from_frame(&first.frame(), 0.5).unwrap();
+        let rmax = first.grains.iter().map(|g| g.radius).fold(0.0, f64::max);
+        let mut base = Ensemble::new(grid.clone(), rmax);
+        let mut simd = Ensemble::new(grid, rmax);
+        assert!(base.set_isa(Isa::Baseline));
+        if !simd.set_isa(Isa::Avx2) {
+            assert!(!Isa::Avx2.supported());
+            eprintln!("no AVX2 on this CPU: the baseline path is the only one");
+            return;
+        }
+        assert_eq!(simd.isa(), Isa::Avx2);
+        for k in 0..40 {
+            let f = random_frame(&scene, k, 21);
+            let accept = k % 7 != 3;
+            let a = base.process(&f.frame(), accept).unwrap().to_vec();
+            let b = simd.process(&f.frame(), accept).unwrap().to_vec();
+            assert_eq!(a, b, "dim {dim} frame {k}");
+        }
+        for mode in [Fluctuation::Ensemble, Fluctuation::Frame] {
+            assert_eq!(base.primary(mode), simd.primary(mode), "dim {dim} {mode:?}");
+        }
+    }
 }

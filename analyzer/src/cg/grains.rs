@@ -21,6 +21,7 @@ use grainflow_schemas::records::kind;
 #[derive(Clone, Debug, Default)]
 pub struct GrainTerms {
     index: Vec<u32>,
+    free: Vec<u8>,
     /// `σ_g^con` (row-major, `σ_ij = Σ F_i ℓ_j / V_g`).
     pub stress: Vec<[f64; 9]>,
     /// `χ_g` (energy per time, not divided by the volume).
@@ -43,26 +44,45 @@ impl GrainTerms {
         self.dissipation.clear();
         self.dissipation.resize(n, 0.0);
         self.unknown_contacts = 0;
-        let max_id = frame.grains.iter().map(|g| g.id).max().unwrap_or(0) as usize;
+        // Grain ids are usually the record indices (the simulator writes
+        // them in id order); then the id → record map is the identity.
+        let identity = frame
+            .grains
+            .iter()
+            .enumerate()
+            .all(|(k, g)| g.id as usize == k);
+        // Per record: 1 if free, else 0 (plates get nothing); a compact
+        // array, so the contact loop does not touch the grain records.
+        self.free.clear();
+        self.free
+            .extend(frame.grains.iter().map(|g| u8::from(g.kind == kind::FREE)));
         self.index.clear();
-        self.index.resize(max_id + 1, u32::MAX);
-        for (k, g) in frame.grains.iter().enumerate() {
-            self.index[g.id as usize] = k as u32;
+        if !identity {
+            let max_id = frame.grains.iter().map(|g| g.id).max().unwrap_or(0) as usize;
+            self.index.resize(max_id + 1, u32::MAX);
+            for (k, g) in frame.grains.iter().enumerate() {
+                self.index[g.id as usize] = k as u32;
+            }
         }
-        let lookup = |id: u32, index: &[u32]| -> Option<usize> {
-            index
-                .get(id as usize)
-                .copied()
-                .filter(|&k| k != u32::MAX)
-                .map(|k| k as usize)
+        let index = &self.index;
+        let lookup = |id: u32| -> Option<usize> {
+            if identity {
+                ((id as usize) < n).then_some(id as usize)
+            } else {
+                index
+                    .get(id as usize)
+                    .copied()
+                    .filter(|&k| k != u32::MAX)
+                    .map(|k| k as usize)
+            }
         };
         for c in frame.contacts {
-            let (Some(a), Some(b)) = (lookup(c.i, &self.index), lookup(c.j, &self.index)) else {
+            let (Some(a), Some(b)) = (lookup(c.i), lookup(c.j)) else {
                 self.unknown_contacts += 1;
                 continue;
             };
-            let free_a = frame.grains[a].kind == kind::FREE;
-            let free_b = frame.grains[b].kind == kind::FREE;
+            let free_a = self.free[a] != 0;
+            let free_b = self.free[b] != 0;
             let share = if free_a && free_b { 0.5 } else { 1.0 };
             if free_a {
                 let s = &mut self.stress[a];
@@ -84,7 +104,7 @@ impl GrainTerms {
             }
         }
         for (k, g) in frame.grains.iter().enumerate() {
-            if g.kind == kind::FREE && g.radius > 0.0 {
+            if self.free[k] != 0 && g.radius > 0.0 {
                 let inv = 1.0 / grid.volume(g.radius);
                 for s in self.stress[k].iter_mut() {
                     *s *= inv;

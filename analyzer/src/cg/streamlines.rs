@@ -98,6 +98,34 @@ pub struct Grid {
     /// Whether the range comes from plates.
     pub plates: bool,
     weights: [f64; PLANES_PER_BIN],
+    /// Prefix sums of `w_k`, `k w_k`, `k² w_k` over the offsets `i = k + 5`:
+    /// `prefix[m][i] = Σ_{i' < i} k'^m w_k'`.
+    prefix: [[f64; PLANES_PER_BIN + 1]; 3],
+}
+
+/// `⌊x⌋` of `x ∈ [0, 2³¹)` as an index (a 32-bit truncation: no libm
+/// call, no 64-bit unsigned conversion sequence).
+#[inline(always)]
+fn floor_index(x: f64) -> usize {
+    x as i32 as usize
+}
+
+/// `⌈x⌉` of `x ∈ [0, 2³¹)` as an index, branch-free.
+#[inline(always)]
+fn ceil_index(x: f64) -> usize {
+    let i = x as i32;
+    (i + i32::from((i as f64) < x)) as usize
+}
+
+fn prefix_sums(w: &[f64; PLANES_PER_BIN]) -> [[f64; PLANES_PER_BIN + 1]; 3] {
+    let mut p = [[0.0; PLANES_PER_BIN + 1]; 3];
+    for (i, wi) in w.iter().enumerate() {
+        let k = i as f64 - 5.0;
+        for (m, pm) in p.iter_mut().enumerate() {
+            pm[i + 1] = pm[i] + k.powi(m as i32) * wi;
+        }
+    }
+    p
 }
 
 impl Grid {
@@ -142,6 +170,7 @@ impl Grid {
             y_hi,
             plates,
             weights: plane_weights(),
+            prefix: prefix_sums(&plane_weights()),
         })
     }
 
@@ -232,48 +261,92 @@ impl Grid {
         }
     }
 
-    /// Pushes `(b, W_gb)` for every bin with a positive weight for a grain of
-    /// radius `r` at height `y`.
-    pub fn bin_weights(&self, y: f64, r: f64, out: &mut Vec<(u32, f64)>) {
+    /// The bin weights `W_gb` of a grain of radius `r` at height `y`:
+    /// appends the weights of the consecutive bins `lo..lo + count` (those
+    /// whose 11 planes can reach the grain; a weight may be 0 when the grain
+    /// falls between planes) to `out` and returns `(lo, count)`.
+    ///
+    /// Only the planes inside the grain are visited: for bin `b`, with
+    /// `c = y_b − y`, the planes `k ∈ [⌈(−r − c)/h⌉, ⌊(r − c)/h⌋] ∩ [−5, 5]`.
+    /// In 3D the slice areas are a quadratic in `k`, so the bin weight is
+    /// `π[(r² − c²) Σw_k − 2ch Σk w_k − h² Σk² w_k]` over that range, from
+    /// prefix sums of the plane weights: a constant cost per bin. In 2D the
+    /// chords `2√(r² − (c + kh)²)` are summed plane by plane. The direct
+    /// 11-plane sum is the reference of the unit tests.
+    #[inline(always)]
+    pub fn bin_weights(&self, y: f64, r: f64, out: &mut Vec<f64>) -> (usize, usize) {
         let reach = self.mean_diameter + r;
         let s = self.bin_spacing;
-        let lo = ((y - reach - self.y_first) / s).ceil().max(0.0);
-        let hi = ((y + reach - self.y_first) / s).floor();
-        if hi < 0.0 || !lo.is_finite() || !hi.is_finite() {
-            return;
+        let x_lo = (y - reach - self.y_first) / s;
+        let x_hi = (y + reach - self.y_first) / s;
+        if !(x_lo.is_finite() && x_hi.is_finite()) || x_hi < 0.0 {
+            return (0, 0);
         }
-        let hi = (hi as usize).min(self.n_bins - 1);
-        for b in lo as usize..=hi {
-            let yb = self.bin_centre(b);
-            let mut w = 0.0;
-            for (i, wk) in self.weights.iter().enumerate() {
-                let ys = yb + (i as f64 - 5.0) * self.plane_spacing;
-                w += wk * self.slice_size(r, ys - y);
-            }
-            if w > 0.0 {
-                out.push((b as u32, w));
-            }
+        // The grid has at most 10⁶ bins, so the clamped values fit i32.
+        let top = (self.n_bins - 1) as f64;
+        let lo = ceil_index(x_lo.clamp(0.0, top + 1.0));
+        let hi = floor_index(x_hi.min(top));
+        if hi < lo {
+            return (lo, 0);
         }
+        let h = self.plane_spacing;
+        let inv_h = 1.0 / h;
+        let r2 = r * r;
+        for b in lo..=hi {
+            let c = self.bin_centre(b) - y;
+            // Planes k with |c + k h| < r, as offsets i = k + 5 in
+            // [i_lo, i_end) ⊂ [0, 11); branch-free, an empty range gives 0.
+            let i_lo = ceil_index(((-r - c) * inv_h + 5.0).clamp(0.0, 11.0));
+            let i_end = floor_index(((r - c) * inv_h + 6.0).clamp(0.0, 11.0)).max(i_lo);
+            let w = if self.dim == 3 {
+                let p = &self.prefix;
+                let s0 = p[0][i_end] - p[0][i_lo];
+                let s1 = p[1][i_end] - p[1][i_lo];
+                let s2 = p[2][i_end] - p[2][i_lo];
+                (std::f64::consts::PI * ((r2 - c * c) * s0 - 2.0 * c * h * s1 - h * h * s2))
+                    .max(0.0)
+            } else {
+                let mut w = 0.0;
+                for i in i_lo..i_end {
+                    let dy = c + (i as f64 - 5.0) * h;
+                    w += self.weights[i] * 2.0 * (r2 - dy * dy).max(0.0).sqrt();
+                }
+                w
+            };
+            out.push(w);
+        }
+        (lo, hi + 1 - lo)
+    }
+
+    /// The direct 11-plane sum of one bin weight (the reference of
+    /// [`Grid::bin_weights`]).
+    pub fn bin_weight_direct(&self, b: usize, y: f64, r: f64) -> f64 {
+        let yb = self.bin_centre(b);
+        let mut w = 0.0;
+        for (i, wk) in self.weights.iter().enumerate() {
+            let ys = yb + (i as f64 - 5.0) * self.plane_spacing;
+            w += wk * self.slice_size(r, ys - y);
+        }
+        w
     }
 
     /// The hat-basis interval `j` and fraction `t ∈ [0, 1]` of height `y`.
-    #[inline]
+    #[inline(always)]
     pub fn interval(&self, y: f64) -> (usize, f64) {
         let x = (y - self.y_first) / self.bin_spacing;
         let last = self.n_bins - 2;
         if x.is_nan() || x <= 0.0 {
             return (0, 0.0);
         }
-        let j = x.floor();
-        if j as usize > last {
+        if x >= (last + 1) as f64 {
             return (last, 1.0);
         }
-        let j = j as usize;
+        let j = floor_index(x);
         (j, (x - j as f64).min(1.0))
     }
 
     /// A profile given on the bin centres evaluated at `y` (hat basis).
-    #[inline]
+    #[inline(always)]
     pub fn interpolate(&self, nodes: &[[f64; 3]], y: f64) -> [f64; 3] {
         let (j, t) = self.interval(y);
         let (a, b) = (nodes[j], nodes[j + 1]);
@@ -313,6 +386,38 @@ mod tests {
     }
 
     #[test]
+    fn fast_bin_weights_equal_the_direct_plane_sums() {
+        // Independent reference: the 11-plane sum of slice sizes, bin by
+        // bin, over 2000 random heights and radii (tolerance 1e-12 of the
+        // grain's largest slice), and zero for every bin outside the range.
+        let mut rng = crate::test_rng::Rng(11);
+        for dim in [2, 3] {
+            let g = Grid::new(dim, 1.0, 0.5, 0.0, 10.0, 1.0, true).unwrap();
+            let mut out = Vec::new();
+            for _ in 0..2000 {
+                let y = -2.0 + 14.0 * rng.uniform();
+                let r = 0.05 + 0.9 * rng.uniform();
+                out.clear();
+                let (lo, count) = g.bin_weights(y, r, &mut out);
+                assert_eq!(out.len(), count);
+                let scale = g.slice_size(r, 0.0);
+                for b in 0..g.n_bins {
+                    let direct = g.bin_weight_direct(b, y, r);
+                    let fast = if (lo..lo + count).contains(&b) {
+                        out[b - lo]
+                    } else {
+                        0.0
+                    };
+                    assert!(
+                        (fast - direct).abs() <= 1e-12 * scale,
+                        "dim {dim} y {y} r {r} bin {b}: {fast} vs {direct}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
     fn bin_weight_of_a_grain_integrates_to_its_volume_on_average() {
         // Σ_b s W_gb averaged over the grain's offset equals V_g; for a
         // single position it is within the plane quadrature error (few %).
@@ -326,7 +431,7 @@ mod tests {
                 let y = 4.0 + g.bin_spacing * i as f64 / m as f64;
                 out.clear();
                 g.bin_weights(y, r, &mut out);
-                let s: f64 = out.iter().map(|&(_, w)| w * g.bin_spacing).sum();
+                let s: f64 = out.iter().map(|&w| w * g.bin_spacing).sum();
                 assert!((s / g.volume(r) - 1.0).abs() < 0.05, "dim {dim} {s}");
                 mean += s / m as f64;
             }

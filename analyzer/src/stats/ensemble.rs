@@ -40,6 +40,7 @@
 
 use crate::cg::{GrainTerms, Grid, Primary};
 use crate::source::Frame;
+use crate::stats::isa::{dispatched, Isa};
 use grainflow_schemas::records::kind;
 
 /// Which mean the fluctuations are taken about.
@@ -208,26 +209,60 @@ pub fn fill_empty_nodes(nodes: &mut [[f64; 3]], weight: &[f64]) -> bool {
     true
 }
 
+/// Row stride of the moment arrays (45 moments padded to 48, so that rows
+/// are whole vector registers).
+const STRIDE: usize = 48;
+/// Per-bin plain sums of a frame: `ΣW`, `ΣWρ`, `ΣW u` (3), `ΣW σ` (9),
+/// `ΣW χ/V`, padded to 16.
+const BIN_SUMS: usize = 16;
+const B_W: usize = 0;
+const B_RHO: usize = 1;
+const B_U: usize = 2;
+const B_SIGMA: usize = 5;
+const B_CHI: usize = 14;
+/// Frames summed in plain `f64` before their block total enters the
+/// compensated run sum.
+const FOLD_EVERY: u32 = 32;
+
+/// Where a grain's bin weights are: `weights[start..start + count]` for
+/// the bins `lo..lo + count`.
+#[derive(Clone, Copy, Debug, Default)]
+struct Span {
+    start: u32,
+    lo: u32,
+    count: u32,
+}
+
 /// The streaming accumulator of one run.
+///
+/// Moments are stored interval-major: row `j·slots + q` holds the moments
+/// of the grains of interval `j` in bin `b = j + q − half_band`, so the
+/// bins a grain reaches are consecutive rows. Per frame the grain loop is
+/// one pass for the weights and plain bin sums and one for the shifted
+/// moments (a scaled-row update per reached bin, which the compiler
+/// vectorises); the frame's moments are added to a plain block sum, and
+/// every [`FOLD_EVERY`] frames the block enters the Neumaier-compensated
+/// run totals.
 #[derive(Clone, Debug)]
 pub struct Ensemble {
     grid: Grid,
     half_band: usize,
     radius_bound: f64,
+    isa: Isa,
     terms: GrainTerms,
     // Per-frame scratch, reused.
-    weights: Vec<(u32, f64)>,
-    spans: Vec<(u32, u32)>,
+    weights: Vec<f64>,
+    spans: Vec<Span>,
     frame_moments: Vec<f64>,
-    frame_plain: Vec<f64>,
-    frame_weight: Vec<f64>,
-    frame_density: Vec<f64>,
-    frame_momentum: Vec<[f64; 3]>,
+    frame_bins: Vec<[f64; BIN_SUMS]>,
     frame_profile: Vec<[f64; 3]>,
+    frame_weight: Vec<f64>,
     shift: Vec<[f64; 3]>,
     frame_primary: Vec<Primary>,
     // Run totals.
     reference: Option<Vec<[f64; 3]>>,
+    block_moments: Vec<f64>,
+    block_frames: u32,
     run_moments: Vec<Neumaier>,
     run_plain: Vec<Neumaier>,
     run_frame_values: Vec<Neumaier>,
@@ -243,22 +278,24 @@ impl Ensemble {
             ((grid.mean_diameter + radius_bound) / grid.bin_spacing).ceil() as usize + 2;
         let n = grid.n_bins;
         let slots = 2 * half_band + 1;
+        let rows = (n - 1) * slots;
         Self {
             half_band,
             radius_bound,
+            isa: Isa::detect(),
             terms: GrainTerms::new(),
             weights: Vec::new(),
             spans: Vec::new(),
-            frame_moments: vec![0.0; n * slots * MOMENTS],
-            frame_plain: vec![0.0; n * PLAIN],
-            frame_weight: vec![0.0; n],
-            frame_density: vec![0.0; n],
-            frame_momentum: vec![[0.0; 3]; n],
+            frame_moments: vec![0.0; rows * STRIDE],
+            frame_bins: vec![[0.0; BIN_SUMS]; n],
             frame_profile: vec![[0.0; 3]; n],
+            frame_weight: vec![0.0; n],
             shift: vec![[0.0; 3]; n],
             frame_primary: vec![Primary::default(); n],
             reference: None,
-            run_moments: vec![Neumaier::default(); n * slots * MOMENTS],
+            block_moments: vec![0.0; rows * STRIDE],
+            block_frames: 0,
+            run_moments: vec![Neumaier::default(); rows * STRIDE],
             run_plain: vec![Neumaier::default(); n * PLAIN],
             run_frame_values: vec![Neumaier::default(); n * FRAME_VALUES],
             frames: 0,
@@ -271,6 +308,21 @@ impl Ensemble {
         &self.grid
     }
 
+    /// The instruction set of the grain passes ([`Isa::detect`] by default).
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+
+    /// Chooses the instruction set of the grain passes (tests and
+    /// benchmarks); `false` and no change when this CPU cannot run it.
+    pub fn set_isa(&mut self, isa: Isa) -> bool {
+        let ok = isa.supported();
+        if ok {
+            self.isa = isa;
+        }
+        ok
+    }
+
     /// Accepted frames so far.
     pub fn frames(&self) -> u64 {
         self.frames
@@ -279,10 +331,6 @@ impl Ensemble {
     /// The per-grain contact terms of the last processed frame.
     pub fn grain_terms(&self) -> &GrainTerms {
         &self.terms
-    }
-
-    fn slots(&self) -> usize {
-        2 * self.half_band + 1
     }
 
     /// Coarse-grains `frame`; when `accept`, folds it into the run totals.
@@ -294,52 +342,37 @@ impl Ensemble {
     ) -> Result<&[Primary], EnsembleError> {
         let grid = &self.grid;
         let n = grid.n_bins;
-        let slots = 2 * self.half_band + 1;
         self.terms.compute(grid, frame);
-        self.weights.clear();
-        self.spans.clear();
-        self.frame_weight.iter_mut().for_each(|x| *x = 0.0);
-        self.frame_density.iter_mut().for_each(|x| *x = 0.0);
-        self.frame_momentum.iter_mut().for_each(|x| *x = [0.0; 3]);
-        self.frame_plain.iter_mut().for_each(|x| *x = 0.0);
-        self.frame_moments.iter_mut().for_each(|x| *x = 0.0);
-        // Pass 1 over the grains: weights, raw momentum, plain sums.
-        for (k, g) in frame.grains.iter().enumerate() {
-            let start = self.weights.len() as u32;
-            if g.kind == kind::FREE && g.radius > 0.0 {
-                if g.radius > self.radius_bound {
-                    return Err(EnsembleError::RadiusTooLarge {
-                        frame: frame.header.frame_index,
-                        id: g.id,
-                        radius: g.radius,
-                        bound: self.radius_bound,
-                    });
-                }
-                grid.bin_weights(g.position[1], g.radius, &mut self.weights);
-                let vol = grid.volume(g.radius);
-                let rho = g.mass / vol;
-                let chi = self.terms.dissipation[k] / vol;
-                let sigma = &self.terms.stress[k];
-                for &(b, w) in &self.weights[start as usize..] {
-                    let b = b as usize;
-                    self.frame_weight[b] += w;
-                    self.frame_density[b] += w * rho;
-                    for i in 0..3 {
-                        self.frame_momentum[b][i] += w * g.velocity[i];
-                    }
-                    let p = &mut self.frame_plain[b * PLAIN..(b + 1) * PLAIN];
-                    for i in 0..9 {
-                        p[i] += w * sigma[i];
-                    }
-                    p[9] += w * chi;
-                }
-            }
-            self.spans.push((start, self.weights.len() as u32));
+        // Pass 1 over the grains: weights and the plain bin sums.
+        let isa = self.isa;
+        if let Some(id) = bin_pass_isa(
+            isa,
+            grid,
+            frame,
+            &self.terms,
+            self.radius_bound,
+            &mut self.weights,
+            &mut self.spans,
+            &mut self.frame_bins,
+        ) {
+            let g = frame
+                .grains
+                .iter()
+                .find(|g| g.id == id)
+                .expect("named grain");
+            return Err(EnsembleError::RadiusTooLarge {
+                frame: frame.header.frame_index,
+                id,
+                radius: g.radius,
+                bound: self.radius_bound,
+            });
         }
         for b in 0..n {
-            let w = self.frame_weight[b];
+            let s = &self.frame_bins[b];
+            let w = s[B_W];
+            self.frame_weight[b] = w;
             self.frame_profile[b] = if w > 0.0 {
-                self.frame_momentum[b].map(|m| m / w)
+                [s[B_U] / w, s[B_U + 1] / w, s[B_U + 2] / w]
             } else {
                 [0.0; 3]
             };
@@ -354,32 +387,18 @@ impl Ensemble {
             };
             self.shift.copy_from_slice(shift);
             // Pass 2: shifted moments.
-            let h = self.half_band as isize;
-            for (k, g) in frame.grains.iter().enumerate() {
-                let (s0, s1) = self.spans[k];
-                if s0 == s1 {
-                    continue;
-                }
-                let y = g.position[1];
-                let (j, t) = grid.interval(y);
-                let r = grid.interpolate(&self.shift, y);
-                let v = [
-                    g.velocity[0] - r[0],
-                    g.velocity[1] - r[1],
-                    g.velocity[2] - r[2],
-                ];
-                let rho = g.mass / grid.volume(g.radius);
-                let unit = unit_moments(v, t, rho, &self.terms.stress[k]);
-                for &(b, w) in &self.weights[s0 as usize..s1 as usize] {
-                    let slot = j as isize - b as isize + h;
-                    debug_assert!(slot >= 0 && (slot as usize) < slots);
-                    let base = (b as usize * slots + slot as usize) * MOMENTS;
-                    let m = &mut self.frame_moments[base..base + MOMENTS];
-                    for (mi, ui) in m.iter_mut().zip(unit.iter()) {
-                        *mi += w * ui;
-                    }
-                }
-            }
+            let h = self.half_band;
+            moment_pass_isa(
+                isa,
+                grid,
+                frame,
+                &self.terms,
+                &self.weights,
+                &self.spans,
+                &self.shift,
+                h,
+                &mut self.frame_moments,
+            );
         }
         // Frame-mode contraction: δ = frame profile − shift.
         let area = grid.plane_size;
@@ -395,23 +414,23 @@ impl Ensemble {
                     &mut c,
                 );
             }
-            let w = self.frame_weight[b];
-            let p = &self.frame_plain[b * PLAIN..(b + 1) * PLAIN];
+            let s = &self.frame_bins[b];
+            let w = s[B_W];
             let mut contact = [0.0; 9];
             for i in 0..9 {
-                contact[i] = p[i] / area;
+                contact[i] = s[B_SIGMA + i] / area;
             }
             self.frame_primary[b] = Primary {
                 y: grid.bin_centre(b),
                 packing_fraction: w / area,
-                grain_density: (w > 0.0).then(|| self.frame_density[b] / w),
+                grain_density: (w > 0.0).then(|| s[B_RHO] / w),
                 velocity: (w > 0.0).then_some(self.frame_profile[b]),
                 granular_temperature: (w > 0.0).then(|| c.temperature / w),
                 contact_stress: contact,
                 kinetic_stress: c.kinetic.map(|x| -x / area),
                 flux_contact: c.flux_contact / area,
                 flux_kinetic: c.flux_kinetic / area,
-                dissipation: p[9] / area,
+                dissipation: s[B_CHI] / area,
             };
             if accept {
                 let fv = &mut self.run_frame_values[b * FRAME_VALUES..(b + 1) * FRAME_VALUES];
@@ -422,20 +441,57 @@ impl Ensemble {
                 fv[10].add(c.flux_kinetic);
                 fv[11].add(c.flux_contact);
                 let rp = &mut self.run_plain[b * PLAIN..(b + 1) * PLAIN];
-                for i in 0..PLAIN {
-                    rp[i].add(p[i]);
+                for i in 0..9 {
+                    rp[i].add(s[B_SIGMA + i]);
                 }
+                rp[9].add(s[B_CHI]);
             }
         }
         if accept {
-            for (r, &x) in self.run_moments.iter_mut().zip(self.frame_moments.iter()) {
-                if x != 0.0 {
-                    r.add(x);
-                }
+            for (r, &x) in self.block_moments.iter_mut().zip(self.frame_moments.iter()) {
+                *r += x;
+            }
+            self.block_frames += 1;
+            if self.block_frames == FOLD_EVERY {
+                self.fold_block();
             }
             self.frames += 1;
         }
         Ok(&self.frame_primary)
+    }
+
+    /// Adds the block sum to the compensated run totals and clears it.
+    fn fold_block(&mut self) {
+        for (r, x) in self
+            .run_moments
+            .iter_mut()
+            .zip(self.block_moments.iter_mut())
+        {
+            if *x != 0.0 {
+                r.add(*x);
+                *x = 0.0;
+            }
+        }
+        self.block_frames = 0;
+    }
+
+    /// The run's moment totals (compensated totals plus the open block).
+    fn moment_totals(&self) -> Vec<f64> {
+        self.run_moments
+            .iter()
+            .zip(&self.block_moments)
+            .map(|(r, &x)| {
+                let mut r = *r;
+                r.add(x);
+                r.value()
+            })
+            .collect()
+    }
+
+    /// The rows `(j, row index)` of bin `b`: intervals `j ∈ [b − h, b + h]`
+    /// that exist (`0 ≤ j ≤ n − 2`).
+    fn bin_rows(&self, b: usize) -> impl Iterator<Item = (usize, usize)> {
+        bin_rows(b, self.half_band, self.grid.n_bins)
     }
 
     /// The primary fields of the last processed frame (frame fluctuations).
@@ -443,18 +499,11 @@ impl Ensemble {
         &self.frame_primary
     }
 
-    /// Summed per-bin weights `Σ_f Σ_g W_gb` of the accepted frames.
-    fn run_weight(&self, b: usize) -> f64 {
-        let slots = self.slots();
-        (0..slots)
-            .map(|s| self.run_moments[(b * slots + s) * MOMENTS + W0].value())
-            .sum()
-    }
-
     /// The ensemble mean profile on the bin centres (`None` before the first
     /// accepted frame or when no bin ever held a grain), empty nodes filled.
     pub fn mean_profile(&self) -> Option<Vec<[f64; 3]>> {
-        let delta = self.mean_offset()?;
+        let moments = self.moment_totals();
+        let delta = self.mean_offset(&moments)?;
         let r = self.reference.as_ref()?;
         Some(
             (0..self.grid.n_bins)
@@ -463,28 +512,21 @@ impl Ensemble {
         )
     }
 
-    /// `δ_b = ⟨u⟩_b − R_b` from the moments, and the bin weights.
-    fn mean_offset(&self) -> Option<(Vec<[f64; 3]>, Vec<f64>)> {
+    /// `δ_b = ⟨u⟩_b − R_b` from the moment totals, and the bin weights.
+    fn mean_offset(&self, moments: &[f64]) -> Option<(Vec<[f64; 3]>, Vec<f64>)> {
         let r = self.reference.as_ref()?;
         let n = self.grid.n_bins;
-        let slots = self.slots();
-        let h = self.half_band as isize;
         let mut delta = vec![[0.0; 3]; n];
         let mut weight = vec![0.0; n];
         for b in 0..n {
             let mut num = [Neumaier::default(); 3];
             let mut w = Neumaier::default();
-            for s in 0..slots {
-                let j = b as isize + s as isize - h;
-                if j < 0 || j as usize > n - 2 {
-                    continue;
-                }
-                let j = j as usize;
-                let m = &self.run_moments[(b * slots + s) * MOMENTS..(b * slots + s + 1) * MOMENTS];
-                let (w0, w1) = (m[W0].value(), m[W0 + 1].value());
+            for (j, row) in self.bin_rows(b) {
+                let m = &moments[row * STRIDE..row * STRIDE + MOMENTS];
+                let (w0, w1) = (m[W0], m[W0 + 1]);
                 w.add(w0);
                 for i in 0..3 {
-                    num[i].add(m[WV0 + i].value());
+                    num[i].add(m[WV0 + i]);
                     num[i].add((r[j][i] - r[b][i]) * w0);
                     num[i].add((r[j + 1][i] - r[j][i]) * w1);
                 }
@@ -507,9 +549,8 @@ impl Ensemble {
         let nf = self.frames as f64;
         let area = self.grid.plane_size;
         let r = self.reference.as_ref()?;
-        let (delta, weight) = self.mean_offset()?;
-        let slots = self.slots();
-        let moments: Vec<f64> = self.run_moments.iter().map(Neumaier::value).collect();
+        let moments = self.moment_totals();
+        let (delta, weight) = self.mean_offset(&moments)?;
         Some(
             (0..n)
                 .map(|b| {
@@ -535,8 +576,9 @@ impl Ensemble {
                         }
                     };
                     let w = weight[b];
-                    let rho: f64 = (0..slots)
-                        .map(|s| moments[(b * slots + s) * MOMENTS + R0])
+                    let rho: f64 = self
+                        .bin_rows(b)
+                        .map(|(_, row)| moments[row * STRIDE + R0])
                         .sum();
                     let p = &self.run_plain[b * PLAIN..(b + 1) * PLAIN];
                     let mut contact = [0.0; 9];
@@ -562,8 +604,140 @@ impl Ensemble {
 
     /// Whether a bin's summed weight is positive.
     pub fn bin_filled(&self, b: usize) -> bool {
-        self.run_weight(b) > 0.0
+        let moments = self.moment_totals();
+        self.bin_rows(b)
+            .map(|(_, row)| moments[row * STRIDE + W0])
+            .sum::<f64>()
+            > 0.0
     }
+}
+
+/// Pass 1 of [`Ensemble::process`]: each free grain's bin weights (into
+/// `weights`, located by `spans`) and the plain bin sums. Returns the id of
+/// a grain over the radius bound, if any (nothing is then usable).
+#[inline(always)]
+fn bin_pass(
+    grid: &Grid,
+    frame: &Frame<'_>,
+    terms: &GrainTerms,
+    radius_bound: f64,
+    weights: &mut Vec<f64>,
+    spans: &mut Vec<Span>,
+    bins: &mut [[f64; BIN_SUMS]],
+) -> Option<u32> {
+    weights.clear();
+    spans.clear();
+    bins.iter_mut().for_each(|x| *x = [0.0; BIN_SUMS]);
+    for (k, g) in frame.grains.iter().enumerate() {
+        let start = weights.len() as u32;
+        let mut span = Span {
+            start,
+            ..Span::default()
+        };
+        if g.kind == kind::FREE && g.radius > 0.0 {
+            if g.radius > radius_bound {
+                return Some(g.id);
+            }
+            let (lo, count) = grid.bin_weights(g.position[1], g.radius, weights);
+            span.lo = lo as u32;
+            span.count = count as u32;
+            let vol = grid.volume(g.radius);
+            let mut x = [0.0; BIN_SUMS];
+            x[B_W] = 1.0;
+            x[B_RHO] = g.mass / vol;
+            x[B_U..B_U + 3].copy_from_slice(&g.velocity);
+            x[B_SIGMA..B_SIGMA + 9].copy_from_slice(&terms.stress[k]);
+            x[B_CHI] = terms.dissipation[k] / vol;
+            let w = &weights[start as usize..];
+            for (row, &wq) in bins[lo..lo + count].iter_mut().zip(w) {
+                for (r, xi) in row.iter_mut().zip(x.iter()) {
+                    *r += wq * xi;
+                }
+            }
+        }
+        spans.push(span);
+    }
+    None
+}
+
+/// Pass 2 of [`Ensemble::process`]: the moments of the velocities shifted
+/// by `shift`, one scaled-row update per reached bin.
+#[inline(always)]
+fn moment_pass(
+    grid: &Grid,
+    frame: &Frame<'_>,
+    terms: &GrainTerms,
+    weights: &[f64],
+    spans: &[Span],
+    shift: &[[f64; 3]],
+    h: usize,
+    moments: &mut [f64],
+) {
+    let slots = 2 * h + 1;
+    moments.iter_mut().for_each(|x| *x = 0.0);
+    for (k, g) in frame.grains.iter().enumerate() {
+        let span = spans[k];
+        if span.count == 0 {
+            continue;
+        }
+        let y = g.position[1];
+        let (j, t) = grid.interval(y);
+        let r = grid.interpolate(shift, y);
+        let v = [
+            g.velocity[0] - r[0],
+            g.velocity[1] - r[1],
+            g.velocity[2] - r[2],
+        ];
+        let rho = g.mass / grid.volume(g.radius);
+        let unit = unit_moments(v, t, rho, &terms.stress[k]);
+        // Rows (j, q) for the bins lo.., q = b − j + h.
+        let q0 = span.lo as usize + h - j;
+        debug_assert!(span.lo as usize + h >= j && q0 + span.count as usize <= slots);
+        let row0 = j * slots + q0;
+        let w = &weights[span.start as usize..(span.start + span.count) as usize];
+        let rows = &mut moments[row0 * STRIDE..(row0 + w.len()) * STRIDE];
+        for (row, &wq) in rows.chunks_exact_mut(STRIDE).zip(w) {
+            for (m, u) in row.iter_mut().zip(unit.iter()) {
+                *m += wq * u;
+            }
+        }
+    }
+}
+
+dispatched!(
+    /// [`bin_pass`] for the chosen instruction set.
+    fn bin_pass_isa = bin_pass(
+        grid: &Grid,
+        frame: &Frame<'_>,
+        terms: &GrainTerms,
+        radius_bound: f64,
+        weights: &mut Vec<f64>,
+        spans: &mut Vec<Span>,
+        bins: &mut [[f64; BIN_SUMS]],
+    ) -> Option<u32>
+);
+
+dispatched!(
+    /// [`moment_pass`] for the chosen instruction set.
+    fn moment_pass_isa = moment_pass(
+        grid: &Grid,
+        frame: &Frame<'_>,
+        terms: &GrainTerms,
+        weights: &[f64],
+        spans: &[Span],
+        shift: &[[f64; 3]],
+        h: usize,
+        moments: &mut [f64],
+    ) -> ()
+);
+
+/// The rows of bin `b` in the interval-major layout: `(j, j·slots + q)`
+/// for the intervals `j ∈ [b − h, b + h] ∩ [0, n − 2]`, `q = b − j + h`.
+fn bin_rows(b: usize, h: usize, n: usize) -> impl Iterator<Item = (usize, usize)> {
+    let slots = 2 * h + 1;
+    let j_lo = b.saturating_sub(h);
+    let j_hi = (b + h).min(n - 2);
+    (j_lo..=j_hi).map(move |j| (j, j * slots + (b + h - j)))
 }
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
@@ -583,28 +757,21 @@ fn contract_bin(
     delta: impl Fn(usize) -> [f64; 3],
     out: &mut Contracted,
 ) {
-    let slots = 2 * half_band + 1;
-    let h = half_band as isize;
-    for s in 0..slots {
-        let j = b as isize + s as isize - h;
-        if j < 0 || j as usize > n - 2 {
-            continue;
-        }
-        let base = (b * slots + s) * MOMENTS;
-        let m = &moments[base..base + MOMENTS];
+    for (j, row) in bin_rows(b, half_band, n) {
+        let m = &moments[row * STRIDE..row * STRIDE + MOMENTS];
         if m[W0] == 0.0 {
             continue;
         }
-        let a = delta(j as usize);
-        let bb = sub(delta(j as usize + 1), a);
+        let a = delta(j);
+        let bb = sub(delta(j + 1), a);
         contract(m, a, bb, out);
     }
 }
 
 /// The 45 moments of one grain with unit bin weight.
 #[inline]
-fn unit_moments(v: [f64; 3], t: f64, rho: f64, sigma: &[f64; 9]) -> [f64; MOMENTS] {
-    let mut u = [0.0; MOMENTS];
+fn unit_moments(v: [f64; 3], t: f64, rho: f64, sigma: &[f64; 9]) -> [f64; STRIDE] {
+    let mut u = [0.0; STRIDE];
     let t2 = t * t;
     let vv = v[0] * v[0] + v[1] * v[1] + v[2] * v[2];
     u[W0] = 1.0;
@@ -636,6 +803,18 @@ fn unit_moments(v: [f64; 3], t: f64, rho: f64, sigma: &[f64; 9]) -> [f64; MOMENT
     }
     u[SV] = sv;
     u
+}
+
+/// Every bin's weight by the direct 11-plane sum (the reference's own
+/// route, independent of [`Grid::bin_weights`]).
+fn direct_weights(grid: &Grid, y: f64, r: f64, out: &mut Vec<(u32, f64)>) {
+    out.clear();
+    for b in 0..grid.n_bins {
+        let w = grid.bin_weight_direct(b, y, r);
+        if w > 0.0 {
+            out.push((b as u32, w));
+        }
+    }
 }
 
 /// The straightforward two-pass reference (for tests): pass 1 sums the mean
@@ -686,9 +865,7 @@ impl TwoPass {
             .iter()
             .filter(|g| g.kind == kind::FREE && g.radius > 0.0)
         {
-            self.weights.clear();
-            self.grid
-                .bin_weights(g.position[1], g.radius, &mut self.weights);
+            direct_weights(&self.grid, g.position[1], g.radius, &mut self.weights);
             for &(b, x) in &self.weights {
                 w[b as usize].add(x);
                 for i in 0..3 {
@@ -744,9 +921,7 @@ impl TwoPass {
             if g.kind != kind::FREE || g.radius <= 0.0 {
                 continue;
             }
-            self.weights.clear();
-            self.grid
-                .bin_weights(g.position[1], g.radius, &mut self.weights);
+            direct_weights(&self.grid, g.position[1], g.radius, &mut self.weights);
             let vol = self.grid.volume(g.radius);
             let rho = g.mass / vol;
             let sigma = self.terms.stress[k];

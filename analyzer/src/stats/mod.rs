@@ -2,4 +2,5 @@
 
 pub mod block;
 pub mod ensemble;
+pub mod isa;
 pub mod steady;

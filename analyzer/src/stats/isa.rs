@@ -1,0 +1,71 @@
+//! Runtime choice of the instruction set for the hot grain loops.
+//!
+//! The grain passes of [`crate::stats::ensemble::Ensemble::process`] are
+//! plain Rust; [`dispatch`] runs them inside a function compiled for AVX2
+//! when the CPU has it (detected once per run), so the compiler vectorises
+//! the scaled-row updates four doubles wide instead of two. The arithmetic
+//! is the same element-wise IEEE operations in the same order (Rust never
+//! contracts `a * b + c` into a fused multiply-add, and no float reduction
+//! is reordered), so both paths give bit-identical results; a unit test of
+//! the ensemble checks it. `GRAINFLOW_NO_SIMD=1` forces the baseline path.
+
+/// The instruction set of the hot loops.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Isa {
+    /// The target's baseline (SSE2 on x86-64).
+    Baseline,
+    /// AVX2 (x86-64 only, detected at run time).
+    Avx2,
+}
+
+impl Isa {
+    /// The best supported set, unless `GRAINFLOW_NO_SIMD` is set.
+    pub fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if std::env::var_os("GRAINFLOW_NO_SIMD").is_none() && std::is_x86_feature_detected!("avx2")
+        {
+            return Isa::Avx2;
+        }
+        Isa::Baseline
+    }
+
+    /// Whether this CPU can run `self`.
+    pub fn supported(self) -> bool {
+        match self {
+            Isa::Baseline => true,
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => std::is_x86_feature_detected!("avx2"),
+            #[cfg(not(target_arch = "x86_64"))]
+            Isa::Avx2 => false,
+        }
+    }
+}
+
+/// Defines `$name(isa, args…)`, which runs the `#[inline(always)]`
+/// function `$inner(args…)` compiled for `isa`: `$inner` is inlined into a
+/// copy built with `#[target_feature(enable = "avx2")]`, and into the
+/// baseline path.
+macro_rules! dispatched {
+    ($(#[$m:meta])* $vis:vis fn $name:ident = $inner:ident ($($arg:ident : $ty:ty),* $(,)?) -> $ret:ty) => {
+        $(#[$m])*
+        $vis fn $name(isa: $crate::stats::isa::Isa, $($arg: $ty),*) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2")]
+                fn avx2($($arg: $ty),*) -> $ret {
+                    $inner($($arg),*)
+                }
+                if isa == $crate::stats::isa::Isa::Avx2 && std::is_x86_feature_detected!("avx2") {
+                    #[allow(unsafe_code)]
+                    // SAFETY: calling a `#[target_feature(enable = "avx2")]`
+                    // function is sound when the CPU supports AVX2, checked
+                    // just above (a cached atomic load).
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            let _ = isa;
+            $inner($($arg),*)
+        }
+    };
+}
+pub(crate) use dispatched;

@@ -15,6 +15,7 @@
 use crate::analysis::{Analysis, Settings, StartPolicy};
 use crate::bench::synth::SplitMix64;
 use crate::source::{Consumer, Frame, RunInfo};
+use crate::stats::isa::Isa;
 use grainflow_schemas::records::kind;
 use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord, SCHEMA_VERSION};
 use std::time::Instant;
@@ -144,6 +145,43 @@ pub struct AnalysisRow {
     pub contact_records_per_s: f64,
     /// Analysis time over the simulator's time per frame at the default cadence.
     pub cost_fraction: f64,
+    /// Instruction set of the grain loops.
+    pub isa: &'static str,
+    /// Milliseconds per frame of the baseline (SSE2) build of the same loops.
+    pub baseline_ms_per_frame: f64,
+}
+
+/// Seconds per frame of `frames` analysed frames (after one warm-up frame).
+fn time_frames(f: &mut Synthetic, frames: usize) -> anyhow::Result<f64> {
+    let mut a = Analysis::new(Settings {
+        start: StartPolicy::Step(0),
+        ..Settings::default()
+    });
+    a.begin(&RunInfo {
+        run_id: "bench".into(),
+        dim: 3,
+        ..Default::default()
+    })?;
+    // One warm-up frame (fixes the grid, allocates the buffers).
+    f.header.frame_index = 0;
+    f.header.step = 0;
+    a.frame(&Frame {
+        header: &f.header,
+        grains: &f.grains,
+        contacts: &f.contacts,
+    })?;
+    let t0 = Instant::now();
+    for k in 0..frames {
+        f.header.frame_index = k as u64 + 1;
+        f.header.step = 100 * (k as u64 + 1);
+        f.header.time = 0.2 * f.header.step as f64;
+        a.frame(&Frame {
+            header: &f.header,
+            grains: &f.grains,
+            contacts: &f.contacts,
+        })?;
+    }
+    Ok(t0.elapsed().as_secs_f64() / frames as f64)
 }
 
 /// Runs the benchmark and prints the table (stderr) and JSON (stdout).
@@ -157,33 +195,11 @@ pub fn run(quick: bool) -> anyhow::Result<()> {
     for &(n, frames) in sizes {
         let mut rng = SplitMix64::new(7);
         let mut f = frame(n, &mut rng);
-        let mut a = Analysis::new(Settings {
-            start: StartPolicy::Step(0),
-            ..Settings::default()
-        });
-        a.begin(&RunInfo {
-            run_id: "bench".into(),
-            dim: 3,
-            ..Default::default()
-        })?;
-        // One warm-up frame (fixes the grid, allocates the buffers).
-        a.frame(&Frame {
-            header: &f.header,
-            grains: &f.grains,
-            contacts: &f.contacts,
-        })?;
-        let t0 = Instant::now();
-        for k in 0..frames {
-            f.header.frame_index = k as u64 + 1;
-            f.header.step = 100 * (k as u64 + 1);
-            f.header.time = 0.2 * f.header.step as f64;
-            a.frame(&Frame {
-                header: &f.header,
-                grains: &f.grains,
-                contacts: &f.contacts,
-            })?;
-        }
-        let s = t0.elapsed().as_secs_f64() / frames as f64;
+        let best = Isa::detect();
+        Isa::set_process_default(Isa::Baseline);
+        let base = time_frames(&mut f, frames)?;
+        Isa::set_process_default(best);
+        let s = time_frames(&mut f, frames)?;
         let sim = STEPS_PER_FRAME * f.grains.len() as f64 / SIM_GRAIN_STEPS_PER_CORE;
         rows.push(AnalysisRow {
             grains: f.grains.len(),
@@ -193,16 +209,21 @@ pub fn run(quick: bool) -> anyhow::Result<()> {
             grain_records_per_s: f.grains.len() as f64 / s,
             contact_records_per_s: f.contacts.len() as f64 / s,
             cost_fraction: s / sim,
+            isa: best.name(),
+            baseline_ms_per_frame: 1e3 * base,
         });
     }
-    eprintln!("| grains | contacts | ms/frame | grain records/s | contact records/s | cost vs simulator (100 steps/frame) |");
-    eprintln!("|---|---|---|---|---|---|");
+    eprintln!("| grains | contacts | isa | ms/frame | baseline ms/frame (speed-up) | grain records/s | contact records/s | cost vs simulator (100 steps/frame) |");
+    eprintln!("|---|---|---|---|---|---|---|---|");
     for r in &rows {
         eprintln!(
-            "| {} | {} | {:.3} | {:.3e} | {:.3e} | {:.2} % |",
+            "| {} | {} | {} | {:.3} | {:.3} ({:.2}×) | {:.3e} | {:.3e} | {:.2} % |",
             r.grains,
             r.contacts,
+            r.isa,
             r.ms_per_frame,
+            r.baseline_ms_per_frame,
+            r.baseline_ms_per_frame / r.ms_per_frame,
             r.grain_records_per_s,
             r.contact_records_per_s,
             100.0 * r.cost_fraction

@@ -14,12 +14,15 @@
 
 use super::streamlines::Grid;
 use crate::source::Frame;
+use crate::stats::isa::Isa;
 use grainflow_schemas::records::kind;
 
 /// Per-grain contact stress and dissipation of one frame, indexed like the
 /// frame's grain records. Buffers are reused from frame to frame.
 #[derive(Clone, Debug, Default)]
 pub struct GrainTerms {
+    /// Instruction set of the contact loop (`None`: the process default).
+    pub isa: Option<Isa>,
     index: Vec<u32>,
     free: Vec<u8>,
     /// `σ_g^con` (row-major, `σ_ij = Σ F_i ℓ_j / V_g`).
@@ -36,8 +39,37 @@ impl GrainTerms {
         Self::default()
     }
 
+    /// Empty buffers, with the contact loop built for `isa`.
+    pub fn with_isa(isa: Isa) -> Self {
+        Self {
+            isa: Some(isa),
+            ..Self::default()
+        }
+    }
+
     /// Computes the terms of `frame`.
     pub fn compute(&mut self, grid: &Grid, frame: &Frame<'_>) {
+        compute_isa(
+            self.isa.unwrap_or_else(Isa::detect_cached),
+            self,
+            grid,
+            frame,
+        );
+    }
+}
+
+crate::stats::isa::dispatched!(
+    fn compute_isa = compute(terms: &mut GrainTerms, grid: &Grid, frame: &Frame<'_>) -> ()
+);
+
+#[inline(always)]
+fn compute(terms: &mut GrainTerms, grid: &Grid, frame: &Frame<'_>) {
+    terms.compute_impl(grid, frame);
+}
+
+impl GrainTerms {
+    #[inline(always)]
+    fn compute_impl(&mut self, grid: &Grid, frame: &Frame<'_>) {
         let n = frame.grains.len();
         self.stress.clear();
         self.stress.resize(n, [0.0; 9]);

@@ -282,8 +282,8 @@ impl Ensemble {
         Self {
             half_band,
             radius_bound,
-            isa: Isa::detect(),
-            terms: GrainTerms::new(),
+            isa: Isa::detect_cached(),
+            terms: GrainTerms::with_isa(Isa::detect_cached()),
             weights: Vec::new(),
             spans: Vec::new(),
             frame_moments: vec![0.0; rows * STRIDE],
@@ -319,6 +319,7 @@ impl Ensemble {
         let ok = isa.supported();
         if ok {
             self.isa = isa;
+            self.terms.isa = Some(isa);
         }
         ok
     }

@@ -1,7 +1,7 @@
 //! Runtime choice of the instruction set for the hot grain loops.
 //!
 //! The grain passes of [`crate::stats::ensemble::Ensemble::process`] are
-//! plain Rust; [`dispatch`] runs them inside a function compiled for AVX2
+//! plain Rust; [`dispatched!`] runs them inside a function compiled for AVX2
 //! when the CPU has it (detected once per run), so the compiler vectorises
 //! the scaled-row updates four doubles wide instead of two. The arithmetic
 //! is the same element-wise IEEE operations in the same order (Rust never
@@ -9,13 +9,19 @@
 //! is reordered), so both paths give bit-identical results; a unit test of
 //! the ensemble checks it. `GRAINFLOW_NO_SIMD=1` forces the baseline path.
 
+use std::sync::atomic::{AtomicU8, Ordering};
+
+const UNSET: u8 = u8::MAX;
+static PROCESS_ISA: AtomicU8 = AtomicU8::new(UNSET);
+
 /// The instruction set of the hot loops.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
 pub enum Isa {
     /// The target's baseline (SSE2 on x86-64).
-    Baseline,
+    Baseline = 0,
     /// AVX2 (x86-64 only, detected at run time).
-    Avx2,
+    Avx2 = 1,
 }
 
 impl Isa {
@@ -27,6 +33,39 @@ impl Isa {
             return Isa::Avx2;
         }
         Isa::Baseline
+    }
+
+    /// The process-wide choice: [`Isa::detect`] on first use, or what
+    /// [`Isa::set_process_default`] chose since.
+    pub fn detect_cached() -> Self {
+        match PROCESS_ISA.load(Ordering::Relaxed) {
+            UNSET => {
+                let isa = Isa::detect();
+                PROCESS_ISA.store(isa as u8, Ordering::Relaxed);
+                isa
+            }
+            x if x == Isa::Avx2 as u8 => Isa::Avx2,
+            _ => Isa::Baseline,
+        }
+    }
+
+    /// Sets the process-wide choice used by analyses created afterwards
+    /// (the benchmark compares both); `false` and no change when this CPU
+    /// cannot run `isa`.
+    pub fn set_process_default(isa: Isa) -> bool {
+        let ok = isa.supported();
+        if ok {
+            PROCESS_ISA.store(isa as u8, Ordering::Relaxed);
+        }
+        ok
+    }
+
+    /// A short name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Isa::Baseline => "baseline",
+            Isa::Avx2 => "avx2",
+        }
     }
 
     /// Whether this CPU can run `self`.

@@ -309,8 +309,8 @@ impl LiveReport {
         }
     }
 
-    /// Writes profiles.json, profiles.svg and report.json into the output
-    /// directory.
+    /// Writes profiles.json, terms.svg, profiles.svg and report.json into
+    /// the output directory.
     pub fn write_outputs(&self) -> Result<()> {
         let Some(d) = &self.out else { return Ok(()) };
         let p = d.join("profiles.json");
@@ -319,12 +319,14 @@ impl LiveReport {
             serde_json::to_string_pretty(&self.analysis.profiles_json())?,
         )
         .with_context(|| format!("writing {}", p.display()))?;
-        let p = d.join("profiles.svg");
-        std::fs::write(
-            &p,
-            report::plot::profiles_svg(&self.analysis.profiles_json()),
-        )
-        .with_context(|| format!("writing {}", p.display()))?;
+        let profiles = self.analysis.profiles_json();
+        for (name, svg) in [
+            ("terms.svg", report::plot::terms_svg(&profiles)),
+            ("profiles.svg", report::plot::profiles_svg(&profiles)),
+        ] {
+            let p = d.join(name);
+            std::fs::write(&p, svg).with_context(|| format!("writing {}", p.display()))?;
+        }
         let p = d.join("report.json");
         std::fs::write(&p, serde_json::to_string_pretty(&self.analysis.report())?)
             .with_context(|| format!("writing {}", p.display()))?;

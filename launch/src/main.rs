@@ -255,6 +255,7 @@ fn real_main(args: &[std::ffi::OsString]) -> Result<i32> {
         "thermo.jsonl",
         "summary.json",
         "profiles.json",
+        "terms.svg",
         "profiles.svg",
         "report.json",
         "run.mcap",

@@ -1,10 +1,14 @@
-//! `profiles.svg`: the y-profiles of a report as a self-contained SVG, so
-//! that a run directory can be looked at without any plotting tool. Panels:
-//! packing fraction `φ`, mean velocity `⟨u_x⟩`, granular temperature `T`,
-//! friction `μ = σ_xy/p`, pressure `p`, and the terms of the temperature
-//! equation (production `P`, diffusion `D`, `−χ`, residual `R`) over the mean
-//! dissipation of the bins inside the gap (the paper's Fig. 1b,c), each
-//! against `y`. Undefined values (`null` in profiles.json) are gaps.
+//! `terms.svg` and `profiles.svg`: the y-profiles of a report as
+//! self-contained SVG files, so that a run directory can be looked at
+//! without any plotting tool. `terms.svg` shows the terms of the temperature
+//! equation (production `P`, diffusion `D`, `−χ`, residual `R`) over the
+//! mean dissipation of the bins inside the gap (the paper's Fig. 1b,c);
+//! `profiles.svg` has one panel each for the packing fraction `φ`, the mean
+//! velocity `⟨u_x⟩`, the granular temperature `T`, the pressure `p` and the
+//! friction `μ = σ_xy/p`; everything against `y`. Undefined values (`null`
+//! in profiles.json) are gaps. **Choice**: a small SVG writer of our own
+//! (polylines, axes, ticks, legends) rather than plotters, whose text
+//! rendering pulls in font handling; the files are plain SVG 1.1.
 
 use serde_json::Value as Json;
 use std::fmt::Write;
@@ -113,13 +117,46 @@ fn panel(out: &mut String, x0: f64, title: &str, lines: &[Series<'_>]) {
     out.push_str("</g>");
 }
 
-/// The SVG of a profiles.json value (see [`crate::report::profiles`]).
+fn bins_of(profiles: &Json) -> &[Json] {
+    profiles["bins"].as_array().map_or(&[], |v| v.as_slice())
+}
+
+fn document(panels: &[(&str, Vec<Series<'_>>)]) -> String {
+    let width = W * panels.len() as f64 + 10.0;
+    let mut out = format!(
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{H}" font-family="sans-serif"><rect width="100%" height="100%" fill="white"/>"#
+    );
+    for (k, (title, lines)) in panels.iter().enumerate() {
+        panel(&mut out, k as f64 * W, title, lines);
+    }
+    out.push_str("</svg>\n");
+    out
+}
+
+/// `profiles.svg` of a profiles.json value (see [`crate::report::profiles`]):
+/// `φ`, `⟨u_x⟩`, `T`, `p`, `μ` against `y`.
 pub fn profiles_svg(profiles: &Json) -> String {
-    let empty = Vec::new();
-    let bins = profiles["bins"].as_array().unwrap_or(&empty);
+    let bins = bins_of(profiles);
     let f = |k: &'static str| move |b: &Json| b[k].as_f64();
-    // The terms of the temperature equation are shown over the mean
-    // dissipation of the bins inside the gap (the paper's Fig. 1b,c).
+    document(&[
+        (
+            "packing fraction φ",
+            vec![series(bins, "φ", "#1f77b4", f("phi"))],
+        ),
+        (
+            "velocity ⟨u_x⟩",
+            vec![series(bins, "u_x", "#1f77b4", |b| b["u"][0].as_f64())],
+        ),
+        ("temperature T", vec![series(bins, "T", "#d62728", f("T"))]),
+        ("pressure p", vec![series(bins, "p", "#9467bd", f("p"))]),
+        ("friction μ", vec![series(bins, "μ", "#2ca02c", f("mu"))]),
+    ])
+}
+
+/// `terms.svg` of a profiles.json value: `P`, `D`, `−χ` and `R` against `y`,
+/// over the mean `χ` of the bins inside the gap (1 when it is 0 or unknown).
+pub fn terms_svg(profiles: &Json) -> String {
+    let bins = bins_of(profiles);
     let chis: Vec<f64> = bins
         .iter()
         .filter(|b| b["inside_gap"].as_bool().unwrap_or(true))
@@ -136,45 +173,18 @@ pub fn profiles_svg(profiles: &Json) -> String {
             1.0
         }
     };
-    let panels: Vec<(&str, Vec<Series<'_>>)> = vec![
-        (
-            "packing fraction φ",
-            vec![series(bins, "φ", "#1f77b4", f("phi"))],
-        ),
-        (
-            "velocity ⟨u_x⟩",
-            vec![series(bins, "u_x", "#1f77b4", |b| b["u"][0].as_f64())],
-        ),
-        ("temperature T", vec![series(bins, "T", "#d62728", f("T"))]),
-        ("friction μ", vec![series(bins, "μ", "#2ca02c", f("mu"))]),
-        ("pressure p", vec![series(bins, "p", "#9467bd", f("p"))]),
-        (
-            "P, D, −χ, R over ⟨χ⟩",
-            vec![
-                series(bins, "P", "#1f77b4", move |b| {
-                    b["production"].as_f64().map(|v| v / chi_mean)
-                }),
-                series(bins, "D", "#ff7f0e", move |b| {
-                    b["diffusion"].as_f64().map(|v| v / chi_mean)
-                }),
-                series(bins, "−χ", "#d62728", move |b| {
-                    b["chi"].as_f64().map(|v| -v / chi_mean)
-                }),
-                series(bins, "R", "#7f7f7f", move |b| {
-                    b["residual"].as_f64().map(|v| v / chi_mean)
-                }),
-            ],
-        ),
-    ];
-    let width = W * panels.len() as f64 + 10.0;
-    let mut out = format!(
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{H}" font-family="sans-serif"><rect width="100%" height="100%" fill="white"/>"#
-    );
-    for (k, (title, lines)) in panels.iter().enumerate() {
-        panel(&mut out, k as f64 * W, title, lines);
-    }
-    out.push_str("</svg>\n");
-    out
+    let over = move |k: &'static str, sign: f64| {
+        move |b: &Json| b[k].as_f64().map(|v| sign * v / chi_mean)
+    };
+    document(&[(
+        "P, D, −χ, R over ⟨χ⟩",
+        vec![
+            series(bins, "P", "#1f77b4", over("production", 1.0)),
+            series(bins, "D", "#ff7f0e", over("diffusion", 1.0)),
+            series(bins, "−χ", "#d62728", over("chi", -1.0)),
+            series(bins, "R", "#7f7f7f", over("residual", 1.0)),
+        ],
+    )])
 }
 
 #[cfg(test)]
@@ -193,11 +203,16 @@ mod tests {
         ]});
         let s = profiles_svg(&p);
         assert!(s.starts_with("<svg") && s.ends_with("</svg>\n"));
-        assert_eq!(s.matches("<path").count(), 9);
+        assert_eq!(s.matches("<path").count(), 5);
+        let terms = terms_svg(&p);
+        assert!(terms.starts_with("<svg") && terms.ends_with("</svg>\n"));
+        assert_eq!(terms.matches("<path").count(), 4);
+        assert!(terms.contains("<title>−χ</title>"));
         // T has a null in the middle: two separate moves, no line across it.
         let t = s.split("<title>T</title>").next().unwrap();
         let d = t.rsplit("d=\"").next().unwrap();
         assert_eq!(d.matches('M').count(), 2, "{d}");
         assert!(profiles_svg(&serde_json::json!({})).contains("no data"));
+        assert!(terms_svg(&serde_json::json!({})).contains("no data"));
     }
 }

@@ -31,6 +31,13 @@
 //! From the plateau, `τ_int = ½(SE_plateau/SE_0)²` (samples; 0.5 for
 //! uncorrelated data) and `N_eff = N/(2τ_int)`.
 //!
+//! # Functions of several means
+//! [`BlockCovariance`] blocks several series sampled together (the inputs of
+//! a ratio such as `μ = σ_xy/p`) and gives the delta-method error of any
+//! function of their means: the blocking error of the linearised series
+//! `Σ_i c_i x_i`, `c` the function's gradient at the means, with the same
+//! plateau test. [`crate::stats::drift`] blocks sub-ranges of one series.
+//!
 //! # Numerics
 //! Samples are stored shifted by the first finite sample and all sums are
 //! Neumaier-compensated, so a mean of 1e6 with unit fluctuations keeps its
@@ -109,15 +116,6 @@ impl Level {
         let mean = self.sum.value() / n;
         let var = ((self.sum_sq.value() - mean * self.sum.value()) / n).max(0.0);
         (mean, var)
-    }
-
-    /// `γ̂(1) = (1/n) Σ_{i<n} (m_i − m̄)(m_{i+1} − m̄)`.
-    fn lag1_autocovariance(&self) -> f64 {
-        let n = self.count as f64;
-        let (mean, _) = self.mean_and_variance();
-        let s = self.sum.value();
-        let inner = (s - self.last) + (s - self.first);
-        (self.sum_lag.value() - mean * inner + (n - 1.0) * mean * mean) / n
     }
 }
 
@@ -219,21 +217,17 @@ impl BlockAverager {
             .enumerate()
             .filter(|(_, l)| l.count >= 2)
             .map(|(k, l)| {
-                let n = l.count as f64;
-                let (_, var) = l.mean_and_variance();
-                let std_error = (var / (n - 1.0)).sqrt();
-                BlockLevel {
-                    level: k,
-                    block_size: 1u64 << k,
-                    blocks: l.count,
-                    std_error,
-                    std_error_error: std_error / (2.0 * (n - 1.0)).sqrt(),
-                    lag1_correlation: if var > 0.0 {
-                        l.lag1_autocovariance() / var
-                    } else {
-                        0.0
+                level_estimate(
+                    k,
+                    l.count,
+                    LevelSums {
+                        sum: l.sum.value(),
+                        sum_sq: l.sum_sq.value(),
+                        sum_lag: l.sum_lag.value(),
+                        first: l.first,
+                        last: l.last,
                     },
-                }
+                )
             })
             .collect()
     }
@@ -241,34 +235,7 @@ impl BlockAverager {
     /// The plateau level (module documentation); `None` before
     /// [`MIN_BLOCKS`] samples.
     pub fn plateau(&self) -> Option<Plateau> {
-        let eligible: Vec<BlockLevel> = self
-            .levels()
-            .into_iter()
-            .filter(|l| l.blocks >= MIN_BLOCKS)
-            .collect();
-        // Fallback: the eligible level with the largest standard error.
-        let largest = *eligible
-            .iter()
-            .max_by(|a, b| a.std_error.total_cmp(&b.std_error))?;
-        // M_j accumulated from the coarsest level down.
-        let mut m = 0.0;
-        let mut chosen = None;
-        for (dof, l) in eligible.iter().rev().enumerate() {
-            m += l.blocks as f64 * l.lag1_correlation * l.lag1_correlation;
-            if m < chi_squared_99(dof as f64 + 1.0) {
-                chosen = Some(*l);
-            }
-        }
-        Some(match chosen {
-            Some(level) => Plateau {
-                level,
-                converged: true,
-            },
-            None => Plateau {
-                level: largest,
-                converged: false,
-            },
-        })
+        plateau_of(&self.levels())
     }
 
     /// Standard error of the mean at the plateau; `None` before
@@ -290,6 +257,253 @@ impl BlockAverager {
     /// Effective number of independent samples `N/(2τ_int)`.
     pub fn n_eff(&self) -> Option<f64> {
         Some(self.count() as f64 / (2.0 * self.tau_int()?))
+    }
+}
+
+/// Sums of the (shifted) block means of one level: `Σm`, `Σm²`,
+/// `Σ m_i m_{i+1}`, the first and the last mean.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct LevelSums {
+    pub(crate) sum: f64,
+    pub(crate) sum_sq: f64,
+    pub(crate) sum_lag: f64,
+    pub(crate) first: f64,
+    pub(crate) last: f64,
+}
+
+/// The estimates of level `level` from `n ≥ 2` block means with these sums
+/// (the formulas of the module documentation).
+pub(crate) fn level_estimate(level: usize, n: u64, s: LevelSums) -> BlockLevel {
+    let nf = n as f64;
+    let mean = s.sum / nf;
+    let var = ((s.sum_sq - mean * s.sum) / nf).max(0.0);
+    // γ̂(1) = (1/n) Σ_{i<n} (m_i − m̄)(m_{i+1} − m̄).
+    let inner = (s.sum - s.last) + (s.sum - s.first);
+    let gamma = (s.sum_lag - mean * inner + (nf - 1.0) * mean * mean) / nf;
+    let std_error = (var / (nf - 1.0)).sqrt();
+    BlockLevel {
+        level,
+        block_size: 1u64 << level,
+        blocks: n,
+        std_error,
+        std_error_error: std_error / (2.0 * (nf - 1.0)).sqrt(),
+        lag1_correlation: if var > 0.0 { gamma / var } else { 0.0 },
+    }
+}
+
+/// The plateau of a blocking analysis given its levels (finest first), by
+/// the criterion of the module documentation; `None` when no level has
+/// [`MIN_BLOCKS`] blocks.
+pub(crate) fn plateau_of(levels: &[BlockLevel]) -> Option<Plateau> {
+    let eligible: Vec<BlockLevel> = levels
+        .iter()
+        .copied()
+        .filter(|l| l.blocks >= MIN_BLOCKS)
+        .collect();
+    // Fallback: the eligible level with the largest standard error.
+    let largest = *eligible
+        .iter()
+        .max_by(|a, b| a.std_error.total_cmp(&b.std_error))?;
+    // M_j accumulated from the coarsest level down.
+    let mut m = 0.0;
+    let mut chosen = None;
+    for (dof, l) in eligible.iter().rev().enumerate() {
+        m += l.blocks as f64 * l.lag1_correlation * l.lag1_correlation;
+        if m < chi_squared_99(dof as f64 + 1.0) {
+            chosen = Some(*l);
+        }
+    }
+    Some(match chosen {
+        Some(level) => Plateau {
+            level,
+            converged: true,
+        },
+        None => Plateau {
+            level: largest,
+            converged: false,
+        },
+    })
+}
+
+/// Running sums of one level of a [`BlockCovariance`] (shifted values;
+/// symmetric matrices packed by rows of the upper triangle).
+#[derive(Clone, Debug, PartialEq)]
+struct CovarianceLevel<const K: usize> {
+    count: u64,
+    sum: [f64; K],
+    /// `Σ m_i m_j`, `i ≤ j`.
+    sum_prod: Vec<f64>,
+    /// `Σ_t m_{i,t} m_{i,t+1}` on the diagonal, `Σ_t (m_{i,t} m_{j,t+1} +
+    /// m_{j,t} m_{i,t+1})` off it: the symmetric part of the lag-1 sums,
+    /// all a quadratic form needs.
+    sum_lag: Vec<f64>,
+    first: [f64; K],
+    last: [f64; K],
+    pending: Option<[f64; K]>,
+}
+
+impl<const K: usize> CovarianceLevel<K> {
+    fn new() -> Self {
+        let tri = K * (K + 1) / 2;
+        Self {
+            count: 0,
+            sum: [0.0; K],
+            sum_prod: vec![0.0; tri],
+            sum_lag: vec![0.0; tri],
+            first: [0.0; K],
+            last: [0.0; K],
+            pending: None,
+        }
+    }
+
+    fn add(&mut self, m: &[f64; K]) -> Option<[f64; K]> {
+        let mut t = 0;
+        for i in 0..K {
+            self.sum[i] += m[i];
+            for j in i..K {
+                self.sum_prod[t] += m[i] * m[j];
+                t += 1;
+            }
+        }
+        if self.count > 0 {
+            let mut t = 0;
+            for i in 0..K {
+                self.sum_lag[t] += self.last[i] * m[i];
+                t += 1;
+                for j in i + 1..K {
+                    self.sum_lag[t] += self.last[i] * m[j] + self.last[j] * m[i];
+                    t += 1;
+                }
+            }
+        } else {
+            self.first = *m;
+        }
+        self.last = *m;
+        self.count += 1;
+        match self.pending.take() {
+            Some(p) => Some(std::array::from_fn(|i| 0.5 * (p[i] + m[i]))),
+            None => {
+                self.pending = Some(*m);
+                None
+            }
+        }
+    }
+
+    /// The level sums of the series `Σ_i c_i x_i`.
+    fn combination(&self, c: &[f64; K]) -> LevelSums {
+        let dot = |v: &[f64; K]| v.iter().zip(c).map(|(a, b)| a * b).sum::<f64>();
+        let (mut sum_sq, mut sum_lag, mut t) = (0.0, 0.0, 0);
+        for i in 0..K {
+            for j in i..K {
+                let w = c[i] * c[j];
+                // Off the diagonal the packed products stand for (i, j) and
+                // (j, i); the packed lag sums already hold both orders.
+                let twice = if i == j { 1.0 } else { 2.0 };
+                sum_sq += twice * w * self.sum_prod[t];
+                sum_lag += w * self.sum_lag[t];
+                t += 1;
+            }
+        }
+        LevelSums {
+            sum: dot(&self.sum),
+            sum_sq,
+            sum_lag,
+            first: dot(&self.first),
+            last: dot(&self.last),
+        }
+    }
+}
+
+/// Streaming blocking of `K` series sampled together, for the error bar of
+/// any function of their means by the delta method.
+///
+/// A ratio or product `v = f(x̄)` of the means is, to first order,
+/// `f(x̄) + ∇f·(x − x̄)`: its standard error is the blocking error of the
+/// single series `Σ_i c_i x_{i,t}` with `c = ∇f(x̄)`, which needs, per level,
+/// the sums, the products `Σ m_i m_j` and the lag-1 products of the block
+/// means. [`BlockCovariance::std_error`] forms that series' level
+/// estimates and takes its plateau with the same test as [`BlockAverager`],
+/// so correlations between the inputs (a ratio of two correlated fields has
+/// a smaller error than either alone) and in time are both accounted for.
+/// Memory and the cost of a push are `O(K²)` per level (`K(K + 1)` sums,
+/// allocated once per level). Values are shifted by the first sample; sums
+/// are plain (the shift keeps them of the size of the fluctuations).
+#[derive(Clone, Debug, PartialEq)]
+pub struct BlockCovariance<const K: usize> {
+    shift: Option<[f64; K]>,
+    levels: Vec<CovarianceLevel<K>>,
+    rejected: u64,
+}
+
+impl<const K: usize> Default for BlockCovariance<K> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<const K: usize> BlockCovariance<K> {
+    /// Empty.
+    pub fn new() -> Self {
+        Self {
+            shift: None,
+            levels: Vec::new(),
+            rejected: 0,
+        }
+    }
+
+    /// Add one sample of every series; a sample with a non-finite value is
+    /// counted in [`rejected`](Self::rejected) and otherwise ignored.
+    pub fn push(&mut self, x: &[f64; K]) {
+        if x.iter().any(|v| !v.is_finite()) {
+            self.rejected += 1;
+            return;
+        }
+        let shift = *self.shift.get_or_insert(*x);
+        let mut value: Option<[f64; K]> = Some(std::array::from_fn(|i| x[i] - shift[i]));
+        let mut level = 0;
+        while let Some(m) = value {
+            if level == self.levels.len() {
+                self.levels.push(CovarianceLevel::new());
+            }
+            value = self.levels[level].add(&m);
+            level += 1;
+        }
+    }
+
+    /// Samples used.
+    pub fn count(&self) -> u64 {
+        self.levels.first().map_or(0, |l| l.count)
+    }
+
+    /// Samples ignored.
+    pub fn rejected(&self) -> u64 {
+        self.rejected
+    }
+
+    /// Mean of series `i` (`i < K`).
+    pub fn mean(&self, i: usize) -> Option<f64> {
+        let l = self.levels.first()?;
+        Some(self.shift?.get(i)? + l.sum[i] / l.count as f64)
+    }
+
+    /// The level estimates of the series `Σ_i c_i x_i`, finest first.
+    pub fn levels_of(&self, c: &[f64; K]) -> Vec<BlockLevel> {
+        self.levels
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| l.count >= 2)
+            .map(|(level, l)| level_estimate(level, l.count, l.combination(c)))
+            .collect()
+    }
+
+    /// Plateau standard error of the mean of `Σ_i c_i x_i` (with `c` the
+    /// gradient of `f` at the means: the delta-method error of `f`); `None`
+    /// before [`MIN_BLOCKS`] samples or for a `c` with a non-finite entry.
+    pub fn std_error(&self, c: &[f64; K]) -> Option<f64> {
+        if c.iter().any(|x| !x.is_finite()) {
+            return None;
+        }
+        plateau_of(&self.levels_of(c)).map(|p| p.level.std_error)
     }
 }
 
@@ -461,6 +675,82 @@ mod tests {
             .collect();
         assert!(eligible.iter().all(|l| l.std_error <= p.level.std_error));
         assert!(p.level.block_size >= 256, "{p:?}");
+    }
+
+    /// Pairs `(a, b)` with `a = A + σ_a ε₁`, `b = B + σ_b(ρ ε₁ + √(1 − ρ²) ε₂)`.
+    fn correlated_pair(rng: &mut Rng, rho: f64) -> [f64; 2] {
+        let (e1, e2) = (rng.normal(), rng.normal());
+        [
+            2.0 + 0.3 * e1,
+            5.0 + 0.4 * (rho * e1 + (1.0 - rho * rho).sqrt() * e2),
+        ]
+    }
+
+    #[test]
+    fn covariance_blocking_of_one_series_is_the_averager() {
+        // A unit combination is the series itself: same levels (1e-9).
+        let mut rng = Rng(3);
+        let (mut c, mut b) = (BlockCovariance::<2>::new(), BlockAverager::new());
+        let mut x = 0.0;
+        for _ in 0..3000 {
+            x = 0.7 * x + rng.normal();
+            c.push(&[x, rng.normal()]);
+            b.push(x);
+        }
+        let (lc, lb) = (c.levels_of(&[1.0, 0.0]), b.levels());
+        assert_eq!(lc.len(), lb.len());
+        for (p, q) in lc.iter().zip(&lb) {
+            assert!(
+                (p.std_error / q.std_error - 1.0).abs() < 1e-9,
+                "{p:?} {q:?}"
+            );
+            assert!((p.lag1_correlation - q.lag1_correlation).abs() < 1e-9);
+        }
+        assert!((c.std_error(&[1.0, 0.0]).unwrap() / b.std_error().unwrap() - 1.0).abs() < 1e-9);
+        assert!((c.mean(0).unwrap() - b.mean().unwrap()).abs() < 1e-12);
+        c.push(&[f64::NAN, 1.0]);
+        assert_eq!((c.count(), c.rejected()), (3000, 1));
+        assert!(c.std_error(&[f64::NAN, 1.0]).is_none());
+    }
+
+    #[test]
+    fn delta_method_error_of_a_ratio() {
+        // v = ā/b̄ with A = 2, B = 5, σ_a = 0.3, σ_b = 0.4, correlation ρ,
+        // iid, N = 4096. Delta method:
+        // SE² = (σ_a²/B² + A²σ_b²/B⁴ − 2Aρσ_aσ_b/B³)/N. The blocking estimate
+        // is within 10 % of it (its own error ~ 1/√(2·N/2^k) at the plateau
+        // level; 5 % for the mean over the trials), and within 15 % of the
+        // spread of ā/b̄ over 200 independent trials (the spread is itself
+        // known to 5 %: 3 σ; measured +2.3 % at both ρ). ρ = 0.9 makes the ratio's error 2.2
+        // times smaller than with independent inputs: the cross term counts.
+        let (a, b, sa, sb, n) = (2.0f64, 5.0f64, 0.3f64, 0.4f64, 4096usize);
+        for rho in [0.0, 0.9] {
+            let exact = ((sa * sa / (b * b) + a * a * sb * sb / b.powi(4)
+                - 2.0 * a * rho * sa * sb / b.powi(3))
+                / n as f64)
+                .sqrt();
+            let mut rng = Rng(42);
+            let (mut ratios, mut ses) = (Vec::new(), Vec::new());
+            for _ in 0..200 {
+                let mut c = BlockCovariance::<2>::new();
+                for _ in 0..n {
+                    c.push(&correlated_pair(&mut rng, rho));
+                }
+                let (ma, mb) = (c.mean(0).unwrap(), c.mean(1).unwrap());
+                let v = ma / mb;
+                ratios.push(v);
+                ses.push(c.std_error(&[1.0 / mb, -v / mb]).unwrap());
+            }
+            let m = ratios.iter().sum::<f64>() / 200.0;
+            let spread = (ratios.iter().map(|r| (r - m).powi(2)).sum::<f64>() / 199.0).sqrt();
+            let se = ses.iter().sum::<f64>() / 200.0;
+            eprintln!(
+                "ρ = {rho}: delta-method SE {exact:.4e}, blocked {se:.4e}, spread {spread:.4e}"
+            );
+            assert!((ses[0] / exact - 1.0).abs() < 0.10, "{} vs {exact}", ses[0]);
+            assert!((se / exact - 1.0).abs() < 0.05, "{se} vs {exact}");
+            assert!((spread / exact - 1.0).abs() < 0.15, "{spread} vs {exact}");
+        }
     }
 
     #[test]

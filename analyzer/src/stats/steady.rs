@@ -7,6 +7,11 @@
 //! - [`SteadyDetector`] from the global ledger in the thermo records (wall
 //!   power W in place of `∫P dy`, the dissipation rate in place of `∫χ dy`),
 //!   which needs no frames.
+//!
+//! Beyond SPEC §7, [`ServoSettling`] says whether the top plate's servo has
+//! settled (see there): the energy balance of §7 is reached within a few
+//! hundred steps, while the gap under a pressure servo relaxes (compaction,
+//! then shear dilation) over a shear strain of order 0.1–1.
 
 use std::collections::VecDeque;
 
@@ -189,6 +194,135 @@ impl SteadyDetector {
     }
 }
 
+/// Default trailing window of [`ServoSettling`], in steps.
+pub const DEFAULT_SERVO_WINDOW_STEPS: u64 = 10_000;
+/// Default tolerance of [`ServoSettling`] on the relative pressure mismatch.
+pub const DEFAULT_SERVO_TOLERANCE: f64 = 0.1;
+
+/// One frame header's plate data.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+struct PlateSample {
+    step: u64,
+    time: f64,
+    gap: f64,
+}
+
+/// Whether a pressure-servo top plate has settled.
+///
+/// SPEC §4's servo moves the top plate with `v_y = (F_y − F_target)/γ_sc`,
+/// so over any interval the mean force of the grains on the plate is
+/// exactly `⟨F_y⟩ = F_target + γ_sc Δgap/Δt`: the gap's change gives the
+/// mean pressure without the noise of the instantaneous force. The relative
+/// mismatch over the trailing window of `window_steps` steps is
+/// `m = γ_sc Δgap/(Δt F_target)`; the servo is settled while `|m| <
+/// tolerance` (defaults 10 000 steps and 0.1). `γ_sc` is not a record
+/// field: it is the least-squares slope of `F_y − F_target` against `v_y`
+/// over all samples (exact where the servo law holds; the samples lie on
+/// that line).
+///
+/// Inputs are the frame headers' plate gap, top-plate force and velocity
+/// and the target force `P A`. Without plates (gap 0), without a target
+/// (`P A ≤ 0`) or without plate motion (`Σ v_y² = 0`: a fixed plate) there
+/// is nothing to settle and [`is_settled`](Self::is_settled) is true. Before
+/// the samples span a window it is false. A step earlier than the latest
+/// one starts a new run (the detector is cleared); non-finite samples are
+/// ignored.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ServoSettling {
+    window_steps: u64,
+    tolerance: f64,
+    window: VecDeque<PlateSample>,
+    target_force: Option<f64>,
+    sum_fv: f64,
+    sum_vv: f64,
+    plates: bool,
+}
+
+impl Default for ServoSettling {
+    fn default() -> Self {
+        Self::new(DEFAULT_SERVO_WINDOW_STEPS, DEFAULT_SERVO_TOLERANCE)
+    }
+}
+
+impl ServoSettling {
+    /// A detector over `window_steps` (at least 1) with this tolerance on
+    /// `|m|`.
+    pub fn new(window_steps: u64, tolerance: f64) -> Self {
+        Self {
+            window_steps: window_steps.max(1),
+            tolerance,
+            window: VecDeque::new(),
+            target_force: None,
+            sum_fv: 0.0,
+            sum_vv: 0.0,
+            plates: false,
+        }
+    }
+
+    /// One sample: `step`, `time`, the plate gap, the grains' y-force on the
+    /// top plate `F_y`, the plate's y velocity `v_y` and `F_target = P A`.
+    pub fn push(
+        &mut self,
+        step: u64,
+        time: f64,
+        gap: f64,
+        force_y: f64,
+        velocity_y: f64,
+        target_force: f64,
+    ) {
+        if ![time, gap, force_y, velocity_y, target_force]
+            .iter()
+            .all(|x| x.is_finite())
+        {
+            return;
+        }
+        if self.window.back().is_some_and(|s| step < s.step) {
+            *self = Self::new(self.window_steps, self.tolerance);
+        }
+        self.plates = gap > 0.0;
+        self.target_force = (target_force > 0.0).then_some(target_force);
+        self.sum_fv += (force_y - target_force) * velocity_y;
+        self.sum_vv += velocity_y * velocity_y;
+        self.window.push_back(PlateSample { step, time, gap });
+        // Keep the latest sample at least `window_steps` old as the front.
+        while self.window.len() > 2 && step - self.window[1].step >= self.window_steps {
+            self.window.pop_front();
+        }
+    }
+
+    /// Whether there is a servo to wait for (plates, a target, motion).
+    pub fn active(&self) -> bool {
+        self.plates && self.target_force.is_some() && self.sum_vv > 0.0
+    }
+
+    /// `γ_sc` from the samples; `None` when inactive.
+    pub fn servo_damping(&self) -> Option<f64> {
+        self.active().then(|| self.sum_fv / self.sum_vv)
+    }
+
+    /// The relative mismatch `m` of the mean top-plate pressure over the
+    /// trailing window; `None` when inactive or before the samples span
+    /// `window_steps`.
+    pub fn mismatch(&self) -> Option<f64> {
+        let (first, last) = (self.window.front()?, self.window.back()?);
+        let dt = last.time - first.time;
+        if !self.active() || last.step - first.step < self.window_steps || dt.is_nan() || dt <= 0.0
+        {
+            return None;
+        }
+        let m = self.servo_damping()? * (last.gap - first.gap) / (dt * self.target_force?);
+        m.is_finite().then_some(m)
+    }
+
+    /// Settled: inactive, or `|m| < tolerance`.
+    pub fn is_settled(&self) -> bool {
+        if self.window.is_empty() {
+            return false;
+        }
+        !self.active() || self.mismatch().is_some_and(|m| m.abs() < self.tolerance)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -350,5 +484,84 @@ mod tests {
         }
         assert!(d.first_steady_step().is_none());
         assert!((d.imbalance().unwrap() - 1.0 / 3.0).abs() < 1e-12);
+    }
+
+    /// Frames every 100 steps (Δt 0.2) of a servo with γ_sc = 10, target
+    /// force 1e-3: the gap relaxes as `g(t) = g_∞ + δ e^{−t/τ}`, so the
+    /// plate velocity is `ġ` and the force `F = F_t + γ ġ`.
+    fn relaxing_servo(delta: f64, tau_steps: f64, steps: u64) -> (ServoSettling, Option<u64>) {
+        let (gamma, ft, dt) = (10.0, 1e-3, 0.2);
+        let mut s = ServoSettling::default();
+        let mut settled = None;
+        for k in 0..=steps / 100 {
+            let step = 100 * k;
+            let t = step as f64;
+            let e = (-t / tau_steps).exp();
+            let gap = 12.0 + delta * e;
+            let v = -delta * e / (tau_steps * dt);
+            s.push(step, t * dt, gap, ft + gamma * v, v, ft);
+            if settled.is_none() && s.is_settled() {
+                settled = Some(step);
+            }
+        }
+        (s, settled)
+    }
+
+    #[test]
+    fn a_relaxing_servo_settles_when_the_window_mismatch_falls_below_tolerance() {
+        // δ = −0.15 (a dilating gap), τ = 20 000 steps: over the window [s − W, s]
+        // the mismatch is γ δ e^{−s/τ}(e^{W/τ} − 1)/(W Δt F_t); with W = 10⁴
+        // that is 0.4865 e^{−s/τ}, below 0.1 from s = τ ln 4.865 = 31 640
+        // steps: the first frame after it is step 31 700.
+        let (gamma, ft, dt, w, tau, delta) = (10.0, 1e-3, 0.2, 1e4, 2e4, -0.15);
+        let expected = (0..)
+            .map(|k| 100 * k)
+            .find(|&s| {
+                let s = s as f64;
+                s >= w
+                    && (gamma * delta * (-s / tau).exp() * ((w / tau).exp() - 1.0) / (w * dt * ft))
+                        .abs()
+                        < 0.1
+            })
+            .unwrap();
+        let (s, settled) = relaxing_servo(delta, tau, 200_000);
+        assert_eq!(settled, Some(expected));
+        assert_eq!(expected, 31_700);
+        assert!((s.servo_damping().unwrap() - gamma).abs() < 1e-9);
+        assert!(s.mismatch().unwrap().abs() < 1e-3);
+    }
+
+    #[test]
+    fn a_fixed_gap_or_no_plates_needs_no_settling() {
+        let mut s = ServoSettling::default();
+        assert!(!s.is_settled(), "no sample yet");
+        s.push(0, 0.0, 12.0, 5e-4, 0.0, 1e-3);
+        assert!(s.is_settled() && !s.active() && s.mismatch().is_none());
+        let mut none = ServoSettling::default();
+        none.push(0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        assert!(none.is_settled());
+    }
+
+    #[test]
+    fn a_servo_is_not_settled_before_a_full_window() {
+        // A balanced servo (F = F_t + γ v with tiny v): settled only once the
+        // samples span 10 000 steps; a restart clears.
+        let mut s = ServoSettling::default();
+        for k in 0..=100u64 {
+            let v = 1e-9 * if k % 2 == 0 { 1.0 } else { -1.0 };
+            s.push(
+                100 * k,
+                20.0 * k as f64,
+                12.0 + if k % 2 == 0 { 0.0 } else { 2e-8 },
+                1e-3 + 10.0 * v,
+                v,
+                1e-3,
+            );
+            assert_eq!(s.is_settled(), k == 100, "step {}", 100 * k);
+        }
+        s.push(0, 0.0, 12.0, 1e-3, 1e-9, 1e-3);
+        assert!(!s.is_settled());
+        s.push(100, f64::NAN, 12.0, 1e-3, 1e-9, 1e-3);
+        assert_eq!(s.window.len(), 1);
     }
 }

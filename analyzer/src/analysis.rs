@@ -8,18 +8,35 @@
 //! time series behind the error bars. Accepted frames are folded into the
 //! exact ensemble totals; transient frames are counted, never mixed in.
 //!
-//! # Steady state (SPEC §7)
+//! # Steady state (SPEC §7) and the automatic start
 //! Two imbalances `Ė`: from the thermo records (wall power against the
 //! dissipation rate, [`SteadyDetector`]) and from the profiles (the frames'
 //! `∫P dy` against `∫χ dy`, through a second [`SteadyDetector`]; the report
 //! also gives [`energy_imbalance`] of the ensemble profiles). With
-//! [`StartPolicy::Auto`] a frame is accepted once the detector says steady as
-//! of the data received *before* the frame: the thermo-based one when any
-//! thermo record arrived, else the profile-based one. Acceptance is latched:
-//! once the run is steady every later frame is used. `Step(n)` accepts frames
-//! with `step ≥ n`, `Frame(n)` those with `frame_index ≥ n`.
+//! [`StartPolicy::Auto`] a frame is accepted once, as of the data received
+//! *before* the frame,
+//! 1. the detector says steady (SPEC §7, unchanged): the thermo-based one
+//!    when any thermo record arrived, else the profile-based one; and
+//! 2. a pressure servo on the top plate has settled ([`ServoSettling`]):
+//!    the mean top-plate pressure over the trailing
+//!    [`Settings::servo_window_steps`] (10 000) steps, exact from the gap's
+//!    change through SPEC §4's servo law, is within
+//!    [`Settings::servo_tolerance`] (10 %) of the imposed `P`, from the frame
+//!    headers.
 //!
-//! # Bulk and error bars
+//! The second condition is ours, not SPEC §7's: the energy balance is
+//! reached within a few hundred steps, while the gap (and with it `φ`, `p`,
+//! `μ`) relaxes over a shear strain of order 0.1–1 (in the quickstart the
+//! ledger is balanced from step 3000, the gap compacts until step ~30 000 and
+//! dilates until ~60 000, and the mean top-plate pressure over steps
+//! 3000–100 000 is 6 % under `P`); DEM users wait for the wall to settle
+//! before sampling. It adds nothing for a fixed gap or without plates
+//! (always settled) and delays by at least one window a run that has a
+//! servo. Acceptance is latched: once the run is steady every later frame
+//! is used. `Step(n)` accepts frames with `step ≥ n`, `Frame(n)` those with
+//! `frame_index ≥ n` (neither looks at the servo).
+//!
+//! # Bulk, error bars, convergence
 //! The bulk is the middle half of the gap ([`Grid::is_bulk`]). Bulk values of
 //! the ensemble profile: `φ`, `T`, `ρ`, `p`, `σ_xy`, `γ̇`, `χ`, `R` are averaged
 //! over the bulk bins (defined values only), then `μ = σ_xy/p`,
@@ -27,11 +44,40 @@
 //! accepted frame from its own profile (frame fluctuations: the ensemble mean
 //! is not final while streaming) and pushed into [`BlockAverager`]s, whose
 //! plateau standard error, integrated autocorrelation time and effective
-//! number of frames are reported with the ensemble values. Per bin, the frame
-//! values of the main fields are block-averaged the same way (`*_se` in the
-//! profiles). Convergence: `se(μ)/|μ| < rel_err_mu`, `se(T)/T < rel_err_t`,
-//! and `se(R_bulk)/χ_bulk < rel_err_residual` (the residual is near zero, so
-//! its error is measured against the dissipation).
+//! number of frames are reported with the ensemble values.
+//!
+//! Per bin (`*_se` in the profiles), from the accepted frames' own profiles:
+//! - the fields `φ`, `u_x`, `T`, `p`, `σ_xy`, `σ_yy`, `q_y` and its two parts,
+//!   `χ`, and `P`, `D`, `R`: the blocking error of the frame values;
+//! - the ratios `μ`, `α`, `κ`, `I`, `Θ`, `g d̄/√T`, `𝒳`, `𝒦`, `|dT/dy| d̄/T`:
+//!   the delta-method error of the ratio of the ensemble inputs. The inputs
+//!   `q_y`, `dT/dy`, `T`, `p`, `χ`, `D`, `γ̇`, `σ_xy`, `ρ` of each frame are
+//!   blocked together ([`BlockCovariance`]); each ratio is a power product
+//!   `c Π x_i^{e_i}`, its gradient at the ensemble inputs gives the
+//!   linearised series whose blocking error is the ratio's error, with the
+//!   inputs' correlations (e.g. `σ_xy` and `p`, which move together) taken
+//!   into account. Frame ratios themselves are not averaged: a frame's
+//!   `dT/dy` (the denominator of `κ`) crosses zero. `μ`, `Θ`, `𝒳` and `ρ`
+//!   use a second block of the bin's own inputs only, so that they have an
+//!   error where the derivatives are undefined. `γ̇`, `dT/dy`, `ρ` come from
+//!   the same blocks. Linearisation holds while the relative errors of the
+//!   inputs are small; for `κ`, `𝒦` with `dT/dy` ≈ 0 (homogeneous shear) the
+//!   value itself is noise and so is its error bar.
+//!
+//! A bin value's error is `None` (null) before 32 frames gave its inputs.
+//!
+//! Convergence: `se(μ)/|μ| < rel_err_mu`, `se(T)/T < rel_err_t`, and
+//! `se(R_bulk)/χ_bulk < rel_err_residual` (the residual is near zero, so
+//! its error is measured against the dissipation), **and** the three
+//! series are stationary: the accepted frames' bulk `μ`, `T` and `R` are
+//! kept whole ([`HalfSeries`], about 200 bytes per frame for the three) and
+//! the mean of the second half must lie within `drift_z` (3) combined
+//! blocking errors of the first half's ([`crate::stats::drift`]; `|z| < 3`
+//! is a 0.3 % false alarm per stationary Gaussian signal, 2 would be 4.6 %).
+//! A trend that moves a mean by many of its errors over the run (the
+//! quickstart's bulk μ rising from 0.29 to 0.34 while the servo settled)
+//! thus keeps the flag off even when the whole run's error is under target.
+//! Fewer than 64 accepted frames (32 per half) are not stationary.
 //!
 //! # Coefficients
 //! A run with zero gravity and plates is homogeneous shear: one point (the
@@ -42,10 +88,14 @@
 use crate::cg::{derive_profile, BinProfile, Grid};
 use crate::fit::exponent::{fit_coefficients, CoefficientPoint, CoefficientReport, FitSettings};
 use crate::source::{Consumer, End, Flow, Frame, RunInfo, SourceStats};
-use crate::stats::block::BlockAverager;
+use crate::stats::block::{BlockAverager, BlockCovariance};
+use crate::stats::drift::{HalfSeries, DEFAULT_DRIFT_Z};
 pub use crate::stats::ensemble::Fluctuation;
 use crate::stats::ensemble::{Ensemble, Neumaier};
-use crate::stats::steady::{energy_imbalance, SteadyDetector, DEFAULT_WINDOW_STEPS};
+use crate::stats::steady::{
+    energy_imbalance, ServoSettling, SteadyDetector, DEFAULT_SERVO_TOLERANCE,
+    DEFAULT_SERVO_WINDOW_STEPS, DEFAULT_WINDOW_STEPS,
+};
 use grainflow_schemas::records::kind;
 use grainflow_schemas::ThermoRecord;
 use serde::{Deserialize, Serialize};
@@ -73,6 +123,9 @@ pub struct Targets {
     pub rel_err_t: f64,
     /// On `se(R_bulk)/χ_bulk` (default 0.1, the SPEC §8 `|R|/χ` cut).
     pub rel_err_residual: f64,
+    /// Limit on `|z|` of the half-against-half drift test of bulk `μ`, `T`
+    /// and `R` (default 3, see [`crate::stats::drift`]).
+    pub drift_z: f64,
 }
 
 impl Default for Targets {
@@ -81,6 +134,7 @@ impl Default for Targets {
             rel_err_mu: 0.05,
             rel_err_t: 0.05,
             rel_err_residual: 0.1,
+            drift_z: DEFAULT_DRIFT_Z,
         }
     }
 }
@@ -99,6 +153,12 @@ pub struct Settings {
     pub targets: Targets,
     /// Threshold on `|Ė|` (default 0.1, SPEC §7).
     pub steady_threshold: f64,
+    /// Trailing window of the servo-settling test, in steps (default
+    /// 10 000; see the module documentation).
+    pub servo_window_steps: u64,
+    /// Tolerance on the relative mismatch of the mean top-plate pressure
+    /// over that window (default 0.1).
+    pub servo_tolerance: f64,
 }
 
 impl Default for Settings {
@@ -109,6 +169,8 @@ impl Default for Settings {
             bin_spacing: None,
             targets: Targets::default(),
             steady_threshold: 0.1,
+            servo_window_steps: DEFAULT_SERVO_WINDOW_STEPS,
+            servo_tolerance: DEFAULT_SERVO_TOLERANCE,
         }
     }
 }
@@ -154,6 +216,11 @@ pub struct Steadiness {
     pub imbalance_frames: Option<f64>,
     /// `Ė` of the ensemble profiles (bins inside the gap).
     pub imbalance_ensemble: Option<f64>,
+    /// Relative mismatch of the mean top-plate pressure over the servo
+    /// window (`None` without a servo or before a full window).
+    pub servo_mismatch: Option<f64>,
+    /// Whether the servo has settled (true without a servo).
+    pub servo_settled: bool,
     /// Whether frames are being accepted.
     pub steady: bool,
     /// Step of the first accepted frame.
@@ -200,7 +267,16 @@ pub struct Convergence {
     pub temperature: bool,
     /// `rel_err_residual` under its target.
     pub residual: bool,
-    /// All three.
+    /// Drift of bulk `μ`: second-half mean minus first-half mean of the
+    /// accepted frames' values, in combined standard errors (`z`).
+    pub drift_mu: Option<f64>,
+    /// Drift of bulk `T` (as `drift_mu`).
+    pub drift_t: Option<f64>,
+    /// Drift of the bulk residual (as `drift_mu`).
+    pub drift_residual: Option<f64>,
+    /// All three drifts computed and under `targets.drift_z` in magnitude.
+    pub stationary: bool,
+    /// The three error targets met and stationary.
     pub converged: bool,
     /// The targets.
     pub targets: Targets,
@@ -223,6 +299,16 @@ pub struct BinErrors {
     pub stress_yy: Option<f64>,
     /// Of `q_y`.
     pub energy_flux: Option<f64>,
+    /// Of the contact part of `q_y`.
+    pub energy_flux_contact: Option<f64>,
+    /// Of the kinetic part of `q_y`.
+    pub energy_flux_kinetic: Option<f64>,
+    /// Of `ρ`.
+    pub grain_density: Option<f64>,
+    /// Of `γ̇`.
+    pub shear_rate: Option<f64>,
+    /// Of `dT/dy`.
+    pub temperature_derivative: Option<f64>,
     /// Of `χ`.
     pub dissipation: Option<f64>,
     /// Of `μ`.
@@ -233,6 +319,22 @@ pub struct BinErrors {
     pub diffusion: Option<f64>,
     /// Of `R`.
     pub residual: Option<f64>,
+    /// Of `α = D/χ`.
+    pub relative_diffusion: Option<f64>,
+    /// Of `κ`.
+    pub conductivity: Option<f64>,
+    /// Of `I`.
+    pub inertial_number: Option<f64>,
+    /// Of `Θ`.
+    pub scaled_temperature: Option<f64>,
+    /// Of `g d̄/√T`.
+    pub fluidity_scaled: Option<f64>,
+    /// Of `𝒳`.
+    pub dissipation_scaled: Option<f64>,
+    /// Of `𝒦`.
+    pub conductivity_scaled: Option<f64>,
+    /// Of `|dT/dy| d̄/T`.
+    pub temperature_gradient_ratio: Option<f64>,
 }
 
 /// Everything the dashboard and profiles.json show.
@@ -285,7 +387,60 @@ pub struct Report {
     pub end: Option<String>,
 }
 
-const BIN_SERIES: usize = 12;
+/// Per-bin series block-averaged one by one: φ, u_x, T, p, σ_xy, σ_yy,
+/// q_y, q_y^con, q_y^kin, χ, P, D, R.
+const BIN_SERIES: usize = 13;
+
+/// The inputs of the derived ratios, blocked together per bin
+/// ([`BlockCovariance`]), in this order.
+#[derive(Clone, Copy)]
+enum Input {
+    Flux,
+    TemperatureDerivative,
+    Temperature,
+    Pressure,
+    Dissipation,
+    Diffusion,
+    ShearRate,
+    StressXy,
+    Density,
+}
+const INPUTS: usize = 9;
+
+/// The inputs of a bin profile, when all are defined. `local`: only those
+/// of the bin itself (the derivatives `dT/dy`, `D`, `γ̇`, undefined next to
+/// empty bins, are set to 0), for the ratios that do not need them.
+fn inputs(b: &BinProfile, local: bool) -> Option<[f64; INPUTS]> {
+    let derivative = |v: crate::cg::Value| if local { Some(0.0) } else { v.get() };
+    Some([
+        b.energy_flux,
+        derivative(b.temperature_derivative)?,
+        b.granular_temperature.get()?,
+        b.pressure,
+        b.dissipation,
+        derivative(b.diffusion)?,
+        derivative(b.shear_rate)?,
+        b.stress[1],
+        b.grain_density.get()?,
+    ])
+}
+
+/// `c Π x_i^{e_i}` over the inputs; its gradient at `x`,
+/// `∂/∂x_i = c e_i x_i^{e_i − 1} Π_{j≠i} x_j^{e_j}` (no division by a zero
+/// numerator).
+fn power_gradient(x: &[f64; INPUTS], c: f64, powers: &[(Input, f64)]) -> [f64; INPUTS] {
+    let mut g = [0.0; INPUTS];
+    for (i, &(vi, ei)) in powers.iter().enumerate() {
+        let mut d = c * ei * x[vi as usize].powf(ei - 1.0);
+        for (j, &(vj, ej)) in powers.iter().enumerate() {
+            if j != i {
+                d *= x[vj as usize].powf(ej);
+            }
+        }
+        g[vi as usize] = d;
+    }
+    g
+}
 
 /// The frame consumer.
 #[derive(Debug)]
@@ -303,6 +458,11 @@ pub struct Analysis {
     last_step: Option<u64>,
     bulk_series: [BlockAverager; 6],
     bin_series: Vec<[BlockAverager; BIN_SERIES]>,
+    bin_inputs: Vec<BlockCovariance<INPUTS>>,
+    bin_local_inputs: Vec<BlockCovariance<INPUTS>>,
+    /// Bulk μ, T, R of the accepted frames, whole, for the drift test.
+    drift_series: [HalfSeries; 3],
+    servo: ServoSettling,
     thermo_power: crate::stats::ensemble::Neumaier,
     thermo_dissipation: crate::stats::ensemble::Neumaier,
     thermo_accepted: u64,
@@ -402,6 +562,10 @@ impl Analysis {
             last_step: None,
             bulk_series: Default::default(),
             bin_series: Vec::new(),
+            bin_inputs: Vec::new(),
+            bin_local_inputs: Vec::new(),
+            drift_series: Default::default(),
+            servo: ServoSettling::new(settings.servo_window_steps, settings.servo_tolerance),
             thermo_power: Default::default(),
             thermo_dissipation: Default::default(),
             thermo_accepted: 0,
@@ -433,13 +597,18 @@ impl Analysis {
             StartPolicy::Step(n) => frame.header.step >= n,
             StartPolicy::Frame(n) => frame.header.frame_index >= n,
             StartPolicy::Auto => {
-                self.accepting
-                    || if self.counts.thermo > 0 {
-                        self.thermo_steady.is_steady()
-                    } else {
-                        self.frame_steady.is_steady()
-                    }
+                self.accepting || (self.energy_steady() && self.servo.is_settled())
             }
+        }
+    }
+
+    /// SPEC §7 on the data so far: the thermo-based detector when any
+    /// thermo record arrived, else the profile-based one.
+    fn energy_steady(&self) -> bool {
+        if self.counts.thermo > 0 {
+            self.thermo_steady.is_steady()
+        } else {
+            self.frame_steady.is_steady()
         }
     }
 
@@ -467,6 +636,8 @@ impl Analysis {
                     self.homogeneous =
                         grid.plates && frame.header.gravity.iter().all(|&g| g == 0.0);
                     self.bin_series = vec![Default::default(); grid.n_bins];
+                    self.bin_inputs = vec![BlockCovariance::new(); grid.n_bins];
+                    self.bin_local_inputs = self.bin_inputs.clone();
                     self.ensemble = Some(Ensemble::new(grid, rmax));
                 }
                 Err(crate::cg::GridError::NoFreeGrains { .. }) => {
@@ -490,6 +661,15 @@ impl Analysis {
             chi_int += b.dissipation * area_s;
         }
         self.frame_steady.push(frame.header.step, p_int, chi_int);
+        let h = frame.header;
+        self.servo.push(
+            h.step,
+            h.time,
+            h.plate_gap,
+            h.top_force[1],
+            h.top_velocity[1],
+            h.pressure * grid.plane_size,
+        );
         if !accept {
             self.counts.transient += 1;
             return Ok(());
@@ -515,6 +695,28 @@ impl Analysis {
                 s.push(x);
             }
         }
+        for (s, x) in self
+            .drift_series
+            .iter_mut()
+            .zip([bv.mu, bv.temperature, bv.residual])
+        {
+            if let Some(x) = x {
+                s.push(x);
+            }
+        }
+        for ((all, local), b) in self
+            .bin_inputs
+            .iter_mut()
+            .zip(&mut self.bin_local_inputs)
+            .zip(&profile)
+        {
+            if let Some(x) = inputs(b, false) {
+                all.push(&x);
+            }
+            if let Some(x) = inputs(b, true) {
+                local.push(&x);
+            }
+        }
         for (series, b) in self.bin_series.iter_mut().zip(&profile) {
             let values = [
                 Some(b.packing_fraction),
@@ -524,8 +726,9 @@ impl Analysis {
                 Some(b.stress[1]),
                 Some(b.stress[4]),
                 Some(b.energy_flux),
+                Some(b.energy_flux_contact),
+                Some(b.energy_flux_kinetic),
                 Some(b.dissipation),
-                b.friction.get(),
                 b.production.get(),
                 b.diffusion.get(),
                 b.residual.get(),
@@ -605,6 +808,9 @@ impl Analysis {
         let mu = under(rel_err_mu, t.rel_err_mu);
         let temperature = under(rel_err_t, t.rel_err_t);
         let residual = under(rel_err_residual, t.rel_err_residual);
+        let z = self.drift_series.each_ref().map(|s| s.drift().map(|d| d.z));
+        let stationary = z.iter().all(|z| z.is_some_and(|z| z.abs() < t.drift_z));
+        let finite = |z: Option<f64>| z.filter(|z| z.is_finite());
         Convergence {
             rel_err_mu,
             rel_err_t,
@@ -612,7 +818,11 @@ impl Analysis {
             mu,
             temperature,
             residual,
-            converged: mu && temperature && residual,
+            drift_mu: finite(z[0]),
+            drift_t: finite(z[1]),
+            drift_residual: finite(z[2]),
+            stationary,
+            converged: mu && temperature && residual && stationary,
             targets: t,
         }
     }
@@ -664,19 +874,24 @@ impl Analysis {
         let profile_errors = self
             .bin_series
             .iter()
-            .map(|s| BinErrors {
-                packing_fraction: s[0].std_error(),
-                velocity_x: s[1].std_error(),
-                granular_temperature: s[2].std_error(),
-                pressure: s[3].std_error(),
-                stress_xy: s[4].std_error(),
-                stress_yy: s[5].std_error(),
-                energy_flux: s[6].std_error(),
-                dissipation: s[7].std_error(),
-                friction: s[8].std_error(),
-                production: s[9].std_error(),
-                diffusion: s[10].std_error(),
-                residual: s[11].std_error(),
+            .zip(self.bin_inputs.iter().zip(&self.bin_local_inputs))
+            .zip(&profile)
+            .map(|((s, (all, local)), b)| {
+                let mut e = derived_errors(b, all, local, d);
+                e.packing_fraction = s[0].std_error();
+                e.velocity_x = s[1].std_error();
+                e.granular_temperature = s[2].std_error();
+                e.pressure = s[3].std_error();
+                e.stress_xy = s[4].std_error();
+                e.stress_yy = s[5].std_error();
+                e.energy_flux = s[6].std_error();
+                e.energy_flux_contact = s[7].std_error();
+                e.energy_flux_kinetic = s[8].std_error();
+                e.dissipation = s[9].std_error();
+                e.production = s[10].std_error();
+                e.diffusion = s[11].std_error();
+                e.residual = s[12].std_error();
+                e
             })
             .collect();
         Report {
@@ -693,6 +908,8 @@ impl Analysis {
                 imbalance_thermo: self.thermo_steady.imbalance(),
                 imbalance_frames: self.frame_steady.imbalance(),
                 imbalance_ensemble,
+                servo_mismatch: self.servo.mismatch(),
+                servo_settled: self.servo.is_settled(),
                 steady: self.accepting,
                 steady_from_step: self.steady_from_step,
             },
@@ -775,6 +992,93 @@ impl Analysis {
     pub fn profiles_json(&self) -> serde_json::Value {
         crate::report::profiles::profiles_json(&self.report())
     }
+}
+
+/// The delta-method errors of a bin's derived values (module
+/// documentation): the gradient of each at the ensemble inputs, applied to
+/// the blocked frame inputs; `None` where the value is undefined.
+fn derived_errors(
+    b: &BinProfile,
+    all: &BlockCovariance<INPUTS>,
+    local: &BlockCovariance<INPUTS>,
+    d: f64,
+) -> BinErrors {
+    use Input::*;
+    let mut e = BinErrors::default();
+    let unit = |c: &BlockCovariance<INPUTS>, i: Input| {
+        let mut g = [0.0; INPUTS];
+        g[i as usize] = 1.0;
+        c.std_error(&g)
+    };
+    if let Some(x) = inputs(b, true) {
+        let se = |v: crate::cg::Value, k: f64, powers: &[(Input, f64)]| {
+            v.get()
+                .and_then(|_| local.std_error(&power_gradient(&x, k, powers)))
+        };
+        e.grain_density = unit(local, Density);
+        e.friction = se(b.friction, 1.0, &[(StressXy, 1.0), (Pressure, -1.0)]);
+        e.scaled_temperature = se(
+            b.scaled_temperature,
+            1.0,
+            &[(Density, 1.0), (Temperature, 1.0), (Pressure, -1.0)],
+        );
+        e.dissipation_scaled = se(
+            b.dissipation_scaled,
+            d,
+            &[(Dissipation, 1.0), (Pressure, -1.0), (Temperature, -0.5)],
+        );
+    }
+    let Some(x) = inputs(b, false) else {
+        return e;
+    };
+    let se = |v: crate::cg::Value, k: f64, powers: &[(Input, f64)]| {
+        v.get()
+            .and_then(|_| all.std_error(&power_gradient(&x, k, powers)))
+    };
+    e.shear_rate = unit(all, ShearRate);
+    e.temperature_derivative = unit(all, TemperatureDerivative);
+    e.relative_diffusion = se(
+        b.relative_diffusion,
+        1.0,
+        &[(Diffusion, 1.0), (Dissipation, -1.0)],
+    );
+    e.conductivity = se(
+        b.conductivity,
+        -1.0,
+        &[(Flux, 1.0), (TemperatureDerivative, -1.0)],
+    );
+    e.inertial_number = se(
+        b.inertial_number,
+        d,
+        &[(ShearRate, 1.0), (Density, 0.5), (Pressure, -0.5)],
+    );
+    e.fluidity_scaled = se(
+        b.fluidity_scaled,
+        d,
+        &[
+            (ShearRate, 1.0),
+            (Pressure, 1.0),
+            (StressXy, -1.0),
+            (Temperature, -0.5),
+        ],
+    );
+    e.conductivity_scaled = se(
+        b.conductivity_scaled,
+        -1.0 / d,
+        &[
+            (Flux, 1.0),
+            (TemperatureDerivative, -1.0),
+            (Temperature, 0.5),
+            (Pressure, -1.0),
+        ],
+    );
+    let sign = x[TemperatureDerivative as usize].signum();
+    e.temperature_gradient_ratio = se(
+        b.temperature_gradient_ratio,
+        d * sign,
+        &[(TemperatureDerivative, 1.0), (Temperature, -1.0)],
+    );
+    e
 }
 
 fn end_name(e: &End) -> String {

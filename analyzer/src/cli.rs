@@ -145,6 +145,19 @@ pub struct AnalysisArgs {
     /// Steady when |Ė| averaged over 100 steps is below this (SPEC §7).
     #[arg(long, default_value_t = 0.1)]
     pub steady_threshold: f64,
+    /// Converged also needs the bulk μ, T and residual stationary: the
+    /// second half's mean within this many combined standard errors of the
+    /// first half's.
+    #[arg(long, default_value_t = crate::stats::drift::DEFAULT_DRIFT_Z)]
+    pub drift_z: f64,
+    /// Auto start also waits for a pressure servo to settle: the trailing
+    /// window (steps) over which the mean top-plate pressure is compared
+    /// with the imposed one.
+    #[arg(long, value_name = "STEPS", default_value_t = crate::stats::steady::DEFAULT_SERVO_WINDOW_STEPS)]
+    pub servo_window: u64,
+    /// Relative tolerance of that comparison (see --servo-window).
+    #[arg(long, default_value_t = crate::stats::steady::DEFAULT_SERVO_TOLERANCE)]
+    pub servo_tolerance: f64,
     /// Seconds between dashboard refreshes (at least 1).
     #[arg(long, default_value_t = 1.0)]
     pub report_every: f64,
@@ -182,12 +195,17 @@ impl AnalysisArgs {
                 }
             }
         };
+        if self.servo_window == 0 {
+            anyhow::bail!("--servo-window 0: must be at least 1 step");
+        }
         for (k, v) in [
             ("--bin-spacing", self.bin_spacing),
             ("--target-mu", self.target_mu),
             ("--target-temperature", self.target_temperature),
             ("--target-residual", self.target_residual),
             ("--steady-threshold", self.steady_threshold),
+            ("--drift-z", self.drift_z),
+            ("--servo-tolerance", self.servo_tolerance),
             ("--report-every", self.report_every),
         ] {
             if !(v.is_finite() && v > 0.0) {
@@ -206,8 +224,11 @@ impl AnalysisArgs {
                 rel_err_mu: self.target_mu,
                 rel_err_t: self.target_temperature,
                 rel_err_residual: self.target_residual,
+                drift_z: self.drift_z,
             },
             steady_threshold: self.steady_threshold,
+            servo_window_steps: self.servo_window,
+            servo_tolerance: self.servo_tolerance,
         })
     }
 }

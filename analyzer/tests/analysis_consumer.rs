@@ -271,6 +271,7 @@ fn error_bars_and_convergence() {
             rel_err_mu: 0.05,
             rel_err_t: 0.05,
             rel_err_residual: 10.0,
+            ..Targets::default()
         },
         ..Settings::default()
     };

@@ -25,6 +25,10 @@ fn pct(x: Option<f64>) -> String {
     x.map_or("—".into(), |x| format!("{:.2}%", 100.0 * x))
 }
 
+fn z(x: Option<f64>) -> String {
+    x.map_or("—".into(), |x| format!("{x:+.1}"))
+}
+
 fn flag(b: bool) -> &'static str {
     if b {
         "ok"
@@ -79,13 +83,15 @@ pub fn dashboard(r: &Report) -> String {
     let st = &r.steady;
     let _ = writeln!(
         s,
-        "steady   {}{}  Ė thermo {}  frames {}  ensemble {}",
+        "steady   {}{}  Ė thermo {}  frames {}  ensemble {}  servo Δp/p {}{}",
         if st.steady { "yes" } else { "no" },
         st.steady_from_step
             .map_or(String::new(), |x| format!(" (from step {x})")),
         g(st.imbalance_thermo),
         g(st.imbalance_frames),
-        g(st.imbalance_ensemble)
+        g(st.imbalance_ensemble),
+        pct(st.servo_mismatch),
+        if st.servo_settled { "" } else { " (settling)" }
     );
     let b = &r.bulk;
     let _ = writeln!(
@@ -126,7 +132,7 @@ pub fn dashboard(r: &Report) -> String {
     let c = &r.convergence;
     let _ = write!(
         s,
-        "converge μ {} {} (<{})  T {} {} (<{})  R {} {} (<{})  => {}",
+        "converge μ {} {} (<{})  T {} {} (<{})  R {} {} (<{})  drift z μ {} T {} R {} (<{}) {}  => {}",
         flag(c.mu),
         pct(c.rel_err_mu),
         pct(Some(c.targets.rel_err_mu)),
@@ -136,6 +142,11 @@ pub fn dashboard(r: &Report) -> String {
         flag(c.residual),
         pct(c.rel_err_residual),
         pct(Some(c.targets.rel_err_residual)),
+        z(c.drift_mu),
+        z(c.drift_t),
+        z(c.drift_residual),
+        c.targets.drift_z,
+        if c.stationary { "stationary" } else { "drifting" },
         if c.converged {
             "CONVERGED"
         } else {
@@ -153,7 +164,7 @@ pub fn log_line(r: &Report) -> String {
     let f = &r.frames;
     let b = &r.bulk;
     format!(
-        "step={} frames={} used={} missed={} transient={} steady={} dE_thermo={} dE_frames={} phi={} mu={} I={} Theta={} R/chi_rms={} R/chi_max={} r={} converged={}",
+        "step={} frames={} used={} missed={} transient={} steady={} dE_thermo={} dE_frames={} servo_dp={} phi={} mu={} I={} Theta={} R/chi_rms={} R/chi_max={} r={} drift_z_mu={} drift_z_T={} drift_z_R={} stationary={} converged={}",
         r.last_step.map_or("-".into(), |x| x.to_string()),
         f.received,
         f.used,
@@ -162,6 +173,7 @@ pub fn log_line(r: &Report) -> String {
         r.steady.steady,
         g(r.steady.imbalance_thermo),
         g(r.steady.imbalance_frames),
+        g(r.steady.servo_mismatch),
         pm(&b.packing_fraction),
         pm(&b.friction),
         pm(&b.inertial_number),
@@ -169,6 +181,10 @@ pub fn log_line(r: &Report) -> String {
         g(b.residual_ratio_rms),
         g(b.residual_ratio_max),
         g(r.coefficients.as_ref().and_then(|c| c.r)),
+        z(r.convergence.drift_mu),
+        z(r.convergence.drift_t),
+        z(r.convergence.drift_residual),
+        r.convergence.stationary,
         r.convergence.converged
     )
 }

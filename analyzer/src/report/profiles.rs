@@ -6,11 +6,14 @@
 //! `q_y_contact`, `q_y_kinetic`), `chi`, `rho`, `shear_rate`, `dT_dy`,
 //! `production`, `diffusion`, `residual`, `alpha`, `kappa`, `mu`, `I`,
 //! `Theta`, `gd_sqrtT`, `X`, `K`, `grad_T_ratio`. Each scalar field `f` comes
-//! with `f_se`, its block-averaged standard error (from the accepted frames'
-//! own profiles; `null` where the field has no error estimate: the derived
-//! ratios and gradients other than `mu`, `production`, `diffusion`,
-//! `residual`), and an undefined value is `null` with `f_reason`. No NaN is
-//! ever written. Keys are sorted (serde_json's map), numbers are shortest
+//! with `f_se`, its block-averaged standard error from the accepted frames'
+//! own profiles: for the fields and `production`, `diffusion`, `residual`
+//! the blocking error of the frame values; for the ratios `alpha`, `kappa`,
+//! `mu`, `I`, `Theta`, `gd_sqrtT`, `X`, `K`, `grad_T_ratio` the delta-method
+//! error (their inputs blocked together, see [`crate::analysis`]). `f_se`
+//! is `null` where `f` is undefined or fewer than 32 frames gave the
+//! inputs; `u_se` and `sigma_se` hold only `u_x`, `σ_xy`, `σ_yy`. An
+//! undefined value is `null` with `f_reason`. No NaN is ever written. Keys are sorted (serde_json's map), numbers are shortest
 //! round-trip decimals, so the same report gives the same bytes.
 
 use crate::analysis::{BinErrors, Estimate, Report};
@@ -39,6 +42,7 @@ fn put(m: &mut Map<String, Json>, key: &str, v: Value, se: Option<f64>) {
             m.insert(format!("{key}_reason"), json!(reason));
         }
     }
+    let se = se.filter(|_| v.get().is_some());
     m.insert(format!("{key}_se"), opt(se));
 }
 
@@ -71,24 +75,44 @@ fn bin_json(b: &BinProfile, e: &BinErrors) -> Json {
     sigma_se[4] = opt(e.stress_yy);
     m.insert("sigma_se".into(), Json::Array(sigma_se));
     put(&mut m, "q_y", d(b.energy_flux), e.energy_flux);
-    put(&mut m, "q_y_contact", d(b.energy_flux_contact), None);
-    put(&mut m, "q_y_kinetic", d(b.energy_flux_kinetic), None);
+    put(
+        &mut m,
+        "q_y_contact",
+        d(b.energy_flux_contact),
+        e.energy_flux_contact,
+    );
+    put(
+        &mut m,
+        "q_y_kinetic",
+        d(b.energy_flux_kinetic),
+        e.energy_flux_kinetic,
+    );
     put(&mut m, "chi", d(b.dissipation), e.dissipation);
-    put(&mut m, "rho", b.grain_density, None);
-    put(&mut m, "shear_rate", b.shear_rate, None);
-    put(&mut m, "dT_dy", b.temperature_derivative, None);
+    put(&mut m, "rho", b.grain_density, e.grain_density);
+    put(&mut m, "shear_rate", b.shear_rate, e.shear_rate);
+    put(
+        &mut m,
+        "dT_dy",
+        b.temperature_derivative,
+        e.temperature_derivative,
+    );
     put(&mut m, "production", b.production, e.production);
     put(&mut m, "diffusion", b.diffusion, e.diffusion);
     put(&mut m, "residual", b.residual, e.residual);
-    put(&mut m, "alpha", b.relative_diffusion, None);
-    put(&mut m, "kappa", b.conductivity, None);
+    put(&mut m, "alpha", b.relative_diffusion, e.relative_diffusion);
+    put(&mut m, "kappa", b.conductivity, e.conductivity);
     put(&mut m, "mu", b.friction, e.friction);
-    put(&mut m, "I", b.inertial_number, None);
-    put(&mut m, "Theta", b.scaled_temperature, None);
-    put(&mut m, "gd_sqrtT", b.fluidity_scaled, None);
-    put(&mut m, "X", b.dissipation_scaled, None);
-    put(&mut m, "K", b.conductivity_scaled, None);
-    put(&mut m, "grad_T_ratio", b.temperature_gradient_ratio, None);
+    put(&mut m, "I", b.inertial_number, e.inertial_number);
+    put(&mut m, "Theta", b.scaled_temperature, e.scaled_temperature);
+    put(&mut m, "gd_sqrtT", b.fluidity_scaled, e.fluidity_scaled);
+    put(&mut m, "X", b.dissipation_scaled, e.dissipation_scaled);
+    put(&mut m, "K", b.conductivity_scaled, e.conductivity_scaled);
+    put(
+        &mut m,
+        "grad_T_ratio",
+        b.temperature_gradient_ratio,
+        e.temperature_gradient_ratio,
+    );
     Json::Object(m)
 }
 
@@ -122,6 +146,7 @@ pub fn profiles_json(r: &Report) -> Json {
     s.insert("frames_transient".into(), json!(r.frames.transient));
     s.insert("frames_unusable".into(), json!(r.frames.unusable));
     s.insert("steady_from_step".into(), json!(r.steady.steady_from_step));
+    s.insert("servo_mismatch".into(), opt(r.steady.servo_mismatch));
     s.insert(
         "imbalance_ensemble".into(),
         opt(r.steady.imbalance_ensemble),

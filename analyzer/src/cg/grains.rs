@@ -58,13 +58,10 @@ impl GrainTerms {
     }
 }
 
-crate::stats::isa::dispatched!(
-    fn compute_isa = compute(terms: &mut GrainTerms, grid: &Grid, frame: &Frame<'_>) -> ()
-);
-
-#[inline(always)]
-fn compute(terms: &mut GrainTerms, grid: &Grid, frame: &Frame<'_>) {
-    terms.compute_impl(grid, frame);
+crate::stats::isa::dispatched! {
+    fn compute / compute_isa(terms: &mut GrainTerms, grid: &Grid, frame: &Frame<'_>) -> () {
+        terms.compute_impl(grid, frame);
+    }
 }
 
 impl GrainTerms {

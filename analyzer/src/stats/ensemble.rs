@@ -613,11 +613,11 @@ impl Ensemble {
     }
 }
 
+dispatched! {
 /// Pass 1 of [`Ensemble::process`]: each free grain's bin weights (into
 /// `weights`, located by `spans`) and the plain bin sums. Returns the id of
 /// a grain over the radius bound, if any (nothing is then usable).
-#[inline(always)]
-fn bin_pass(
+fn bin_pass / bin_pass_isa(
     grid: &Grid,
     frame: &Frame<'_>,
     terms: &GrainTerms,
@@ -660,11 +660,12 @@ fn bin_pass(
     }
     None
 }
+}
 
+dispatched! {
 /// Pass 2 of [`Ensemble::process`]: the moments of the velocities shifted
 /// by `shift`, one scaled-row update per reached bin.
-#[inline(always)]
-fn moment_pass(
+fn moment_pass / moment_pass_isa(
     grid: &Grid,
     frame: &Frame<'_>,
     terms: &GrainTerms,
@@ -673,7 +674,7 @@ fn moment_pass(
     shift: &[[f64; 3]],
     h: usize,
     moments: &mut [f64],
-) {
+) -> () {
     let slots = 2 * h + 1;
     moments.iter_mut().for_each(|x| *x = 0.0);
     for (k, g) in frame.grains.iter().enumerate() {
@@ -704,33 +705,7 @@ fn moment_pass(
         }
     }
 }
-
-dispatched!(
-    /// [`bin_pass`] for the chosen instruction set.
-    fn bin_pass_isa = bin_pass(
-        grid: &Grid,
-        frame: &Frame<'_>,
-        terms: &GrainTerms,
-        radius_bound: f64,
-        weights: &mut Vec<f64>,
-        spans: &mut Vec<Span>,
-        bins: &mut [[f64; BIN_SUMS]],
-    ) -> Option<u32>
-);
-
-dispatched!(
-    /// [`moment_pass`] for the chosen instruction set.
-    fn moment_pass_isa = moment_pass(
-        grid: &Grid,
-        frame: &Frame<'_>,
-        terms: &GrainTerms,
-        weights: &[f64],
-        spans: &[Span],
-        shift: &[[f64; 3]],
-        h: usize,
-        moments: &mut [f64],
-    ) -> ()
-);
+}
 
 /// The rows of bin `b` in the interval-major layout: `(j, j·slots + q)`
 /// for the intervals `j ∈ [b − h, b + h] ∩ [0, n − 2]`, `q = b − j + h`.

@@ -80,14 +80,18 @@ impl Isa {
     }
 }
 
-/// Defines `$name(isa, args…)`, which runs the `#[inline(always)]`
-/// function `$inner(args…)` compiled for `isa`: `$inner` is inlined into a
-/// copy built with `#[target_feature(enable = "avx2")]`, and into the
-/// baseline path.
+/// Defines the `#[inline(always)]` function `$inner(args…) body` and
+/// `$name(isa, args…)`, which runs it compiled for `isa`: `$inner` is
+/// inlined into a copy built with `#[target_feature(enable = "avx2")]`, and
+/// into the baseline path.
 macro_rules! dispatched {
-    ($(#[$m:meta])* $vis:vis fn $name:ident = $inner:ident ($($arg:ident : $ty:ty),* $(,)?) -> $ret:ty) => {
+    ($(#[$m:meta])* fn $inner:ident / $name:ident ($($arg:ident : $ty:ty),* $(,)?) -> $ret:ty $body:block) => {
         $(#[$m])*
-        $vis fn $name(isa: $crate::stats::isa::Isa, $($arg: $ty),*) -> $ret {
+        #[inline(always)]
+        fn $inner($($arg: $ty),*) -> $ret $body
+
+        #[doc = concat!("[`", stringify!($inner), "`] for the chosen instruction set.")]
+        fn $name(isa: $crate::stats::isa::Isa, $($arg: $ty),*) -> $ret {
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx2")]

@@ -14,9 +14,7 @@
 //!
 //! Each size is timed with the grain loops built for the CPU's best
 //! instruction set ([`Isa::detect`]) and for the baseline, the best of three
-//! repetitions of each, in time on the CPU (`/proc/thread-self/schedstat`;
-//! wall time where it is missing), so that a busy second core does not
-//! inflate the figures.
+//! repetitions of each (wall time).
 
 use crate::analysis::{Analysis, Settings, StartPolicy};
 use crate::bench::synth::SplitMix64;
@@ -157,18 +155,11 @@ pub struct AnalysisRow {
     pub baseline_ms_per_frame: f64,
 }
 
-/// This thread's time on a CPU, from `/proc/thread-self/schedstat`
-/// (nanoseconds), or `None` where it is not available.
-fn thread_cpu_seconds() -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
-    let ns: u64 = s.split_whitespace().next()?.parse().ok()?;
-    Some(ns as f64 * 1e-9)
-}
-
 /// Seconds per frame of `frames` analysed frames (after one warm-up frame),
-/// the best of three repetitions: time on the CPU where the kernel reports
-/// it (so that another process competing for the cores does not count),
-/// else wall time.
+/// the best of three repetitions (interference from other processes only
+/// ever adds time). Wall time: the kernel's per-thread CPU time
+/// (`/proc/thread-self/schedstat`) advances in scheduler ticks here, too
+/// coarse for 20 frames of 0.4 ms.
 fn time_frames(f: &mut Synthetic, frames: usize) -> anyhow::Result<f64> {
     let mut best = f64::INFINITY;
     for _ in 0..3 {
@@ -196,7 +187,6 @@ fn time_frames_once(f: &mut Synthetic, frames: usize) -> anyhow::Result<f64> {
         contacts: &f.contacts,
     })?;
     let t0 = Instant::now();
-    let c0 = thread_cpu_seconds();
     for k in 0..frames {
         f.header.frame_index = k as u64 + 1;
         f.header.step = 100 * (k as u64 + 1);
@@ -207,9 +197,7 @@ fn time_frames_once(f: &mut Synthetic, frames: usize) -> anyhow::Result<f64> {
             contacts: &f.contacts,
         })?;
     }
-    let wall = t0.elapsed().as_secs_f64();
-    let cpu = c0.zip(thread_cpu_seconds()).map(|(a, b)| b - a);
-    Ok(cpu.filter(|&c| c > 0.0).unwrap_or(wall) / frames as f64)
+    Ok(t0.elapsed().as_secs_f64() / frames as f64)
 }
 
 /// Runs the benchmark and prints the table (stderr) and JSON (stdout).

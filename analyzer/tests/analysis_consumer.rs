@@ -2,141 +2,34 @@
 //! profiles.json, degenerate frames, error bars and the convergence flag,
 //! the dashboard (issue 4 validation item 4 and "Reporting").
 
+mod common;
+
+use common::{analyse, begun, from_frame_zero, sheared_slab, thermo, Owned, Random, Rng};
 use grainflow_analyzer::analysis::{Analysis, Settings, StartPolicy, Targets};
 use grainflow_analyzer::report::{dashboard, log_line};
-use grainflow_analyzer::source::{Consumer, End, Frame, RunInfo, SourceStats};
+use grainflow_analyzer::source::{Consumer, End, SourceStats};
 use grainflow_schemas::records::kind;
 use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord, ThermoRecord};
 
-/// SplitMix64.
-struct Rng(u64);
-
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        let u = 1.0 - self.uniform();
-        let v = self.uniform();
-        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
-    }
-}
-
-struct Owned {
-    header: FrameHeader,
-    grains: Vec<GrainRecord>,
-    contacts: Vec<ContactRecord>,
-}
-
-impl Owned {
-    fn frame(&self) -> Frame<'_> {
-        Frame {
-            header: &self.header,
-            grains: &self.grains,
-            contacts: &self.contacts,
-        }
-    }
-}
-
-/// A sheared slab: a plate row below and above, free grains at random
-/// heights, velocities `(γ̇ y, 0, 0)` plus noise, compressive contacts with
-/// a shear component between random pairs.
+/// A sheared slab (see [`common::sheared_slab`]): radii 0.425..0.575 drawn
+/// per grain, density 6/π, no shear offset.
 fn frame(index: u64, n: usize, seed: u64) -> Owned {
     let mut rng = Rng(seed.wrapping_mul(31).wrapping_add(index));
-    let (lx, h) = (6.0, 10.0);
-    let mut grains = Vec::new();
-    for k in 0..6 {
-        for (y, kd) in [(-0.5, kind::BOTTOM_PLATE), (h + 0.5, kind::TOP_PLATE)] {
-            grains.push(GrainRecord {
-                id: grains.len() as u32,
-                kind: kd,
-                radius: 0.5,
-                mass: 1.0,
-                position: [k as f64 + 0.5, y, 3.0],
-                ..Default::default()
-            });
-        }
-    }
-    let first = grains.len();
-    for _ in 0..n {
-        let r = 0.5 * (0.85 + 0.3 * rng.uniform());
-        let y = r + (h - 2.0 * r) * rng.uniform();
-        grains.push(GrainRecord {
-            id: grains.len() as u32,
-            kind: kind::FREE,
-            radius: r,
-            mass: 4.0 / 3.0 * std::f64::consts::PI * r.powi(3) * 6.0 / std::f64::consts::PI,
-            position: [lx * rng.uniform(), y, lx * rng.uniform()],
-            velocity: [
-                0.1 * y + 0.05 * rng.normal(),
-                0.05 * rng.normal(),
-                0.05 * rng.normal(),
-            ],
-            angular_velocity: [0.0; 3],
-        });
-    }
-    let mut contacts = Vec::new();
-    for _ in 0..3 * n {
-        let a = first + (rng.uniform() * n as f64) as usize % n;
-        let b = first + (rng.uniform() * n as f64) as usize % n;
-        if a == b {
-            continue;
-        }
-        let (upper, lower) = if grains[a].position[1] > grains[b].position[1] {
-            (a, b)
-        } else {
-            (b, a)
-        };
-        contacts.push(ContactRecord {
-            i: grains[upper].id,
-            j: grains[lower].id,
-            force: [-0.3 - 0.1 * rng.uniform(), 1.0 + 0.1 * rng.normal(), 0.0],
-            branch_i: [0.0, -grains[upper].radius, 0.0],
-            branch_j: [0.0, grains[lower].radius, 0.0],
-            dissipation: 0.01 * rng.uniform(),
-            ..Default::default()
-        });
-    }
-    let header = FrameHeader {
-        dim: 3,
-        frame_index: index,
-        step: 100 * index,
-        box_lengths: [lx, h + 2.0, lx],
-        grain_count: grains.len() as u64,
-        contact_count: contacts.len() as u64,
-        ..Default::default()
-    };
-    Owned {
-        header,
-        grains,
-        contacts,
-    }
-}
-
-fn thermo(step: u64, power: f64, dissipation: f64) -> ThermoRecord {
-    ThermoRecord {
-        dim: 3,
-        step,
-        wall_power: power,
-        dissipation_rate: dissipation,
-        ..Default::default()
-    }
+    sheared_slab(
+        index,
+        n,
+        &mut rng,
+        |_, rng| 0.5 * (0.85 + 0.3 * rng.uniform()),
+        |r| 4.0 / 3.0 * std::f64::consts::PI * r.powi(3) * 6.0 / std::f64::consts::PI,
+        0.0,
+        0.0,
+    )
 }
 
 /// Frames every 100 steps, thermo every 50; the ledger is out of balance
 /// (Ė = 0.5) until step 2000, balanced after.
 fn run(settings: Settings, frames: u64) -> Analysis {
-    let mut a = Analysis::new(settings);
-    a.begin(&RunInfo {
-        run_id: "test-run".into(),
-        dim: 3,
-        ..Default::default()
-    })
-    .unwrap();
+    let mut a = begun(settings, "test-run");
     for k in 0..frames {
         for s in [100 * k, 100 * k + 50] {
             let (p, d) = if s < 2000 { (3.0, 1.0) } else { (1.0, 1.0) };
@@ -200,10 +93,7 @@ fn explicit_start_policies() {
 
 #[test]
 fn profiles_json_is_deterministic_and_free_of_nan() {
-    let settings = Settings {
-        start: StartPolicy::Frame(0),
-        ..Settings::default()
-    };
+    let settings = from_frame_zero();
     let a = run(settings, 40).profiles_json().to_string();
     let b = run(settings, 40).profiles_json().to_string();
     assert_eq!(a, b, "same frames, same bytes");
@@ -266,14 +156,13 @@ fn profiles_json_is_deterministic_and_free_of_nan() {
 #[test]
 fn error_bars_and_convergence() {
     let settings = Settings {
-        start: StartPolicy::Frame(0),
         targets: Targets {
             rel_err_mu: 0.05,
             rel_err_t: 0.05,
             rel_err_residual: 10.0,
             ..Targets::default()
         },
-        ..Settings::default()
+        ..from_frame_zero()
     };
     let a = run(settings, 300);
     let r = a.report();
@@ -296,12 +185,11 @@ fn error_bars_and_convergence() {
     // A target of zero is never met.
     let strict = run(
         Settings {
-            start: StartPolicy::Frame(0),
             targets: Targets {
                 rel_err_mu: 0.0,
                 ..Targets::default()
             },
-            ..Settings::default()
+            ..from_frame_zero()
         },
         50,
     );
@@ -317,19 +205,14 @@ fn error_bars_and_convergence() {
 }
 
 fn degenerate(grains: Vec<GrainRecord>, contacts: Vec<ContactRecord>, index: u64) -> Owned {
-    Owned {
-        header: FrameHeader {
-            dim: 3,
-            frame_index: index,
-            step: index,
-            box_lengths: [4.0, 6.0, 4.0],
-            grain_count: grains.len() as u64,
-            contact_count: contacts.len() as u64,
-            ..Default::default()
-        },
-        grains,
-        contacts,
-    }
+    let header = FrameHeader {
+        dim: 3,
+        frame_index: index,
+        step: index,
+        box_lengths: [4.0, 6.0, 4.0],
+        ..Default::default()
+    };
+    Owned::new(header, grains, contacts)
 }
 
 #[test]
@@ -357,15 +240,7 @@ fn degenerate_frames_give_nulls_with_reasons_never_nan() {
         ),
         degenerate(vec![], vec![], 3),
     ];
-    let mut a = Analysis::new(Settings {
-        start: StartPolicy::Frame(0),
-        ..Settings::default()
-    });
-    a.begin(&RunInfo::default()).unwrap();
-    for f in &frames {
-        a.frame(&f.frame()).unwrap();
-    }
-    a.finish(&End::Stopped, &SourceStats::default()).unwrap();
+    let a = analyse(from_frame_zero(), &frames);
     let r = a.report();
     assert_eq!(
         r.frames.unusable, 1,
@@ -404,13 +279,7 @@ fn degenerate_frames_give_nulls_with_reasons_never_nan() {
 /// dissipation grow at the same rate), so the run is steady from there.
 #[test]
 fn steady_state_uses_interval_means_of_the_cumulative_ledger() {
-    let mut a = Analysis::new(Settings::default());
-    a.begin(&RunInfo {
-        run_id: "test-run".into(),
-        dim: 3,
-        ..Default::default()
-    })
-    .unwrap();
+    let mut a = begun(Settings::default(), "test-run");
     let (mut work, mut diss) = (0.0, 0.0);
     for k in 0..60u64 {
         for s in [100 * k, 100 * k + 50] {

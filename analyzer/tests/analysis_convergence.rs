@@ -3,145 +3,34 @@
 //! (issue 4, "Statistical error bars ..."), through [`Analysis`] on
 //! synthetic frames.
 
+mod common;
+
+use common::{begun, from_frame_zero, sheared_slab, thermo, MidpointRng, Owned, Random};
 use grainflow_analyzer::analysis::{Analysis, Settings, StartPolicy, Targets};
 use grainflow_analyzer::report::dashboard;
-use grainflow_analyzer::source::{Consumer, Frame, RunInfo};
-use grainflow_schemas::records::kind;
-use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord, ThermoRecord};
+use grainflow_analyzer::source::Consumer;
 
-/// SplitMix64 with Box–Muller normals.
-struct Rng(u64);
-
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        (((z ^ (z >> 31)) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        let (u, v) = (self.uniform(), self.uniform());
-        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-    }
-}
-
-struct Owned {
-    header: FrameHeader,
-    grains: Vec<GrainRecord>,
-    contacts: Vec<ContactRecord>,
-}
-
-impl Owned {
-    fn frame(&self) -> Frame<'_> {
-        Frame {
-            header: &self.header,
-            grains: &self.grains,
-            contacts: &self.contacts,
-        }
-    }
-}
-
-/// A sheared slab of `n` free grains (radii 0.425..0.575) at random positions between two plate
-/// rows (6 × 10 × 6), velocities `(0.1 y, 0, 0)` plus noise 0.05, `3n`
-/// compressive contacts between random pairs with the tangential force
-/// `−(0.3 + shear_offset) − 0.1 u`, normal `1 + 0.1 ε`: `μ` is about
-/// `0.35 + shear_offset` times a constant. Frames every 100 steps.
+/// A sheared slab (see [`common::sheared_slab`]) of `n` free grains (radii
+/// 0.425..0.575 by index, mass `8 r³`) with the tangential contact force
+/// offset by `shear_offset`: `μ` is about `0.35 + shear_offset` times a
+/// constant. Frames every 100 steps, time 20 a frame.
 fn frame(index: u64, n: usize, seed: u64, shear_offset: f64) -> Owned {
-    let mut rng = Rng(seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ index);
-    let (lx, h) = (6.0, 10.0);
-    let mut grains = Vec::new();
-    for k in 0..6 {
-        for (y, kd) in [(-0.5, kind::BOTTOM_PLATE), (h + 0.5, kind::TOP_PLATE)] {
-            grains.push(GrainRecord {
-                id: grains.len() as u32,
-                kind: kd,
-                radius: 0.5,
-                mass: 1.0,
-                position: [k as f64 + 0.5, y, 3.0],
-                ..Default::default()
-            });
-        }
-    }
-    let first = grains.len();
-    for i in 0..n {
+    let mut rng = MidpointRng(seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ index);
+    sheared_slab(
+        index,
+        n,
+        &mut rng,
         // The same radii in every frame: d̄, hence the grid, is the same in
         // every run.
-        let r = 0.5 * (0.85 + 0.3 * (i as f64 + 0.5) / n as f64);
-        let y = r + (h - 2.0 * r) * rng.uniform();
-        grains.push(GrainRecord {
-            id: grains.len() as u32,
-            kind: kind::FREE,
-            radius: r,
-            mass: 8.0 * r.powi(3),
-            position: [lx * rng.uniform(), y, lx * rng.uniform()],
-            velocity: [
-                0.1 * y + 0.05 * rng.normal(),
-                0.05 * rng.normal(),
-                0.05 * rng.normal(),
-            ],
-            angular_velocity: [0.0; 3],
-        });
-    }
-    let mut contacts = Vec::new();
-    for _ in 0..3 * n {
-        let a = first + (rng.uniform() * n as f64) as usize % n;
-        let b = first + (rng.uniform() * n as f64) as usize % n;
-        if a == b {
-            continue;
-        }
-        let (upper, lower) = if grains[a].position[1] > grains[b].position[1] {
-            (a, b)
-        } else {
-            (b, a)
-        };
-        contacts.push(ContactRecord {
-            i: grains[upper].id,
-            j: grains[lower].id,
-            force: [
-                -(0.3 + shear_offset) - 0.1 * rng.uniform(),
-                1.0 + 0.1 * rng.normal(),
-                0.0,
-            ],
-            branch_i: [0.0, -grains[upper].radius, 0.0],
-            branch_j: [0.0, grains[lower].radius, 0.0],
-            dissipation: 0.01 * rng.uniform(),
-            ..Default::default()
-        });
-    }
-    let header = FrameHeader {
-        dim: 3,
-        frame_index: index,
-        step: 100 * index,
-        time: 20.0 * index as f64,
-        box_lengths: [lx, h + 2.0, lx],
-        grain_count: grains.len() as u64,
-        contact_count: contacts.len() as u64,
-        ..Default::default()
-    };
-    Owned {
-        header,
-        grains,
-        contacts,
-    }
+        |i, _| 0.5 * (0.85 + 0.3 * (i as f64 + 0.5) / n as f64),
+        |r| 8.0 * r.powi(3),
+        shear_offset,
+        20.0 * index as f64,
+    )
 }
 
 fn analysis(settings: Settings) -> Analysis {
-    let mut a = Analysis::new(settings);
-    a.begin(&RunInfo {
-        run_id: "convergence".into(),
-        dim: 3,
-        ..Default::default()
-    })
-    .unwrap();
-    a
-}
-
-fn from_frame_zero() -> Settings {
-    Settings {
-        start: StartPolicy::Frame(0),
-        ..Settings::default()
-    }
+    begun(settings, "convergence")
 }
 
 /// The scalar bin fields whose `_se` the issue asks for.
@@ -354,7 +243,7 @@ fn a_stationary_correlated_friction_converges() {
     // blocks of 8 frames, short against the correlation, and |z| came out
     // 3.09: too few frames to tell stationarity, reported as not
     // stationary.)
-    let mut rng = Rng(31);
+    let mut rng = MidpointRng(31);
     let rho: f64 = 0.8;
     let mut x = 0.0;
     let ar: Vec<f64> = (0..1024)
@@ -378,16 +267,6 @@ fn a_stationary_correlated_friction_converges() {
     assert!(c.stationary && c.converged, "{c:?}");
 }
 
-fn balanced_thermo(step: u64) -> ThermoRecord {
-    ThermoRecord {
-        dim: 3,
-        step,
-        wall_power: 1.0,
-        dissipation_rate: 1.0,
-        ..Default::default()
-    }
-}
-
 /// Frames whose headers carry a servo (SPEC §4, γ_sc = 10, target force
 /// `P A` = 1e-3 on the 6 × 6 plates) with a gap relaxing as `12 + δ e^{−t/τ}`, τ = 20 000 steps,
 /// δ = −0.15; balanced thermo records from step 0, every 50 steps.
@@ -397,7 +276,7 @@ fn run_servo(settings: Settings, frames: u64) -> Analysis {
     let mut a = analysis(settings);
     for k in 0..frames {
         for s in [100 * k, 100 * k + 50] {
-            a.thermo(&balanced_thermo(s)).unwrap();
+            a.thermo(&thermo(s, 1.0, 1.0)).unwrap();
         }
         let mut f = frame(k, 30, 3, 0.0);
         let step = 100 * k;

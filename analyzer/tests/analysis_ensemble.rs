@@ -7,51 +7,14 @@
 //! (per-bin ratios are meaningless where a component crosses zero).
 //! Tolerance 1e-9 throughout.
 
+mod common;
+
+use common::{Owned, Random, Rng};
 use grainflow_analyzer::cg::{Grid, Primary};
-use grainflow_analyzer::source::Frame;
 use grainflow_analyzer::stats::ensemble::{Ensemble, Fluctuation, TwoPass};
 use grainflow_analyzer::stats::isa::Isa;
 use grainflow_schemas::records::kind;
 use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord};
-
-/// SplitMix64: a small deterministic generator.
-struct Rng(u64);
-
-impl Rng {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    /// Standard normal (Box–Muller).
-    fn normal(&mut self) -> f64 {
-        let u = 1.0 - self.uniform();
-        let v = self.uniform();
-        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
-    }
-}
-
-struct Owned {
-    header: FrameHeader,
-    grains: Vec<GrainRecord>,
-    contacts: Vec<ContactRecord>,
-}
-
-impl Owned {
-    fn frame(&self) -> Frame<'_> {
-        Frame {
-            header: &self.header,
-            grains: &self.grains,
-            contacts: &self.contacts,
-        }
-    }
-}
 
 struct Scene {
     dim: u32,
@@ -179,15 +142,9 @@ fn random_frame(scene: &Scene, index: u64, seed: u64) -> Owned {
         frame_index: index,
         step: 10 * index,
         box_lengths: [lx, scene.height + 2.0, lx],
-        grain_count: grains.len() as u64,
-        contact_count: contacts.len() as u64,
         ..Default::default()
     };
-    Owned {
-        header,
-        grains,
-        contacts,
-    }
+    Owned::new(header, grains, contacts)
 }
 
 #[derive(Debug, Default)]

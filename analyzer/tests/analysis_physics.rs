@@ -12,9 +12,11 @@
 //! fraction (the 11-plane quadrature of a layered lattice), 0.5 % for the
 //! cell integral of χ over grains at random heights.
 
-use grainflow_analyzer::analysis::{Analysis, Fluctuation, Settings, StartPolicy};
+mod common;
+
+use common::{from_frame_zero, Owned, Random, Rng};
+use grainflow_analyzer::analysis::{Analysis, Fluctuation, Settings};
 use grainflow_analyzer::cg::BinProfile;
-use grainflow_analyzer::source::{Consumer, End, Frame, RunInfo, SourceStats};
 use grainflow_schemas::records::kind;
 use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord};
 
@@ -37,22 +39,6 @@ fn volume(dim: u32, r: f64) -> f64 {
         4.0 / 3.0 * std::f64::consts::PI * r.powi(3)
     } else {
         std::f64::consts::PI * r * r
-    }
-}
-
-struct Owned {
-    header: FrameHeader,
-    grains: Vec<GrainRecord>,
-    contacts: Vec<ContactRecord>,
-}
-
-impl Owned {
-    fn frame(&self) -> Frame<'_> {
-        Frame {
-            header: &self.header,
-            grains: &self.grains,
-            contacts: &self.contacts,
-        }
     }
 }
 
@@ -122,29 +108,19 @@ fn lattice(l: &Lattice, index: u64) -> Owned {
         step: index * 100,
         box_lengths: [lx, l.layers as f64 + 2.0, if l.dim == 3 { lx } else { 0.0 }],
         bottom_velocity: [-0.5 * l.shear_rate, 0.0, 0.0],
-        grain_count: grains.len() as u64,
-        contact_count: contacts.len() as u64,
         ..Default::default()
     };
-    Owned {
-        header,
-        grains,
-        contacts,
-    }
+    Owned::new(header, grains, contacts)
 }
 
 fn analyse(frames: &[Owned], fluctuation: Fluctuation) -> Analysis {
-    let mut a = Analysis::new(Settings {
-        fluctuation,
-        start: StartPolicy::Frame(0),
-        ..Settings::default()
-    });
-    a.begin(&RunInfo::default()).unwrap();
-    for f in frames {
-        a.frame(&f.frame()).unwrap();
-    }
-    a.finish(&End::Stopped, &SourceStats::default()).unwrap();
-    a
+    common::analyse(
+        Settings {
+            fluctuation,
+            ..from_frame_zero()
+        },
+        frames,
+    )
 }
 
 fn close(a: f64, b: f64, rel: f64, scale: f64, what: &str) {
@@ -328,19 +304,6 @@ fn lattice_fields_are_recovered_exactly_in_2d_and_3d() {
     }
 }
 
-/// SplitMix64.
-struct Rng(u64);
-
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
-
 #[test]
 fn cell_integral_of_dissipation_equals_the_contact_sum() {
     for dim in [3u32, 2] {
@@ -402,15 +365,9 @@ fn cell_integral_of_dissipation_equals_the_contact_sum() {
         let header = FrameHeader {
             dim,
             box_lengths: [lx, height + 2.0, if dim == 3 { lx } else { 0.0 }],
-            grain_count: grains.len() as u64,
-            contact_count: contacts.len() as u64,
             ..Default::default()
         };
-        let f = Owned {
-            header,
-            grains,
-            contacts,
-        };
+        let f = Owned::new(header, grains, contacts);
         let report = analyse(&[f], Fluctuation::Ensemble).report();
         let integral = report.dissipation_total.unwrap();
         let rel = (integral - total).abs() / total;

@@ -287,16 +287,18 @@ pub struct Convergence {
 pub struct BinErrors {
     /// Of `φ`.
     pub packing_fraction: Option<f64>,
-    /// Of `⟨u_x⟩`.
-    pub velocity_x: Option<f64>,
+    /// Of `⟨u⟩` (three components).
+    pub velocity: [Option<f64>; 3],
     /// Of `T`.
     pub granular_temperature: Option<f64>,
     /// Of `p`.
     pub pressure: Option<f64>,
-    /// Of `σ_xy`.
-    pub stress_xy: Option<f64>,
-    /// Of `σ_yy`.
-    pub stress_yy: Option<f64>,
+    /// Of `σ` (nine components, row-major like the stress).
+    pub stress: [Option<f64>; 9],
+    /// Of `σ^con`.
+    pub contact_stress: [Option<f64>; 9],
+    /// Of `σ^kin`.
+    pub kinetic_stress: [Option<f64>; 9],
     /// Of `q_y`.
     pub energy_flux: Option<f64>,
     /// Of the contact part of `q_y`.
@@ -389,7 +391,9 @@ pub struct Report {
 
 /// Per-bin series block-averaged one by one: φ, u_x, T, p, σ_xy, σ_yy,
 /// q_y, q_y^con, q_y^kin, χ, P, D, R.
-const BIN_SERIES: usize = 13;
+/// Per-bin block-averaged series: φ, u (3), T, p, σ (9), σ^con (9), σ^kin
+/// (9), q_y, its contact and kinetic parts, χ, P, D, R.
+const BIN_SERIES: usize = 40;
 
 /// The inputs of the derived ratios, blocked together per bin
 /// ([`BlockCovariance`]), in this order.
@@ -635,7 +639,8 @@ impl Analysis {
                     self.dim = grid.dim;
                     self.homogeneous =
                         grid.plates && frame.header.gravity.iter().all(|&g| g == 0.0);
-                    self.bin_series = vec![Default::default(); grid.n_bins];
+                    self.bin_series =
+                        vec![std::array::from_fn(|_| BlockAverager::new()); grid.n_bins];
                     self.bin_inputs = vec![BlockCovariance::new(); grid.n_bins];
                     self.bin_local_inputs = self.bin_inputs.clone();
                     self.ensemble = Some(Ensemble::new(grid, rmax));
@@ -718,21 +723,25 @@ impl Analysis {
             }
         }
         for (series, b) in self.bin_series.iter_mut().zip(&profile) {
-            let values = [
-                Some(b.packing_fraction),
-                b.velocity[0].get(),
-                b.granular_temperature.get(),
-                Some(b.pressure),
-                Some(b.stress[1]),
-                Some(b.stress[4]),
-                Some(b.energy_flux),
-                Some(b.energy_flux_contact),
-                Some(b.energy_flux_kinetic),
-                Some(b.dissipation),
-                b.production.get(),
-                b.diffusion.get(),
-                b.residual.get(),
-            ];
+            let mut values = [None; BIN_SERIES];
+            values[0] = Some(b.packing_fraction);
+            for i in 0..3 {
+                values[1 + i] = b.velocity[i].get();
+            }
+            values[4] = b.granular_temperature.get();
+            values[5] = Some(b.pressure);
+            for i in 0..9 {
+                values[6 + i] = Some(b.stress[i]);
+                values[15 + i] = Some(b.contact_stress[i]);
+                values[24 + i] = Some(b.kinetic_stress[i]);
+            }
+            values[33] = Some(b.energy_flux);
+            values[34] = Some(b.energy_flux_contact);
+            values[35] = Some(b.energy_flux_kinetic);
+            values[36] = Some(b.dissipation);
+            values[37] = b.production.get();
+            values[38] = b.diffusion.get();
+            values[39] = b.residual.get();
             for (s, x) in series.iter_mut().zip(values) {
                 if let Some(x) = x {
                     s.push(x);
@@ -879,18 +888,23 @@ impl Analysis {
             .map(|((s, (all, local)), b)| {
                 let mut e = derived_errors(b, all, local, d);
                 e.packing_fraction = s[0].std_error();
-                e.velocity_x = s[1].std_error();
-                e.granular_temperature = s[2].std_error();
-                e.pressure = s[3].std_error();
-                e.stress_xy = s[4].std_error();
-                e.stress_yy = s[5].std_error();
-                e.energy_flux = s[6].std_error();
-                e.energy_flux_contact = s[7].std_error();
-                e.energy_flux_kinetic = s[8].std_error();
-                e.dissipation = s[9].std_error();
-                e.production = s[10].std_error();
-                e.diffusion = s[11].std_error();
-                e.residual = s[12].std_error();
+                for i in 0..3 {
+                    e.velocity[i] = s[1 + i].std_error();
+                }
+                e.granular_temperature = s[4].std_error();
+                e.pressure = s[5].std_error();
+                for i in 0..9 {
+                    e.stress[i] = s[6 + i].std_error();
+                    e.contact_stress[i] = s[15 + i].std_error();
+                    e.kinetic_stress[i] = s[24 + i].std_error();
+                }
+                e.energy_flux = s[33].std_error();
+                e.energy_flux_contact = s[34].std_error();
+                e.energy_flux_kinetic = s[35].std_error();
+                e.dissipation = s[36].std_error();
+                e.production = s[37].std_error();
+                e.diffusion = s[38].std_error();
+                e.residual = s[39].std_error();
                 e
             })
             .collect();

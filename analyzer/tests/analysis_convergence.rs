@@ -96,8 +96,27 @@ fn every_defined_bin_value_has_an_error_bar_once_32_frames_are_used() {
             }
         }
     }
-    eprintln!("{defined} defined values with an se, {undefined} undefined");
+    // Vectors and tensors: one error per component, wherever the bin holds
+    // grains (u defined).
+    let mut components = 0;
+    for b in bins.iter().filter(|b| !b["u"][0].is_null()) {
+        for (key, n) in [("u", 3), ("sigma", 9), ("sigma_con", 9), ("sigma_kin", 9)] {
+            let se = b[format!("{key}_se")].as_array().unwrap();
+            assert_eq!(se.len(), n, "{key}_se");
+            for (i, x) in se.iter().enumerate() {
+                let s = x
+                    .as_f64()
+                    .unwrap_or_else(|| panic!("{key}[{i}] has no se at y = {}", b["y"]));
+                assert!(s.is_finite() && s >= 0.0, "{key}_se[{i}] {s}");
+                components += 1;
+            }
+        }
+    }
+    eprintln!(
+        "{defined} defined values with an se, {undefined} undefined, {components} tensor components with an se"
+    );
     assert!(defined > 20 * SCALARS.len(), "{defined}");
+    assert!(components > 20 * 30, "{components}");
     // The derived ratios in the bulk have non-zero errors.
     let bulk: Vec<_> = bins.iter().filter(|b| b["bulk"] == true).collect();
     for key in ["alpha", "mu", "I", "Theta", "gd_sqrtT", "X"] {

@@ -12,7 +12,8 @@
 //! `mu`, `I`, `Theta`, `gd_sqrtT`, `X`, `K`, `grad_T_ratio` the delta-method
 //! error (their inputs blocked together, see [`crate::analysis`]). `f_se`
 //! is `null` where `f` is undefined or fewer than 32 frames gave the
-//! inputs; `u_se` and `sigma_se` hold only `u_x`, `σ_xy`, `σ_yy`. An
+//! inputs; the vectors and tensors `u`, `sigma`, `sigma_con`, `sigma_kin`
+//! have one error per component (`u_se`, `sigma_se`, …). An
 //! undefined value is `null` with `f_reason`. No NaN is ever written. Keys are sorted (serde_json's map), numbers are shortest
 //! round-trip decimals, so the same report gives the same bytes.
 
@@ -62,7 +63,7 @@ fn bin_json(b: &BinProfile, e: &BinErrors) -> Json {
     }
     m.insert(
         "u_se".into(),
-        json!([opt(e.velocity_x), Json::Null, Json::Null]),
+        Json::Array(e.velocity.iter().map(|&x| opt(x)).collect()),
     );
     put(&mut m, "T", b.granular_temperature, e.granular_temperature);
     put(&mut m, "p", d(b.pressure), e.pressure);
@@ -70,10 +71,10 @@ fn bin_json(b: &BinProfile, e: &BinErrors) -> Json {
     m.insert("sigma".into(), arr(&b.stress));
     m.insert("sigma_con".into(), arr(&b.contact_stress));
     m.insert("sigma_kin".into(), arr(&b.kinetic_stress));
-    let mut sigma_se = vec![Json::Null; 9];
-    sigma_se[1] = opt(e.stress_xy);
-    sigma_se[4] = opt(e.stress_yy);
-    m.insert("sigma_se".into(), Json::Array(sigma_se));
+    let arr_se = |a: &[Option<f64>; 9]| Json::Array(a.iter().map(|&x| opt(x)).collect());
+    m.insert("sigma_se".into(), arr_se(&e.stress));
+    m.insert("sigma_con_se".into(), arr_se(&e.contact_stress));
+    m.insert("sigma_kin_se".into(), arr_se(&e.kinetic_stress));
     put(&mut m, "q_y", d(b.energy_flux), e.energy_flux);
     put(
         &mut m,

@@ -366,3 +366,39 @@ fn simd_and_baseline_grain_passes_give_identical_bits() {
         }
     }
 }
+
+#[test]
+fn a_frame_with_no_grain_in_any_bin_adds_nothing() {
+    // Regression: after a transient frame, an accepted frame whose free
+    // grains all lie far outside the bins must not carry the transient
+    // frame's moments into the totals. A (transient, empty, frames) and
+    // B (empty, frames) must agree exactly.
+    let scene = Scene {
+        dim: 3,
+        grains: 30,
+        height: 5.0,
+        mean_velocity: 0.0,
+        shear_rate: 0.1,
+        fluctuation: 0.1,
+    };
+    let first = random_frame(&scene, 0, 5);
+    let grid = Grid::from_frame(&first.frame(), 0.5).unwrap();
+    let mut empty = random_frame(&scene, 1, 5);
+    for g in empty.grains.iter_mut().filter(|g| g.kind == kind::FREE) {
+        g.position[1] += 1000.0;
+    }
+    let mut a = Ensemble::new(grid.clone(), 0.6);
+    let mut b = Ensemble::new(grid, 0.6);
+    a.process(&random_frame(&scene, 2, 5).frame(), false).unwrap();
+    a.process(&empty.frame(), true).unwrap();
+    b.process(&empty.frame(), true).unwrap();
+    for k in 3..20 {
+        let f = random_frame(&scene, k, 5);
+        a.process(&f.frame(), true).unwrap();
+        b.process(&f.frame(), true).unwrap();
+    }
+    assert_eq!(a.frames(), 18);
+    for mode in [Fluctuation::Ensemble, Fluctuation::Frame] {
+        assert_eq!(a.primary(mode), b.primary(mode), "{mode:?}");
+    }
+}

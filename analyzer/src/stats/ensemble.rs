@@ -400,6 +400,9 @@ impl Ensemble {
                 h,
                 &mut self.frame_moments,
             );
+        } else {
+            // No grain in any bin: no moments (not the last frame's).
+            self.frame_moments.iter_mut().for_each(|x| *x = 0.0);
         }
         // Frame-mode contraction: δ = frame profile − shift.
         let area = grid.plane_size;

@@ -218,10 +218,22 @@ fn compare(stream: &[Primary], reference: &[Primary]) -> Differences {
 /// Runs the streaming accumulator over `frames` frames (every `transient`-th
 /// frame offered as not accepted, which must change nothing) and the two-pass
 /// reference over the accepted ones; returns the differences.
-fn run(scene: &Scene, frames: u64, seed: u64, mode: Fluctuation, transient: u64) -> Differences {
+/// The grid of a scene's first frame and that frame's largest radius.
+fn grid_of(scene: &Scene, seed: u64) -> (Grid, f64) {
     let first = random_frame(scene, 0, seed);
     let grid = Grid::from_frame(&first.frame(), 0.5).unwrap();
     let rmax = first.grains.iter().map(|g| g.radius).fold(0.0, f64::max);
+    (grid, rmax)
+}
+
+/// Two empty accumulators on the grid of a scene's first frame.
+fn two_ensembles(scene: &Scene, seed: u64) -> (Ensemble, Ensemble) {
+    let (grid, rmax) = grid_of(scene, seed);
+    (Ensemble::new(grid.clone(), rmax), Ensemble::new(grid, rmax))
+}
+
+fn run(scene: &Scene, frames: u64, seed: u64, mode: Fluctuation, transient: u64) -> Differences {
+    let (grid, rmax) = grid_of(scene, seed);
     let mut stream = Ensemble::new(grid.clone(), rmax);
     let mut reference = TwoPass::new(grid, mode);
     let accepted = |k: u64| transient == 0 || k % transient != 1;
@@ -308,10 +320,7 @@ fn transient_frames_are_not_mixed_in() {
         shear_rate: 0.1,
         fluctuation: 0.1,
     };
-    let first = random_frame(&scene, 0, 3);
-    let grid = Grid::from_frame(&first.frame(), 0.5).unwrap();
-    let mut a = Ensemble::new(grid.clone(), 0.6);
-    let mut b = Ensemble::new(grid, 0.6);
+    let (mut a, mut b) = two_ensembles(&scene, 3);
     for k in 0..50 {
         let f = random_frame(&scene, k, 3);
         a.process(&f.frame(), true).unwrap();
@@ -342,11 +351,7 @@ fn simd_and_baseline_grain_passes_give_identical_bits() {
             shear_rate: 0.2,
             fluctuation: 0.05,
         };
-        let first = random_frame(&scene, 0, 21);
-        let grid = Grid::from_frame(&first.frame(), 0.5).unwrap();
-        let rmax = first.grains.iter().map(|g| g.radius).fold(0.0, f64::max);
-        let mut base = Ensemble::new(grid.clone(), rmax);
-        let mut simd = Ensemble::new(grid, rmax);
+        let (mut base, mut simd) = two_ensembles(&scene, 21);
         assert!(base.set_isa(Isa::Baseline));
         if !simd.set_isa(Isa::Avx2) {
             assert!(!Isa::Avx2.supported());
@@ -381,15 +386,13 @@ fn a_frame_with_no_grain_in_any_bin_adds_nothing() {
         shear_rate: 0.1,
         fluctuation: 0.1,
     };
-    let first = random_frame(&scene, 0, 5);
-    let grid = Grid::from_frame(&first.frame(), 0.5).unwrap();
     let mut empty = random_frame(&scene, 1, 5);
     for g in empty.grains.iter_mut().filter(|g| g.kind == kind::FREE) {
         g.position[1] += 1000.0;
     }
-    let mut a = Ensemble::new(grid.clone(), 0.6);
-    let mut b = Ensemble::new(grid, 0.6);
-    a.process(&random_frame(&scene, 2, 5).frame(), false).unwrap();
+    let (mut a, mut b) = two_ensembles(&scene, 5);
+    a.process(&random_frame(&scene, 2, 5).frame(), false)
+        .unwrap();
     a.process(&empty.frame(), true).unwrap();
     b.process(&empty.frame(), true).unwrap();
     for k in 3..20 {

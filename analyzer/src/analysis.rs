@@ -90,12 +90,13 @@ use crate::fit::exponent::{fit_coefficients, CoefficientPoint, CoefficientReport
 use crate::source::{Consumer, End, Flow, Frame, RunInfo, SourceStats};
 use crate::stats::block::{BlockAverager, BlockCovariance};
 use crate::stats::drift::{HalfSeries, DEFAULT_DRIFT_Z};
+use crate::stats::ensemble::Ensemble;
 pub use crate::stats::ensemble::Fluctuation;
-use crate::stats::ensemble::{Ensemble, Neumaier};
 use crate::stats::steady::{
     energy_imbalance, ServoSettling, SteadyDetector, DEFAULT_SERVO_TOLERANCE,
     DEFAULT_SERVO_WINDOW_STEPS, DEFAULT_WINDOW_STEPS,
 };
+use crate::stats::Neumaier;
 use grainflow_schemas::records::kind;
 use grainflow_schemas::ThermoRecord;
 use serde::{Deserialize, Serialize};
@@ -467,8 +468,8 @@ pub struct Analysis {
     /// Bulk μ, T, R of the accepted frames, whole, for the drift test.
     drift_series: [HalfSeries; 3],
     servo: ServoSettling,
-    thermo_power: crate::stats::ensemble::Neumaier,
-    thermo_dissipation: crate::stats::ensemble::Neumaier,
+    thermo_power: Neumaier,
+    thermo_dissipation: Neumaier,
     thermo_accepted: u64,
     last_thermo: Option<ThermoRecord>,
     plate_force_x: Neumaier,

@@ -44,6 +44,7 @@
 //! digits. Non-finite samples are not used; [`BlockAverager::rejected`] counts
 //! them.
 
+use super::Neumaier;
 use serde::{Deserialize, Serialize};
 
 /// Fewest blocks a level needs to enter the plateau choice.
@@ -52,37 +53,14 @@ pub const MIN_BLOCKS: u64 = 32;
 /// Standard normal 99 % quantile used in the χ² quantile approximation.
 const Z_99: f64 = 2.326_347_874_040_841;
 
-/// Neumaier-compensated sum.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-struct CompensatedSum {
-    sum: f64,
-    compensation: f64,
-}
-
-impl CompensatedSum {
-    fn add(&mut self, x: f64) {
-        let t = self.sum + x;
-        if self.sum.abs() >= x.abs() {
-            self.compensation += (self.sum - t) + x;
-        } else {
-            self.compensation += (x - t) + self.sum;
-        }
-        self.sum = t;
-    }
-
-    fn value(&self) -> f64 {
-        self.sum + self.compensation
-    }
-}
-
 /// Running statistics of the block means of one level (shifted values).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 struct Level {
     count: u64,
-    sum: CompensatedSum,
-    sum_sq: CompensatedSum,
+    sum: Neumaier,
+    sum_sq: Neumaier,
     /// `Σ m_i m_{i+1}` over consecutive block means.
-    sum_lag: CompensatedSum,
+    sum_lag: Neumaier,
     first: f64,
     last: f64,
     /// A block mean waiting for its partner to form a block of the next level.

@@ -41,6 +41,7 @@
 use crate::cg::{GrainTerms, Grid, Primary};
 use crate::source::Frame;
 use crate::stats::isa::{dispatched, Isa};
+use crate::stats::Neumaier;
 use grainflow_schemas::records::kind;
 
 /// Which mean the fluctuations are taken about.
@@ -52,32 +53,6 @@ pub enum Fluctuation {
     Ensemble,
     /// About the same frame's profile.
     Frame,
-}
-
-/// A Neumaier-compensated sum.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Neumaier {
-    sum: f64,
-    c: f64,
-}
-
-impl Neumaier {
-    /// Adds `x`.
-    #[inline]
-    pub fn add(&mut self, x: f64) {
-        let t = self.sum + x;
-        if self.sum.abs() >= x.abs() {
-            self.c += (self.sum - t) + x;
-        } else {
-            self.c += (x - t) + self.sum;
-        }
-        self.sum = t;
-    }
-    /// The sum.
-    #[inline]
-    pub fn value(&self) -> f64 {
-        self.sum + self.c
-    }
 }
 
 /// Errors of the accumulation.

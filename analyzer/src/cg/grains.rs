@@ -39,6 +39,12 @@ impl GrainTerms {
         Self::default()
     }
 
+    /// The instruction set of the contact loop (the process default unless
+    /// chosen).
+    pub fn isa(&self) -> Isa {
+        self.isa.unwrap_or_else(Isa::detect_cached)
+    }
+
     /// Empty buffers, with the contact loop built for `isa`.
     pub fn with_isa(isa: Isa) -> Self {
         Self {

@@ -159,25 +159,33 @@ pub fn contract(m: &[f64], a: [f64; 3], b: [f64; 3], out: &mut Contracted) {
 /// Fills the nodes whose weight is zero with the nearest filled node (the
 /// lower one on a tie). Returns false when no node is filled.
 pub fn fill_empty_nodes(nodes: &mut [[f64; 3]], weight: &[f64]) -> bool {
-    let filled: Vec<usize> = (0..nodes.len()).filter(|&b| weight[b] > 0.0).collect();
-    if filled.is_empty() {
+    fill_empty(nodes, |b| weight[b] > 0.0)
+}
+
+/// [`fill_empty_nodes`] with the filled nodes given by `filled`; one sweep,
+/// no allocation.
+fn fill_empty(nodes: &mut [[f64; 3]], filled: impl Fn(usize) -> bool) -> bool {
+    let n = nodes.len();
+    let next_filled = |from: usize| (from..n).find(|&k| filled(k));
+    let Some(first) = next_filled(0) else {
         return false;
-    }
-    let mut k = 0;
-    for b in 0..nodes.len() {
-        if weight[b] > 0.0 {
+    };
+    // `lo`: the last filled node below `b`; `hi`: the first filled at or
+    // above `b` (filled nodes are never overwritten).
+    let (mut lo, mut hi) = (None, Some(first));
+    for b in 0..n {
+        if hi.is_some_and(|h| h < b) {
+            hi = next_filled(b);
+        }
+        if filled(b) {
+            lo = Some(b);
             continue;
         }
-        while k + 1 < filled.len() && filled[k + 1] < b {
-            k += 1;
-        }
-        let lo = filled[k];
-        let pick = if lo > b {
-            lo
-        } else if k + 1 < filled.len() && filled[k + 1] - b < b - lo {
-            filled[k + 1]
-        } else {
-            lo
+        let pick = match (lo, hi) {
+            (Some(l), Some(h)) if h - b < b - l => h,
+            (Some(l), _) => l,
+            (None, Some(h)) => h,
+            (None, None) => unreachable!("a filled node exists"),
         };
         nodes[b] = nodes[pick];
     }
@@ -223,7 +231,6 @@ pub struct Ensemble {
     grid: Grid,
     half_band: usize,
     radius_bound: f64,
-    isa: Isa,
     terms: GrainTerms,
     // Per-frame scratch, reused.
     weights: Vec<f64>,
@@ -231,7 +238,6 @@ pub struct Ensemble {
     frame_moments: Vec<f64>,
     frame_bins: Vec<[f64; BIN_SUMS]>,
     frame_profile: Vec<[f64; 3]>,
-    frame_weight: Vec<f64>,
     shift: Vec<[f64; 3]>,
     frame_primary: Vec<Primary>,
     // Run totals.
@@ -257,14 +263,12 @@ impl Ensemble {
         Self {
             half_band,
             radius_bound,
-            isa: Isa::detect_cached(),
             terms: GrainTerms::with_isa(Isa::detect_cached()),
             weights: Vec::new(),
             spans: Vec::new(),
             frame_moments: vec![0.0; rows * STRIDE],
             frame_bins: vec![[0.0; BIN_SUMS]; n],
             frame_profile: vec![[0.0; 3]; n],
-            frame_weight: vec![0.0; n],
             shift: vec![[0.0; 3]; n],
             frame_primary: vec![Primary::default(); n],
             reference: None,
@@ -285,7 +289,7 @@ impl Ensemble {
 
     /// The instruction set of the grain passes ([`Isa::detect`] by default).
     pub fn isa(&self) -> Isa {
-        self.isa
+        self.terms.isa()
     }
 
     /// Chooses the instruction set of the grain passes (tests and
@@ -293,7 +297,6 @@ impl Ensemble {
     pub fn set_isa(&mut self, isa: Isa) -> bool {
         let ok = isa.supported();
         if ok {
-            self.isa = isa;
             self.terms.isa = Some(isa);
         }
         ok
@@ -320,7 +323,7 @@ impl Ensemble {
         let n = grid.n_bins;
         self.terms.compute(grid, frame);
         // Pass 1 over the grains: weights and the plain bin sums.
-        let isa = self.isa;
+        let isa = self.terms.isa();
         if let Some(id) = bin_pass_isa(
             isa,
             grid,
@@ -346,14 +349,14 @@ impl Ensemble {
         for b in 0..n {
             let s = &self.frame_bins[b];
             let w = s[B_W];
-            self.frame_weight[b] = w;
             self.frame_profile[b] = if w > 0.0 {
                 [s[B_U] / w, s[B_U + 1] / w, s[B_U + 2] / w]
             } else {
                 [0.0; 3]
             };
         }
-        let any = fill_empty_nodes(&mut self.frame_profile, &self.frame_weight);
+        let bins = &self.frame_bins;
+        let any = fill_empty(&mut self.frame_profile, |b| bins[b][B_W] > 0.0);
         if any {
             let shift = if accept {
                 self.reference
@@ -579,15 +582,6 @@ impl Ensemble {
                 })
                 .collect(),
         )
-    }
-
-    /// Whether a bin's summed weight is positive.
-    pub fn bin_filled(&self, b: usize) -> bool {
-        let moments = self.moment_totals();
-        self.bin_rows(b)
-            .map(|(_, row)| moments[row * STRIDE + W0])
-            .sum::<f64>()
-            > 0.0
     }
 }
 
@@ -940,5 +934,33 @@ impl TwoPass {
                 }
             })
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_nodes_take_the_nearest_filled_node_lower_on_a_tie() {
+        // Brute force over every pattern of 9 nodes: the nearest filled
+        // node by distance, the lower one on a tie.
+        let n = 9;
+        for mask in 0u32..(1 << n) {
+            let weight: Vec<f64> = (0..n).map(|b| f64::from((mask >> b) & 1)).collect();
+            let mut nodes: Vec<[f64; 3]> = (0..n).map(|b| [b as f64, 0.0, 0.0]).collect();
+            let any = fill_empty_nodes(&mut nodes, &weight);
+            assert_eq!(any, mask != 0);
+            if !any {
+                continue;
+            }
+            for b in 0..n {
+                let nearest = (0..n)
+                    .filter(|&k| weight[k] > 0.0)
+                    .min_by_key(|&k| (k.abs_diff(b), k))
+                    .unwrap();
+                assert_eq!(nodes[b][0], nearest as f64, "mask {mask:b} node {b}");
+            }
+        }
     }
 }

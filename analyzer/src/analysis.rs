@@ -390,9 +390,7 @@ pub struct Report {
     pub end: Option<String>,
 }
 
-/// Per-bin series block-averaged one by one: φ, u_x, T, p, σ_xy, σ_yy,
-/// q_y, q_y^con, q_y^kin, χ, P, D, R.
-/// Per-bin block-averaged series: φ, u (3), T, p, σ (9), σ^con (9), σ^kin
+/// Per-bin series block-averaged one by one: φ, u (3), T, p, σ (9), σ^con (9), σ^kin
 /// (9), q_y, its contact and kinetic parts, χ, P, D, R.
 const BIN_SERIES: usize = 40;
 
@@ -474,7 +472,6 @@ pub struct Analysis {
     last_thermo: Option<ThermoRecord>,
     plate_force_x: Neumaier,
     plate_force_y: Neumaier,
-    plate_frames: u64,
     end: Option<End>,
 }
 
@@ -577,7 +574,6 @@ impl Analysis {
             last_thermo: None,
             plate_force_x: Neumaier::default(),
             plate_force_y: Neumaier::default(),
-            plate_frames: 0,
             end: None,
         }
     }
@@ -687,7 +683,6 @@ impl Analysis {
         self.counts.used += 1;
         self.plate_force_x.add(frame.header.bottom_force[0]);
         self.plate_force_y.add(frame.header.top_force[1]);
-        self.plate_frames += 1;
         let bv = bulk_values(&profile, grid.mean_diameter);
         for (s, x) in self.bulk_series.iter_mut().zip([
             bv.phi,
@@ -790,8 +785,25 @@ impl Analysis {
     }
 
     /// Whether bulk `μ`, `T` and the residual meet their targets.
+    ///
+    /// Called on every frame by `--stop-when-converged`: the conditions that
+    /// need no ensemble profile (stationarity, error bars available) are
+    /// tested first, and the profile is built only when they hold.
     pub fn is_converged(&self) -> bool {
-        self.report_convergence(&self.ensemble_profile()).converged
+        let z = self.settings.targets.drift_z;
+        let stationary = self
+            .drift_series
+            .iter()
+            .all(|s| s.drift().is_some_and(|d| d.z.abs() < z));
+        let errors = [1, 4, 5]
+            .iter()
+            .all(|&i| self.bulk_series[i].std_error().is_some());
+        if !(stationary && errors) {
+            return false;
+        }
+        let d = self.grid().map_or(1.0, |g| g.mean_diameter);
+        self.report_convergence(&bulk_values(&self.ensemble_profile(), d))
+            .converged
     }
 
     fn ensemble_profile(&self) -> Vec<BinProfile> {
@@ -804,9 +816,7 @@ impl Analysis {
             .unwrap_or_default()
     }
 
-    fn report_convergence(&self, profile: &[BinProfile]) -> Convergence {
-        let d = self.grid().map_or(1.0, |g| g.mean_diameter);
-        let bv = bulk_values(profile, d);
+    fn report_convergence(&self, bv: &BulkValues) -> Convergence {
         let rel = |se: Option<f64>, v: Option<f64>| {
             se.zip(v.filter(|v| *v != 0.0)).map(|(s, v)| s / v.abs())
         };
@@ -931,15 +941,15 @@ impl Analysis {
             bulk,
             dissipation_total,
             plate_stress_xy: grid
-                .filter(|_| self.plate_frames > 0)
-                .map(|g| self.plate_force_x.value() / self.plate_frames as f64 / g.plane_size),
+                .filter(|_| self.counts.used > 0)
+                .map(|g| self.plate_force_x.value() / self.counts.used as f64 / g.plane_size),
             plate_stress_yy: grid
-                .filter(|_| self.plate_frames > 0)
-                .map(|g| -self.plate_force_y.value() / self.plate_frames as f64 / g.plane_size),
+                .filter(|_| self.counts.used > 0)
+                .map(|g| -self.plate_force_y.value() / self.counts.used as f64 / g.plane_size),
             dissipation_rate_thermo: (n_thermo > 0.0)
                 .then(|| self.thermo_dissipation.value() / n_thermo),
             wall_power_thermo: (n_thermo > 0.0).then(|| self.thermo_power.value() / n_thermo),
-            convergence: self.report_convergence(&profile),
+            convergence: self.report_convergence(&bv),
             coefficients,
             profiles: profile,
             profile_errors,
@@ -1004,6 +1014,12 @@ impl Analysis {
     }
 
     /// profiles.json (see [`crate::report::profiles`]); deterministic.
+    /// The last step seen (frames or thermo records).
+    pub fn last_step(&self) -> Option<u64> {
+        self.last_step
+    }
+
+    /// profiles.json of the current report.
     pub fn profiles_json(&self) -> serde_json::Value {
         crate::report::profiles::profiles_json(&self.report())
     }

@@ -13,7 +13,6 @@ use crate::analysis::{Analysis, Fluctuation, Settings, StartPolicy, Targets};
 use crate::framelog::FrameLog;
 use crate::record::cli as reccli;
 use crate::record::republish::{RepublishOptions, Republisher};
-use crate::record::McapRecorder;
 use crate::report;
 use crate::source::live::{LiveOptions, LiveSource};
 use crate::source::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats};
@@ -24,11 +23,6 @@ use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 use std::time::Duration;
 use std::time::Instant;
-
-/// Exit status when the publisher vanished without an end-of-run marker.
-const EXIT_PUBLISHER_LOST: i32 = 3;
-/// Exit status when the simulator reported a failed run.
-const EXIT_SIMULATOR_FAILED: i32 = 4;
 
 #[derive(Parser)]
 #[command(
@@ -334,23 +328,17 @@ impl LiveReport {
     /// the output directory.
     pub fn write_outputs(&self) -> Result<()> {
         let Some(d) = &self.out else { return Ok(()) };
-        let p = d.join("profiles.json");
-        std::fs::write(
-            &p,
-            serde_json::to_string_pretty(&self.analysis.profiles_json())?,
-        )
-        .with_context(|| format!("writing {}", p.display()))?;
-        let profiles = self.analysis.profiles_json();
-        for (name, svg) in [
+        let r = self.analysis.report();
+        let profiles = report::profiles::profiles_json(&r);
+        for (name, text) in [
+            ("profiles.json", serde_json::to_string_pretty(&profiles)?),
             ("terms.svg", report::plot::terms_svg(&profiles)),
             ("profiles.svg", report::plot::profiles_svg(&profiles)),
+            ("report.json", serde_json::to_string_pretty(&r)?),
         ] {
             let p = d.join(name);
-            std::fs::write(&p, svg).with_context(|| format!("writing {}", p.display()))?;
+            std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))?;
         }
-        let p = d.join("report.json");
-        std::fs::write(&p, serde_json::to_string_pretty(&self.analysis.report())?)
-            .with_context(|| format!("writing {}", p.display()))?;
         Ok(())
     }
 }
@@ -386,7 +374,7 @@ impl Consumer for LiveReport {
     }
     fn finish(&mut self, end: &End, stats: &SourceStats) -> Result<()> {
         self.analysis.finish(end, stats)?;
-        if let Some(s) = self.analysis.report().last_step {
+        if let Some(s) = self.analysis.last_step() {
             self.draw(s);
         }
         self.write_outputs()
@@ -450,19 +438,6 @@ fn replay(a: ReplayCmd) -> Result<i32> {
     }
     let mut report = LiveReport::new(&a.analysis)?;
     reccli::replay(&a.replay, &mut report)
-}
-
-/// The recorder of `live --record`, finalised after the analysis has added
-/// its reports (profiles, summary) to the recording.
-fn live_recorder(a: &reccli::RecordOutputArgs) -> Result<Option<McapRecorder>> {
-    match &a.record {
-        Some(p) => {
-            let mut o = a.options.options()?;
-            o.defer_close = true;
-            Ok(Some(McapRecorder::create(p, o)?))
-        }
-        None => Ok(None),
-    }
 }
 
 /// Several consumers fed by one source, in order.
@@ -554,7 +529,7 @@ fn live(a: LiveArgs) -> Result<i32> {
         l.last_frame_path = a.last_frame.clone();
         consumers.push(l);
     }
-    let mut recorder = live_recorder(&a.record)?;
+    let mut recorder = a.record.recorder(true)?;
     if let Some(r) = recorder.as_mut() {
         consumers.push(r);
     }
@@ -562,8 +537,11 @@ fn live(a: LiveArgs) -> Result<i32> {
     let result = source.run(&mut tee);
     drop(tee);
     if let Some(mut r) = recorder {
-        r.write_report("profiles", &report.analysis.profiles_json())?;
-        r.write_report("summary", &serde_json::to_value(report.analysis.report())?)?;
+        use crate::record::topics::{report_name, PROFILES, SUMMARY};
+        let summary = report.analysis.report();
+        let profiles = report::profiles::profiles_json(&summary);
+        r.write_report(report_name(PROFILES), &profiles)?;
+        r.write_report(report_name(SUMMARY), &serde_json::to_value(summary)?)?;
         r.close()?;
     }
     let (end, stats) = result?;
@@ -575,16 +553,12 @@ fn live(a: LiveArgs) -> Result<i32> {
         stats.missed,
         stats.thermo
     );
-    Ok(match end {
-        End::PublisherLost { last_step } => {
-            eprintln!(
-                "error: the simulator of run {} vanished without an end-of-run marker (last step received: {}); results cover the frames received",
-                source.run_id(),
-                last_step.map_or("none".to_string(), |s| s.to_string())
-            );
-            EXIT_PUBLISHER_LOST
-        }
-        End::Marker { reason, .. } if reason == "failed" => EXIT_SIMULATOR_FAILED,
-        _ => 0,
-    })
+    if let End::PublisherLost { last_step } = &end {
+        eprintln!(
+            "error: the simulator of run {} vanished without an end-of-run marker (last step received: {}); results cover the frames received",
+            source.run_id(),
+            last_step.map_or("none".to_string(), |s| s.to_string())
+        );
+    }
+    Ok(reccli::exit_code(&end))
 }

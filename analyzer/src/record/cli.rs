@@ -6,7 +6,10 @@
 //! recording was truncated.
 
 use super::writer::Compression;
-use super::{info::info as read_info, McapRecorder, RecordOptions, ReplaySource, EXIT_TRUNCATED};
+use super::{
+    info::info as read_info, McapRecorder, RecordOptions, ReplaySource, EXIT_PUBLISHER_LOST,
+    EXIT_SIMULATOR_FAILED, EXIT_TRUNCATED,
+};
 use crate::source::live::{LiveOptions, LiveSource};
 use crate::source::{Consumer, End, FrameSource};
 use anyhow::Context;
@@ -68,10 +71,15 @@ pub struct RecordOutputArgs {
 }
 
 impl RecordOutputArgs {
-    /// The recorder, if `--record` was given.
-    pub fn recorder(&self) -> anyhow::Result<Option<McapRecorder>> {
+    /// The recorder, if `--record` was given; with `defer_close` the caller
+    /// adds its reports before finalising it (`live --record`).
+    pub fn recorder(&self, defer_close: bool) -> anyhow::Result<Option<McapRecorder>> {
         match &self.record {
-            Some(p) => Ok(Some(McapRecorder::create(p, self.options.options()?)?)),
+            Some(p) => {
+                let mut o = self.options.options()?;
+                o.defer_close = defer_close;
+                Ok(Some(McapRecorder::create(p, o)?))
+            }
             None => Ok(None),
         }
     }
@@ -117,8 +125,8 @@ pub struct InfoArgs {
 /// Exit status for how a stream ended (see the [module doc](self)).
 pub fn exit_code(end: &End) -> i32 {
     match end {
-        End::PublisherLost { .. } => 3,
-        End::Marker { reason, .. } if reason == "failed" => 4,
+        End::PublisherLost { .. } => EXIT_PUBLISHER_LOST,
+        End::Marker { reason, .. } if reason == "failed" => EXIT_SIMULATOR_FAILED,
         End::EndOfFile { complete: false } => EXIT_TRUNCATED,
         _ => 0,
     }

@@ -67,6 +67,13 @@ pub mod topics {
     pub const POINT_CLOUD: &str = "/grainflow/grains_pointcloud";
     /// Prefix of the report topics (`/grainflow/<name>`).
     pub const REPORT_PREFIX: &str = "/grainflow/";
+    /// The frame channels: no report may take their names.
+    pub const FRAME_CHANNELS: [&str; 5] = [HEADER, GRAINS, CONTACTS, THERMO, POINT_CLOUD];
+
+    /// The report name of a report topic (`/grainflow/<name>` → `<name>`).
+    pub fn report_name(topic: &str) -> &str {
+        topic.strip_prefix(REPORT_PREFIX).unwrap_or(topic)
+    }
 }
 
 /// Name of the run metadata record.
@@ -74,6 +81,10 @@ pub const META_RUN: &str = "grainflow";
 /// Name of the end-of-stream metadata record.
 pub const META_END: &str = "grainflow.end";
 
+/// Exit status when the publisher vanished without an end-of-run marker.
+pub const EXIT_PUBLISHER_LOST: i32 = 3;
+/// Exit status when the simulator reported a failed run.
+pub const EXIT_SIMULATOR_FAILED: i32 = 4;
 /// Exit status of `replay` for a truncated recording (the results cover the
 /// frames recovered).
 pub const EXIT_TRUNCATED: i32 = 5;

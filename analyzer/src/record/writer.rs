@@ -263,14 +263,9 @@ impl McapRecorder {
             && name
                 .chars()
                 .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
-            && ![
-                "header",
-                "grains",
-                "contacts",
-                "thermo",
-                "grains_pointcloud",
-            ]
-            .contains(&name);
+            && !topics::FRAME_CHANNELS
+                .iter()
+                .any(|t| topics::report_name(t) == name);
         if !valid {
             bail!(
                 "recording {}: invalid report name {name:?} (letters, digits, '_', '-'; not a frame channel)",

@@ -303,7 +303,7 @@ impl FramePublisher {
                     branch_i: v.branch_i.to_array3(),
                     branch_j: v.branch_j.to_array3(),
                     overlap: v.overlap,
-                    dissipation: (d.dashpot + d.slip + d.stiffness) * inv_dt,
+                    dissipation: d.total() * inv_dt,
                     dissipation_dashpot: d.dashpot * inv_dt,
                     dissipation_slip: d.slip * inv_dt,
                     dissipation_stiffness: d.stiffness * inv_dt,

@@ -1250,15 +1250,23 @@ impl<D: Dim> System<D> {
     /// visits (flat-wall contacts are not included; [`System::contact_count`]
     /// includes them).
     pub fn pair_contact_count(&self) -> u64 {
-        if self.record && self.pair_diss.len() == self.hist.len() {
-            self.hist
-                .iter()
-                .zip(&self.pair_diss)
-                .filter(|(h, d)| h.overlap > 0.0 || d.total() != 0.0)
-                .count() as u64
+        (0..self.hist.len())
+            .filter(|&k| self.reported(k).is_some())
+            .count() as u64
+    }
+
+    /// Whether pair `k` is a reported contact, and its dissipation over the
+    /// last step: positive overlap, or (while recording) a non-zero
+    /// dissipation in the step. The one rule of [`System::pair_contact_count`]
+    /// and [`System::for_each_contact`], which must agree.
+    #[inline]
+    fn reported(&self, k: usize) -> Option<Dissipation> {
+        let diss = if self.record {
+            self.pair_diss.get(k).copied().unwrap_or_default()
         } else {
-            self.hist.iter().filter(|h| h.overlap > 0.0).count() as u64
-        }
+            Dissipation::default()
+        };
+        (self.hist[k].overlap > 0.0 || diss.total() != 0.0).then_some(diss)
     }
 
     /// Visits every contact with positive overlap and, while recording, every
@@ -1269,11 +1277,10 @@ impl<D: Dim> System<D> {
     pub fn for_each_contact(&self, mut f: impl FnMut(ContactView<D>)) {
         for i in 0..self.len() {
             for k in self.nl.start[i] as usize..self.nl.start[i + 1] as usize {
-                let h = &self.hist[k];
-                let diss = self.pair_diss.get(k).copied().unwrap_or_default();
-                if h.overlap <= 0.0 && diss.total() == 0.0 {
+                let Some(diss) = self.reported(k) else {
                     continue;
-                }
+                };
+                let h = &self.hist[k];
                 let e = self.nl.entries[k];
                 let j = e.j as usize;
                 let dx = self.pos[i] - self.pos[j] + self.shifts[e.image as usize];

@@ -218,13 +218,12 @@ impl LaunchFile {
         Ok(f)
     }
 
-    /// Loads a launch file.
-    pub fn load(path: &Path) -> Result<Self, LaunchError> {
-        let text = std::fs::read_to_string(path).map_err(|e| LaunchError {
+    /// The text of a launch file (an error names the file).
+    pub fn read(path: &Path) -> Result<String, LaunchError> {
+        std::fs::read_to_string(path).map_err(|e| LaunchError {
             file: path.display().to_string(),
             msg: format!("cannot read: {e}"),
-        })?;
-        Self::parse(&text, &path.display().to_string())
+        })
     }
 }
 

@@ -138,9 +138,8 @@ fn real_main(args: &[std::ffi::OsString]) -> Result<i32> {
             )
         }
         Some(p) => {
-            let l = LaunchFile::load(p)?;
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            let text = LaunchFile::read(p)?;
+            let l = LaunchFile::parse(&text, &p.display().to_string())?;
             let (scene, origin, scene_path) = match (&l.scene, &l.scene_inline) {
                 (Some(s), _) => {
                     let sp = p.parent().unwrap_or(Path::new(".")).join(s);

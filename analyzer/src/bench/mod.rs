@@ -147,14 +147,7 @@ pub fn transport(args: &TransportBenchArgs) -> anyhow::Result<()> {
         sizes,
         idle_peer,
         idle_analyzer,
-        targets: report::Targets {
-            latency_us_at_100k: None,
-            latency_met: None,
-            speedup_at_100k: None,
-            speedup_met: None,
-            idle_core_fraction: None,
-            idle_met: None,
-        },
+        targets: report::Targets::default(),
     };
     results.targets = results.targets();
     eprint!("\n{}", results.table());

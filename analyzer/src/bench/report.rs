@@ -152,7 +152,7 @@ pub struct AnalyzerIdle {
 }
 
 /// Whether a target was met.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct Targets {
     /// iceoryx2 median latency at 100 000 grains, µs (`None`: not measured).
     pub latency_us_at_100k: Option<f64>,
@@ -339,14 +339,7 @@ mod tests {
             ],
             idle_peer: None,
             idle_analyzer: None,
-            targets: Targets {
-                latency_us_at_100k: None,
-                latency_met: None,
-                speedup_at_100k: None,
-                speedup_met: None,
-                idle_core_fraction: None,
-                idle_met: None,
-            },
+            targets: Targets::default(),
         };
         r.targets = r.targets();
         assert_eq!(r.targets.latency_met, Some(true));

@@ -413,3 +413,36 @@ fn subscriber_of_another_schema_version_refuses_to_connect() {
     assert_eq!(wait(&mut sim, "simulator", T), 0);
     assert_eq!(wait(&mut an, "analyzer", T), 0);
 }
+
+#[test]
+fn a_frame_over_the_contact_capacity_stops_the_run_with_the_capacity_to_use() {
+    // The frame service's capacity is checked where frames are sent
+    // (`FramePorts::send_frame`); the simulator turns the error into the
+    // `--contact-capacity` to rerun with.
+    let dir = scratch("capacity");
+    let run = run_id("capacity");
+    let mut sim = spawn_sim(
+        &small_scene(),
+        &run,
+        &dir,
+        &[
+            "--subscribers",
+            "0",
+            "--delivery",
+            "lossy",
+            "--contact-capacity",
+            "1",
+            "--frames-every",
+            "5",
+            "--steps",
+            "50",
+        ],
+    );
+    let code = wait(&mut sim, "simulator", T);
+    let err = text(&dir.join(format!("{run}-sim.err")));
+    assert_ne!(code, 0, "{err}");
+    assert!(
+        err.contains("frame 0 at step") && err.contains("rerun with --contact-capacity"),
+        "{err}"
+    );
+}

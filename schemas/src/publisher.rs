@@ -59,6 +59,20 @@ pub enum PortError {
         /// Written contacts.
         contacts: u64,
     },
+    /// A frame over the service's capacities (fixed when it was created).
+    #[error("run {run}: a frame of {grains} grains and {contacts} contacts exceeds the frame service's capacity of {grain_capacity} grains and {contact_capacity} contacts")]
+    FrameTooLarge {
+        /// Run id.
+        run: String,
+        /// Grains of the frame.
+        grains: u64,
+        /// Contacts of the frame.
+        contacts: u64,
+        /// Grain capacity.
+        grain_capacity: u64,
+        /// Contact capacity.
+        contact_capacity: u64,
+    },
     /// Another iceoryx2 failure.
     #[error("run {run}: {what}: {detail}")]
     Transport {
@@ -106,6 +120,8 @@ pub struct FramePorts {
     run: RunId,
     sizing: Sizing,
     max_words: usize,
+    grain_capacity: u64,
+    contact_capacity: u64,
     // Field order = drop order: ports before services before the node.
     frames_pub: FramePub,
     thermo_pub: ThermoPub,
@@ -249,6 +265,8 @@ impl FramePorts {
             run: run.clone(),
             sizing,
             max_words,
+            grain_capacity: info.grain_capacity,
+            contact_capacity: info.contact_capacity,
             frames_pub,
             thermo_pub,
             notifier,
@@ -294,6 +312,16 @@ impl FramePorts {
         checksum: bool,
         fill: impl FnOnce(&mut RecordWriter<'_>),
     ) -> Result<u64, PortError> {
+        if header.grain_count > self.grain_capacity || header.contact_count > self.contact_capacity
+        {
+            return Err(PortError::FrameTooLarge {
+                run: self.run.to_string(),
+                grains: header.grain_count,
+                contacts: header.contact_count,
+                grain_capacity: self.grain_capacity,
+                contact_capacity: self.contact_capacity,
+            });
+        }
         let (ng, nc) = (header.grain_count as usize, header.contact_count as usize);
         let words = payload_words(ng, nc);
         let mut sample = self
@@ -336,6 +364,11 @@ impl FramePorts {
             .notifier
             .notify_with_custom_event_id(EventId::new(event::FRAME));
         Ok((words * 8) as u64)
+    }
+
+    /// The contact capacity per frame.
+    pub fn contact_capacity(&self) -> u64 {
+        self.contact_capacity
     }
 
     /// Sends a sample without records (the end-of-run marker) and notifies

@@ -171,6 +171,14 @@ fn value(s: &str) -> AttributeValue {
     AttributeValue::try_from(&s[..end]).unwrap_or_else(|_| AttributeValue::try_from("-").unwrap())
 }
 
+/// Default contact capacity of a frame service: at least twice the
+/// contacts of the first state and at least `4 N` in 3D (`3 N` in 2D), i.e. a
+/// mean coordination of 8 (6), above that of any dense frictional packing.
+pub fn default_contact_capacity(dim: usize, grains: usize, contacts_now: u64) -> u64 {
+    let per = if dim == 3 { 4 } else { 3 };
+    (per * grains as u64).max(2 * contacts_now).max(16)
+}
+
 /// What the publisher states about its frame service.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct FrameServiceInfo {

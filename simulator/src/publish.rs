@@ -70,13 +70,7 @@ impl PublishOptions {
     }
 }
 
-/// Default contact capacity: at least twice the contacts of the initial state
-/// and at least `4 N` in 3D (`3 N` in 2D), i.e. a mean coordination of 8 (6),
-/// above that of any dense frictional packing.
-pub fn default_contact_capacity(dim: usize, grains: usize, contacts_now: u64) -> u64 {
-    let per = if dim == 3 { 4 } else { 3 };
-    (per * grains as u64).max(2 * contacts_now).max(16)
-}
+pub use grainflow_schemas::service::default_contact_capacity;
 
 /// A publishing failure.
 #[derive(Debug, thiserror::Error)]
@@ -137,7 +131,6 @@ pub struct FramePublisher {
     opts: PublishOptions,
     ports: FramePorts,
     header: FrameHeader,
-    contact_capacity: u64,
     next_frame: u64,
     stats: PublishStats,
     ended: bool,
@@ -191,7 +184,6 @@ impl FramePublisher {
             opts,
             ports,
             header,
-            contact_capacity,
             next_frame: 0,
             stats: PublishStats::default(),
             ended: false,
@@ -215,7 +207,7 @@ impl FramePublisher {
 
     /// Contact capacity of a frame.
     pub fn contact_capacity(&self) -> u64 {
-        self.contact_capacity
+        self.ports.contact_capacity()
     }
 
     /// Shared memory of the frame service: bytes of one sample slot and the
@@ -258,19 +250,9 @@ impl FramePublisher {
         let t0 = Instant::now();
         let grains = sys.len();
         let contacts = sys.pair_contact_count();
-        if contacts > self.contact_capacity {
-            return Err(PublishError::FrameTooLarge {
-                run: self.run.to_string(),
-                frame: self.next_frame,
-                step: sys.step,
-                contacts,
-                capacity: self.contact_capacity,
-                suggest: (contacts * 3).div_ceil(2),
-            });
-        }
         let inv_dt = 1.0 / sys.dt();
         let header = self.frame_header(sys, grains as u64, contacts);
-        let bytes = self.ports.send_frame(&header, self.opts.checksum, |w| {
+        let sent = self.ports.send_frame(&header, self.opts.checksum, |w| {
             for i in 0..grains {
                 let mut x = sys.pos[i];
                 for k in 0..D::DIM {
@@ -309,7 +291,24 @@ impl FramePublisher {
                     dissipation_stiffness: d.stiffness * inv_dt,
                 });
             });
-        })?;
+        });
+        let bytes = match sent {
+            Err(PortError::FrameTooLarge {
+                contacts,
+                contact_capacity,
+                ..
+            }) => {
+                return Err(PublishError::FrameTooLarge {
+                    run: self.run.to_string(),
+                    frame: self.next_frame,
+                    step: sys.step,
+                    contacts,
+                    capacity: contact_capacity,
+                    suggest: (contacts * 3).div_ceil(2),
+                })
+            }
+            r => r?,
+        };
         self.next_frame += 1;
         self.stats.frames += 1;
         self.stats.bytes += bytes;

@@ -61,13 +61,16 @@ impl Republisher {
 
     fn open(&mut self, f: &Frame<'_>) -> anyhow::Result<()> {
         let grains = f.header.grain_count;
-        let per = if f.header.dim == 3 { 4 } else { 3 };
         let info = FrameServiceInfo {
             schema_version: f.header.schema_version,
             dim: f.header.dim,
             delivery: Delivery::Lossless,
             grain_capacity: grains,
-            contact_capacity: (per * grains).max(2 * f.header.contact_count).max(16),
+            contact_capacity: grainflow_schemas::service::default_contact_capacity(
+                f.header.dim as usize,
+                grains as usize,
+                f.header.contact_count,
+            ),
             scene: self.info.scene.clone(),
             pid: std::process::id(),
         };

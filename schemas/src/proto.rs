@@ -623,6 +623,26 @@ impl PackedRecords {
         }
     }
 
+    /// Appends the encoding of [`PackedRecords::pack`]`(frame_index, step,
+    /// records)` to `buf` without copying the records into a message first:
+    /// the message is encoded without its `data` (field 7, the last one, so
+    /// prost would write it last too), then field 7 is appended straight from
+    /// the records' bytes. The bytes are the same as prost's (unit test).
+    pub fn encode_packed<T: Packed>(frame_index: u64, step: u64, records: &[T], buf: &mut Vec<u8>) {
+        use prost::Message;
+        let head = PackedRecords {
+            count: records.len() as u64,
+            ..Self::pack::<T>(frame_index, step, &[])
+        };
+        head.encode(buf).expect("a Vec<u8> grows as needed");
+        let bytes: &[u8] = bytemuck::cast_slice(records);
+        if !bytes.is_empty() {
+            prost::encoding::encode_key(7, prost::encoding::WireType::LengthDelimited, buf);
+            prost::encoding::encode_varint(bytes.len() as u64, buf);
+            buf.extend_from_slice(bytes);
+        }
+    }
+
     /// Unpacks into `out` (cleared first; an aligned buffer the caller reuses
     /// from frame to frame): the bytes are copied into `out`'s storage, so the
     /// records are correctly aligned whatever the alignment of `data`. Fails
@@ -655,6 +675,38 @@ impl PackedRecords {
         out.resize(n.unwrap_or(0), T::zeroed());
         bytemuck::cast_slice_mut::<T, u8>(out).copy_from_slice(&self.data);
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod encode_tests {
+    use super::*;
+    use prost::Message;
+
+    #[test]
+    fn encode_packed_gives_prost_s_bytes() {
+        // Independent reference: prost's own encoding of the packed message.
+        let grains: Vec<GrainRecord> = (0..5)
+            .map(|i| GrainRecord {
+                id: i,
+                radius: 0.5 + i as f64,
+                position: [1.0, 2.0 * i as f64, 3.0],
+                ..Default::default()
+            })
+            .collect();
+        for n in [0, 1, 5] {
+            let mut ours = vec![0xAB];
+            PackedRecords::encode_packed(7, 700, &grains[..n], &mut ours);
+            let mut reference = vec![0xAB];
+            PackedRecords::pack(7, 700, &grains[..n])
+                .encode(&mut reference)
+                .unwrap();
+            assert_eq!(ours, reference, "{n} records");
+        }
+        let contacts = vec![ContactRecord::default(); 3];
+        let mut ours = Vec::new();
+        PackedRecords::encode_packed(1, 2, &contacts, &mut ours);
+        assert_eq!(ours, PackedRecords::pack(1, 2, &contacts).encode_to_vec());
     }
 }
 

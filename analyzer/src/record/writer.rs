@@ -230,8 +230,15 @@ impl McapRecorder {
     fn put(&mut self, channel: u16, log_time: u64, msg: &impl Message) -> anyhow::Result<()> {
         let mut buf = std::mem::take(&mut self.buf);
         buf.clear();
-        msg.encode(&mut buf)
-            .map_err(|e| self.err("encoding a message", e))?;
+        let r = msg.encode(&mut buf);
+        self.buf = buf;
+        r.map_err(|e| self.err("encoding a message", e))?;
+        self.put_encoded(channel, log_time)
+    }
+
+    /// Writes the message already encoded in `self.buf`.
+    fn put_encoded(&mut self, channel: u16, log_time: u64) -> anyhow::Result<()> {
+        let buf = std::mem::take(&mut self.buf);
         let header = MessageHeader {
             channel_id: channel,
             sequence: self.sequence,
@@ -395,12 +402,13 @@ impl Consumer for McapRecorder {
         let h = f.header;
         let t = self.time_ns(h.time);
         self.put(c.header, t, &proto::FrameHeader::from(h))?;
-        let g = PackedRecords::pack(h.frame_index, h.step, f.grains);
-        self.put(c.grains, t, &g)?;
-        drop(g);
-        let k = PackedRecords::pack(h.frame_index, h.step, f.contacts);
-        self.put(c.contacts, t, &k)?;
-        drop(k);
+        // The records go from the frame into the message buffer once.
+        self.buf.clear();
+        PackedRecords::encode_packed(h.frame_index, h.step, f.grains, &mut self.buf);
+        self.put_encoded(c.grains, t)?;
+        self.buf.clear();
+        PackedRecords::encode_packed(h.frame_index, h.step, f.contacts, &mut self.buf);
+        self.put_encoded(c.contacts, t)?;
         if let Some(pc) = c.point_cloud {
             let msg = self.point_cloud(h.time, f.grains);
             self.put(pc, t, &msg)?;

@@ -38,10 +38,12 @@ pub enum PortError {
     )]
     RunIdInUse(String),
     /// A lossless subscriber did not take a sample within the send timeout.
-    #[error("run {run}: lossless delivery failed: a subscriber did not read for {secs:.1} s (--send-timeout); giving up")]
+    #[error("run {run}: lossless delivery of {what} failed: a subscriber did not read for {secs:.1} s (--send-timeout); giving up")]
     Stalled {
         /// Run id.
         run: String,
+        /// What was being sent (`frame 12 (step 1200)`, …).
+        what: String,
         /// Timeout in seconds.
         secs: f64,
     },
@@ -291,10 +293,11 @@ impl FramePorts {
         (slot, slots)
     }
 
-    fn send_error(&self, e: iceoryx2::port::SendError) -> PortError {
+    fn send_error(&self, e: iceoryx2::port::SendError, what: impl FnOnce() -> String) -> PortError {
         match e {
             iceoryx2::port::SendError::UnableToDeliver => PortError::Stalled {
                 run: self.run.to_string(),
+                what: what(),
                 secs: self.sizing.send_timeout.as_secs_f64(),
             },
             e => transport(&self.run, "sending", e),
@@ -359,7 +362,11 @@ impl FramePorts {
         let h = sample.user_header_mut();
         *h = *header;
         h.checksum = sum;
-        sample.send().map_err(|e| self.send_error(e))?;
+        sample.send().map_err(|e| {
+            self.send_error(e, || {
+                format!("frame {} (step {})", header.frame_index, header.step)
+            })
+        })?;
         let _ = self
             .notifier
             .notify_with_custom_event_id(EventId::new(event::FRAME));
@@ -380,7 +387,9 @@ impl FramePorts {
             .map_err(|e| transport(&self.run, "loaning the end-of-run marker", e))?;
         let mut sample = sample.write_from_fn(|_| 0u64);
         *sample.user_header_mut() = *header;
-        sample.send().map_err(|e| self.send_error(e))?;
+        sample
+            .send()
+            .map_err(|e| self.send_error(e, || "the end-of-run marker".into()))?;
         let _ = self
             .notifier
             .notify_with_custom_event_id(EventId::new(event::END));
@@ -389,9 +398,9 @@ impl FramePorts {
 
     /// Sends one thermo record and notifies [`event::THERMO`].
     pub fn send_thermo(&self, rec: ThermoRecord) -> Result<(), PortError> {
-        self.thermo_pub
-            .send_copy(rec)
-            .map_err(|e| self.send_error(e))?;
+        self.thermo_pub.send_copy(rec).map_err(|e| {
+            self.send_error(e, || format!("the thermo record of step {}", rec.step))
+        })?;
         let _ = self
             .notifier
             .notify_with_custom_event_id(EventId::new(event::THERMO));

@@ -114,6 +114,25 @@ pub enum StartPolicy {
     Frame(u64),
 }
 
+impl std::str::FromStr for StartPolicy {
+    type Err = String;
+
+    /// `auto`, `step:N` or `frame:N`; the error says what is accepted.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("{s:?}: use auto, step:N or frame:N");
+        let n = |n: &str| n.parse::<u64>().map_err(|_| bad());
+        if s == "auto" {
+            Ok(StartPolicy::Auto)
+        } else if let Some(x) = s.strip_prefix("step:") {
+            Ok(StartPolicy::Step(n(x)?))
+        } else if let Some(x) = s.strip_prefix("frame:") {
+            Ok(StartPolicy::Frame(n(x)?))
+        } else {
+            Err(bad())
+        }
+    }
+}
+
 /// Convergence targets on relative standard errors.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", default)]

@@ -125,16 +125,16 @@ pub struct AnalysisArgs {
     #[arg(long, default_value = "auto")]
     pub start: String,
     /// Bin spacing in mean diameters.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = crate::cg::streamlines::DEFAULT_BIN_SPACING)]
     pub bin_spacing: f64,
     /// Target relative standard error of the bulk μ.
-    #[arg(long, default_value_t = 0.05)]
+    #[arg(long, default_value_t = Targets::default().rel_err_mu)]
     pub target_mu: f64,
     /// Target relative standard error of the bulk T.
-    #[arg(long, default_value_t = 0.05)]
+    #[arg(long, default_value_t = Targets::default().rel_err_t)]
     pub target_temperature: f64,
     /// Target standard error of the bulk residual over the bulk χ.
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = Targets::default().rel_err_residual)]
     pub target_residual: f64,
     /// Steady when |Ė| averaged over 100 steps is below this (SPEC §7).
     #[arg(long, default_value_t = 0.1)]
@@ -173,22 +173,10 @@ pub struct AnalysisArgs {
 impl AnalysisArgs {
     /// The analysis settings these options give; errors name the option.
     pub fn settings(&self) -> Result<Settings> {
-        let start = match self.start.as_str() {
-            "auto" => StartPolicy::Auto,
-            s => {
-                let parse = |n: &str| {
-                    n.parse::<u64>()
-                        .map_err(|_| anyhow::anyhow!("--start {s}: use auto, step:N or frame:N"))
-                };
-                if let Some(n) = s.strip_prefix("step:") {
-                    StartPolicy::Step(parse(n)?)
-                } else if let Some(n) = s.strip_prefix("frame:") {
-                    StartPolicy::Frame(parse(n)?)
-                } else {
-                    anyhow::bail!("--start {s}: use auto, step:N or frame:N")
-                }
-            }
-        };
+        let start: StartPolicy = self
+            .start
+            .parse()
+            .map_err(|e| anyhow::anyhow!("--start {e}"))?;
         if self.servo_window == 0 {
             anyhow::bail!("--servo-window 0: must be at least 1 step");
         }

@@ -112,14 +112,16 @@ pub struct AnalyzerOptions {
 }
 
 impl Default for AnalyzerOptions {
+    /// The analyzer's own defaults.
     fn default() -> Self {
+        let t = grainflow_analyzer::analysis::Targets::default();
         AnalyzerOptions {
             fluctuation: "ensemble".into(),
             start: "auto".into(),
-            bin_spacing: 0.5,
-            target_mu: 0.05,
-            target_temperature: 0.05,
-            target_residual: 0.1,
+            bin_spacing: grainflow_analyzer::cg::streamlines::DEFAULT_BIN_SPACING,
+            target_mu: t.rel_err_mu,
+            target_temperature: t.rel_err_t,
+            target_residual: t.rel_err_residual,
             report_every: 1.0,
         }
     }
@@ -193,16 +195,12 @@ impl LaunchFile {
                 f.analyzer.fluctuation
             )));
         }
-        let st = f.analyzer.start.as_str();
-        let start_ok = st == "auto"
-            || st
-                .strip_prefix("step:")
-                .or_else(|| st.strip_prefix("frame:"))
-                .is_some_and(|n| n.parse::<u64>().is_ok());
-        if !start_ok {
-            return Err(err(format!(
-                "analyzer.start = {st:?}: use \"auto\", \"step:N\" or \"frame:N\""
-            )));
+        if let Err(e) = f
+            .analyzer
+            .start
+            .parse::<grainflow_analyzer::analysis::StartPolicy>()
+        {
+            return Err(err(format!("analyzer.start = {e}")));
         }
         for (k, v) in [
             ("analyzer.bin_spacing", f.analyzer.bin_spacing),

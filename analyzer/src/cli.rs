@@ -495,6 +495,8 @@ fn live(a: LiveArgs) -> Result<i32> {
         buffer: a.buffer,
         ..Default::default()
     };
+    // Bad analysis options fail before waiting for a run.
+    a.analysis.settings()?;
     let mut source = LiveSource::connect(opts)?;
     eprintln!(
         "attached to run {} (scene {:?}, {}D, {})",

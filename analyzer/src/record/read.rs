@@ -69,15 +69,17 @@ pub(crate) fn read_recording(
             McapError::UnexpectedEof if seen_header => Ok(ReadEnd::Truncated {
                 reason: format!("the file ends inside a record after {bytes_read} bytes"),
             }),
-            // A recorder killed while writing its last chunk: the file ends
-            // inside that chunk, which the reader sees as a chunk ending in
-            // the middle of a record. Only at the end of the file is this
-            // truncation; earlier it is corruption.
-            McapError::UnexpectedEoc if seen_header && bytes_read >= file_len => {
-                Ok(ReadEnd::Truncated {
-                    reason: format!("the file ends inside a chunk after {bytes_read} bytes"),
-                })
-            }
+            // A recorder killed while writing its last chunk: the mcap writer
+            // streams a chunk after a placeholder header and fills in its
+            // lengths and CRC when the chunk ends, so the killed chunk's
+            // records end early, wherever in the file the reader is when it
+            // notices (a damaged chunk that was finished fails its CRC
+            // first: chunk CRCs are validated before its records are read).
+            McapError::UnexpectedEoc if seen_header => Ok(ReadEnd::Truncated {
+                reason: format!(
+                    "the last chunk is incomplete after {bytes_read} of {file_len} bytes (a recorder stopped while writing it)"
+                ),
+            }),
             McapError::UnexpectedEof if !seen_header => Err(anyhow!(
                 "{}: not an MCAP file (only {bytes_read} bytes, shorter than an MCAP header)",
                 path.display()

@@ -337,37 +337,44 @@ fn transient_frames_are_not_mixed_in() {
 
 #[test]
 fn simd_and_baseline_grain_passes_give_identical_bits() {
-    // The AVX2 build of the grain passes performs the same IEEE operations
-    // in the same order as the baseline build, so every field of every
-    // frame profile and of the ensemble must be bit-identical (`==` on
-    // f64, no tolerance). On a CPU without AVX2 the AVX2 path cannot be
-    // chosen: `set_isa` must then refuse it.
-    for dim in [3, 2] {
-        let scene = Scene {
-            dim,
-            grains: 400,
-            height: 12.0,
-            mean_velocity: 3.0,
-            shear_rate: 0.2,
-            fluctuation: 0.05,
-        };
-        let (mut base, mut simd) = two_ensembles(&scene, 21);
-        assert!(base.set_isa(Isa::Baseline));
-        if !simd.set_isa(Isa::Avx2) {
-            assert!(!Isa::Avx2.supported());
-            eprintln!("no AVX2 on this CPU: the baseline path is the only one");
-            return;
-        }
-        assert_eq!(simd.isa(), Isa::Avx2);
-        for k in 0..40 {
-            let f = random_frame(&scene, k, 21);
-            let accept = k % 7 != 3;
-            let a = base.process(&f.frame(), accept).unwrap().to_vec();
-            let b = simd.process(&f.frame(), accept).unwrap().to_vec();
-            assert_eq!(a, b, "dim {dim} frame {k}");
-        }
-        for mode in [Fluctuation::Ensemble, Fluctuation::Frame] {
-            assert_eq!(base.primary(mode), simd.primary(mode), "dim {dim} {mode:?}");
+    // The AVX2 and AVX-512 builds of the grain passes perform the same IEEE
+    // operations in the same order as the baseline build, so every field of
+    // every frame profile and of the ensemble must be bit-identical (`==`
+    // on f64, no tolerance). On a CPU without an instruction set its path
+    // cannot be chosen: `set_isa` must then refuse it.
+    for isa in [Isa::Avx2, Isa::Avx512] {
+        for dim in [3, 2] {
+            let scene = Scene {
+                dim,
+                grains: 400,
+                height: 12.0,
+                mean_velocity: 3.0,
+                shear_rate: 0.2,
+                fluctuation: 0.05,
+            };
+            let (mut base, mut simd) = two_ensembles(&scene, 21);
+            assert!(base.set_isa(Isa::Baseline));
+            if !simd.set_isa(isa) {
+                assert!(!isa.supported());
+                eprintln!("no {} on this CPU: its path cannot be chosen", isa.name());
+                continue;
+            }
+            assert_eq!(simd.isa(), isa);
+            for k in 0..40 {
+                let f = random_frame(&scene, k, 21);
+                let accept = k % 7 != 3;
+                let a = base.process(&f.frame(), accept).unwrap().to_vec();
+                let b = simd.process(&f.frame(), accept).unwrap().to_vec();
+                assert_eq!(a, b, "{} dim {dim} frame {k}", isa.name());
+            }
+            for mode in [Fluctuation::Ensemble, Fluctuation::Frame] {
+                assert_eq!(
+                    base.primary(mode),
+                    simd.primary(mode),
+                    "{} dim {dim} {mode:?}",
+                    isa.name()
+                );
+            }
         }
     }
 }

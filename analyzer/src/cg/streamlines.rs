@@ -39,6 +39,9 @@ use grainflow_schemas::records::kind;
 pub const PLANES_PER_BIN: usize = 11;
 /// Plane spacing in units of `d̄`.
 pub const PLANE_SPACING: f64 = 0.2;
+/// Bins whose weights [`Grid::bin_weights`] computes together (one
+/// AVX-512 vector of doubles).
+pub const WEIGHT_LANES: usize = 8;
 /// Default bin spacing in units of `d̄`.
 pub const DEFAULT_BIN_SPACING: f64 = 0.5;
 
@@ -98,9 +101,6 @@ pub struct Grid {
     /// Whether the range comes from plates.
     pub plates: bool,
     weights: [f64; PLANES_PER_BIN],
-    /// Prefix sums of `w_k`, `k w_k`, `k² w_k` over the offsets `i = k + 5`:
-    /// `prefix[m][i] = Σ_{i' < i} k'^m w_k'`.
-    prefix: [[f64; PLANES_PER_BIN + 1]; 3],
 }
 
 /// `⌊x⌋` of `x ∈ [0, 2³¹)` as an index (a 32-bit truncation: no libm
@@ -115,17 +115,6 @@ fn floor_index(x: f64) -> usize {
 fn ceil_index(x: f64) -> usize {
     let i = x as i32;
     (i + i32::from((i as f64) < x)) as usize
-}
-
-fn prefix_sums(w: &[f64; PLANES_PER_BIN]) -> [[f64; PLANES_PER_BIN + 1]; 3] {
-    let mut p = [[0.0; PLANES_PER_BIN + 1]; 3];
-    for (i, wi) in w.iter().enumerate() {
-        let k = i as f64 - 5.0;
-        for (m, pm) in p.iter_mut().enumerate() {
-            pm[i + 1] = pm[i] + k.powi(m as i32) * wi;
-        }
-    }
-    p
 }
 
 impl Grid {
@@ -170,7 +159,6 @@ impl Grid {
             y_hi,
             plates,
             weights: plane_weights(),
-            prefix: prefix_sums(&plane_weights()),
         })
     }
 
@@ -266,13 +254,13 @@ impl Grid {
     /// whose 11 planes can reach the grain; a weight may be 0 when the grain
     /// falls between planes) to `out` and returns `(lo, count)`.
     ///
-    /// Only the planes inside the grain are visited: for bin `b`, with
-    /// `c = y_b − y`, the planes `k ∈ [⌈(−r − c)/h⌉, ⌊(r − c)/h⌋] ∩ [−5, 5]`.
-    /// In 3D the slice areas are a quadratic in `k`, so the bin weight is
-    /// `π[(r² − c²) Σw_k − 2ch Σk w_k − h² Σk² w_k]` over that range, from
-    /// prefix sums of the plane weights: a constant cost per bin. In 2D the
-    /// chords `2√(r² − (c + kh)²)` are summed plane by plane. The direct
-    /// 11-plane sum is the reference of the unit tests.
+    /// The bins are taken [`WEIGHT_LANES`] at a time and each weight is the
+    /// 11-plane sum `Σ_k w_k S_g(y_b + k h)` with the slice size written
+    /// branch-free (`max(r² − d², 0)`, times `π` in 3D, `2√·` in 2D), so the
+    /// compiler evaluates all lanes of a window in one vector (eight bins in
+    /// one AVX-512 register, which covers every bin a grain of radius up to
+    /// `0.75 d̄` reaches at the default spacing). The same code, in the same
+    /// order, runs in every instruction-set build.
     #[inline(always)]
     pub fn bin_weights(&self, y: f64, r: f64, out: &mut Vec<f64>) -> (usize, usize) {
         let reach = self.mean_diameter + r;
@@ -289,33 +277,41 @@ impl Grid {
         if hi < lo {
             return (lo, 0);
         }
+        let count = hi + 1 - lo;
         let h = self.plane_spacing;
-        let inv_h = 1.0 / h;
         let r2 = r * r;
-        for b in lo..=hi {
-            let c = self.bin_centre(b) - y;
-            // Planes k with |c + k h| < r, as offsets i = k + 5 in
-            // [i_lo, i_end) ⊂ [0, 11); branch-free, an empty range gives 0.
-            let i_lo = ceil_index(((-r - c) * inv_h + 5.0).clamp(0.0, 11.0));
-            let i_end = floor_index(((r - c) * inv_h + 6.0).clamp(0.0, 11.0)).max(i_lo);
-            let w = if self.dim == 3 {
-                let p = &self.prefix;
-                let s0 = p[0][i_end] - p[0][i_lo];
-                let s1 = p[1][i_end] - p[1][i_lo];
-                let s2 = p[2][i_end] - p[2][i_lo];
-                (std::f64::consts::PI * ((r2 - c * c) * s0 - 2.0 * c * h * s1 - h * h * s2))
-                    .max(0.0)
-            } else {
-                let mut w = 0.0;
-                for i in i_lo..i_end {
-                    let dy = c + (i as f64 - 5.0) * h;
-                    w += self.weights[i] * 2.0 * (r2 - dy * dy).max(0.0).sqrt();
+        let mut first = lo;
+        while first <= hi {
+            let mut c = [0.0; WEIGHT_LANES];
+            for (q, cq) in c.iter_mut().enumerate() {
+                *cq = self.bin_centre(first + q) - y;
+            }
+            let mut acc = [0.0; WEIGHT_LANES];
+            if self.dim == 3 {
+                for (i, &wk) in self.weights.iter().enumerate() {
+                    let off = (i as f64 - 5.0) * h;
+                    for (a, &cq) in acc.iter_mut().zip(&c) {
+                        let d = cq + off;
+                        *a += wk * (r2 - d * d).max(0.0);
+                    }
                 }
-                w
-            };
-            out.push(w);
+                for a in acc.iter_mut() {
+                    *a *= std::f64::consts::PI;
+                }
+            } else {
+                for (i, &wk) in self.weights.iter().enumerate() {
+                    let off = (i as f64 - 5.0) * h;
+                    for (a, &cq) in acc.iter_mut().zip(&c) {
+                        let d = cq + off;
+                        *a += wk * (2.0 * (r2 - d * d).max(0.0).sqrt());
+                    }
+                }
+            }
+            let n = (hi + 1 - first).min(WEIGHT_LANES);
+            out.extend_from_slice(&acc[..n]);
+            first += WEIGHT_LANES;
         }
-        (lo, hi + 1 - lo)
+        (lo, count)
     }
 
     /// The direct 11-plane sum of one bin weight (the reference of
@@ -386,7 +382,7 @@ mod tests {
     }
 
     #[test]
-    fn fast_bin_weights_equal_the_direct_plane_sums() {
+    fn vector_bin_weights_equal_the_direct_plane_sums() {
         // Independent reference: the 11-plane sum of slice sizes, bin by
         // bin, over 2000 random heights and radii (tolerance 1e-12 of the
         // grain's largest slice), and zero for every bin outside the range.

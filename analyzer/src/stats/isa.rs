@@ -1,9 +1,10 @@
 //! Runtime choice of the instruction set for the hot grain loops.
 //!
 //! The grain passes of [`crate::stats::ensemble::Ensemble::process`] are
-//! plain Rust; [`dispatched!`] runs them inside a function compiled for AVX2
-//! when the CPU has it (detected once per run), so the compiler vectorises
-//! the scaled-row updates four doubles wide instead of two. The arithmetic
+//! plain Rust; [`dispatched!`] runs them inside a function compiled for
+//! AVX-512 or AVX2 when the CPU has it (detected once per run), so the
+//! compiler vectorises the bin weights and the scaled-row updates eight or
+//! four doubles wide instead of two. The arithmetic
 //! is the same element-wise IEEE operations in the same order (Rust never
 //! contracts `a * b + c` into a fused multiply-add, and no float reduction
 //! is reordered), so both paths give bit-identical results; a unit test of
@@ -22,17 +23,20 @@ pub enum Isa {
     Baseline = 0,
     /// AVX2 (x86-64 only, detected at run time).
     Avx2 = 1,
+    /// AVX-512F with AVX2 (x86-64 only, detected at run time).
+    Avx512 = 2,
 }
 
 impl Isa {
     /// The best supported set, unless `GRAINFLOW_NO_SIMD` is set.
     pub fn detect() -> Self {
-        #[cfg(target_arch = "x86_64")]
-        if std::env::var_os("GRAINFLOW_NO_SIMD").is_none() && std::is_x86_feature_detected!("avx2")
-        {
-            return Isa::Avx2;
+        if std::env::var_os("GRAINFLOW_NO_SIMD").is_some() {
+            return Isa::Baseline;
         }
-        Isa::Baseline
+        [Isa::Avx512, Isa::Avx2]
+            .into_iter()
+            .find(|isa| isa.supported())
+            .unwrap_or(Isa::Baseline)
     }
 
     /// The process-wide choice: [`Isa::detect`] on first use, or what
@@ -45,6 +49,7 @@ impl Isa {
                 isa
             }
             x if x == Isa::Avx2 as u8 => Isa::Avx2,
+            x if x == Isa::Avx512 as u8 => Isa::Avx512,
             _ => Isa::Baseline,
         }
     }
@@ -65,6 +70,7 @@ impl Isa {
         match self {
             Isa::Baseline => "baseline",
             Isa::Avx2 => "avx2",
+            Isa::Avx512 => "avx512",
         }
     }
 
@@ -74,16 +80,21 @@ impl Isa {
             Isa::Baseline => true,
             #[cfg(target_arch = "x86_64")]
             Isa::Avx2 => std::is_x86_feature_detected!("avx2"),
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => {
+                std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx2")
+            }
             #[cfg(not(target_arch = "x86_64"))]
-            Isa::Avx2 => false,
+            Isa::Avx2 | Isa::Avx512 => false,
         }
     }
 }
 
 /// Defines the `#[inline(always)]` function `$inner(args…) body` and
 /// `$name(isa, args…)`, which runs it compiled for `isa`: `$inner` is
-/// inlined into a copy built with `#[target_feature(enable = "avx2")]`, and
-/// into the baseline path.
+/// inlined into copies built with `#[target_feature(enable = "avx2")]` and
+/// `#[target_feature(enable = "avx512f,avx2")]`, and into the baseline
+/// path.
 macro_rules! dispatched {
     ($(#[$m:meta])* fn $inner:ident / $name:ident ($($arg:ident : $ty:ty),* $(,)?) -> $ret:ty $body:block) => {
         $(#[$m])*
@@ -98,12 +109,26 @@ macro_rules! dispatched {
                 fn avx2($($arg: $ty),*) -> $ret {
                     $inner($($arg),*)
                 }
-                if isa == $crate::stats::isa::Isa::Avx2 && std::is_x86_feature_detected!("avx2") {
-                    #[allow(unsafe_code)]
-                    // SAFETY: calling a `#[target_feature(enable = "avx2")]`
-                    // function is sound when the CPU supports AVX2, checked
-                    // just above (a cached atomic load).
-                    return unsafe { avx2($($arg),*) };
+                #[target_feature(enable = "avx512f,avx2")]
+                fn avx512($($arg: $ty),*) -> $ret {
+                    $inner($($arg),*)
+                }
+                match isa {
+                    $crate::stats::isa::Isa::Avx512 if std::is_x86_feature_detected!("avx512f")
+                        && std::is_x86_feature_detected!("avx2") => {
+                        #[allow(unsafe_code)]
+                        // SAFETY: calling a `#[target_feature(enable =
+                        // "avx512f,avx2")]` function is sound when the CPU
+                        // supports both, checked just above (cached atomic
+                        // loads).
+                        return unsafe { avx512($($arg),*) };
+                    }
+                    $crate::stats::isa::Isa::Avx2 if std::is_x86_feature_detected!("avx2") => {
+                        #[allow(unsafe_code)]
+                        // SAFETY: as above, for AVX2.
+                        return unsafe { avx2($($arg),*) };
+                    }
+                    _ => {}
                 }
             }
             let _ = isa;

@@ -119,21 +119,24 @@ impl GrainTerms {
             let free_a = self.free[a] != 0;
             let free_b = self.free[b] != 0;
             let share = if free_a && free_b { 0.5 } else { 1.0 };
+            // Both outer products first, then the two updates: no aliasing
+            // between the reads and the writes, so each is one vector pass.
+            let (mut fa, mut fb) = ([0.0; 9], [0.0; 9]);
+            for i in 0..3 {
+                for j in 0..3 {
+                    fa[3 * i + j] = c.force[i] * c.branch_i[j];
+                    fb[3 * i + j] = c.force[i] * c.branch_j[j];
+                }
+            }
             if free_a {
-                let s = &mut self.stress[a];
-                for i in 0..3 {
-                    for j in 0..3 {
-                        s[3 * i + j] += c.force[i] * c.branch_i[j];
-                    }
+                for (s, x) in self.stress[a].iter_mut().zip(&fa) {
+                    *s += x;
                 }
                 self.dissipation[a] += share * c.dissipation;
             }
             if free_b {
-                let s = &mut self.stress[b];
-                for i in 0..3 {
-                    for j in 0..3 {
-                        s[3 * i + j] -= c.force[i] * c.branch_j[j];
-                    }
+                for (s, x) in self.stress[b].iter_mut().zip(&fb) {
+                    *s -= x;
                 }
                 self.dissipation[b] += share * c.dissipation;
             }

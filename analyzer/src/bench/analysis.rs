@@ -15,6 +15,12 @@
 //! Each size is timed with the grain loops built for the CPU's best
 //! instruction set ([`Isa::detect`]) and for the baseline, the best of three
 //! repetitions of each (wall time).
+//!
+//! The baseline of the ratio: the *read floor*, the time to read every
+//! word of the frame's grain and contact records once (a vectorised sum,
+//! timed the same way on the same frame), which no analysis of the records
+//! can beat. `analysis ÷ floor` tells how far the analysis is from being
+//! limited by the records' size alone.
 
 use crate::analysis::{Analysis, Settings, StartPolicy};
 use crate::bench::synth::SplitMix64;
@@ -153,6 +159,46 @@ pub struct AnalysisRow {
     pub isa: &'static str,
     /// Milliseconds per frame of the baseline (SSE2) build of the same loops.
     pub baseline_ms_per_frame: f64,
+    /// Milliseconds per frame to read every record word once (the floor).
+    pub read_floor_ms_per_frame: f64,
+}
+
+/// Seconds per frame to read every 64-bit word of the frame's records once,
+/// the best of three repetitions of `frames` reads.
+fn read_floor(f: &Synthetic, frames: usize) -> f64 {
+    let words = |g: &[GrainRecord], c: &[ContactRecord]| {
+        let a: &[u64] = bytemuck::cast_slice(g);
+        let b: &[u64] = bytemuck::cast_slice(c);
+        // Eight independent lanes, so the sum vectorises and the loop is
+        // limited by the loads.
+        let mut acc = [0u64; 8];
+        for w in [a, b] {
+            let mut chunks = w.chunks_exact(8);
+            for ch in &mut chunks {
+                for (s, &x) in acc.iter_mut().zip(ch) {
+                    *s = s.wrapping_add(x);
+                }
+            }
+            for (s, &x) in acc.iter_mut().zip(chunks.remainder()) {
+                *s = s.wrapping_add(x);
+            }
+        }
+        acc.iter().fold(0u64, |s, &x| s.wrapping_add(x))
+    };
+    let mut best = f64::INFINITY;
+    for _ in 0..3 {
+        let t0 = Instant::now();
+        let mut sum = 0u64;
+        for _ in 0..frames {
+            sum = sum.wrapping_add(words(
+                std::hint::black_box(&f.grains),
+                std::hint::black_box(&f.contacts),
+            ));
+        }
+        std::hint::black_box(sum);
+        best = best.min(t0.elapsed().as_secs_f64() / frames as f64);
+    }
+    best
 }
 
 /// Seconds per frame of `frames` analysed frames (after one warm-up frame),
@@ -216,6 +262,7 @@ pub fn run(quick: bool) -> anyhow::Result<()> {
         let base = time_frames(&mut f, frames)?;
         Isa::set_process_default(best);
         let s = time_frames(&mut f, frames)?;
+        let floor = read_floor(&f, frames);
         let sim = STEPS_PER_FRAME * f.grains.len() as f64 / SIM_GRAIN_STEPS_PER_CORE;
         rows.push(AnalysisRow {
             grains: f.grains.len(),
@@ -227,19 +274,22 @@ pub fn run(quick: bool) -> anyhow::Result<()> {
             cost_fraction: s / sim,
             isa: best.name(),
             baseline_ms_per_frame: 1e3 * base,
+            read_floor_ms_per_frame: 1e3 * floor,
         });
     }
-    eprintln!("| grains | contacts | isa | ms/frame | baseline ms/frame (speed-up) | grain records/s | contact records/s | cost vs simulator (100 steps/frame) |");
-    eprintln!("|---|---|---|---|---|---|---|---|");
+    eprintln!("| grains | contacts | isa | ms/frame | baseline ms/frame (speed-up) | read floor ms/frame (analysis ÷ floor) | grain records/s | contact records/s | cost vs simulator (100 steps/frame) |");
+    eprintln!("|---|---|---|---|---|---|---|---|---|");
     for r in &rows {
         eprintln!(
-            "| {} | {} | {} | {:.3} | {:.3} ({:.2}×) | {:.3e} | {:.3e} | {:.2} % |",
+            "| {} | {} | {} | {:.3} | {:.3} ({:.2}×) | {:.4} ({:.1}×) | {:.3e} | {:.3e} | {:.2} % |",
             r.grains,
             r.contacts,
             r.isa,
             r.ms_per_frame,
             r.baseline_ms_per_frame,
             r.baseline_ms_per_frame / r.ms_per_frame,
+            r.read_floor_ms_per_frame,
+            r.ms_per_frame / r.read_floor_ms_per_frame,
             r.grain_records_per_s,
             r.contact_records_per_s,
             100.0 * r.cost_fraction

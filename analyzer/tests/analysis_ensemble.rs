@@ -384,7 +384,10 @@ fn a_frame_with_no_grain_in_any_bin_adds_nothing() {
     // Regression: after a transient frame, an accepted frame whose free
     // grains all lie far outside the bins must not carry the transient
     // frame's moments into the totals. A (transient, empty, frames) and
-    // B (empty, frames) must agree exactly.
+    // B (empty, frames) must agree to rounding: their velocity shifts
+    // differ (A's comes from the transient frame), which the contraction
+    // removes exactly up to rounding; the transient frame's moments would be
+    // one part in 18.
     let scene = Scene {
         dim: 3,
         grains: 30,
@@ -409,6 +412,10 @@ fn a_frame_with_no_grain_in_any_bin_adds_nothing() {
     }
     assert_eq!(a.frames(), 18);
     for mode in [Fluctuation::Ensemble, Fluctuation::Frame] {
-        assert_eq!(a.primary(mode), b.primary(mode), "{mode:?}");
+        let (pa, pb) = (a.primary(mode).unwrap(), b.primary(mode).unwrap());
+        check(&compare(&pa, &pb), &format!("{mode:?}"));
+        for (x, y) in pa.iter().zip(&pb) {
+            assert_eq!(x.packing_fraction, y.packing_fraction, "{mode:?}");
+        }
     }
 }

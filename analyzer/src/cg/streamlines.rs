@@ -278,40 +278,62 @@ impl Grid {
             return (lo, 0);
         }
         let count = hi + 1 - lo;
-        let h = self.plane_spacing;
         let r2 = r * r;
         let mut first = lo;
         while first <= hi {
-            let mut c = [0.0; WEIGHT_LANES];
-            for (q, cq) in c.iter_mut().enumerate() {
-                *cq = self.bin_centre(first + q) - y;
-            }
-            let mut acc = [0.0; WEIGHT_LANES];
-            if self.dim == 3 {
-                for (i, &wk) in self.weights.iter().enumerate() {
-                    let off = (i as f64 - 5.0) * h;
-                    for (a, &cq) in acc.iter_mut().zip(&c) {
-                        let d = cq + off;
-                        *a += wk * (r2 - d * d).max(0.0);
-                    }
-                }
-                for a in acc.iter_mut() {
-                    *a *= std::f64::consts::PI;
-                }
-            } else {
-                for (i, &wk) in self.weights.iter().enumerate() {
-                    let off = (i as f64 - 5.0) * h;
-                    for (a, &cq) in acc.iter_mut().zip(&c) {
-                        let d = cq + off;
-                        *a += wk * (2.0 * (r2 - d * d).max(0.0).sqrt());
-                    }
-                }
-            }
+            let acc = self.weight_lanes(first as f64, y, r2);
             let n = (hi + 1 - first).min(WEIGHT_LANES);
             out.extend_from_slice(&acc[..n]);
             first += WEIGHT_LANES;
         }
         (lo, count)
+    }
+
+    /// The bin weights of a grain of radius `r` at height `y` for the
+    /// `out.len()` consecutive bins from `first` (which may lie outside the
+    /// grid: such bins are virtual, with centres continuing the grid's),
+    /// the same values as [`Grid::bin_weights`] gives for bins of the grid.
+    #[inline(always)]
+    pub fn window_weights(&self, first: i64, y: f64, r: f64, out: &mut [f64]) {
+        let r2 = r * r;
+        for (k, lanes) in out.chunks_mut(WEIGHT_LANES).enumerate() {
+            let acc = self.weight_lanes((first + (k * WEIGHT_LANES) as i64) as f64, y, r2);
+            lanes.copy_from_slice(&acc[..lanes.len()]);
+        }
+    }
+
+    /// The weights of the [`WEIGHT_LANES`] bins `first, first + 1, …`
+    /// (bin indices as `f64`) of a grain of radius² `r2` at `y`: the 11-plane
+    /// sums, lane by lane.
+    #[inline(always)]
+    fn weight_lanes(&self, first: f64, y: f64, r2: f64) -> [f64; WEIGHT_LANES] {
+        let h = self.plane_spacing;
+        let mut c = [0.0; WEIGHT_LANES];
+        for (q, cq) in c.iter_mut().enumerate() {
+            *cq = self.y_first + (first + q as f64) * self.bin_spacing - y;
+        }
+        let mut acc = [0.0; WEIGHT_LANES];
+        if self.dim == 3 {
+            for (i, &wk) in self.weights.iter().enumerate() {
+                let off = (i as f64 - 5.0) * h;
+                for (a, &cq) in acc.iter_mut().zip(&c) {
+                    let d = cq + off;
+                    *a += wk * (r2 - d * d).max(0.0);
+                }
+            }
+            for a in acc.iter_mut() {
+                *a *= std::f64::consts::PI;
+            }
+        } else {
+            for (i, &wk) in self.weights.iter().enumerate() {
+                let off = (i as f64 - 5.0) * h;
+                for (a, &cq) in acc.iter_mut().zip(&c) {
+                    let d = cq + off;
+                    *a += wk * (2.0 * (r2 - d * d).max(0.0).sqrt());
+                }
+            }
+        }
+        acc
     }
 
     /// The direct 11-plane sum of one bin weight (the reference of

@@ -90,8 +90,15 @@ const REY: usize = 37;
 const SV: usize = 38;
 const SY0: usize = 39;
 const SY1: usize = 42;
+/// `ΣW σ_ij` for the six components that are not `σ_iy`, in the order of
+/// [`SIGMA_OTHER`], then `ΣW χ_g/V_g`: the plain per-bin sums, kept in the
+/// same rows so one accumulation serves both.
+const SO: usize = 45;
+const CHI: usize = 51;
+/// The row-major `σ` indices of `SO..SO + 6`.
+const SIGMA_OTHER: [usize; 6] = [0, 2, 3, 5, 6, 8];
 /// Moments per (bin, interval).
-pub const MOMENTS: usize = 45;
+pub const MOMENTS: usize = 52;
 /// Plain per-bin sums: `ΣW σ_g` (9) and `ΣW χ_g/V_g`.
 const PLAIN: usize = 10;
 /// Frame-mode contracted values per bin: T numerator, K (9), q_kin, q_con.
@@ -192,40 +199,59 @@ fn fill_empty(nodes: &mut [[f64; 3]], filled: impl Fn(usize) -> bool) -> bool {
     true
 }
 
-/// Row stride of the moment arrays (45 moments padded to 48, so that rows
-/// are whole vector registers).
-const STRIDE: usize = 48;
-/// Per-bin plain sums of a frame: `ΣW`, `ΣWρ`, `ΣW u` (3), `ΣW σ` (9),
-/// `ΣW χ/V`, padded to 16.
-const BIN_SUMS: usize = 16;
+/// Row stride of the moment arrays (52 moments padded to 56, so that rows
+/// are whole vector registers: seven of AVX-512, fourteen of AVX2).
+const STRIDE: usize = 56;
+/// Rows and columns of the accumulator block of [`accumulate`].
+const ACC_ROWS: usize = 4;
+const ACC_COLS: usize = 8;
+/// Grains are sorted by interval in chunks of this many records, so that a
+/// chunk's records stay in the L2 cache while its intervals are visited.
+const CHUNK: usize = 4096;
+/// Per-bin sums of a frame, from its moment rows: `ΣW`, `ΣWρ`, `ΣW σ` (9),
+/// `ΣW χ/V`.
+const BIN_SUMS: usize = 12;
 const B_W: usize = 0;
 const B_RHO: usize = 1;
-const B_U: usize = 2;
-const B_SIGMA: usize = 5;
-const B_CHI: usize = 14;
+const B_SIGMA: usize = 2;
+const B_CHI: usize = 11;
 /// Frames summed in plain `f64` before their block total enters the
 /// compensated run sum.
 const FOLD_EVERY: u32 = 32;
 
-/// Where a grain's bin weights are: `weights[start..start + count]` for
-/// the bins `lo..lo + count`.
-#[derive(Clone, Copy, Debug, Default)]
-struct Span {
-    start: u32,
-    lo: u32,
-    count: u32,
+/// Per-frame scratch of the moment pass.
+#[derive(Clone, Debug, Default)]
+struct Scratch {
+    /// Interval of each record of a chunk (`u32::MAX`: not a free grain).
+    key: Vec<u32>,
+    /// Start of each interval's grains in `order`.
+    start: Vec<u32>,
+    /// Next free place of each interval in `order`.
+    fill: Vec<u32>,
+    /// Chunk record indices sorted by interval.
+    order: Vec<u32>,
+    /// Unit moments of one interval's grains.
+    units: Vec<[f64; STRIDE]>,
+    /// Window weights of one interval's grains, `window` per grain.
+    weights: Vec<f64>,
 }
 
 /// The streaming accumulator of one run.
 ///
 /// Moments are stored interval-major: row `j·slots + q` holds the moments
 /// of the grains of interval `j` in bin `b = j + q − half_band`, so the
-/// bins a grain reaches are consecutive rows. Per frame the grain loop is
-/// one pass for the weights and plain bin sums and one for the shifted
-/// moments (a scaled-row update per reached bin, which the compiler
-/// vectorises); the frame's moments are added to a plain block sum, and
-/// every [`FOLD_EVERY`] frames the block enters the Neumaier-compensated
-/// run totals.
+/// bins a grain reaches are consecutive rows. The rows also hold the plain
+/// per-bin sums (`ΣW σ`, `ΣW χ/V`), so a frame is one pass over the grains
+/// ([`moment_pass`]); the frame's moments are added to a plain block sum,
+/// and every [`FOLD_EVERY`] frames the block enters the
+/// Neumaier-compensated run totals.
+///
+/// The shift `R(y)` of a frame's velocities is the run's reference for an
+/// accepted frame, fixed at the first accepted frame to the shift that frame
+/// used; otherwise the previous frame's own profile; and for the very first
+/// frame its own profile, found by a first pass with no shift. Any shift
+/// gives the same results up to rounding (the contraction removes it
+/// exactly); one close to the profile keeps the moments small.
 #[derive(Clone, Debug)]
 pub struct Ensemble {
     grid: Grid,
@@ -233,13 +259,15 @@ pub struct Ensemble {
     radius_bound: f64,
     terms: GrainTerms,
     // Per-frame scratch, reused.
-    weights: Vec<f64>,
-    spans: Vec<Span>,
+    scratch: Scratch,
     frame_moments: Vec<f64>,
     frame_bins: Vec<[f64; BIN_SUMS]>,
     frame_profile: Vec<[f64; 3]>,
     shift: Vec<[f64; 3]>,
     frame_primary: Vec<Primary>,
+    /// The last frame's own profile (filled), the next transient frame's
+    /// shift.
+    previous_profile: Option<Vec<[f64; 3]>>,
     // Run totals.
     reference: Option<Vec<[f64; 3]>>,
     block_moments: Vec<f64>,
@@ -264,13 +292,13 @@ impl Ensemble {
             half_band,
             radius_bound,
             terms: GrainTerms::with_isa(Isa::detect_cached()),
-            weights: Vec::new(),
-            spans: Vec::new(),
+            scratch: Scratch::default(),
             frame_moments: vec![0.0; rows * STRIDE],
             frame_bins: vec![[0.0; BIN_SUMS]; n],
             frame_profile: vec![[0.0; 3]; n],
             shift: vec![[0.0; 3]; n],
             frame_primary: vec![Primary::default(); n],
+            previous_profile: None,
             reference: None,
             block_moments: vec![0.0; rows * STRIDE],
             block_frames: 0,
@@ -322,62 +350,67 @@ impl Ensemble {
         let grid = &self.grid;
         let n = grid.n_bins;
         self.terms.compute(grid, frame);
-        // Pass 1 over the grains: weights and the plain bin sums.
         let isa = self.terms.isa();
-        if let Some(id) = bin_pass_isa(
-            isa,
-            grid,
-            frame,
-            &self.terms,
-            self.radius_bound,
-            &mut self.weights,
-            &mut self.spans,
-            &mut self.frame_bins,
-        ) {
-            let g = frame
-                .grains
-                .iter()
-                .find(|g| g.id == id)
-                .expect("named grain");
-            return Err(EnsembleError::RadiusTooLarge {
-                frame: frame.header.frame_index,
-                id,
-                radius: g.radius,
-                bound: self.radius_bound,
-            });
-        }
-        for b in 0..n {
-            let s = &self.frame_bins[b];
-            let w = s[B_W];
-            self.frame_profile[b] = if w > 0.0 {
-                [s[B_U] / w, s[B_U + 1] / w, s[B_U + 2] / w]
-            } else {
-                [0.0; 3]
-            };
-        }
-        let bins = &self.frame_bins;
-        let any = fill_empty(&mut self.frame_profile, |b| bins[b][B_W] > 0.0);
-        if any {
-            let shift = if accept {
-                self.reference
-                    .get_or_insert_with(|| self.frame_profile.clone())
-            } else {
-                &self.frame_profile
-            };
-            self.shift.copy_from_slice(shift);
-            // Pass 2: shifted moments.
-            let h = self.half_band;
-            moment_pass_isa(
+        let first_pass = match (accept, &self.reference, &self.previous_profile) {
+            (true, Some(r), _) | (_, _, Some(r)) => {
+                self.shift.copy_from_slice(r);
+                false
+            }
+            _ => {
+                self.shift.iter_mut().for_each(|x| *x = [0.0; 3]);
+                true
+            }
+        };
+        let mut any = false;
+        for pass in 0..=usize::from(first_pass) {
+            if let Some(id) = moment_pass_isa(
                 isa,
                 grid,
                 frame,
                 &self.terms,
-                &self.weights,
-                &self.spans,
                 &self.shift,
-                h,
+                self.half_band,
+                self.radius_bound,
+                &mut self.scratch,
                 &mut self.frame_moments,
+            ) {
+                let g = frame
+                    .grains
+                    .iter()
+                    .find(|g| g.id == id)
+                    .expect("named grain");
+                return Err(EnsembleError::RadiusTooLarge {
+                    frame: frame.header.frame_index,
+                    id,
+                    radius: g.radius,
+                    bound: self.radius_bound,
+                });
+            }
+            let (bins, profile) = (&mut self.frame_bins, &mut self.frame_profile);
+            frame_sums(
+                &self.frame_moments,
+                &self.shift,
+                self.half_band,
+                bins,
+                profile,
             );
+            any = fill_empty(profile, |b| bins[b][B_W] > 0.0);
+            if !any {
+                break;
+            }
+            if pass == 0 && first_pass {
+                // The very first frame: again, shifted by its own profile.
+                self.shift.copy_from_slice(&self.frame_profile);
+            }
+        }
+        if any {
+            if accept && self.reference.is_none() {
+                self.reference = Some(self.shift.clone());
+            }
+            match &mut self.previous_profile {
+                Some(p) => p.copy_from_slice(&self.frame_profile),
+                None => self.previous_profile = Some(self.frame_profile.clone()),
+            }
         } else {
             // No grain in any bin: no moments (not the last frame's).
             self.frame_moments.iter_mut().for_each(|x| *x = 0.0);
@@ -585,98 +618,190 @@ impl Ensemble {
     }
 }
 
+/// A frame's per-bin sums and its own velocity profile from its moment
+/// rows (moments of velocities shifted by `shift`): `ΣW`, `ΣWρ`, `ΣW σ`,
+/// `ΣW χ/V`, and `⟨u⟩_b = R_b + Σ_j [ΣW v + (R_j − R_b) ΣW + (R_{j+1} − R_j)
+/// ΣW t] / ΣW` (0 where the bin holds no grain).
+fn frame_sums(
+    moments: &[f64],
+    shift: &[[f64; 3]],
+    h: usize,
+    bins: &mut [[f64; BIN_SUMS]],
+    profile: &mut [[f64; 3]],
+) {
+    let n = bins.len();
+    for b in 0..n {
+        let mut x = [0.0; BIN_SUMS];
+        let mut num = [0.0; 3];
+        for (j, row) in bin_rows(b, h, n) {
+            let m = &moments[row * STRIDE..row * STRIDE + MOMENTS];
+            let (w0, w1) = (m[W0], m[W0 + 1]);
+            x[B_W] += w0;
+            x[B_RHO] += m[R0];
+            for i in 0..3 {
+                num[i] += m[WV0 + i]
+                    + (shift[j][i] - shift[b][i]) * w0
+                    + (shift[j + 1][i] - shift[j][i]) * w1;
+                x[B_SIGMA + 3 * i + 1] += m[SY0 + i];
+            }
+            for (k, &c) in SIGMA_OTHER.iter().enumerate() {
+                x[B_SIGMA + c] += m[SO + k];
+            }
+            x[B_CHI] += m[CHI];
+        }
+        let w = x[B_W];
+        profile[b] = if w > 0.0 {
+            [
+                shift[b][0] + num[0] / w,
+                shift[b][1] + num[1] / w,
+                shift[b][2] + num[2] / w,
+            ]
+        } else {
+            [0.0; 3]
+        };
+        bins[b] = x;
+    }
+}
+
 dispatched! {
-/// Pass 1 of [`Ensemble::process`]: each free grain's bin weights (into
-/// `weights`, located by `spans`) and the plain bin sums. Returns the id of
-/// a grain over the radius bound, if any (nothing is then usable).
-fn bin_pass / bin_pass_isa(
+/// The frame's moment rows: each free grain's unit moments (velocities
+/// shifted by `shift`) times its bin weights, added to the rows of its
+/// interval. The records are taken in chunks of [`CHUNK`], sorted by
+/// interval (a counting sort); the grains of one interval share a window of
+/// consecutive rows, wide enough for the chunk's largest grain, and are
+/// added by [`accumulate`] with the accumulators in registers. Returns the
+/// id of a free grain over the radius bound, if any (the rows are then
+/// unusable).
+fn moment_pass / moment_pass_isa(
     grid: &Grid,
     frame: &Frame<'_>,
     terms: &GrainTerms,
+    shift: &[[f64; 3]],
+    h: usize,
     radius_bound: f64,
-    weights: &mut Vec<f64>,
-    spans: &mut Vec<Span>,
-    bins: &mut [[f64; BIN_SUMS]],
+    scratch: &mut Scratch,
+    moments: &mut [f64],
 ) -> Option<u32> {
-    weights.clear();
-    spans.clear();
-    bins.iter_mut().for_each(|x| *x = [0.0; BIN_SUMS]);
-    for (k, g) in frame.grains.iter().enumerate() {
-        let start = weights.len() as u32;
-        let mut span = Span {
-            start,
-            ..Span::default()
-        };
-        if g.kind == kind::FREE && g.radius > 0.0 {
-            if g.radius > radius_bound {
-                return Some(g.id);
-            }
-            let (lo, count) = grid.bin_weights(g.position[1], g.radius, weights);
-            span.lo = lo as u32;
-            span.count = count as u32;
-            let vol = grid.volume(g.radius);
-            let mut x = [0.0; BIN_SUMS];
-            x[B_W] = 1.0;
-            x[B_RHO] = g.mass / vol;
-            x[B_U..B_U + 3].copy_from_slice(&g.velocity);
-            x[B_SIGMA..B_SIGMA + 9].copy_from_slice(&terms.stress[k]);
-            x[B_CHI] = terms.dissipation[k] / vol;
-            let w = &weights[start as usize..];
-            for (row, &wq) in bins[lo..lo + count].iter_mut().zip(w) {
-                for (r, xi) in row.iter_mut().zip(x.iter()) {
-                    *r += wq * xi;
+    let slots = 2 * h + 1;
+    let intervals = grid.n_bins - 1;
+    let s = grid.bin_spacing;
+    moments.iter_mut().for_each(|x| *x = 0.0);
+    let sc = scratch;
+    for (c, chunk) in frame.grains.chunks(CHUNK).enumerate() {
+        let base = c * CHUNK;
+        sc.key.clear();
+        sc.start.clear();
+        sc.start.resize(intervals + 1, 0);
+        let mut r_max: f64 = 0.0;
+        for g in chunk {
+            let key = if g.kind == kind::FREE && g.radius > 0.0 {
+                if g.radius > radius_bound {
+                    return Some(g.id);
                 }
+                r_max = r_max.max(g.radius);
+                let (j, _) = grid.interval(g.position[1]);
+                sc.start[j + 1] += 1;
+                j as u32
+            } else {
+                u32::MAX
+            };
+            sc.key.push(key);
+        }
+        for j in 0..intervals {
+            sc.start[j + 1] += sc.start[j];
+        }
+        sc.fill.clear();
+        sc.fill.extend_from_slice(&sc.start[..intervals]);
+        sc.order.clear();
+        sc.order.resize(sc.start[intervals] as usize, 0);
+        for (i, &key) in sc.key.iter().enumerate() {
+            if key != u32::MAX {
+                let f = &mut sc.fill[key as usize];
+                sc.order[*f as usize] = i as u32;
+                *f += 1;
             }
         }
-        spans.push(span);
+        // A grain of interval j reaches the bins j − f ..= j + 1 + f,
+        // f = ⌊(d̄ + r)/s⌋: 2f + 2 rows, rounded up to whole accumulator
+        // blocks (at most 2f + 4 ≤ 2h rows from slot h − f, since
+        // r ≤ radius_bound gives f ≤ h − 2).
+        let f = ((grid.mean_diameter + r_max) / s) as usize;
+        let window = (2 * f + 2).next_multiple_of(ACC_ROWS);
+        debug_assert!(f + 2 <= h);
+        for j in 0..intervals {
+            let (a, b) = (sc.start[j] as usize, sc.start[j + 1] as usize);
+            if a == b {
+                continue;
+            }
+            sc.units.clear();
+            sc.weights.clear();
+            sc.weights.resize((b - a) * window, 0.0);
+            let first_bin = j as i64 - f as i64;
+            for (p, &i) in sc.order[a..b].iter().enumerate() {
+                let g = &chunk[i as usize];
+                let k = base + i as usize;
+                let y = g.position[1];
+                let (_, t) = grid.interval(y);
+                let (lo, hi) = (shift[j], shift[j + 1]);
+                let v = [
+                    g.velocity[0] - (lo[0] + t * (hi[0] - lo[0])),
+                    g.velocity[1] - (lo[1] + t * (hi[1] - lo[1])),
+                    g.velocity[2] - (lo[2] + t * (hi[2] - lo[2])),
+                ];
+                let vol = grid.volume(g.radius);
+                sc.units.push(unit_moments(
+                    v,
+                    t,
+                    g.mass / vol,
+                    &terms.stress[k],
+                    terms.dissipation[k] / vol,
+                ));
+                grid.window_weights(
+                    first_bin,
+                    y,
+                    g.radius,
+                    &mut sc.weights[p * window..(p + 1) * window],
+                );
+            }
+            // Rows (j, q), q = b − j + h, for the bins j − f ..
+            let row0 = j * slots + h - f;
+            let rows = &mut moments[row0 * STRIDE..(row0 + window) * STRIDE];
+            accumulate(&sc.units, &sc.weights, window, rows);
+        }
     }
     None
 }
 }
 
-dispatched! {
-/// Pass 2 of [`Ensemble::process`]: the moments of the velocities shifted
-/// by `shift`, one scaled-row update per reached bin.
-fn moment_pass / moment_pass_isa(
-    grid: &Grid,
-    frame: &Frame<'_>,
-    terms: &GrainTerms,
-    weights: &[f64],
-    spans: &[Span],
-    shift: &[[f64; 3]],
-    h: usize,
-    moments: &mut [f64],
-) -> () {
-    let slots = 2 * h + 1;
-    moments.iter_mut().for_each(|x| *x = 0.0);
-    for (k, g) in frame.grains.iter().enumerate() {
-        let span = spans[k];
-        if span.count == 0 {
-            continue;
-        }
-        let y = g.position[1];
-        let (j, t) = grid.interval(y);
-        let r = grid.interpolate(shift, y);
-        let v = [
-            g.velocity[0] - r[0],
-            g.velocity[1] - r[1],
-            g.velocity[2] - r[2],
-        ];
-        let rho = g.mass / grid.volume(g.radius);
-        let unit = unit_moments(v, t, rho, &terms.stress[k]);
-        // Rows (j, q) for the bins lo.., q = b − j + h.
-        let q0 = span.lo as usize + h - j;
-        debug_assert!(span.lo as usize + h >= j && q0 + span.count as usize <= slots);
-        let row0 = j * slots + q0;
-        let w = &weights[span.start as usize..(span.start + span.count) as usize];
-        let rows = &mut moments[row0 * STRIDE..(row0 + w.len()) * STRIDE];
-        for (row, &wq) in rows.chunks_exact_mut(STRIDE).zip(w) {
-            for (m, u) in row.iter_mut().zip(unit.iter()) {
-                *m += wq * u;
+/// `rows[q] += Σ_g weights[g][q] · units[g]` for the `window` rows of one
+/// interval: [`ACC_ROWS`] rows by [`ACC_COLS`] columns at a time, so that
+/// the accumulators stay in registers (four AVX-512 or eight AVX2 ones)
+/// while the interval's grains stream past. Per element the additions are
+/// in grain order, the same in every build.
+#[inline(always)]
+fn accumulate(units: &[[f64; STRIDE]], weights: &[f64], window: usize, rows: &mut [f64]) {
+    debug_assert!(window.is_multiple_of(ACC_ROWS) && rows.len() == window * STRIDE);
+    for (group, rows) in rows.chunks_exact_mut(ACC_ROWS * STRIDE).enumerate() {
+        let q0 = group * ACC_ROWS;
+        for col in (0..STRIDE).step_by(ACC_COLS) {
+            let mut acc = [[0.0; ACC_COLS]; ACC_ROWS];
+            for (r, a) in acc.iter_mut().enumerate() {
+                a.copy_from_slice(&rows[r * STRIDE + col..r * STRIDE + col + ACC_COLS]);
+            }
+            for (u, w) in units.iter().zip(weights.chunks_exact(window)) {
+                let u = &u[col..col + ACC_COLS];
+                let w = &w[q0..q0 + ACC_ROWS];
+                for (a, &wq) in acc.iter_mut().zip(w) {
+                    for (x, &uk) in a.iter_mut().zip(u) {
+                        *x += wq * uk;
+                    }
+                }
+            }
+            for (r, a) in acc.iter().enumerate() {
+                rows[r * STRIDE + col..r * STRIDE + col + ACC_COLS].copy_from_slice(a);
             }
         }
     }
-}
 }
 
 /// The rows of bin `b` in the interval-major layout: `(j, j·slots + q)`
@@ -716,9 +841,9 @@ fn contract_bin(
     }
 }
 
-/// The 45 moments of one grain with unit bin weight.
-#[inline]
-fn unit_moments(v: [f64; 3], t: f64, rho: f64, sigma: &[f64; 9]) -> [f64; STRIDE] {
+/// The 52 moments of one grain with unit bin weight (`chi`: `χ_g/V_g`).
+#[inline(always)]
+fn unit_moments(v: [f64; 3], t: f64, rho: f64, sigma: &[f64; 9], chi: f64) -> [f64; STRIDE] {
     let mut u = [0.0; STRIDE];
     let t2 = t * t;
     let vv = v[0] * v[0] + v[1] * v[1] + v[2] * v[2];
@@ -750,6 +875,10 @@ fn unit_moments(v: [f64; 3], t: f64, rho: f64, sigma: &[f64; 9]) -> [f64; STRIDE
         u[SY1 + i] = t * siy;
     }
     u[SV] = sv;
+    for (k, &c) in SIGMA_OTHER.iter().enumerate() {
+        u[SO + k] = sigma[c];
+    }
+    u[CHI] = chi;
     u
 }
 

@@ -70,6 +70,31 @@ crate::stats::isa::dispatched! {
     }
 }
 
+/// How many contact records ahead the contact loop prefetches.
+const PREFETCH_AHEAD: usize = 8;
+
+/// Hints the CPU to fetch the cache lines of `record` (no effect on
+/// results; a no-op off x86-64).
+#[inline(always)]
+fn prefetch<T>(record: &T) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        let p = (record as *const T).cast::<i8>();
+        for line in (0..std::mem::size_of::<T>()).step_by(64) {
+            #[allow(unsafe_code)]
+            // SAFETY: `_mm_prefetch` needs SSE, which every x86-64 CPU has
+            // (it is in the target's baseline); a prefetch never faults and
+            // reads nothing the program sees.
+            unsafe {
+                _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(line))
+            };
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = record;
+}
+
 impl GrainTerms {
     #[inline(always)]
     fn compute_impl(&mut self, grid: &Grid, frame: &Frame<'_>) {
@@ -111,7 +136,13 @@ impl GrainTerms {
                     .map(|k| k as usize)
             }
         };
-        for c in frame.contacts {
+        for (k, c) in frame.contacts.iter().enumerate() {
+            // The records stream from memory faster than the hardware
+            // prefetcher fetches them ahead: ask for both cache lines of
+            // the record PREFETCH_AHEAD places on.
+            if let Some(ahead) = frame.contacts.get(k + PREFETCH_AHEAD) {
+                prefetch(ahead);
+            }
             let (Some(a), Some(b)) = (lookup(c.i), lookup(c.j)) else {
                 self.unknown_contacts += 1;
                 continue;

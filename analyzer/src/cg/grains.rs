@@ -106,16 +106,15 @@ impl GrainTerms {
         self.unknown_contacts = 0;
         // Grain ids are usually the record indices (the simulator writes
         // them in id order); then the id → record map is the identity.
-        let identity = frame
-            .grains
-            .iter()
-            .enumerate()
-            .all(|(k, g)| g.id as usize == k);
         // Per record: 1 if free, else 0 (plates get nothing); a compact
-        // array, so the contact loop does not touch the grain records.
+        // array, so the contact loop does not touch the grain records. One
+        // pass over the records for both.
         self.free.clear();
-        self.free
-            .extend(frame.grains.iter().map(|g| u8::from(g.kind == kind::FREE)));
+        let mut identity = true;
+        for (k, g) in frame.grains.iter().enumerate() {
+            identity &= g.id as usize == k;
+            self.free.push(u8::from(g.kind == kind::FREE));
+        }
         self.index.clear();
         if !identity {
             let max_id = frame.grains.iter().map(|g| g.id).max().unwrap_or(0) as usize;

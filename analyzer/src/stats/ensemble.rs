@@ -27,7 +27,10 @@
 //! `ΣρW|v|² v_y`; `ΣW σ_iy v_i`, `ΣW t^k σ_iy (k ≤ 1)` — 45 numbers, enough
 //! for `T` (quadratic), the kinetic stress (quadratic), the kinetic part of
 //! `q_y` (cubic) and its contact part (linear). At report time `δ` is formed
-//! from the same moments and contracted with them ([`contract`]).
+//! from the same moments and contracted with them ([`contract`]). Seven
+//! plain sums share the rows (`ΣW σ_ij` for the six components other than
+//! `σ_iy`, and `ΣW χ/V`), so that one pass over the grains gives every
+//! per-bin sum of the frame: 52 numbers per (bin, interval).
 //!
 //! Numerics: within a frame the moments are plain `f64` sums of shifted
 //! (small) velocities; the run totals are Neumaier-compensated sums of the

@@ -229,6 +229,16 @@ impl Grid {
     #[inline]
     pub fn volume(&self, r: f64) -> f64 {
         if self.dim == 3 {
+            Self::volume_in::<3>(r)
+        } else {
+            Self::volume_in::<2>(r)
+        }
+    }
+
+    /// [`Grid::volume`] for a dimension fixed at compile time.
+    #[inline(always)]
+    pub fn volume_in<const DIM: u32>(r: f64) -> f64 {
+        if DIM == 3 {
             4.0 / 3.0 * std::f64::consts::PI * r * r * r
         } else {
             std::f64::consts::PI * r * r
@@ -281,7 +291,11 @@ impl Grid {
         let r2 = r * r;
         let mut first = lo;
         while first <= hi {
-            let acc = self.weight_lanes(first as f64, y, r2);
+            let acc = if self.dim == 3 {
+                self.weight_lanes::<3>(first as f64, y, r2)
+            } else {
+                self.weight_lanes::<2>(first as f64, y, r2)
+            };
             let n = (hi + 1 - first).min(WEIGHT_LANES);
             out.extend_from_slice(&acc[..n]);
             first += WEIGHT_LANES;
@@ -293,27 +307,29 @@ impl Grid {
     /// `out.len()` consecutive bins from `first` (which may lie outside the
     /// grid: such bins are virtual, with centres continuing the grid's),
     /// the same values as [`Grid::bin_weights`] gives for bins of the grid.
+    /// `DIM` is the grid's dimension, fixed at compile time.
     #[inline(always)]
-    pub fn window_weights(&self, first: i64, y: f64, r: f64, out: &mut [f64]) {
+    pub fn window_weights<const DIM: u32>(&self, first: i64, y: f64, r: f64, out: &mut [f64]) {
+        debug_assert_eq!(DIM, self.dim);
         let r2 = r * r;
         for (k, lanes) in out.chunks_mut(WEIGHT_LANES).enumerate() {
-            let acc = self.weight_lanes((first + (k * WEIGHT_LANES) as i64) as f64, y, r2);
+            let acc = self.weight_lanes::<DIM>((first + (k * WEIGHT_LANES) as i64) as f64, y, r2);
             lanes.copy_from_slice(&acc[..lanes.len()]);
         }
     }
 
     /// The weights of the [`WEIGHT_LANES`] bins `first, first + 1, …`
     /// (bin indices as `f64`) of a grain of radius² `r2` at `y`: the 11-plane
-    /// sums, lane by lane.
+    /// sums, lane by lane, in dimension `DIM`.
     #[inline(always)]
-    fn weight_lanes(&self, first: f64, y: f64, r2: f64) -> [f64; WEIGHT_LANES] {
+    fn weight_lanes<const DIM: u32>(&self, first: f64, y: f64, r2: f64) -> [f64; WEIGHT_LANES] {
         let h = self.plane_spacing;
         let mut c = [0.0; WEIGHT_LANES];
         for (q, cq) in c.iter_mut().enumerate() {
             *cq = self.y_first + (first + q as f64) * self.bin_spacing - y;
         }
         let mut acc = [0.0; WEIGHT_LANES];
-        if self.dim == 3 {
+        if DIM == 3 {
             for (i, &wk) in self.weights.iter().enumerate() {
                 let off = (i as f64 - 5.0) * h;
                 for (a, &cq) in acc.iter_mut().zip(&c) {

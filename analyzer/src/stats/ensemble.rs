@@ -685,6 +685,27 @@ fn moment_pass / moment_pass_isa(
     scratch: &mut Scratch,
     moments: &mut [f64],
 ) -> Option<u32> {
+    if grid.dim == 3 {
+        moment_pass_in::<3>(grid, frame, terms, shift, h, radius_bound, scratch, moments)
+    } else {
+        moment_pass_in::<2>(grid, frame, terms, shift, h, radius_bound, scratch, moments)
+    }
+}
+}
+
+/// [`moment_pass`] in dimension `DIM` (the grid's), fixed at compile time.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn moment_pass_in<const DIM: u32>(
+    grid: &Grid,
+    frame: &Frame<'_>,
+    terms: &GrainTerms,
+    shift: &[[f64; 3]],
+    h: usize,
+    radius_bound: f64,
+    scratch: &mut Scratch,
+    moments: &mut [f64],
+) -> Option<u32> {
     let slots = 2 * h + 1;
     let intervals = grid.n_bins - 1;
     let s = grid.bin_spacing;
@@ -751,7 +772,7 @@ fn moment_pass / moment_pass_isa(
                     g.velocity[1] - (lo[1] + t * (hi[1] - lo[1])),
                     g.velocity[2] - (lo[2] + t * (hi[2] - lo[2])),
                 ];
-                let vol = grid.volume(g.radius);
+                let vol = Grid::volume_in::<DIM>(g.radius);
                 sc.units.push(unit_moments(
                     v,
                     t,
@@ -759,7 +780,7 @@ fn moment_pass / moment_pass_isa(
                     &terms.stress[k],
                     terms.dissipation[k] / vol,
                 ));
-                grid.window_weights(
+                grid.window_weights::<DIM>(
                     first_bin,
                     y,
                     g.radius,
@@ -773,7 +794,6 @@ fn moment_pass / moment_pass_isa(
         }
     }
     None
-}
 }
 
 /// `rows[q] += Σ_g weights[g][q] · units[g]` for the `window` rows of one

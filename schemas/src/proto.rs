@@ -356,6 +356,9 @@ pub enum ProtoError {
         /// The message's.
         found: String,
     },
+    /// A message that is not valid protobuf.
+    #[error("malformed message: {0}")]
+    Malformed(String),
     /// `data` is not `count × stride` bytes.
     #[error("frame {frame}: {what}: {count} records of {stride} bytes announced, {actual} bytes present")]
     DataLength {
@@ -583,21 +586,23 @@ pub fn contact_fields() -> Vec<PackedField> {
 pub trait Packed: bytemuck::Pod {
     /// [`PackedRecords::record_type`].
     const RECORD_TYPE: &'static str;
-    /// The field description.
-    fn fields() -> Vec<PackedField>;
+    /// The field description (built once per process).
+    fn fields() -> &'static [PackedField];
 }
 
 impl Packed for GrainRecord {
     const RECORD_TYPE: &'static str = names::GRAIN_RECORD;
-    fn fields() -> Vec<PackedField> {
-        grain_fields()
+    fn fields() -> &'static [PackedField] {
+        static FIELDS: std::sync::OnceLock<Vec<PackedField>> = std::sync::OnceLock::new();
+        FIELDS.get_or_init(grain_fields)
     }
 }
 
 impl Packed for ContactRecord {
     const RECORD_TYPE: &'static str = names::CONTACT_RECORD;
-    fn fields() -> Vec<PackedField> {
-        contact_fields()
+    fn fields() -> &'static [PackedField] {
+        static FIELDS: std::sync::OnceLock<Vec<PackedField>> = std::sync::OnceLock::new();
+        FIELDS.get_or_init(contact_fields)
     }
 }
 
@@ -618,7 +623,7 @@ impl PackedRecords {
             record_type: T::RECORD_TYPE.to_string(),
             stride: size_of::<T>() as u32,
             count: records.len() as u64,
-            fields: T::fields(),
+            fields: T::fields().to_vec(),
             data: bytemuck::cast_slice(records).to_vec(),
         }
     }
@@ -643,12 +648,23 @@ impl PackedRecords {
         }
     }
 
-    /// Unpacks into `out` (cleared first; an aligned buffer the caller reuses
+    /// Unpacks into `out` (replacing its contents; an aligned buffer the caller reuses
     /// from frame to frame): the bytes are copied into `out`'s storage, so the
     /// records are correctly aligned whatever the alignment of `data`. Fails
     /// when the record type, stride or field layout is not this build's or the
     /// data length does not match.
     pub fn unpack_into<T: Packed>(&self, out: &mut Vec<T>) -> Result<(), ProtoError> {
+        self.unpack_data_into(&self.data, out)
+    }
+
+    /// [`PackedRecords::unpack_into`] with the records' bytes given apart
+    /// (`self.data` is ignored): the second half of
+    /// [`PackedRecords::decode_borrowed`].
+    pub fn unpack_data_into<T: Packed>(
+        &self,
+        data: &[u8],
+        out: &mut Vec<T>,
+    ) -> Result<(), ProtoError> {
         let what = T::RECORD_TYPE;
         let stride = size_of::<T>() as u32;
         let fields = T::fields();
@@ -656,25 +672,79 @@ impl PackedRecords {
             return Err(ProtoError::Layout {
                 frame: self.frame_index,
                 what,
-                expected: describe(what, stride, &fields),
+                expected: describe(what, stride, fields),
                 found: describe(&self.record_type, self.stride, &self.fields),
             });
         }
         let n = usize::try_from(self.count).ok();
         let expected_len = n.and_then(|n| n.checked_mul(stride as usize));
-        if expected_len != Some(self.data.len()) {
+        if expected_len != Some(data.len()) {
             return Err(ProtoError::DataLength {
                 frame: self.frame_index,
                 what,
                 count: self.count,
                 stride,
-                actual: self.data.len(),
+                actual: data.len(),
             });
         }
-        out.clear();
-        out.resize(n.unwrap_or(0), T::zeroed());
-        bytemuck::cast_slice_mut::<T, u8>(out).copy_from_slice(&self.data);
+        // Every record is overwritten below: only records beyond the
+        // buffer's current length need initialising.
+        let n = n.unwrap_or(0);
+        out.truncate(n);
+        out.resize(n, T::zeroed());
+        bytemuck::cast_slice_mut::<T, u8>(out).copy_from_slice(data);
         Ok(())
+    }
+
+    /// Decodes an encoded message without copying its records: returns the
+    /// message without `data` and the bytes of `data` as a slice of
+    /// `encoded` (protobuf's rule for a field given twice holds: the last
+    /// one counts). The other fields are decoded by prost.
+    /// [`ProtoError::Malformed`] for input that is not valid protobuf.
+    pub fn decode_borrowed(encoded: &[u8]) -> Result<(Self, &[u8]), ProtoError> {
+        use prost::encoding::{decode_varint, WireType};
+        use prost::Message;
+        let mut head = Vec::with_capacity(256);
+        let mut data: &[u8] = &[];
+        let mut rest = encoded;
+        while !rest.is_empty() {
+            let start = rest;
+            let malformed = |e: prost::DecodeError| ProtoError::Malformed(e.to_string());
+            let key = decode_varint(&mut rest).map_err(malformed)?;
+            let wire = WireType::try_from(key & 7)
+                .map_err(|_| ProtoError::Malformed(format!("invalid wire type {}", key & 7)))?;
+            let take = |rest: &mut &[u8], n: u64| -> Result<(), ProtoError> {
+                let n = usize::try_from(n)
+                    .ok()
+                    .filter(|&n| n <= rest.len())
+                    .ok_or_else(|| ProtoError::Malformed("buffer underflow".into()))?;
+                *rest = &rest[n..];
+                Ok(())
+            };
+            match wire {
+                WireType::Varint => {
+                    decode_varint(&mut rest).map_err(malformed)?;
+                }
+                WireType::SixtyFourBit => take(&mut rest, 8)?,
+                WireType::ThirtyTwoBit => take(&mut rest, 4)?,
+                WireType::LengthDelimited => {
+                    let n = decode_varint(&mut rest).map_err(malformed)?;
+                    let body = rest;
+                    take(&mut rest, n)?;
+                    if key >> 3 == 7 {
+                        data = &body[..body.len() - rest.len()];
+                        continue;
+                    }
+                }
+                WireType::StartGroup | WireType::EndGroup => {
+                    return Err(ProtoError::Malformed("unexpected group".into()));
+                }
+            }
+            head.extend_from_slice(&start[..start.len() - rest.len()]);
+        }
+        let message =
+            Self::decode(head.as_slice()).map_err(|e| ProtoError::Malformed(e.to_string()))?;
+        Ok((message, data))
     }
 }
 
@@ -707,6 +777,58 @@ mod encode_tests {
         let mut ours = Vec::new();
         PackedRecords::encode_packed(1, 2, &contacts, &mut ours);
         assert_eq!(ours, PackedRecords::pack(1, 2, &contacts).encode_to_vec());
+    }
+
+    #[test]
+    fn borrowed_decode_equals_prost_s_decode() {
+        // Independent reference: prost's decode of the whole message, then
+        // unpack_into; the borrowed route must give the same message and
+        // records, with `data` pointing into the encoded bytes.
+        let grains: Vec<GrainRecord> = (0..7)
+            .map(|i| GrainRecord {
+                id: i,
+                mass: 1.5 * i as f64,
+                velocity: [0.25, -(i as f64), 1e-9],
+                ..Default::default()
+            })
+            .collect();
+        for n in [0, 1, 7] {
+            let bytes = PackedRecords::pack(9, 900, &grains[..n]).encode_to_vec();
+            let full = PackedRecords::decode(bytes.as_slice()).unwrap();
+            let (head, data) = PackedRecords::decode_borrowed(&bytes).unwrap();
+            assert_eq!(
+                head,
+                PackedRecords {
+                    data: Vec::new(),
+                    ..full.clone()
+                }
+            );
+            assert_eq!(data, full.data.as_slice());
+            if n > 0 {
+                let inside = bytes.as_ptr_range();
+                assert!(inside.contains(&data.as_ptr()), "{n} records: not borrowed");
+            }
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            full.unpack_into::<GrainRecord>(&mut a).unwrap();
+            head.unpack_data_into::<GrainRecord>(data, &mut b).unwrap();
+            assert_eq!(a, b);
+        }
+        // A repeated `data` field: the last one counts, as for prost.
+        let mut twice = PackedRecords::pack(1, 1, &grains[..1]).encode_to_vec();
+        twice.extend(PackedRecords::pack(1, 1, &grains[1..2]).encode_to_vec());
+        let full = PackedRecords::decode(twice.as_slice()).unwrap();
+        let (_, data) = PackedRecords::decode_borrowed(&twice).unwrap();
+        assert_eq!(data, full.data.as_slice());
+        // Truncated input is an error, never a panic, at every cut.
+        let bytes = PackedRecords::pack(3, 30, &grains).encode_to_vec();
+        for cut in 1..bytes.len() {
+            let ours = PackedRecords::decode_borrowed(&bytes[..cut]);
+            let prost = PackedRecords::decode(&bytes[..cut]);
+            assert_eq!(ours.is_err(), prost.is_err(), "cut at {cut}");
+            if let Err(e) = ours {
+                assert!(matches!(e, ProtoError::Malformed(_)), "cut at {cut}: {e}");
+            }
+        }
     }
 }
 

@@ -87,7 +87,7 @@ pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
     };
     let mut channels: Vec<ChannelInfo> = Vec::new();
     let mut parts: Option<(u64, u8)> = None;
-    let corrupt = |topic: &str, e: prost::DecodeError| {
+    let corrupt = |topic: &str, e: &dyn std::fmt::Display| {
         anyhow!("{}: corrupted message on {topic}: {e}", path.display())
     };
     let end = read_recording(path, |item| {
@@ -123,7 +123,7 @@ pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
                 }
                 match topic {
                     topics::HEADER => {
-                        let h = proto::FrameHeader::decode(data).map_err(|e| corrupt(topic, e))?;
+                        let h = proto::FrameHeader::decode(data).map_err(|e| corrupt(topic, &e))?;
                         if r.schema_version.is_none() {
                             r.schema_version = Some(h.schema_version);
                         }
@@ -137,7 +137,8 @@ pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
                         r.grains = h.grain_count;
                     }
                     topics::GRAINS | topics::CONTACTS => {
-                        let p = PackedRecords::decode(data).map_err(|e| corrupt(topic, e))?;
+                        let (p, _) =
+                            PackedRecords::decode_borrowed(data).map_err(|e| corrupt(topic, &e))?;
                         if let Some((idx, bits)) = parts.as_mut() {
                             if *idx == p.frame_index {
                                 *bits |= if topic == topics::GRAINS { 1 } else { 2 };

@@ -10,9 +10,11 @@
 //! reassembled from their header, grain and contact messages (joined by
 //! `frame_index`) and handed over, with the thermo records, in recorded order,
 //! which is the order the recording source delivered them. The records are
-//! unpacked by copying the message bytes into reusable `Vec<GrainRecord>` /
-//! `Vec<ContactRecord>` buffers (so they are correctly aligned whatever the
-//! alignment of the message data) and lent to the consumer as slices.
+//! decoded without copying their bytes ([`PackedRecords::decode_borrowed`])
+//! and unpacked by one copy of the message bytes into reusable
+//! `Vec<GrainRecord>` / `Vec<ContactRecord>` buffers (so they are correctly
+//! aligned whatever the alignment of the message data), lent to the consumer
+//! as slices.
 //!
 //! Ending: [`End::EndOfFile`] with `complete: true` for a finalised file; a
 //! truncated file (no summary: the recorder was killed, a copy cut short)
@@ -193,7 +195,9 @@ impl FrameSource for ReplaySource {
                     });
                 }
                 topics::GRAINS | topics::CONTACTS => {
-                    let p: PackedRecords = decode(&path, topic, data)?;
+                    let (p, records) = PackedRecords::decode_borrowed(data).map_err(|e| {
+                        anyhow!("{}: corrupted message on {topic}: {e}", path.display())
+                    })?;
                     let Some(pend) = pending
                         .as_mut()
                         .filter(|q| q.header.frame_index == p.frame_index)
@@ -204,10 +208,10 @@ impl FrameSource for ReplaySource {
                     };
                     let r = if topic == topics::GRAINS {
                         pend.grains = true;
-                        p.unpack_into(&mut grains)
+                        p.unpack_data_into(records, &mut grains)
                     } else {
                         pend.contacts = true;
-                        p.unpack_into(&mut contacts)
+                        p.unpack_data_into(records, &mut contacts)
                     };
                     r.map_err(|e| anyhow!("{}: {e}", path.display()))?;
                     if pend.grains && pend.contacts {

@@ -99,10 +99,10 @@ use crate::stats::steady::{
 use crate::stats::Neumaier;
 use grainflow_schemas::records::kind;
 use grainflow_schemas::ThermoRecord;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 /// When frames start to enter the ensemble.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum StartPolicy {
     /// Once the flow is steady (SPEC §7).
@@ -134,8 +134,8 @@ impl std::str::FromStr for StartPolicy {
 }
 
 /// Convergence targets on relative standard errors.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case", default)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub struct Targets {
     /// On `se(μ_bulk)/|μ_bulk|` (default 0.05).
     pub rel_err_mu: f64,
@@ -160,8 +160,8 @@ impl Default for Targets {
 }
 
 /// Settings of an [`Analysis`].
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case", default)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub struct Settings {
     /// Fluctuation definition (default ensemble).
     pub fluctuation: Fluctuation,

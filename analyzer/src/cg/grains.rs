@@ -55,12 +55,7 @@ impl GrainTerms {
 
     /// Computes the terms of `frame`.
     pub fn compute(&mut self, grid: &Grid, frame: &Frame<'_>) {
-        compute_isa(
-            self.isa.unwrap_or_else(Isa::detect_cached),
-            self,
-            grid,
-            frame,
-        );
+        compute_isa(self.isa(), self, grid, frame);
     }
 }
 

@@ -3,8 +3,8 @@
 //! The grain passes of [`crate::stats::ensemble::Ensemble::process`] are
 //! plain Rust; [`dispatched!`] runs them inside a function compiled for
 //! AVX-512 or AVX2 when the CPU has it (detected once per run), so the
-//! compiler vectorises the bin weights and the scaled-row updates eight or
-//! four doubles wide instead of two. The arithmetic
+//! compiler vectorises the bin weights and the register-blocked moment
+//! accumulation eight or four doubles wide instead of two. The arithmetic
 //! is the same element-wise IEEE operations in the same order (Rust never
 //! contracts `a * b + c` into a fused multiply-add, and no float reduction
 //! is reordered), so both paths give bit-identical results; a unit test of
@@ -114,16 +114,15 @@ macro_rules! dispatched {
                     $inner($($arg),*)
                 }
                 match isa {
-                    $crate::stats::isa::Isa::Avx512 if std::is_x86_feature_detected!("avx512f")
-                        && std::is_x86_feature_detected!("avx2") => {
+                    $crate::stats::isa::Isa::Avx512 if isa.supported() => {
                         #[allow(unsafe_code)]
                         // SAFETY: calling a `#[target_feature(enable =
                         // "avx512f,avx2")]` function is sound when the CPU
-                        // supports both, checked just above (cached atomic
-                        // loads).
+                        // supports both, which `Isa::supported` checked just
+                        // above (cached atomic loads).
                         return unsafe { avx512($($arg),*) };
                     }
-                    $crate::stats::isa::Isa::Avx2 if std::is_x86_feature_detected!("avx2") => {
+                    $crate::stats::isa::Isa::Avx2 if isa.supported() => {
                         #[allow(unsafe_code)]
                         // SAFETY: as above, for AVX2.
                         return unsafe { avx2($($arg),*) };

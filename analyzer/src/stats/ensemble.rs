@@ -286,8 +286,10 @@ impl Ensemble {
     /// radius of the first frame (grains up to twice it are accepted).
     pub fn new(grid: Grid, max_radius: f64) -> Self {
         let radius_bound = (2.0 * max_radius).max(grid.mean_diameter);
+        // + 3: the moment pass's window of a grain of radius up to the bound
+        // ends at most three slots past its reach (see `moment_pass_in`).
         let half_band =
-            ((grid.mean_diameter + radius_bound) / grid.bin_spacing).ceil() as usize + 2;
+            ((grid.mean_diameter + radius_bound) / grid.bin_spacing).ceil() as usize + 3;
         let n = grid.n_bins;
         let slots = 2 * half_band + 1;
         let rows = (n - 1) * slots;
@@ -747,11 +749,11 @@ fn moment_pass_in<const DIM: u32>(
         }
         // A grain of interval j reaches the bins j − f ..= j + 1 + f,
         // f = ⌊(d̄ + r)/s⌋: 2f + 2 rows, rounded up to whole accumulator
-        // blocks (at most 2f + 4 ≤ 2h rows from slot h − f, since
-        // r ≤ radius_bound gives f ≤ h − 2).
+        // blocks, so at most 2f + 4 rows from slot h − f, the last being
+        // h + f + 3 ≤ 2h since r ≤ radius_bound gives f ≤ h − 3.
         let f = ((grid.mean_diameter + r_max) / s) as usize;
         let window = (2 * f + 2).next_multiple_of(ACC_ROWS);
-        debug_assert!(f + 2 <= h);
+        debug_assert!(f + 3 <= h);
         for j in 0..intervals {
             let (a, b) = (sc.start[j] as usize, sc.start[j + 1] as usize);
             if a == b {

@@ -1094,6 +1094,36 @@ impl TwoPass {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use grainflow_schemas::{FrameHeader, GrainRecord};
+
+    #[test]
+    fn a_grain_at_the_radius_bound_in_the_last_interval_fits_the_rows() {
+        // Regression: d̄ = 1, s = d̄/2, bound 2 × 0.5 = 1, so a grain of
+        // radius 1 has (d̄ + r)/s = 4, even: its window of 12 rows ended one
+        // row past the last interval's slots (a slice panic).
+        let grid = Grid::new(3, 1.0, 0.5, 0.0, 4.0, 16.0, true).unwrap();
+        let top = grid.bin_centre(grid.n_bins - 1);
+        let mut e = Ensemble::new(grid, 0.5);
+        let grain = |id: u32, y: f64, r: f64| GrainRecord {
+            id,
+            kind: kind::FREE,
+            radius: r,
+            mass: 1.0,
+            position: [0.0, y, 0.0],
+            velocity: [1.0, 0.0, 0.0],
+            ..Default::default()
+        };
+        let grains = [grain(0, 2.0, 0.5), grain(1, top - 0.01, 1.0)];
+        let header = FrameHeader::default();
+        let frame = Frame {
+            header: &header,
+            grains: &grains,
+            contacts: &[],
+        };
+        let p = e.process(&frame, true).unwrap();
+        assert!(p.iter().all(|b| b.packing_fraction.is_finite()));
+        assert!(p.iter().any(|b| b.packing_fraction > 0.0));
+    }
 
     #[test]
     fn empty_nodes_take_the_nearest_filled_node_lower_on_a_tie() {

@@ -39,7 +39,7 @@ use grainflow_schemas::records::kind;
 pub const PLANES_PER_BIN: usize = 11;
 /// Plane spacing in units of `d̄`.
 pub const PLANE_SPACING: f64 = 0.2;
-/// Bins whose weights [`Grid::bin_weights`] computes together (one
+/// Bins whose weights [`Grid::window_weights`] computes together (one
 /// AVX-512 vector of doubles).
 pub const WEIGHT_LANES: usize = 8;
 /// Default bin spacing in units of `d̄`.
@@ -108,13 +108,6 @@ pub struct Grid {
 #[inline(always)]
 fn floor_index(x: f64) -> usize {
     x as i32 as usize
-}
-
-/// `⌈x⌉` of `x ∈ [0, 2³¹)` as an index, branch-free.
-#[inline(always)]
-fn ceil_index(x: f64) -> usize {
-    let i = x as i32;
-    (i + i32::from((i as f64) < x)) as usize
 }
 
 impl Grid {
@@ -259,55 +252,18 @@ impl Grid {
         }
     }
 
-    /// The bin weights `W_gb` of a grain of radius `r` at height `y`:
-    /// appends the weights of the consecutive bins `lo..lo + count` (those
-    /// whose 11 planes can reach the grain; a weight may be 0 when the grain
-    /// falls between planes) to `out` and returns `(lo, count)`.
+    /// The bin weights `W_gb` of a grain of radius `r` at height `y` for the
+    /// `out.len()` consecutive bins from `first` (which may lie outside the
+    /// grid: such bins are virtual, with centres continuing the grid's); 0
+    /// for a bin whose planes miss the grain. `DIM` is the grid's
+    /// dimension, fixed at compile time.
     ///
     /// The bins are taken [`WEIGHT_LANES`] at a time and each weight is the
     /// 11-plane sum `Σ_k w_k S_g(y_b + k h)` with the slice size written
     /// branch-free (`max(r² − d², 0)`, times `π` in 3D, `2√·` in 2D), so the
     /// compiler evaluates all lanes of a window in one vector (eight bins in
-    /// one AVX-512 register, which covers every bin a grain of radius up to
-    /// `0.75 d̄` reaches at the default spacing). The same code, in the same
-    /// order, runs in every instruction-set build.
-    #[inline(always)]
-    pub fn bin_weights(&self, y: f64, r: f64, out: &mut Vec<f64>) -> (usize, usize) {
-        let reach = self.mean_diameter + r;
-        let s = self.bin_spacing;
-        let x_lo = (y - reach - self.y_first) / s;
-        let x_hi = (y + reach - self.y_first) / s;
-        if !(x_lo.is_finite() && x_hi.is_finite()) || x_hi < 0.0 {
-            return (0, 0);
-        }
-        // The grid has at most 10⁶ bins, so the clamped values fit i32.
-        let top = (self.n_bins - 1) as f64;
-        let lo = ceil_index(x_lo.clamp(0.0, top + 1.0));
-        let hi = floor_index(x_hi.min(top));
-        if hi < lo {
-            return (lo, 0);
-        }
-        let count = hi + 1 - lo;
-        let r2 = r * r;
-        let mut first = lo;
-        while first <= hi {
-            let acc = if self.dim == 3 {
-                self.weight_lanes::<3>(first as f64, y, r2)
-            } else {
-                self.weight_lanes::<2>(first as f64, y, r2)
-            };
-            let n = (hi + 1 - first).min(WEIGHT_LANES);
-            out.extend_from_slice(&acc[..n]);
-            first += WEIGHT_LANES;
-        }
-        (lo, count)
-    }
-
-    /// The bin weights of a grain of radius `r` at height `y` for the
-    /// `out.len()` consecutive bins from `first` (which may lie outside the
-    /// grid: such bins are virtual, with centres continuing the grid's),
-    /// the same values as [`Grid::bin_weights`] gives for bins of the grid.
-    /// `DIM` is the grid's dimension, fixed at compile time.
+    /// one AVX-512 register). The same code, in the same order, runs in
+    /// every instruction-set build.
     #[inline(always)]
     pub fn window_weights<const DIM: u32>(&self, first: i64, y: f64, r: f64, out: &mut [f64]) {
         debug_assert_eq!(DIM, self.dim);
@@ -353,7 +309,7 @@ impl Grid {
     }
 
     /// The direct 11-plane sum of one bin weight (the reference of
-    /// [`Grid::bin_weights`]).
+    /// [`Grid::window_weights`]).
     pub fn bin_weight_direct(&self, b: usize, y: f64, r: f64) -> f64 {
         let yb = self.bin_centre(b);
         let mut w = 0.0;
@@ -383,6 +339,13 @@ impl Grid {
     #[inline(always)]
     pub fn interpolate(&self, nodes: &[[f64; 3]], y: f64) -> [f64; 3] {
         let (j, t) = self.interval(y);
+        Self::interpolate_at(nodes, j, t)
+    }
+
+    /// A profile given on the bin centres evaluated in interval `j` at
+    /// fraction `t` (the hat basis, [`Grid::interval`]'s output).
+    #[inline(always)]
+    pub fn interpolate_at(nodes: &[[f64; 3]], j: usize, t: f64) -> [f64; 3] {
         let (a, b) = (nodes[j], nodes[j + 1]);
         [
             a[0] + t * (b[0] - a[0]),
@@ -419,6 +382,17 @@ mod tests {
         assert!((u[0] - 3.6).abs() < 1e-12, "{u:?}");
     }
 
+    /// Every bin's weight by [`Grid::window_weights`] over the whole grid.
+    fn all_weights(g: &Grid, y: f64, r: f64) -> Vec<f64> {
+        let mut out = vec![0.0; g.n_bins];
+        if g.dim == 3 {
+            g.window_weights::<3>(0, y, r, &mut out);
+        } else {
+            g.window_weights::<2>(0, y, r, &mut out);
+        }
+        out
+    }
+
     #[test]
     fn vector_bin_weights_equal_the_direct_plane_sums() {
         // Independent reference: the 11-plane sum of slice sizes, bin by
@@ -427,21 +401,14 @@ mod tests {
         let mut rng = crate::test_rng::Rng(11);
         for dim in [2, 3] {
             let g = Grid::new(dim, 1.0, 0.5, 0.0, 10.0, 1.0, true).unwrap();
-            let mut out = Vec::new();
             for _ in 0..2000 {
                 let y = -2.0 + 14.0 * rng.uniform();
                 let r = 0.05 + 0.9 * rng.uniform();
-                out.clear();
-                let (lo, count) = g.bin_weights(y, r, &mut out);
-                assert_eq!(out.len(), count);
+                let out = all_weights(&g, y, r);
                 let scale = g.slice_size(r, 0.0);
                 for b in 0..g.n_bins {
                     let direct = g.bin_weight_direct(b, y, r);
-                    let fast = if (lo..lo + count).contains(&b) {
-                        out[b - lo]
-                    } else {
-                        0.0
-                    };
+                    let fast = out[b];
                     assert!(
                         (fast - direct).abs() <= 1e-12 * scale,
                         "dim {dim} y {y} r {r} bin {b}: {fast} vs {direct}"
@@ -460,11 +427,9 @@ mod tests {
             let r = 0.5;
             let m = 400;
             let mut mean = 0.0;
-            let mut out = Vec::new();
             for i in 0..m {
                 let y = 4.0 + g.bin_spacing * i as f64 / m as f64;
-                out.clear();
-                g.bin_weights(y, r, &mut out);
+                let out = all_weights(&g, y, r);
                 let s: f64 = out.iter().map(|&w| w * g.bin_spacing).sum();
                 assert!((s / g.volume(r) - 1.0).abs() < 0.05, "dim {dim} {s}");
                 mean += s / m as f64;

@@ -17,8 +17,9 @@
 //! The ensemble mean is not known while streaming, but it is a combination of
 //! the hat functions, so every fluctuation moment expands into raw moments
 //! weighted by polynomials in the grain's interval fraction `t`. Velocities
-//! are first shifted by a reference profile `R(y)` (the first accepted
-//! frame's own profile, in the same basis): `v_g = u_g − R(y_g)`, so with
+//! are first shifted by a reference profile `R(y)` (the shift the first
+//! accepted frame used, in the same basis; see [`Ensemble`]):
+//! `v_g = u_g − R(y_g)`, so with
 //! `δ_b = ⟨u⟩_b − R_b`, `u'_g = v_g − a − t b` where, for the grain's
 //! interval `j`, `a = δ_j`, `b = δ_{j+1} − δ_j`. Per bin `B` and interval `j`
 //! the accumulator holds, with `W = W_gB` and `ρ = m_g/V_g`,
@@ -33,8 +34,9 @@
 //! per-bin sum of the frame: 52 numbers per (bin, interval).
 //!
 //! Numerics: within a frame the moments are plain `f64` sums of shifted
-//! (small) velocities; the run totals are Neumaier-compensated sums of the
-//! frame totals, so the result does not degrade with the number of frames or
+//! (small) velocities, summed plainly over blocks of [`FOLD_EVERY`] frames;
+//! the run totals are Neumaier-compensated sums of those block totals, so
+//! the result does not degrade with the number of frames or
 //! with the size of the mean velocity relative to the fluctuations.
 //! [`TwoPass`] is the straightforward two-pass reference used by the tests.
 //!
@@ -227,6 +229,8 @@ const FOLD_EVERY: u32 = 32;
 struct Scratch {
     /// Interval of each record of a chunk (`u32::MAX`: not a free grain).
     key: Vec<u32>,
+    /// Interval fraction `t` of each record of a chunk.
+    t: Vec<f64>,
     /// Start of each interval's grains in `order`.
     start: Vec<u32>,
     /// Next free place of each interval in `order`.
@@ -368,7 +372,7 @@ impl Ensemble {
         };
         let mut any = false;
         for pass in 0..=usize::from(first_pass) {
-            if let Some(id) = moment_pass_isa(
+            if let Some((id, radius)) = moment_pass_isa(
                 isa,
                 grid,
                 frame,
@@ -379,15 +383,10 @@ impl Ensemble {
                 &mut self.scratch,
                 &mut self.frame_moments,
             ) {
-                let g = frame
-                    .grains
-                    .iter()
-                    .find(|g| g.id == id)
-                    .expect("named grain");
                 return Err(EnsembleError::RadiusTooLarge {
                     frame: frame.header.frame_index,
                     id,
-                    radius: g.radius,
+                    radius,
                     bound: self.radius_bound,
                 });
             }
@@ -417,7 +416,9 @@ impl Ensemble {
                 None => self.previous_profile = Some(self.frame_profile.clone()),
             }
         } else {
-            // No grain in any bin: no moments (not the last frame's).
+            // No grain in any bin: the frame adds no moments (cleared, so
+            // that not even 0 · ∞ from a non-finite record far outside the
+            // bins reaches the totals).
             self.frame_moments.iter_mut().for_each(|x| *x = 0.0);
         }
         // Frame-mode contraction: δ = frame profile − shift.
@@ -675,8 +676,8 @@ dispatched! {
 /// interval (a counting sort); the grains of one interval share a window of
 /// consecutive rows, wide enough for the chunk's largest grain, and are
 /// added by [`accumulate`] with the accumulators in registers. Returns the
-/// id of a free grain over the radius bound, if any (the rows are then
-/// unusable).
+/// id and radius of a free grain over the radius bound, if any (the rows are
+/// then unusable).
 fn moment_pass / moment_pass_isa(
     grid: &Grid,
     frame: &Frame<'_>,
@@ -686,7 +687,7 @@ fn moment_pass / moment_pass_isa(
     radius_bound: f64,
     scratch: &mut Scratch,
     moments: &mut [f64],
-) -> Option<u32> {
+) -> Option<(u32, f64)> {
     if grid.dim == 3 {
         moment_pass_in::<3>(grid, frame, terms, shift, h, radius_bound, scratch, moments)
     } else {
@@ -707,7 +708,7 @@ fn moment_pass_in<const DIM: u32>(
     radius_bound: f64,
     scratch: &mut Scratch,
     moments: &mut [f64],
-) -> Option<u32> {
+) -> Option<(u32, f64)> {
     let slots = 2 * h + 1;
     let intervals = grid.n_bins - 1;
     let s = grid.bin_spacing;
@@ -716,19 +717,22 @@ fn moment_pass_in<const DIM: u32>(
     for (c, chunk) in frame.grains.chunks(CHUNK).enumerate() {
         let base = c * CHUNK;
         sc.key.clear();
+        sc.t.clear();
         sc.start.clear();
         sc.start.resize(intervals + 1, 0);
         let mut r_max: f64 = 0.0;
         for g in chunk {
             let key = if g.kind == kind::FREE && g.radius > 0.0 {
                 if g.radius > radius_bound {
-                    return Some(g.id);
+                    return Some((g.id, g.radius));
                 }
                 r_max = r_max.max(g.radius);
-                let (j, _) = grid.interval(g.position[1]);
+                let (j, t) = grid.interval(g.position[1]);
                 sc.start[j + 1] += 1;
+                sc.t.push(t);
                 j as u32
             } else {
+                sc.t.push(0.0);
                 u32::MAX
             };
             sc.key.push(key);
@@ -767,12 +771,12 @@ fn moment_pass_in<const DIM: u32>(
                 let g = &chunk[i as usize];
                 let k = base + i as usize;
                 let y = g.position[1];
-                let (_, t) = grid.interval(y);
-                let (lo, hi) = (shift[j], shift[j + 1]);
+                let t = sc.t[i as usize];
+                let r = Grid::interpolate_at(shift, j, t);
                 let v = [
-                    g.velocity[0] - (lo[0] + t * (hi[0] - lo[0])),
-                    g.velocity[1] - (lo[1] + t * (hi[1] - lo[1])),
-                    g.velocity[2] - (lo[2] + t * (hi[2] - lo[2])),
+                    g.velocity[0] - r[0],
+                    g.velocity[1] - r[1],
+                    g.velocity[2] - r[2],
                 ];
                 let vol = Grid::volume_in::<DIM>(g.radius);
                 sc.units.push(unit_moments(
@@ -908,7 +912,7 @@ fn unit_moments(v: [f64; 3], t: f64, rho: f64, sigma: &[f64; 9], chi: f64) -> [f
 }
 
 /// Every bin's weight by the direct 11-plane sum (the reference's own
-/// route, independent of [`Grid::bin_weights`]).
+/// route, independent of [`Grid::window_weights`]).
 fn direct_weights(grid: &Grid, y: f64, r: f64, out: &mut Vec<(u32, f64)>) {
     out.clear();
     for b in 0..grid.n_bins {

@@ -47,8 +47,9 @@
 //! number of frames are reported with the ensemble values.
 //!
 //! Per bin (`*_se` in the profiles), from the accepted frames' own profiles:
-//! - the fields `φ`, `u_x`, `T`, `p`, `σ_xy`, `σ_yy`, `q_y` and its two parts,
-//!   `χ`, and `P`, `D`, `R`: the blocking error of the frame values;
+//! - the fields `φ`, `u` (3), `T`, `p`, `σ`, `σ^con`, `σ^kin` (9 each), `q_y`
+//!   and its two parts, `χ`, and `P`, `D`, `R`: the blocking error of the
+//!   frame values;
 //! - the ratios `μ`, `α`, `κ`, `I`, `Θ`, `g d̄/√T`, `𝒳`, `𝒦`, `|dT/dy| d̄/T`:
 //!   the delta-method error of the ratio of the ensemble inputs. The inputs
 //!   `q_y`, `dT/dy`, `T`, `p`, `χ`, `D`, `γ̇`, `σ_xy`, `ρ` of each frame are
@@ -100,6 +101,14 @@ use crate::stats::Neumaier;
 use grainflow_schemas::records::kind;
 use grainflow_schemas::ThermoRecord;
 use serde::Serialize;
+
+/// Indices of the bulk series of the accepted frames.
+const BULK_PHI: usize = 0;
+const BULK_MU: usize = 1;
+const BULK_I: usize = 2;
+const BULK_THETA: usize = 3;
+const BULK_T: usize = 4;
+const BULK_RESIDUAL: usize = 5;
 
 /// When frames start to enter the ensemble.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -409,8 +418,23 @@ pub struct Report {
     pub end: Option<String>,
 }
 
-/// Per-bin series block-averaged one by one: φ, u (3), T, p, σ (9), σ^con (9), σ^kin
-/// (9), q_y, its contact and kinetic parts, χ, P, D, R.
+/// Per-bin series block-averaged one by one, at these offsets: φ, u (3), T,
+/// p, σ (9), σ^con (9), σ^kin (9), q_y, its contact and kinetic parts, χ, P,
+/// D, R.
+const S_PHI: usize = 0;
+const S_VELOCITY: usize = 1;
+const S_TEMPERATURE: usize = 4;
+const S_PRESSURE: usize = 5;
+const S_STRESS: usize = 6;
+const S_CONTACT: usize = 15;
+const S_KINETIC: usize = 24;
+const S_FLUX: usize = 33;
+const S_FLUX_CONTACT: usize = 34;
+const S_FLUX_KINETIC: usize = 35;
+const S_DISSIPATION: usize = 36;
+const S_PRODUCTION: usize = 37;
+const S_DIFFUSION: usize = 38;
+const S_RESIDUAL: usize = 39;
 const BIN_SERIES: usize = 40;
 
 /// The inputs of the derived ratios, blocked together per bin
@@ -478,6 +502,7 @@ pub struct Analysis {
     homogeneous: bool,
     dim: u32,
     last_step: Option<u64>,
+    /// Bulk φ, μ, I, Θ, T, R of the accepted frames (indices `BULK_*`).
     bulk_series: [BlockAverager; 6],
     bin_series: Vec<[BlockAverager; BIN_SERIES]>,
     bin_inputs: Vec<BlockCovariance<INPUTS>>,
@@ -703,6 +728,7 @@ impl Analysis {
         self.plate_force_x.add(frame.header.bottom_force[0]);
         self.plate_force_y.add(frame.header.top_force[1]);
         let bv = bulk_values(&profile, grid.mean_diameter);
+        // In the order of the `BULK_*` indices.
         for (s, x) in self.bulk_series.iter_mut().zip([
             bv.phi,
             bv.mu,
@@ -739,24 +765,24 @@ impl Analysis {
         }
         for (series, b) in self.bin_series.iter_mut().zip(&profile) {
             let mut values = [None; BIN_SERIES];
-            values[0] = Some(b.packing_fraction);
+            values[S_PHI] = Some(b.packing_fraction);
             for i in 0..3 {
-                values[1 + i] = b.velocity[i].get();
+                values[S_VELOCITY + i] = b.velocity[i].get();
             }
-            values[4] = b.granular_temperature.get();
-            values[5] = Some(b.pressure);
+            values[S_TEMPERATURE] = b.granular_temperature.get();
+            values[S_PRESSURE] = Some(b.pressure);
             for i in 0..9 {
-                values[6 + i] = Some(b.stress[i]);
-                values[15 + i] = Some(b.contact_stress[i]);
-                values[24 + i] = Some(b.kinetic_stress[i]);
+                values[S_STRESS + i] = Some(b.stress[i]);
+                values[S_CONTACT + i] = Some(b.contact_stress[i]);
+                values[S_KINETIC + i] = Some(b.kinetic_stress[i]);
             }
-            values[33] = Some(b.energy_flux);
-            values[34] = Some(b.energy_flux_contact);
-            values[35] = Some(b.energy_flux_kinetic);
-            values[36] = Some(b.dissipation);
-            values[37] = b.production.get();
-            values[38] = b.diffusion.get();
-            values[39] = b.residual.get();
+            values[S_FLUX] = Some(b.energy_flux);
+            values[S_FLUX_CONTACT] = Some(b.energy_flux_contact);
+            values[S_FLUX_KINETIC] = Some(b.energy_flux_kinetic);
+            values[S_DISSIPATION] = Some(b.dissipation);
+            values[S_PRODUCTION] = b.production.get();
+            values[S_DIFFUSION] = b.diffusion.get();
+            values[S_RESIDUAL] = b.residual.get();
             for (s, x) in series.iter_mut().zip(values) {
                 if let Some(x) = x {
                     s.push(x);
@@ -803,21 +829,17 @@ impl Analysis {
         (work / dt, diss / dt)
     }
 
-    /// Whether bulk `μ`, `T` and the residual meet their targets.
+    /// Whether bulk `μ`, `T` and the residual meet their error targets and
+    /// the run is stationary.
     ///
     /// Called on every frame by `--stop-when-converged`: the conditions that
     /// need no ensemble profile (stationarity, error bars available) are
     /// tested first, and the profile is built only when they hold.
     pub fn is_converged(&self) -> bool {
-        let z = self.settings.targets.drift_z;
-        let stationary = self
-            .drift_series
-            .iter()
-            .all(|s| s.drift().is_some_and(|d| d.z.abs() < z));
-        let errors = [1, 4, 5]
+        let errors = [BULK_MU, BULK_T, BULK_RESIDUAL]
             .iter()
             .all(|&i| self.bulk_series[i].std_error().is_some());
-        if !(stationary && errors) {
+        if !(self.is_stationary() && errors) {
             return false;
         }
         let d = self.grid().map_or(1.0, |g| g.mean_diameter);
@@ -835,20 +857,30 @@ impl Analysis {
             .unwrap_or_default()
     }
 
+    /// The stationarity test of `converged`: every drift series (bulk μ, T,
+    /// R) has a drift estimate with `|z|` under `--drift-z`.
+    fn is_stationary(&self) -> bool {
+        let z = self.settings.targets.drift_z;
+        self.drift_series
+            .iter()
+            .all(|s| s.drift().is_some_and(|d| d.is_stationary(z)))
+    }
+
     fn report_convergence(&self, bv: &BulkValues) -> Convergence {
         let rel = |se: Option<f64>, v: Option<f64>| {
             se.zip(v.filter(|v| *v != 0.0)).map(|(s, v)| s / v.abs())
         };
         let t = self.settings.targets;
-        let rel_err_mu = rel(self.bulk_series[1].std_error(), bv.mu);
-        let rel_err_t = rel(self.bulk_series[4].std_error(), bv.temperature);
-        let rel_err_residual = rel(self.bulk_series[5].std_error(), bv.dissipation);
+        let s = &self.bulk_series;
+        let rel_err_mu = rel(s[BULK_MU].std_error(), bv.mu);
+        let rel_err_t = rel(s[BULK_T].std_error(), bv.temperature);
+        let rel_err_residual = rel(s[BULK_RESIDUAL].std_error(), bv.dissipation);
         let under = |x: Option<f64>, target: f64| x.is_some_and(|x| x < target);
         let mu = under(rel_err_mu, t.rel_err_mu);
         let temperature = under(rel_err_t, t.rel_err_t);
         let residual = under(rel_err_residual, t.rel_err_residual);
         let z = self.drift_series.each_ref().map(|s| s.drift().map(|d| d.z));
-        let stationary = z.iter().all(|z| z.is_some_and(|z| z.abs() < t.drift_z));
+        let stationary = self.is_stationary();
         let finite = |z: Option<f64>| z.filter(|z| z.is_finite());
         Convergence {
             rel_err_mu,
@@ -882,12 +914,12 @@ impl Analysis {
         let residual_ratio_max = ratios.iter().copied().reduce(f64::max);
         let s = &self.bulk_series;
         let bulk = Bulk {
-            packing_fraction: estimate(bv.phi, &s[0]),
-            friction: estimate(bv.mu, &s[1]),
-            inertial_number: estimate(bv.inertial, &s[2]),
-            scaled_temperature: estimate(bv.theta, &s[3]),
-            granular_temperature: estimate(bv.temperature, &s[4]),
-            residual: estimate(bv.residual, &s[5]),
+            packing_fraction: estimate(bv.phi, &s[BULK_PHI]),
+            friction: estimate(bv.mu, &s[BULK_MU]),
+            inertial_number: estimate(bv.inertial, &s[BULK_I]),
+            scaled_temperature: estimate(bv.theta, &s[BULK_THETA]),
+            granular_temperature: estimate(bv.temperature, &s[BULK_T]),
+            residual: estimate(bv.residual, &s[BULK_RESIDUAL]),
             dissipation: bv.dissipation,
             pressure: bv.pressure,
             residual_ratio_rms,
@@ -917,24 +949,24 @@ impl Analysis {
             .zip(&profile)
             .map(|((s, (all, local)), b)| {
                 let mut e = derived_errors(b, all, local, d);
-                e.packing_fraction = s[0].std_error();
+                e.packing_fraction = s[S_PHI].std_error();
                 for i in 0..3 {
-                    e.velocity[i] = s[1 + i].std_error();
+                    e.velocity[i] = s[S_VELOCITY + i].std_error();
                 }
-                e.granular_temperature = s[4].std_error();
-                e.pressure = s[5].std_error();
+                e.granular_temperature = s[S_TEMPERATURE].std_error();
+                e.pressure = s[S_PRESSURE].std_error();
                 for i in 0..9 {
-                    e.stress[i] = s[6 + i].std_error();
-                    e.contact_stress[i] = s[15 + i].std_error();
-                    e.kinetic_stress[i] = s[24 + i].std_error();
+                    e.stress[i] = s[S_STRESS + i].std_error();
+                    e.contact_stress[i] = s[S_CONTACT + i].std_error();
+                    e.kinetic_stress[i] = s[S_KINETIC + i].std_error();
                 }
-                e.energy_flux = s[33].std_error();
-                e.energy_flux_contact = s[34].std_error();
-                e.energy_flux_kinetic = s[35].std_error();
-                e.dissipation = s[36].std_error();
-                e.production = s[37].std_error();
-                e.diffusion = s[38].std_error();
-                e.residual = s[39].std_error();
+                e.energy_flux = s[S_FLUX].std_error();
+                e.energy_flux_contact = s[S_FLUX_CONTACT].std_error();
+                e.energy_flux_kinetic = s[S_FLUX_KINETIC].std_error();
+                e.dissipation = s[S_DISSIPATION].std_error();
+                e.production = s[S_PRODUCTION].std_error();
+                e.diffusion = s[S_DIFFUSION].std_error();
+                e.residual = s[S_RESIDUAL].std_error();
                 e
             })
             .collect();
@@ -1032,13 +1064,13 @@ impl Analysis {
             .collect()
     }
 
-    /// profiles.json (see [`crate::report::profiles`]); deterministic.
     /// The last step seen (frames or thermo records).
     pub fn last_step(&self) -> Option<u64> {
         self.last_step
     }
 
-    /// profiles.json of the current report.
+    /// profiles.json of the current report (see [`crate::report::profiles`]);
+    /// deterministic.
     pub fn profiles_json(&self) -> serde_json::Value {
         crate::report::profiles::profiles_json(&self.report())
     }
@@ -1060,11 +1092,20 @@ fn derived_errors(
         g[i as usize] = 1.0;
         c.std_error(&g)
     };
+    // The delta-method error of the power product `k Π x_i^{e_i}` of the
+    // inputs `x` blocked in `c`; none where the value `v` is undefined.
+    fn ratio_error(
+        c: &BlockCovariance<INPUTS>,
+        x: &[f64; INPUTS],
+        v: crate::cg::Value,
+        k: f64,
+        powers: &[(Input, f64)],
+    ) -> Option<f64> {
+        v.get()
+            .and_then(|_| c.std_error(&power_gradient(x, k, powers)))
+    }
     if let Some(x) = inputs(b, true) {
-        let se = |v: crate::cg::Value, k: f64, powers: &[(Input, f64)]| {
-            v.get()
-                .and_then(|_| local.std_error(&power_gradient(&x, k, powers)))
-        };
+        let se = |v, k, powers: &[(Input, f64)]| ratio_error(local, &x, v, k, powers);
         e.grain_density = unit(local, Density);
         e.friction = se(b.friction, 1.0, &[(StressXy, 1.0), (Pressure, -1.0)]);
         e.scaled_temperature = se(
@@ -1081,10 +1122,7 @@ fn derived_errors(
     let Some(x) = inputs(b, false) else {
         return e;
     };
-    let se = |v: crate::cg::Value, k: f64, powers: &[(Input, f64)]| {
-        v.get()
-            .and_then(|_| all.std_error(&power_gradient(&x, k, powers)))
-    };
+    let se = |v, k, powers: &[(Input, f64)]| ratio_error(all, &x, v, k, powers);
     e.shear_rate = unit(all, ShearRate);
     e.temperature_derivative = unit(all, TemperatureDerivative);
     e.relative_diffusion = se(

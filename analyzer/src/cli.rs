@@ -9,7 +9,7 @@
 //! an end-of-run marker (killed); 4 the simulator reported a failed run;
 //! 5 a replayed recording was truncated (every complete chunk was read).
 
-use crate::analysis::{Analysis, Fluctuation, Settings, StartPolicy, Targets};
+use crate::analysis::{Analysis, Fluctuation, Report, Settings, StartPolicy, Targets};
 use crate::framelog::FrameLog;
 use crate::record::cli as reccli;
 use crate::record::republish::{RepublishOptions, Republisher};
@@ -234,17 +234,21 @@ pub struct LiveReport {
     drawn_lines: usize,
     t0: Instant,
     first_step: Option<u64>,
+    /// The report built at the end of the run, and its profiles JSON when
+    /// the output files needed it, for the recorder to reuse.
+    final_report: Option<(Report, Option<serde_json::Value>)>,
 }
 
 impl LiveReport {
-    /// From the options.
-    pub fn new(a: &AnalysisArgs) -> Result<Self> {
+    /// From the options and the settings they give
+    /// ([`AnalysisArgs::settings`]).
+    pub fn new(a: &AnalysisArgs, settings: Settings) -> Result<Self> {
         if let Some(d) = &a.out {
             std::fs::create_dir_all(d)
                 .with_context(|| format!("creating output directory {}", d.display()))?;
         }
         Ok(LiveReport {
-            analysis: Analysis::new(a.settings()?),
+            analysis: Analysis::new(settings),
             out: a.out.clone(),
             every: Duration::from_secs_f64(a.report_every.max(1.0)),
             last: None,
@@ -272,14 +276,19 @@ impl LiveReport {
             drawn_lines: 0,
             t0: Instant::now(),
             first_step: None,
+            final_report: None,
         })
     }
 
-    fn draw(&mut self, last_step: u64) {
-        if self.quiet && self.log_file.is_none() && self.report_file.is_none() {
+    /// Whether [`LiveReport::draw`] has anywhere to draw.
+    fn draws(&self) -> bool {
+        !(self.quiet && self.log_file.is_none() && self.report_file.is_none())
+    }
+
+    fn draw(&mut self, r: &Report, last_step: u64) {
+        if !self.draws() {
             return;
         }
-        let r = self.analysis.report();
         let el = self.t0.elapsed().as_secs_f64().max(1e-9);
         let rates = format!(
             "rates: {:.1} frames/s, {:.0} simulator steps/s",
@@ -287,12 +296,12 @@ impl LiveReport {
             (last_step - self.first_step.unwrap_or(last_step)) as f64 / el
         );
         if let Some(f) = self.report_file.as_mut() {
-            if let Ok(j) = serde_json::to_string(&r) {
+            if let Ok(j) = serde_json::to_string(r) {
                 let _ = writeln!(f, "{j}");
                 let _ = f.flush();
             }
         }
-        let line = format!("{} | {rates}", report::dashboard::log_line(&r));
+        let line = format!("{} | {rates}", report::dashboard::log_line(r));
         if let Some(f) = self.log_file.as_mut() {
             let _ = writeln!(f, "{line}");
         }
@@ -300,7 +309,7 @@ impl LiveReport {
             return;
         }
         if self.tty {
-            let text = format!("{}\n{rates}", report::dashboard::dashboard(&r));
+            let text = format!("{}\n{rates}", report::dashboard::dashboard(r));
             let mut err = std::io::stderr().lock();
             if self.drawn_lines > 0 {
                 let _ = write!(err, "\x1b[{}F\x1b[J", self.drawn_lines);
@@ -312,17 +321,25 @@ impl LiveReport {
         }
     }
 
-    /// Writes profiles.json, terms.svg, profiles.svg and report.json into
-    /// the output directory.
-    pub fn write_outputs(&self) -> Result<()> {
+    /// Writes profiles.json, terms.svg, profiles.svg and report.json of
+    /// the report `r` into the output directory.
+    pub fn write_outputs(&self, r: &Report) -> Result<()> {
         let Some(d) = &self.out else { return Ok(()) };
-        let r = self.analysis.report();
-        let profiles = report::profiles::profiles_json(&r);
+        self.write_files(d, r, &report::profiles::profiles_json(r))
+    }
+
+    /// [`LiveReport::write_outputs`] with the profiles JSON of `r` given.
+    fn write_files(
+        &self,
+        d: &std::path::Path,
+        r: &Report,
+        profiles: &serde_json::Value,
+    ) -> Result<()> {
         for (name, text) in [
-            ("profiles.json", serde_json::to_string_pretty(&profiles)?),
-            ("terms.svg", report::plot::terms_svg(&profiles)),
-            ("profiles.svg", report::plot::profiles_svg(&profiles)),
-            ("report.json", serde_json::to_string_pretty(&r)?),
+            ("profiles.json", serde_json::to_string_pretty(profiles)?),
+            ("terms.svg", report::plot::terms_svg(profiles)),
+            ("profiles.svg", report::plot::profiles_svg(profiles)),
+            ("report.json", serde_json::to_string_pretty(r)?),
         ] {
             let p = d.join(name);
             std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))?;
@@ -338,18 +355,26 @@ impl Consumer for LiveReport {
     fn frame(&mut self, f: &Frame<'_>) -> Result<Flow> {
         let flow = self.analysis.frame(f)?;
         self.first_step.get_or_insert(f.header.step);
-        if self.last.is_none_or(|t| t.elapsed() >= self.every) {
+        let draw_due = self.last.is_none_or(|t| t.elapsed() >= self.every);
+        if draw_due {
             self.last = Some(Instant::now());
-            self.draw(f.header.step);
         }
         // The output files are refreshed every few seconds during the run.
-        if self.out.is_some()
+        let outputs_due = self.out.is_some()
             && self
                 .last_outputs
-                .is_none_or(|t| t.elapsed() >= OUTPUT_REFRESH)
-        {
+                .is_none_or(|t| t.elapsed() >= OUTPUT_REFRESH);
+        if outputs_due {
             self.last_outputs = Some(Instant::now());
-            self.write_outputs()?;
+        }
+        if (draw_due && self.draws()) || outputs_due {
+            let r = self.analysis.report();
+            if draw_due {
+                self.draw(&r, f.header.step);
+            }
+            if outputs_due {
+                self.write_outputs(&r)?;
+            }
         }
         if self.stop_when_converged && self.analysis.is_converged() {
             eprintln!("converged: stopping");
@@ -362,10 +387,20 @@ impl Consumer for LiveReport {
     }
     fn finish(&mut self, end: &End, stats: &SourceStats) -> Result<()> {
         self.analysis.finish(end, stats)?;
+        let r = self.analysis.report();
         if let Some(s) = self.analysis.last_step() {
-            self.draw(s);
+            self.draw(&r, s);
         }
-        self.write_outputs()
+        let profiles = self
+            .out
+            .is_some()
+            .then(|| report::profiles::profiles_json(&r));
+        let written = match (&self.out, &profiles) {
+            (Some(d), Some(p)) => self.write_files(d, &r, p),
+            _ => Ok(()),
+        };
+        self.final_report = Some((r, profiles));
+        written
     }
 }
 
@@ -424,7 +459,7 @@ fn replay(a: ReplayCmd) -> Result<i32> {
         });
         return reccli::replay(&a.replay, &mut rp);
     }
-    let mut report = LiveReport::new(&a.analysis)?;
+    let mut report = LiveReport::new(&a.analysis, a.analysis.settings()?)?;
     reccli::replay(&a.replay, &mut report)
 }
 
@@ -496,7 +531,7 @@ fn live(a: LiveArgs) -> Result<i32> {
         ..Default::default()
     };
     // Bad analysis options fail before waiting for a run.
-    a.analysis.settings()?;
+    let settings = a.analysis.settings()?;
     let mut source = LiveSource::connect(opts)?;
     eprintln!(
         "attached to run {} (scene {:?}, {}D, {})",
@@ -512,7 +547,7 @@ fn live(a: LiveArgs) -> Result<i32> {
         ))),
         None => None,
     };
-    let mut report = LiveReport::new(&a.analysis)?;
+    let mut report = LiveReport::new(&a.analysis, settings)?;
     let mut consumers: Vec<&mut dyn Consumer> = vec![&mut report];
     if let Some(l) = log.as_mut() {
         l.delay = Duration::from_millis(a.delay_ms.unwrap_or(0));
@@ -528,8 +563,12 @@ fn live(a: LiveArgs) -> Result<i32> {
     drop(tee);
     if let Some(mut r) = recorder {
         use crate::record::topics::{report_name, PROFILES, SUMMARY};
-        let summary = report.analysis.report();
-        let profiles = report::profiles::profiles_json(&summary);
+        // The report finish built, unless the run ended before it.
+        let (summary, profiles) = match report.final_report.take() {
+            Some(f) => f,
+            None => (report.analysis.report(), None),
+        };
+        let profiles = profiles.unwrap_or_else(|| report::profiles::profiles_json(&summary));
         r.write_report(report_name(PROFILES), &profiles)?;
         r.write_report(report_name(SUMMARY), &serde_json::to_value(summary)?)?;
         r.close()?;

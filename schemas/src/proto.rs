@@ -614,6 +614,9 @@ fn describe(record_type: &str, stride: u32, fields: &[PackedField]) -> String {
     format!("{record_type}, stride {stride}, [{}]", f.join(" "))
 }
 
+/// The tag of [`PackedRecords::data`].
+const DATA_TAG: u32 = 7;
+
 impl PackedRecords {
     /// Packs `records` (their in-memory little-endian bytes).
     pub fn pack<T: Packed>(frame_index: u64, step: u64, records: &[T]) -> Self {
@@ -642,7 +645,7 @@ impl PackedRecords {
         head.encode(buf).expect("a Vec<u8> grows as needed");
         let bytes: &[u8] = bytemuck::cast_slice(records);
         if !bytes.is_empty() {
-            prost::encoding::encode_key(7, prost::encoding::WireType::LengthDelimited, buf);
+            prost::encoding::encode_key(DATA_TAG, prost::encoding::WireType::LengthDelimited, buf);
             prost::encoding::encode_varint(bytes.len() as u64, buf);
             buf.extend_from_slice(bytes);
         }
@@ -702,48 +705,30 @@ impl PackedRecords {
     /// one counts). The other fields are decoded by prost.
     /// [`ProtoError::Malformed`] for input that is not valid protobuf.
     pub fn decode_borrowed(encoded: &[u8]) -> Result<(Self, &[u8]), ProtoError> {
-        use prost::encoding::{decode_varint, WireType};
+        use prost::encoding::{decode_key, decode_varint, skip_field, DecodeContext, WireType};
         use prost::Message;
-        let mut head = Vec::with_capacity(256);
+        let malformed = |e: prost::DecodeError| ProtoError::Malformed(e.to_string());
+        let mut message = Self::default();
         let mut data: &[u8] = &[];
         let mut rest = encoded;
         while !rest.is_empty() {
             let start = rest;
-            let malformed = |e: prost::DecodeError| ProtoError::Malformed(e.to_string());
-            let key = decode_varint(&mut rest).map_err(malformed)?;
-            let wire = WireType::try_from(key & 7)
-                .map_err(|_| ProtoError::Malformed(format!("invalid wire type {}", key & 7)))?;
-            let take = |rest: &mut &[u8], n: u64| -> Result<(), ProtoError> {
-                let n = usize::try_from(n)
-                    .ok()
-                    .filter(|&n| n <= rest.len())
-                    .ok_or_else(|| ProtoError::Malformed("buffer underflow".into()))?;
-                *rest = &rest[n..];
-                Ok(())
-            };
-            match wire {
-                WireType::Varint => {
-                    decode_varint(&mut rest).map_err(malformed)?;
-                }
-                WireType::SixtyFourBit => take(&mut rest, 8)?,
-                WireType::ThirtyTwoBit => take(&mut rest, 4)?,
-                WireType::LengthDelimited => {
-                    let n = decode_varint(&mut rest).map_err(malformed)?;
-                    let body = rest;
-                    take(&mut rest, n)?;
-                    if key >> 3 == 7 {
-                        data = &body[..body.len() - rest.len()];
-                        continue;
-                    }
-                }
-                WireType::StartGroup | WireType::EndGroup => {
-                    return Err(ProtoError::Malformed("unexpected group".into()));
-                }
+            let (tag, wire) = decode_key(&mut rest).map_err(malformed)?;
+            let value = rest;
+            skip_field(wire, tag, &mut rest, DecodeContext::default()).map_err(malformed)?;
+            if tag == DATA_TAG && wire == WireType::LengthDelimited {
+                // The length prefix, then exactly the bytes skip_field skipped.
+                let mut body = &value[..value.len() - rest.len()];
+                decode_varint(&mut body).map_err(malformed)?;
+                data = body;
+            } else {
+                // Protobuf concatenation: merging field by field is decoding
+                // the fields together.
+                message
+                    .merge(&start[..start.len() - rest.len()])
+                    .map_err(malformed)?;
             }
-            head.extend_from_slice(&start[..start.len() - rest.len()]);
         }
-        let message =
-            Self::decode(head.as_slice()).map_err(|e| ProtoError::Malformed(e.to_string()))?;
         Ok((message, data))
     }
 }

@@ -1,10 +1,9 @@
 //! [`info()`]: what a recording holds, from one linear pass (so it works on a
 //! truncated file too, and reports the truncation).
 
-use super::read::{read_recording, Item, ReadEnd};
+use super::read::{corrupted, read_recording, Item, ReadEnd};
 use super::{topics, META_END, META_RUN};
 use crate::source::Flow;
-use anyhow::anyhow;
 use grainflow_schemas::proto::{self, PackedRecords};
 use grainflow_schemas::SCHEMA_VERSION;
 use prost::Message;
@@ -87,9 +86,6 @@ pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
     };
     let mut channels: Vec<ChannelInfo> = Vec::new();
     let mut parts: Option<(u64, u8)> = None;
-    let corrupt = |topic: &str, e: &dyn std::fmt::Display| {
-        anyhow!("{}: corrupted message on {topic}: {e}", path.display())
-    };
     let end = read_recording(path, |item| {
         match item {
             Item::Metadata(m) if m.name == META_RUN => {
@@ -123,7 +119,8 @@ pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
                 }
                 match topic {
                     topics::HEADER => {
-                        let h = proto::FrameHeader::decode(data).map_err(|e| corrupt(topic, &e))?;
+                        let h = proto::FrameHeader::decode(data)
+                            .map_err(|e| corrupted(path, topic, e))?;
                         if r.schema_version.is_none() {
                             r.schema_version = Some(h.schema_version);
                         }
@@ -137,8 +134,8 @@ pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
                         r.grains = h.grain_count;
                     }
                     topics::GRAINS | topics::CONTACTS => {
-                        let (p, _) =
-                            PackedRecords::decode_borrowed(data).map_err(|e| corrupt(topic, &e))?;
+                        let (p, _) = PackedRecords::decode_borrowed(data)
+                            .map_err(|e| corrupted(path, topic, e))?;
                         if let Some((idx, bits)) = parts.as_mut() {
                             if *idx == p.frame_index {
                                 *bits |= if topic == topics::GRAINS { 1 } else { 2 };

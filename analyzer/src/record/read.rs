@@ -22,6 +22,12 @@ use std::fs::File;
 use std::io::Read;
 use std::path::Path;
 
+/// The error for a message on `topic` of the recording `path` that does not
+/// decode: "{path}: corrupted message on {topic}: {e}".
+pub(crate) fn corrupted(path: &Path, topic: &str, e: impl std::fmt::Display) -> anyhow::Error {
+    anyhow!("{}: corrupted message on {topic}: {e}", path.display())
+}
+
 /// One item of the pass.
 pub(crate) enum Item<'a> {
     /// A metadata record.

@@ -24,7 +24,7 @@
 //! message) ends the stream too (the consumer's `finish` sees
 //! `complete: false`) and is returned as an error naming the file.
 
-use super::read::{read_recording, Item, ReadEnd};
+use super::read::{corrupted, read_recording, Item, ReadEnd};
 use super::{topics, META_RUN};
 use crate::source::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats};
 use anyhow::{anyhow, bail};
@@ -56,7 +56,7 @@ pub struct ReplaySource {
 }
 
 fn decode<M: Message + Default>(path: &Path, topic: &str, data: &[u8]) -> anyhow::Result<M> {
-    M::decode(data).map_err(|e| anyhow!("{}: corrupted message on {topic}: {e}", path.display()))
+    M::decode(data).map_err(|e| corrupted(path, topic, e))
 }
 
 fn check_version(path: &Path, recorded: u32) -> anyhow::Result<()> {
@@ -195,9 +195,8 @@ impl FrameSource for ReplaySource {
                     });
                 }
                 topics::GRAINS | topics::CONTACTS => {
-                    let (p, records) = PackedRecords::decode_borrowed(data).map_err(|e| {
-                        anyhow!("{}: corrupted message on {topic}: {e}", path.display())
-                    })?;
+                    let (p, records) = PackedRecords::decode_borrowed(data)
+                        .map_err(|e| corrupted(&path, topic, e))?;
                     let Some(pend) = pending
                         .as_mut()
                         .filter(|q| q.header.frame_index == p.frame_index)

@@ -15,8 +15,8 @@
 use super::{topics, META_END, META_RUN};
 use crate::source::{Consumer, End, Flow, Frame, RunInfo, SourceStats};
 use anyhow::{anyhow, bail, Context};
-use grainflow_schemas::proto::{self, foxglove, names, NumericType, PackedRecords};
-use grainflow_schemas::{GrainRecord, ThermoRecord, SCHEMA_VERSION};
+use grainflow_schemas::proto::{self, foxglove, names, NumericType, Packed, PackedRecords};
+use grainflow_schemas::{FrameHeader, GrainRecord, ThermoRecord, SCHEMA_VERSION};
 use mcap::records::{MessageHeader, Metadata};
 use prost::Message;
 use std::collections::BTreeMap;
@@ -228,11 +228,23 @@ impl McapRecorder {
 
     /// Encodes `msg` and writes it on `channel` at `log_time`.
     fn put(&mut self, channel: u16, log_time: u64, msg: &impl Message) -> anyhow::Result<()> {
-        let mut buf = std::mem::take(&mut self.buf);
-        buf.clear();
-        let r = msg.encode(&mut buf);
-        self.buf = buf;
+        self.buf.clear();
+        let r = msg.encode(&mut self.buf);
         r.map_err(|e| self.err("encoding a message", e))?;
+        self.put_encoded(channel, log_time)
+    }
+
+    /// Encodes `records` of the frame `h` as [`PackedRecords`] straight into
+    /// `self.buf` and writes them on `channel` at `log_time`.
+    fn put_packed<T: Packed>(
+        &mut self,
+        channel: u16,
+        log_time: u64,
+        h: &FrameHeader,
+        records: &[T],
+    ) -> anyhow::Result<()> {
+        self.buf.clear();
+        PackedRecords::encode_packed(h.frame_index, h.step, records, &mut self.buf);
         self.put_encoded(channel, log_time)
     }
 
@@ -403,12 +415,8 @@ impl Consumer for McapRecorder {
         let t = self.time_ns(h.time);
         self.put(c.header, t, &proto::FrameHeader::from(h))?;
         // The records go from the frame into the message buffer once.
-        self.buf.clear();
-        PackedRecords::encode_packed(h.frame_index, h.step, f.grains, &mut self.buf);
-        self.put_encoded(c.grains, t)?;
-        self.buf.clear();
-        PackedRecords::encode_packed(h.frame_index, h.step, f.contacts, &mut self.buf);
-        self.put_encoded(c.contacts, t)?;
+        self.put_packed(c.grains, t, h, f.grains)?;
+        self.put_packed(c.contacts, t, h, f.contacts)?;
         if let Some(pc) = c.point_cloud {
             let msg = self.point_cloud(h.time, f.grains);
             self.put(pc, t, &msg)?;

@@ -554,7 +554,7 @@ fn live(a: LiveArgs) -> Result<i32> {
         l.last_frame_path = a.last_frame.clone();
         consumers.push(l);
     }
-    let mut recorder = a.record.recorder(true)?;
+    let mut recorder = a.record.recorder()?;
     if let Some(r) = recorder.as_mut() {
         consumers.push(r);
     }

@@ -71,13 +71,13 @@ pub struct RecordOutputArgs {
 }
 
 impl RecordOutputArgs {
-    /// The recorder, if `--record` was given; with `defer_close` the caller
-    /// adds its reports before finalising it (`live --record`).
-    pub fn recorder(&self, defer_close: bool) -> anyhow::Result<Option<McapRecorder>> {
+    /// The recorder, if `--record` was given. Its closing is deferred: the
+    /// caller adds its reports before finalising it (`live --record`).
+    pub fn recorder(&self) -> anyhow::Result<Option<McapRecorder>> {
         match &self.record {
             Some(p) => {
                 let mut o = self.options.options()?;
-                o.defer_close = defer_close;
+                o.defer_close = true;
                 Ok(Some(McapRecorder::create(p, o)?))
             }
             None => Ok(None),

@@ -14,7 +14,7 @@ use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord, ThermoRecord};
 /// A sheared slab (see [`common::sheared_slab`]): radii 0.425..0.575 drawn
 /// per grain, density 6/π, no shear offset.
 fn frame(index: u64, n: usize, seed: u64) -> Owned {
-    let mut rng = Rng(seed.wrapping_mul(31).wrapping_add(index));
+    let mut rng = Rng::new(seed.wrapping_mul(31).wrapping_add(index));
     sheared_slab(
         index,
         n,

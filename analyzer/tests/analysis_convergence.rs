@@ -15,7 +15,7 @@ use grainflow_analyzer::source::Consumer;
 /// offset by `shear_offset`: `μ` is about `0.35 + shear_offset` times a
 /// constant. Frames every 100 steps, time 20 a frame.
 fn frame(index: u64, n: usize, seed: u64, shear_offset: f64) -> Owned {
-    let mut rng = MidpointRng(seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ index);
+    let mut rng = MidpointRng::new(seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ index);
     sheared_slab(
         index,
         n,
@@ -262,7 +262,7 @@ fn a_stationary_correlated_friction_converges() {
     // blocks of 8 frames, short against the correlation, and |z| came out
     // 3.09: too few frames to tell stationarity, reported as not
     // stationary.)
-    let mut rng = MidpointRng(31);
+    let mut rng = MidpointRng::new(31);
     let rho: f64 = 0.8;
     let mut x = 0.0;
     let ar: Vec<f64> = (0..1024)

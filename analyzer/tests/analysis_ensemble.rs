@@ -30,7 +30,7 @@ struct Scene {
 /// not zero), random contacts whose forces are correlated with the
 /// velocities (so that the contact part of `q_y` is not zero either).
 fn random_frame(scene: &Scene, index: u64, seed: u64) -> Owned {
-    let mut rng = Rng(seed ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03));
+    let mut rng = Rng::new(seed ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03));
     let dim = scene.dim;
     let lx = 4.0;
     let rho = 6.0 / std::f64::consts::PI;

@@ -307,7 +307,7 @@ fn lattice_fields_are_recovered_exactly_in_2d_and_3d() {
 #[test]
 fn cell_integral_of_dissipation_equals_the_contact_sum() {
     for dim in [3u32, 2] {
-        let mut rng = Rng(11 + dim as u64);
+        let mut rng = Rng::new(11 + dim as u64);
         let (lx, height, n) = (6.0, 12.0, 3000);
         let mut grains = vec![
             GrainRecord {

@@ -4,18 +4,10 @@
 #![allow(dead_code)]
 
 use grainflow_analyzer::analysis::{Analysis, Settings, StartPolicy};
+use grainflow_analyzer::bench::synth::SplitMix64;
 use grainflow_analyzer::source::{Consumer, End, Frame, RunInfo, SourceStats};
 use grainflow_schemas::records::kind;
 use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord, ThermoRecord};
-
-/// One step of SplitMix64 on `state`.
-fn splitmix64(state: &mut u64) -> u64 {
-    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    let mut z = *state;
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
 
 /// Uniform and standard normal numbers, for builders that take either
 /// generator.
@@ -26,18 +18,22 @@ pub trait Random {
 
 /// SplitMix64: uniform `k / 2^53` in [0, 1), Box–Muller normals from
 /// `1 − u` and `v`.
-pub struct Rng(pub u64);
+pub struct Rng(SplitMix64);
 
 impl Rng {
+    /// The generator seeded with `seed`.
+    pub fn new(seed: u64) -> Self {
+        Rng(SplitMix64::new(seed))
+    }
     pub fn next_u64(&mut self) -> u64 {
-        splitmix64(&mut self.0)
+        self.0.next_u64()
     }
 }
 
 impl Random for Rng {
     /// Uniform in [0, 1).
     fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+        self.0.unit()
     }
     /// Standard normal (Box–Muller).
     fn normal(&mut self) -> f64 {
@@ -50,12 +46,19 @@ impl Random for Rng {
 /// SplitMix64 with midpoint uniforms `(k + ½) / 2^53` in (0, 1) and
 /// Box–Muller normals from `u` and `v` directly: not the same numbers as
 /// [`Rng`] from the same state.
-pub struct MidpointRng(pub u64);
+pub struct MidpointRng(SplitMix64);
+
+impl MidpointRng {
+    /// The generator seeded with `seed`.
+    pub fn new(seed: u64) -> Self {
+        MidpointRng(SplitMix64::new(seed))
+    }
+}
 
 impl Random for MidpointRng {
     /// Uniform in (0, 1).
     fn uniform(&mut self) -> f64 {
-        ((splitmix64(&mut self.0) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        ((self.0.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
     }
     /// Standard normal (Box–Muller).
     fn normal(&mut self) -> f64 {

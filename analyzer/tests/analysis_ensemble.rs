@@ -25,6 +25,16 @@ struct Scene {
     fluctuation: f64,
 }
 
+/// A small 3D scene sheared slowly, with small fluctuations.
+const SMALL_SLOW_SHEAR: Scene = Scene {
+    dim: 3,
+    grains: 30,
+    height: 5.0,
+    mean_velocity: 0.0,
+    shear_rate: 0.1,
+    fluctuation: 0.1,
+};
+
 /// A random frame: plates at y < 0 and y > height, free grains in between,
 /// velocities `(U + γ̇ y, 0, 0)` plus skewed fluctuations (so that `q_y` is
 /// not zero), random contacts whose forces are correlated with the
@@ -215,9 +225,6 @@ fn compare(stream: &[Primary], reference: &[Primary]) -> Differences {
     d
 }
 
-/// Runs the streaming accumulator over `frames` frames (every `transient`-th
-/// frame offered as not accepted, which must change nothing) and the two-pass
-/// reference over the accepted ones; returns the differences.
 /// The grid of a scene's first frame and that frame's largest radius.
 fn grid_of(scene: &Scene, seed: u64) -> (Grid, f64) {
     let first = random_frame(scene, 0, seed);
@@ -232,6 +239,9 @@ fn two_ensembles(scene: &Scene, seed: u64) -> (Ensemble, Ensemble) {
     (Ensemble::new(grid.clone(), rmax), Ensemble::new(grid, rmax))
 }
 
+/// Runs the streaming accumulator over `frames` frames (every `transient`-th
+/// frame offered as not accepted, which must change nothing) and the two-pass
+/// reference over the accepted ones; returns the differences.
 fn run(scene: &Scene, frames: u64, seed: u64, mode: Fluctuation, transient: u64) -> Differences {
     let (grid, rmax) = grid_of(scene, seed);
     let mut stream = Ensemble::new(grid.clone(), rmax);
@@ -312,14 +322,7 @@ fn streaming_equals_two_pass_when_the_mean_is_a_million_times_the_fluctuation() 
 #[test]
 fn transient_frames_are_not_mixed_in() {
     // Frames offered with accept = false leave the totals unchanged.
-    let scene = Scene {
-        dim: 3,
-        grains: 30,
-        height: 5.0,
-        mean_velocity: 0.0,
-        shear_rate: 0.1,
-        fluctuation: 0.1,
-    };
+    let scene = SMALL_SLOW_SHEAR;
     let (mut a, mut b) = two_ensembles(&scene, 3);
     for k in 0..50 {
         let f = random_frame(&scene, k, 3);
@@ -388,14 +391,7 @@ fn a_frame_with_no_grain_in_any_bin_adds_nothing() {
     // differ (A's comes from the transient frame), which the contraction
     // removes exactly up to rounding; the transient frame's moments would be
     // one part in 18.
-    let scene = Scene {
-        dim: 3,
-        grains: 30,
-        height: 5.0,
-        mean_velocity: 0.0,
-        shear_rate: 0.1,
-        fluctuation: 0.1,
-    };
+    let scene = SMALL_SLOW_SHEAR;
     let mut empty = random_frame(&scene, 1, 5);
     for g in empty.grains.iter_mut().filter(|g| g.kind == kind::FREE) {
         g.position[1] += 1000.0;

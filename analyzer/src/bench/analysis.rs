@@ -185,8 +185,7 @@ fn read_floor(f: &Synthetic, frames: usize) -> f64 {
         }
         acc.iter().fold(0u64, |s, &x| s.wrapping_add(x))
     };
-    let mut best = f64::INFINITY;
-    for _ in 0..3 {
+    let Ok(best) = best_of_three::<std::convert::Infallible>(|| {
         let t0 = Instant::now();
         let mut sum = 0u64;
         for _ in 0..frames {
@@ -196,9 +195,19 @@ fn read_floor(f: &Synthetic, frames: usize) -> f64 {
             ));
         }
         std::hint::black_box(sum);
-        best = best.min(t0.elapsed().as_secs_f64() / frames as f64);
-    }
+        Ok(t0.elapsed().as_secs_f64() / frames as f64)
+    });
     best
+}
+
+/// The least of three runs of `once` (interference from other processes
+/// only ever adds time).
+fn best_of_three<E>(mut once: impl FnMut() -> Result<f64, E>) -> Result<f64, E> {
+    let mut best = f64::INFINITY;
+    for _ in 0..3 {
+        best = best.min(once()?);
+    }
+    Ok(best)
 }
 
 /// Seconds per frame of `frames` analysed frames (after one warm-up frame),
@@ -207,11 +216,7 @@ fn read_floor(f: &Synthetic, frames: usize) -> f64 {
 /// (`/proc/thread-self/schedstat`) advances in scheduler ticks here, too
 /// coarse for 20 frames of 0.4 ms.
 fn time_frames(f: &mut Synthetic, frames: usize) -> anyhow::Result<f64> {
-    let mut best = f64::INFINITY;
-    for _ in 0..3 {
-        best = best.min(time_frames_once(f, frames)?);
-    }
-    Ok(best)
+    best_of_three(|| time_frames_once(f, frames))
 }
 
 fn time_frames_once(f: &mut Synthetic, frames: usize) -> anyhow::Result<f64> {

@@ -121,7 +121,6 @@ type ThermoPub = iceoryx2::port::publisher::Publisher<ipc::Service, ThermoRecord
 pub struct FramePorts {
     run: RunId,
     sizing: Sizing,
-    max_words: usize,
     grain_capacity: u64,
     contact_capacity: u64,
     // Field order = drop order: ports before services before the node.
@@ -266,7 +265,6 @@ impl FramePorts {
         Ok(FramePorts {
             run: run.clone(),
             sizing,
-            max_words,
             grain_capacity: info.grain_capacity,
             contact_capacity: info.contact_capacity,
             frames_pub,
@@ -287,7 +285,8 @@ impl FramePorts {
     /// Bytes of one frame slot and the slots iceoryx2 reserves for this
     /// publisher (`max_subscribers × (buffer + borrowed) + history + loaned`).
     pub fn shared_memory(&self) -> (u64, u64) {
-        let slot = (self.max_words * 8 + std::mem::size_of::<FrameHeader>()) as u64;
+        let max_words = payload_words(self.grain_capacity as usize, self.contact_capacity as usize);
+        let slot = (max_words * 8 + std::mem::size_of::<FrameHeader>()) as u64;
         let slots =
             (self.sizing.max_subscribers.max(1) * (self.sizing.buffer.max(1) + 1) + 1) as u64;
         (slot, slots)

@@ -111,6 +111,9 @@ where
     }
 }
 
+/// Default seconds between dashboard refreshes (`--report-every`).
+pub const DEFAULT_REPORT_EVERY: f64 = 1.0;
+
 /// Analysis options shared by `live` and `replay`.
 #[derive(clap::Args, Clone, Debug)]
 pub struct AnalysisArgs {
@@ -137,7 +140,7 @@ pub struct AnalysisArgs {
     #[arg(long, default_value_t = Targets::default().rel_err_residual)]
     pub target_residual: f64,
     /// Steady when |Ė| averaged over 100 steps is below this (SPEC §7).
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = Settings::default().steady_threshold)]
     pub steady_threshold: f64,
     /// Converged also needs the bulk μ, T and residual stationary: the
     /// second half's mean within this many combined standard errors of the
@@ -153,7 +156,7 @@ pub struct AnalysisArgs {
     #[arg(long, default_value_t = crate::stats::steady::DEFAULT_SERVO_TOLERANCE)]
     pub servo_tolerance: f64,
     /// Seconds between dashboard refreshes (at least 1).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = DEFAULT_REPORT_EVERY)]
     pub report_every: f64,
     /// End the stream once the convergence targets are met.
     #[arg(long)]

@@ -122,7 +122,7 @@ impl Default for AnalyzerOptions {
             target_mu: t.rel_err_mu,
             target_temperature: t.rel_err_t,
             target_residual: t.rel_err_residual,
-            report_every: 1.0,
+            report_every: grainflow_analyzer::cli::DEFAULT_REPORT_EVERY,
         }
     }
 }

@@ -20,7 +20,7 @@ use crate::setup::Kind;
 use crate::system::System;
 use grainflow_schemas::publisher::{FramePorts, PortError, Sizing};
 use grainflow_schemas::records::{contact_flags, end_reason, kind, message};
-use grainflow_schemas::service::FrameServiceInfo;
+use grainflow_schemas::service::{default_contact_capacity, FrameServiceInfo};
 use grainflow_schemas::{
     ContactRecord, Delivery, FrameHeader, GrainRecord, RunId, ThermoRecord, SCHEMA_VERSION,
 };
@@ -69,8 +69,6 @@ impl PublishOptions {
         }
     }
 }
-
-pub use grainflow_schemas::service::default_contact_capacity;
 
 /// A publishing failure.
 #[derive(Debug, thiserror::Error)]

@@ -149,7 +149,9 @@ pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
                     topics::THERMO => r.thermo += 1,
                     t => {
                         if let Some(name) = t.strip_prefix(topics::REPORT_PREFIX) {
-                            if t != topics::POINT_CLOUD && !r.reports.iter().any(|n| n == name) {
+                            if !topics::FRAME_CHANNELS.contains(&t)
+                                && !r.reports.iter().any(|n| n == name)
+                            {
                                 r.reports.push(name.to_string());
                             }
                         }

@@ -117,7 +117,8 @@ pub const DEFAULT_REPORT_EVERY: f64 = 1.0;
 /// Analysis options shared by `live` and `replay`.
 #[derive(clap::Args, Clone, Debug)]
 pub struct AnalysisArgs {
-    /// Directory for profiles.json and report.json (written at the end).
+    /// Directory for profiles.json, terms.svg, profiles.svg and report.json
+    /// (rewritten every 5 s during the run and at the end).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// Fluctuation definition: about the time-averaged profile (ensemble) or

@@ -1,8 +1,10 @@
 //! Per-grain contact terms from a frame's contact records (SPEC §6).
 //!
-//! * Contact stress `σ_g^con = (1/V_g) Σ_c F_c ⊗ ℓ_c`, stored row-major as
+//! * Contact stress `σ_g^con = (1/V_g) Σ_c F_c ⊗ ℓ_c`, row-major
 //!   `σ_ij = (1/V_g) Σ_c F_i ℓ_j` (`i` the force component, `j` the branch
-//!   component, so that `t_i = σ_ij n_j`). A record's `force` is the force on
+//!   component, so that `t_i = σ_ij n_j`). [`GrainTerms`] holds the force
+//!   moment `Σ_c F_c ⊗ ℓ_c`; the grain passes, which compute `1/V_g` anyway,
+//!   apply the volume ([`GrainTerms::stress`]). A record's `force` is the force on
 //!   grain `i` with branch `branch_i`; grain `j` gets `−force` with
 //!   `branch_j`. Tensile positive: a compressive contact pushes `i` away from
 //!   `j` while `ℓ_i` points towards `j`, so `F·ℓ < 0`.
@@ -12,7 +14,6 @@
 //!   fields, but their contacts count in the free grains' terms.
 //!   Contacts naming an unknown grain id are skipped and counted.
 
-use super::streamlines::Grid;
 use crate::source::Frame;
 use crate::stats::isa::Isa;
 use grainflow_schemas::records::kind;
@@ -25,8 +26,9 @@ pub struct GrainTerms {
     pub isa: Option<Isa>,
     index: Vec<u32>,
     free: Vec<u8>,
-    /// `σ_g^con` (row-major, `σ_ij = Σ F_i ℓ_j / V_g`).
-    pub stress: Vec<[f64; 9]>,
+    /// The force moment `Σ_c F_c ⊗ ℓ_c` (row-major, `Σ F_i ℓ_j`): the
+    /// contact stress times `V_g`.
+    pub force_moment: Vec<[f64; 9]>,
     /// `χ_g` (energy per time, not divided by the volume).
     pub dissipation: Vec<f64>,
     /// Contacts of this frame that named a grain id not in the frame.
@@ -53,15 +55,22 @@ impl GrainTerms {
         }
     }
 
+    /// The contact stress `σ_g^con = Σ_c F_c ⊗ ℓ_c / V_g` of record `k`,
+    /// given `1/V_g`.
+    #[inline(always)]
+    pub fn stress(&self, k: usize, inv_volume: f64) -> [f64; 9] {
+        self.force_moment[k].map(|x| x * inv_volume)
+    }
+
     /// Computes the terms of `frame`.
-    pub fn compute(&mut self, grid: &Grid, frame: &Frame<'_>) {
-        compute_isa(self.isa(), self, grid, frame);
+    pub fn compute(&mut self, frame: &Frame<'_>) {
+        compute_isa(self.isa(), self, frame);
     }
 }
 
 crate::stats::isa::dispatched! {
-    fn compute / compute_isa(terms: &mut GrainTerms, grid: &Grid, frame: &Frame<'_>) -> () {
-        terms.compute_impl(grid, frame);
+    fn compute / compute_isa(terms: &mut GrainTerms, frame: &Frame<'_>) -> () {
+        terms.compute_impl(frame);
     }
 }
 
@@ -92,10 +101,10 @@ fn prefetch<T>(record: &T) {
 
 impl GrainTerms {
     #[inline(always)]
-    fn compute_impl(&mut self, grid: &Grid, frame: &Frame<'_>) {
+    fn compute_impl(&mut self, frame: &Frame<'_>) {
         let n = frame.grains.len();
-        self.stress.clear();
-        self.stress.resize(n, [0.0; 9]);
+        self.force_moment.clear();
+        self.force_moment.resize(n, [0.0; 9]);
         self.dissipation.clear();
         self.dissipation.resize(n, 0.0);
         self.unknown_contacts = 0;
@@ -154,24 +163,16 @@ impl GrainTerms {
                 }
             }
             if free_a {
-                for (s, x) in self.stress[a].iter_mut().zip(&fa) {
+                for (s, x) in self.force_moment[a].iter_mut().zip(&fa) {
                     *s += x;
                 }
                 self.dissipation[a] += share * c.dissipation;
             }
             if free_b {
-                for (s, x) in self.stress[b].iter_mut().zip(&fb) {
+                for (s, x) in self.force_moment[b].iter_mut().zip(&fb) {
                     *s -= x;
                 }
                 self.dissipation[b] += share * c.dissipation;
-            }
-        }
-        for (k, g) in frame.grains.iter().enumerate() {
-            if self.free[k] != 0 && g.radius > 0.0 {
-                let inv = 1.0 / grid.volume(g.radius);
-                for s in self.stress[k].iter_mut() {
-                    *s *= inv;
-                }
             }
         }
     }

@@ -358,7 +358,7 @@ impl Ensemble {
     ) -> Result<&[Primary], EnsembleError> {
         let grid = &self.grid;
         let n = grid.n_bins;
-        self.terms.compute(grid, frame);
+        self.terms.compute(frame);
         let isa = self.terms.isa();
         let first_pass = match (accept, &self.reference, &self.previous_profile) {
             (true, Some(r), _) | (_, _, Some(r)) => {
@@ -779,11 +779,12 @@ fn moment_pass_in<const DIM: u32>(
                     g.velocity[2] - r[2],
                 ];
                 let vol = Grid::volume_in::<DIM>(g.radius);
+                let inv = 1.0 / vol;
                 sc.units.push(unit_moments(
                     v,
                     t,
                     g.mass / vol,
-                    &terms.stress[k],
+                    &terms.stress(k, inv),
                     terms.dissipation[k] / vol,
                 ));
                 grid.window_weights::<DIM>(
@@ -1021,7 +1022,7 @@ impl TwoPass {
                 Self::nodes(&w, &wu)
             }
         };
-        self.terms.compute(&self.grid, frame);
+        self.terms.compute(frame);
         self.frames += 1;
         for (k, g) in frame.grains.iter().enumerate() {
             if g.kind != kind::FREE || g.radius <= 0.0 {
@@ -1030,7 +1031,7 @@ impl TwoPass {
             direct_weights(&self.grid, g.position[1], g.radius, &mut self.weights);
             let vol = self.grid.volume(g.radius);
             let rho = g.mass / vol;
-            let sigma = self.terms.stress[k];
+            let sigma = self.terms.stress(k, 1.0 / vol);
             let up = profile.as_ref().map(|p| {
                 let m = self.grid.interpolate(p, g.position[1]);
                 sub(g.velocity, m)

@@ -368,6 +368,43 @@ pub struct BinErrors {
     pub temperature_gradient_ratio: Option<f64>,
 }
 
+impl BinErrors {
+    /// The errors with none where the bin's value is undefined (an error
+    /// bar belongs to a number; the value's `null` and reason say why there
+    /// is none). Applied once, where a report's errors are assembled, so
+    /// report.json and profiles.json agree.
+    pub fn only_where_defined(mut self, b: &BinProfile) -> Self {
+        let keep = |e: &mut Option<f64>, v: crate::cg::Value| {
+            if v.get().is_none() {
+                *e = None;
+            }
+        };
+        keep(&mut self.grain_density, b.grain_density);
+        for (e, &v) in self.velocity.iter_mut().zip(&b.velocity) {
+            keep(e, v);
+        }
+        keep(&mut self.granular_temperature, b.granular_temperature);
+        keep(&mut self.shear_rate, b.shear_rate);
+        keep(&mut self.temperature_derivative, b.temperature_derivative);
+        keep(&mut self.production, b.production);
+        keep(&mut self.diffusion, b.diffusion);
+        keep(&mut self.residual, b.residual);
+        keep(&mut self.relative_diffusion, b.relative_diffusion);
+        keep(&mut self.conductivity, b.conductivity);
+        keep(&mut self.friction, b.friction);
+        keep(&mut self.inertial_number, b.inertial_number);
+        keep(&mut self.scaled_temperature, b.scaled_temperature);
+        keep(&mut self.fluidity_scaled, b.fluidity_scaled);
+        keep(&mut self.dissipation_scaled, b.dissipation_scaled);
+        keep(&mut self.conductivity_scaled, b.conductivity_scaled);
+        keep(
+            &mut self.temperature_gradient_ratio,
+            b.temperature_gradient_ratio,
+        );
+        self
+    }
+}
+
 /// Everything the dashboard and profiles.json show.
 #[derive(Clone, Debug, Serialize)]
 pub struct Report {
@@ -967,7 +1004,7 @@ impl Analysis {
                 e.production = s[S_PRODUCTION].std_error();
                 e.diffusion = s[S_DIFFUSION].std_error();
                 e.residual = s[S_RESIDUAL].std_error();
-                e
+                e.only_where_defined(b)
             })
             .collect();
         Report {
@@ -1093,28 +1130,22 @@ fn derived_errors(
         c.std_error(&g)
     };
     // The delta-method error of the power product `k Π x_i^{e_i}` of the
-    // inputs `x` blocked in `c`; none where the value `v` is undefined.
+    // inputs `x` blocked in `c` (none where the value is undefined: see
+    // `BinErrors::only_where_defined`).
     fn ratio_error(
         c: &BlockCovariance<INPUTS>,
         x: &[f64; INPUTS],
-        v: crate::cg::Value,
         k: f64,
         powers: &[(Input, f64)],
     ) -> Option<f64> {
-        v.get()
-            .and_then(|_| c.std_error(&power_gradient(x, k, powers)))
+        c.std_error(&power_gradient(x, k, powers))
     }
     if let Some(x) = inputs(b, true) {
-        let se = |v, k, powers: &[(Input, f64)]| ratio_error(local, &x, v, k, powers);
+        let se = |k, powers: &[(Input, f64)]| ratio_error(local, &x, k, powers);
         e.grain_density = unit(local, Density);
-        e.friction = se(b.friction, 1.0, &[(StressXy, 1.0), (Pressure, -1.0)]);
-        e.scaled_temperature = se(
-            b.scaled_temperature,
-            1.0,
-            &[(Density, 1.0), (Temperature, 1.0), (Pressure, -1.0)],
-        );
+        e.friction = se(1.0, &[(StressXy, 1.0), (Pressure, -1.0)]);
+        e.scaled_temperature = se(1.0, &[(Density, 1.0), (Temperature, 1.0), (Pressure, -1.0)]);
         e.dissipation_scaled = se(
-            b.dissipation_scaled,
             d,
             &[(Dissipation, 1.0), (Pressure, -1.0), (Temperature, -0.5)],
         );
@@ -1122,26 +1153,13 @@ fn derived_errors(
     let Some(x) = inputs(b, false) else {
         return e;
     };
-    let se = |v, k, powers: &[(Input, f64)]| ratio_error(all, &x, v, k, powers);
+    let se = |k, powers: &[(Input, f64)]| ratio_error(all, &x, k, powers);
     e.shear_rate = unit(all, ShearRate);
     e.temperature_derivative = unit(all, TemperatureDerivative);
-    e.relative_diffusion = se(
-        b.relative_diffusion,
-        1.0,
-        &[(Diffusion, 1.0), (Dissipation, -1.0)],
-    );
-    e.conductivity = se(
-        b.conductivity,
-        -1.0,
-        &[(Flux, 1.0), (TemperatureDerivative, -1.0)],
-    );
-    e.inertial_number = se(
-        b.inertial_number,
-        d,
-        &[(ShearRate, 1.0), (Density, 0.5), (Pressure, -0.5)],
-    );
+    e.relative_diffusion = se(1.0, &[(Diffusion, 1.0), (Dissipation, -1.0)]);
+    e.conductivity = se(-1.0, &[(Flux, 1.0), (TemperatureDerivative, -1.0)]);
+    e.inertial_number = se(d, &[(ShearRate, 1.0), (Density, 0.5), (Pressure, -0.5)]);
     e.fluidity_scaled = se(
-        b.fluidity_scaled,
         d,
         &[
             (ShearRate, 1.0),
@@ -1151,7 +1169,6 @@ fn derived_errors(
         ],
     );
     e.conductivity_scaled = se(
-        b.conductivity_scaled,
         -1.0 / d,
         &[
             (Flux, 1.0),
@@ -1162,7 +1179,6 @@ fn derived_errors(
     );
     let sign = x[TemperatureDerivative as usize].signum();
     e.temperature_gradient_ratio = se(
-        b.temperature_gradient_ratio,
         d * sign,
         &[(TemperatureDerivative, 1.0), (Temperature, -1.0)],
     );
@@ -1207,5 +1223,95 @@ impl Consumer for Analysis {
         self.end = Some(end.clone());
         self.counts.missed = stats.missed;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cg::{derive_profile, Grid, Primary};
+
+    /// An error for every value (a struct literal without `..`: a new field
+    /// breaks this test until it is listed).
+    fn all_errors() -> BinErrors {
+        let e = Some(1.0);
+        BinErrors {
+            packing_fraction: e,
+            velocity: [e; 3],
+            granular_temperature: e,
+            pressure: e,
+            stress: [e; 9],
+            contact_stress: [e; 9],
+            kinetic_stress: [e; 9],
+            energy_flux: e,
+            energy_flux_contact: e,
+            energy_flux_kinetic: e,
+            grain_density: e,
+            shear_rate: e,
+            temperature_derivative: e,
+            dissipation: e,
+            friction: e,
+            production: e,
+            diffusion: e,
+            residual: e,
+            relative_diffusion: e,
+            conductivity: e,
+            inertial_number: e,
+            scaled_temperature: e,
+            fluidity_scaled: e,
+            dissipation_scaled: e,
+            conductivity_scaled: e,
+            temperature_gradient_ratio: e,
+        }
+    }
+
+    #[test]
+    fn errors_are_kept_exactly_where_the_value_is_defined() {
+        // Each BinErrors field against the BinProfile field of the same
+        // name, through their JSON: null value (or component) ⇒ null error,
+        // number ⇒ the error kept. Empty bins (every derived value
+        // undefined) and filled bins of a sheared profile.
+        let grid = Grid::new(3, 1.0, 0.5, 0.0, 4.0, 1.0, true).unwrap();
+        let n = grid.n_bins;
+        let mut primary = vec![Primary::default(); n];
+        for (b, p) in primary.iter_mut().enumerate().filter(|(b, _)| b % 4 != 0) {
+            let y = grid.bin_centre(b);
+            p.y = y;
+            p.packing_fraction = 0.5;
+            p.grain_density = Some(1.0);
+            p.velocity = Some([0.1 * y, 0.0, 0.0]);
+            p.granular_temperature = Some(1e-3 * (1.0 + y * y));
+            p.contact_stress = [-1.0, 0.3, 0.0, 0.3, -1.0, 0.0, 0.0, 0.0, -1.0];
+            p.dissipation = 1e-3;
+            p.flux_contact = 1e-4 * y;
+        }
+        let (mut kept, mut blanked) = (0, 0);
+        for b in derive_profile(&primary, &grid) {
+            let v = serde_json::to_value(b).unwrap();
+            let e = serde_json::to_value(all_errors().only_where_defined(&b)).unwrap();
+            for (key, se) in e.as_object().unwrap() {
+                let value = &v[key];
+                assert!(
+                    !value.is_null() || v.get(key).is_some(),
+                    "{key}: no such value"
+                );
+                let pairs: Vec<(&serde_json::Value, &serde_json::Value)> = match (value, se) {
+                    (serde_json::Value::Array(a), serde_json::Value::Array(s)) => {
+                        a.iter().zip(s).collect()
+                    }
+                    _ => vec![(value, se)],
+                };
+                for (x, s) in pairs {
+                    if x.is_null() {
+                        assert!(s.is_null(), "{key} undefined at y = {} has se {s}", b.y);
+                        blanked += 1;
+                    } else {
+                        assert_eq!(s.as_f64(), Some(1.0), "{key} defined at y = {}", b.y);
+                        kept += 1;
+                    }
+                }
+            }
+        }
+        assert!(kept > 0 && blanked > 0, "kept {kept}, blanked {blanked}");
     }
 }

@@ -43,7 +43,8 @@ fn put(m: &mut Map<String, Json>, key: &str, v: Value, se: Option<f64>) {
             m.insert(format!("{key}_reason"), json!(reason));
         }
     }
-    let se = se.filter(|_| v.get().is_some());
+    // `se` is already none where `v` is undefined
+    // (`BinErrors::only_where_defined`).
     m.insert(format!("{key}_se"), opt(se));
 }
 

@@ -268,6 +268,9 @@ pub struct Ensemble {
     // Per-frame scratch, reused.
     scratch: Scratch,
     frame_moments: Vec<f64>,
+    /// The slots the last moment pass may have written (all other rows of
+    /// `frame_moments` are zero).
+    frame_band: Band,
     frame_bins: Vec<[f64; BIN_SUMS]>,
     frame_profile: Vec<[f64; 3]>,
     shift: Vec<[f64; 3]>,
@@ -303,6 +306,7 @@ impl Ensemble {
             terms: GrainTerms::with_isa(Isa::detect_cached()),
             scratch: Scratch::default(),
             frame_moments: vec![0.0; rows * STRIDE],
+            frame_band: Band::empty(half_band),
             frame_bins: vec![[0.0; BIN_SUMS]; n],
             frame_profile: vec![[0.0; 3]; n],
             shift: vec![[0.0; 3]; n],
@@ -378,10 +382,10 @@ impl Ensemble {
                 frame,
                 &self.terms,
                 &self.shift,
-                self.half_band,
                 self.radius_bound,
                 &mut self.scratch,
                 &mut self.frame_moments,
+                &mut self.frame_band,
             ) {
                 return Err(EnsembleError::RadiusTooLarge {
                     frame: frame.header.frame_index,
@@ -394,7 +398,7 @@ impl Ensemble {
             frame_sums(
                 &self.frame_moments,
                 &self.shift,
-                self.half_band,
+                self.frame_band,
                 bins,
                 profile,
             );
@@ -420,6 +424,7 @@ impl Ensemble {
             // that not even 0 · ∞ from a non-finite record far outside the
             // bins reaches the totals).
             self.frame_moments.iter_mut().for_each(|x| *x = 0.0);
+            self.frame_band = Band::empty(self.half_band);
         }
         // Frame-mode contraction: δ = frame profile − shift.
         let area = grid.plane_size;
@@ -429,7 +434,7 @@ impl Ensemble {
                 contract_bin(
                     &self.frame_moments,
                     b,
-                    self.half_band,
+                    self.frame_band,
                     n,
                     |j| sub(self.frame_profile[j], self.shift[j]),
                     &mut c,
@@ -469,8 +474,15 @@ impl Ensemble {
             }
         }
         if accept {
-            for (r, &x) in self.block_moments.iter_mut().zip(self.frame_moments.iter()) {
-                *r += x;
+            // Only the rows the frame may have written; the others are 0.
+            for range in self.frame_band.row_ranges(n - 1) {
+                let (block, frame) = (
+                    &mut self.block_moments[range.clone()],
+                    &self.frame_moments[range],
+                );
+                for (r, &x) in block.iter_mut().zip(frame) {
+                    *r += x;
+                }
             }
             self.block_frames += 1;
             if self.block_frames == FOLD_EVERY {
@@ -512,7 +524,7 @@ impl Ensemble {
     /// The rows `(j, row index)` of bin `b`: intervals `j ∈ [b − h, b + h]`
     /// that exist (`0 ≤ j ≤ n − 2`).
     fn bin_rows(&self, b: usize) -> impl Iterator<Item = (usize, usize)> {
-        bin_rows(b, self.half_band, self.grid.n_bins)
+        Band::full(self.half_band).bin_rows(b, self.grid.n_bins)
     }
 
     /// The primary fields of the last processed frame (frame fluctuations).
@@ -578,7 +590,8 @@ impl Ensemble {
                     let c = match mode {
                         Fluctuation::Ensemble => {
                             let mut c = Contracted::default();
-                            contract_bin(&moments, b, self.half_band, n, |j| delta[j], &mut c);
+                            let band = Band::full(self.half_band);
+                            contract_bin(&moments, b, band, n, |j| delta[j], &mut c);
                             c
                         }
                         Fluctuation::Frame => {
@@ -631,7 +644,7 @@ impl Ensemble {
 fn frame_sums(
     moments: &[f64],
     shift: &[[f64; 3]],
-    h: usize,
+    band: Band,
     bins: &mut [[f64; BIN_SUMS]],
     profile: &mut [[f64; 3]],
 ) {
@@ -639,7 +652,7 @@ fn frame_sums(
     for b in 0..n {
         let mut x = [0.0; BIN_SUMS];
         let mut num = [0.0; 3];
-        for (j, row) in bin_rows(b, h, n) {
+        for (j, row) in band.bin_rows(b, n) {
             let m = &moments[row * STRIDE..row * STRIDE + MOMENTS];
             let (w0, w1) = (m[W0], m[W0 + 1]);
             x[B_W] += w0;
@@ -683,15 +696,15 @@ fn moment_pass / moment_pass_isa(
     frame: &Frame<'_>,
     terms: &GrainTerms,
     shift: &[[f64; 3]],
-    h: usize,
     radius_bound: f64,
     scratch: &mut Scratch,
     moments: &mut [f64],
+    band: &mut Band,
 ) -> Option<(u32, f64)> {
     if grid.dim == 3 {
-        moment_pass_in::<3>(grid, frame, terms, shift, h, radius_bound, scratch, moments)
+        moment_pass_in::<3>(grid, frame, terms, shift, radius_bound, scratch, moments, band)
     } else {
-        moment_pass_in::<2>(grid, frame, terms, shift, h, radius_bound, scratch, moments)
+        moment_pass_in::<2>(grid, frame, terms, shift, radius_bound, scratch, moments, band)
     }
 }
 }
@@ -704,15 +717,21 @@ fn moment_pass_in<const DIM: u32>(
     frame: &Frame<'_>,
     terms: &GrainTerms,
     shift: &[[f64; 3]],
-    h: usize,
     radius_bound: f64,
     scratch: &mut Scratch,
     moments: &mut [f64],
+    band: &mut Band,
 ) -> Option<(u32, f64)> {
-    let slots = 2 * h + 1;
+    let h = band.h;
+    let slots = band.slots();
     let intervals = grid.n_bins - 1;
     let s = grid.bin_spacing;
-    moments.iter_mut().for_each(|x| *x = 0.0);
+    // Clear what the last pass wrote; then `band` grows to this pass's
+    // windows (a superset of the rows it writes).
+    for range in band.row_ranges(intervals) {
+        moments[range].iter_mut().for_each(|x| *x = 0.0);
+    }
+    *band = Band::empty(h);
     let sc = scratch;
     for (c, chunk) in frame.grains.chunks(CHUNK).enumerate() {
         let base = c * CHUNK;
@@ -758,6 +777,7 @@ fn moment_pass_in<const DIM: u32>(
         let f = ((grid.mean_diameter + r_max) / s) as usize;
         let window = (2 * f + 2).next_multiple_of(ACC_ROWS);
         debug_assert!(f + 3 <= h);
+        band.include(h - f..h - f + window);
         for j in 0..intervals {
             let (a, b) = (sc.start[j] as usize, sc.start[j + 1] as usize);
             if a == b {
@@ -834,13 +854,73 @@ fn accumulate(units: &[[f64; STRIDE]], weights: &[f64], window: usize, rows: &mu
     }
 }
 
-/// The rows of bin `b` in the interval-major layout: `(j, j·slots + q)`
-/// for the intervals `j ∈ [b − h, b + h] ∩ [0, n − 2]`, `q = b − j + h`.
-fn bin_rows(b: usize, h: usize, n: usize) -> impl Iterator<Item = (usize, usize)> {
-    let slots = 2 * h + 1;
-    let j_lo = b.saturating_sub(h);
-    let j_hi = (b + h).min(n - 2);
-    (j_lo..=j_hi).map(move |j| (j, j * slots + (b + h - j)))
+/// The slots `lo..hi` of the interval-major rows (half band `h`, `2h + 1`
+/// slots per interval) that may be non-zero: every row of another slot is
+/// zero, so the passes over the rows skip them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Band {
+    h: usize,
+    lo: usize,
+    hi: usize,
+}
+
+impl Band {
+    /// Every slot.
+    fn full(h: usize) -> Self {
+        Self {
+            h,
+            lo: 0,
+            hi: 2 * h + 1,
+        }
+    }
+
+    /// No slot.
+    fn empty(h: usize) -> Self {
+        Self { h, lo: 0, hi: 0 }
+    }
+
+    /// Slots per interval.
+    fn slots(self) -> usize {
+        2 * self.h + 1
+    }
+
+    /// Adds the slots `q`.
+    fn include(&mut self, q: std::ops::Range<usize>) {
+        if self.lo >= self.hi {
+            (self.lo, self.hi) = (q.start, q.end);
+        } else {
+            self.lo = self.lo.min(q.start);
+            self.hi = self.hi.max(q.end);
+        }
+    }
+
+    /// The element ranges of the band's rows in a moment array of
+    /// `intervals` intervals (one range per interval; none when empty).
+    fn row_ranges(self, intervals: usize) -> impl Iterator<Item = std::ops::Range<usize>> {
+        let slots = self.slots();
+        let (lo, hi) = (self.lo, self.hi);
+        (0..intervals)
+            .filter(move |_| lo < hi)
+            .map(move |j| (j * slots + lo) * STRIDE..(j * slots + hi) * STRIDE)
+    }
+
+    /// The rows of bin `b` in the band: `(j, j·slots + q)` for the
+    /// intervals `j ∈ [0, n − 2]` with `q = b − j + h ∈ lo..hi` (which
+    /// implies `j ∈ [b − h, b + h]`).
+    fn bin_rows(self, b: usize, n: usize) -> impl Iterator<Item = (usize, usize)> {
+        let slots = self.slots();
+        let top = b + self.h;
+        // q < hi ⇔ j > top − hi; q ≥ lo ⇔ j ≤ top − lo.
+        let j_lo = (top + 1).saturating_sub(self.hi);
+        let j_hi = if self.lo > top {
+            None
+        } else {
+            Some((top - self.lo).min(n - 2))
+        };
+        j_hi.into_iter()
+            .flat_map(move |j_hi| j_lo..=j_hi)
+            .map(move |j| (j, j * slots + (top - j)))
+    }
 }
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
@@ -855,12 +935,12 @@ fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 fn contract_bin(
     moments: &[f64],
     b: usize,
-    half_band: usize,
+    band: Band,
     n: usize,
     delta: impl Fn(usize) -> [f64; 3],
     out: &mut Contracted,
 ) {
-    for (j, row) in bin_rows(b, half_band, n) {
+    for (j, row) in band.bin_rows(b, n) {
         let m = &moments[row * STRIDE..row * STRIDE + MOMENTS];
         if m[W0] == 0.0 {
             continue;
@@ -1100,6 +1180,39 @@ impl TwoPass {
 mod tests {
     use super::*;
     use grainflow_schemas::{FrameHeader, GrainRecord};
+
+    #[test]
+    fn band_rows_are_the_rows_of_the_bin_in_the_band_slots() {
+        // Against the definition, by enumeration: row (j, q) belongs to bin
+        // b = j + q − h, for every interval j ∈ [0, n − 2] and slot q of
+        // the band; every half band, band and bin of small grids.
+        for h in 1..6 {
+            let slots = 2 * h + 1;
+            for n in 2..12 {
+                for lo in 0..=slots {
+                    for hi in lo..=slots {
+                        let band = Band { h, lo, hi };
+                        for b in 0..n {
+                            let got: Vec<_> = band.bin_rows(b, n).collect();
+                            let want: Vec<_> = (0..n - 1)
+                                .flat_map(|j| (lo..hi).map(move |q| (j, q)))
+                                .filter(|&(j, q)| j + q == b + h)
+                                .map(|(j, q)| (j, j * slots + q))
+                                .collect();
+                            assert_eq!(got, want, "h {h} n {n} band {lo}..{hi} bin {b}");
+                        }
+                    }
+                }
+            }
+        }
+        let mut band = Band::empty(4);
+        assert_eq!(band.row_ranges(3).count(), 0);
+        band.include(3..7);
+        band.include(1..4);
+        assert_eq!((band.lo, band.hi), (1, 7));
+        let r: Vec<_> = band.row_ranges(2).collect();
+        assert_eq!(r, vec![STRIDE..7 * STRIDE, 10 * STRIDE..16 * STRIDE]);
+    }
 
     #[test]
     fn a_grain_at_the_radius_bound_in_the_last_interval_fits_the_rows() {

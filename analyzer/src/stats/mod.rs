@@ -16,14 +16,21 @@ pub struct Neumaier {
 
 impl Neumaier {
     /// Adds `x`.
+    ///
+    /// Both candidate error terms are formed and one is selected, so the
+    /// compiler emits a blend instead of a branch on the magnitudes (which
+    /// the processor cannot predict for fluctuating signs); the arithmetic,
+    /// hence every bit of the result, is the textbook Neumaier sum's.
     #[inline]
     pub fn add(&mut self, x: f64) {
         let t = self.sum + x;
-        if self.sum.abs() >= x.abs() {
-            self.c += (self.sum - t) + x;
+        let big_sum = (self.sum - t) + x;
+        let big_x = (x - t) + self.sum;
+        self.c += if self.sum.abs() >= x.abs() {
+            big_sum
         } else {
-            self.c += (x - t) + self.sum;
-        }
+            big_x
+        };
         self.sum = t;
     }
     /// The sum.

@@ -783,9 +783,16 @@ fn moment_pass_in<const DIM: u32>(
             if a == b {
                 continue;
             }
-            sc.units.clear();
-            sc.weights.clear();
-            sc.weights.resize((b - a) * window, 0.0);
+            // Both buffers only grow, and every element the interval uses
+            // is overwritten below (the units' padding stays 0), so they
+            // are neither cleared nor copied into.
+            let count = b - a;
+            if sc.units.len() < count {
+                sc.units.resize(count, [0.0; STRIDE]);
+            }
+            if sc.weights.len() < count * window {
+                sc.weights.resize(count * window, 0.0);
+            }
             let first_bin = j as i64 - f as i64;
             for (p, &i) in sc.order[a..b].iter().enumerate() {
                 let g = &chunk[i as usize];
@@ -800,13 +807,14 @@ fn moment_pass_in<const DIM: u32>(
                 ];
                 let vol = Grid::volume_in::<DIM>(g.radius);
                 let inv = 1.0 / vol;
-                sc.units.push(unit_moments(
+                unit_moments(
+                    &mut sc.units[p],
                     v,
                     t,
                     g.mass / vol,
                     &terms.stress(k, inv),
                     terms.dissipation[k] / vol,
-                ));
+                );
                 grid.window_weights::<DIM>(
                     first_bin,
                     y,
@@ -817,7 +825,12 @@ fn moment_pass_in<const DIM: u32>(
             // Rows (j, q), q = b − j + h, for the bins j − f ..
             let row0 = j * slots + h - f;
             let rows = &mut moments[row0 * STRIDE..(row0 + window) * STRIDE];
-            accumulate(&sc.units, &sc.weights, window, rows);
+            accumulate(
+                &sc.units[..count],
+                &sc.weights[..count * window],
+                window,
+                rows,
+            );
         }
     }
     None
@@ -953,8 +966,10 @@ fn contract_bin(
 
 /// The 52 moments of one grain with unit bin weight (`chi`: `χ_g/V_g`).
 #[inline(always)]
-fn unit_moments(v: [f64; 3], t: f64, rho: f64, sigma: &[f64; 9], chi: f64) -> [f64; STRIDE] {
-    let mut u = [0.0; STRIDE];
+fn unit_moments(u: &mut [f64; STRIDE], v: [f64; 3], t: f64, rho: f64, sigma: &[f64; 9], chi: f64) {
+    // Every moment 0..MOMENTS is written below; the padding is never
+    // written (it stays 0).
+    debug_assert!(u[MOMENTS..].iter().all(|&x| x == 0.0));
     let t2 = t * t;
     let vv = v[0] * v[0] + v[1] * v[1] + v[2] * v[2];
     u[W0] = 1.0;
@@ -989,7 +1004,6 @@ fn unit_moments(v: [f64; 3], t: f64, rho: f64, sigma: &[f64; 9], chi: f64) -> [f
         u[SO + k] = sigma[c];
     }
     u[CHI] = chi;
-    u
 }
 
 /// Every bin's weight by the direct 11-plane sum (the reference's own

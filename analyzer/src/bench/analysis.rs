@@ -10,7 +10,11 @@
 //! contacts per grain (to its +x, +y, +z neighbours, compressive along the
 //! branch with a small tangential part), a linear shear profile plus noise,
 //! and the step advancing by 100 per frame. Every frame is accepted
-//! (`start = step:0`).
+//! (`start = step:0`). Like the simulator's frames, the records are in
+//! spatial order and the grain ids are not: the ids are a random
+//! permutation of the record indices (the simulator sorts its grains by
+//! position once and keeps the packing's ids), so the contact loop maps
+//! ids to records as it does on real frames.
 //!
 //! Each size is timed with the grain loops built for the CPU's best
 //! instruction set ([`Isa::detect`]) and for the baseline, the best of three
@@ -46,6 +50,12 @@ fn frame(n: usize, rng: &mut SplitMix64) -> Synthetic {
     let h = ((n as f64).cbrt() * 1.5).round().max(4.0) as usize;
     let l = ((n as f64 / h as f64).sqrt().round() as usize).max(2);
     let idx = |x: usize, y: usize, z: usize| (y * l + z) * l + x;
+    // Grain id of the record at lattice index k: a Fisher–Yates shuffle.
+    let mut ids: Vec<u32> = (0..(l * l * h) as u32).collect();
+    for k in (1..ids.len()).rev() {
+        let j = rng.below(k as u32 + 1) as usize;
+        ids.swap(k, j);
+    }
     let mut grains = Vec::with_capacity(l * l * h);
     for y in 0..h {
         for z in 0..l {
@@ -60,7 +70,7 @@ fn frame(n: usize, rng: &mut SplitMix64) -> Synthetic {
                 let r = 0.5 * rng.range(0.9, 1.0);
                 let ux = -1e-4 * (1.0 - y as f64 / (h - 1) as f64);
                 grains.push(GrainRecord {
-                    id: idx(x, y, z) as u32,
+                    id: ids[idx(x, y, z)],
                     kind: k,
                     radius: r,
                     mass: 1.909859317 * 4.0 / 3.0 * std::f64::consts::PI * r * r * r,
@@ -107,8 +117,8 @@ fn frame(n: usize, rng: &mut SplitMix64) -> Synthetic {
                     force[dir] = -1e-5 * rng.range(0.5, 1.5);
                     let d = 1e-12 * rng.unit();
                     contacts.push(ContactRecord {
-                        i: i as u32,
-                        j: j as u32,
+                        i: ids[i],
+                        j: ids[j],
                         force,
                         branch_i,
                         branch_j,
@@ -320,6 +330,11 @@ mod tests {
             .contacts
             .iter()
             .all(|c| (c.i as usize) < n && (c.j as usize) < n));
+        // The ids are a permutation of the record indices, not the identity.
+        let mut ids: Vec<u32> = f.grains.iter().map(|g| g.id).collect();
+        assert!(ids.iter().enumerate().any(|(k, &id)| id as usize != k));
+        ids.sort_unstable();
+        assert!(ids.iter().enumerate().all(|(k, &id)| id as usize == k));
         assert!(f.grains.iter().any(|g| g.kind == kind::FREE));
         assert!(f.contacts.len() > 2 * n);
     }

@@ -41,7 +41,9 @@ impl SplitMix64 {
             self.range(-scale, scale),
         ]
     }
-    fn below(&mut self, n: u32) -> u32 {
+    /// A number in `0..n` (`0` for `n = 0`; the modulo bias is below
+    /// `n/2⁶⁴`).
+    pub fn below(&mut self, n: u32) -> u32 {
         (self.next_u64() % u64::from(n.max(1))) as u32
     }
 }

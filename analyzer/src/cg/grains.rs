@@ -108,8 +108,9 @@ impl GrainTerms {
         self.dissipation.clear();
         self.dissipation.resize(n, 0.0);
         self.unknown_contacts = 0;
-        // Grain ids are usually the record indices (the simulator writes
-        // them in id order); then the id → record map is the identity.
+        // When the grain ids are the record indices the id → record map is
+        // the identity. The simulator's are not: it orders its records by
+        // position once and keeps the packing's ids.
         // Per record: 1 if free, else 0 (plates get nothing); a compact
         // array, so the contact loop does not touch the grain records. One
         // pass over the records for both.

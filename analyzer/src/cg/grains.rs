@@ -24,7 +24,10 @@ use grainflow_schemas::records::kind;
 pub struct GrainTerms {
     /// Instruction set of the contact loop (`None`: the process default).
     pub isa: Option<Isa>,
+    /// Id → record map (`u32::MAX`: no such grain), built for the records'
+    /// ids `ids` (empty when the map is unused: the ids are the indices).
     index: Vec<u32>,
+    ids: Vec<u32>,
     free: Vec<u8>,
     /// The force moment `Σ_c F_c ⊗ ℓ_c` (row-major, `Σ F_i ℓ_j`): the
     /// contact stress times `V_g`.
@@ -114,16 +117,26 @@ impl GrainTerms {
         // Per record: 1 if free, else 0 (plates get nothing); a compact
         // array, so the contact loop does not touch the grain records. One
         // pass over the records for both.
+        // The map depends on the ids alone and the simulator's never change
+        // order, so it is kept while every record has the id it had when
+        // the map was built.
         self.free.clear();
         let mut identity = true;
+        let mut same_ids = self.ids.len() == n;
+        let mut max_id = 0;
         for (k, g) in frame.grains.iter().enumerate() {
             identity &= g.id as usize == k;
+            same_ids &= self.ids.get(k) == Some(&g.id);
+            max_id = max_id.max(g.id);
             self.free.push(u8::from(g.kind == kind::FREE));
         }
-        self.index.clear();
-        if !identity {
-            let max_id = frame.grains.iter().map(|g| g.id).max().unwrap_or(0) as usize;
-            self.index.resize(max_id + 1, u32::MAX);
+        if identity {
+            self.ids.clear();
+        } else if !same_ids {
+            self.ids.clear();
+            self.ids.extend(frame.grains.iter().map(|g| g.id));
+            self.index.clear();
+            self.index.resize(max_id as usize + 1, u32::MAX);
             for (k, g) in frame.grains.iter().enumerate() {
                 self.index[g.id as usize] = k as u32;
             }
@@ -176,5 +189,139 @@ impl GrainTerms {
                 self.dissipation[b] += share * c.dissipation;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_rng::Rng;
+    use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord};
+
+    fn grains(ids: &[u32]) -> Vec<GrainRecord> {
+        ids.iter()
+            .enumerate()
+            .map(|(k, &id)| GrainRecord {
+                id,
+                // Every seventh record a plate grain.
+                kind: if k % 7 == 3 {
+                    kind::BOTTOM_PLATE
+                } else {
+                    kind::FREE
+                },
+                radius: 0.5,
+                mass: 1.0,
+                ..Default::default()
+            })
+            .collect()
+    }
+
+    fn contacts(ids: &[u32], rng: &mut Rng) -> Vec<ContactRecord> {
+        let n = ids.len();
+        (0..3 * n)
+            .map(|k| {
+                let mut v = || {
+                    [
+                        rng.uniform() - 0.5,
+                        rng.uniform() - 0.5,
+                        rng.uniform() - 0.5,
+                    ]
+                };
+                ContactRecord {
+                    i: ids[k % n],
+                    j: ids[(k * 7 + 3) % n],
+                    force: v(),
+                    branch_i: v(),
+                    branch_j: v(),
+                    dissipation: rng.uniform(),
+                    ..Default::default()
+                }
+            })
+            .collect()
+    }
+
+    /// The terms of one frame by a fresh `GrainTerms` and by `reused`.
+    fn both(reused: &mut GrainTerms, g: &[GrainRecord], c: &[ContactRecord]) -> GrainTerms {
+        let header = FrameHeader::default();
+        let frame = Frame {
+            header: &header,
+            grains: g,
+            contacts: c,
+        };
+        reused.compute(&frame);
+        let mut fresh = GrainTerms::new();
+        fresh.compute(&frame);
+        fresh
+    }
+
+    #[test]
+    fn the_id_map_kept_from_frame_to_frame_follows_the_records() {
+        // A GrainTerms reused over frames whose ids change (shuffled, two
+        // records swapped, one id replaced, then the identity, then
+        // shuffled again) gives every frame the terms of a fresh one, with
+        // the same count of contacts naming an id not in the frame.
+        let mut rng = Rng(5);
+        let n = 60;
+        let mut ids: Vec<u32> = (0..n as u32).map(|k| (k * 37 + 11) % n as u32).collect();
+        let mut reused = GrainTerms::new();
+        let mut frames = Vec::new();
+        frames.push(ids.clone());
+        ids.swap(4, 40);
+        frames.push(ids.clone());
+        ids[9] = 1000;
+        frames.push(ids.clone());
+        frames.push((0..n as u32).collect());
+        frames.push((0..n as u32).rev().collect());
+        for (f, ids) in frames.iter().enumerate() {
+            let g = grains(ids);
+            // Contacts name the previous frame's ids where there was one,
+            // so a changed id makes unknown contacts.
+            let named = if f > 0 { &frames[f - 1] } else { ids };
+            let c = contacts(named, &mut rng);
+            let fresh = both(&mut reused, &g, &c);
+            assert_eq!(reused.force_moment, fresh.force_moment, "frame {f}");
+            assert_eq!(reused.dissipation, fresh.dissipation, "frame {f}");
+            assert_eq!(reused.unknown_contacts, fresh.unknown_contacts, "frame {f}");
+            if f == 2 {
+                assert!(fresh.unknown_contacts > 0);
+            }
+        }
+    }
+
+    #[test]
+    fn a_grain_s_terms_are_its_contacts_force_moments() {
+        // Independent check of one grain: the sum over its contacts of
+        // F ⊗ ℓ_i as grain i and −F ⊗ ℓ_j as grain j, and half of each
+        // contact's dissipation (all of it against a plate grain).
+        let mut rng = Rng(8);
+        let ids: Vec<u32> = (0..30u32).map(|k| 29 - k).collect();
+        let g = grains(&ids);
+        let c = contacts(&ids, &mut rng);
+        let mut t = GrainTerms::new();
+        let fresh = both(&mut t, &g, &c);
+        let rec = 5;
+        let id = ids[rec];
+        let plate = |id: u32| g[ids.iter().position(|&x| x == id).unwrap()].kind != kind::FREE;
+        let (mut m, mut chi) = ([0.0; 9], 0.0);
+        for c in &c {
+            for (me, other, sign, l) in [(c.i, c.j, 1.0, c.branch_i), (c.j, c.i, -1.0, c.branch_j)]
+            {
+                if me == id {
+                    for a in 0..3 {
+                        for b in 0..3 {
+                            m[3 * a + b] += sign * c.force[a] * l[b];
+                        }
+                    }
+                    chi += if plate(other) { 1.0 } else { 0.5 } * c.dissipation;
+                }
+            }
+        }
+        for k in 0..9 {
+            assert!((fresh.force_moment[rec][k] - m[k]).abs() < 1e-12, "{k}");
+        }
+        assert!((fresh.dissipation[rec] - chi).abs() < 1e-12);
+        // A plate grain gets nothing.
+        assert_eq!(fresh.force_moment[3], [0.0; 9]);
+        assert_eq!(fresh.dissipation[3], 0.0);
     }
 }

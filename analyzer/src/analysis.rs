@@ -65,7 +65,9 @@
 //!   inputs are small; for `κ`, `𝒦` with `dT/dy` ≈ 0 (homogeneous shear) the
 //!   value itself is noise and so is its error bar.
 //!
-//! A bin value's error is `None` (null) before 32 frames gave its inputs.
+//! A bin value's error is `None` (null) before 32 frames gave its inputs,
+//! and wherever the value itself is undefined (in report.json as in
+//! profiles.json: [`BinErrors::only_where_defined`]).
 //!
 //! Convergence: `se(μ)/|μ| < rel_err_mu`, `se(T)/T < rel_err_t`, and
 //! `se(R_bulk)/χ_bulk < rel_err_residual` (the residual is near zero, so
@@ -1115,7 +1117,8 @@ impl Analysis {
 
 /// The delta-method errors of a bin's derived values (module
 /// documentation): the gradient of each at the ensemble inputs, applied to
-/// the blocked frame inputs; `None` where the value is undefined.
+/// the blocked frame inputs (the caller blanks those of undefined values,
+/// [`BinErrors::only_where_defined`]).
 fn derived_errors(
     b: &BinProfile,
     all: &BlockCovariance<INPUTS>,

@@ -50,10 +50,12 @@ fn frame(n: usize, rng: &mut SplitMix64) -> Synthetic {
     let h = ((n as f64).cbrt() * 1.5).round().max(4.0) as usize;
     let l = ((n as f64 / h as f64).sqrt().round() as usize).max(2);
     let idx = |x: usize, y: usize, z: usize| (y * l + z) * l + x;
-    // Grain id of the record at lattice index k: a Fisher–Yates shuffle.
+    // Grain id of the record at lattice index k: a Fisher–Yates shuffle,
+    // from its own stream (the frame's other values are those of `rng`).
     let mut ids: Vec<u32> = (0..(l * l * h) as u32).collect();
+    let mut shuffle = SplitMix64::new(0x1d5);
     for k in (1..ids.len()).rev() {
-        let j = rng.below(k as u32 + 1) as usize;
+        let j = shuffle.below(k as u32 + 1) as usize;
         ids.swap(k, j);
     }
     let mut grains = Vec::with_capacity(l * l * h);

@@ -3,10 +3,10 @@
 //! * Contact stress `σ_g^con = (1/V_g) Σ_c F_c ⊗ ℓ_c`, row-major
 //!   `σ_ij = (1/V_g) Σ_c F_i ℓ_j` (`i` the force component, `j` the branch
 //!   component, so that `t_i = σ_ij n_j`). [`GrainTerms`] holds the force
-//!   moment `Σ_c F_c ⊗ ℓ_c`; the grain passes, which compute `1/V_g` anyway,
-//!   apply the volume ([`GrainTerms::stress`]). A record's `force` is the force on
-//!   grain `i` with branch `branch_i`; grain `j` gets `−force` with
-//!   `branch_j`. Tensile positive: a compressive contact pushes `i` away from
+//!   moment `Σ_c F_c ⊗ ℓ_c`; the grain passes, which compute `1/V_g`
+//!   anyway, apply the volume ([`GrainTerms::stress`]). A record's `force`
+//!   is the force on grain `i` with branch `branch_i`; grain `j` gets
+//!   `−force` with `branch_j`. Tensile positive: a compressive contact pushes `i` away from
 //!   `j` while `ℓ_i` points towards `j`, so `F·ℓ < 0`.
 //! * Dissipation `χ_g = ½ Σ_c χ_c` over the grain's contacts with other free
 //!   grains, plus all of `χ_c` of its contacts with plate grains.
@@ -18,14 +18,14 @@ use crate::source::Frame;
 use crate::stats::isa::Isa;
 use grainflow_schemas::records::kind;
 
-/// Per-grain contact stress and dissipation of one frame, indexed like the
-/// frame's grain records. Buffers are reused from frame to frame.
+/// Per-grain force moment `Σ F⊗ℓ` (the contact stress times `V_g`) and
+/// dissipation of one frame, indexed like the frame's grain records. Buffers are reused from frame to frame.
 #[derive(Clone, Debug, Default)]
 pub struct GrainTerms {
     /// Instruction set of the contact loop (`None`: the process default).
     pub isa: Option<Isa>,
-    /// Id → record map (`u32::MAX`: no such grain), built for the records'
-    /// ids `ids` (empty when the map is unused: the ids are the indices).
+    /// Id → record map (`u32::MAX`: no such grain), built for records with
+    /// the ids `ids`; both empty while the ids are the record indices.
     index: Vec<u32>,
     ids: Vec<u32>,
     free: Vec<u8>,
@@ -132,6 +132,7 @@ impl GrainTerms {
         }
         if identity {
             self.ids.clear();
+            self.index.clear();
         } else if !same_ids {
             self.ids.clear();
             self.ids.extend(frame.grains.iter().map(|g| g.id));
@@ -256,21 +257,24 @@ mod tests {
 
     #[test]
     fn the_id_map_kept_from_frame_to_frame_follows_the_records() {
-        // A GrainTerms reused over frames whose ids change (shuffled, two
-        // records swapped, one id replaced, then the identity, then
-        // shuffled again) gives every frame the terms of a fresh one, with
-        // the same count of contacts naming an id not in the frame.
+        // A GrainTerms reused over frames whose ids stay or change
+        // (shuffled twice, two records swapped, one id replaced twice, the
+        // identity, the shuffle again, reversed) gives every frame the terms
+        // of a fresh one, with the same count of contacts naming an id not
+        // in the frame.
         let mut rng = Rng(5);
         let n = 60;
-        let mut ids: Vec<u32> = (0..n as u32).map(|k| (k * 37 + 11) % n as u32).collect();
+        let shuffled: Vec<u32> = (0..n as u32).map(|k| (k * 37 + 11) % n as u32).collect();
+        let mut ids = shuffled.clone();
         let mut reused = GrainTerms::new();
-        let mut frames = Vec::new();
-        frames.push(ids.clone());
+        let mut frames = vec![ids.clone(), ids.clone()];
         ids.swap(4, 40);
         frames.push(ids.clone());
         ids[9] = 1000;
         frames.push(ids.clone());
+        frames.push(ids.clone());
         frames.push((0..n as u32).collect());
+        frames.push(shuffled);
         frames.push((0..n as u32).rev().collect());
         for (f, ids) in frames.iter().enumerate() {
             let g = grains(ids);
@@ -282,7 +286,7 @@ mod tests {
             assert_eq!(reused.force_moment, fresh.force_moment, "frame {f}");
             assert_eq!(reused.dissipation, fresh.dissipation, "frame {f}");
             assert_eq!(reused.unknown_contacts, fresh.unknown_contacts, "frame {f}");
-            if f == 2 {
+            if f == 3 {
                 assert!(fresh.unknown_contacts > 0);
             }
         }

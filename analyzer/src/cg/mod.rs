@@ -4,8 +4,10 @@
 //! * [`streamlines`]: the geometry — streamline planes every `h = 0.2 d̄`,
 //!   grain–plane overlap sizes `S_g`, bins of 11 planes with triangular
 //!   weights, the hat basis on the bin centres;
-//! * [`grains`]: per-grain contact terms from the contact records — contact
-//!   stress `σ_g^con = (1/V_g) Σ_c F_c ⊗ ℓ_c` and dissipation `χ_g = ½ Σ_c χ_c`;
+//! * [`grains`]: per-grain contact terms from the contact records — the
+//!   force moment `Σ_c F_c ⊗ ℓ_c` (the contact stress
+//!   `σ_g^con = (1/V_g) Σ_c F_c ⊗ ℓ_c` times `V_g`) and the dissipation
+//!   `χ_g = ½ Σ_c χ_c`;
 //! * [`derivatives`]: `d/dy` on the bin grid;
 //! * [`fields`]: the primary bin fields and everything derived from them
 //!   (`γ̇`, `P`, `D`, `R`, `α`, `κ`, `μ`, `I`, `Θ`, `g d̄/√T`, `𝒳`, `𝒦`).

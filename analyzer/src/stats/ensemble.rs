@@ -476,11 +476,11 @@ impl Ensemble {
         if accept {
             // Only the rows the frame may have written; the others are 0.
             for range in self.frame_band.row_ranges(n - 1) {
-                let (block, frame) = (
+                let (block, rows) = (
                     &mut self.block_moments[range.clone()],
                     &self.frame_moments[range],
                 );
-                for (r, &x) in block.iter_mut().zip(frame) {
+                for (r, &x) in block.iter_mut().zip(rows) {
                     *r += x;
                 }
             }
@@ -688,9 +688,11 @@ dispatched! {
 /// interval. The records are taken in chunks of [`CHUNK`], sorted by
 /// interval (a counting sort); the grains of one interval share a window of
 /// consecutive rows, wide enough for the chunk's largest grain, and are
-/// added by [`accumulate`] with the accumulators in registers. Returns the
-/// id and radius of a free grain over the radius bound, if any (the rows are
-/// then unusable).
+/// added by [`accumulate`] with the accumulators in registers. `band`: on
+/// entry the slots the last pass may have written (cleared here, every other
+/// row being zero); on return a superset of the slots this pass wrote.
+/// Returns the id and radius of a free grain over the radius bound, if any
+/// (the rows are then unusable).
 fn moment_pass / moment_pass_isa(
     grid: &Grid,
     frame: &Frame<'_>,
@@ -897,7 +899,7 @@ impl Band {
         2 * self.h + 1
     }
 
-    /// Adds the slots `q`.
+    /// Grows the band to the smallest one holding itself and the slots `q`.
     fn include(&mut self, q: std::ops::Range<usize>) {
         if self.lo >= self.hi {
             (self.lo, self.hi) = (q.start, q.end);
@@ -1226,6 +1228,78 @@ mod tests {
         assert_eq!((band.lo, band.hi), (1, 7));
         let r: Vec<_> = band.row_ranges(2).collect();
         assert_eq!(r, vec![STRIDE..7 * STRIDE, 10 * STRIDE..16 * STRIDE]);
+    }
+
+    #[test]
+    fn rows_of_a_wider_band_do_not_outlive_their_frame() {
+        // Frame A holds a grain at the radius bound (a window of 12 rows),
+        // frame B only small grains (8 rows): B's fields after A must be
+        // those of B alone (a fresh accumulator), so the rows only A wrote
+        // were cleared. The two differ in their velocity shift, so they
+        // agree to rounding (1e-12 of each field's scale), φ exactly.
+        let grid = Grid::new(3, 1.0, 0.5, 0.0, 6.0, 16.0, true).unwrap();
+        let grain = |id: u32, y: f64, r: f64, u: f64| GrainRecord {
+            id,
+            kind: kind::FREE,
+            radius: r,
+            mass: 2.0 * r * r * r,
+            position: [0.0, y, 0.0],
+            velocity: [u, 0.1 * u, -0.2 * u],
+            ..Default::default()
+        };
+        let mut a: Vec<_> = (0..12)
+            .map(|k| grain(k, 0.5 * k as f64, 0.5, 0.3 * k as f64))
+            .collect();
+        a.push(grain(12, 3.1, 1.0, 5.0));
+        let b: Vec<_> = (0..24)
+            .map(|k| grain(k, 0.25 * k as f64 + 0.1, 0.3, 1.0 - 0.05 * k as f64))
+            .collect();
+        let header = FrameHeader::default();
+        fn frame<'a>(header: &'a FrameHeader, grains: &'a [GrainRecord]) -> Frame<'a> {
+            Frame {
+                header,
+                grains,
+                contacts: &[],
+            }
+        }
+        // The band's invariant: every row of a slot outside it is zero.
+        let outside_is_zero = |e: &Ensemble| {
+            let band = e.frame_band;
+            e.frame_moments.chunks(STRIDE).enumerate().all(|(row, m)| {
+                (band.lo..band.hi).contains(&(row % band.slots())) || m.iter().all(|&x| x == 0.0)
+            })
+        };
+        let mut reused = Ensemble::new(grid.clone(), 0.5);
+        reused.process(&frame(&header, &a), false).unwrap();
+        assert!(outside_is_zero(&reused));
+        let wide = reused.frame_band;
+        let after = reused.process(&frame(&header, &b), false).unwrap().to_vec();
+        assert!(outside_is_zero(&reused));
+        let narrow = reused.frame_band;
+        assert!(
+            wide.lo < narrow.lo && wide.hi > narrow.hi,
+            "{wide:?} {narrow:?}"
+        );
+        let mut fresh = Ensemble::new(grid, 0.5);
+        let alone = fresh.process(&frame(&header, &b), false).unwrap().to_vec();
+        let close = |x: f64, y: f64, scale: f64| (x - y).abs() <= 1e-12 * scale;
+        for (p, q) in after.iter().zip(&alone) {
+            assert_eq!(p.packing_fraction, q.packing_fraction, "y {}", p.y);
+            match (p.velocity, q.velocity) {
+                (Some(u), Some(v)) => {
+                    assert!(
+                        (0..3).all(|i| close(u[i], v[i], 1.0)),
+                        "y {}: {u:?} {v:?}",
+                        p.y
+                    )
+                }
+                (u, v) => assert_eq!(u.is_some(), v.is_some(), "y {}", p.y),
+            }
+            match (p.granular_temperature, q.granular_temperature) {
+                (Some(x), Some(y)) => assert!(close(x, y, 1.0), "y {}: T {x} {y}", p.y),
+                (x, y) => assert_eq!(x.is_some(), y.is_some(), "y {}", p.y),
+            }
+        }
     }
 
     #[test]

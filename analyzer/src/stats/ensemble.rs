@@ -423,8 +423,7 @@ impl Ensemble {
             // No grain in any bin: the frame adds no moments (cleared, so
             // that not even 0 · ∞ from a non-finite record far outside the
             // bins reaches the totals).
-            self.frame_moments.iter_mut().for_each(|x| *x = 0.0);
-            self.frame_band = Band::empty(self.half_band);
+            self.frame_band.clear(&mut self.frame_moments, n - 1);
         }
         // Frame-mode contraction: δ = frame profile − shift.
         let area = grid.plane_size;
@@ -474,14 +473,22 @@ impl Ensemble {
             }
         }
         if accept {
-            // Only the rows the frame may have written; the others are 0.
+            // Only the rows the frame may have written (the others are 0),
+            // and only the moments before the plain sums `SO..=CHI`: the run
+            // takes those from `run_plain`, and nothing reads them from the
+            // run totals.
             for range in self.frame_band.row_ranges(n - 1) {
                 let (block, rows) = (
                     &mut self.block_moments[range.clone()],
                     &self.frame_moments[range],
                 );
-                for (r, &x) in block.iter_mut().zip(rows) {
-                    *r += x;
+                for (b, m) in block
+                    .chunks_exact_mut(STRIDE)
+                    .zip(rows.chunks_exact(STRIDE))
+                {
+                    for (r, &x) in b[..SO].iter_mut().zip(&m[..SO]) {
+                        *r += x;
+                    }
                 }
             }
             self.block_frames += 1;
@@ -730,10 +737,7 @@ fn moment_pass_in<const DIM: u32>(
     let s = grid.bin_spacing;
     // Clear what the last pass wrote; then `band` grows to this pass's
     // windows (a superset of the rows it writes).
-    for range in band.row_ranges(intervals) {
-        moments[range].iter_mut().for_each(|x| *x = 0.0);
-    }
-    *band = Band::empty(h);
+    band.clear(moments, intervals);
     let sc = scratch;
     for (c, chunk) in frame.grains.chunks(CHUNK).enumerate() {
         let base = c * CHUNK;
@@ -907,6 +911,15 @@ impl Band {
             self.lo = self.lo.min(q.start);
             self.hi = self.hi.max(q.end);
         }
+    }
+
+    /// Zeroes the band's rows of `moments` (`intervals` intervals), so that
+    /// every row is zero, and empties the band.
+    fn clear(&mut self, moments: &mut [f64], intervals: usize) {
+        for range in self.row_ranges(intervals) {
+            moments[range].iter_mut().for_each(|x| *x = 0.0);
+        }
+        *self = Band::empty(self.h);
     }
 
     /// The element ranges of the band's rows in a moment array of

@@ -92,7 +92,7 @@ use crate::cg::{derive_profile, BinProfile, Grid};
 use crate::fit::exponent::{fit_coefficients, CoefficientPoint, CoefficientReport, FitSettings};
 use crate::source::{Consumer, End, Flow, Frame, RunInfo, SourceStats};
 use crate::stats::block::{BlockAverager, BlockCovariance};
-use crate::stats::drift::{HalfSeries, DEFAULT_DRIFT_Z};
+use crate::stats::drift::{Drift, HalfSeries, DEFAULT_DRIFT_Z};
 use crate::stats::ensemble::Ensemble;
 pub use crate::stats::ensemble::Fluctuation;
 use crate::stats::steady::{
@@ -199,7 +199,7 @@ impl Default for Settings {
             start: StartPolicy::Auto,
             bin_spacing: None,
             targets: Targets::default(),
-            steady_threshold: 0.1,
+            steady_threshold: crate::stats::steady::DEFAULT_THRESHOLD,
             servo_window_steps: DEFAULT_SERVO_WINDOW_STEPS,
             servo_tolerance: DEFAULT_SERVO_TOLERANCE,
         }
@@ -878,11 +878,12 @@ impl Analysis {
         let errors = [BULK_MU, BULK_T, BULK_RESIDUAL]
             .iter()
             .all(|&i| self.bulk_series[i].std_error().is_some());
-        if !(self.is_stationary() && errors) {
+        let drifts = self.drifts();
+        if !(self.is_stationary(&drifts) && errors) {
             return false;
         }
         let d = self.grid().map_or(1.0, |g| g.mean_diameter);
-        self.report_convergence(&bulk_values(&self.ensemble_profile(), d))
+        self.report_convergence(&bulk_values(&self.ensemble_profile(), d), &drifts)
             .converged
     }
 
@@ -896,16 +897,22 @@ impl Analysis {
             .unwrap_or_default()
     }
 
-    /// The stationarity test of `converged`: every drift series (bulk μ, T,
-    /// R) has a drift estimate with `|z|` under `--drift-z`.
-    fn is_stationary(&self) -> bool {
-        let z = self.settings.targets.drift_z;
-        self.drift_series
-            .iter()
-            .all(|s| s.drift().is_some_and(|d| d.is_stationary(z)))
+    /// The drift estimates of the drift series (bulk μ, T, R).
+    fn drifts(&self) -> [Option<Drift>; 3] {
+        self.drift_series.each_ref().map(|s| s.drift())
     }
 
-    fn report_convergence(&self, bv: &BulkValues) -> Convergence {
+    /// The stationarity test of `converged`: every drift series has a drift
+    /// estimate (`drifts`, from [`Analysis::drifts`]) with `|z|` under
+    /// `--drift-z`.
+    fn is_stationary(&self, drifts: &[Option<Drift>; 3]) -> bool {
+        let z = self.settings.targets.drift_z;
+        drifts
+            .iter()
+            .all(|d| d.as_ref().is_some_and(|d| d.is_stationary(z)))
+    }
+
+    fn report_convergence(&self, bv: &BulkValues, drifts: &[Option<Drift>; 3]) -> Convergence {
         let rel = |se: Option<f64>, v: Option<f64>| {
             se.zip(v.filter(|v| *v != 0.0)).map(|(s, v)| s / v.abs())
         };
@@ -918,8 +925,8 @@ impl Analysis {
         let mu = under(rel_err_mu, t.rel_err_mu);
         let temperature = under(rel_err_t, t.rel_err_t);
         let residual = under(rel_err_residual, t.rel_err_residual);
-        let z = self.drift_series.each_ref().map(|s| s.drift().map(|d| d.z));
-        let stationary = self.is_stationary();
+        let z = drifts.each_ref().map(|d| d.as_ref().map(|d| d.z));
+        let stationary = self.is_stationary(drifts);
         let finite = |z: Option<f64>| z.filter(|z| z.is_finite());
         Convergence {
             rel_err_mu,
@@ -1039,7 +1046,7 @@ impl Analysis {
             dissipation_rate_thermo: (n_thermo > 0.0)
                 .then(|| self.thermo_dissipation.value() / n_thermo),
             wall_power_thermo: (n_thermo > 0.0).then(|| self.thermo_power.value() / n_thermo),
-            convergence: self.report_convergence(&bv),
+            convergence: self.report_convergence(&bv, &self.drifts()),
             coefficients,
             profiles: profile,
             profile_errors,
@@ -1132,19 +1139,11 @@ fn derived_errors(
         g[i as usize] = 1.0;
         c.std_error(&g)
     };
-    // The delta-method error of the power product `k Π x_i^{e_i}` of the
-    // inputs `x` blocked in `c` (none where the value is undefined: see
-    // `BinErrors::only_where_defined`).
-    fn ratio_error(
-        c: &BlockCovariance<INPUTS>,
-        x: &[f64; INPUTS],
-        k: f64,
-        powers: &[(Input, f64)],
-    ) -> Option<f64> {
-        c.std_error(&power_gradient(x, k, powers))
-    }
+    // `se(k, powers)`: the delta-method error of the power product
+    // `k Π x_i^{e_i}` of the inputs `x` blocked in the covariance (errors of
+    // undefined values are blanked later: `BinErrors::only_where_defined`).
     if let Some(x) = inputs(b, true) {
-        let se = |k, powers: &[(Input, f64)]| ratio_error(local, &x, k, powers);
+        let se = |k, powers: &[(Input, f64)]| local.std_error(&power_gradient(&x, k, powers));
         e.grain_density = unit(local, Density);
         e.friction = se(1.0, &[(StressXy, 1.0), (Pressure, -1.0)]);
         e.scaled_temperature = se(1.0, &[(Density, 1.0), (Temperature, 1.0), (Pressure, -1.0)]);
@@ -1156,7 +1155,7 @@ fn derived_errors(
     let Some(x) = inputs(b, false) else {
         return e;
     };
-    let se = |k, powers: &[(Input, f64)]| ratio_error(all, &x, k, powers);
+    let se = |k, powers: &[(Input, f64)]| all.std_error(&power_gradient(&x, k, powers));
     e.shear_rate = unit(all, ShearRate);
     e.temperature_derivative = unit(all, TemperatureDerivative);
     e.relative_diffusion = se(1.0, &[(Diffusion, 1.0), (Dissipation, -1.0)]);

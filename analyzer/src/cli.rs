@@ -371,6 +371,7 @@ impl Consumer for LiveReport {
         if outputs_due {
             self.last_outputs = Some(Instant::now());
         }
+        let mut converged = None;
         if (draw_due && self.draws()) || outputs_due {
             let r = self.analysis.report();
             if draw_due {
@@ -379,8 +380,11 @@ impl Consumer for LiveReport {
             if outputs_due {
                 self.write_outputs(&r)?;
             }
+            // The report's flag is `is_converged()` (same profile, same
+            // drifts): no second ensemble profile on a refresh frame.
+            converged = Some(r.convergence.converged);
         }
-        if self.stop_when_converged && self.analysis.is_converged() {
+        if self.stop_when_converged && converged.unwrap_or_else(|| self.analysis.is_converged()) {
             eprintln!("converged: stopping");
             return Ok(Flow::Stop);
         }

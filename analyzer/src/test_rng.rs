@@ -1,17 +1,20 @@
 //! The unit tests' deterministic generator: SplitMix64 with Box–Muller
 //! normals (one copy for the fit and statistics tests).
 
-/// SplitMix64 with Box–Muller normals.
-pub(crate) struct Rng(pub(crate) u64);
+use crate::bench::synth::SplitMix64;
+
+/// SplitMix64 (the library's, [`SplitMix64`]) with midpoint uniforms and
+/// Box–Muller normals.
+pub(crate) struct Rng(SplitMix64);
 
 impl Rng {
+    /// A generator from a seed.
+    pub(crate) fn new(seed: u64) -> Self {
+        Rng(SplitMix64::new(seed))
+    }
     /// The next 64 random bits.
     pub(crate) fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
     /// Uniform in (0, 1).
     pub(crate) fn uniform(&mut self) -> f64 {

@@ -693,7 +693,6 @@ impl PackedRecords {
         // Every record is overwritten below: only records beyond the
         // buffer's current length need initialising.
         let n = n.unwrap_or(0);
-        out.truncate(n);
         out.resize(n, T::zeroed());
         bytemuck::cast_slice_mut::<T, u8>(out).copy_from_slice(data);
         Ok(())

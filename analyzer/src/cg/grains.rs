@@ -262,7 +262,7 @@ mod tests {
         // identity, the shuffle again, reversed) gives every frame the terms
         // of a fresh one, with the same count of contacts naming an id not
         // in the frame.
-        let mut rng = Rng(5);
+        let mut rng = Rng::new(5);
         let n = 60;
         let shuffled: Vec<u32> = (0..n as u32).map(|k| (k * 37 + 11) % n as u32).collect();
         let mut ids = shuffled.clone();
@@ -297,7 +297,7 @@ mod tests {
         // Independent check of one grain: the sum over its contacts of
         // F ⊗ ℓ_i as grain i and −F ⊗ ℓ_j as grain j, and half of each
         // contact's dissipation (all of it against a plate grain).
-        let mut rng = Rng(8);
+        let mut rng = Rng::new(8);
         let ids: Vec<u32> = (0..30u32).map(|k| 29 - k).collect();
         let g = grains(&ids);
         let c = contacts(&ids, &mut rng);

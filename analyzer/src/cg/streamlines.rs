@@ -398,7 +398,7 @@ mod tests {
         // Independent reference: the 11-plane sum of slice sizes, bin by
         // bin, over 2000 random heights and radii (tolerance 1e-12 of the
         // grain's largest slice), and zero for every bin outside the range.
-        let mut rng = crate::test_rng::Rng(11);
+        let mut rng = crate::test_rng::Rng::new(11);
         for dim in [2, 3] {
             let g = Grid::new(dim, 1.0, 0.5, 0.0, 10.0, 1.0, true).unwrap();
             for _ in 0..2000 {

@@ -318,7 +318,7 @@ mod tests {
 
     #[test]
     fn unscaled_fit_matches_principal_axis_and_closed_form_on_noisy_data() {
-        let mut rng = Rng(7);
+        let mut rng = Rng::new(7);
         let (x, y) = noisy(&mut rng, 500, 1.0, 2.0, 0.0, 3.0, 0.3, 0.3);
         let f = odr_line_unscaled(&x, &y).unwrap();
         let b_axis = principal_axis_slope(&x, &y);
@@ -344,7 +344,7 @@ mod tests {
     #[test]
     fn negative_slope_with_small_covariance_uses_stable_branch() {
         // s_yy < s_xx: the cancellation-free branch of the formula.
-        let mut rng = Rng(11);
+        let mut rng = Rng::new(11);
         let (x, y) = noisy(&mut rng, 300, 0.5, -0.1, 0.0, 10.0, 0.05, 0.05);
         let f = odr_line_unscaled(&x, &y).unwrap();
         let b_axis = principal_axis_slope(&x, &y);
@@ -358,7 +358,7 @@ mod tests {
 
     #[test]
     fn scaled_fit_is_tls_of_standardised_data_transformed_back() {
-        let mut rng = Rng(3);
+        let mut rng = Rng::new(3);
         // φ-like x with small spread, y of large magnitude and spread.
         let (x, y) = noisy(&mut rng, 400, 40.0, -60.0, 0.60, 0.04, 0.002, 0.3);
         let f = odr_line(&x, &y).unwrap();
@@ -385,7 +385,7 @@ mod tests {
 
     #[test]
     fn scaled_fit_is_symmetric_under_swapping_axes() {
-        let mut rng = Rng(5);
+        let mut rng = Rng::new(5);
         let (x, y) = noisy(&mut rng, 200, 3.0, 7.0, 0.0, 1.0, 0.05, 0.4);
         let f = odr_line(&x, &y).unwrap();
         let g = odr_line(&y, &x).unwrap();
@@ -397,7 +397,7 @@ mod tests {
     #[test]
     fn jackknife_error_agrees_with_asymptotic_formula() {
         // σ_b ≈ |b| √((1 − ρ²)/n) for the standardised major axis; 15 % tolerance.
-        let mut rng = Rng(17);
+        let mut rng = Rng::new(17);
         let (x, y) = noisy(&mut rng, 4000, 1.0, 2.0, 0.0, 1.0, 0.05, 0.2);
         let f = odr_line(&x, &y).unwrap();
         let n = x.len() as f64;
@@ -420,7 +420,7 @@ mod tests {
     fn jackknife_error_matches_scatter_over_replicas() {
         // The jackknife σ_b of one data set vs the spread of b over 200
         // replicas of 100 points: agree within 25 %.
-        let mut rng = Rng(23);
+        let mut rng = Rng::new(23);
         let mut bs = Vec::new();
         let mut sig = Vec::new();
         for _ in 0..200 {

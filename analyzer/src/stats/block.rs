@@ -522,7 +522,7 @@ mod tests {
 
     #[test]
     fn lag1_correlation_matches_direct_computation() {
-        let mut rng = Rng(99);
+        let mut rng = Rng::new(99);
         let xs: Vec<f64> = (0..1000)
             .map(|_| rng.normal() + 0.3 * rng.uniform())
             .collect();
@@ -540,7 +540,7 @@ mod tests {
     #[test]
     fn uncorrelated_samples() {
         // σ = 2, N = 2^18: SE within 10 % of σ/√N, τ_int = 0.5 ± 0.1.
-        let mut rng = Rng(1);
+        let mut rng = Rng::new(1);
         let n = 1 << 18;
         let mut b = BlockAverager::new();
         for _ in 0..n {
@@ -564,7 +564,7 @@ mod tests {
         // τ_int = (1 + ρ)/(2(1 − ρ)) = 9.5 within 20 %;
         // SE = √(σ_x² 2τ_int/N), σ_x² = 1/(1 − ρ²), within 10 %.
         let rho: f64 = 0.9;
-        let mut rng = Rng(2024);
+        let mut rng = Rng::new(2024);
         let n = 1 << 20;
         let mut x = rng.normal() / (1.0 - rho * rho).sqrt();
         let mut b = BlockAverager::new();
@@ -595,7 +595,7 @@ mod tests {
     #[test]
     fn large_mean_with_unit_fluctuations() {
         // Mean 1e6, fluctuations 1: the same statistics as without the offset.
-        let mut rng = Rng(5);
+        let mut rng = Rng::new(5);
         let noise: Vec<f64> = (0..100_000).map(|_| rng.normal()).collect();
         let (mut off, mut plain) = (BlockAverager::new(), BlockAverager::new());
         for &e in &noise {
@@ -637,7 +637,7 @@ mod tests {
     fn random_walk_does_not_converge() {
         // A random walk never decorrelates: the plateau test fails and the
         // reported error is the largest of the eligible levels (a lower bound).
-        let mut rng = Rng(8);
+        let mut rng = Rng::new(8);
         let mut x = 0.0;
         let mut b = BlockAverager::new();
         for _ in 0..(1 << 16) {
@@ -667,7 +667,7 @@ mod tests {
     #[test]
     fn covariance_blocking_of_one_series_is_the_averager() {
         // A unit combination is the series itself: same levels (1e-9).
-        let mut rng = Rng(3);
+        let mut rng = Rng::new(3);
         let (mut c, mut b) = (BlockCovariance::<2>::new(), BlockAverager::new());
         let mut x = 0.0;
         for _ in 0..3000 {
@@ -707,7 +707,7 @@ mod tests {
                 - 2.0 * a * rho * sa * sb / b.powi(3))
                 / n as f64)
                 .sqrt();
-            let mut rng = Rng(42);
+            let mut rng = Rng::new(42);
             let (mut ratios, mut ses) = (Vec::new(), Vec::new());
             for _ in 0..200 {
                 let mut c = BlockCovariance::<2>::new();

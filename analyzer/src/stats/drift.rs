@@ -230,7 +230,7 @@ mod tests {
         // The range [0, N) is the streaming blocking analysis: same mean and
         // standard error to rounding (1e-9 relative; prefix sums against
         // compensated running sums).
-        let mut rng = Rng(11);
+        let mut rng = Rng::new(11);
         let xs = ar1(&mut rng, 0.8, 5000);
         let (mut h, mut b) = (HalfSeries::new(), BlockAverager::new());
         for &x in &xs {
@@ -251,7 +251,7 @@ mod tests {
     fn a_sub_range_equals_an_averager_of_that_range() {
         // A range starting on a block boundary of every level used is
         // exactly the blocking analysis of the sub-series (1e-9 relative).
-        let mut rng = Rng(12);
+        let mut rng = Rng::new(12);
         let xs = ar1(&mut rng, 0.5, 4096);
         let mut h = HalfSeries::new();
         xs.iter().for_each(|&x| h.push(x));
@@ -271,7 +271,7 @@ mod tests {
         // asserted: |z| ≥ 3 in at most 3 % (Gaussian 0.27 %, the blocking
         // errors are themselves uncertain by ~15 %), |z| ≥ 2 in at most 12 %
         // (Gaussian 4.6 %), and the rms of z within 0.75..1.35.
-        let mut rng = Rng(2026);
+        let mut rng = Rng::new(2026);
         let (mut over3, mut over2, mut sq) = (0, 0, 0.0);
         let trials = 400;
         for _ in 0..trials {
@@ -298,7 +298,7 @@ mod tests {
         // √(5.26·19/4096) = 0.156, so the halves' difference Δ/2 = 1 is
         // z ≈ 1/(0.156·√2) ≈ 4.5 combined errors: detected at z_max = 3.
         // The same noise without the trend passes.
-        let mut rng = Rng(77);
+        let mut rng = Rng::new(77);
         let noise = ar1(&mut rng, 0.9, 8192);
         let n = noise.len() as f64;
         let (mut trend, mut flat) = (HalfSeries::new(), HalfSeries::new());

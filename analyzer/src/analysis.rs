@@ -443,8 +443,13 @@ pub struct Report {
     pub plate_stress_yy: Option<f64>,
     /// Mean thermo dissipation rate over the accepted part of the run.
     pub dissipation_rate_thermo: Option<f64>,
-    /// Mean thermo wall power over the accepted part of the run.
+    /// Mean thermo wall power (the plates' power on the grains) over the
+    /// accepted part of the run.
     pub wall_power_thermo: Option<f64>,
+    /// Mean power of gravity on the grains over the accepted part of the
+    /// run (minus the rate of change of their potential energy): with
+    /// [`Report::wall_power_thermo`], the power put in.
+    pub gravity_power_thermo: Option<f64>,
     /// Convergence.
     pub convergence: Convergence,
     /// Live coefficients and r (SPEC §8).
@@ -491,6 +496,17 @@ enum Input {
     Density,
 }
 const INPUTS: usize = 9;
+
+/// Mean rates over a thermo interval (energy per time).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Rates {
+    /// The plates' power on the grains.
+    wall: f64,
+    /// Gravity's power on the grains.
+    gravity: f64,
+    /// The dissipation rate.
+    dissipation: f64,
+}
 
 /// The inputs of a bin profile, when all are defined. `local`: only those
 /// of the bin itself (the derivatives `dT/dy`, `D`, `γ̇`, undefined next to
@@ -550,6 +566,7 @@ pub struct Analysis {
     drift_series: [HalfSeries; 3],
     servo: ServoSettling,
     thermo_power: Neumaier,
+    thermo_gravity_power: Neumaier,
     thermo_dissipation: Neumaier,
     thermo_accepted: u64,
     last_thermo: Option<ThermoRecord>,
@@ -590,8 +607,10 @@ fn bulk_values(profile: &[BinProfile], d: f64) -> BulkValues {
     let temperature = mean_of(bulk().map(|b| b.granular_temperature.get()));
     let rho = mean_of(bulk().map(|b| b.grain_density.get()));
     let pressure = mean_of(bulk().map(|b| Some(b.pressure)));
-    let sxy = mean_of(bulk().map(|b| Some(b.stress[1])));
-    let shear_rate = mean_of(bulk().map(|b| b.shear_rate.get()));
+    // Magnitudes, as the bins' `μ` and `I` (see `derive_profile`): in a
+    // chute `σ_xy` and `γ̇` change sign in the middle of the gap.
+    let sxy = mean_of(bulk().map(|b| Some(b.stress[1].abs())));
+    let shear_rate = mean_of(bulk().map(|b| b.shear_rate.get().map(f64::abs)));
     let residual = mean_of(bulk().map(|b| b.residual.get()));
     let dissipation = mean_of(bulk().map(|b| Some(b.dissipation)));
     let diffusion = mean_of(bulk().map(|b| b.diffusion.get()));
@@ -652,6 +671,7 @@ impl Analysis {
             drift_series: Default::default(),
             servo: ServoSettling::new(settings.servo_window_steps, settings.servo_tolerance),
             thermo_power: Default::default(),
+            thermo_gravity_power: Default::default(),
             thermo_dissipation: Default::default(),
             thermo_accepted: 0,
             last_thermo: None,
@@ -835,23 +855,42 @@ impl Analysis {
     pub fn push_thermo(&mut self, t: &ThermoRecord) {
         self.counts.thermo += 1;
         self.last_step = Some(self.last_step.map_or(t.step, |s| s.max(t.step)));
-        let (power, dissipation) = self.interval_rates(t);
+        let rates = self.interval_rates(t);
         self.last_thermo = Some(*t);
-        self.thermo_steady.push(t.step, power, dissipation);
-        if self.accepting && power.is_finite() && dissipation.is_finite() {
-            self.thermo_power.add(power);
-            self.thermo_dissipation.add(dissipation);
+        // The energy put in is the plates' work and gravity's: a chute,
+        // driven by gravity alone, has no wall power at all.
+        self.thermo_steady
+            .push(t.step, rates.wall + rates.gravity, rates.dissipation);
+        if self.accepting
+            && [rates.wall, rates.gravity, rates.dissipation]
+                .iter()
+                .all(|x| x.is_finite())
+        {
+            self.thermo_power.add(rates.wall);
+            self.thermo_gravity_power.add(rates.gravity);
+            self.thermo_dissipation.add(rates.dissipation);
             self.thermo_accepted += 1;
         }
     }
 
-    /// Wall power and dissipation rate over the interval since the previous
-    /// thermo record, from the cumulative work and dissipation (exact means
-    /// over every step of the interval, where the instantaneous
-    /// `wall_power`/`dissipation_rate` are one step's values); the
-    /// instantaneous values when there is no usable previous record.
-    fn interval_rates(&self, t: &ThermoRecord) -> (f64, f64) {
-        let inst = (t.wall_power, t.dissipation_rate);
+    /// Wall power, gravity's power and dissipation rate over the interval
+    /// since the previous thermo record, from the cumulative work and
+    /// dissipation and the change of the gravitational potential energy
+    /// (exact means over every step of the interval, where the
+    /// instantaneous `wall_power`/`dissipation_rate` are one step's values).
+    /// Without a usable previous record: the instantaneous values, and
+    /// gravity's power unknown (NaN) unless the potential energy is zero (no
+    /// gravity); a NaN sample is counted as rejected by the detector.
+    fn interval_rates(&self, t: &ThermoRecord) -> Rates {
+        let inst = Rates {
+            wall: t.wall_power,
+            gravity: if t.gravitational == 0.0 {
+                0.0
+            } else {
+                f64::NAN
+            },
+            dissipation: t.dissipation_rate,
+        };
         let Some(p) = &self.last_thermo else {
             return inst;
         };
@@ -860,12 +899,22 @@ impl Analysis {
             return inst;
         }
         let work = (t.work_bottom + t.work_top) - (p.work_bottom + p.work_top);
+        // Gravity's work is minus the change of its potential (the
+        // simulator's is unwrapped, so grains crossing the periodic x
+        // boundary keep it continuous).
+        let gravity = p.gravitational - t.gravitational;
         let diss = (t.dissipated_dashpot + t.dissipated_friction)
             - (p.dissipated_dashpot + p.dissipated_friction);
-        if !(work.is_finite() && diss.is_finite()) || work == 0.0 && diss == 0.0 {
+        if !(work.is_finite() && gravity.is_finite() && diss.is_finite())
+            || work == 0.0 && gravity == 0.0 && diss == 0.0
+        {
             return inst;
         }
-        (work / dt, diss / dt)
+        Rates {
+            wall: work / dt,
+            gravity: gravity / dt,
+            dissipation: diss / dt,
+        }
     }
 
     /// Whether bulk `μ`, `T` and the residual meet their error targets and
@@ -1046,6 +1095,8 @@ impl Analysis {
             dissipation_rate_thermo: (n_thermo > 0.0)
                 .then(|| self.thermo_dissipation.value() / n_thermo),
             wall_power_thermo: (n_thermo > 0.0).then(|| self.thermo_power.value() / n_thermo),
+            gravity_power_thermo: (n_thermo > 0.0)
+                .then(|| self.thermo_gravity_power.value() / n_thermo),
             convergence: self.report_convergence(&bv, &self.drifts()),
             coefficients,
             profiles: profile,
@@ -1315,5 +1366,52 @@ mod tests {
             }
         }
         assert!(kept > 0 && blanked > 0, "kept {kept}, blanked {blanked}");
+    }
+
+    /// Thermo records of a gravity-driven steady flow: the plates do no
+    /// work, gravity's power (minus the rate of change of the potential
+    /// energy) equals the dissipation rate. With the plates' power only, the
+    /// imbalance would be −1 and the run never steady.
+    #[test]
+    fn a_flow_driven_by_gravity_alone_is_steady_from_the_thermo_records() {
+        let mut a = Analysis::new(Settings::default());
+        let (power, dt) = (2.5, 1e-3);
+        for k in 0..40u64 {
+            let time = (k * 100) as f64 * dt;
+            let dissipated = power * time;
+            a.push_thermo(&ThermoRecord {
+                step: k * 100,
+                time,
+                gravitational: -1.0e4 - power * time,
+                dissipated_dashpot: 0.4 * dissipated,
+                dissipated_friction: 0.6 * dissipated,
+                wall_power: 0.0,
+                dissipation_rate: power,
+                ..Default::default()
+            });
+        }
+        let e = a.thermo_steady.imbalance().expect("samples in the window");
+        // The interval rates are exact differences: Ė = 0 up to rounding of
+        // the cumulative values (|Δ| ~ 1e-16 · 1e4 / 0.25 per interval).
+        assert!(e.abs() < 1e-9, "imbalance {e}");
+        assert!(a.thermo_steady.is_steady());
+        // The first record has no interval: gravity's power is unknown
+        // there and the sample is rejected, not read as Ė = −1.
+        assert_eq!(a.thermo_steady.rejected(), 1);
+        // Plate power and gravity's are reported apart.
+        a.accepting = true;
+        let t = |k: u64| (k * 100) as f64 * dt;
+        a.push_thermo(&ThermoRecord {
+            step: 4000,
+            time: t(40),
+            gravitational: -1.0e4 - power * t(40),
+            dissipated_dashpot: 0.4 * power * t(40),
+            dissipated_friction: 0.6 * power * t(40),
+            ..Default::default()
+        });
+        let r = a.report();
+        assert_eq!(r.wall_power_thermo, Some(0.0));
+        let g = r.gravity_power_thermo.expect("one accepted interval");
+        assert!((g - power).abs() < 1e-9 * power, "{g}");
     }
 }

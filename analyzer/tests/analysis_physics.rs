@@ -378,3 +378,84 @@ fn cell_integral_of_dissipation_equals_the_contact_sum() {
         );
     }
 }
+
+/// The lattice flow mirrored in x (`u_x → −u_x`, `F_x → −F_x`): `γ̇` and
+/// `σ_xy` change sign, as above the velocity maximum of a chute between
+/// plates at rest. `P = σ_xy γ̇` stays positive and `μ`, `I` and `g d̄/√T`
+/// are magnitudes: the same as the unmirrored flow's, bin by bin, and
+/// equal to `|σ_xy|/p` and `|γ̇| d̄ √(ρ/p)` formed from the bin's own
+/// values. (With signed values every mirrored bin would have `I < 0` and
+/// fail SPEC §8's `I > 1e-6`.)
+#[test]
+fn a_flow_sheared_the_other_way_has_the_same_friction_and_inertial_number() {
+    let lattice_with = |shear_rate: f64, f_t: f64| Lattice {
+        dim: 3,
+        columns: 4,
+        layers: 10,
+        shear_rate,
+        c: 0.03,
+        f_t,
+        f_n: 1.0,
+        chi_c: -2.0 * R * f_t * shear_rate,
+    };
+    let profile = |l: &Lattice| {
+        let frames: Vec<Owned> = (0..3).map(|k| lattice(l, k)).collect();
+        analyse(&frames, Fluctuation::Ensemble).report().profiles
+    };
+    let forward = profile(&lattice_with(0.1, -0.2));
+    let mirrored = profile(&lattice_with(-0.1, 0.2));
+    let bins = deep_bulk(&mirrored, 10);
+    assert!(bins.len() >= 8, "{} deep bulk bins", bins.len());
+    for b in bins {
+        let f = forward.iter().find(|f| f.y == b.y).expect("the same grid");
+        let tag = format!("y {}", b.y);
+        let g = b.shear_rate.get().unwrap();
+        assert!(
+            g < 0.0 && b.stress[1] < 0.0,
+            "{tag}: γ̇ {g}, σ_xy {}",
+            b.stress[1]
+        );
+        assert!(b.production.get().unwrap() > 0.0, "{tag}: P");
+        let mu = b.friction.get().unwrap();
+        close(
+            mu,
+            b.stress[1].abs() / b.pressure,
+            1e-12,
+            0.0,
+            &format!("{tag} μ"),
+        );
+        close(
+            mu,
+            f.friction.get().unwrap(),
+            1e-12,
+            0.0,
+            &format!("{tag} μ mirrored"),
+        );
+        let rho = b.grain_density.get().unwrap();
+        let d = 2.0 * R;
+        let i = b.inertial_number.get().unwrap();
+        close(
+            i,
+            g.abs() * d * (rho / b.pressure).sqrt(),
+            1e-12,
+            0.0,
+            &format!("{tag} I"),
+        );
+        close(
+            i,
+            f.inertial_number.get().unwrap(),
+            1e-12,
+            0.0,
+            &format!("{tag} I mirrored"),
+        );
+        let gds = b.fluidity_scaled.get().unwrap();
+        assert!(gds > 0.0, "{tag}: g d/√T {gds}");
+        close(
+            gds,
+            f.fluidity_scaled.get().unwrap(),
+            1e-12,
+            0.0,
+            &format!("{tag} g d/√T mirrored"),
+        );
+    }
+}

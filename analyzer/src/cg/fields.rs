@@ -12,8 +12,9 @@
 //! `σ = σ^con + σ^kin`, pressure `p = −tr σ/dim`, shear rate
 //! `γ̇ = d⟨u_x⟩/dy`, production `P = σ_iy d⟨u_i⟩/dy`, diffusion
 //! `D = −dq_y/dy`, residual `R = P + D − χ`, relative diffusion `α = D/χ`,
-//! conductivity `κ = −q_y/(dT/dy)`, friction `μ = σ_xy/p`, inertial number
-//! `I = γ̇ d̄ √(ρ/p)`, `Θ = ρT/p`, fluidity `g = γ̇/μ` scaled `g d̄/√T`,
+//! conductivity `κ = −q_y/(dT/dy)`, friction `μ = |σ_xy|/p`, inertial
+//! number `I = |γ̇| d̄ √(ρ/p)`, `Θ = ρT/p`, fluidity `g = |γ̇|/μ` scaled
+//! `g d̄/√T`,
 //! `𝒳 = χ d̄/(p√T)`, `𝒦 = κ√T/(p d̄)`, and `|dT/dy| d̄/T` (SPEC §8's κ
 //! filter). A quantity that cannot be formed is a [`Value::Undefined`] with
 //! the reason, never NaN.
@@ -151,13 +152,14 @@ pub struct BinProfile {
     pub relative_diffusion: Value,
     /// `κ = −q_y/(dT/dy)`.
     pub conductivity: Value,
-    /// `μ = σ_xy/p`.
+    /// `μ = |σ_xy|/p` (SPEC §6 writes `σ_xy/p` for its flows, where
+    /// `σ_xy > 0`; a magnitude where `u_x` has a maximum, as in a chute).
     pub friction: Value,
-    /// `I = γ̇ d̄ √(ρ/p)`.
+    /// `I = |γ̇| d̄ √(ρ/p)`.
     pub inertial_number: Value,
     /// `Θ = ρT/p`.
     pub scaled_temperature: Value,
-    /// `g d̄/√T` with `g = γ̇/μ`.
+    /// `g d̄/√T` with `g = |γ̇|/μ`.
     pub fluidity_scaled: Value,
     /// `𝒳 = χ d̄/(p√T)`.
     pub dissipation_scaled: Value,
@@ -242,8 +244,13 @@ pub fn derive_profile(primary: &[Primary], grid: &Grid) -> Vec<BinProfile> {
                 Ok(_) => Value::Undefined(NO_GRADIENT),
                 Err(v) => v,
             };
+            // `μ`, `I` and `g` are magnitudes (the μ(I) rheology's
+            // `|τ|/p`, `|γ̇| d̄ √(ρ/p)`): where `u_x` has a maximum, as in a
+            // chute between plates at rest, `γ̇` and `σ_xy` change sign
+            // together above it, and those bins are as sheared as the
+            // ones below (`P = σ_xy γ̇ > 0` on both sides).
             let friction = if pressure > 0.0 {
-                Value::finite(stress[1] / pressure, NO_PRESSURE)
+                Value::finite(stress[1].abs() / pressure, NO_PRESSURE)
             } else {
                 Value::Undefined(NO_PRESSURE)
             };
@@ -255,7 +262,7 @@ pub fn derive_profile(primary: &[Primary], grid: &Grid) -> Vec<BinProfile> {
                 }
             };
             let inertial_number = match shear_rate.and(rho) {
-                Ok((g, r)) => with_p(&|pp| g * d * (r / pp).sqrt()),
+                Ok((g, r)) => with_p(&|pp| g.abs() * d * (r / pp).sqrt()),
                 Err(v) => v,
             };
             let scaled_temperature = match temp.and(rho) {
@@ -269,7 +276,9 @@ pub fn derive_profile(primary: &[Primary], grid: &Grid) -> Vec<BinProfile> {
             };
             let fluidity_scaled = match (shear_rate.and(friction), sqrt_t) {
                 (Ok((_, 0.0)), _) => Value::Undefined(NO_FRICTION),
-                (Ok((g, m)), Value::Defined(st)) => Value::finite(g / m * d / st, NO_FRICTION),
+                (Ok((g, m)), Value::Defined(st)) => {
+                    Value::finite(g.abs() / m * d / st, NO_FRICTION)
+                }
                 (Err(v), _) | (_, v) => v,
             };
             let dissipation_scaled = match sqrt_t {

@@ -104,12 +104,13 @@ pub fn dashboard(r: &Report) -> String {
     );
     let _ = writeln!(
         s,
-        "|R|/χ    rms {}  max {}  (bulk)   ∫χ {}  thermo χ {}  wall power {}",
+        "|R|/χ    rms {}  max {}  (bulk)   ∫χ {}  thermo χ {}  wall power {}  gravity power {}",
         g(b.residual_ratio_rms),
         g(b.residual_ratio_max),
         g(r.dissipation_total),
         g(r.dissipation_rate_thermo),
-        g(r.wall_power_thermo)
+        g(r.wall_power_thermo),
+        g(r.gravity_power_thermo)
     );
     let bulk: Vec<&[f64; 9]> = r
         .profiles

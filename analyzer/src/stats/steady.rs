@@ -4,9 +4,10 @@
 //! dissipation); a run is steady when the average of `|Ė|` over the last 100
 //! steps is below 0.1. Two sources:
 //! - [`energy_imbalance`] from coarse-grained profiles of P and χ;
-//! - [`SteadyDetector`] from the global ledger in the thermo records (wall
-//!   power W in place of `∫P dy`, the dissipation rate in place of `∫χ dy`),
-//!   which needs no frames.
+//! - [`SteadyDetector`] from the global ledger in the thermo records (the
+//!   power put in, W, in place of `∫P dy`: the plates' power plus gravity's,
+//!   minus the rate of change of the potential energy; the dissipation rate
+//!   in place of `∫χ dy`), which needs no frames.
 //!
 //! Beyond SPEC §7, [`ServoSettling`] says whether the top plate's servo has
 //! settled (see there): the energy balance of §7 is reached within a few
@@ -118,8 +119,9 @@ impl SteadyDetector {
         self.threshold
     }
 
-    /// Add the thermo sample of `step`: wall power W and dissipation rate χ
-    /// (both in the simulator's energy-per-time units).
+    /// Add the thermo sample of `step`: power put in W (plates and gravity)
+    /// and dissipation rate χ (both in the simulator's energy-per-time
+    /// units).
     pub fn push(&mut self, step: u64, wall_power: f64, dissipation_rate: f64) {
         if !(wall_power.is_finite() && dissipation_rate.is_finite()) {
             self.rejected += 1;

@@ -8,14 +8,18 @@
 //!   `k = −5..5`, with weights `w_k = (6 − |k|)/36` (they sum to 1), so a bin
 //!   is `2 d̄` wide. A grain's *bin weight* is `W_gb = Σ_k w_k S_g(y_b + k h)`.
 //!   Per-volume bin fields are `[f]_b = (1/A) Σ_g f_g W_gb` (exactly the
-//!   triangular mean of the planes' `[f]_s`); per-mass bin fields are
-//!   `{f}_b = Σ_g f_g W_gb / Σ_g W_gb`. **Choice** (the SPEC is silent on
-//!   how a per-mass plane ratio is averaged over a bin): the planes are
-//!   weighted by `w_k` times their grain content, i.e. the ratio of the
-//!   weighted sums rather than the mean of the 11 ratios. This is defined
-//!   whenever the bin holds any grain (an empty plane does not give 0/0) and
-//!   keeps `{f}` exactly `f` for uniform `f`; the two differ at second order in
-//!   the density variation across a bin.
+//!   triangular mean of the planes' `[f]_s`). Per-mass bin fields are, as
+//!   SPEC §6 writes, the triangular mean of the planes' ratios
+//!   `{f}_s = Σ_g f_g S_g / Σ_g S_g`, over the planes that cross a grain
+//!   (the weights `w_k` of those renormalised; a plane crossing no grain has
+//!   no value): `{f}_b = Σ_g f_g W̃_gb` with the per-mass weights
+//!   `W̃_gb = Σ_k c_bk S_g(y_b + k h)`, `c_bk = w_k / (D_bk Σ_{k': D_bk' > 0}
+//!   w_k')`, `D_bk` the plane's total slice size in the frame
+//!   ([`PlaneTable`]). `Σ_g W̃_gb = 1` in a bin with a grain, so over
+//!   frames `Σ_f Σ_g W̃ f / Σ_f Σ_g W̃` is the mean of the frames' bin
+//!   values: the SI's "time average of" the streamline averages. A plane
+//!   that only grazes one grain counts fully (its ratio is that grain's
+//!   value): the definition's, negligible when planes cross many grains.
 //! * Bin centres: `y_b = y_lo − d̄ + b s`, `b = 0..n`, spacing `s` (default
 //!   `d̄/2`), where `[y_lo, y_hi]` is the range between the plates' inner faces
 //!   (bottom: max of `y + r` over bottom-plate grains; top: min of `y − r` over
@@ -308,6 +312,103 @@ impl Grid {
         acc
     }
 
+    /// The reduced slice size `s̃ = S_g/π` (3D) or `S_g/2` (2D) of a grain
+    /// with radius² `r2` and a plane at distance `d` (0 when it misses):
+    /// the per-mass weights are ratios of slice sizes, in which the factor
+    /// cancels.
+    #[inline(always)]
+    fn reduced_slice<const DIM: u32>(r2: f64, d: f64) -> f64 {
+        let s2 = (r2 - d * d).max(0.0);
+        if DIM == 3 {
+            s2
+        } else {
+            s2.sqrt()
+        }
+    }
+
+    /// Adds a grain's reduced slice sizes ([`PlaneTable`]) with the 11
+    /// planes of each of the `len` consecutive bins from `first` to the
+    /// plane totals `totals`, [`WEIGHT_LANES`] bins at a time.
+    #[inline(always)]
+    pub fn add_plane_slices<const DIM: u32>(
+        &self,
+        first: i64,
+        len: usize,
+        y: f64,
+        r: f64,
+        totals: &mut PlaneTable,
+    ) {
+        let (h, r2) = (self.plane_spacing, r * r);
+        for group in 0..len.div_ceil(WEIGHT_LANES) {
+            let b0 = first + (group * WEIGHT_LANES) as i64;
+            let mut c = [0.0; WEIGHT_LANES];
+            for (q, cq) in c.iter_mut().enumerate() {
+                *cq = self.y_first + (b0 as f64 + q as f64) * self.bin_spacing - y;
+            }
+            for k in 0..PLANES_PER_BIN {
+                let off = (k as f64 - 5.0) * h;
+                let lanes = totals.lanes_mut(k, b0);
+                for (t, &cq) in lanes.iter_mut().zip(&c) {
+                    *t += Self::reduced_slice::<DIM>(r2, cq + off);
+                }
+            }
+        }
+    }
+
+    /// [`Grid::window_weights`] (into `out`, the same values to the bit)
+    /// and, into `out_mass`, the grain's per-mass weights
+    /// `W̃_gb = Σ_k c_bk s̃_g(y_b + k h)` with the frame's plane
+    /// coefficients `c_bk` ([`PlaneTable::set_coefficients`]).
+    #[inline(always)]
+    pub fn window_weights_with_mass<const DIM: u32>(
+        &self,
+        first: i64,
+        y: f64,
+        r: f64,
+        coefficients: &PlaneTable,
+        out: &mut [f64],
+        out_mass: &mut [f64],
+    ) {
+        debug_assert_eq!(DIM, self.dim);
+        debug_assert_eq!(out.len(), out_mass.len());
+        let (h, r2) = (self.plane_spacing, r * r);
+        for (group, (lanes, lanes_mass)) in out
+            .chunks_mut(WEIGHT_LANES)
+            .zip(out_mass.chunks_mut(WEIGHT_LANES))
+            .enumerate()
+        {
+            let b0 = first + (group * WEIGHT_LANES) as i64;
+            let mut c = [0.0; WEIGHT_LANES];
+            for (q, cq) in c.iter_mut().enumerate() {
+                *cq = self.y_first + (b0 as f64 + q as f64) * self.bin_spacing - y;
+            }
+            let mut acc = [0.0; WEIGHT_LANES];
+            let mut acc_mass = [0.0; WEIGHT_LANES];
+            for (k, &wk) in self.weights.iter().enumerate() {
+                let off = (k as f64 - 5.0) * h;
+                let ck = coefficients.lanes(k, b0);
+                for q in 0..WEIGHT_LANES {
+                    let d = c[q] + off;
+                    let s = Self::reduced_slice::<DIM>(r2, d);
+                    // The same operations as `weight_lanes`.
+                    if DIM == 3 {
+                        acc[q] += wk * s;
+                    } else {
+                        acc[q] += wk * (2.0 * s);
+                    }
+                    acc_mass[q] += ck[q] * s;
+                }
+            }
+            if DIM == 3 {
+                for a in acc.iter_mut() {
+                    *a *= std::f64::consts::PI;
+                }
+            }
+            lanes.copy_from_slice(&acc[..lanes.len()]);
+            lanes_mass.copy_from_slice(&acc_mass[..lanes_mass.len()]);
+        }
+    }
+
     /// The direct 11-plane sum of one bin weight (the reference of
     /// [`Grid::window_weights`]).
     pub fn bin_weight_direct(&self, b: usize, y: f64, r: f64) -> f64 {
@@ -352,6 +453,97 @@ impl Grid {
             a[1] + t * (b[1] - a[1]),
             a[2] + t * (b[2] - a[2]),
         ]
+    }
+}
+
+/// Per-plane values of every bin, `[k][b]` (plane `k = 0..11` of bin `b`,
+/// at `y_b + (k − 5) h`), with room for the virtual bins a grain's window
+/// may reach below bin 0 and above the last: the frame's plane totals
+/// `D_bk = Σ_g s̃_g` and, from them, the per-mass coefficients
+/// ([`PlaneTable::set_coefficients`]).
+#[derive(Clone, Debug, Default)]
+pub struct PlaneTable {
+    values: Vec<f64>,
+    /// Bins per plane row, virtual ones included.
+    stride: usize,
+    /// Virtual bins below bin 0.
+    below: usize,
+    /// Real bins.
+    bins: usize,
+}
+
+impl PlaneTable {
+    /// A zero table for `bins` bins and windows reaching `below` bins below
+    /// bin 0 and `above` above the last (plus one lane group).
+    pub fn new(bins: usize, below: usize, above: usize) -> Self {
+        let stride = below + bins + above + WEIGHT_LANES;
+        Self {
+            values: vec![0.0; PLANES_PER_BIN * stride],
+            stride,
+            below,
+            bins,
+        }
+    }
+
+    /// Zeroes every value.
+    pub fn clear(&mut self) {
+        self.values.iter_mut().for_each(|x| *x = 0.0);
+    }
+
+    #[inline(always)]
+    fn start(&self, k: usize, b0: i64) -> usize {
+        let col = b0 + self.below as i64;
+        debug_assert!(col >= 0 && col as usize + WEIGHT_LANES <= self.stride);
+        k * self.stride + col as usize
+    }
+
+    /// The [`WEIGHT_LANES`] values of plane `k` of the bins from `b0`.
+    #[inline(always)]
+    pub fn lanes(&self, k: usize, b0: i64) -> &[f64; WEIGHT_LANES] {
+        let i = self.start(k, b0);
+        self.values[i..i + WEIGHT_LANES]
+            .try_into()
+            .expect("WEIGHT_LANES values")
+    }
+
+    /// [`PlaneTable::lanes`], mutable.
+    #[inline(always)]
+    pub fn lanes_mut(&mut self, k: usize, b0: i64) -> &mut [f64; WEIGHT_LANES] {
+        let i = self.start(k, b0);
+        (&mut self.values[i..i + WEIGHT_LANES])
+            .try_into()
+            .expect("WEIGHT_LANES values")
+    }
+
+    /// The value of plane `k` of bin `b` (`b` may be virtual).
+    pub fn get(&self, k: usize, b: i64) -> f64 {
+        self.values[self.start(k, b)]
+    }
+
+    /// Turns the plane totals `D_bk` of `totals` into the per-mass
+    /// coefficients `c_bk = w_k / (D_bk Σ_{k': D_bk' > 0} w_k')` of the real
+    /// bins (0 for an empty plane, and for every virtual bin), so that a
+    /// grain's per-mass weight `W̃_gb = Σ_k c_bk s̃_g(y_b + k h)` sums over
+    /// the grains to 1 in every bin with a grain: the bin's per-mass value
+    /// `Σ_g W̃_gb f_g` is the triangular-weighted mean of its planes'
+    /// `{f}_s = Σ_g f_g S_g / Σ_g S_g` (SPEC §6), over the planes that
+    /// cross a grain.
+    pub fn set_coefficients(&mut self, totals: &PlaneTable, weights: &[f64; PLANES_PER_BIN]) {
+        debug_assert_eq!(self.values.len(), totals.values.len());
+        self.clear();
+        for b in 0..self.bins as i64 {
+            let filled: f64 = (0..PLANES_PER_BIN)
+                .filter(|&k| totals.get(k, b) > 0.0)
+                .map(|k| weights[k])
+                .sum();
+            for k in 0..PLANES_PER_BIN {
+                let d = totals.get(k, b);
+                if d > 0.0 {
+                    let i = self.start(k, b);
+                    self.values[i] = weights[k] / (d * filled);
+                }
+            }
+        }
     }
 }
 

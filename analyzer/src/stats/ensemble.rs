@@ -6,12 +6,16 @@
 //! centres, constant beyond the ends; a node whose bin holds no grain takes
 //! the value of the nearest filled node, the lower one on a tie):
 //! * [`Fluctuation::Ensemble`] (default, the paper's): `⟨u⟩` is the time
-//!   average over all accepted frames, `⟨u⟩_b = Σ_f Σ_g W_gb u_g / Σ_f Σ_g W_gb`;
+//!   average over all accepted frames of the frames' bin values,
+//!   `⟨u⟩_b = Σ_f Σ_g W̃_gb u_g / Σ_f Σ_g W̃_gb` with the per-mass weights
+//!   `W̃` of [`crate::cg::streamlines`] (`Σ_g W̃_gb = 1` in a frame whose bin
+//!   holds a grain);
 //! * [`Fluctuation::Frame`]: `⟨u⟩` is the same frame's profile.
 //!
 //! Ensemble averages: per-volume fields are the mean over accepted frames of
-//! the frame's `[f]_b`; per-mass fields are the ratio of the summed weighted
-//! numerators and denominators, `{f}_b = Σ_f Σ_g W_gb f_g / Σ_f Σ_g W_gb`.
+//! the frame's `[f]_b`; per-mass fields the mean over the accepted frames in
+//! which the bin holds a grain of the frame's `{f}_b`,
+//! `Σ_f Σ_g W̃_gb f_g / Σ_f Σ_g W̃_gb`.
 //!
 //! # One pass, exactly
 //! The ensemble mean is not known while streaming, but it is a combination of
@@ -23,15 +27,18 @@
 //! `δ_b = ⟨u⟩_b − R_b`, `u'_g = v_g − a − t b` where, for the grain's
 //! interval `j`, `a = δ_j`, `b = δ_{j+1} − δ_j`. Per bin `B` and interval `j`
 //! the accumulator holds, with `W = W_gB` and `ρ = m_g/V_g`,
-//! `ΣW t^k (k ≤ 2)`, `ΣW t^k v (k ≤ 1)`, `ΣW|v|²`; `ΣρW t^k (k ≤ 3)`,
+//! `ΣW̃ t^k (k ≤ 2)`, `ΣW̃ t^k v (k ≤ 1)`, `ΣW̃|v|²`, `ΣW̃ρ` (per-mass
+//! weights: `⟨u⟩`, `T`, the grain density); `ΣW`, `ΣρW t^k (k ≤ 3)`,
 //! `ΣρW t^k v (k ≤ 2)`, `ΣρW v⊗v`, `ΣρW t v v_y`, `ΣρW t^k |v|² (k ≤ 1)`,
-//! `ΣρW|v|² v_y`; `ΣW σ_iy v_i`, `ΣW t^k σ_iy (k ≤ 1)` — 45 numbers, enough
-//! for `T` (quadratic), the kinetic stress (quadratic), the kinetic part of
-//! `q_y` (cubic) and its contact part (linear). At report time `δ` is formed
-//! from the same moments and contracted with them ([`contract`]). Seven
-//! plain sums share the rows (`ΣW σ_ij` for the six components other than
-//! `σ_iy`, and `ΣW χ/V`), so that one pass over the grains gives every
-//! per-bin sum of the frame: 52 numbers per (bin, interval).
+//! `ΣρW|v|² v_y`; `ΣW σ_iy v_i`, `ΣW t^k σ_iy (k ≤ 1)` — 47 numbers, enough
+//! for `φ`, `T` (quadratic), the kinetic stress (quadratic), the kinetic
+//! part of `q_y` (cubic) and its contact part (linear). At report time `δ`
+//! is formed from the same moments and contracted with them ([`contract`]).
+//! Seven plain sums share the rows (`ΣW σ_ij` for the six components other
+//! than `σ_iy`, and `ΣW χ/V`), so that one pass over the grains gives every
+//! per-bin sum of the frame: 54 numbers per (bin, interval). The per-mass
+//! weights need the frame's plane totals, from a first, lighter pass over
+//! the grains (their slices only).
 //!
 //! Numerics: within a frame the moments are plain `f64` sums of shifted
 //! (small) velocities, summed plainly over blocks of [`FOLD_EVERY`] frames;
@@ -43,6 +50,7 @@
 //! Frame mode uses the same moments: each frame's are contracted with that
 //! frame's own `δ` and the contracted values are summed over frames.
 
+use crate::cg::streamlines::{plane_weights, PlaneTable, PLANES_PER_BIN};
 use crate::cg::{GrainTerms, Grid, Primary};
 use crate::source::Frame;
 use crate::stats::isa::{dispatched, Isa};
@@ -78,32 +86,40 @@ pub enum EnsembleError {
     },
 }
 
-// Moment layout per (bin, interval).
+// Moment layout per (bin, interval). The first `MASS_MOMENTS` are
+// weighted by the per-mass weights `W̃` (velocity, temperature, grain
+// density), the others by the per-volume weights `W`.
 const W0: usize = 0;
 const WV0: usize = 3;
 const WV1: usize = 6;
 const WE: usize = 9;
-const R0: usize = 10;
-const RV0: usize = 14;
-const RV1: usize = 17;
-const RV2: usize = 20;
-const RVV: usize = 23;
-const RVVY1: usize = 32;
-const RE0: usize = 35;
-const RE1: usize = 36;
-const REY: usize = 37;
-const SV: usize = 38;
-const SY0: usize = 39;
-const SY1: usize = 42;
+/// `ΣW̃ ρ` (the per-mass grain density).
+const WRHO: usize = 10;
+/// Moments weighted by `W̃`.
+const MASS_MOMENTS: usize = 11;
+/// `ΣW` (the packing fraction).
+const WVOL: usize = 11;
+const R0: usize = 12;
+const RV0: usize = 16;
+const RV1: usize = 19;
+const RV2: usize = 22;
+const RVV: usize = 25;
+const RVVY1: usize = 34;
+const RE0: usize = 37;
+const RE1: usize = 38;
+const REY: usize = 39;
+const SV: usize = 40;
+const SY0: usize = 41;
+const SY1: usize = 44;
 /// `ΣW σ_ij` for the six components that are not `σ_iy`, in the order of
 /// [`SIGMA_OTHER`], then `ΣW χ_g/V_g`: the plain per-bin sums, kept in the
 /// same rows so one accumulation serves both.
-const SO: usize = 45;
-const CHI: usize = 51;
+const SO: usize = 47;
+const CHI: usize = 53;
 /// The row-major `σ` indices of `SO..SO + 6`.
 const SIGMA_OTHER: [usize; 6] = [0, 2, 3, 5, 6, 8];
 /// Moments per (bin, interval).
-pub const MOMENTS: usize = 52;
+pub const MOMENTS: usize = 54;
 /// Plain per-bin sums: `ΣW σ_g` (9) and `ΣW χ_g/V_g`.
 const PLAIN: usize = 10;
 /// Frame-mode contracted values per bin: T numerator, K (9), q_kin, q_con.
@@ -204,7 +220,7 @@ fn fill_empty(nodes: &mut [[f64; 3]], filled: impl Fn(usize) -> bool) -> bool {
     true
 }
 
-/// Row stride of the moment arrays (52 moments padded to 56, so that rows
+/// Row stride of the moment arrays (54 moments padded to 56, so that rows
 /// are whole vector registers: seven of AVX-512, fourteen of AVX2).
 const STRIDE: usize = 56;
 /// Rows and columns of the accumulator block of [`accumulate`].
@@ -213,13 +229,14 @@ const ACC_COLS: usize = 8;
 /// Grains are sorted by interval in chunks of this many records, so that a
 /// chunk's records stay in the L2 cache while its intervals are visited.
 const CHUNK: usize = 4096;
-/// Per-bin sums of a frame, from its moment rows: `ΣW`, `ΣWρ`, `ΣW σ` (9),
-/// `ΣW χ/V`.
-const BIN_SUMS: usize = 12;
+/// Per-bin sums of a frame, from its moment rows: `ΣW`, `ΣW̃ρ`, `ΣW σ` (9),
+/// `ΣW χ/V`, `ΣW̃`.
+const BIN_SUMS: usize = 13;
 const B_W: usize = 0;
 const B_RHO: usize = 1;
 const B_SIGMA: usize = 2;
 const B_CHI: usize = 11;
+const B_MASS: usize = 12;
 /// Frames summed in plain `f64` before their block total enters the
 /// compensated run sum.
 const FOLD_EVERY: u32 = 32;
@@ -241,6 +258,12 @@ struct Scratch {
     units: Vec<[f64; STRIDE]>,
     /// Window weights of one interval's grains, `window` per grain.
     weights: Vec<f64>,
+    /// Per-mass window weights `W̃` of one interval's grains, likewise.
+    mass_weights: Vec<f64>,
+    /// The frame's plane totals `D_bk`.
+    plane_totals: PlaneTable,
+    /// The frame's per-mass plane coefficients `c_bk`.
+    plane_coefficients: PlaneTable,
 }
 
 /// The streaming accumulator of one run.
@@ -304,7 +327,11 @@ impl Ensemble {
             half_band,
             radius_bound,
             terms: GrainTerms::with_isa(Isa::detect_cached()),
-            scratch: Scratch::default(),
+            scratch: Scratch {
+                plane_totals: PlaneTable::new(n, half_band, half_band + 8),
+                plane_coefficients: PlaneTable::new(n, half_band, half_band + 8),
+                ..Scratch::default()
+            },
             frame_moments: vec![0.0; rows * STRIDE],
             frame_band: Band::empty(half_band),
             frame_bins: vec![[0.0; BIN_SUMS]; n],
@@ -402,7 +429,7 @@ impl Ensemble {
                 bins,
                 profile,
             );
-            any = fill_empty(profile, |b| bins[b][B_W] > 0.0);
+            any = fill_empty(profile, |b| bins[b][B_MASS] > 0.0);
             if !any {
                 break;
             }
@@ -440,17 +467,17 @@ impl Ensemble {
                 );
             }
             let s = &self.frame_bins[b];
-            let w = s[B_W];
+            let wm = s[B_MASS];
             let mut contact = [0.0; 9];
             for i in 0..9 {
                 contact[i] = s[B_SIGMA + i] / area;
             }
             self.frame_primary[b] = Primary {
                 y: grid.bin_centre(b),
-                packing_fraction: w / area,
-                grain_density: (w > 0.0).then(|| s[B_RHO] / w),
-                velocity: (w > 0.0).then_some(self.frame_profile[b]),
-                granular_temperature: (w > 0.0).then(|| c.temperature / w),
+                packing_fraction: s[B_W] / area,
+                grain_density: (wm > 0.0).then(|| s[B_RHO] / wm),
+                velocity: (wm > 0.0).then_some(self.frame_profile[b]),
+                granular_temperature: (wm > 0.0).then(|| c.temperature / wm),
                 contact_stress: contact,
                 kinetic_stress: c.kinetic.map(|x| -x / area),
                 flux_contact: c.flux_contact / area,
@@ -617,10 +644,11 @@ impl Ensemble {
                         }
                     };
                     let w = weight[b];
-                    let rho: f64 = self
-                        .bin_rows(b)
-                        .map(|(_, row)| moments[row * STRIDE + R0])
-                        .sum();
+                    let (mut rho, mut volume) = (0.0, 0.0);
+                    for (_, row) in self.bin_rows(b) {
+                        rho += moments[row * STRIDE + WRHO];
+                        volume += moments[row * STRIDE + WVOL];
+                    }
                     let p = &self.run_plain[b * PLAIN..(b + 1) * PLAIN];
                     let mut contact = [0.0; 9];
                     for i in 0..9 {
@@ -628,7 +656,7 @@ impl Ensemble {
                     }
                     Primary {
                         y: self.grid.bin_centre(b),
-                        packing_fraction: w / (nf * area),
+                        packing_fraction: volume / (nf * area),
                         grain_density: (w > 0.0).then(|| rho / w),
                         velocity: (w > 0.0).then(|| add(r[b], delta[b])),
                         granular_temperature: (w > 0.0).then(|| c.temperature / w),
@@ -662,8 +690,9 @@ fn frame_sums(
         for (j, row) in band.bin_rows(b, n) {
             let m = &moments[row * STRIDE..row * STRIDE + MOMENTS];
             let (w0, w1) = (m[W0], m[W0 + 1]);
-            x[B_W] += w0;
-            x[B_RHO] += m[R0];
+            x[B_MASS] += w0;
+            x[B_W] += m[WVOL];
+            x[B_RHO] += m[WRHO];
             for i in 0..3 {
                 num[i] += m[WV0 + i]
                     + (shift[j][i] - shift[b][i]) * w0
@@ -675,7 +704,7 @@ fn frame_sums(
             }
             x[B_CHI] += m[CHI];
         }
-        let w = x[B_W];
+        let w = x[B_MASS];
         profile[b] = if w > 0.0 {
             [
                 shift[b][0] + num[0] / w,
@@ -739,6 +768,21 @@ fn moment_pass_in<const DIM: u32>(
     // windows (a superset of the rows it writes).
     band.clear(moments, intervals);
     let sc = scratch;
+    // The per-mass weights need the frame's plane totals first: every free
+    // grain's slices with the planes of the bins it reaches, j − f ..=
+    // j + 1 + f with f = ⌊(d̄ + r)/s⌋ (see below).
+    sc.plane_totals.clear();
+    for g in frame.grains {
+        if g.kind == kind::FREE && g.radius > 0.0 && g.radius <= radius_bound {
+            let y = g.position[1];
+            let (j, _) = grid.interval(y);
+            let f = ((grid.mean_diameter + g.radius) / s) as usize;
+            let first = j as i64 - f as i64;
+            grid.add_plane_slices::<DIM>(first, 2 * f + 2, y, g.radius, &mut sc.plane_totals);
+        }
+    }
+    sc.plane_coefficients
+        .set_coefficients(&sc.plane_totals, &plane_weights());
     for (c, chunk) in frame.grains.chunks(CHUNK).enumerate() {
         let base = c * CHUNK;
         sc.key.clear();
@@ -798,6 +842,7 @@ fn moment_pass_in<const DIM: u32>(
             }
             if sc.weights.len() < count * window {
                 sc.weights.resize(count * window, 0.0);
+                sc.mass_weights.resize(count * window, 0.0);
             }
             let first_bin = j as i64 - f as i64;
             for (p, &i) in sc.order[a..b].iter().enumerate() {
@@ -821,11 +866,13 @@ fn moment_pass_in<const DIM: u32>(
                     &terms.stress(k, inv),
                     terms.dissipation[k] / vol,
                 );
-                grid.window_weights::<DIM>(
+                grid.window_weights_with_mass::<DIM>(
                     first_bin,
                     y,
                     g.radius,
+                    &sc.plane_coefficients,
                     &mut sc.weights[p * window..(p + 1) * window],
+                    &mut sc.mass_weights[p * window..(p + 1) * window],
                 );
             }
             // Rows (j, q), q = b − j + h, for the bins j − f ..
@@ -834,6 +881,7 @@ fn moment_pass_in<const DIM: u32>(
             accumulate(
                 &sc.units[..count],
                 &sc.weights[..count * window],
+                &sc.mass_weights[..count * window],
                 window,
                 rows,
             );
@@ -843,32 +891,82 @@ fn moment_pass_in<const DIM: u32>(
 }
 
 /// `rows[q] += Σ_g weights[g][q] · units[g]` for the `window` rows of one
-/// interval: [`ACC_ROWS`] rows by [`ACC_COLS`] columns at a time, so that
+/// interval, the first [`MASS_MOMENTS`] columns with `mass_weights`
+/// instead: [`ACC_ROWS`] rows by [`ACC_COLS`] columns at a time, so that
 /// the accumulators stay in registers (four AVX-512 or eight AVX2 ones)
 /// while the interval's grains stream past. Per element the additions are
 /// in grain order, the same in every build.
 #[inline(always)]
-fn accumulate(units: &[[f64; STRIDE]], weights: &[f64], window: usize, rows: &mut [f64]) {
+fn accumulate(
+    units: &[[f64; STRIDE]],
+    weights: &[f64],
+    mass_weights: &[f64],
+    window: usize,
+    rows: &mut [f64],
+) {
     debug_assert!(window.is_multiple_of(ACC_ROWS) && rows.len() == window * STRIDE);
+    debug_assert_eq!(weights.len(), mass_weights.len());
     for (group, rows) in rows.chunks_exact_mut(ACC_ROWS * STRIDE).enumerate() {
         let q0 = group * ACC_ROWS;
         for col in (0..STRIDE).step_by(ACC_COLS) {
-            let mut acc = [[0.0; ACC_COLS]; ACC_ROWS];
-            for (r, a) in acc.iter_mut().enumerate() {
-                a.copy_from_slice(&rows[r * STRIDE + col..r * STRIDE + col + ACC_COLS]);
+            let block = Block {
+                units,
+                weights,
+                mass_weights,
+                window,
+                q0,
+                col,
+            };
+            if col + ACC_COLS <= MASS_MOMENTS {
+                block.add::<ACC_COLS>(rows);
+            } else if col >= MASS_MOMENTS {
+                block.add::<0>(rows);
+            } else {
+                block.add::<{ MASS_MOMENTS % ACC_COLS }>(rows);
             }
-            for (u, w) in units.iter().zip(weights.chunks_exact(window)) {
-                let u = &u[col..col + ACC_COLS];
-                let w = &w[q0..q0 + ACC_ROWS];
-                for (a, &wq) in acc.iter_mut().zip(w) {
-                    for (x, &uk) in a.iter_mut().zip(u) {
-                        *x += wq * uk;
-                    }
+        }
+    }
+}
+
+/// One [`ACC_ROWS`] × [`ACC_COLS`] block of [`accumulate`].
+struct Block<'a> {
+    units: &'a [[f64; STRIDE]],
+    weights: &'a [f64],
+    mass_weights: &'a [f64],
+    window: usize,
+    q0: usize,
+    col: usize,
+}
+
+impl Block<'_> {
+    /// Adds the block, its first `MASS` columns with the per-mass weights
+    /// (a choice fixed at compile time, so each lane's weight is a plain
+    /// load).
+    #[inline(always)]
+    fn add<const MASS: usize>(&self, rows: &mut [f64]) {
+        let (q0, col) = (self.q0, self.col);
+        let mut acc = [[0.0; ACC_COLS]; ACC_ROWS];
+        for (r, a) in acc.iter_mut().enumerate() {
+            a.copy_from_slice(&rows[r * STRIDE + col..r * STRIDE + col + ACC_COLS]);
+        }
+        for ((u, w), wm) in self
+            .units
+            .iter()
+            .zip(self.weights.chunks_exact(self.window))
+            .zip(self.mass_weights.chunks_exact(self.window))
+        {
+            let u = &u[col..col + ACC_COLS];
+            let w = &w[q0..q0 + ACC_ROWS];
+            let wm = &wm[q0..q0 + ACC_ROWS];
+            for (r, a) in acc.iter_mut().enumerate() {
+                for (x, (ax, &uk)) in a.iter_mut().zip(u).enumerate() {
+                    let wq = if x < MASS { wm[r] } else { w[r] };
+                    *ax += wq * uk;
                 }
             }
-            for (r, a) in acc.iter().enumerate() {
-                rows[r * STRIDE + col..r * STRIDE + col + ACC_COLS].copy_from_slice(a);
-            }
+        }
+        for (r, a) in acc.iter().enumerate() {
+            rows[r * STRIDE + col..r * STRIDE + col + ACC_COLS].copy_from_slice(a);
         }
     }
 }
@@ -979,9 +1077,10 @@ fn contract_bin(
     }
 }
 
-/// The 52 moments of one grain with unit bin weight (`chi`: `χ_g/V_g`).
+/// The 54 moments of one grain with unit bin weights (`chi`: `χ_g/V_g`).
 #[inline(always)]
 fn unit_moments(u: &mut [f64; STRIDE], v: [f64; 3], t: f64, rho: f64, sigma: &[f64; 9], chi: f64) {
+    debug_assert!(MASS_MOMENTS == WVOL && WRHO < MASS_MOMENTS);
     // Every moment 0..MOMENTS is written below; the padding is never
     // written (it stays 0).
     debug_assert!(u[MOMENTS..].iter().all(|&x| x == 0.0));
@@ -991,6 +1090,8 @@ fn unit_moments(u: &mut [f64; STRIDE], v: [f64; 3], t: f64, rho: f64, sigma: &[f
     u[W0 + 1] = t;
     u[W0 + 2] = t2;
     u[WE] = vv;
+    u[WRHO] = rho;
+    u[WVOL] = 1.0;
     u[R0] = rho;
     u[R0 + 1] = rho * t;
     u[R0 + 2] = rho * t2;
@@ -1033,6 +1134,52 @@ fn direct_weights(grid: &Grid, y: f64, r: f64, out: &mut Vec<(u32, f64)>) {
     }
 }
 
+/// The frame's plane totals `D_bk = Σ_g S_g(y_b + (k − 5) h)` over its free
+/// grains, by direct sums of the slice sizes (the reference's own route).
+fn direct_plane_totals(grid: &Grid, frame: &Frame<'_>) -> Vec<[f64; PLANES_PER_BIN]> {
+    let mut totals = vec![[0.0; PLANES_PER_BIN]; grid.n_bins];
+    for g in frame
+        .grains
+        .iter()
+        .filter(|g| g.kind == kind::FREE && g.radius > 0.0)
+    {
+        for (b, t) in totals.iter_mut().enumerate() {
+            for (k, tk) in t.iter_mut().enumerate() {
+                let ys = grid.bin_centre(b) + (k as f64 - 5.0) * grid.plane_spacing;
+                *tk += grid.slice_size(g.radius, ys - g.position[1]);
+            }
+        }
+    }
+    totals
+}
+
+/// A grain's per-mass bin weights by the definition: `Σ_k w_k S_g/D_bk`
+/// over the planes with `D_bk > 0`, divided by the sum of their `w_k`
+/// (bins with a non-zero weight only).
+fn direct_mass_weights(
+    grid: &Grid,
+    totals: &[[f64; PLANES_PER_BIN]],
+    y: f64,
+    r: f64,
+    out: &mut Vec<(u32, f64)>,
+) {
+    out.clear();
+    let w = plane_weights();
+    for (b, t) in totals.iter().enumerate() {
+        let (mut sum, mut filled) = (0.0, 0.0);
+        for k in 0..PLANES_PER_BIN {
+            if t[k] > 0.0 {
+                let ys = grid.bin_centre(b) + (k as f64 - 5.0) * grid.plane_spacing;
+                sum += w[k] * grid.slice_size(r, ys - y) / t[k];
+                filled += w[k];
+            }
+        }
+        if sum > 0.0 {
+            out.push((b as u32, sum / filled));
+        }
+    }
+}
+
 /// The straightforward two-pass reference (for tests): pass 1 sums the mean
 /// profile over all frames, pass 2 (the caller replays the same frames)
 /// evaluates each grain's fluctuation about it and sums the fluctuation
@@ -1044,10 +1191,12 @@ pub struct TwoPass {
     mode: Fluctuation,
     terms: GrainTerms,
     weights: Vec<(u32, f64)>,
+    mass_weights: Vec<(u32, f64)>,
     mean_w: Vec<Neumaier>,
     mean_wu: Vec<[Neumaier; 3]>,
     mean: Option<Vec<[f64; 3]>>,
     w: Vec<Neumaier>,
+    wm: Vec<Neumaier>,
     rho: Vec<Neumaier>,
     plain: Vec<[Neumaier; PLAIN]>,
     values: Vec<[Neumaier; FRAME_VALUES]>,
@@ -1062,10 +1211,12 @@ impl TwoPass {
             mode,
             terms: GrainTerms::new(),
             weights: Vec::new(),
+            mass_weights: Vec::new(),
             mean_w: vec![Neumaier::default(); n],
             mean_wu: vec![[Neumaier::default(); 3]; n],
             mean: None,
             w: vec![Neumaier::default(); n],
+            wm: vec![Neumaier::default(); n],
             rho: vec![Neumaier::default(); n],
             plain: vec![[Neumaier::default(); PLAIN]; n],
             values: vec![[Neumaier::default(); FRAME_VALUES]; n],
@@ -1074,14 +1225,21 @@ impl TwoPass {
         }
     }
 
-    /// Profile sums of one frame into `w`, `wu`.
+    /// Per-mass profile sums of one frame into `w`, `wu`.
     fn profile_sums(&mut self, frame: &Frame<'_>, w: &mut [Neumaier], wu: &mut [[Neumaier; 3]]) {
+        let totals = direct_plane_totals(&self.grid, frame);
         for g in frame
             .grains
             .iter()
             .filter(|g| g.kind == kind::FREE && g.radius > 0.0)
         {
-            direct_weights(&self.grid, g.position[1], g.radius, &mut self.weights);
+            direct_mass_weights(
+                &self.grid,
+                &totals,
+                g.position[1],
+                g.radius,
+                &mut self.weights,
+            );
             for &(b, x) in &self.weights {
                 w[b as usize].add(x);
                 for i in 0..3 {
@@ -1133,11 +1291,19 @@ impl TwoPass {
         };
         self.terms.compute(frame);
         self.frames += 1;
+        let totals = direct_plane_totals(&self.grid, frame);
         for (k, g) in frame.grains.iter().enumerate() {
             if g.kind != kind::FREE || g.radius <= 0.0 {
                 continue;
             }
             direct_weights(&self.grid, g.position[1], g.radius, &mut self.weights);
+            direct_mass_weights(
+                &self.grid,
+                &totals,
+                g.position[1],
+                g.radius,
+                &mut self.mass_weights,
+            );
             let vol = self.grid.volume(g.radius);
             let rho = g.mass / vol;
             let sigma = self.terms.stress(k, 1.0 / vol);
@@ -1145,10 +1311,18 @@ impl TwoPass {
                 let m = self.grid.interpolate(p, g.position[1]);
                 sub(g.velocity, m)
             });
+            for &(b, x) in &self.mass_weights {
+                let b = b as usize;
+                self.wm[b].add(x);
+                self.rho[b].add(x * rho);
+                if let Some(u) = up {
+                    let uu = u[0] * u[0] + u[1] * u[1] + u[2] * u[2];
+                    self.values[b][0].add(0.5 * x * uu);
+                }
+            }
             for &(b, x) in &self.weights {
                 let b = b as usize;
                 self.w[b].add(x);
-                self.rho[b].add(x * rho);
                 for i in 0..9 {
                     self.plain[b][i].add(x * sigma[i]);
                 }
@@ -1156,7 +1330,6 @@ impl TwoPass {
                 if let Some(u) = up {
                     let uu = u[0] * u[0] + u[1] * u[1] + u[2] * u[2];
                     let v = &mut self.values[b];
-                    v[0].add(0.5 * x * uu);
                     for i in 0..3 {
                         for j in 0..3 {
                             v[1 + 3 * i + j].add(x * rho * u[i] * u[j]);
@@ -1180,6 +1353,7 @@ impl TwoPass {
         (0..self.grid.n_bins)
             .map(|b| {
                 let w = self.w[b].value();
+                let wm = self.wm[b].value();
                 let v = &self.values[b];
                 let p = &self.plain[b];
                 let mut kinetic = [0.0; 9];
@@ -1191,9 +1365,9 @@ impl TwoPass {
                 Primary {
                     y: self.grid.bin_centre(b),
                     packing_fraction: w / (nf * area),
-                    grain_density: (w > 0.0).then(|| self.rho[b].value() / w),
-                    velocity: (w > 0.0).then(|| mean.as_ref().map(|m| m[b]).unwrap_or([0.0; 3])),
-                    granular_temperature: (w > 0.0).then(|| v[0].value() / w),
+                    grain_density: (wm > 0.0).then(|| self.rho[b].value() / wm),
+                    velocity: (wm > 0.0).then(|| mean.as_ref().map(|m| m[b]).unwrap_or([0.0; 3])),
+                    granular_temperature: (wm > 0.0).then(|| v[0].value() / wm),
                     contact_stress: contact,
                     kinetic_stress: kinetic,
                     flux_contact: v[11].value() / (nf * area),
@@ -1365,5 +1539,140 @@ mod tests {
                 assert_eq!(nodes[b][0], nearest as f64, "mask {mask:b} node {b}");
             }
         }
+    }
+
+    /// SPEC §6's per-mass bin value, by hand: per plane `{f}_s = Σ_g f_g
+    /// S_g / Σ_g S_g`, the bin the triangular-weighted mean of its planes
+    /// that cross a grain, the ensemble value the mean over the frames of
+    /// the frames' bin values. Three grains of different sizes and heights
+    /// (so that the planes' contents differ), two frames of different
+    /// contents (no plane is tangent to a grain: the planes every 0.2 and
+    /// the grain surfaces are at least 0.003 apart, so that no plane's
+    /// content hangs on rounding); the velocity, grain density and
+    /// temperature (ensemble
+    /// fluctuations) agree with the hand values to 1e-12, and differ from
+    /// the ratio of the pooled sums by more than 1e-3.
+    #[test]
+    fn per_mass_values_are_the_mean_of_the_planes_and_of_the_frames() {
+        let grid = Grid::new(3, 1.0, 0.5, 0.0, 6.0, 4.0, true).unwrap();
+        let grain = |id: u32, y: f64, r: f64, u: [f64; 3], m: f64| GrainRecord {
+            id,
+            kind: kind::FREE,
+            radius: r,
+            mass: m,
+            position: [0.0, y, 0.0],
+            velocity: u,
+            ..Default::default()
+        };
+        let frames = [
+            vec![
+                grain(0, 2.013, 0.5, [1.0, 0.0, 0.2], 1.0),
+                grain(1, 2.617, 0.31, [3.0, 0.1, 0.0], 0.2),
+                grain(2, 1.709, 0.45, [-1.0, 0.5, 0.0], 0.6),
+            ],
+            vec![
+                grain(0, 2.127, 0.5, [1.5, 0.0, -0.1], 1.0),
+                grain(1, 2.883, 0.31, [2.0, -0.2, 0.0], 0.2),
+            ],
+        ];
+        let w: Vec<f64> = (0..11)
+            .map(|k| (6 - (k as i32 - 5).abs()) as f64 / 36.0)
+            .collect();
+        let n = grid.n_bins;
+        // Per frame and bin: Σ_k w_k {f}_s / Σ_k w_k over planes with
+        // grains, for f = (u, ρ) and any per-grain function.
+        let bin_value = |grains: &[GrainRecord], b: usize, f: &dyn Fn(&GrainRecord) -> f64| {
+            let (mut num, mut den) = (0.0, 0.0);
+            for k in 0..11 {
+                let ys = grid.bin_centre(b) + (k as f64 - 5.0) * 0.2;
+                let (mut sf, mut ss) = (0.0, 0.0);
+                for g in grains {
+                    let s2 = g.radius * g.radius - (ys - g.position[1]).powi(2);
+                    if s2 > 0.0 {
+                        let size = std::f64::consts::PI * s2;
+                        sf += size * f(g);
+                        ss += size;
+                    }
+                }
+                if ss > 0.0 {
+                    num += w[k] * sf / ss;
+                    den += w[k];
+                }
+            }
+            (den > 0.0).then(|| num / den)
+        };
+        let time_mean = |b: usize, f: &dyn Fn(&GrainRecord) -> f64| {
+            let v: Vec<f64> = frames.iter().filter_map(|g| bin_value(g, b, f)).collect();
+            (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        };
+        let mut nodes = vec![[0.0; 3]; n];
+        let mut weight = vec![0.0; n];
+        for b in 0..n {
+            for i in 0..3 {
+                if let Some(u) = time_mean(b, &|g| g.velocity[i]) {
+                    nodes[b][i] = u;
+                    weight[b] = 1.0;
+                }
+            }
+        }
+        assert!(fill_empty_nodes(&mut nodes, &weight));
+        let header = FrameHeader::default();
+        let mut e = Ensemble::new(grid.clone(), 0.5);
+        for g in &frames {
+            let frame = Frame {
+                header: &header,
+                grains: g,
+                contacts: &[],
+            };
+            e.process(&frame, true).unwrap();
+        }
+        let p = e.primary(Fluctuation::Ensemble).unwrap();
+        let mut checked = 0;
+        let mut pooled_differs = false;
+        for b in 0..n {
+            let Some(u) = p[b].velocity else {
+                assert!(time_mean(b, &|_| 1.0).is_none(), "bin {b}");
+                continue;
+            };
+            for i in 0..3 {
+                let hand = time_mean(b, &|g| g.velocity[i]).unwrap();
+                assert!(
+                    (u[i] - hand).abs() <= 1e-12,
+                    "bin {b} u_{i}: {} vs {hand}",
+                    u[i]
+                );
+            }
+            let rho = time_mean(b, &|g| g.mass / grid.volume(g.radius)).unwrap();
+            let got = p[b].grain_density.unwrap();
+            assert!(
+                (got - rho).abs() <= 1e-12 * rho,
+                "bin {b} ρ: {got} vs {rho}"
+            );
+            let temperature = time_mean(b, &|g| {
+                let m = grid.interpolate(&nodes, g.position[1]);
+                0.5 * (0..3).map(|i| (g.velocity[i] - m[i]).powi(2)).sum::<f64>()
+            })
+            .unwrap();
+            let got = p[b].granular_temperature.unwrap();
+            assert!(
+                (got - temperature).abs() <= 1e-12 * temperature.max(1e-3),
+                "bin {b} T: {got} vs {temperature}"
+            );
+            // The pooled ratio Σ_f Σ_g W u / Σ_f Σ_g W of the per-volume
+            // weights W (the definition before SPEC §6 was read as above).
+            let (mut num, mut den) = (0.0, 0.0);
+            for g in frames.iter().flatten() {
+                let x = grid.bin_weight_direct(b, g.position[1], g.radius);
+                num += x * g.velocity[0];
+                den += x;
+            }
+            pooled_differs |= (num / den - u[0]).abs() > 1e-3;
+            checked += 1;
+        }
+        assert!(checked >= 6, "{checked} bins");
+        assert!(
+            pooled_differs,
+            "the test does not tell the definitions apart"
+        );
     }
 }

@@ -1,7 +1,9 @@
 //! End-to-end tests of the launcher (`grainflow launch`), real processes:
-//! simulator and analyzer side by side, the run directory's outputs, Ctrl-C,
-//! a failing simulator, every launch file in `launch/`, and the MCAP
-//! recording replayed offline into the same analysis (identical
+//! simulator and analyzer side by side, the run directory's outputs, Ctrl-C
+//! (to the launcher and to its process group), a failing simulator, a
+//! failing analyzer, bad input refused before anything starts (scene,
+//! `record.file`, a used run directory), every launch file in `launch/`, and
+//! the MCAP recording replayed offline into the same analysis (identical
 //! profiles.json, issue 5).
 
 mod common;
@@ -243,20 +245,340 @@ fn killed_recorder_leaves_a_replayable_file() {
     );
 }
 
+/// The launcher's child processes (pid, command line).
+fn children_of(pid: u32) -> Vec<(u32, String)> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(child) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let stat = text(&e.path().join("stat"));
+        // pid (comm) state ppid ...
+        let ppid = stat
+            .rsplit_once(") ")
+            .and_then(|(_, r)| r.split(' ').nth(1))
+            .and_then(|p| p.parse::<u32>().ok());
+        if ppid == Some(pid) {
+            let cmd = text(&e.path().join("cmdline")).replace('\0', " ");
+            out.push((child, cmd));
+        }
+    }
+    out
+}
+
+/// Waits for the launcher's child whose command line contains `what`.
+fn child_running(launcher: u32, what: &str) -> u32 {
+    let t0 = std::time::Instant::now();
+    loop {
+        if let Some((pid, _)) = children_of(launcher)
+            .into_iter()
+            .find(|(_, c)| c.contains(what))
+        {
+            return pid;
+        }
+        assert!(t0.elapsed() < T, "no {what:?} child of the launcher");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn kill(sig: &str, pid: &str) {
+    let st = Command::new("kill")
+        .args([sig, "--", pid])
+        .status()
+        .unwrap();
+    assert!(st.success(), "kill {sig} {pid}");
+}
+
+/// A launch file in `dir` for the small scene with `extra` appended.
+fn small_launch_file(dir: &Path, extra: &str) -> std::path::PathBuf {
+    let p = dir.join("launch.toml");
+    std::fs::write(
+        &p,
+        format!(
+            "version = 1\nname = \"small\"\nscene = {:?}\nrun_dir = {:?}\n{extra}",
+            small_scene().display().to_string(),
+            dir.join("runs").display().to_string()
+        ),
+    )
+    .unwrap();
+    p
+}
+
+/// A simulator that fails after it started (killed while it packs its
+/// cell, before it publishes): exit 10, and the analyzer that was waiting
+/// for it is stopped instead of waiting out its timeout.
 #[test]
 fn failing_simulator_fails_the_launch_without_hanging_the_analyzer() {
-    let dir = scratch("launch-fail").join("run");
-    let o = grainflow()
+    let scratch = scratch("launch-fail");
+    let dir = scratch.join("run");
+    // An empty packing cache: the simulator packs (seconds) before it
+    // publishes.
+    let cache = scratch.join("cache");
+    let err = std::fs::File::create(scratch.join("stderr")).unwrap();
+    let mut child = grainflow()
+        .env("GRAINFLOW_CACHE", &cache)
         .arg("launch")
-        .arg(root().join("tests/launch/bad_dt.toml"))
+        .arg(root().join("tests/launch/small.toml"))
         .arg("--run-dir")
         .arg(&dir)
+        .stdout(Stdio::null())
+        .stderr(err)
+        .spawn()
+        .unwrap();
+    let sim = child_running(child.id(), " sim run ");
+    kill("-KILL", &sim.to_string());
+    let code = wait(&mut child, "launcher with a killed simulator", T);
+    let err = text(&scratch.join("stderr"));
+    assert_eq!(code, 10, "{err}");
+    assert!(
+        err.contains("the simulator failed (status killed by signal 9)"),
+        "{err}"
+    );
+    assert!(!err.contains("the analyzer failed"), "{err}");
+    assert!(
+        !text(&dir.join("simulator.log")).contains("publishing run"),
+        "the simulator published before it was killed: the test did not test the waiting analyzer"
+    );
+}
+
+/// Regression: scene errors were found by the simulator after both
+/// processes had started, naming the run directory's copy of the scene.
+/// They are found before anything starts (no run directory), naming the
+/// user's scene file or the launch file of an inline scene.
+#[test]
+fn scene_errors_are_refused_before_anything_starts_naming_the_users_file() {
+    let scratch = scratch("launch-scene-errors");
+    let dir = scratch.join("run");
+    let launch = |file: &Path| {
+        let o = grainflow()
+            .arg("launch")
+            .arg(file)
+            .arg("--run-dir")
+            .arg(&dir)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert_eq!(o.status.code(), Some(1), "{err}");
+        assert!(!dir.exists(), "a run directory was created: {err}");
+        assert!(!err.contains("the simulator failed"), "{err}");
+        err
+    };
+    // An inline scene: the launch file is named.
+    let bad_dt = root().join("tests/launch/bad_dt.toml");
+    let err = launch(&bad_dt);
+    assert!(
+        err.contains(&format!("{} (scene_inline): time.dt = 5", bad_dt.display())),
+        "{err}"
+    );
+    assert!(err.contains("above a tenth of the contact time"), "{err}");
+    // A scene file: that file is named.
+    let scene = scratch.join("bad_dt_scene.toml");
+    std::fs::write(&scene, text(&small_scene()).replace("dt = 0.2", "dt = 5.0")).unwrap();
+    let lf = scratch.join("uses_bad_scene.toml");
+    std::fs::write(
+        &lf,
+        "version = 1\nname = \"bad\"\nscene = \"bad_dt_scene.toml\"\n",
+    )
+    .unwrap();
+    let err = launch(&lf);
+    assert!(
+        err.contains(&format!("{}: time.dt = 5", scene.display())),
+        "{err}"
+    );
+    // A grain error that only the setup finds (two grains at one place).
+    let scene = scratch.join("same_position.toml");
+    std::fs::write(
+        &scene,
+        "version = 1\nname = \"same\"\ndim = 3\n[time]\ndt = 0.05\nsteps = 10\n[box]\nlengths = [6.0, 6.0, 6.0]\nperiodic = [false, false, false]\n[[grain]]\nposition = [2.0, 3.0, 3.0]\ndiameter = 1.0\n[[grain]]\nposition = [2.0, 3.0, 3.0]\ndiameter = 1.0\n",
+    )
+    .unwrap();
+    std::fs::write(
+        &lf,
+        "version = 1\nname = \"bad\"\nscene = \"same_position.toml\"\n",
+    )
+    .unwrap();
+    let err = launch(&lf);
+    assert!(err.contains(&scene.display().to_string()), "{err}");
+    assert!(err.contains("grain[1].position"), "{err}");
+    // And `check` agrees.
+    let o = grainflow().arg("check").arg(&lf).output().unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("grain[1].position"));
+}
+
+/// Regression: `[record] file = "profiles.json"` ran (exit 0) and the
+/// recording replaced the analyzer's profiles.json; `../x` and absolute
+/// paths wrote outside the run directory.
+#[test]
+fn record_file_that_is_not_a_plain_mcap_name_is_refused_at_load() {
+    let scratch = scratch("launch-record-file");
+    let dir = scratch.join("run");
+    for bad in [
+        "profiles.json",
+        "summary.json",
+        "../x.mcap",
+        "/tmp/x.mcap",
+        "x",
+    ] {
+        let lf = small_launch_file(
+            &scratch,
+            &format!("[record]\nenabled = true\nfile = {bad:?}\n"),
+        );
+        let o = grainflow()
+            .arg("launch")
+            .arg(&lf)
+            .arg("--run-dir")
+            .arg(&dir)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{bad}: {err}");
+        assert!(
+            err.contains(&format!("{}: record.file = {bad:?}", lf.display())),
+            "{bad}: {err}"
+        );
+        assert!(!dir.exists(), "{bad}: something started: {err}");
+        assert!(!scratch.join("x.mcap").exists());
+    }
+}
+
+/// Regression: `--run-dir` into a directory holding another run's outputs
+/// silently replaced them; two launches in the same second shared
+/// `<name>-<secs>`.
+#[test]
+fn run_directories_are_never_reused() {
+    let scratch = scratch("launch-run-dir");
+    let used = scratch.join("used");
+    std::fs::create_dir_all(&used).unwrap();
+    std::fs::write(used.join("thermo.jsonl"), "earlier run\n").unwrap();
+    let o = grainflow()
+        .arg("launch")
+        .arg(root().join("tests/launch/small.toml"))
+        .arg("--run-dir")
+        .arg(&used)
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(10), "{err}");
-    assert!(err.contains("the simulator failed"), "{err}");
-    assert!(err.contains("above a tenth of the contact time"), "{err}");
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains(&used.display().to_string()) && err.contains("not empty"),
+        "{err}"
+    );
+    assert_eq!(text(&used.join("thermo.jsonl")), "earlier run\n");
+    assert_eq!(std::fs::read_dir(&used).unwrap().count(), 1, "{err}");
+    // Two launches at once with the default directory names: two
+    // directories, each with its own complete outputs.
+    let lf = small_launch_file(
+        &scratch,
+        "[simulator]\nthreads = 1\nframes_every = 10\nsteps = 100\n",
+    );
+    let spawn = || {
+        grainflow()
+            .arg("launch")
+            .arg(&lf)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap()
+    };
+    let (mut a, mut b) = (spawn(), spawn());
+    assert_eq!(wait(&mut a, "first launcher", T), 0);
+    assert_eq!(wait(&mut b, "second launcher", T), 0);
+    let runs: Vec<_> = std::fs::read_dir(scratch.join("runs"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(runs.len(), 2, "{runs:?}");
+    for r in &runs {
+        let thermo = json_lines(&r.join("thermo.jsonl"));
+        assert_eq!(thermo.first().unwrap()["step"], 0, "{}", r.display());
+        assert_eq!(thermo.last().unwrap()["step"], 100, "{}", r.display());
+        assert_eq!(json(&r.join("report.json"))["frames"]["received"], 10);
+    }
+    // An empty --run-dir is taken.
+    let empty = scratch.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let o = grainflow()
+        .arg("launch")
+        .arg(&lf)
+        .arg("--run-dir")
+        .arg(&empty)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(empty.join("summary.json").exists());
+}
+
+/// Regression: Ctrl-C at a terminal reaches the whole process group; when
+/// both children had ended by the launcher's next look it reported a
+/// simulator failure (exit 10) instead of an interrupt.
+#[test]
+fn ctrl_c_to_the_process_group_is_an_interrupt_not_a_failure() {
+    use std::os::unix::process::CommandExt;
+    let scratch = scratch("launch-ctrlc-group");
+    let dir = scratch.join("run");
+    let err = std::fs::File::create(scratch.join("stderr")).unwrap();
+    let mut child = grainflow()
+        .arg("launch")
+        .arg(root().join("tests/launch/small.toml"))
+        .args(["--steps", "100000000", "--run-dir"])
+        .arg(&dir)
+        .process_group(0)
+        .stdout(Stdio::null())
+        .stderr(err)
+        .spawn()
+        .unwrap();
+    wait_lines(&dir.join("thermo.jsonl"), 30, T);
+    // The terminal's SIGINT goes to every process of the foreground group.
+    kill("-INT", &format!("-{}", child.id()));
+    let code = wait(&mut child, "launcher after a group Ctrl-C", T);
+    let err = text(&scratch.join("stderr"));
+    assert_eq!(code, 130, "{err}");
+    assert!(err.contains("grainflow: interrupted"), "{err}");
+    assert!(!err.contains("failed"), "{err}");
+    assert_eq!(json(&dir.join("summary.json"))["stopped_early"], true);
+}
+
+/// Regression: a failed analyzer left the simulator running to the end of
+/// its steps. Now the simulator is stopped (it finalises its outputs) and
+/// the launch reports the analyzer's failure (exit 11). Lossy delivery: a
+/// lossless simulator would wait for the killed analyzer's full queue.
+#[test]
+fn failed_analyzer_stops_the_simulator() {
+    let scratch = scratch("launch-analyzer-fails");
+    let dir = scratch.join("run");
+    let lf = small_launch_file(
+        &scratch,
+        "[simulator]\nthreads = 1\nframes_every = 10\ndelivery = \"lossy\"\n",
+    );
+    let err = std::fs::File::create(scratch.join("stderr")).unwrap();
+    let mut child = grainflow()
+        .arg("launch")
+        .arg(&lf)
+        .args(["--steps", "100000000", "--run-dir"])
+        .arg(&dir)
+        .stdout(Stdio::null())
+        .stderr(err)
+        .spawn()
+        .unwrap();
+    wait_lines(&dir.join("thermo.jsonl"), 30, T);
+    let an = child_running(child.id(), " analyze live ");
+    kill("-KILL", &an.to_string());
+    let code = wait(
+        &mut child,
+        "launcher after its analyzer died (the simulator was not stopped)",
+        Duration::from_secs(60),
+    );
+    let err = text(&scratch.join("stderr"));
+    assert_eq!(code, 11, "{err}");
+    assert!(
+        err.contains("the analyzer failed (status killed by signal 9)"),
+        "{err}"
+    );
+    assert!(err.contains("the simulator was stopped"), "{err}");
+    assert!(!err.contains("the simulator failed"), "{err}");
+    let summary = json(&dir.join("summary.json"));
+    assert_eq!(summary["stopped_early"], true);
 }
 
 #[test]

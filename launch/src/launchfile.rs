@@ -28,13 +28,57 @@
 //! file = "run.mcap"          # inside the run directory
 //! ```
 //! Keys are snake_case like the scenes'; unknown keys are errors naming the
-//! file and the key.
+//! file and the key. `record.file` is a plain file name ending in `.mcap`
+//! (no directory, not one of [`RUN_OUTPUTS`]): the recording cannot land
+//! outside the run directory or over the run's other outputs.
 
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
 /// Newest launch-file version this launcher reads.
 pub const VERSION: u32 = 1;
+
+/// The files the launcher, the simulator and the analyzer write into a run
+/// directory besides the recording (whose name is `record.file`).
+pub const RUN_OUTPUTS: &[&str] = &[
+    "scene.toml",
+    "launch.toml",
+    "thermo.jsonl",
+    "summary.json",
+    "profiles.json",
+    "terms.svg",
+    "profiles.svg",
+    "report.json",
+    "simulator.log",
+    "analyzer.log",
+];
+
+/// The recording's file name when `record.file` is not given.
+pub const DEFAULT_RECORD_FILE: &str = "run.mcap";
+
+/// Why `name` cannot be the recording's file name inside the run
+/// directory, if it cannot.
+fn bad_record_file(name: &str) -> Option<&'static str> {
+    if name.is_empty() {
+        return Some("is empty");
+    }
+    if name.contains('/') || name.contains('\\') || Path::new(name).is_absolute() {
+        return Some("must be a plain file name inside the run directory (no directory, not an absolute path)");
+    }
+    if name == "." || name == ".." {
+        return Some("must be a file name, not . or ..");
+    }
+    if name.chars().any(char::is_control) {
+        return Some("contains a control character");
+    }
+    if RUN_OUTPUTS.contains(&name) {
+        return Some("is one of the run's own outputs, which the recording would overwrite");
+    }
+    match name.strip_suffix(".mcap") {
+        Some(stem) if !stem.is_empty() => None,
+        _ => Some("must end in .mcap (the recording is an MCAP file), e.g. \"run.mcap\""),
+    }
+}
 
 /// A parsed launch file.
 #[derive(Clone, Debug, Deserialize)]
@@ -133,8 +177,15 @@ impl Default for AnalyzerOptions {
 pub struct RecordOptions {
     /// Record to MCAP.
     pub enabled: bool,
-    /// File name inside the run directory.
+    /// File name inside the run directory (checked by [`LaunchFile::parse`]).
     pub file: Option<String>,
+}
+
+impl RecordOptions {
+    /// The recording's file name inside the run directory.
+    pub fn file_name(&self) -> &str {
+        self.file.as_deref().unwrap_or(DEFAULT_RECORD_FILE)
+    }
 }
 
 /// A launch-file error, naming the file.
@@ -213,6 +264,11 @@ impl LaunchFile {
                 return Err(err(format!("{k} = {v}: must be positive")));
             }
         }
+        if let Some(name) = &f.record.file {
+            if let Some(why) = bad_record_file(name) {
+                return Err(err(format!("record.file = {name:?}: {why}")));
+            }
+        }
         Ok(f)
     }
 
@@ -265,5 +321,48 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("scene"), "{e}");
+    }
+
+    /// Regression: `record.file = "profiles.json"` was accepted and the
+    /// recording overwrote the analyzer's profiles; `../x` and absolute
+    /// paths wrote outside the run directory.
+    #[test]
+    fn record_file_must_be_a_plain_mcap_name_that_is_not_an_output() {
+        let base = "version = 1\nname = \"a\"\nscene = \"s.toml\"\n[record]\nenabled = true\n";
+        for bad in [
+            "profiles.json",
+            "summary.json",
+            "report.json",
+            "thermo.jsonl",
+            "scene.toml",
+            "launch.toml",
+            "analyzer.log",
+            "terms.svg",
+            "../x.mcap",
+            "../x",
+            "/tmp/x.mcap",
+            "sub/run.mcap",
+            "sub\\run.mcap",
+            ".",
+            "..",
+            "",
+            ".mcap",
+            "run.txt",
+            "run",
+        ] {
+            let text = format!("{base}file = {bad:?}\n");
+            let e = LaunchFile::parse(&text, "x.toml")
+                .err()
+                .unwrap_or_else(|| panic!("record.file = {bad:?} accepted"))
+                .to_string();
+            assert!(e.starts_with("x.toml: record.file = "), "{bad:?}: {e}");
+        }
+        for good in ["run.mcap", "shear-2_b.mcap", "run.2.mcap"] {
+            let l = LaunchFile::parse(&format!("{base}file = {good:?}\n"), "x.toml")
+                .unwrap_or_else(|e| panic!("{good:?}: {e}"));
+            assert_eq!(l.record.file_name(), good);
+        }
+        let l = LaunchFile::parse(base, "x.toml").unwrap();
+        assert_eq!(l.record.file_name(), "run.mcap");
     }
 }

@@ -9,17 +9,26 @@
 //!   analyzer's own command lines (`grainflow-sim`, `grainflow-analyze`); the
 //!   launcher starts its two processes this way, so one binary is enough.
 //!
+//! Before anything starts, the launch file and its scene get the same checks
+//! as `grainflow check` (the simulator's own, errors naming the user's
+//! files), and the run directory is a new one: `<run_dir>/<name>-<unix
+//! time>` (`-2`, `-3`, ... when that exists), or `--run-dir DIR` if DIR is
+//! missing or empty; a run never writes into another run's outputs.
+//!
 //! Exit status: 0 both processes succeeded; 1 a launcher error (bad launch
 //! file, cannot start a process); 10 the simulator failed; 11 the analyzer
-//! failed; 12 both failed; 130 interrupted (both finalised their outputs).
+//! failed (the launcher then stops the simulator, which finalises its
+//! outputs); 12 both failed; 130 interrupted (both finalised their outputs).
 
 mod launchfile;
 
 use anyhow::{bail, Context, Result};
+use grainflow_sim::scene::Scene;
 use launchfile::LaunchFile;
 use std::io::{BufRead, IsTerminal, Write};
+use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 const QUICKSTART_LAUNCH: &str = include_str!("../quickstart.toml");
@@ -163,8 +172,9 @@ fn real_main(args: &[std::ffi::OsString]) -> Result<i32> {
             (l, text, scene, origin, scene_path)
         }
     };
-    // The scene must parse before anything starts.
-    let scene = grainflow_sim::scene::Scene::parse(&scene_text, &scene_origin)?;
+    // The scene must pass the simulator's checks before anything starts;
+    // errors name the user's scene file (or the launch file's scene_inline).
+    let scene = validate_scene(&scene_text, &scene_origin)?;
     let exe = std::env::current_exe().context("locating the grainflow executable")?;
     if la.check_only {
         // An inline scene is checked from a copy named after the launch file.
@@ -201,18 +211,20 @@ fn real_main(args: &[std::ffi::OsString]) -> Result<i32> {
             1
         });
     }
-    let stamp = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
-    let dir = la
-        .run_dir
-        .clone()
-        .unwrap_or_else(|| launch.run_dir.join(format!("{}-{stamp}", launch.name)));
-    std::fs::create_dir_all(&dir)
-        .with_context(|| format!("creating run directory {}", dir.display()))?;
-    std::fs::write(dir.join("scene.toml"), &scene_text).context("writing scene.toml")?;
-    std::fs::write(dir.join("launch.toml"), &launch_text).context("writing launch.toml")?;
+    // The launcher's SIGINT/SIGTERM capture, before any child exists.
+    let mut interrupt = Interrupt::install();
+    let dir = match &la.run_dir {
+        Some(d) => claim_run_dir(d)?,
+        None => {
+            let stamp = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0);
+            create_run_dir(&launch.run_dir, &format!("{}-{stamp}", launch.name))?
+        }
+    };
+    write_new(&dir.join("launch.toml"), &launch_text)?;
+    write_new(&dir.join("scene.toml"), &scene_text)?;
     let run_id = grainflow_schemas::RunId::generate();
     eprintln!(
         "grainflow: run {run_id}, scene {:?} ({}D), outputs in {}",
@@ -225,60 +237,155 @@ fn real_main(args: &[std::ffi::OsString]) -> Result<i32> {
     let mut sim = spawn_simulator(&exe, &launch, &run_id, &dir, steps)?;
     let an_log = forward_stderr(an.stderr.take(), dir.join("analyzer.log"), true);
     let sim_log = forward_stderr(sim.stderr.take(), dir.join("simulator.log"), false);
-    let (sim_code, an_code, interrupted, an_stopped) =
-        supervise(&mut sim, &mut an, la.stop_when_converged);
+    let ended = supervise(&mut sim, &mut an, la.stop_when_converged, &mut || {
+        interrupt.poll()
+    });
     let _ = an_log.join();
     let _ = sim_log.join();
-    let sim_ok = matches!(sim_code, Some(0)) || (la.stop_when_converged && sim_code == Some(130));
-    // An analyzer the launcher stopped because the simulator was gone
-    // without ever publishing has not failed.
-    let an_ok = matches!(an_code, Some(0)) || an_stopped;
-    if !sim_ok && !interrupted {
+    // After an interrupt, a process that ended otherwise than an
+    // interrupted one does is reported too (the exit status stays 130).
+    let failed = if ended.interrupted {
+        "ended after the interrupt"
+    } else {
+        "failed"
+    };
+    if !ended.sim_ok() {
         eprintln!(
-            "grainflow: the simulator failed (status {}):\n{}",
-            fmt_code(sim_code),
+            "grainflow: the simulator {failed} (status {}):\n{}",
+            fmt_status(ended.sim),
             tail(&dir.join("simulator.log"), 8)
         );
     }
-    if !an_ok && !interrupted {
+    if !ended.an_ok() {
         eprintln!(
-            "grainflow: the analyzer failed (status {}):\n{}",
-            fmt_code(an_code),
+            "grainflow: the analyzer {failed} (status {}):\n{}",
+            fmt_status(ended.an),
             tail(&dir.join("analyzer.log"), 8)
         );
+        if ended.sim_stopped && ended.sim_ok() {
+            eprintln!("grainflow: the simulator was stopped (its outputs are finalised)");
+        }
+    }
+    let code = ended.exit_code();
+    if ended.interrupted {
+        if ended.sim_ok() && ended.an_ok() {
+            eprintln!(
+                "grainflow: interrupted; the simulator and the analyzer finalised their outputs"
+            );
+        } else {
+            eprintln!("grainflow: interrupted");
+        }
     }
     eprintln!("grainflow: outputs in {}:", dir.display());
-    for f in [
-        "scene.toml",
-        "launch.toml",
-        "thermo.jsonl",
-        "summary.json",
-        "profiles.json",
-        "terms.svg",
-        "profiles.svg",
-        "report.json",
-        "run.mcap",
-        "simulator.log",
-        "analyzer.log",
-    ] {
+    let record = launch.record.enabled.then(|| launch.record.file_name());
+    for f in launchfile::RUN_OUTPUTS.iter().copied().chain(record) {
         if dir.join(f).exists() {
             eprintln!("  {f}");
         }
     }
-    Ok(if interrupted {
-        EXIT_INTERRUPTED
-    } else {
-        match (sim_ok, an_ok) {
-            (true, true) => 0,
-            (false, true) => EXIT_SIM_FAILED,
-            (true, false) => EXIT_ANALYZER_FAILED,
-            (false, false) => EXIT_BOTH_FAILED,
-        }
-    })
+    Ok(code)
 }
 
-fn fmt_code(c: Option<i32>) -> String {
-    c.map_or("killed by a signal".to_string(), |c| c.to_string())
+/// Parses `text` and runs the checks `grainflow-sim check` runs (the
+/// time-step guard; for explicit scenes, the grains through the setup), so
+/// that a scene the simulator would refuse is refused before anything
+/// starts, with `origin` (the user's file) in the message.
+fn validate_scene(text: &str, origin: &str) -> Result<Scene> {
+    let scene = Scene::parse(text, origin)?;
+    let d = grainflow_sim::check::derive(&scene);
+    if let Some(max) = d.max_dt {
+        if scene.file.time.dt > max {
+            bail!(
+                "{origin}: time.dt = {} is above a tenth of the contact time {:.4} ({}); use dt <= {max:.4}",
+                scene.file.time.dt,
+                d.contact_time.unwrap_or(0.0),
+                d.contact_time_basis,
+            );
+        }
+    }
+    if scene.file.box_.is_some() {
+        match scene.file.dim {
+            2 => drop(scene.setup::<grainflow_sim::math::D2>(None, 1)?),
+            _ => drop(scene.setup::<grainflow_sim::math::D3>(None, 1)?),
+        }
+    }
+    Ok(scene)
+}
+
+/// Creates a new run directory `parent/base`, or `parent/base-2`,
+/// `base-3`, ... if that exists (two launches in the same second): each
+/// launch gets a directory of its own.
+fn create_run_dir(parent: &Path, base: &str) -> Result<PathBuf> {
+    std::fs::create_dir_all(parent)
+        .with_context(|| format!("creating the runs directory {}", parent.display()))?;
+    for n in 1..=10_000u32 {
+        let d = match n {
+            1 => parent.join(base),
+            n => parent.join(format!("{base}-{n}")),
+        };
+        match std::fs::create_dir(&d) {
+            Ok(()) => return Ok(d),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => bail!("creating run directory {}: {e}", d.display()),
+        }
+    }
+    bail!(
+        "{}: {base} and 9999 numbered variants exist already; clean up or choose --run-dir",
+        parent.display()
+    )
+}
+
+/// `--run-dir DIR`: DIR is created if missing and used if empty; a
+/// directory with files in it (another run's outputs) is refused.
+fn claim_run_dir(d: &Path) -> Result<PathBuf> {
+    match std::fs::read_dir(d) {
+        Ok(mut entries) => {
+            if entries.next().is_some() {
+                bail!(
+                    "--run-dir {}: the directory exists and is not empty (another run's outputs would be overwritten); give a new or empty directory, or leave --run-dir out for a fresh one under the launch file's run_dir",
+                    d.display()
+                );
+            }
+            Ok(d.to_path_buf())
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            std::fs::create_dir_all(d)
+                .with_context(|| format!("creating run directory {}", d.display()))?;
+            Ok(d.to_path_buf())
+        }
+        Err(e) if d.exists() && !d.is_dir() => {
+            bail!(
+                "--run-dir {}: exists and is not a directory ({e})",
+                d.display()
+            )
+        }
+        Err(e) => bail!("--run-dir {}: {e}", d.display()),
+    }
+}
+
+/// Writes a file that must not exist yet (two launches racing for one
+/// empty `--run-dir`: the second stops here).
+fn write_new(p: &Path, text: &str) -> Result<()> {
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(p)
+        .with_context(|| {
+            format!(
+                "creating {} (is another launch using this run directory?)",
+                p.display()
+            )
+        })?;
+    f.write_all(text.as_bytes())
+        .with_context(|| format!("writing {}", p.display()))
+}
+
+fn fmt_status(st: ExitStatus) -> String {
+    match (st.code(), st.signal()) {
+        (Some(c), _) => c.to_string(),
+        (None, Some(s)) => format!("killed by signal {s}"),
+        (None, None) => st.to_string(),
+    }
 }
 
 fn tail(p: &Path, n: usize) -> String {
@@ -334,8 +441,9 @@ fn spawn_analyzer(
         .args(["--target-residual", &a.target_residual.to_string()])
         .args(["--report-every", &a.report_every.to_string()]);
     if l.record.enabled {
-        let f = l.record.file.clone().unwrap_or_else(|| "run.mcap".into());
-        c.arg("--record").arg(dir.join(f));
+        // A plain .mcap name that is none of the other outputs (checked by
+        // LaunchFile::parse).
+        c.arg("--record").arg(dir.join(l.record.file_name()));
     }
     if stop_when_converged {
         c.arg("--stop-when-converged");
@@ -380,55 +488,266 @@ fn signal(child: &Child, sig: &str) {
         .status();
 }
 
-/// Waits for both processes. Ctrl-C/SIGTERM to the launcher is forwarded to
-/// both (each finalises its outputs); a simulator that ends without the
-/// analyzer noticing (it failed before publishing) gets the analyzer a
-/// SIGTERM after a grace period; with `stop_when_converged`, an analyzer that
-/// ends first stops the simulator with SIGINT.
+/// The launcher's own SIGINT/SIGTERM, latched (iceoryx2's flag is
+/// cleared by each read).
+struct Interrupt(bool);
+
+impl Interrupt {
+    /// Installs the capture (iceoryx2 installs its handler on first use).
+    fn install() -> Self {
+        Interrupt(grainflow_analyzer::source::live::termination_requested())
+    }
+
+    /// True once the launcher was interrupted.
+    fn poll(&mut self) -> bool {
+        if !self.0 {
+            self.0 = grainflow_analyzer::source::live::termination_requested();
+        }
+        self.0
+    }
+}
+
+/// How the two processes ended, and what the launcher did to them.
+#[derive(Clone, Copy, Debug)]
+struct Ended {
+    sim: ExitStatus,
+    an: ExitStatus,
+    /// The launcher itself got SIGINT/SIGTERM (and forwarded it).
+    interrupted: bool,
+    /// The launcher stopped the simulator (SIGINT): the analyzer converged
+    /// under `--stop-when converged`, or it failed.
+    sim_stopped: bool,
+    /// The launcher stopped the analyzer (SIGTERM) because the simulator
+    /// was gone without it noticing.
+    an_stopped: bool,
+}
+
+/// A process ended the way an interrupted one does: 130/143 after
+/// finalising, or killed by SIGINT/SIGTERM.
+fn ended_by_interrupt(st: ExitStatus) -> bool {
+    matches!(st.code(), Some(130 | 143)) || matches!(st.signal(), Some(2 | 15))
+}
+
+impl Ended {
+    fn sim_ok(&self) -> bool {
+        self.sim.success()
+            || ((self.interrupted || self.sim_stopped) && ended_by_interrupt(self.sim))
+    }
+
+    fn an_ok(&self) -> bool {
+        self.an.success() || self.an_stopped || (self.interrupted && ended_by_interrupt(self.an))
+    }
+
+    /// 130 whenever the launcher was interrupted; otherwise 0, 10, 11 or 12.
+    fn exit_code(&self) -> i32 {
+        if self.interrupted {
+            return EXIT_INTERRUPTED;
+        }
+        match (self.sim_ok(), self.an_ok()) {
+            (true, true) => 0,
+            (false, true) => EXIT_SIM_FAILED,
+            (true, false) => EXIT_ANALYZER_FAILED,
+            (false, false) => EXIT_BOTH_FAILED,
+        }
+    }
+}
+
+/// Waits for both processes. The launcher's Ctrl-C/SIGTERM (`interrupted`
+/// turns true) is forwarded to both (each finalises its outputs), and is
+/// looked at before the children's statuses are judged: a Ctrl-C at a
+/// terminal reaches the whole process group, the children may end before
+/// the launcher's next look. A simulator that ends without the analyzer
+/// noticing (it failed before publishing) gets the analyzer a SIGTERM after
+/// a grace period. An analyzer that ends while the simulator runs, having
+/// failed or (with `stop_when_converged`) converged, stops the simulator
+/// with SIGINT.
 fn supervise(
     sim: &mut Child,
     an: &mut Child,
-    stop: bool,
-) -> (Option<i32>, Option<i32>, bool, bool) {
-    let mut sim_code: Option<Option<i32>> = None;
-    let mut an_code: Option<Option<i32>> = None;
+    stop_when_converged: bool,
+    interrupted: &mut dyn FnMut() -> bool,
+) -> Ended {
+    let mut sim_st: Option<ExitStatus> = None;
+    let mut an_st: Option<ExitStatus> = None;
     let mut sim_end: Option<Instant> = None;
-    let mut interrupted = false;
-    let mut forwarded = false;
-    let mut term_sent = false;
+    let mut intr = false;
+    let mut sim_stopped = false;
+    let mut an_stopped = false;
     loop {
-        if sim_code.is_none() {
+        if sim_st.is_none() {
             if let Ok(Some(st)) = sim.try_wait() {
-                sim_code = Some(st.code());
+                sim_st = Some(st);
                 sim_end = Some(Instant::now());
             }
         }
-        if an_code.is_none() {
+        if an_st.is_none() {
             if let Ok(Some(st)) = an.try_wait() {
-                an_code = Some(st.code());
-                if stop && sim_code.is_none() && st.code() == Some(0) {
-                    signal(sim, "-INT");
-                }
+                an_st = Some(st);
             }
         }
-        if let (Some(s), Some(a)) = (sim_code, an_code) {
-            return (s, a, interrupted, term_sent);
-        }
-        if !forwarded && grainflow_analyzer::source::live::termination_requested() {
-            interrupted = true;
-            forwarded = true;
-            for c in [&*sim, &*an] {
-                signal(c, "-TERM");
+        if !intr && interrupted() {
+            intr = true;
+            if sim_st.is_none() {
+                signal(sim, "-TERM");
             }
+            if an_st.is_none() {
+                signal(an, "-TERM");
+            }
+        }
+        if let (Some(a), None, false, false) = (an_st, sim_st, sim_stopped, intr) {
+            if !a.success() || stop_when_converged {
+                signal(sim, "-INT");
+                sim_stopped = true;
+            }
+        }
+        if let (Some(sim), Some(an)) = (sim_st, an_st) {
+            return Ended {
+                sim,
+                an,
+                interrupted: intr,
+                sim_stopped,
+                an_stopped,
+            };
         }
         // The simulator is gone but the analyzer is still waiting: if it
         // never connected (the simulator failed first), stop it.
-        if let (Some(t), None, false) = (sim_end, an_code, term_sent) {
+        if let (Some(t), None, false) = (sim_end, an_st, an_stopped) {
             if t.elapsed() > Duration::from_secs(3) {
                 signal(an, "-TERM");
-                term_sent = true;
+                an_stopped = true;
             }
         }
         std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sh(script: &str) -> Child {
+        Command::new("sh").args(["-c", script]).spawn().unwrap()
+    }
+
+    /// Waits until `c` has exited, without reaping it (a zombie): the next
+    /// `try_wait` sees it ended.
+    fn until_exited(c: &Child) {
+        let stat = format!("/proc/{}/stat", c.id());
+        for _ in 0..2000 {
+            let s = std::fs::read_to_string(&stat).unwrap_or_default();
+            if s.rsplit_once(") ").is_some_and(|(_, r)| r.starts_with('Z')) {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        panic!("process {} did not exit", c.id());
+    }
+
+    /// Regression: Ctrl-C at a terminal reaches the whole process group; when
+    /// both children had ended (simulator 130, analyzer 0) by the launcher's
+    /// next look, it returned before reading its interrupt flag and reported
+    /// a simulator failure (exit 10).
+    #[test]
+    fn interrupt_is_read_before_judging_children_that_ended_together() {
+        let mut sim = sh("exit 130");
+        let mut an = sh("exit 0");
+        until_exited(&sim);
+        until_exited(&an);
+        let e = supervise(&mut sim, &mut an, false, &mut || true);
+        assert!(e.interrupted, "{e:?}");
+        assert!(e.sim_ok() && e.an_ok(), "{e:?}");
+        assert_eq!(e.exit_code(), EXIT_INTERRUPTED);
+    }
+
+    #[test]
+    fn interrupted_children_are_the_expected_outcome_of_an_interrupt() {
+        let st = |script: &str| {
+            let mut c = sh(script);
+            c.wait().unwrap()
+        };
+        for (sim, an) in [
+            ("exit 130", "exit 0"),
+            ("exit 143", "exit 130"),
+            ("kill -INT $$", "kill -TERM $$"),
+            ("exit 0", "exit 0"),
+        ] {
+            let e = Ended {
+                sim: st(sim),
+                an: st(an),
+                interrupted: true,
+                sim_stopped: false,
+                an_stopped: false,
+            };
+            assert_eq!(e.exit_code(), EXIT_INTERRUPTED, "{sim} / {an}: {e:?}");
+        }
+        // Not interrupted, a simulator ending with 130 did fail; after an
+        // interrupt, one that ended with an error is reported (not ok), the
+        // launch still ends with 130.
+        let e = Ended {
+            sim: st("exit 130"),
+            an: st("exit 0"),
+            interrupted: false,
+            sim_stopped: false,
+            an_stopped: false,
+        };
+        assert_eq!(e.exit_code(), EXIT_SIM_FAILED);
+        let e = Ended {
+            interrupted: true,
+            sim: st("exit 1"),
+            ..e
+        };
+        assert!(!e.sim_ok());
+        assert_eq!(e.exit_code(), EXIT_INTERRUPTED);
+    }
+
+    /// Regression: a failed analyzer left the simulator running to the end
+    /// of its steps.
+    #[test]
+    fn failed_analyzer_stops_the_simulator() {
+        let mut sim = sh("exec sleep 20");
+        let mut an = sh("exit 1");
+        let e = supervise(&mut sim, &mut an, false, &mut || false);
+        assert!(e.sim_stopped, "{e:?}");
+        assert_eq!(e.sim.signal(), Some(2), "the simulator got SIGINT: {e:?}");
+        assert!(e.sim_ok() && !e.an_ok(), "{e:?}");
+        assert_eq!(e.exit_code(), EXIT_ANALYZER_FAILED);
+    }
+
+    /// Regression: two launches in the same second shared `<name>-<secs>`.
+    #[test]
+    fn default_run_directories_are_never_shared() {
+        let parent =
+            std::env::temp_dir().join(format!("grainflow-unit-rundir-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&parent);
+        let a = create_run_dir(&parent, "x-100").unwrap();
+        let b = create_run_dir(&parent, "x-100").unwrap();
+        let c = create_run_dir(&parent, "x-100").unwrap();
+        assert_eq!(a, parent.join("x-100"));
+        assert_eq!(b, parent.join("x-100-2"));
+        assert_eq!(c, parent.join("x-100-3"));
+        // An explicit directory: missing or empty is taken, one with files
+        // in it is refused, and its files are left alone.
+        let d = parent.join("explicit");
+        assert_eq!(claim_run_dir(&d).unwrap(), d);
+        assert_eq!(claim_run_dir(&d).unwrap(), d);
+        std::fs::write(d.join("thermo.jsonl"), "mine\n").unwrap();
+        let e = claim_run_dir(&d).unwrap_err().to_string();
+        assert!(
+            e.contains(&d.display().to_string()) && e.contains("not empty"),
+            "{e}"
+        );
+        assert_eq!(
+            std::fs::read_to_string(d.join("thermo.jsonl")).unwrap(),
+            "mine\n"
+        );
+        // Two launches racing for the same empty directory: the second one
+        // cannot create launch.toml.
+        write_new(&a.join("launch.toml"), "first").unwrap();
+        assert!(write_new(&a.join("launch.toml"), "second").is_err());
+        assert_eq!(
+            std::fs::read_to_string(a.join("launch.toml")).unwrap(),
+            "first"
+        );
+        let _ = std::fs::remove_dir_all(&parent);
     }
 }

@@ -124,6 +124,18 @@ pub fn cell_params(dim: usize, cross: Vec<f64>, n: usize) -> CellParams {
     }
 }
 
+/// Prints one line of the tables on stdout; a closed stdout (`| head`) ends
+/// the benchmark quietly: nobody reads the rest.
+macro_rules! row {
+    ($($t:tt)*) => {
+        match crate::cli::print_stdout(&format!("{}\n", format_args!($($t)*))) {
+            Ok(true) => {}
+            Ok(false) => return Ok(()),
+            Err(e) => return Err(format!("{e:#}")),
+        }
+    };
+}
+
 /// Runs every benchmark and prints the tables (Markdown).
 pub fn run_all(quick: bool, cache: Option<&Path>) -> Result<(), String> {
     let (n3, l3, n2, l2, warm, steps) = if quick {
@@ -135,10 +147,10 @@ pub fn run_all(quick: bool, cache: Option<&Path>) -> Result<(), String> {
     let c3 = cell::<D3>(&cell_params(3, vec![l3, l3], n3), cache, 2)?;
     let c3big = tile(&c3, 2, 2);
     let c2 = cell::<D2>(&cell_params(2, vec![l2], n2), cache, 2)?;
-    println!(
+    row!(
         "| case | grains (all) | contacts/grain | threads | grain-steps/s | per core | speed-up |"
     );
-    println!("|---|---|---|---|---|---|---|");
+    row!("|---|---|---|---|---|---|---|");
     type Case<'a> = (
         String,
         Box<dyn Fn(usize) -> Result<(f64, f64, f64, usize), String> + 'a>,
@@ -188,23 +200,23 @@ pub fn run_all(quick: bool, cache: Option<&Path>) -> Result<(), String> {
             if t == 1 {
                 base = rate;
             }
-            println!(
+            row!(
                 "| {name} | {n} | {cpg:.2} | {t} | {rate:.3e} | {:.3e} | {:.2} |",
                 rate / t as f64,
                 rate / base
             );
         }
     }
-    println!();
-    println!("Speed against error: SI settling test (200 grains, g = 1e-7, t = 5e4)");
-    println!();
-    println!("| dt | ledger drift | observed order | wall s per unit time |");
-    println!("|---|---|---|---|");
+    row!("");
+    row!("Speed against error: SI settling test (200 grains, g = 1e-7, t = 5e4)");
+    row!("");
+    row!("| dt | ledger drift | observed order | wall s per unit time |");
+    row!("|---|---|---|---|");
     let mut prev: Option<(f64, f64)> = None;
     for dt in [0.8, 0.4, 0.2, 0.1] {
         let (drift, wall_per_time) = settling_drift(dt, 5e4)?;
         let order = prev.map(|(pd, pdt)| (pd.abs() / drift.abs()).ln() / (pdt / dt).ln());
-        println!(
+        row!(
             "| {dt} | {drift:.3e} | {} | {wall_per_time:.3e} |",
             order.map_or("-".to_string(), |o| format!("{o:.2}"))
         );

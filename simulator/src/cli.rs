@@ -182,18 +182,28 @@ fn check(path: &std::path::Path, allow: bool) -> Result<()> {
         }
     }
     let f = &scene.file;
-    println!(
+    let mut text = String::new();
+    macro_rules! say {
+        ($($t:tt)*) => {{
+            use std::fmt::Write as _;
+            writeln!(text, $($t)*).expect("writing to a String");
+        }};
+    }
+    say!(
         "scene {:?} ({}D) from {}: valid",
         f.name,
         f.dim,
         path.display()
     );
-    println!(
+    say!(
         "  material: damping {} (beta = c*A = {:.5}), effective restitution {:.4} (target e = {})",
-        f.material.damping, d.damping_beta, d.effective_restitution, f.material.restitution
+        f.material.damping,
+        d.damping_beta,
+        d.effective_restitution,
+        f.material.restitution
     );
     match d.contact_time {
-        Some(tc) => println!(
+        Some(tc) => say!(
             "  contact time {:.4} ({}), dt = {} -> {:.1} steps per contact (limit dt <= {:.4})",
             tc,
             d.contact_time_basis,
@@ -201,18 +211,32 @@ fn check(path: &std::path::Path, allow: bool) -> Result<()> {
             d.steps_per_contact.unwrap_or(0.0),
             d.max_dt.unwrap_or(0.0)
         ),
-        None => println!("  contact time: {}", d.contact_time_basis),
+        None => say!("  contact time: {}", d.contact_time_basis),
     }
     if let Some(i) = d.expected_inertial_number {
-        println!("  expected inertial number I = U/H d sqrt(rho/P) = {i:.3e}");
+        say!("  expected inertial number I = U/H d sqrt(rho/P) = {i:.3e}");
     }
-    println!(
+    say!(
         "  about {} grains, memory about {:.1} MiB, {} steps",
         d.estimated_grains,
         d.memory_bytes as f64 / (1024.0 * 1024.0),
         f.time.steps
     );
+    print_stdout(&text)?;
     Ok(())
+}
+
+/// Prints `text` on stdout. A closed stdout (the reader of the pipe is gone,
+/// as in `grainflow-sim check SCENE | head -1`) is no error: the rest of the
+/// text is not wanted; `Ok(false)` says so, and the caller carries on (a run
+/// still writes its files and keeps its exit status).
+pub(crate) fn print_stdout(text: &str) -> Result<bool> {
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Ok(()) => Ok(true),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(false),
+        Err(e) => Err(e).context("writing to stdout"),
+    }
 }
 
 fn run_cmd(args: RunArgs) -> Result<()> {
@@ -235,10 +259,15 @@ fn publish_options(a: &PublishArgs) -> Result<PublishOptions> {
         bail!("--frames-every must be at least 1");
     }
     let secs = |v: f64, name: &str| -> Result<Duration> {
-        if v.is_finite() && v >= 0.0 {
-            Ok(Duration::from_secs_f64(v))
-        } else {
-            bail!("{name} = {v}: use a non-negative number of seconds")
+        match Duration::try_from_secs_f64(v) {
+            Ok(d) => Ok(d),
+            Err(_) if v.is_finite() && v >= 0.0 => {
+                bail!(
+                    "{name} = {v:e}: too many seconds (at most {:e})",
+                    Duration::MAX.as_secs_f64()
+                )
+            }
+            Err(_) => bail!("{name} = {v}: use a non-negative number of seconds"),
         }
     };
     let mut o = PublishOptions::new(run_id, delivery);
@@ -280,16 +309,16 @@ impl<D: Dim> Observer<D> for Outputs {
         }
     }
     fn after_step(&mut self, s: &System<D>) -> std::result::Result<bool, String> {
-        let Some(p) = self.publisher.as_mut() else {
-            return Ok(false);
-        };
-        let frame = s.step.is_multiple_of(p.frames_every());
-        if frame {
-            p.publish_frame(s).map_err(|e| e.to_string())?;
+        if let Some(p) = self.publisher.as_mut() {
+            if s.step.is_multiple_of(p.frames_every()) {
+                p.publish_frame(s).map_err(|e| e.to_string())?;
+            }
         }
-        // The signal flag sits behind a mutex: look at it on frame steps and
-        // every 64 steps, not on every step.
-        Ok((frame || s.step.is_multiple_of(64)) && publish::termination_requested())
+        // SIGINT/SIGTERM (the handler is installed for every run): stop at
+        // this step boundary, so that every output is closed whole. The flag
+        // sits behind an uncontended mutex (tens of nanoseconds, against
+        // microseconds for the smallest step).
+        Ok(publish::termination_requested())
     }
     fn thermo(&mut self, t: &run::Thermo) -> std::result::Result<(), String> {
         if let Some(w) = self.thermo.as_mut() {
@@ -349,6 +378,11 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
         publisher,
         dim: D::DIM,
     };
+    // From here on SIGINT and SIGTERM stop the run at a step boundary
+    // instead of killing the process: the thermo file ends with a whole
+    // record, the summary (stopped_early: true) and the final state are
+    // written, and the exit status is 130.
+    publish::install_termination_handler();
     let result = run::run_observed(&mut sys, &scene.file.name, &opts, &mut out);
     if let Some(w) = out.thermo.as_mut() {
         w.flush().context("writing thermo file")?;
@@ -379,7 +413,7 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
         obj.insert("publish".into(), pj);
     }
     let json = serde_json::to_string_pretty(&v)?;
-    println!("{json}");
+    print_stdout(&format!("{json}\n"))?;
     if let Some(p) = &args.summary {
         std::fs::write(p, &json).with_context(|| format!("writing summary {}", p.display()))?;
     }

@@ -24,6 +24,7 @@ use grainflow_schemas::service::{default_contact_capacity, FrameServiceInfo};
 use grainflow_schemas::{
     ContactRecord, Delivery, FrameHeader, GrainRecord, RunId, ThermoRecord, SCHEMA_VERSION,
 };
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// Publishing options (`grainflow-sim run --publish ...`).
@@ -396,8 +397,25 @@ impl FramePublisher {
     }
 }
 
-/// True once SIGINT or SIGTERM was received (iceoryx2's signal handler, which
-/// a publishing run installs instead of the default that kills the process).
+/// True once SIGINT or SIGTERM was received (iceoryx2's signal handler,
+/// installed by [`install_termination_handler`] or by a publishing run's
+/// node, instead of the default that kills the process). Latched: iceoryx2
+/// forgets a signal once it has been asked about it.
 pub fn termination_requested() -> bool {
-    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+    static REQUESTED: AtomicBool = AtomicBool::new(false);
+    if REQUESTED.load(Ordering::Relaxed) {
+        return true;
+    }
+    let now = iceoryx2_bb_posix::signal::SignalHandler::termination_requested();
+    if now {
+        REQUESTED.store(true, Ordering::Relaxed);
+    }
+    now
+}
+
+/// Replaces the default action of SIGINT and SIGTERM (killing the process)
+/// by a flag that [`termination_requested`] reads, so that a run can stop at
+/// a step boundary and close its outputs.
+pub fn install_termination_handler() {
+    termination_requested();
 }

@@ -310,15 +310,146 @@ pub struct Scene {
 }
 
 /// Line (1-based) where `key` is assigned inside `[table]` (or at top level
-/// when `table` is empty; dotted keys `table.key = ...` count too); 0 if it is
-/// not written. Comments are ignored.
+/// when `table` is empty; dotted keys `table.key = ...` and inline tables
+/// `table = { key = ... }` count too); 0 if it is not written. Comments are
+/// ignored.
 pub fn locate(text: &str, table: &str, key: &str) -> usize {
-    locate_nth(text, table, 0, key)
+    let path = if table.is_empty() {
+        key.to_string()
+    } else {
+        format!("{table}.{key}")
+    };
+    spanned_line(text, &path).unwrap_or_else(|| scan_nth(text, table, 0, key))
 }
 
 /// Like [`locate`], inside the `nth` (0-based) `[[table]]` entry of an array
-/// of tables; with an empty `key`, the line of that entry's header.
+/// of tables (also an array of inline tables); with an empty `key`, the line
+/// of that entry's header.
 pub fn locate_nth(text: &str, table: &str, nth: usize, key: &str) -> usize {
+    let path = if key.is_empty() {
+        format!("{table}[{nth}]")
+    } else {
+        format!("{table}[{nth}].{key}")
+    };
+    spanned_line(text, &path).unwrap_or_else(|| scan_nth(text, table, nth, key))
+}
+
+/// Line (1-based) of the value at a dotted `path` (`material.friction`,
+/// `grain[2].position`, `grain[2]`) as the TOML parser sees it (so inline
+/// tables, dotted keys and arrays of inline tables count): a walk of the
+/// document that fails on purpose at that value, so that the parser reports
+/// where the value is written, as it does for its own errors (a value starts
+/// on its key's line: TOML has no line break between `=` and the value).
+/// `None` when the text does not parse or the path is not written.
+fn spanned_line(text: &str, path: &str) -> Option<usize> {
+    use serde::de::DeserializeSeed;
+    let mut steps = Vec::new();
+    for seg in path.split('.') {
+        match seg.split_once('[') {
+            Some((name, index)) => {
+                steps.push(Step::Key(name));
+                steps.push(Step::Index(index.strip_suffix(']')?.parse().ok()?));
+            }
+            None => steps.push(Step::Key(seg)),
+        }
+    }
+    let e = Probe(&steps)
+        .deserialize(toml::Deserializer::new(text))
+        .err()?;
+    if e.message() != Probe::FOUND {
+        return None;
+    }
+    let start = e.span()?.start.min(text.len());
+    Some(text[..start].matches('\n').count() + 1)
+}
+
+/// One step of a path into a TOML document.
+enum Step<'a> {
+    Key(&'a str),
+    Index(usize),
+}
+
+/// Walks the document along the steps; fails with [`Probe::FOUND`] at the
+/// value they lead to.
+struct Probe<'a, 'b>(&'b [Step<'a>]);
+
+impl Probe<'_, '_> {
+    const FOUND: &'static str = "grainflow: probed value found";
+
+    /// A scalar: the end of the path, or a path that goes nowhere.
+    fn leaf<E: serde::de::Error>(&self) -> Result<(), E> {
+        if self.0.is_empty() {
+            Err(E::custom(Self::FOUND))
+        } else {
+            Ok(())
+        }
+    }
+}
+
+impl<'de> serde::de::DeserializeSeed<'de> for Probe<'_, '_> {
+    type Value = ();
+    fn deserialize<De: serde::Deserializer<'de>>(self, d: De) -> Result<(), De::Error> {
+        d.deserialize_any(self)
+    }
+}
+
+impl<'de> serde::de::Visitor<'de> for Probe<'_, '_> {
+    type Value = ();
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("a TOML value")
+    }
+    fn visit_bool<E: serde::de::Error>(self, _: bool) -> Result<(), E> {
+        self.leaf()
+    }
+    fn visit_i64<E: serde::de::Error>(self, _: i64) -> Result<(), E> {
+        self.leaf()
+    }
+    fn visit_u64<E: serde::de::Error>(self, _: u64) -> Result<(), E> {
+        self.leaf()
+    }
+    fn visit_f64<E: serde::de::Error>(self, _: f64) -> Result<(), E> {
+        self.leaf()
+    }
+    fn visit_str<E: serde::de::Error>(self, _: &str) -> Result<(), E> {
+        self.leaf()
+    }
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut a: A) -> Result<(), A::Error> {
+        let Some((first, rest)) = self.0.split_first() else {
+            return Err(serde::de::Error::custom(Self::FOUND));
+        };
+        while let Some(k) = a.next_key::<String>()? {
+            match first {
+                Step::Key(want) if *want == k => return a.next_value_seed(Probe(rest)),
+                _ => drop(a.next_value::<serde::de::IgnoredAny>()?),
+            }
+        }
+        Ok(())
+    }
+    fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut a: A) -> Result<(), A::Error> {
+        let Some((first, rest)) = self.0.split_first() else {
+            return Err(serde::de::Error::custom(Self::FOUND));
+        };
+        let mut n = 0;
+        loop {
+            match first {
+                Step::Index(i) if *i == n => {
+                    a.next_element_seed(Probe(rest))?;
+                    return Ok(());
+                }
+                _ => {
+                    if a.next_element::<serde::de::IgnoredAny>()?.is_none() {
+                        return Ok(());
+                    }
+                }
+            }
+            n += 1;
+        }
+    }
+}
+
+/// The line scanner behind [`locate_nth`] when the parser's spans do not
+/// find the key.
+fn scan_nth(text: &str, table: &str, nth: usize, key: &str) -> usize {
     let mut current = String::new();
     let mut seen: usize = 0;
     let mut in_entry = false;
@@ -405,6 +536,43 @@ impl Scene {
             key: format!("grain[{n}].{key}"),
             message: message.into(),
         }
+    }
+
+    /// Why the centre of explicit grain `n` is not inside the box, if it is
+    /// not. The box spans `[0, L_k]` on every axis. As in LAMMPS, a grain
+    /// outside the box along a non-periodic axis is an error; along a
+    /// periodic axis any coordinate is accepted (the run wraps it into the
+    /// box). Behind a wall, the centre must lie strictly in front of the
+    /// wall's face: a grain may start overlapping a wall, not inside it.
+    fn outside_box(&self, b: &BoxSection, n: usize, g: &GrainEntry) -> Option<String> {
+        let dim = self.file.dim as usize;
+        let id = g.id.unwrap_or(n as u32);
+        for k in 0..dim {
+            if b.periodic[k] {
+                continue;
+            }
+            let (x, l) = (g.position[k], b.lengths[k]);
+            let axis = ["x", "y", "z"][k];
+            for wall in b.walls.iter().filter_map(|w| parse_wall(w, dim)) {
+                if wall.axis != k {
+                    continue;
+                }
+                let behind = if wall.min_side { x <= 0.0 } else { x >= l };
+                if behind {
+                    let (face, side) = if wall.min_side { (0.0, '>') } else { (l, '<') };
+                    return Some(format!(
+                        "grain {id} (centre {axis} = {x}) is behind or on wall {} at {axis} = {face}; its centre must lie in front of the wall ({axis} {side} {face})",
+                        wall.name()
+                    ));
+                }
+            }
+            if !(0.0..=l).contains(&x) {
+                return Some(format!(
+                    "grain {id} (centre {axis} = {x}) is outside the box along non-periodic axis {axis} (0 <= {axis} <= {l}); make the axis periodic or move the grain"
+                ));
+            }
+        }
+        None
     }
 
     /// Maps a setup error to the scene key (and line) that caused it.
@@ -553,6 +721,15 @@ impl Scene {
                         format!("needs {dim} entries, has {}", b.periodic.len()),
                     ));
                 }
+                for (k, l) in b.lengths.iter().enumerate() {
+                    if !(*l > 0.0 && l.is_finite()) {
+                        return Err(self.invalid(
+                            "box",
+                            "lengths",
+                            format!("box length {l} along axis {k} must be positive"),
+                        ));
+                    }
+                }
                 for w in &b.walls {
                     if parse_wall(w, dim).is_none() {
                         return Err(self.invalid(
@@ -611,6 +788,9 @@ impl Scene {
                             "velocity",
                             "position or velocity is not finite (or its kinetic energy overflows)",
                         ));
+                    }
+                    if let Some(message) = self.outside_box(b, n, g) {
+                        return Err(self.grain_error(n, "position", message));
                     }
                 }
             }
@@ -820,6 +1000,82 @@ mod tests {
             e.starts_with("bad.toml:5: key `material.restitution`"),
             "{e}"
         );
+    }
+
+    // Regression: a key inside an inline table was reported on line 0.
+    #[test]
+    fn keys_in_inline_tables_dotted_keys_and_inline_arrays_have_their_line() {
+        let text = "version = 1\nmaterial = { restitution = 0.7, friction = -1.0 }\n\
+                    time.steps = 3\ngrain = [{ position = [1.0] },\n  { diameter = 2.0 }]\n\
+                    [box]\nlengths = [\n  5.0,\n]\n";
+        assert_eq!(locate(text, "material", "friction"), 2);
+        assert_eq!(locate(text, "time", "steps"), 3);
+        assert_eq!(locate_nth(text, "grain", 1, "diameter"), 5);
+        assert_eq!(locate_nth(text, "grain", 1, ""), 5);
+        assert_eq!(locate(text, "box", "lengths"), 7);
+        assert_eq!(locate(text, "box", "walls"), 0);
+        let e = Scene::parse(
+            &MINIMAL.replace("[time]\n", "material = { friction = -1.0 }\n[time]\n"),
+            "inline.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.starts_with("inline.toml:4: key `material.friction`"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn array_of_tables_entries_keep_their_lines() {
+        let text =
+            format!("{MINIMAL}[[grain]]\n# second\n\nposition = [2.0, 1.0, 1.0]\ndiameter = 1.0\n");
+        assert_eq!(locate_nth(&text, "grain", 0, "position"), 10);
+        assert_eq!(locate_nth(&text, "grain", 1, ""), 12);
+        assert_eq!(locate_nth(&text, "grain", 1, "position"), 15);
+        assert_eq!(locate(&text, "", "dim"), 3);
+    }
+
+    // Regression: a negative box length was reported without key and line.
+    #[test]
+    fn negative_box_length_names_key_and_line() {
+        let text = MINIMAL.replace("[5.0, 5.0, 5.0]", "[-5.0, 5.0, 5.0]");
+        let e = Scene::parse(&text, "neglen.toml").unwrap_err().to_string();
+        assert!(
+            e.starts_with("neglen.toml:7: key `box.lengths`: box length -5 along axis 0"),
+            "{e}"
+        );
+    }
+
+    // Regression: grains behind a wall or outside a non-periodic box were accepted.
+    #[test]
+    fn grains_outside_the_box_are_refused_on_non_periodic_axes_only() {
+        let wall = MINIMAL.replace(
+            "periodic = [false, false, false]\n",
+            "periodic = [false, false, false]\nwalls = [\"x-min\"]\n",
+        );
+        let behind = wall.replace("position = [1.0, 1.0, 1.0]", "position = [-3.0, 1.0, 1.0]");
+        let e = Scene::parse(&behind, "wall.toml").unwrap_err().to_string();
+        assert!(
+            e.starts_with("wall.toml:11: key `grain[0].position`: grain 0 (centre x = -3) is behind or on wall x-min"),
+            "{e}"
+        );
+        let outside = MINIMAL.replace("position = [1.0, 1.0, 1.0]", "position = [30.0, 1.0, 1.0]");
+        let e = Scene::parse(&outside, "out.toml").unwrap_err().to_string();
+        assert!(
+            e.starts_with("out.toml:10: key `grain[0].position`: grain 0 (centre x = 30)")
+                && e.contains("non-periodic axis x"),
+            "{e}"
+        );
+        let max = outside.replace("[30.0, 1.0, 1.0]", "[1.0, 1.0, 5.5]");
+        let e = Scene::parse(&max, "z.toml").unwrap_err().to_string();
+        assert!(e.contains("axis z"), "{e}");
+        // Periodic axes wrap: any coordinate is accepted.
+        let periodic = outside.replace("[false, false, false]", "[true, false, false]");
+        Scene::parse(&periodic, "p.toml").unwrap();
+        // Overlapping a wall (centre in front of its face) is accepted.
+        let touching = wall.replace("position = [1.0, 1.0, 1.0]", "position = [0.2, 1.0, 1.0]");
+        Scene::parse(&touching, "touch.toml").unwrap();
     }
 
     #[test]

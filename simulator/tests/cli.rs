@@ -693,3 +693,162 @@ fn cached_packing_reproduces_the_fresh_run() {
     }
     assert!(states[0] == states[1], "fresh and cached packings differ");
 }
+
+/// Two grains for as long as anyone waits (stopped by a signal).
+fn endless_two_grains() -> String {
+    TWO_GRAINS
+        .replace("steps = 400", "steps = 1000000000")
+        .replace("thermo_every = 50", "thermo_every = 200")
+}
+
+/// Waits for `child` to exit, at most `secs` seconds (then kills it and panics).
+fn wait_at_most(
+    child: &mut std::process::Child,
+    secs: u64,
+    what: &str,
+) -> std::process::ExitStatus {
+    for _ in 0..secs * 100 {
+        if let Some(st) = child.try_wait().expect("try_wait") {
+            return st;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    panic!("{what}: still running after {secs} s");
+}
+
+// Regression: without --publish a SIGINT/SIGTERM killed the run with its
+// thermo buffer unflushed (half a JSON line) and no summary.
+#[test]
+fn interrupted_run_without_publish_closes_every_output() {
+    for signal in ["TERM", "INT"] {
+        let tmp = TempDir::new("interrupt");
+        let p = tmp.write("long.toml", &endless_two_grains());
+        let (thermo, summary, fin) = (
+            tmp.path("thermo.jsonl"),
+            tmp.path("summary.json"),
+            tmp.path("final.json"),
+        );
+        let mut child = Command::new(BIN)
+            .args([
+                "run",
+                s(&p),
+                "--quiet",
+                "--threads",
+                "1",
+                "--thermo",
+                s(&thermo),
+                "--summary",
+                s(&summary),
+                "--final-state",
+                s(&fin),
+            ])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("spawn grainflow-sim");
+        // Running: the thermo buffer has reached the file at least once.
+        let mut polls = 0;
+        while std::fs::metadata(&thermo).map_or(0, |m| m.len()) == 0 {
+            assert!(
+                child.try_wait().expect("try_wait").is_none(),
+                "the run ended by itself"
+            );
+            polls += 1;
+            assert!(polls < 6000, "no thermo output after 60 s");
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        let pid = child.id().to_string();
+        let k = Command::new("kill")
+            .args([&format!("-{signal}"), pid.as_str()])
+            .status()
+            .expect("run kill");
+        assert!(k.success(), "kill -{signal} failed");
+        let status = wait_at_most(&mut child, 60, &format!("SIG{signal}"));
+        let out = child.wait_with_output().expect("collect output");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(
+            status.code(),
+            Some(130),
+            "SIG{signal}: expected exit 130 (interrupted), got {status:?}\n{err}"
+        );
+        let text = std::fs::read_to_string(&thermo).expect("thermo file");
+        assert!(text.ends_with('\n'), "SIG{signal}: thermo file torn");
+        let records: Vec<Value> = text
+            .lines()
+            .map(|l| {
+                serde_json::from_str(l)
+                    .unwrap_or_else(|e| panic!("SIG{signal}: torn thermo line {l:?}: {e}"))
+            })
+            .collect();
+        let sm = read_json(&summary);
+        assert_eq!(sm["stopped_early"], true, "SIG{signal}: {sm}");
+        let steps = num(&sm, "steps");
+        assert!(steps > 0.0 && steps < 1e9, "SIG{signal}: steps {steps}");
+        // The last thermo record is the step the run stopped at.
+        assert_eq!(
+            num(records.last().expect("thermo records"), "step"),
+            steps,
+            "SIG{signal}"
+        );
+        assert_eq!(
+            serde_json::from_str::<Value>(&stdout(&out)).expect("summary on stdout"),
+            sm
+        );
+        let grains = read_json(&fin);
+        assert_eq!(grains["grains"].as_array().map(Vec::len), Some(2));
+        assert!(err.contains("interrupted at step"), "{err}");
+    }
+}
+
+// Regression: `--wait-subscribers 1e30` panicked in Duration::from_secs_f64.
+#[test]
+fn overflowing_publish_durations_are_command_line_errors() {
+    let tmp = TempDir::new("durations");
+    let p = tmp.write("two.toml", TWO_GRAINS);
+    for option in ["--wait-subscribers", "--send-timeout"] {
+        for value in ["1e30", "inf", "-1"] {
+            let what = format!("{option}={value}");
+            let o = sim(&["run", s(&p), "--quiet", "--publish", &what]);
+            assert_clean_failure(&o, &what);
+            assert!(stderr(&o).contains(option), "{what}: {}", stderr(&o));
+        }
+    }
+}
+
+/// A pipe whose reader is already closed: every write to it fails with EPIPE.
+fn closed_pipe() -> std::io::PipeWriter {
+    let (reader, writer) = std::io::pipe().expect("pipe");
+    drop(reader);
+    writer
+}
+
+// Regression: `grainflow-sim check SCENE | head -1` panicked ("failed
+// printing to stdout: Broken pipe") with a backtrace hint.
+#[test]
+fn closed_stdout_ends_check_and_run_quietly() {
+    let tmp = TempDir::new("epipe");
+    let p = tmp.write("two.toml", TWO_GRAINS);
+    let summary = tmp.path("summary.json");
+    for args in [
+        vec!["check", s(&p)],
+        vec!["run", s(&p), "--quiet", "--summary", s(&summary)],
+    ] {
+        let o = Command::new(BIN)
+            .args(&args)
+            .env_remove("RUST_BACKTRACE")
+            .env_remove("RUST_LIB_BACKTRACE")
+            .stdout(closed_pipe())
+            .output()
+            .expect("run grainflow-sim");
+        let err = stderr(&o);
+        assert!(o.status.success(), "{args:?}: {:?}\n{err}", o.status);
+        assert!(
+            !err.contains("panicked") && !err.contains("RUST_BACKTRACE"),
+            "{args:?}: {err}"
+        );
+    }
+    // The run's own files do not depend on anyone reading stdout.
+    assert_eq!(read_json(&summary)["steps"], 400);
+}

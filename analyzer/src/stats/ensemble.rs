@@ -256,10 +256,9 @@ struct Scratch {
     order: Vec<u32>,
     /// Unit moments of one interval's grains.
     units: Vec<[f64; STRIDE]>,
-    /// Window weights of one interval's grains, `window` per grain.
+    /// Window weights of one interval's grains: per grain `window` weights
+    /// `W`, then `window` per-mass weights `W̃`.
     weights: Vec<f64>,
-    /// Per-mass window weights `W̃` of one interval's grains, likewise.
-    mass_weights: Vec<f64>,
     /// The frame's plane totals `D_bk`.
     plane_totals: PlaneTable,
     /// The frame's per-mass plane coefficients `c_bk`.
@@ -840,9 +839,8 @@ fn moment_pass_in<const DIM: u32>(
             if sc.units.len() < count {
                 sc.units.resize(count, [0.0; STRIDE]);
             }
-            if sc.weights.len() < count * window {
-                sc.weights.resize(count * window, 0.0);
-                sc.mass_weights.resize(count * window, 0.0);
+            if sc.weights.len() < 2 * count * window {
+                sc.weights.resize(2 * count * window, 0.0);
             }
             let first_bin = j as i64 - f as i64;
             for (p, &i) in sc.order[a..b].iter().enumerate() {
@@ -866,13 +864,15 @@ fn moment_pass_in<const DIM: u32>(
                     &terms.stress(k, inv),
                     terms.dissipation[k] / vol,
                 );
+                let (w, w_mass) =
+                    sc.weights[2 * p * window..2 * (p + 1) * window].split_at_mut(window);
                 grid.window_weights_with_mass::<DIM>(
                     first_bin,
                     y,
                     g.radius,
                     &sc.plane_coefficients,
-                    &mut sc.weights[p * window..(p + 1) * window],
-                    &mut sc.mass_weights[p * window..(p + 1) * window],
+                    w,
+                    w_mass,
                 );
             }
             // Rows (j, q), q = b − j + h, for the bins j − f ..
@@ -880,8 +880,7 @@ fn moment_pass_in<const DIM: u32>(
             let rows = &mut moments[row0 * STRIDE..(row0 + window) * STRIDE];
             accumulate(
                 &sc.units[..count],
-                &sc.weights[..count * window],
-                &sc.mass_weights[..count * window],
+                &sc.weights[..2 * count * window],
                 window,
                 rows,
             );
@@ -890,29 +889,23 @@ fn moment_pass_in<const DIM: u32>(
     None
 }
 
-/// `rows[q] += Σ_g weights[g][q] · units[g]` for the `window` rows of one
-/// interval, the first [`MASS_MOMENTS`] columns with `mass_weights`
-/// instead: [`ACC_ROWS`] rows by [`ACC_COLS`] columns at a time, so that
+/// `rows[q] += Σ_g W_gq · units[g]` for the `window` rows of one
+/// interval, the first [`MASS_MOMENTS`] columns with `W̃_gq` instead
+/// (`weights`: per grain the `window` weights `W`, then the `window`
+/// weights `W̃`): [`ACC_ROWS`] rows by [`ACC_COLS`] columns at a time, so that
 /// the accumulators stay in registers (four AVX-512 or eight AVX2 ones)
 /// while the interval's grains stream past. Per element the additions are
 /// in grain order, the same in every build.
 #[inline(always)]
-fn accumulate(
-    units: &[[f64; STRIDE]],
-    weights: &[f64],
-    mass_weights: &[f64],
-    window: usize,
-    rows: &mut [f64],
-) {
+fn accumulate(units: &[[f64; STRIDE]], weights: &[f64], window: usize, rows: &mut [f64]) {
     debug_assert!(window.is_multiple_of(ACC_ROWS) && rows.len() == window * STRIDE);
-    debug_assert_eq!(weights.len(), mass_weights.len());
+    debug_assert_eq!(weights.len(), 2 * window * units.len());
     for (group, rows) in rows.chunks_exact_mut(ACC_ROWS * STRIDE).enumerate() {
         let q0 = group * ACC_ROWS;
         for col in (0..STRIDE).step_by(ACC_COLS) {
             let block = Block {
                 units,
                 weights,
-                mass_weights,
                 window,
                 q0,
                 col,
@@ -932,7 +925,6 @@ fn accumulate(
 struct Block<'a> {
     units: &'a [[f64; STRIDE]],
     weights: &'a [f64],
-    mass_weights: &'a [f64],
     window: usize,
     q0: usize,
     col: usize,
@@ -949,15 +941,15 @@ impl Block<'_> {
         for (r, a) in acc.iter_mut().enumerate() {
             a.copy_from_slice(&rows[r * STRIDE + col..r * STRIDE + col + ACC_COLS]);
         }
-        for ((u, w), wm) in self
+        let window = self.window;
+        for (u, ww) in self
             .units
             .iter()
-            .zip(self.weights.chunks_exact(self.window))
-            .zip(self.mass_weights.chunks_exact(self.window))
+            .zip(self.weights.chunks_exact(2 * window))
         {
             let u = &u[col..col + ACC_COLS];
-            let w = &w[q0..q0 + ACC_ROWS];
-            let wm = &wm[q0..q0 + ACC_ROWS];
+            let w = &ww[q0..q0 + ACC_ROWS];
+            let wm = &ww[window + q0..window + q0 + ACC_ROWS];
             for (r, a) in acc.iter_mut().enumerate() {
                 for (x, (ax, &uk)) in a.iter_mut().zip(u).enumerate() {
                     let wq = if x < MASS { wm[r] } else { w[r] };

@@ -1,6 +1,9 @@
 //! MCAP recording and replay (issue 5): round trip bit for bit, truncated
 //! files, bad files, a third-party Python reader, and throughput figures
-//! (printed, not asserted: run with `--nocapture` to see them).
+//! (printed, not asserted: run with `--nocapture` to see them). Regression
+//! tests: an existing file is never replaced, a write error keeps its cause,
+//! incomplete frames are reported, a foreign MCAP file is not taken for a
+//! grainflow recording.
 
 use grainflow_analyzer::record::{self, McapRecorder, RecordOptions, ReplaySource};
 use grainflow_analyzer::source::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats};
@@ -210,10 +213,14 @@ impl Consumer for Collect {
     }
 }
 
+/// A fresh path (the file of an earlier run of the tests is removed: the
+/// recorder refuses an existing file).
 fn tmp(name: &str) -> PathBuf {
     let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("mcap-tests");
     std::fs::create_dir_all(&d).unwrap();
-    d.join(name)
+    let p = d.join(name);
+    let _ = std::fs::remove_file(&p);
+    p
 }
 
 fn write(path: &Path, s: &Stream, opts: RecordOptions) -> McapRecorder {
@@ -594,4 +601,253 @@ fn recording_and_replay_throughput_figures() {
             frames as f64 / dr
         );
     }
+}
+
+/// Regression: `McapRecorder::create` truncated an existing file, so
+/// `record FILE` or `live --record FILE` replaced the recording of another
+/// run. An existing file is refused, naming it, and left intact; only
+/// `overwrite` replaces it.
+#[test]
+fn an_existing_recording_is_refused_and_left_intact() {
+    let s = synthetic(3, 8, 13);
+    let path = tmp("existing.mcap");
+    drop(write(&path, &s, RecordOptions::default()));
+    let before = std::fs::read(&path).unwrap();
+    let e = format!(
+        "{:#}",
+        McapRecorder::create(&path, RecordOptions::default())
+            .err()
+            .expect("an existing file must be refused")
+    );
+    assert!(
+        e.contains(&path.display().to_string()) && e.contains("exists"),
+        "{e}"
+    );
+    let e = format!(
+        "{:#}",
+        McapRecorder::check_target(&path, false).unwrap_err()
+    );
+    assert!(e.contains(&path.display().to_string()), "{e}");
+    assert!(McapRecorder::check_target(&path, true).is_ok());
+    assert_eq!(
+        std::fs::read(&path).unwrap(),
+        before,
+        "the file was touched"
+    );
+    let (c, _, _) = replay(&path).unwrap();
+    assert!(c.stream.bytes() == s.bytes());
+    // With overwrite, the file is replaced.
+    let s2 = synthetic(2, 8, 17);
+    drop(write(
+        &path,
+        &s2,
+        RecordOptions {
+            overwrite: true,
+            ..Default::default()
+        },
+    ));
+    let (c, _, _) = replay(&path).unwrap();
+    assert!(c.stream.bytes() == s2.bytes());
+}
+
+/// Regression: after a failed write (`/dev/full`), the next call
+/// (`write_report` in `live --record`) failed with only "an earlier write
+/// failed", and that replaced the real error: "No space left on device" was
+/// never shown. Every later call repeats the first error with its cause.
+#[test]
+fn a_failed_write_keeps_its_cause_for_every_later_call() {
+    let full = Path::new("/dev/full");
+    if !full.exists() {
+        eprintln!("no /dev/full here: skipped");
+        return;
+    }
+    let mut rec = McapRecorder::create(
+        full,
+        RecordOptions {
+            overwrite: true,
+            defer_close: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let s = synthetic(2, 8, 19);
+    let e = feed(&s, &mut rec).expect_err("writing to /dev/full must fail");
+    let first = format!("{e:#}");
+    assert!(
+        first.contains("/dev/full") && first.contains("No space left on device"),
+        "{first}"
+    );
+    assert!(rec.failure().is_some());
+    let later = format!(
+        "{:#}",
+        rec.write_report("summary", &serde_json::json!({"r": 1}))
+            .unwrap_err()
+    );
+    assert!(later.contains(&first), "the first error is lost: {later}");
+    let closing = format!("{:#}", rec.close().unwrap_err());
+    assert!(
+        closing.contains(&first),
+        "the first error is lost: {closing}"
+    );
+}
+
+/// Rewrites the recording `src` into `dst` keeping the messages `keep`
+/// accepts (by topic and position among that topic's messages), the run
+/// metadata first and the end metadata last, as the recorder writes them.
+fn filtered(src: &Path, dst: &Path, keep: impl Fn(&str, usize) -> bool) {
+    let bytes = std::fs::read(src).unwrap();
+    let mut w =
+        mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(dst).unwrap())).unwrap();
+    let mut metadata = Vec::new();
+    for r in mcap::read::LinearReader::new(&bytes).unwrap() {
+        if let mcap::records::Record::Metadata(m) = r.unwrap() {
+            metadata.push(m);
+        }
+    }
+    let (end, run): (Vec<_>, Vec<_>) = metadata
+        .into_iter()
+        .partition(|m| m.name == record::META_END);
+    for m in &run {
+        w.write_metadata(m).unwrap();
+    }
+    let mut seen: std::collections::HashMap<String, usize> = Default::default();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let n = seen.entry(m.channel.topic.clone()).or_default();
+        let k = *n;
+        *n += 1;
+        if keep(&m.channel.topic, k) {
+            w.write(&m).unwrap();
+        }
+    }
+    for m in &end {
+        w.write_metadata(m).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+/// Regression: a finalised recording with frames missing a message replayed
+/// as `complete: true` with no warning (every second contacts message
+/// removed: 20 of 40 frames; no contacts at all: 0 frames), and its end
+/// record's frame count was never compared with what was read. Now
+/// [`ReplaySource::incomplete`] says what is missing and the replay's exit
+/// status is that of a truncated recording.
+#[test]
+fn incomplete_frames_are_reported_and_give_the_truncated_status() {
+    let s = synthetic(8, 6, 23);
+    let full = tmp("incomplete_src.mcap");
+    drop(write(&full, &s, RecordOptions::default()));
+    // The intact recording is not incomplete.
+    let mut src = ReplaySource::open(&full).unwrap();
+    let (end, _) = src.run(&mut Collect::default()).unwrap();
+    assert_eq!(src.incomplete(), None);
+    assert_eq!(record::cli::replay_exit_code(&end, false), 0);
+
+    let half = tmp("incomplete_half.mcap");
+    filtered(&full, &half, |t, k| {
+        t != record::topics::CONTACTS || k % 2 == 0
+    });
+    let mut src = ReplaySource::open(&half).unwrap();
+    src.warn = false;
+    let (end, stats) = src.run(&mut Collect::default()).unwrap();
+    assert_eq!(end, End::EndOfFile { complete: true });
+    assert_eq!(stats.frames, 4);
+    let m = src.incomplete().expect("frames were dropped").to_string();
+    assert!(
+        m.contains("4 incomplete frame(s) dropped") && m.contains("counts 8 frames, 4 were read"),
+        "{m}"
+    );
+    assert_eq!(
+        record::cli::replay_exit_code(&end, src.incomplete().is_some()),
+        record::EXIT_TRUNCATED
+    );
+
+    let none = tmp("incomplete_none.mcap");
+    filtered(&full, &none, |t, _| t != record::topics::CONTACTS);
+    let mut src = ReplaySource::open(&none).unwrap();
+    src.warn = false;
+    let (_, stats) = src.run(&mut Collect::default()).unwrap();
+    assert_eq!(stats.frames, 0);
+    let m = src.incomplete().expect("every frame was dropped");
+    assert!(
+        m.contains("8 incomplete frame(s)") && m.contains("counts 8 frames, 0 were read"),
+        "{m}"
+    );
+
+    // Whole frames removed (header, grains and contacts): only the end
+    // record's count tells.
+    let fewer = tmp("incomplete_fewer.mcap");
+    filtered(&full, &fewer, |t, k| t == record::topics::THERMO || k != 5);
+    let mut src = ReplaySource::open(&fewer).unwrap();
+    src.warn = false;
+    let (_, stats) = src.run(&mut Collect::default()).unwrap();
+    assert_eq!(stats.frames, 7);
+    let m = src.incomplete().expect("a frame is missing");
+    assert!(m.contains("counts 8 frames, 7 were read"), "{m}");
+}
+
+/// Writes a valid MCAP file with a JSON channel on the grainflow header
+/// topic (another tool that happens to use the same topic names).
+fn foreign_json_header(path: &Path) {
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(
+        std::fs::File::create(path).unwrap(),
+    ))
+    .unwrap();
+    let schema = w
+        .add_schema("Header", "jsonschema", br#"{"type": "object"}"#)
+        .unwrap();
+    let ch = w
+        .add_channel(schema, record::topics::HEADER, "json", &Default::default())
+        .unwrap();
+    for k in 0..3u32 {
+        let data = format!(r#"{{"frame": {k}, "note": "not protobuf"}}"#);
+        w.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: ch,
+                sequence: k,
+                log_time: u64::from(k),
+                publish_time: u64::from(k),
+            },
+            data.as_bytes(),
+        )
+        .unwrap();
+    }
+    w.finish().unwrap();
+}
+
+/// Regression: a foreign MCAP file with a JSON `/grainflow/header` channel
+/// was reported as a "corrupted message", and `info` of a foreign file
+/// succeeded with empty fields. Both say it is not a grainflow recording,
+/// naming the file, the channel and its encoding.
+#[test]
+fn a_foreign_mcap_file_is_not_a_grainflow_recording() {
+    let p = tmp("foreign_json.mcap");
+    foreign_json_header(&p);
+    for e in [
+        format!("{:#}", replay(&p).err().unwrap()),
+        format!("{:#}", record::info(&p).unwrap_err()),
+    ] {
+        assert!(
+            e.contains(&p.display().to_string())
+                && e.contains("not a grainflow recording")
+                && e.contains("/grainflow/header")
+                && e.contains("\"json\"")
+                && !e.contains("corrupted"),
+            "{e}"
+        );
+    }
+    // An MCAP file with no grainflow content at all.
+    let other = tmp("foreign_empty.mcap");
+    {
+        let mut w = mcap::Writer::new(std::io::BufWriter::new(
+            std::fs::File::create(&other).unwrap(),
+        ))
+        .unwrap();
+        w.finish().unwrap();
+    }
+    let e = format!("{:#}", record::info(&other).unwrap_err());
+    assert!(
+        e.contains(&other.display().to_string()) && e.contains("not a grainflow recording"),
+        "{e}"
+    );
 }

@@ -7,7 +7,11 @@
 //! read a complete recording; 1 an error (bad input, schema mismatch,
 //! transport failure); 2 bad command line; 3 the simulator vanished without
 //! an end-of-run marker (killed); 4 the simulator reported a failed run;
-//! 5 a replayed recording was truncated (every complete chunk was read).
+//! 5 a replayed recording was truncated (every complete chunk was read) or
+//! incomplete (frames dropped, or fewer than its end record counts; a
+//! warning says which). A command-line value that cannot be used (a
+//! negative or non-finite `--wait`) is a command-line error (2). A closed
+//! stdout (`info FILE | head`) is not an error: the output is unwanted.
 
 use crate::analysis::{Analysis, Fluctuation, Report, Settings, StartPolicy, Targets};
 use crate::framelog::FrameLog;
@@ -65,8 +69,8 @@ struct LiveArgs {
     #[arg(long)]
     list: bool,
     /// Give up waiting for the simulator after SECS (default: wait forever).
-    #[arg(long, value_name = "SECS")]
-    wait: Option<f64>,
+    #[arg(long, value_name = "SECS", value_parser = reccli::parse_seconds)]
+    wait: Option<Duration>,
     /// Frames to queue in shared memory (capped by the simulator's --buffer).
     #[arg(long, default_value_t = 4)]
     buffer: usize,
@@ -111,6 +115,17 @@ where
     }
 }
 
+/// Writes `text` to stdout and flushes it. A closed stdout (the reader went
+/// away: `grainflow-analyze info FILE | head`) is not an error: the rest of
+/// the output is unwanted, so it is dropped quietly (no panic, no message).
+pub fn print_stdout(text: &str) -> Result<()> {
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        r => r.context("writing to stdout"),
+    }
+}
+
 /// Default seconds between dashboard refreshes (`--report-every`).
 pub const DEFAULT_REPORT_EVERY: f64 = 1.0;
 
@@ -118,7 +133,8 @@ pub const DEFAULT_REPORT_EVERY: f64 = 1.0;
 #[derive(clap::Args, Clone, Debug)]
 pub struct AnalysisArgs {
     /// Directory for profiles.json, terms.svg, profiles.svg and report.json
-    /// (rewritten every 5 s during the run and at the end).
+    /// (replaced every 5 s during the run and at the end, each by a complete
+    /// new file renamed over the old one).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// Fluctuation definition: about the time-averaged profile (ensemble) or
@@ -169,7 +185,8 @@ pub struct AnalysisArgs {
     #[arg(long, value_name = "FILE")]
     pub log_file: Option<PathBuf>,
     /// Append one JSON line per report (every refresh and at the end) with
-    /// the full report, profiles included.
+    /// the full report, profiles included (an existing file is kept and
+    /// appended to).
     #[arg(long, value_name = "FILE")]
     pub report: Option<PathBuf>,
 }
@@ -197,6 +214,9 @@ impl AnalysisArgs {
             if !(v.is_finite() && v > 0.0) {
                 anyhow::bail!("{k} {v}: must be positive");
             }
+        }
+        if Duration::try_from_secs_f64(self.report_every).is_err() {
+            anyhow::bail!("--report-every {}: too long", self.report_every);
         }
         Ok(Settings {
             fluctuation: if self.fluctuation == "frame" {
@@ -254,7 +274,8 @@ impl LiveReport {
         Ok(LiveReport {
             analysis: Analysis::new(settings),
             out: a.out.clone(),
-            every: Duration::from_secs_f64(a.report_every.max(1.0)),
+            every: Duration::try_from_secs_f64(a.report_every.max(1.0))
+                .map_err(|_| anyhow::anyhow!("--report-every {}: too long", a.report_every))?,
             last: None,
             tty: std::io::stderr().is_terminal(),
             quiet: a.quiet,
@@ -270,8 +291,11 @@ impl LiveReport {
             },
             report_file: match &a.report {
                 Some(p) => Some(std::io::BufWriter::new(
-                    std::fs::File::create(p)
-                        .with_context(|| format!("creating report file {}", p.display()))?,
+                    std::fs::OpenOptions::new()
+                        .create(true)
+                        .append(true)
+                        .open(p)
+                        .with_context(|| format!("opening report file {}", p.display()))?,
                 )),
                 None => None,
             },
@@ -326,7 +350,8 @@ impl LiveReport {
     }
 
     /// Writes profiles.json, terms.svg, profiles.svg and report.json of
-    /// the report `r` into the output directory.
+    /// the report `r` into the output directory, each replaced atomically
+    /// ([`report::write_atomic`]).
     pub fn write_outputs(&self, r: &Report) -> Result<()> {
         let Some(d) = &self.out else { return Ok(()) };
         self.write_files(d, r, &report::profiles::profiles_json(r))
@@ -345,8 +370,7 @@ impl LiveReport {
             ("profiles.svg", report::plot::profiles_svg(profiles)),
             ("report.json", serde_json::to_string_pretty(r)?),
         ] {
-            let p = d.join(name);
-            std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))?;
+            report::write_atomic(&d.join(name), text.as_bytes())?;
         }
         Ok(())
     }
@@ -433,10 +457,11 @@ struct ReplayCmd {
     #[arg(
         long,
         value_name = "SECS",
-        default_value_t = 60.0,
+        default_value = "60",
+        value_parser = reccli::parse_seconds,
         requires = "publish"
     )]
-    wait_subscribers: f64,
+    wait_subscribers: Duration,
     /// Pace the frames by their simulation time (see --seconds-per-time-unit)
     /// instead of as fast as the subscribers read.
     #[arg(long, requires = "publish")]
@@ -461,7 +486,7 @@ fn replay(a: ReplayCmd) -> Result<i32> {
         let mut rp = Republisher::new(RepublishOptions {
             run_id,
             subscribers: a.subscribers,
-            wait_subscribers: Duration::from_secs_f64(a.wait_subscribers.max(0.0)),
+            wait_subscribers: a.wait_subscribers,
             realtime: a.realtime,
             seconds_per_time_unit: a.seconds_per_time_unit,
         });
@@ -511,12 +536,15 @@ impl Consumer for Tee<'_> {
 fn live(a: LiveArgs) -> Result<i32> {
     if a.list {
         let runs = service::list_runs(&service::config()).map_err(anyhow::Error::msg)?;
+        let mut text = String::new();
         if runs.is_empty() {
-            println!("no runs publishing");
+            text.push_str("no runs publishing\n");
         }
         for r in runs {
-            match r.info {
-                Ok(i) => println!(
+            use std::fmt::Write as _;
+            let _ = match r.info {
+                Ok(i) => writeln!(
+                    text,
                     "{}  scene {:?}  {}D  {}  {} grains  schema v{}  pid {}  {} process(es) attached",
                     r.run_id,
                     i.scene,
@@ -527,19 +555,22 @@ fn live(a: LiveArgs) -> Result<i32> {
                     i.pid,
                     r.nodes
                 ),
-                Err(e) => println!("{}  (unreadable: {e})", r.run_id),
-            }
+                Err(e) => writeln!(text, "{}  (unreadable: {e})", r.run_id),
+            };
         }
+        print_stdout(&text)?;
         return Ok(0);
     }
     let opts = LiveOptions {
         run_id: a.run_id.as_deref().map(RunId::new).transpose()?,
-        wait: a.wait.map(Duration::from_secs_f64),
+        wait: a.wait,
         buffer: a.buffer,
         ..Default::default()
     };
-    // Bad analysis options fail before waiting for a run.
+    // Bad analysis options, and an existing --record file, fail before
+    // waiting for a run.
     let settings = a.analysis.settings()?;
+    a.record.check_target()?;
     let mut source = LiveSource::connect(opts)?;
     eprintln!(
         "attached to run {} (scene {:?}, {}D, {})",
@@ -569,19 +600,23 @@ fn live(a: LiveArgs) -> Result<i32> {
     let mut tee = Tee(consumers);
     let result = source.run(&mut tee);
     drop(tee);
-    if let Some(mut r) = recorder {
-        use crate::record::topics::{report_name, PROFILES, SUMMARY};
-        // The report finish built, unless the run ended before it.
-        let (summary, profiles) = match report.final_report.take() {
-            Some(f) => f,
-            None => (report.analysis.report(), None),
-        };
-        let profiles = profiles.unwrap_or_else(|| report::profiles::profiles_json(&summary));
-        r.write_report(report_name(PROFILES), &profiles)?;
-        r.write_report(report_name(SUMMARY), &serde_json::to_value(summary)?)?;
-        r.close()?;
-    }
-    let (end, stats) = result?;
+    let recorded = match recorder {
+        Some(r) => finish_recording(r, &mut report),
+        None => Ok(()),
+    };
+    // The first error is the one shown: the run's (which is the recorder's
+    // own first write error when that ended the run), then the recorder's.
+    let (end, stats) = match (result, recorded) {
+        (Err(e), Err(later)) => {
+            let (first, later) = (format!("{e:#}"), format!("{later:#}"));
+            if !later.contains(&first) && !first.contains(&later) {
+                eprintln!("error: {later}");
+            }
+            return Err(e);
+        }
+        (Err(e), Ok(())) | (Ok(_), Err(e)) => return Err(e),
+        (Ok(x), Ok(())) => x,
+    };
     eprintln!(
         "run {} ended: {:?}; {} frames received, {} missed, {} thermo records",
         source.run_id(),
@@ -598,4 +633,130 @@ fn live(a: LiveArgs) -> Result<i32> {
         );
     }
     Ok(reccli::exit_code(&end))
+}
+
+/// Adds the final reports to a `live --record` recording and finalises it.
+/// A recorder whose writes failed is only closed: its error (the first one,
+/// with its cause) is what it returns.
+fn finish_recording(mut r: crate::record::McapRecorder, report: &mut LiveReport) -> Result<()> {
+    use crate::record::topics::{report_name, PROFILES, SUMMARY};
+    if r.failure().is_none() {
+        // The report finish built, unless the run ended before it.
+        let (summary, profiles) = match report.final_report.take() {
+            Some(f) => f,
+            None => (report.analysis.report(), None),
+        };
+        let profiles = profiles.unwrap_or_else(|| report::profiles::profiles_json(&summary));
+        r.write_report(report_name(PROFILES), &profiles)?;
+        r.write_report(report_name(SUMMARY), &serde_json::to_value(summary)?)?;
+    }
+    r.close()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Parser)]
+    struct Args {
+        #[command(flatten)]
+        analysis: AnalysisArgs,
+    }
+
+    fn analysis_args(args: &[&str]) -> AnalysisArgs {
+        Args::try_parse_from(std::iter::once("test").chain(args.iter().copied()))
+            .unwrap()
+            .analysis
+    }
+
+    fn dir(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("grainflow-cli-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    /// Regression: `--report FILE` ("Append one JSON line per report") was
+    /// opened with `File::create`, destroying the lines already there.
+    #[test]
+    fn report_file_is_appended_to_not_truncated() {
+        let d = dir("report-append");
+        let p = d.join("reports.jsonl");
+        std::fs::write(&p, "{\"earlier\": 1}\n").unwrap();
+        let a = analysis_args(&["--quiet", "--report", p.to_str().unwrap()]);
+        let mut lr = LiveReport::new(&a, a.settings().unwrap()).unwrap();
+        let r = lr.analysis.report();
+        lr.draw(&r, 0);
+        drop(lr);
+        let text = std::fs::read_to_string(&p).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 2, "{text}");
+        assert_eq!(lines[0], "{\"earlier\": 1}");
+        serde_json::from_str::<serde_json::Value>(lines[1]).unwrap();
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    /// Regression: profiles.json, report.json and the SVGs were rewritten in
+    /// place (`std::fs::write`), so a kill mid-write truncated the last good
+    /// copy. Each is now a new file renamed over the old one: a hard link
+    /// to the old file keeps the old content whole.
+    #[test]
+    fn outputs_are_replaced_by_rename_not_rewritten_in_place() {
+        let d = dir("outputs");
+        let a = analysis_args(&["--quiet", "--out", d.to_str().unwrap()]);
+        let lr = LiveReport::new(&a, a.settings().unwrap()).unwrap();
+        let r = lr.analysis.report();
+        let names = ["profiles.json", "terms.svg", "profiles.svg", "report.json"];
+        for n in names {
+            std::fs::write(d.join(n), "last good copy").unwrap();
+            std::fs::hard_link(d.join(n), d.join(format!("{n}.old"))).unwrap();
+        }
+        lr.write_outputs(&r).unwrap();
+        for n in names {
+            let old = std::fs::read_to_string(d.join(format!("{n}.old"))).unwrap();
+            assert_eq!(old, "last good copy", "{n} was rewritten in place");
+            let new = std::fs::read_to_string(d.join(n)).unwrap();
+            assert_ne!(new, "last good copy", "{n} not written");
+        }
+        serde_json::from_str::<serde_json::Value>(
+            &std::fs::read_to_string(d.join("profiles.json")).unwrap(),
+        )
+        .unwrap();
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    /// Regression: `--report-every 1e30` passed the positivity check and
+    /// then panicked in `Duration::from_secs_f64`.
+    #[test]
+    fn report_every_too_long_is_an_error_naming_the_option() {
+        let a = analysis_args(&["--report-every", "1e30"]);
+        let e = format!("{:#}", a.settings().unwrap_err());
+        assert!(e.contains("--report-every"), "{e}");
+    }
+
+    /// Regression: durations were unchecked (`--wait=-1`, `--wait nan`,
+    /// `--wait-subscribers 1e30` panicked): clap now refuses them, naming
+    /// the option, with the command-line error status.
+    #[test]
+    fn bad_durations_are_command_line_errors() {
+        for args in [
+            &["grainflow-analyze", "live", "--wait=-1"][..],
+            &["grainflow-analyze", "live", "--wait", "nan"],
+            &["grainflow-analyze", "record", "--wait", "1e30", "x.mcap"],
+            &[
+                "grainflow-analyze",
+                "replay",
+                "--publish",
+                "--wait-subscribers",
+                "1e30",
+                "x.mcap",
+            ],
+        ] {
+            let e = Cli::try_parse_from(args).err().expect("refused");
+            assert_eq!(e.exit_code(), 2, "{args:?}");
+            assert!(e.to_string().contains("--wait"), "{args:?}: {e}");
+        }
+        let ok = Cli::try_parse_from(["grainflow-analyze", "live", "--wait", "0.5"]);
+        assert!(ok.is_ok());
+    }
 }

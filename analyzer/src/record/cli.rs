@@ -3,7 +3,13 @@
 //! process exit status: 0 a complete stream, 1 an error (returned as `Err`),
 //! 3 the simulator vanished without an end-of-run marker, 4 the simulator
 //! reported a failed run (as `live`), [`EXIT_TRUNCATED`] a replayed
-//! recording was truncated.
+//! recording was truncated or incomplete (frames dropped as incomplete, or
+//! fewer frames than its end record counts), and for `info` a truncated
+//! recording. A closed stdout (`info FILE | head`) ends `info` quietly.
+//!
+//! Durations on the command line (`--wait SECS`) are parsed by
+//! [`parse_seconds`]: a negative, non-finite or too large value is a
+//! command-line error naming the option (exit 2).
 
 use super::writer::Compression;
 use super::{
@@ -35,6 +41,10 @@ pub struct RecordOptionArgs {
     /// Embed this scene file's text in the recording's metadata.
     #[arg(long, value_name = "FILE")]
     pub scene_file: Option<PathBuf>,
+    /// Replace the recording file if it exists (without it, an existing file
+    /// is refused, so that no earlier recording is lost).
+    #[arg(long)]
+    pub overwrite: bool,
 }
 
 impl RecordOptionArgs {
@@ -54,6 +64,7 @@ impl RecordOptionArgs {
             point_cloud: self.point_cloud,
             scene_text,
             defer_close: false,
+            overwrite: self.overwrite,
         })
     }
 }
@@ -62,7 +73,8 @@ impl RecordOptionArgs {
 #[derive(clap::Args, Clone, Debug)]
 pub struct RecordOutputArgs {
     /// Record the stream into this MCAP file (lossless, finalised at the end
-    /// of the run, on Ctrl-C and on SIGTERM).
+    /// of the run, on Ctrl-C and on SIGTERM). An existing file is refused
+    /// unless --overwrite is given.
     #[arg(long, value_name = "FILE")]
     pub record: Option<PathBuf>,
     /// Recording options.
@@ -71,6 +83,15 @@ pub struct RecordOutputArgs {
 }
 
 impl RecordOutputArgs {
+    /// Refuses an existing `--record` file (unless `--overwrite`): checked
+    /// before waiting for a run.
+    pub fn check_target(&self) -> anyhow::Result<()> {
+        match &self.record {
+            Some(p) => McapRecorder::check_target(p, self.options.overwrite),
+            None => Ok(()),
+        }
+    }
+
     /// The recorder, if `--record` was given. Its closing is deferred: the
     /// caller adds its reports before finalising it (`live --record`).
     pub fn recorder(&self) -> anyhow::Result<Option<McapRecorder>> {
@@ -92,12 +113,13 @@ pub struct RecordArgs {
     #[arg(long)]
     pub run_id: Option<String>,
     /// Give up waiting for the simulator after SECS (default: wait forever).
-    #[arg(long, value_name = "SECS")]
-    pub wait: Option<f64>,
+    #[arg(long, value_name = "SECS", value_parser = parse_seconds)]
+    pub wait: Option<Duration>,
     /// Frames to queue in shared memory (capped by the simulator's --buffer).
     #[arg(long, default_value_t = 4)]
     pub buffer: usize,
-    /// The MCAP file to write.
+    /// The MCAP file to write (an existing file is refused unless
+    /// --overwrite is given).
     pub file: PathBuf,
     /// Recording options.
     #[command(flatten)]
@@ -122,6 +144,19 @@ pub struct InfoArgs {
     pub json: bool,
 }
 
+/// A duration option's value: seconds, finite, at least 0 and within what a
+/// [`Duration`] holds (clap names the option in the error).
+pub fn parse_seconds(s: &str) -> Result<Duration, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?} is not a number of seconds"))?;
+    if !v.is_finite() || v < 0.0 {
+        return Err(format!("{s} seconds: must be a finite number, at least 0"));
+    }
+    Duration::try_from_secs_f64(v).map_err(|_| format!("{s} seconds: too long"))
+}
+
 /// Exit status for how a stream ended (see the [module doc](self)).
 pub fn exit_code(end: &End) -> i32 {
     match end {
@@ -135,9 +170,11 @@ pub fn exit_code(end: &End) -> i32 {
 /// Runs `record`.
 pub fn record(a: &RecordArgs) -> anyhow::Result<i32> {
     let opts = a.options.options()?;
+    // An existing file is refused before waiting for a run.
+    McapRecorder::check_target(&a.file, opts.overwrite)?;
     let live = LiveOptions {
         run_id: a.run_id.as_deref().map(RunId::new).transpose()?,
-        wait: a.wait.map(Duration::from_secs_f64),
+        wait: a.wait,
         buffer: a.buffer,
         ..Default::default()
     };
@@ -184,22 +221,34 @@ pub fn replay(a: &ReplayArgs, consumer: &mut dyn Consumer) -> anyhow::Result<i32
     let mut src = open_replay(a)?;
     let (end, stats) = src.run(consumer)?;
     eprintln!(
-        "replay of {} ended: {:?}; {} frames, {} thermo records",
+        "replay of {} ended: {:?}; {} frames, {} thermo records{}",
         a.file.display(),
         end,
         stats.frames,
-        stats.thermo
+        stats.thermo,
+        src.incomplete()
+            .map_or(String::new(), |m| format!(" (INCOMPLETE: {m})"))
     );
-    Ok(exit_code(&end))
+    Ok(replay_exit_code(&end, src.incomplete().is_some()))
+}
+
+/// Exit status of a replay: [`exit_code`], and [`EXIT_TRUNCATED`] for a
+/// recording read to its end that is `incomplete` (frames missing).
+pub fn replay_exit_code(end: &End, incomplete: bool) -> i32 {
+    match exit_code(end) {
+        0 if incomplete => EXIT_TRUNCATED,
+        c => c,
+    }
 }
 
 /// Runs `info` (prints to stdout).
 pub fn info(a: &InfoArgs) -> anyhow::Result<i32> {
     let r = read_info(&a.file)?;
-    if a.json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+    let text = if a.json {
+        format!("{}\n", serde_json::to_string_pretty(&r)?)
     } else {
-        print!("{r}");
-    }
+        r.to_string()
+    };
+    crate::cli::print_stdout(&text)?;
     Ok(if r.complete { 0 } else { EXIT_TRUNCATED })
 }

@@ -77,7 +77,9 @@ fn range<T: Copy>(r: &mut Option<(T, T)>, v: T) {
 }
 
 /// Reads `path` once and describes it. A truncated file is described up to
-/// the cut; a non-MCAP or corrupted file is an error naming the file.
+/// the cut; a non-MCAP or corrupted file, and an MCAP file that is not a
+/// grainflow recording (no grainflow run metadata and no frame header, or a
+/// grainflow topic carrying other messages), is an error naming the file.
 pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
     let mut r = InfoReport {
         path: path.to_path_buf(),
@@ -86,9 +88,11 @@ pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
     };
     let mut channels: Vec<ChannelInfo> = Vec::new();
     let mut parts: Option<(u64, u8)> = None;
+    let mut grainflow = false;
     let end = read_recording(path, |item| {
         match item {
             Item::Metadata(m) if m.name == META_RUN => {
+                grainflow = true;
                 let g = |k: &str| m.metadata.get(k).cloned().unwrap_or_default();
                 r.software_version = m.metadata.get("software_version").cloned();
                 r.schema_version = g("schema_version").parse().ok();
@@ -121,6 +125,7 @@ pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
                     topics::HEADER => {
                         let h = proto::FrameHeader::decode(data)
                             .map_err(|e| corrupted(path, topic, e))?;
+                        grainflow = true;
                         if r.schema_version.is_none() {
                             r.schema_version = Some(h.schema_version);
                         }
@@ -161,6 +166,17 @@ pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
         }
         Ok(Flow::Continue)
     })?;
+    if !grainflow {
+        anyhow::bail!(
+            "{}: not a grainflow recording: an MCAP file without grainflow run metadata or frame headers{}",
+            path.display(),
+            if matches!(end, ReadEnd::Truncated { .. }) {
+                " (cut off)"
+            } else {
+                ""
+            }
+        );
+    }
     r.channels = channels;
     match end {
         ReadEnd::Complete => r.complete = true,

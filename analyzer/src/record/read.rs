@@ -10,10 +10,15 @@
 //!   was delivered;
 //! * [`ReadEnd::Stopped`]: the callback asked to stop;
 //! * an error naming the file: not an MCAP file, or corrupted data (a CRC
-//!   mismatch, an unparsable record, a failed decompression).
+//!   mismatch, an unparsable record, a failed decompression), or not a
+//!   grainflow recording (a channel of a grainflow topic whose message
+//!   encoding or schema is not grainflow's: a foreign MCAP file that happens
+//!   to use the same topic names).
 
+use super::topics;
 use crate::source::Flow;
-use anyhow::{anyhow, Context};
+use anyhow::{anyhow, bail, Context};
+use grainflow_schemas::proto::names;
 use mcap::records::{Metadata, Record};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use mcap::McapError;
@@ -26,6 +31,45 @@ use std::path::Path;
 /// decode: "{path}: corrupted message on {topic}: {e}".
 pub(crate) fn corrupted(path: &Path, topic: &str, e: impl std::fmt::Display) -> anyhow::Error {
     anyhow!("{}: corrupted message on {topic}: {e}", path.display())
+}
+
+/// The protobuf message a grainflow recording carries on `topic`, for the
+/// topics the readers decode (`None`: another topic, not checked).
+fn expected_schema(topic: &str) -> Option<&'static str> {
+    match topic {
+        topics::HEADER => Some(names::FRAME_HEADER),
+        topics::GRAINS | topics::CONTACTS => Some(names::PACKED_RECORDS),
+        topics::THERMO => Some(names::THERMO),
+        topics::POINT_CLOUD => Some(names::POINT_CLOUD),
+        _ => None,
+    }
+}
+
+/// Refuses a channel on a grainflow topic that does not carry grainflow's
+/// protobuf message (`schema`: the channel's schema name and encoding, if
+/// it has one).
+fn check_channel(
+    path: &Path,
+    topic: &str,
+    message_encoding: &str,
+    schema: Option<&(String, String)>,
+) -> anyhow::Result<()> {
+    let Some(want) = expected_schema(topic) else {
+        return Ok(());
+    };
+    let ok = message_encoding == "protobuf"
+        && schema.is_some_and(|(name, enc)| name == want && enc == "protobuf");
+    if !ok {
+        let schema = match schema {
+            Some((name, enc)) => format!("schema {name:?} ({enc})"),
+            None => "no schema".to_string(),
+        };
+        bail!(
+            "{}: not a grainflow recording: channel {topic} has message encoding {message_encoding:?} and {schema}; a grainflow recording carries protobuf {want} messages there",
+            path.display()
+        );
+    }
+    Ok(())
 }
 
 /// One item of the pass.
@@ -68,6 +112,7 @@ pub(crate) fn read_recording(
             .with_record_length_limit(limit),
     );
     let mut topics: HashMap<u16, String> = HashMap::new();
+    let mut schemas: HashMap<u16, (String, String)> = HashMap::new();
     let mut bytes_read: u64 = 0;
     let mut seen_header = false;
     let fail = |e: McapError, bytes_read: u64, seen_header: bool| -> anyhow::Result<ReadEnd> {
@@ -133,7 +178,17 @@ pub(crate) fn read_recording(
                         seen_header = true;
                         Flow::Continue
                     }
+                    Record::Schema { header, .. } => {
+                        schemas.insert(header.id, (header.name, header.encoding));
+                        Flow::Continue
+                    }
                     Record::Channel(c) => {
+                        check_channel(
+                            path,
+                            &c.topic,
+                            &c.message_encoding,
+                            schemas.get(&c.schema_id),
+                        )?;
                         topics.insert(c.id, c.topic);
                         Flow::Continue
                     }

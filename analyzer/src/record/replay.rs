@@ -20,12 +20,18 @@
 //! truncated file (no summary: the recorder was killed, a copy cut short)
 //! delivers every complete chunk, i.e. every frame before the cut, prints a
 //! warning with the number of frames recovered on stderr and ends with
-//! `complete: false`. Corrupted data (a chunk CRC mismatch, an undecodable
+//! `complete: false`. A finalised file whose frames are not all whole
+//! (a frame's header, grain or contact message missing, so the frame is
+//! dropped) or whose end record ([`META_END`]) counts other frames than were
+//! read ends with `complete: true` but is *incomplete*: a warning naming the
+//! file on stderr and [`ReplaySource::incomplete`] say so (`replay` then
+//! exits with [`EXIT_TRUNCATED`](super::EXIT_TRUNCATED), as for a truncated
+//! file). Corrupted data (a chunk CRC mismatch, an undecodable
 //! message) ends the stream too (the consumer's `finish` sees
 //! `complete: false`) and is returned as an error naming the file.
 
 use super::read::{corrupted, read_recording, Item, ReadEnd};
-use super::{topics, META_RUN};
+use super::{topics, META_END, META_RUN};
 use crate::source::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats};
 use anyhow::{anyhow, bail};
 use grainflow_schemas::proto::{self, PackedRecords};
@@ -51,8 +57,11 @@ pub struct ReplaySource {
     path: PathBuf,
     info: RunInfo,
     metadata: BTreeMap<String, String>,
-    /// Print the truncation warning on stderr (default true).
+    /// Print the truncation and incompleteness warnings on stderr (default
+    /// true).
     pub warn: bool,
+    /// What the last run found missing in a finalised file.
+    incomplete: Option<String>,
 }
 
 fn decode<M: Message + Default>(path: &Path, topic: &str, data: &[u8]) -> anyhow::Result<M> {
@@ -128,6 +137,7 @@ impl ReplaySource {
             info,
             metadata: metadata.unwrap_or_default(),
             warn: true,
+            incomplete: None,
         })
     }
 
@@ -139,6 +149,13 @@ impl ReplaySource {
     /// The run as recorded (`delivery` is `recorded`).
     pub fn run_info(&self) -> &RunInfo {
         &self.info
+    }
+
+    /// After [`run`](FrameSource::run): what is missing from a recording
+    /// that was read to its end (frames dropped as incomplete, or fewer or
+    /// more frames than its end record counts); `None` when nothing is.
+    pub fn incomplete(&self) -> Option<&str> {
+        self.incomplete.as_deref()
     }
 
     /// The run metadata record (software and schema version, scene text…).
@@ -168,6 +185,9 @@ impl FrameSource for ReplaySource {
         let mut last_index: Option<u64> = None;
         let mut consumer_err: Option<anyhow::Error> = None;
         let mut dropped = 0u64;
+        let mut orphan: Option<u64> = None;
+        let mut end_frames: Option<String> = None;
+        self.incomplete = None;
         let flow_of = |r: anyhow::Result<Flow>, err: &mut Option<anyhow::Error>| match r {
             Ok(f) => f,
             Err(e) => {
@@ -176,8 +196,13 @@ impl FrameSource for ReplaySource {
             }
         };
         let read = read_recording(&path, |item| {
-            let Item::Message { topic, data, .. } = item else {
-                return Ok(Flow::Continue);
+            let (topic, data) = match item {
+                Item::Message { topic, data, .. } => (topic, data),
+                Item::Metadata(m) if m.name == META_END => {
+                    end_frames = m.metadata.get("frames").cloned();
+                    return Ok(Flow::Continue);
+                }
+                Item::Metadata(_) => return Ok(Flow::Continue),
             };
             match topic {
                 topics::HEADER => {
@@ -201,8 +226,12 @@ impl FrameSource for ReplaySource {
                         .as_mut()
                         .filter(|q| q.header.frame_index == p.frame_index)
                     else {
-                        // Records without their header (never written so).
-                        dropped += 1;
+                        // Records without their header (never written so):
+                        // one dropped frame per frame index.
+                        if orphan != Some(p.frame_index) {
+                            dropped += 1;
+                            orphan = Some(p.frame_index);
+                        }
                         return Ok(Flow::Continue);
                     };
                     let r = if topic == topics::GRAINS {
@@ -263,7 +292,37 @@ impl FrameSource for ReplaySource {
             dropped += 1;
         }
         let (end, failure) = match read {
-            Ok(ReadEnd::Complete) => (End::EndOfFile { complete: true }, None),
+            Ok(ReadEnd::Complete) => {
+                let mut missing = Vec::new();
+                if dropped > 0 {
+                    missing.push(format!(
+                        "{dropped} incomplete frame(s) dropped (a header, grain or contact message missing)"
+                    ));
+                }
+                match end_frames.as_deref().map(str::parse::<u64>) {
+                    Some(Ok(n)) if n != stats.frames => missing.push(format!(
+                        "its end record counts {n} frames, {} were read",
+                        stats.frames
+                    )),
+                    Some(Err(_)) => missing.push(format!(
+                        "its end record's frame count {:?} is not a number",
+                        end_frames.as_deref().unwrap_or_default()
+                    )),
+                    _ => {}
+                }
+                if !missing.is_empty() {
+                    let m = missing.join("; ");
+                    if self.warn {
+                        eprintln!(
+                            "warning: {} is incomplete: {m}; the results cover the {} complete frames read",
+                            self.path.display(),
+                            stats.frames
+                        );
+                    }
+                    self.incomplete = Some(m);
+                }
+                (End::EndOfFile { complete: true }, None)
+            }
             Ok(ReadEnd::Stopped) => (End::Stopped, None),
             Ok(ReadEnd::Truncated { reason }) => {
                 if self.warn {

@@ -137,7 +137,16 @@ impl Consumer for Republisher {
             if due.is_finite() && due > 0.0 {
                 let el = t_wall0.elapsed().as_secs_f64();
                 if due > el {
-                    std::thread::sleep(Duration::from_secs_f64(due - el));
+                    let Ok(wait) = Duration::try_from_secs_f64(due - el) else {
+                        bail!(
+                            "--realtime: frame {} (time {}) is due in {} s, longer than a wait can be (--seconds-per-time-unit {})",
+                            f.header.frame_index,
+                            f.header.time,
+                            due - el,
+                            self.opts.seconds_per_time_unit
+                        );
+                    };
+                    std::thread::sleep(wait);
                 }
             }
         }

@@ -9,8 +9,13 @@
 //! ends the stream. Compression (zstd level 1 by default, lz4, none) runs on
 //! [`RecordOptions::compression_threads`] threads.
 //!
-//! Errors name the file. After an error the recorder refuses further writes
-//! (the file then reads as a truncated recording).
+//! Errors name the file and carry their cause (`No space left on device`).
+//! After an error the recorder refuses further writes (the file then reads as
+//! a truncated recording); every later call fails with the first error's
+//! message, so that error is the one a user sees whatever is called next.
+//!
+//! An existing file is refused (nothing recorded before is replaced) unless
+//! [`RecordOptions::overwrite`] is set.
 
 use super::{topics, META_END, META_RUN};
 use crate::source::{Consumer, End, Flow, Frame, RunInfo, SourceStats};
@@ -56,6 +61,8 @@ pub struct RecordOptions {
     /// [`McapRecorder::write_report`] and finalises with
     /// [`McapRecorder::close`] (or the drop does, ignoring errors).
     pub defer_close: bool,
+    /// Replace an existing file at the path (default: refuse it).
+    pub overwrite: bool,
 }
 
 impl Default for RecordOptions {
@@ -67,6 +74,7 @@ impl Default for RecordOptions {
             point_cloud: false,
             scene_text: None,
             defer_close: false,
+            overwrite: false,
         }
     }
 }
@@ -103,7 +111,16 @@ pub struct McapRecorder {
     last_time_ns: u64,
     buf: Vec<u8>,
     stats: RecorderStats,
-    failed: bool,
+    /// The first error (its full message), once a write failed.
+    failed: Option<String>,
+}
+
+/// The error for an existing file where a recording would go.
+fn exists(path: &Path) -> anyhow::Error {
+    anyhow!(
+        "recording {}: the file exists; remove it or choose another name (or pass --overwrite to replace it)",
+        path.display()
+    )
 }
 
 /// `round(time × 1e9)`, 0 for a negative or non-finite time, saturating.
@@ -121,10 +138,34 @@ pub fn sim_time_ns(time: f64) -> u64 {
 }
 
 impl McapRecorder {
-    /// Creates (truncates) the file at `path`.
+    /// Refuses an existing file at `path` unless `overwrite`: the check a
+    /// command makes before it waits for a run (then [`create`](Self::create)
+    /// refuses it again, atomically).
+    pub fn check_target(path: &Path, overwrite: bool) -> anyhow::Result<()> {
+        if !overwrite && std::fs::symlink_metadata(path).is_ok() {
+            return Err(exists(path));
+        }
+        Ok(())
+    }
+
+    /// Creates the file at `path`; an existing file is an error naming it,
+    /// unless [`RecordOptions::overwrite`] (then it is truncated).
     pub fn create(path: &Path, opts: RecordOptions) -> anyhow::Result<Self> {
-        let file =
-            File::create(path).with_context(|| format!("creating recording {}", path.display()))?;
+        let file = if opts.overwrite {
+            File::create(path)
+        } else {
+            std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(path)
+        };
+        let file = match file {
+            Ok(f) => f,
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => return Err(exists(path)),
+            Err(e) => {
+                return Err(e).with_context(|| format!("creating recording {}", path.display()))
+            }
+        };
         let compression = match opts.compression {
             Compression::Zstd => Some(mcap::Compression::Zstd),
             Compression::Lz4 => Some(mcap::Compression::Lz4),
@@ -149,7 +190,7 @@ impl McapRecorder {
             last_time_ns: 0,
             buf: Vec::new(),
             stats: RecorderStats::default(),
-            failed: false,
+            failed: None,
         })
     }
 
@@ -163,13 +204,31 @@ impl McapRecorder {
         self.stats
     }
 
-    fn err(&self, what: &str, e: impl std::fmt::Display) -> anyhow::Error {
-        anyhow!("recording {}: {what}: {e}", self.path.display())
+    /// The first error, if a write failed (then every later call fails).
+    pub fn failure(&self) -> Option<&str> {
+        self.failed.as_deref()
+    }
+
+    /// "recording {path}: {what}: {e}" with `e`'s causes (an mcap I/O error
+    /// says which: `No space left on device`).
+    fn err<E>(&self, what: &str, e: E) -> anyhow::Error
+    where
+        E: std::error::Error + Send + Sync + 'static,
+    {
+        anyhow::Error::new(e).context(format!("recording {}: {what}", self.path.display()))
+    }
+
+    /// The error of a call after a failed write: the first error again.
+    fn earlier(&self, first: &str) -> anyhow::Error {
+        anyhow!(
+            "{first} (the recording stopped at that error; {} holds what was written before it)",
+            self.path.display()
+        )
     }
 
     fn writer(&mut self) -> anyhow::Result<&mut mcap::Writer<BufWriter<File>>> {
-        if self.failed {
-            bail!("recording {}: an earlier write failed", self.path.display());
+        if let Some(first) = &self.failed {
+            return Err(self.earlier(first));
         }
         match self.writer.as_mut() {
             Some(w) => Ok(w),
@@ -179,8 +238,9 @@ impl McapRecorder {
 
     fn check<T>(&mut self, what: &str, r: mcap::McapResult<T>) -> anyhow::Result<T> {
         r.map_err(|e| {
-            self.failed = true;
-            self.err(what, e)
+            let e = self.err(what, e);
+            self.failed.get_or_insert_with(|| format!("{e:#}"));
+            e
         })
     }
 
@@ -315,16 +375,20 @@ impl McapRecorder {
 
     /// Finalises the file (summary, indexes) if not done yet. Idempotent.
     pub fn close(&mut self) -> anyhow::Result<()> {
+        if let Some(first) = &self.failed {
+            self.writer = None;
+            return Err(self.earlier(first));
+        }
         if let Some(mut w) = self.writer.take() {
-            if self.failed {
-                bail!(
-                    "recording {}: not finalised after an earlier write error",
-                    self.path.display()
-                );
-            }
-            w.finish().map_err(|e| self.err("writing the summary", e))?;
+            let r = w.finish();
+            self.check("writing the summary", r)?;
             let mut inner = w.into_inner();
-            std::io::Write::flush(&mut inner).map_err(|e| self.err("flushing", e))?;
+            let r = std::io::Write::flush(&mut inner);
+            if let Err(e) = r {
+                let e = self.err("flushing", e);
+                self.failed = Some(format!("{e:#}"));
+                return Err(e);
+            }
         }
         Ok(())
     }
@@ -370,7 +434,7 @@ impl McapRecorder {
 
 impl Drop for McapRecorder {
     fn drop(&mut self) {
-        if self.writer.is_some() && !self.failed {
+        if self.writer.is_some() && self.failed.is_none() {
             if let Err(e) = self.close() {
                 eprintln!("warning: {e:#}");
             }
@@ -439,7 +503,7 @@ impl Consumer for McapRecorder {
     }
 
     fn finish(&mut self, end: &End, stats: &SourceStats) -> anyhow::Result<()> {
-        if self.writer.is_none() || self.failed {
+        if self.writer.is_none() || self.failed.is_some() {
             return self.close();
         }
         let mut m = BTreeMap::new();

@@ -1,0 +1,360 @@
+//! `grainflow-analyze` as a user runs it (real processes, small recordings
+//! built in-process, no simulator): regression tests for what a review found.
+//! Every process runs under `timeout`, so a command that would wait for a
+//! simulator fails the test instead of hanging it.
+
+mod common;
+
+use common::procs::{bin, run_id, scratch};
+use grainflow_analyzer::record::{self, McapRecorder, RecordOptions};
+use grainflow_analyzer::source::{Consumer, End, Frame, RunInfo, SourceStats};
+use grainflow_schemas::records::{self as rec, run_id_bytes};
+use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord, ThermoRecord, SCHEMA_VERSION};
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+
+/// `grainflow-analyze ARGS` under `timeout 120`.
+fn analyze(args: &[&str]) -> Command {
+    let mut c = Command::new("timeout");
+    c.arg("120").arg(bin("grainflow-analyze")).args(args);
+    c.stdin(Stdio::null());
+    c
+}
+
+fn run(mut c: Command) -> (Option<i32>, String, String) {
+    let o: Output = c.output().expect("running grainflow-analyze");
+    (
+        o.status.code(),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+/// A small finalised recording: `frames` frames of 4 grains and 2 contacts,
+/// a thermo record before each.
+fn recording(path: &Path, frames: u64) {
+    let mut r = McapRecorder::create(path, RecordOptions::default()).unwrap();
+    r.begin(&RunInfo {
+        run_id: "cli-test".into(),
+        dim: 3,
+        scene: "tiny".into(),
+        schema_version: SCHEMA_VERSION,
+        delivery: "lossless".into(),
+    })
+    .unwrap();
+    for k in 0..frames {
+        let grains: Vec<GrainRecord> = (0..4u32)
+            .map(|i| GrainRecord {
+                id: i,
+                radius: 0.5,
+                mass: 0.52,
+                position: [i as f64, 1.0 + k as f64 * 1e-3, 0.0],
+                velocity: [1e-3 * i as f64, 0.0, 0.0],
+                ..Default::default()
+            })
+            .collect();
+        let contacts: Vec<ContactRecord> = (0..2u32)
+            .map(|i| ContactRecord {
+                i,
+                j: i + 1,
+                force: [1e-6, 0.0, 0.0],
+                ..Default::default()
+            })
+            .collect();
+        let h = FrameHeader {
+            schema_version: SCHEMA_VERSION,
+            dim: 3,
+            message: rec::message::FRAME,
+            run_id: run_id_bytes("cli-test"),
+            frame_index: k,
+            step: 100 * k,
+            time: 0.1 * k as f64,
+            dt: 1e-3,
+            box_lengths: [4.0, 4.0, 4.0],
+            grain_count: 4,
+            contact_count: 2,
+            ..Default::default()
+        };
+        r.thermo(&ThermoRecord {
+            schema_version: SCHEMA_VERSION,
+            dim: 3,
+            step: h.step,
+            time: h.time,
+            ..Default::default()
+        })
+        .unwrap();
+        r.frame(&Frame {
+            header: &h,
+            grains: &grains,
+            contacts: &contacts,
+        })
+        .unwrap();
+    }
+    r.finish(
+        &End::Marker {
+            step: 100 * frames,
+            reason: "completed".into(),
+        },
+        &SourceStats {
+            frames,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+}
+
+/// Copies the recording `src` into `dst` without the messages of `topic`
+/// whose position among that topic's messages is odd (metadata kept: run
+/// record first, end record last).
+fn drop_every_second(src: &Path, dst: &Path, topic: &str) {
+    let bytes = std::fs::read(src).unwrap();
+    let mut w =
+        mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(dst).unwrap())).unwrap();
+    let mut metadata = Vec::new();
+    for r in mcap::read::LinearReader::new(&bytes).unwrap() {
+        if let mcap::records::Record::Metadata(m) = r.unwrap() {
+            metadata.push(m);
+        }
+    }
+    let (end, run): (Vec<_>, Vec<_>) = metadata
+        .into_iter()
+        .partition(|m| m.name == record::META_END);
+    for m in &run {
+        w.write_metadata(m).unwrap();
+    }
+    let mut k = 0;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic == topic {
+            k += 1;
+            if k % 2 == 0 {
+                continue;
+            }
+        }
+        w.write(&m).unwrap();
+    }
+    for m in &end {
+        w.write_metadata(m).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+/// Regression: `Duration::from_secs_f64` on unchecked values panicked
+/// (exit 101) for `--wait=-1`, `--wait nan`, `--wait 1e30`,
+/// `--wait-subscribers 1e30`, and `--report-every 1e30`. Now they are
+/// command-line errors naming the option, before any waiting.
+#[test]
+fn bad_durations_are_errors_naming_the_option_not_panics() {
+    let dir = scratch("cli-durations");
+    let file = dir.join("r.mcap");
+    recording(&file, 2);
+    let f = file.to_str().unwrap();
+    let out = dir.join("never.mcap");
+    let o = out.to_str().unwrap();
+    for (args, option, code) in [
+        (vec!["live", "--wait=-1"], "--wait", 2),
+        (vec!["live", "--wait", "nan"], "--wait", 2),
+        (vec!["live", "--wait", "inf"], "--wait", 2),
+        (vec!["record", "--wait", "1e30", o], "--wait", 2),
+        (
+            vec!["replay", "--publish", "--wait-subscribers", "1e30", f],
+            "--wait-subscribers",
+            2,
+        ),
+        (
+            vec!["replay", "--publish", "--wait-subscribers=-0.5", f],
+            "--wait-subscribers",
+            2,
+        ),
+        (
+            vec!["replay", "--quiet", "--report-every", "1e30", f],
+            "--report-every",
+            1,
+        ),
+        (
+            vec!["live", "--run-id", "no-such-run", "--report-every", "1e30"],
+            "--report-every",
+            1,
+        ),
+    ] {
+        let (st, _, err) = run(analyze(&args));
+        assert_eq!(st, Some(code), "{args:?}: {err}");
+        assert!(err.contains(option), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+    assert!(!out.exists(), "a refused command created its file");
+}
+
+/// Regression: `live --record FILE` and `record FILE` replaced an existing
+/// recording of another run without asking. Now an existing file is refused
+/// before waiting for a run, naming it, and left intact; `--overwrite` is
+/// the explicit way to replace it.
+#[test]
+fn record_refuses_an_existing_file_before_waiting() {
+    let dir = scratch("cli-existing");
+    let file = dir.join("earlier.mcap");
+    recording(&file, 3);
+    let before = std::fs::read(&file).unwrap();
+    let f = file.to_str().unwrap();
+    for args in [
+        vec!["record", "--run-id", "no-such-run", f],
+        vec!["live", "--run-id", "no-such-run", "--quiet", "--record", f],
+    ] {
+        let (st, _, err) = run(analyze(&args));
+        assert_eq!(st, Some(1), "{args:?}: {err}");
+        assert!(
+            err.contains(f) && err.contains("exists") && err.contains("--overwrite"),
+            "{args:?}: {err}"
+        );
+        assert_eq!(
+            std::fs::read(&file).unwrap(),
+            before,
+            "{args:?}: file touched"
+        );
+    }
+    // --overwrite is accepted (the run then is waited for: --wait bounds it;
+    // the file is only replaced once a run is attached).
+    let (st, _, err) = run(analyze(&[
+        "record",
+        "--overwrite",
+        "--run-id",
+        "no-such-run",
+        "--wait",
+        "0.5",
+        f,
+    ]));
+    assert_ne!(st, Some(2), "--overwrite is an option: {err}");
+    assert!(!err.contains("exists;"), "{err}");
+}
+
+/// Regression: `replay` of a finalised recording with incomplete frames
+/// (every second contacts message removed) said `complete: true`, exit 0,
+/// no warning. Now it warns naming the file and exits 5, as for a
+/// truncated recording.
+#[test]
+fn replay_of_an_incomplete_recording_warns_and_exits_5() {
+    let dir = scratch("cli-partial");
+    let full = dir.join("full.mcap");
+    recording(&full, 6);
+    let (st, _, err) = run(analyze(&["replay", "--quiet", full.to_str().unwrap()]));
+    assert_eq!(st, Some(0), "{err}");
+    assert!(!err.contains("warning"), "{err}");
+    let half = dir.join("half.mcap");
+    drop_every_second(&full, &half, record::topics::CONTACTS);
+    let h = half.to_str().unwrap();
+    let (st, _, err) = run(analyze(&["replay", "--quiet", h]));
+    assert_eq!(st, Some(record::EXIT_TRUNCATED), "{err}");
+    assert!(
+        err.contains(&format!("warning: {h} is incomplete"))
+            && err.contains("3 incomplete frame(s) dropped")
+            && err.contains("counts 6 frames, 3 were read"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+/// Regression: `info FILE | head` panicked ("failed printing to stdout:
+/// Broken pipe", exit 101, a backtrace hint). A closed stdout now ends the
+/// program quietly with the status it would have had.
+#[test]
+fn info_into_a_closed_pipe_ends_quietly() {
+    let dir = scratch("cli-pipe");
+    let file = dir.join("r.mcap");
+    recording(&file, 2);
+    for json in [false, true] {
+        // A pipe whose reading end is already closed: the write end of a
+        // `true` process's stdin, once `true` has exited.
+        let mut reader = Command::new("true").stdin(Stdio::piped()).spawn().unwrap();
+        let closed = reader.stdin.take().unwrap();
+        reader.wait().unwrap();
+        let mut args = vec!["info", file.to_str().unwrap()];
+        if json {
+            args.push("--json");
+        }
+        let mut c = analyze(&args);
+        c.stdout(Stdio::from(closed)).stderr(Stdio::piped());
+        let o = c.spawn().unwrap().wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(0), "json {json}: {err}");
+        assert!(err.is_empty(), "json {json}: {err}");
+    }
+}
+
+/// Regression: `info` of an MCAP file that is not a grainflow recording
+/// exited 0 with empty fields. Now it is an error naming the file.
+#[test]
+fn info_of_a_foreign_mcap_file_fails() {
+    let dir = scratch("cli-foreign");
+    let other = dir.join("other.mcap");
+    {
+        let mut w = mcap::Writer::new(std::io::BufWriter::new(
+            std::fs::File::create(&other).unwrap(),
+        ))
+        .unwrap();
+        w.finish().unwrap();
+    }
+    let o = other.to_str().unwrap();
+    let (st, out, err) = run(analyze(&["info", o]));
+    assert_eq!(st, Some(1), "{out}{err}");
+    assert!(
+        err.contains(o) && err.contains("not a grainflow recording"),
+        "{err}"
+    );
+}
+
+/// Regression: `live --record /dev/full` printed only "recording /dev/full:
+/// an earlier write failed": the first write error (with "No space left on
+/// device") was replaced by the error of the report written after it. A
+/// recording republished over iceoryx2 stands in for the simulator.
+#[test]
+fn live_record_write_error_shows_its_cause() {
+    let full = Path::new("/dev/full");
+    if !full.exists() {
+        eprintln!("no /dev/full here: skipped");
+        return;
+    }
+    let dir = scratch("cli-devfull");
+    let file = dir.join("r.mcap");
+    recording(&file, 4);
+    let run = run_id("devfull");
+    let mut live = analyze(&[
+        "live",
+        "--run-id",
+        &run,
+        "--wait",
+        "60",
+        "--quiet",
+        "--overwrite",
+        "--record",
+        "/dev/full",
+    ]);
+    let live = live
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut publish = analyze(&[
+        "replay",
+        file.to_str().unwrap(),
+        "--publish",
+        "--run-id",
+        &run,
+        "--wait-subscribers",
+        "60",
+    ]);
+    let publisher = publish
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let o = live.wait_with_output().unwrap();
+    let mut publisher = publisher;
+    let _ = publisher.wait();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("error: recording /dev/full") && err.contains("No space left on device"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+}

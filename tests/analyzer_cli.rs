@@ -251,6 +251,10 @@ fn replay_of_an_incomplete_recording_warns_and_exits_5() {
         "{err}"
     );
     assert!(!err.contains("panicked"), "{err}");
+    // info says so too, with the same status.
+    let (st, out, err) = run(analyze(&["info", h]));
+    assert_eq!(st, Some(record::EXIT_TRUNCATED), "{out}{err}");
+    assert!(out.contains("INCOMPLETE (3 incomplete frame(s)"), "{out}");
 }
 
 /// Regression: `info FILE | head` panicked ("failed printing to stdout:
@@ -348,7 +352,13 @@ fn live_record_write_error_shows_its_cause() {
         .spawn()
         .unwrap();
     let o = live.wait_with_output().unwrap();
+    // The publisher may still wait for a subscriber: it has served its
+    // purpose. SIGTERM to our own `timeout` child, by its id, which passes
+    // it on to the publisher.
     let mut publisher = publisher;
+    let _ = Command::new("kill")
+        .args(["-TERM", &publisher.id().to_string()])
+        .status();
     let _ = publisher.wait();
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{err}");

@@ -761,6 +761,16 @@ fn incomplete_frames_are_reported_and_give_the_truncated_status() {
         record::cli::replay_exit_code(&end, src.incomplete().is_some()),
         record::EXIT_TRUNCATED
     );
+    // info says so too.
+    let i = record::info(&half).unwrap();
+    assert_eq!(i.frames, 4);
+    let m = i.incomplete.clone().expect("info: frames were dropped");
+    assert!(
+        m.contains("4 incomplete frame(s)") && m.contains("counts 8 frames, 4 are complete"),
+        "{m}"
+    );
+    assert!(i.to_string().contains("INCOMPLETE"), "{i}");
+    assert_eq!(record::info(&full).unwrap().incomplete, None);
 
     let none = tmp("incomplete_none.mcap");
     filtered(&full, &none, |t, _| t != record::topics::CONTACTS);

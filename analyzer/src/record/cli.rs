@@ -4,8 +4,8 @@
 //! 3 the simulator vanished without an end-of-run marker, 4 the simulator
 //! reported a failed run (as `live`), [`EXIT_TRUNCATED`] a replayed
 //! recording was truncated or incomplete (frames dropped as incomplete, or
-//! fewer frames than its end record counts), and for `info` a truncated
-//! recording. A closed stdout (`info FILE | head`) ends `info` quietly.
+//! fewer frames than its end record counts), and for `info` a truncated or
+//! incomplete recording. A closed stdout (`info FILE | head`) ends `info` quietly.
 //!
 //! Durations on the command line (`--wait SECS`) are parsed by
 //! [`parse_seconds`]: a negative, non-finite or too large value is a
@@ -250,5 +250,9 @@ pub fn info(a: &InfoArgs) -> anyhow::Result<i32> {
         r.to_string()
     };
     crate::cli::print_stdout(&text)?;
-    Ok(if r.complete { 0 } else { EXIT_TRUNCATED })
+    Ok(if r.complete && r.incomplete.is_none() {
+        0
+    } else {
+        EXIT_TRUNCATED
+    })
 }

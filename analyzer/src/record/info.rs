@@ -51,6 +51,10 @@ pub struct InfoReport {
     pub channels: Vec<ChannelInfo>,
     /// Complete frames (header, grains and contacts all present).
     pub frames: u64,
+    /// What is missing from a finalised file (frames whose header, grain or
+    /// contact message is absent, or another frame count than its end
+    /// record's); replay drops those frames and exits with status 5.
+    pub incomplete: Option<String>,
     /// First and last frame index.
     pub frame_range: Option<(u64, u64)>,
     /// First and last step.
@@ -89,6 +93,8 @@ pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
     let mut channels: Vec<ChannelInfo> = Vec::new();
     let mut parts: Option<(u64, u8)> = None;
     let mut grainflow = false;
+    let mut dropped = 0u64;
+    let mut orphan: Option<u64> = None;
     let end = read_recording(path, |item| {
         match item {
             Item::Metadata(m) if m.name == META_RUN => {
@@ -126,6 +132,9 @@ pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
                         let h = proto::FrameHeader::decode(data)
                             .map_err(|e| corrupted(path, topic, e))?;
                         grainflow = true;
+                        if parts.is_some() {
+                            dropped += 1;
+                        }
                         if r.schema_version.is_none() {
                             r.schema_version = Some(h.schema_version);
                         }
@@ -141,12 +150,18 @@ pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
                     topics::GRAINS | topics::CONTACTS => {
                         let (p, _) = PackedRecords::decode_borrowed(data)
                             .map_err(|e| corrupted(path, topic, e))?;
-                        if let Some((idx, bits)) = parts.as_mut() {
-                            if *idx == p.frame_index {
+                        match parts.as_mut() {
+                            Some((idx, bits)) if *idx == p.frame_index => {
                                 *bits |= if topic == topics::GRAINS { 1 } else { 2 };
                                 if *bits == 3 {
                                     r.frames += 1;
                                     parts = None;
+                                }
+                            }
+                            _ => {
+                                if orphan != Some(p.frame_index) {
+                                    dropped += 1;
+                                    orphan = Some(p.frame_index);
                                 }
                             }
                         }
@@ -179,7 +194,32 @@ pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
     }
     r.channels = channels;
     match end {
-        ReadEnd::Complete => r.complete = true,
+        ReadEnd::Complete => {
+            r.complete = true;
+            if parts.is_some() {
+                dropped += 1;
+            }
+            let mut missing = Vec::new();
+            if dropped > 0 {
+                missing.push(format!(
+                    "{dropped} incomplete frame(s) (a header, grain or contact message missing)"
+                ));
+            }
+            match r.end.get("frames").map(|n| n.parse::<u64>()) {
+                Some(Ok(n)) if n != r.frames => missing.push(format!(
+                    "its end record counts {n} frames, {} are complete",
+                    r.frames
+                )),
+                Some(Err(_)) => missing.push(format!(
+                    "its end record's frame count {:?} is not a number",
+                    r.end["frames"]
+                )),
+                _ => {}
+            }
+            if !missing.is_empty() {
+                r.incomplete = Some(missing.join("; "));
+            }
+        }
         ReadEnd::Truncated { reason } => r.truncation = Some(reason),
         ReadEnd::Stopped => {}
     }
@@ -195,7 +235,13 @@ impl fmt::Display for InfoReport {
             self.file_bytes
         )?;
         match &self.truncation {
-            None => writeln!(f, "state:          complete (summary and indexes present)")?,
+            None => match &self.incomplete {
+                None => writeln!(f, "state:          complete (summary and indexes present)")?,
+                Some(m) => writeln!(
+                    f,
+                    "state:          INCOMPLETE ({m}); replay drops the incomplete frames"
+                )?,
+            },
             Some(t) => writeln!(
                 f,
                 "state:          TRUNCATED ({t}); replay recovers the frames counted below"

@@ -51,6 +51,10 @@ pub struct InfoReport {
     pub channels: Vec<ChannelInfo>,
     /// Complete frames (header, grains and contacts all present).
     pub frames: u64,
+    /// What is missing from a finalised file (frames whose header, grain or
+    /// contact message is absent, or another frame count than its end
+    /// record's); replay drops those frames and exits with status 5.
+    pub incomplete: Option<String>,
     /// First and last frame index.
     pub frame_range: Option<(u64, u64)>,
     /// First and last step.
@@ -77,7 +81,9 @@ fn range<T: Copy>(r: &mut Option<(T, T)>, v: T) {
 }
 
 /// Reads `path` once and describes it. A truncated file is described up to
-/// the cut; a non-MCAP or corrupted file is an error naming the file.
+/// the cut; a non-MCAP or corrupted file, and an MCAP file that is not a
+/// grainflow recording (no grainflow run metadata and no frame header, or a
+/// grainflow topic carrying other messages), is an error naming the file.
 pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
     let mut r = InfoReport {
         path: path.to_path_buf(),
@@ -86,9 +92,13 @@ pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
     };
     let mut channels: Vec<ChannelInfo> = Vec::new();
     let mut parts: Option<(u64, u8)> = None;
+    let mut grainflow = false;
+    let mut dropped = 0u64;
+    let mut orphan: Option<u64> = None;
     let end = read_recording(path, |item| {
         match item {
             Item::Metadata(m) if m.name == META_RUN => {
+                grainflow = true;
                 let g = |k: &str| m.metadata.get(k).cloned().unwrap_or_default();
                 r.software_version = m.metadata.get("software_version").cloned();
                 r.schema_version = g("schema_version").parse().ok();
@@ -121,6 +131,10 @@ pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
                     topics::HEADER => {
                         let h = proto::FrameHeader::decode(data)
                             .map_err(|e| corrupted(path, topic, e))?;
+                        grainflow = true;
+                        if parts.is_some() {
+                            dropped += 1;
+                        }
                         if r.schema_version.is_none() {
                             r.schema_version = Some(h.schema_version);
                         }
@@ -136,12 +150,18 @@ pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
                     topics::GRAINS | topics::CONTACTS => {
                         let (p, _) = PackedRecords::decode_borrowed(data)
                             .map_err(|e| corrupted(path, topic, e))?;
-                        if let Some((idx, bits)) = parts.as_mut() {
-                            if *idx == p.frame_index {
+                        match parts.as_mut() {
+                            Some((idx, bits)) if *idx == p.frame_index => {
                                 *bits |= if topic == topics::GRAINS { 1 } else { 2 };
                                 if *bits == 3 {
                                     r.frames += 1;
                                     parts = None;
+                                }
+                            }
+                            _ => {
+                                if orphan != Some(p.frame_index) {
+                                    dropped += 1;
+                                    orphan = Some(p.frame_index);
                                 }
                             }
                         }
@@ -161,9 +181,45 @@ pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
         }
         Ok(Flow::Continue)
     })?;
+    if !grainflow {
+        anyhow::bail!(
+            "{}: not a grainflow recording: an MCAP file without grainflow run metadata or frame headers{}",
+            path.display(),
+            if matches!(end, ReadEnd::Truncated { .. }) {
+                " (cut off)"
+            } else {
+                ""
+            }
+        );
+    }
     r.channels = channels;
     match end {
-        ReadEnd::Complete => r.complete = true,
+        ReadEnd::Complete => {
+            r.complete = true;
+            if parts.is_some() {
+                dropped += 1;
+            }
+            let mut missing = Vec::new();
+            if dropped > 0 {
+                missing.push(format!(
+                    "{dropped} incomplete frame(s) (a header, grain or contact message missing)"
+                ));
+            }
+            match r.end.get("frames").map(|n| n.parse::<u64>()) {
+                Some(Ok(n)) if n != r.frames => missing.push(format!(
+                    "its end record counts {n} frames, {} are complete",
+                    r.frames
+                )),
+                Some(Err(_)) => missing.push(format!(
+                    "its end record's frame count {:?} is not a number",
+                    r.end["frames"]
+                )),
+                _ => {}
+            }
+            if !missing.is_empty() {
+                r.incomplete = Some(missing.join("; "));
+            }
+        }
         ReadEnd::Truncated { reason } => r.truncation = Some(reason),
         ReadEnd::Stopped => {}
     }
@@ -179,7 +235,13 @@ impl fmt::Display for InfoReport {
             self.file_bytes
         )?;
         match &self.truncation {
-            None => writeln!(f, "state:          complete (summary and indexes present)")?,
+            None => match &self.incomplete {
+                None => writeln!(f, "state:          complete (summary and indexes present)")?,
+                Some(m) => writeln!(
+                    f,
+                    "state:          INCOMPLETE ({m}); replay drops the incomplete frames"
+                )?,
+            },
             Some(t) => writeln!(
                 f,
                 "state:          TRUNCATED ({t}); replay recovers the frames counted below"

@@ -942,11 +942,7 @@ impl Block<'_> {
             a.copy_from_slice(&rows[r * STRIDE + col..r * STRIDE + col + ACC_COLS]);
         }
         let window = self.window;
-        for (u, ww) in self
-            .units
-            .iter()
-            .zip(self.weights.chunks_exact(2 * window))
-        {
+        for (u, ww) in self.units.iter().zip(self.weights.chunks_exact(2 * window)) {
             let u = &u[col..col + ACC_COLS];
             let w = &ww[q0..q0 + ACC_ROWS];
             let wm = &ww[window + q0..window + q0 + ACC_ROWS];

@@ -1068,7 +1068,7 @@ fn contract_bin(
 /// The 54 moments of one grain with unit bin weights (`chi`: `χ_g/V_g`).
 #[inline(always)]
 fn unit_moments(u: &mut [f64; STRIDE], v: [f64; 3], t: f64, rho: f64, sigma: &[f64; 9], chi: f64) {
-    debug_assert!(MASS_MOMENTS == WVOL && WRHO < MASS_MOMENTS);
+    const { assert!(MASS_MOMENTS == WVOL && WRHO < MASS_MOMENTS) };
     // Every moment 0..MOMENTS is written below; the padding is never
     // written (it stays 0).
     debug_assert!(u[MOMENTS..].iter().all(|&x| x == 0.0));
@@ -1564,7 +1564,7 @@ mod tests {
             ],
         ];
         let w: Vec<f64> = (0..11)
-            .map(|k| (6 - (k as i32 - 5).abs()) as f64 / 36.0)
+            .map(|k| (6 - (k - 5i32).abs()) as f64 / 36.0)
             .collect();
         let n = grid.n_bins;
         // Per frame and bin: Σ_k w_k {f}_s / Σ_k w_k over planes with

@@ -244,10 +244,12 @@ const FOLD_EVERY: u32 = 32;
 /// Per-frame scratch of the moment pass.
 #[derive(Clone, Debug, Default)]
 struct Scratch {
-    /// Interval of each record of a chunk (`u32::MAX`: not a free grain).
+    /// Interval of each record (`u32::MAX`: not a free grain).
     key: Vec<u32>,
-    /// Interval fraction `t` of each record of a chunk.
+    /// Interval fraction `t` of each record.
     t: Vec<f64>,
+    /// Largest free-grain radius of each chunk.
+    chunk_radius: Vec<f64>,
     /// Start of each interval's grains in `order`.
     start: Vec<u32>,
     /// Next free place of each interval in `order`.
@@ -767,44 +769,50 @@ fn moment_pass_in<const DIM: u32>(
     // windows (a superset of the rows it writes).
     band.clear(moments, intervals);
     let sc = scratch;
-    // The per-mass weights need the frame's plane totals first: every free
-    // grain's slices with the planes of the bins it reaches, j − f ..=
-    // j + 1 + f with f = ⌊(d̄ + r)/s⌋ (see below).
+    // One pass over the records for every free grain's interval and
+    // fraction (its key) and the frame's plane totals, which the per-mass
+    // weights need before any grain's moments: the grain's slices with the
+    // planes of the bins it reaches, j − f ..= j + 1 + f with
+    // f = ⌊(d̄ + r)/s⌋ (see below). Per chunk, the largest radius.
     sc.plane_totals.clear();
-    for g in frame.grains {
-        if g.kind == kind::FREE && g.radius > 0.0 && g.radius <= radius_bound {
-            let y = g.position[1];
-            let (j, _) = grid.interval(y);
-            let f = ((grid.mean_diameter + g.radius) / s) as usize;
-            let first = j as i64 - f as i64;
-            grid.add_plane_slices::<DIM>(first, 2 * f + 2, y, g.radius, &mut sc.plane_totals);
+    sc.key.clear();
+    sc.t.clear();
+    sc.chunk_radius.clear();
+    for chunk in frame.grains.chunks(CHUNK) {
+        let mut r_max: f64 = 0.0;
+        for g in chunk {
+            if g.kind == kind::FREE && g.radius > 0.0 {
+                if g.radius > radius_bound {
+                    return Some((g.id, g.radius));
+                }
+                r_max = r_max.max(g.radius);
+                let y = g.position[1];
+                let (j, t) = grid.interval(y);
+                let f = ((grid.mean_diameter + g.radius) / s) as usize;
+                let first = j as i64 - f as i64;
+                grid.add_plane_slices::<DIM>(first, 2 * f + 2, y, g.radius, &mut sc.plane_totals);
+                sc.key.push(j as u32);
+                sc.t.push(t);
+            } else {
+                sc.key.push(u32::MAX);
+                sc.t.push(0.0);
+            }
         }
+        sc.chunk_radius.push(r_max);
     }
     sc.plane_coefficients
         .set_coefficients(&sc.plane_totals, &plane_weights());
     for (c, chunk) in frame.grains.chunks(CHUNK).enumerate() {
         let base = c * CHUNK;
-        sc.key.clear();
-        sc.t.clear();
+        let keys = &sc.key[base..base + chunk.len()];
         sc.start.clear();
         sc.start.resize(intervals + 1, 0);
-        let mut r_max: f64 = 0.0;
-        for g in chunk {
-            let key = if g.kind == kind::FREE && g.radius > 0.0 {
-                if g.radius > radius_bound {
-                    return Some((g.id, g.radius));
-                }
-                r_max = r_max.max(g.radius);
-                let (j, t) = grid.interval(g.position[1]);
-                sc.start[j + 1] += 1;
-                sc.t.push(t);
-                j as u32
-            } else {
-                sc.t.push(0.0);
-                u32::MAX
-            };
-            sc.key.push(key);
+        for &key in keys {
+            if key != u32::MAX {
+                sc.start[key as usize + 1] += 1;
+            }
         }
+        let r_max = sc.chunk_radius[c];
         for j in 0..intervals {
             sc.start[j + 1] += sc.start[j];
         }
@@ -812,7 +820,7 @@ fn moment_pass_in<const DIM: u32>(
         sc.fill.extend_from_slice(&sc.start[..intervals]);
         sc.order.clear();
         sc.order.resize(sc.start[intervals] as usize, 0);
-        for (i, &key) in sc.key.iter().enumerate() {
+        for (i, &key) in keys.iter().enumerate() {
             if key != u32::MAX {
                 let f = &mut sc.fill[key as usize];
                 sc.order[*f as usize] = i as u32;
@@ -847,7 +855,7 @@ fn moment_pass_in<const DIM: u32>(
                 let g = &chunk[i as usize];
                 let k = base + i as usize;
                 let y = g.position[1];
-                let t = sc.t[i as usize];
+                let t = sc.t[k];
                 let r = Grid::interpolate_at(shift, j, t);
                 let v = [
                     g.velocity[0] - r[0],

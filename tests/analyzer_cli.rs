@@ -227,6 +227,54 @@ fn record_refuses_an_existing_file_before_waiting() {
     assert!(!err.contains("exists;"), "{err}");
 }
 
+/// Regression: `live --frame-log FILE` truncated an existing file (and
+/// `--last-frame FILE` replaced one at the end). Both are now refused before
+/// waiting for a run, the file untouched, unless `--overwrite`.
+#[test]
+fn live_refuses_existing_frame_log_and_last_frame_files() {
+    let dir = scratch("cli-existing-logs");
+    for option in ["--frame-log", "--last-frame"] {
+        let file = dir.join(format!("{}.json", &option[2..]));
+        std::fs::write(&file, "{\"earlier\": 1}\n").unwrap();
+        let f = file.to_str().unwrap();
+        let (st, _, err) = run(analyze(&[
+            "live",
+            "--run-id",
+            "no-such-run",
+            "--quiet",
+            "--wait",
+            "5",
+            option,
+            f,
+        ]));
+        assert_eq!(st, Some(1), "{option}: {err}");
+        assert!(
+            err.contains(f) && err.contains("exists") && err.contains("--overwrite"),
+            "{option}: {err}"
+        );
+        assert_eq!(
+            std::fs::read_to_string(&file).unwrap(),
+            "{\"earlier\": 1}\n",
+            "{option}: file touched"
+        );
+        // With --overwrite the file is accepted (the run is then waited for,
+        // bounded by --wait).
+        let (st, _, err) = run(analyze(&[
+            "live",
+            "--run-id",
+            "no-such-run",
+            "--quiet",
+            "--overwrite",
+            "--wait",
+            "0.5",
+            option,
+            f,
+        ]));
+        assert_ne!(st, Some(2), "{option} --overwrite: {err}");
+        assert!(!err.contains("exists;"), "{option}: {err}");
+    }
+}
+
 /// Regression: `replay` of a finalised recording with incomplete frames
 /// (every second contacts message removed) said `complete: true`, exit 0,
 /// no warning. Now it warns naming the file and exits 5, as for a

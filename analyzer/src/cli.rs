@@ -74,10 +74,12 @@ struct LiveArgs {
     /// Frames to queue in shared memory (capped by the simulator's --buffer).
     #[arg(long, default_value_t = 4)]
     buffer: usize,
-    /// Write one JSON line per received frame (index, step, counts, checksum).
+    /// Write one JSON line per received frame (index, step, counts,
+    /// checksum). An existing file is refused unless --overwrite is given.
     #[arg(long, value_name = "FILE")]
     frame_log: Option<PathBuf>,
     /// Write the last frame's grain and contact records as JSON at the end.
+    /// An existing file is refused unless --overwrite is given.
     #[arg(long, value_name = "FILE")]
     last_frame: Option<PathBuf>,
     #[command(flatten)]
@@ -571,6 +573,20 @@ fn live(a: LiveArgs) -> Result<i32> {
     // waiting for a run.
     let settings = a.analysis.settings()?;
     a.record.check_target()?;
+    // The diagnostic outputs follow the recording's rule: an existing file
+    // is refused unless --overwrite, before waiting for a run.
+    let overwrite = a.record.options.overwrite;
+    for (what, p) in [("frame log", &a.frame_log), ("last frame", &a.last_frame)] {
+        if let Some(p) = p
+            .as_ref()
+            .filter(|p| !overwrite && p.symlink_metadata().is_ok())
+        {
+            anyhow::bail!(
+                "{what} {}: the file exists; remove it or choose another name (or pass --overwrite to replace it)",
+                p.display()
+            );
+        }
+    }
     let mut source = LiveSource::connect(opts)?;
     eprintln!(
         "attached to run {} (scene {:?}, {}D, {})",
@@ -581,7 +597,12 @@ fn live(a: LiveArgs) -> Result<i32> {
     );
     let mut log = match &a.frame_log {
         Some(p) => Some(FrameLog::new(std::io::BufWriter::new(
-            std::fs::File::create(p)
+            std::fs::OpenOptions::new()
+                .write(true)
+                .truncate(true)
+                .create(overwrite)
+                .create_new(!overwrite)
+                .open(p)
                 .with_context(|| format!("creating frame log {}", p.display()))?,
         ))),
         None => None,

@@ -41,8 +41,9 @@ pub struct RecordOptionArgs {
     /// Embed this scene file's text in the recording's metadata.
     #[arg(long, value_name = "FILE")]
     pub scene_file: Option<PathBuf>,
-    /// Replace the recording file if it exists (without it, an existing file
-    /// is refused, so that no earlier recording is lost).
+    /// Replace the recording file (and, with `live`, the --frame-log and
+    /// --last-frame files) if it exists; without it an existing file is
+    /// refused, so that nothing written earlier is lost.
     #[arg(long)]
     pub overwrite: bool,
 }

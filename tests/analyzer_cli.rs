@@ -171,6 +171,17 @@ fn bad_durations_are_errors_naming_the_option_not_panics() {
             "--report-every",
             1,
         ),
+        (vec!["bench-transport", "--timeout", "1e30"], "--timeout", 1),
+        (
+            vec!["bench-transport", "--pause-ms", "nan"],
+            "--pause-ms",
+            1,
+        ),
+        (
+            vec!["bench-transport", "--idle-seconds=-1"],
+            "--idle-seconds",
+            1,
+        ),
         (
             vec!["live", "--run-id", "no-such-run", "--report-every", "1e30"],
             "--report-every",

@@ -313,7 +313,7 @@ pub fn run(quick: bool) -> anyhow::Result<()> {
         );
     }
     eprintln!("targets: at least 2.0e7 grain records/s per core; cost under 2 % of the simulator's time per frame");
-    println!("{}", serde_json::to_string_pretty(&rows)?);
+    crate::cli::print_stdout(&format!("{}\n", serde_json::to_string_pretty(&rows)?))?;
     Ok(())
 }
 

@@ -95,6 +95,17 @@ fn plans(quick: bool) -> Vec<SizePlan> {
 
 /// Runs the transport benchmark and prints its table.
 pub fn transport(args: &TransportBenchArgs) -> anyhow::Result<()> {
+    for (option, secs) in [
+        ("--timeout", args.timeout),
+        ("--pause-ms", args.pause_ms * 1e-3),
+        ("--idle-seconds", args.idle_seconds),
+    ] {
+        if !(secs.is_finite() && secs >= 0.0) || Duration::try_from_secs_f64(secs).is_err() {
+            anyhow::bail!(
+                "{option}: must be a finite, non-negative and representable time (got {secs} s)"
+            );
+        }
+    }
     let timeout = Duration::from_secs_f64(args.timeout.max(1.0));
     if let Some(role) = &args.peer {
         return run_peer(role, args, timeout);

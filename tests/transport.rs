@@ -446,3 +446,56 @@ fn a_frame_over_the_contact_capacity_stops_the_run_with_the_capacity_to_use() {
         "{err}"
     );
 }
+
+/// Regression: a lossless simulator whose subscriber stalls (stopped here
+/// with SIGSTOP, as a SIGKILLed one with a full queue) ignored SIGINT while
+/// it waited for room: the wait ended only after `--send-timeout`, and then
+/// as a failure. Now the stop request ends the wait and the run stops as
+/// interrupted (exit 130, `stopped_early`), here with a send timeout of
+/// 600 s that the test's timeout would otherwise catch.
+#[test]
+fn ctrl_c_ends_a_lossless_run_waiting_for_a_stalled_subscriber() {
+    let dir = scratch("stalled");
+    let run = run_id("stalled");
+    let mut an = spawn_analyzer(&run, &dir, &[]);
+    std::thread::sleep(Duration::from_millis(300));
+    let mut sim = spawn_sim(
+        &small_scene(),
+        &run,
+        &dir,
+        &[
+            "--frames-every",
+            "1",
+            "--steps",
+            "100000000",
+            "--send-timeout",
+            "600",
+        ],
+    );
+    let log = dir.join(format!("{run}-frames.jsonl"));
+    wait_lines(&log, 20, T);
+    let signal = |sig: &str, pid: u32| {
+        let st = std::process::Command::new("kill")
+            .args([sig, &pid.to_string()])
+            .status()
+            .unwrap();
+        assert!(st.success(), "kill {sig} {pid}");
+    };
+    signal("-STOP", an.id());
+    // The analyzer's queue fills within a few frames; then every send waits.
+    std::thread::sleep(Duration::from_millis(1500));
+    signal("-INT", sim.id());
+    let err = dir.join(format!("{run}-sim.err"));
+    assert_eq!(
+        wait(&mut sim, "simulator waiting for a stalled subscriber", T),
+        130,
+        "{}",
+        text(&err)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&text(&dir.join(format!("{run}-summary.json")))).unwrap();
+    assert_eq!(summary["stopped_early"], true);
+    signal("-KILL", an.id());
+    signal("-CONT", an.id());
+    let _ = an.wait();
+}

@@ -95,9 +95,31 @@ fn transport(run: &RunId, what: &'static str, e: impl std::fmt::Debug) -> PortEr
     }
 }
 
+/// True once SIGINT or SIGTERM was received, where iceoryx2's signal
+/// handler replaces the default action (a publishing process, or one that
+/// installed it by a first call). Latched: iceoryx2 forgets a signal once it
+/// has been asked about it, and both the publisher's wait for a stalled
+/// subscriber and the simulator's step loop ask.
+pub fn termination_requested() -> bool {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    static REQUESTED: AtomicBool = AtomicBool::new(false);
+    if REQUESTED.load(Ordering::Relaxed) {
+        return true;
+    }
+    let now = iceoryx2_bb_posix::signal::SignalHandler::termination_requested();
+    if now {
+        REQUESTED.store(true, Ordering::Relaxed);
+    }
+    now
+}
+
+/// Waits for a lossless subscriber to make room, up to `timeout`; a
+/// termination request ends the wait at once (the send then fails and the
+/// caller, seeing [`termination_requested`], stops as interrupted instead
+/// of waiting out the timeout for a subscriber that may be dead).
 fn backpressure(timeout: Duration) -> impl Fn(&BackpressureInfo) -> BackpressureAction + Send {
     move |info: &BackpressureInfo| {
-        if info.elapsed_time < timeout {
+        if info.elapsed_time < timeout && !termination_requested() {
             // Sleep instead of spinning hot while a subscriber catches up.
             std::thread::sleep(Duration::from_micros(50));
             BackpressureAction::Retry

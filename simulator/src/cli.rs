@@ -311,7 +311,16 @@ impl<D: Dim> Observer<D> for Outputs {
     fn after_step(&mut self, s: &System<D>) -> std::result::Result<bool, String> {
         if let Some(p) = self.publisher.as_mut() {
             if s.step.is_multiple_of(p.frames_every()) {
-                p.publish_frame(s).map_err(|e| e.to_string())?;
+                if let Err(e) = p.publish_frame(s) {
+                    // A stop request ends a lossless send's wait for a
+                    // stalled subscriber: that is the interrupt, not a
+                    // failure (the frame is not delivered).
+                    if publish::termination_requested() {
+                        eprintln!("frame at step {} not delivered: {e}", s.step);
+                        return Ok(true);
+                    }
+                    return Err(e.to_string());
+                }
             }
         }
         // SIGINT/SIGTERM (the handler is installed for every run): stop at
@@ -396,8 +405,16 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
         };
         let marker = p.end_of_run(sys.step, sys.time, reason);
         publish_stats = Some(p.stats());
-        if result.is_ok() {
-            marker.with_context(|| format!("{}: publishing the end-of-run marker", scene.path))?;
+        match (&result, marker) {
+            // Interrupted while a subscriber stalls: it cannot take the
+            // marker either; the run's outputs are still closed whole.
+            (Ok(s), Err(e)) if s.stopped_early => {
+                eprintln!("{}: end-of-run marker not delivered: {e}", scene.path)
+            }
+            (Ok(_), r) => {
+                r.with_context(|| format!("{}: publishing the end-of-run marker", scene.path))?
+            }
+            (Err(_), _) => {}
         }
     }
     let s = result.with_context(|| format!("{}: run failed", scene.path))?;

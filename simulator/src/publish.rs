@@ -24,7 +24,6 @@ use grainflow_schemas::service::{default_contact_capacity, FrameServiceInfo};
 use grainflow_schemas::{
     ContactRecord, Delivery, FrameHeader, GrainRecord, RunId, ThermoRecord, SCHEMA_VERSION,
 };
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// Publishing options (`grainflow-sim run --publish ...`).
@@ -399,18 +398,11 @@ impl FramePublisher {
 
 /// True once SIGINT or SIGTERM was received (iceoryx2's signal handler,
 /// installed by [`install_termination_handler`] or by a publishing run's
-/// node, instead of the default that kills the process). Latched: iceoryx2
-/// forgets a signal once it has been asked about it.
+/// node, instead of the default that kills the process). Latched, and the
+/// same latch as the frame publisher's (a send waiting for a stalled
+/// subscriber gives up on it).
 pub fn termination_requested() -> bool {
-    static REQUESTED: AtomicBool = AtomicBool::new(false);
-    if REQUESTED.load(Ordering::Relaxed) {
-        return true;
-    }
-    let now = iceoryx2_bb_posix::signal::SignalHandler::termination_requested();
-    if now {
-        REQUESTED.store(true, Ordering::Relaxed);
-    }
-    now
+    grainflow_schemas::publisher::termination_requested()
 }
 
 /// Replaces the default action of SIGINT and SIGTERM (killing the process)

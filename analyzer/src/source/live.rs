@@ -92,9 +92,11 @@ pub struct LiveSource {
 }
 
 /// True once SIGINT or SIGTERM was received (iceoryx2's handler is installed
-/// by the node).
+/// by the node). Latched, with the same latch as a republisher's wait for a
+/// stalled subscriber ([`grainflow_schemas::publisher::termination_requested`]),
+/// so that neither consumes the other's signal.
 pub fn termination_requested() -> bool {
-    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+    grainflow_schemas::publisher::termination_requested()
 }
 
 fn pick_run(opts: &LiveOptions, cfg: &iceoryx2::config::Config) -> anyhow::Result<Option<RunId>> {

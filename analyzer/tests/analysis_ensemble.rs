@@ -166,6 +166,8 @@ struct Differences {
     flux_contact: f64,
     contact_stress: f64,
     dissipation: f64,
+    packing_fraction: f64,
+    grain_density: f64,
 }
 
 fn max_norm_rel(a: &[f64], b: &[f64]) -> f64 {
@@ -201,6 +203,11 @@ fn compare(stream: &[Primary], reference: &[Primary]) -> Differences {
             assert!(tr > 0.0);
             d.temperature = d.temperature.max((ts - tr).abs() / tr);
         }
+        assert_eq!(s.grain_density.is_some(), r.grain_density.is_some());
+        if let (Some(rs), Some(rr)) = (s.grain_density, r.grain_density) {
+            assert!(rr > 0.0);
+            d.grain_density = d.grain_density.max((rs - rr).abs() / rr);
+        }
     }
     d.kinetic_stress = max_norm_rel(
         &collect(stream, &|p| p.kinetic_stress.to_vec()),
@@ -221,6 +228,10 @@ fn compare(stream: &[Primary], reference: &[Primary]) -> Differences {
     d.dissipation = max_norm_rel(
         &collect(stream, &|p| vec![p.dissipation]),
         &collect(reference, &|p| vec![p.dissipation]),
+    );
+    d.packing_fraction = max_norm_rel(
+        &collect(stream, &|p| vec![p.packing_fraction]),
+        &collect(reference, &|p| vec![p.packing_fraction]),
     );
     d
 }
@@ -277,6 +288,8 @@ fn check(d: &Differences, what: &str) {
         ("flux_contact", d.flux_contact),
         ("contact_stress", d.contact_stress),
         ("dissipation", d.dissipation),
+        ("packing_fraction", d.packing_fraction),
+        ("grain_density", d.grain_density),
     ] {
         assert!(
             x <= tol,

@@ -492,8 +492,13 @@ impl PlaneTable {
 
     #[inline(always)]
     fn start(&self, k: usize, b0: i64) -> usize {
+        // Checked in every build: a column past a row's end would read the
+        // next plane's row instead of failing.
         let col = b0 + self.below as i64;
-        debug_assert!(col >= 0 && col as usize + WEIGHT_LANES <= self.stride);
+        assert!(
+            col >= 0 && col as usize + WEIGHT_LANES <= self.stride,
+            "bin {b0} outside the plane table"
+        );
         k * self.stride + col as usize
     }
 

@@ -6,6 +6,7 @@
 mod common;
 
 use common::procs::{bin, run_id, scratch};
+use common::recordings::filtered;
 use grainflow_analyzer::record::{self, McapRecorder, RecordOptions};
 use grainflow_analyzer::source::{Consumer, End, Frame, RunInfo, SourceStats};
 use grainflow_schemas::records::{self as rec, run_id_bytes};
@@ -101,42 +102,6 @@ fn recording(path: &Path, frames: u64) {
         },
     )
     .unwrap();
-}
-
-/// Copies the recording `src` into `dst` without the messages of `topic`
-/// whose position among that topic's messages is odd (metadata kept: run
-/// record first, end record last).
-fn drop_every_second(src: &Path, dst: &Path, topic: &str) {
-    let bytes = std::fs::read(src).unwrap();
-    let mut w =
-        mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(dst).unwrap())).unwrap();
-    let mut metadata = Vec::new();
-    for r in mcap::read::LinearReader::new(&bytes).unwrap() {
-        if let mcap::records::Record::Metadata(m) = r.unwrap() {
-            metadata.push(m);
-        }
-    }
-    let (end, run): (Vec<_>, Vec<_>) = metadata
-        .into_iter()
-        .partition(|m| m.name == record::META_END);
-    for m in &run {
-        w.write_metadata(m).unwrap();
-    }
-    let mut k = 0;
-    for m in mcap::MessageStream::new(&bytes).unwrap() {
-        let m = m.unwrap();
-        if m.channel.topic == topic {
-            k += 1;
-            if k % 2 == 0 {
-                continue;
-            }
-        }
-        w.write(&m).unwrap();
-    }
-    for m in &end {
-        w.write_metadata(m).unwrap();
-    }
-    w.finish().unwrap();
 }
 
 /// Regression: `Duration::from_secs_f64` on unchecked values panicked
@@ -299,7 +264,10 @@ fn replay_of_an_incomplete_recording_warns_and_exits_5() {
     assert_eq!(st, Some(0), "{err}");
     assert!(!err.contains("warning"), "{err}");
     let half = dir.join("half.mcap");
-    drop_every_second(&full, &half, record::topics::CONTACTS);
+    // Every second contacts message dropped (odd positions).
+    filtered(&full, &half, |t, k| {
+        t != record::topics::CONTACTS || k % 2 == 0
+    });
     let h = half.to_str().unwrap();
     let (st, _, err) = run(analyze(&["replay", "--quiet", h]));
     assert_eq!(st, Some(record::EXIT_TRUNCATED), "{err}");

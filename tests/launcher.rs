@@ -160,11 +160,7 @@ fn ctrl_c_finalises_both_processes() {
         .spawn()
         .unwrap();
     wait_lines(&dir.join("thermo.jsonl"), 300, T);
-    let st = Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(st.success());
+    kill("-INT", &child.id().to_string());
     let code = wait(&mut child, "launcher after Ctrl-C", T);
     assert_eq!(code, 130, "{}", text(&dir.join("analyzer.log")));
     let summary = json(&dir.join("summary.json"));
@@ -279,14 +275,6 @@ fn child_running(launcher: u32, what: &str) -> u32 {
         assert!(t0.elapsed() < T, "no {what:?} child of the launcher");
         std::thread::sleep(Duration::from_millis(5));
     }
-}
-
-fn kill(sig: &str, pid: &str) {
-    let st = Command::new("kill")
-        .args([sig, "--", pid])
-        .status()
-        .unwrap();
-    assert!(st.success(), "kill {sig} {pid}");
 }
 
 /// A launch file in `dir` for the small scene with `extra` appended.

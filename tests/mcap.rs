@@ -5,6 +5,9 @@
 //! incomplete frames are reported, a foreign MCAP file is not taken for a
 //! grainflow recording.
 
+mod common;
+
+use common::recordings::filtered;
 use grainflow_analyzer::record::{self, McapRecorder, RecordOptions, ReplaySource};
 use grainflow_analyzer::source::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats};
 use grainflow_schemas::records::{self, run_id_bytes};
@@ -689,41 +692,6 @@ fn a_failed_write_keeps_its_cause_for_every_later_call() {
         closing.contains(&first),
         "the first error is lost: {closing}"
     );
-}
-
-/// Rewrites the recording `src` into `dst` keeping the messages `keep`
-/// accepts (by topic and position among that topic's messages), the run
-/// metadata first and the end metadata last, as the recorder writes them.
-fn filtered(src: &Path, dst: &Path, keep: impl Fn(&str, usize) -> bool) {
-    let bytes = std::fs::read(src).unwrap();
-    let mut w =
-        mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(dst).unwrap())).unwrap();
-    let mut metadata = Vec::new();
-    for r in mcap::read::LinearReader::new(&bytes).unwrap() {
-        if let mcap::records::Record::Metadata(m) = r.unwrap() {
-            metadata.push(m);
-        }
-    }
-    let (end, run): (Vec<_>, Vec<_>) = metadata
-        .into_iter()
-        .partition(|m| m.name == record::META_END);
-    for m in &run {
-        w.write_metadata(m).unwrap();
-    }
-    let mut seen: std::collections::HashMap<String, usize> = Default::default();
-    for m in mcap::MessageStream::new(&bytes).unwrap() {
-        let m = m.unwrap();
-        let n = seen.entry(m.channel.topic.clone()).or_default();
-        let k = *n;
-        *n += 1;
-        if keep(&m.channel.topic, k) {
-            w.write(&m).unwrap();
-        }
-    }
-    for m in &end {
-        w.write_metadata(m).unwrap();
-    }
-    w.finish().unwrap();
 }
 
 /// Regression: a finalised recording with frames missing a message replayed

@@ -183,11 +183,7 @@ fn subscriber_joining_midway_gets_the_rest_and_ctrl_c_ends_the_run() {
     wait_lines(&log, 200, T);
     // Ctrl-C: the simulator finishes its step, publishes the end-of-run
     // marker, writes its summary and exits with 130.
-    let st = std::process::Command::new("kill")
-        .args(["-INT", &sim.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(st.success());
+    kill("-INT", &sim.id().to_string());
     assert_eq!(wait(&mut sim, "simulator", T), 130, "{}", text(&err));
     assert_eq!(
         wait(&mut an, "analyzer", T),
@@ -291,11 +287,7 @@ fn killed_simulator_is_noticed_and_the_next_run_starts_clean() {
     );
     let log = dir.join(format!("{run}-frames.jsonl"));
     wait_lines(&log, 6, T);
-    let st = std::process::Command::new("kill")
-        .args(["-KILL", &sim.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(st.success());
+    kill("-KILL", &sim.id().to_string());
     let _ = sim.wait();
     let t_kill = std::time::Instant::now();
     let code = wait(&mut an, "analyzer after SIGKILL", Duration::from_secs(30));
@@ -474,17 +466,10 @@ fn ctrl_c_ends_a_lossless_run_waiting_for_a_stalled_subscriber() {
     );
     let log = dir.join(format!("{run}-frames.jsonl"));
     wait_lines(&log, 20, T);
-    let signal = |sig: &str, pid: u32| {
-        let st = std::process::Command::new("kill")
-            .args([sig, &pid.to_string()])
-            .status()
-            .unwrap();
-        assert!(st.success(), "kill {sig} {pid}");
-    };
-    signal("-STOP", an.id());
+    kill("-STOP", &an.id().to_string());
     // The analyzer's queue fills within a few frames; then every send waits.
     std::thread::sleep(Duration::from_millis(1500));
-    signal("-INT", sim.id());
+    kill("-INT", &sim.id().to_string());
     let err = dir.join(format!("{run}-sim.err"));
     assert_eq!(
         wait(&mut sim, "simulator waiting for a stalled subscriber", T),
@@ -495,7 +480,7 @@ fn ctrl_c_ends_a_lossless_run_waiting_for_a_stalled_subscriber() {
     let summary: serde_json::Value =
         serde_json::from_str(&text(&dir.join(format!("{run}-summary.json")))).unwrap();
     assert_eq!(summary["stopped_early"], true);
-    signal("-KILL", an.id());
-    signal("-CONT", an.id());
+    kill("-KILL", &an.id().to_string());
+    kill("-CONT", &an.id().to_string());
     let _ = an.wait();
 }

@@ -2,6 +2,7 @@
 #![allow(dead_code)]
 
 pub mod procs;
+pub mod recordings;
 
 use grainflow_sim::material::{DampingConvention, Material};
 use grainflow_sim::math::{Dim, Vect};

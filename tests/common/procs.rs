@@ -147,3 +147,13 @@ pub fn wait_lines(p: &Path, n: usize, timeout: Duration) {
         std::thread::sleep(Duration::from_millis(20));
     }
 }
+
+/// Sends `sig` (e.g. `-INT`) to `pid` (a negative one: a process group)
+/// with kill(1); the test fails if kill does.
+pub fn kill(sig: &str, pid: &str) {
+    let st = Command::new("kill")
+        .args([sig, "--", pid])
+        .status()
+        .unwrap();
+    assert!(st.success(), "kill {sig} {pid}");
+}

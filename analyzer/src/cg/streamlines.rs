@@ -43,7 +43,7 @@ use grainflow_schemas::records::kind;
 pub const PLANES_PER_BIN: usize = 11;
 /// Plane spacing in units of `d̄`.
 pub const PLANE_SPACING: f64 = 0.2;
-/// Bins whose weights [`Grid::window_weights`] computes together (one
+/// Bins whose weights [`Grid::window_weights_with_mass`] computes together (one
 /// AVX-512 vector of doubles).
 pub const WEIGHT_LANES: usize = 8;
 /// Default bin spacing in units of `d̄`.
@@ -256,62 +256,6 @@ impl Grid {
         }
     }
 
-    /// The bin weights `W_gb` of a grain of radius `r` at height `y` for the
-    /// `out.len()` consecutive bins from `first` (which may lie outside the
-    /// grid: such bins are virtual, with centres continuing the grid's); 0
-    /// for a bin whose planes miss the grain. `DIM` is the grid's
-    /// dimension, fixed at compile time.
-    ///
-    /// The bins are taken [`WEIGHT_LANES`] at a time and each weight is the
-    /// 11-plane sum `Σ_k w_k S_g(y_b + k h)` with the slice size written
-    /// branch-free (`max(r² − d², 0)`, times `π` in 3D, `2√·` in 2D), so the
-    /// compiler evaluates all lanes of a window in one vector (eight bins in
-    /// one AVX-512 register). The same code, in the same order, runs in
-    /// every instruction-set build.
-    #[inline(always)]
-    pub fn window_weights<const DIM: u32>(&self, first: i64, y: f64, r: f64, out: &mut [f64]) {
-        debug_assert_eq!(DIM, self.dim);
-        let r2 = r * r;
-        for (k, lanes) in out.chunks_mut(WEIGHT_LANES).enumerate() {
-            let acc = self.weight_lanes::<DIM>((first + (k * WEIGHT_LANES) as i64) as f64, y, r2);
-            lanes.copy_from_slice(&acc[..lanes.len()]);
-        }
-    }
-
-    /// The weights of the [`WEIGHT_LANES`] bins `first, first + 1, …`
-    /// (bin indices as `f64`) of a grain of radius² `r2` at `y`: the 11-plane
-    /// sums, lane by lane, in dimension `DIM`.
-    #[inline(always)]
-    fn weight_lanes<const DIM: u32>(&self, first: f64, y: f64, r2: f64) -> [f64; WEIGHT_LANES] {
-        let h = self.plane_spacing;
-        let mut c = [0.0; WEIGHT_LANES];
-        for (q, cq) in c.iter_mut().enumerate() {
-            *cq = self.y_first + (first + q as f64) * self.bin_spacing - y;
-        }
-        let mut acc = [0.0; WEIGHT_LANES];
-        if DIM == 3 {
-            for (i, &wk) in self.weights.iter().enumerate() {
-                let off = (i as f64 - 5.0) * h;
-                for (a, &cq) in acc.iter_mut().zip(&c) {
-                    let d = cq + off;
-                    *a += wk * (r2 - d * d).max(0.0);
-                }
-            }
-            for a in acc.iter_mut() {
-                *a *= std::f64::consts::PI;
-            }
-        } else {
-            for (i, &wk) in self.weights.iter().enumerate() {
-                let off = (i as f64 - 5.0) * h;
-                for (a, &cq) in acc.iter_mut().zip(&c) {
-                    let d = cq + off;
-                    *a += wk * (2.0 * (r2 - d * d).max(0.0).sqrt());
-                }
-            }
-        }
-        acc
-    }
-
     /// The reduced slice size `s̃ = S_g/π` (3D) or `S_g/2` (2D) of a grain
     /// with radius² `r2` and a plane at distance `d` (0 when it misses):
     /// the per-mass weights are ratios of slice sizes, in which the factor
@@ -355,10 +299,20 @@ impl Grid {
         }
     }
 
-    /// [`Grid::window_weights`] (into `out`, the same values to the bit)
-    /// and, into `out_mass`, the grain's per-mass weights
+    /// The bin weights of a grain of radius `r` at height `y` for the
+    /// `out.len()` consecutive bins from `first` (which may lie outside the
+    /// grid: such bins are virtual, with centres continuing the grid's; 0 for
+    /// a bin whose planes miss the grain): into `out` the per-volume weights
+    /// `W_gb = Σ_k w_k S_g(y_b + k h)`, into `out_mass` the per-mass weights
     /// `W̃_gb = Σ_k c_bk s̃_g(y_b + k h)` with the frame's plane
-    /// coefficients `c_bk` ([`PlaneTable::set_coefficients`]).
+    /// coefficients `c_bk` ([`PlaneTable::set_coefficients`]). `DIM` is the
+    /// grid's dimension, fixed at compile time.
+    ///
+    /// The bins are taken [`WEIGHT_LANES`] at a time with the slice size
+    /// written branch-free (`max(r² − d², 0)`, times `π` in 3D, `2√·` in
+    /// 2D), so the compiler evaluates all lanes of a window in one vector
+    /// (eight bins in one AVX-512 register). The same code, in the same
+    /// order, runs in every instruction-set build.
     #[inline(always)]
     pub fn window_weights_with_mass<const DIM: u32>(
         &self,
@@ -390,7 +344,6 @@ impl Grid {
                 for q in 0..WEIGHT_LANES {
                     let d = c[q] + off;
                     let s = Self::reduced_slice::<DIM>(r2, d);
-                    // The same operations as `weight_lanes`.
                     if DIM == 3 {
                         acc[q] += wk * s;
                     } else {
@@ -410,7 +363,7 @@ impl Grid {
     }
 
     /// The direct 11-plane sum of one bin weight (the reference of
-    /// [`Grid::window_weights`]).
+    /// [`Grid::window_weights_with_mass`]).
     pub fn bin_weight_direct(&self, b: usize, y: f64, r: f64) -> f64 {
         let yb = self.bin_centre(b);
         let mut w = 0.0;
@@ -579,13 +532,17 @@ mod tests {
         assert!((u[0] - 3.6).abs() < 1e-12, "{u:?}");
     }
 
-    /// Every bin's weight by [`Grid::window_weights`] over the whole grid.
+    /// Every bin's per-volume weight by [`Grid::window_weights_with_mass`]
+    /// over the whole grid (the per-mass weights, from zero coefficients,
+    /// are not looked at).
     fn all_weights(g: &Grid, y: f64, r: f64) -> Vec<f64> {
+        let coefficients = PlaneTable::new(g.n_bins, 0, 0);
         let mut out = vec![0.0; g.n_bins];
+        let mut mass = vec![0.0; g.n_bins];
         if g.dim == 3 {
-            g.window_weights::<3>(0, y, r, &mut out);
+            g.window_weights_with_mass::<3>(0, y, r, &coefficients, &mut out, &mut mass);
         } else {
-            g.window_weights::<2>(0, y, r, &mut out);
+            g.window_weights_with_mass::<2>(0, y, r, &coefficients, &mut out, &mut mass);
         }
         out
     }

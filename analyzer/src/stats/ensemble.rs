@@ -1119,7 +1119,7 @@ fn unit_moments(u: &mut [f64; STRIDE], v: [f64; 3], t: f64, rho: f64, sigma: &[f
 }
 
 /// Every bin's weight by the direct 11-plane sum (the reference's own
-/// route, independent of [`Grid::window_weights`]).
+/// route, independent of [`Grid::window_weights_with_mass`]).
 fn direct_weights(grid: &Grid, y: f64, r: f64, out: &mut Vec<(u32, f64)>) {
     out.clear();
     for b in 0..grid.n_bins {

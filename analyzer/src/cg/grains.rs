@@ -17,6 +17,7 @@
 use crate::source::Frame;
 use crate::stats::isa::Isa;
 use grainflow_schemas::records::kind;
+use grainflow_schemas::GrainRecord;
 
 /// Per-grain force moment `Σ F⊗ℓ` (the contact stress times `V_g`) and
 /// dissipation of one frame, indexed like the frame's grain records. Buffers are reused from frame to frame.
@@ -121,15 +122,26 @@ impl GrainTerms {
         // order, so it is kept while every record has the id it had when
         // the map was built.
         self.free.clear();
+        self.free.resize(n, 0);
         let mut identity = true;
-        let mut same_ids = self.ids.len() == n;
         let mut max_id = 0;
-        for (k, g) in frame.grains.iter().enumerate() {
+        let mut visit = |k: usize, g: &GrainRecord, free: &mut u8| {
             identity &= g.id as usize == k;
-            same_ids &= self.ids.get(k) == Some(&g.id);
             max_id = max_id.max(g.id);
-            self.free.push(u8::from(g.kind == kind::FREE));
-        }
+            *free = u8::from(g.kind == kind::FREE);
+        };
+        let records = frame.grains.iter().zip(self.free.iter_mut()).enumerate();
+        let same_ids = if self.ids.len() == n {
+            let mut same = true;
+            for ((k, (g, free)), &old) in records.zip(&self.ids) {
+                visit(k, g, free);
+                same &= old == g.id;
+            }
+            same
+        } else {
+            records.for_each(|(k, (g, free))| visit(k, g, free));
+            false
+        };
         if identity {
             self.ids.clear();
             self.index.clear();

@@ -449,8 +449,8 @@ impl PlaneTable {
         // next plane's row instead of failing.
         let col = b0 + self.below as i64;
         assert!(
-            col >= 0 && col as usize + WEIGHT_LANES <= self.stride,
-            "bin {b0} outside the plane table"
+            k < PLANES_PER_BIN && col >= 0 && col as usize + WEIGHT_LANES <= self.stride,
+            "plane {k} of bin {b0} outside the plane table"
         );
         k * self.stride + col as usize
     }
@@ -459,18 +459,29 @@ impl PlaneTable {
     #[inline(always)]
     pub fn lanes(&self, k: usize, b0: i64) -> &[f64; WEIGHT_LANES] {
         let i = self.start(k, b0);
-        self.values[i..i + WEIGHT_LANES]
-            .try_into()
-            .expect("WEIGHT_LANES values")
+        #[allow(unsafe_code)]
+        // SAFETY: `start` checked `k < PLANES_PER_BIN` and that the lanes
+        // end inside row `k`, and `values` holds exactly
+        // `PLANES_PER_BIN · stride` values (set in `new`, never resized), so
+        // `i + WEIGHT_LANES ≤ (k + 1) · stride ≤ values.len()`.
+        unsafe {
+            &*self.values.as_ptr().add(i).cast::<[f64; WEIGHT_LANES]>()
+        }
     }
 
     /// [`PlaneTable::lanes`], mutable.
     #[inline(always)]
     pub fn lanes_mut(&mut self, k: usize, b0: i64) -> &mut [f64; WEIGHT_LANES] {
         let i = self.start(k, b0);
-        (&mut self.values[i..i + WEIGHT_LANES])
-            .try_into()
-            .expect("WEIGHT_LANES values")
+        #[allow(unsafe_code)]
+        // SAFETY: as in `lanes`; the borrow of `self` is exclusive.
+        unsafe {
+            &mut *self
+                .values
+                .as_mut_ptr()
+                .add(i)
+                .cast::<[f64; WEIGHT_LANES]>()
+        }
     }
 
     /// The value of plane `k` of bin `b` (`b` may be virtual).

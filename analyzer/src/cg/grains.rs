@@ -17,7 +17,6 @@
 use crate::source::Frame;
 use crate::stats::isa::Isa;
 use grainflow_schemas::records::kind;
-use grainflow_schemas::GrainRecord;
 
 /// Per-grain force moment `Σ F⊗ℓ` (the contact stress times `V_g`) and
 /// dissipation of one frame, indexed like the frame's grain records. Buffers are reused from frame to frame.
@@ -25,8 +24,9 @@ use grainflow_schemas::GrainRecord;
 pub struct GrainTerms {
     /// Instruction set of the contact loop (`None`: the process default).
     pub isa: Option<Isa>,
-    /// Id → record map (`u32::MAX`: no such grain), built for records with
-    /// the ids `ids`; both empty while the ids are the record indices.
+    /// Id → slot map: the record index, with [`FREE_SLOT`] set for a free
+    /// grain ([`NO_GRAIN`]: no such grain), built for the records with the
+    /// ids `ids` and free flags `free`.
     index: Vec<u32>,
     ids: Vec<u32>,
     free: Vec<u8>,
@@ -78,6 +78,11 @@ crate::stats::isa::dispatched! {
     }
 }
 
+/// The id map's entry of an id with no grain record.
+const NO_GRAIN: u32 = u32::MAX;
+/// The id map's flag of a free grain (the other bits: its record index).
+const FREE_SLOT: u32 = 1 << 31;
+
 /// How many contact records ahead the contact loop prefetches.
 const PREFETCH_AHEAD: usize = 8;
 
@@ -112,60 +117,37 @@ impl GrainTerms {
         self.dissipation.clear();
         self.dissipation.resize(n, 0.0);
         self.unknown_contacts = 0;
-        // When the grain ids are the record indices the id → record map is
-        // the identity. The simulator's are not: it orders its records by
-        // position once and keeps the packing's ids.
-        // Per record: 1 if free, else 0 (plates get nothing); a compact
-        // array, so the contact loop does not touch the grain records. One
-        // pass over the records for both.
-        // The map depends on the ids alone and the simulator's never change
-        // order, so it is kept while every record has the id it had when
-        // the map was built.
-        self.free.clear();
-        self.free.resize(n, 0);
-        let mut identity = true;
-        let mut max_id = 0;
-        let mut visit = |k: usize, g: &GrainRecord, free: &mut u8| {
-            identity &= g.id as usize == k;
-            max_id = max_id.max(g.id);
-            *free = u8::from(g.kind == kind::FREE);
-        };
-        let records = frame.grains.iter().zip(self.free.iter_mut()).enumerate();
-        let same_ids = if self.ids.len() == n {
-            let mut same = true;
-            for ((k, (g, free)), &old) in records.zip(&self.ids) {
-                visit(k, g, free);
-                same &= old == g.id;
-            }
-            same
-        } else {
-            records.for_each(|(k, (g, free))| visit(k, g, free));
-            false
-        };
-        if identity {
-            self.ids.clear();
-            self.index.clear();
-        } else if !same_ids {
+        // The id → slot map (record index and free flag in one word, so a
+        // contact's grain costs one scattered read). It depends on the ids
+        // and kinds alone, and the simulator's never change order (it orders
+        // its records by position once and keeps the packing's ids), so it
+        // is kept while every record has the id and the kind it had when the
+        // map was built: one pass over the records checks that.
+        assert!(n < NO_GRAIN as usize, "{n} grain records: more than the id map holds");
+        let same = self.ids.len() == n
+            && frame
+                .grains
+                .iter()
+                .zip(&self.ids)
+                .zip(&self.free)
+                .fold(true, |same, ((g, &id), &free)| {
+                    same & (g.id == id) & (u8::from(g.kind == kind::FREE) == free)
+                });
+        if !same {
             self.ids.clear();
             self.ids.extend(frame.grains.iter().map(|g| g.id));
+            self.free.clear();
+            self.free
+                .extend(frame.grains.iter().map(|g| u8::from(g.kind == kind::FREE)));
+            let max_id = self.ids.iter().copied().max().unwrap_or(0);
             self.index.clear();
-            self.index.resize(max_id as usize + 1, u32::MAX);
-            for (k, g) in frame.grains.iter().enumerate() {
-                self.index[g.id as usize] = k as u32;
+            self.index.resize(max_id as usize + 1, NO_GRAIN);
+            for (k, (&id, &free)) in self.ids.iter().zip(&self.free).enumerate() {
+                self.index[id as usize] = k as u32 | if free != 0 { FREE_SLOT } else { 0 };
             }
         }
         let index = &self.index;
-        let lookup = |id: u32| -> Option<usize> {
-            if identity {
-                ((id as usize) < n).then_some(id as usize)
-            } else {
-                index
-                    .get(id as usize)
-                    .copied()
-                    .filter(|&k| k != u32::MAX)
-                    .map(|k| k as usize)
-            }
-        };
+        let lookup = |id: u32| index.get(id as usize).copied().filter(|&s| s != NO_GRAIN);
         for (k, c) in frame.contacts.iter().enumerate() {
             // The records stream from memory faster than the hardware
             // prefetcher fetches them ahead: ask for both cache lines of
@@ -177,8 +159,8 @@ impl GrainTerms {
                 self.unknown_contacts += 1;
                 continue;
             };
-            let free_a = self.free[a] != 0;
-            let free_b = self.free[b] != 0;
+            let (free_a, free_b) = (a & FREE_SLOT != 0, b & FREE_SLOT != 0);
+            let (a, b) = ((a & !FREE_SLOT) as usize, (b & !FREE_SLOT) as usize);
             let share = if free_a && free_b { 0.5 } else { 1.0 };
             // Both outer products first, then the two updates: no aliasing
             // between the reads and the writes, so each is one vector pass.

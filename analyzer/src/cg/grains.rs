@@ -123,16 +123,17 @@ impl GrainTerms {
         // its records by position once and keeps the packing's ids), so it
         // is kept while every record has the id and the kind it had when the
         // map was built: one pass over the records checks that.
-        assert!(n < NO_GRAIN as usize, "{n} grain records: more than the id map holds");
+        assert!(
+            n < NO_GRAIN as usize,
+            "{n} grain records: more than the id map holds"
+        );
         let same = self.ids.len() == n
-            && frame
-                .grains
-                .iter()
-                .zip(&self.ids)
-                .zip(&self.free)
-                .fold(true, |same, ((g, &id), &free)| {
+            && frame.grains.iter().zip(&self.ids).zip(&self.free).fold(
+                true,
+                |same, ((g, &id), &free)| {
                     same & (g.id == id) & (u8::from(g.kind == kind::FREE) == free)
-                });
+                },
+            );
         if !same {
             self.ids.clear();
             self.ids.extend(frame.grains.iter().map(|g| g.id));

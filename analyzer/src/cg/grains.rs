@@ -17,6 +17,7 @@
 use crate::source::Frame;
 use crate::stats::isa::Isa;
 use grainflow_schemas::records::kind;
+use grainflow_schemas::GrainRecord;
 
 /// Per-grain force moment `Σ F⊗ℓ` (the contact stress times `V_g`) and
 /// dissipation of one frame, indexed like the frame's grain records. Buffers are reused from frame to frame.
@@ -68,13 +69,33 @@ impl GrainTerms {
 
     /// Computes the terms of `frame`.
     pub fn compute(&mut self, frame: &Frame<'_>) {
-        compute_isa(self.isa(), self, frame);
+        compute_isa(self.isa(), self, frame, None);
+    }
+
+    /// [`GrainTerms::compute`], given whether the id map fits the frame's
+    /// records: `map_len() == n` and [`GrainTerms::map_fits`] for every
+    /// record, checked by the caller's own pass over the records.
+    pub fn compute_with_map_check(&mut self, frame: &Frame<'_>, map_fits: bool) {
+        compute_isa(self.isa(), self, frame, Some(map_fits));
+    }
+
+    /// How many records the id map was built for.
+    pub fn map_len(&self) -> usize {
+        self.ids.len()
+    }
+
+    /// Whether record `k` has the id and the kind (free or not) that the id
+    /// map was built for.
+    #[inline(always)]
+    pub fn map_fits(&self, k: usize, g: &GrainRecord) -> bool {
+        (self.ids.get(k) == Some(&g.id))
+            & (self.free.get(k) == Some(&u8::from(g.kind == kind::FREE)))
     }
 }
 
 crate::stats::isa::dispatched! {
-    fn compute / compute_isa(terms: &mut GrainTerms, frame: &Frame<'_>) -> () {
-        terms.compute_impl(frame);
+    fn compute / compute_isa(terms: &mut GrainTerms, frame: &Frame<'_>, map_fits: Option<bool>) -> () {
+        terms.compute_impl(frame, map_fits);
     }
 }
 
@@ -110,7 +131,7 @@ fn prefetch<T>(record: &T) {
 
 impl GrainTerms {
     #[inline(always)]
-    fn compute_impl(&mut self, frame: &Frame<'_>) {
+    fn compute_impl(&mut self, frame: &Frame<'_>, map_fits: Option<bool>) {
         let n = frame.grains.len();
         self.force_moment.clear();
         self.force_moment.resize(n, [0.0; 9]);
@@ -122,18 +143,20 @@ impl GrainTerms {
         // and kinds alone, and the simulator's never change order (it orders
         // its records by position once and keeps the packing's ids), so it
         // is kept while every record has the id and the kind it had when the
-        // map was built: one pass over the records checks that.
+        // map was built: one pass over the records checks that (the
+        // caller's own pass, when it gives `map_fits`).
         assert!(
             n < NO_GRAIN as usize,
             "{n} grain records: more than the id map holds"
         );
-        let same = self.ids.len() == n
-            && frame.grains.iter().zip(&self.ids).zip(&self.free).fold(
-                true,
-                |same, ((g, &id), &free)| {
-                    same & (g.id == id) & (u8::from(g.kind == kind::FREE) == free)
-                },
-            );
+        let same = map_fits.unwrap_or_else(|| {
+            self.ids.len() == n
+                && frame
+                    .grains
+                    .iter()
+                    .enumerate()
+                    .fold(true, |same, (k, g)| same & self.map_fits(k, g))
+        });
         if !same {
             self.ids.clear();
             self.ids.extend(frame.grains.iter().map(|g| g.id));
@@ -252,37 +275,68 @@ mod tests {
 
     #[test]
     fn the_id_map_kept_from_frame_to_frame_follows_the_records() {
-        // A GrainTerms reused over frames whose ids stay or change
-        // (shuffled twice, two records swapped, one id replaced twice, the
-        // identity, the shuffle again, reversed) gives every frame the terms
-        // of a fresh one, with the same count of contacts naming an id not
-        // in the frame.
+        // A GrainTerms reused over frames whose ids or kinds stay or change
+        // (shuffled twice, two records swapped, one id replaced twice, other
+        // records made plate grains, the identity, the shuffle again,
+        // reversed) gives every frame the terms of a fresh one, with the
+        // same count of contacts naming an id not in the frame; so does one
+        // given the map check by its caller (`map_len`, `map_fits`), as the
+        // ensemble's pre-pass does.
         let mut rng = Rng::new(5);
         let n = 60;
         let shuffled: Vec<u32> = (0..n as u32).map(|k| (k * 37 + 11) % n as u32).collect();
         let mut ids = shuffled.clone();
         let mut reused = GrainTerms::new();
-        let mut frames = vec![ids.clone(), ids.clone()];
+        let mut checked = GrainTerms::new();
+        let mut frames = vec![(ids.clone(), 3), (ids.clone(), 3)];
         ids.swap(4, 40);
-        frames.push(ids.clone());
+        frames.push((ids.clone(), 3));
         ids[9] = 1000;
-        frames.push(ids.clone());
-        frames.push(ids.clone());
-        frames.push((0..n as u32).collect());
-        frames.push(shuffled);
-        frames.push((0..n as u32).rev().collect());
-        for (f, ids) in frames.iter().enumerate() {
-            let g = grains(ids);
+        frames.push((ids.clone(), 3));
+        frames.push((ids.clone(), 3));
+        frames.push((ids.clone(), 5));
+        frames.push(((0..n as u32).collect(), 5));
+        frames.push((shuffled, 3));
+        frames.push(((0..n as u32).rev().collect(), 3));
+        for (f, (ids, plates)) in frames.iter().enumerate() {
+            let g: Vec<GrainRecord> = grains(ids)
+                .into_iter()
+                .enumerate()
+                .map(|(k, g)| GrainRecord {
+                    kind: if k % 7 == *plates {
+                        kind::BOTTOM_PLATE
+                    } else {
+                        kind::FREE
+                    },
+                    ..g
+                })
+                .collect();
             // Contacts name the previous frame's ids where there was one,
             // so a changed id makes unknown contacts.
-            let named = if f > 0 { &frames[f - 1] } else { ids };
+            let named = if f > 0 { &frames[f - 1].0 } else { ids };
             let c = contacts(named, &mut rng);
             let fresh = both(&mut reused, &g, &c);
-            assert_eq!(reused.force_moment, fresh.force_moment, "frame {f}");
-            assert_eq!(reused.dissipation, fresh.dissipation, "frame {f}");
-            assert_eq!(reused.unknown_contacts, fresh.unknown_contacts, "frame {f}");
+            let header = FrameHeader::default();
+            let frame = Frame {
+                header: &header,
+                grains: &g,
+                contacts: &c,
+            };
+            let fits = checked.map_len() == g.len()
+                && g.iter().enumerate().all(|(k, r)| checked.map_fits(k, r));
+            checked.compute_with_map_check(&frame, fits);
+            for t in [&reused, &checked] {
+                assert_eq!(t.force_moment, fresh.force_moment, "frame {f}");
+                assert_eq!(t.dissipation, fresh.dissipation, "frame {f}");
+                assert_eq!(t.unknown_contacts, fresh.unknown_contacts, "frame {f}");
+            }
             if f == 3 {
                 assert!(fresh.unknown_contacts > 0);
+            }
+            if f == 5 {
+                // The kinds changed, not the ids: a plate grain now is free.
+                assert!(!fits);
+                assert_ne!(fresh.force_moment[3], [0.0; 9]);
             }
         }
     }

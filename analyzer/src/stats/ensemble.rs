@@ -390,8 +390,27 @@ impl Ensemble {
     ) -> Result<&[Primary], EnsembleError> {
         let grid = &self.grid;
         let n = grid.n_bins;
-        self.terms.compute(frame);
         let isa = self.terms.isa();
+        // The grain records' keys and the frame's plane totals first (they
+        // depend on positions alone, so the very first frame's two moment
+        // passes share them); the same pass checks that the contact loop's id
+        // map still fits the records, so the contact loop does not read the
+        // grain records again.
+        let fits = pre_pass_isa(
+            isa,
+            grid,
+            frame,
+            &self.terms,
+            self.radius_bound,
+            &mut self.scratch,
+        )
+        .map_err(|(id, radius)| EnsembleError::RadiusTooLarge {
+            frame: frame.header.frame_index,
+            id,
+            radius,
+            bound: self.radius_bound,
+        })?;
+        self.terms.compute_with_map_check(frame, fits);
         let first_pass = match (accept, &self.reference, &self.previous_profile) {
             (true, Some(r), _) | (_, _, Some(r)) => {
                 self.shift.copy_from_slice(r);
@@ -404,24 +423,16 @@ impl Ensemble {
         };
         let mut any = false;
         for pass in 0..=usize::from(first_pass) {
-            if let Some((id, radius)) = moment_pass_isa(
+            moment_pass_isa(
                 isa,
                 grid,
                 frame,
                 &self.terms,
                 &self.shift,
-                self.radius_bound,
                 &mut self.scratch,
                 &mut self.frame_moments,
                 &mut self.frame_band,
-            ) {
-                return Err(EnsembleError::RadiusTooLarge {
-                    frame: frame.header.frame_index,
-                    id,
-                    radius,
-                    bound: self.radius_bound,
-                });
-            }
+            );
             let (bins, profile) = (&mut self.frame_bins, &mut self.frame_profile);
             frame_sums(
                 &self.frame_moments,
@@ -720,70 +731,52 @@ fn frame_sums(
 }
 
 dispatched! {
-/// The frame's moment rows: each free grain's unit moments (velocities
-/// shifted by `shift`) times its bin weights, added to the rows of its
-/// interval. The records are taken in chunks of [`CHUNK`], sorted by
-/// interval (a counting sort); the grains of one interval share a window of
-/// consecutive rows, wide enough for the chunk's largest grain, and are
-/// added by [`accumulate`] with the accumulators in registers. `band`: on
-/// entry the slots the last pass may have written (cleared here, every other
-/// row being zero); on return a superset of the slots this pass wrote.
-/// Returns the id and radius of a free grain over the radius bound, if any
-/// (the rows are then unusable).
-fn moment_pass / moment_pass_isa(
+/// The pass over the grain records that the moment passes need first: every
+/// free grain's interval and fraction (its key), the largest free radius of
+/// each chunk, and the frame's plane totals, from which the per-mass plane
+/// coefficients follow (the per-mass weights need them before any grain's
+/// moments): each grain's slices with the planes of the bins it reaches,
+/// j − f ..= j + 1 + f with f = ⌊(d̄ + r)/s⌋ (see [`moment_pass`]). The same
+/// pass checks the records against the contact loop's id map
+/// ([`GrainTerms::map_fits`]). Returns whether the map fits, or the id and
+/// radius of a free grain over the radius bound.
+fn pre_pass / pre_pass_isa(
     grid: &Grid,
     frame: &Frame<'_>,
     terms: &GrainTerms,
-    shift: &[[f64; 3]],
     radius_bound: f64,
     scratch: &mut Scratch,
-    moments: &mut [f64],
-    band: &mut Band,
-) -> Option<(u32, f64)> {
+) -> Result<bool, (u32, f64)> {
     if grid.dim == 3 {
-        moment_pass_in::<3>(grid, frame, terms, shift, radius_bound, scratch, moments, band)
+        pre_pass_in::<3>(grid, frame, terms, radius_bound, scratch)
     } else {
-        moment_pass_in::<2>(grid, frame, terms, shift, radius_bound, scratch, moments, band)
+        pre_pass_in::<2>(grid, frame, terms, radius_bound, scratch)
     }
 }
 }
 
-/// [`moment_pass`] in dimension `DIM` (the grid's), fixed at compile time.
-#[allow(clippy::too_many_arguments)]
+/// [`pre_pass`] in dimension `DIM` (the grid's), fixed at compile time.
 #[inline(always)]
-fn moment_pass_in<const DIM: u32>(
+fn pre_pass_in<const DIM: u32>(
     grid: &Grid,
     frame: &Frame<'_>,
     terms: &GrainTerms,
-    shift: &[[f64; 3]],
     radius_bound: f64,
-    scratch: &mut Scratch,
-    moments: &mut [f64],
-    band: &mut Band,
-) -> Option<(u32, f64)> {
-    let h = band.h;
-    let slots = band.slots();
-    let intervals = grid.n_bins - 1;
+    sc: &mut Scratch,
+) -> Result<bool, (u32, f64)> {
     let s = grid.bin_spacing;
-    // Clear what the last pass wrote; then `band` grows to this pass's
-    // windows (a superset of the rows it writes).
-    band.clear(moments, intervals);
-    let sc = scratch;
-    // One pass over the records for every free grain's interval and
-    // fraction (its key) and the frame's plane totals, which the per-mass
-    // weights need before any grain's moments: the grain's slices with the
-    // planes of the bins it reaches, j − f ..= j + 1 + f with
-    // f = ⌊(d̄ + r)/s⌋ (see below). Per chunk, the largest radius.
+    let mut fits = terms.map_len() == frame.grains.len();
     sc.plane_totals.clear();
     sc.key.clear();
     sc.t.clear();
     sc.chunk_radius.clear();
-    for chunk in frame.grains.chunks(CHUNK) {
+    for (c, chunk) in frame.grains.chunks(CHUNK).enumerate() {
         let mut r_max: f64 = 0.0;
-        for g in chunk {
+        for (i, g) in chunk.iter().enumerate() {
+            fits &= terms.map_fits(c * CHUNK + i, g);
             if g.kind == kind::FREE && g.radius > 0.0 {
                 if g.radius > radius_bound {
-                    return Some((g.id, g.radius));
+                    return Err((g.id, g.radius));
                 }
                 r_max = r_max.max(g.radius);
                 let y = g.position[1];
@@ -802,6 +795,54 @@ fn moment_pass_in<const DIM: u32>(
     }
     sc.plane_coefficients
         .set_coefficients(&sc.plane_totals, &plane_weights());
+    Ok(fits)
+}
+
+dispatched! {
+/// The frame's moment rows: each free grain's unit moments (velocities
+/// shifted by `shift`) times its bin weights, added to the rows of its
+/// interval, from the keys and plane coefficients of [`pre_pass`]. The
+/// records are taken in chunks of [`CHUNK`], sorted by interval (a counting
+/// sort); the grains of one interval share a window of consecutive rows,
+/// wide enough for the chunk's largest grain, and are added by
+/// [`accumulate`] with the accumulators in registers. `band`: on entry the
+/// slots the last pass may have written (cleared here, every other row being
+/// zero); on return a superset of the slots this pass wrote.
+fn moment_pass / moment_pass_isa(
+    grid: &Grid,
+    frame: &Frame<'_>,
+    terms: &GrainTerms,
+    shift: &[[f64; 3]],
+    scratch: &mut Scratch,
+    moments: &mut [f64],
+    band: &mut Band,
+) -> () {
+    if grid.dim == 3 {
+        moment_pass_in::<3>(grid, frame, terms, shift, scratch, moments, band)
+    } else {
+        moment_pass_in::<2>(grid, frame, terms, shift, scratch, moments, band)
+    }
+}
+}
+
+/// [`moment_pass`] in dimension `DIM` (the grid's), fixed at compile time.
+#[inline(always)]
+fn moment_pass_in<const DIM: u32>(
+    grid: &Grid,
+    frame: &Frame<'_>,
+    terms: &GrainTerms,
+    shift: &[[f64; 3]],
+    sc: &mut Scratch,
+    moments: &mut [f64],
+    band: &mut Band,
+) {
+    let h = band.h;
+    let slots = band.slots();
+    let intervals = grid.n_bins - 1;
+    let s = grid.bin_spacing;
+    // Clear what the last pass wrote; then `band` grows to this pass's
+    // windows (a superset of the rows it writes).
+    band.clear(moments, intervals);
     for (c, chunk) in frame.grains.chunks(CHUNK).enumerate() {
         let base = c * CHUNK;
         let keys = &sc.key[base..base + chunk.len()];
@@ -894,7 +935,6 @@ fn moment_pass_in<const DIM: u32>(
             );
         }
     }
-    None
 }
 
 /// `rows[q] += Σ_g W_gq · units[g]` for the `window` rows of one

@@ -39,18 +39,11 @@ fn end_line(log: &[serde_json::Value]) -> &serde_json::Value {
 fn lossless_500_frames_arrive_in_order_and_intact() {
     let dir = scratch("lossless");
     let run = run_id("lossless");
-    // Subscriber first.
-    let mut an = spawn_analyzer(
+    let fin = dir.join("final.json");
+    let (mut an, mut sim) = spawn_analyzer_then_sim(
         &run,
         &dir,
         &["--last-frame", dir.join("last.json").to_str().unwrap()],
-    );
-    std::thread::sleep(Duration::from_millis(300));
-    let fin = dir.join("final.json");
-    let mut sim = spawn_sim(
-        &small_scene(),
-        &run,
-        &dir,
         &[
             "--frames-every",
             "1",
@@ -219,12 +212,10 @@ fn subscriber_joining_midway_gets_the_rest_and_ctrl_c_ends_the_run() {
 fn lossy_slow_subscriber_counts_its_gaps() {
     let dir = scratch("lossy");
     let run = run_id("lossy");
-    let mut an = spawn_analyzer(&run, &dir, &["--delay-ms", "3"]);
-    std::thread::sleep(Duration::from_millis(300));
-    let mut sim = spawn_sim(
-        &small_scene(),
+    let (mut an, mut sim) = spawn_analyzer_then_sim(
         &run,
         &dir,
+        &["--delay-ms", "3"],
         &[
             "--frames-every",
             "1",
@@ -277,12 +268,10 @@ fn lossy_slow_subscriber_counts_its_gaps() {
 fn killed_simulator_is_noticed_and_the_next_run_starts_clean() {
     let dir = scratch("sigkill");
     let run = run_id("sigkill");
-    let mut an = spawn_analyzer(&run, &dir, &[]);
-    std::thread::sleep(Duration::from_millis(300));
-    let mut sim = spawn_sim(
-        &small_scene(),
+    let (mut an, mut sim) = spawn_analyzer_then_sim(
         &run,
         &dir,
+        &[],
         &["--frames-every", "10", "--steps", "100000000"],
     );
     let log = dir.join(format!("{run}-frames.jsonl"));
@@ -306,12 +295,10 @@ fn killed_simulator_is_noticed_and_the_next_run_starts_clean() {
     println!("SIGKILL noticed after {:.2} s", noticed.as_secs_f64());
     // The same run id again: the dead process's resources are cleaned up.
     let dir2 = scratch("sigkill2");
-    let mut an = spawn_analyzer(&run, &dir2, &[]);
-    std::thread::sleep(Duration::from_millis(300));
-    let mut sim = spawn_sim(
-        &small_scene(),
+    let (mut an, mut sim) = spawn_analyzer_then_sim(
         &run,
         &dir2,
+        &[],
         &["--frames-every", "10", "--steps", "200"],
     );
     assert_eq!(
@@ -449,12 +436,10 @@ fn a_frame_over_the_contact_capacity_stops_the_run_with_the_capacity_to_use() {
 fn ctrl_c_ends_a_lossless_run_waiting_for_a_stalled_subscriber() {
     let dir = scratch("stalled");
     let run = run_id("stalled");
-    let mut an = spawn_analyzer(&run, &dir, &[]);
-    std::thread::sleep(Duration::from_millis(300));
-    let mut sim = spawn_sim(
-        &small_scene(),
+    let (mut an, mut sim) = spawn_analyzer_then_sim(
         &run,
         &dir,
+        &[],
         &[
             "--frames-every",
             "1",

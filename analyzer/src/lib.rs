@@ -18,4 +18,6 @@ pub mod report;
 pub mod source;
 pub mod stats;
 #[cfg(test)]
+mod test_dir;
+#[cfg(test)]
 mod test_rng;

@@ -105,6 +105,21 @@ pub fn spawn_analyzer(run: &str, dir: &Path, args: &[&str]) -> Child {
         .expect("starting grainflow-analyze")
 }
 
+/// Starts the analyzer on `run` (extra arguments `analyzer`) and, once it
+/// has had 300 ms to subscribe, the simulator publishing the small scene
+/// (extra arguments `sim`): the subscriber first, so the run's first frame
+/// finds it.
+pub fn spawn_analyzer_then_sim(
+    run: &str,
+    dir: &Path,
+    analyzer: &[&str],
+    sim: &[&str],
+) -> (Child, Child) {
+    let an = spawn_analyzer(run, dir, analyzer);
+    std::thread::sleep(Duration::from_millis(300));
+    (an, spawn_sim(&small_scene(), run, dir, sim))
+}
+
 /// Waits for a child with a generous timeout (a hung process fails the
 /// test instead of hanging CI). Returns the exit code.
 pub fn wait(child: &mut Child, what: &str, timeout: Duration) -> i32 {

@@ -48,11 +48,7 @@ mod tests {
     use super::write_atomic;
 
     fn dir(name: &str) -> std::path::PathBuf {
-        let d =
-            std::env::temp_dir().join(format!("grainflow-report-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
-        d
+        crate::test_dir::scratch(&format!("report-{name}"))
     }
 
     /// Regression: the outputs were rewritten in place (`std::fs::write`

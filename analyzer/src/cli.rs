@@ -17,6 +17,7 @@ use crate::analysis::{Analysis, Fluctuation, Report, Settings, StartPolicy, Targ
 use crate::framelog::FrameLog;
 use crate::record::cli as reccli;
 use crate::record::republish::{RepublishOptions, Republisher};
+use crate::record::writer::refuse_existing;
 use crate::report;
 use crate::source::live::{LiveOptions, LiveSource};
 use crate::source::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats};
@@ -577,14 +578,8 @@ fn live(a: LiveArgs) -> Result<i32> {
     // is refused unless --overwrite, before waiting for a run.
     let overwrite = a.record.options.overwrite;
     for (what, p) in [("frame log", &a.frame_log), ("last frame", &a.last_frame)] {
-        if let Some(p) = p
-            .as_ref()
-            .filter(|p| !overwrite && p.symlink_metadata().is_ok())
-        {
-            anyhow::bail!(
-                "{what} {}: the file exists; remove it or choose another name (or pass --overwrite to replace it)",
-                p.display()
-            );
+        if let Some(p) = p {
+            refuse_existing(what, p, overwrite)?;
         }
     }
     let mut source = LiveSource::connect(opts)?;
@@ -691,10 +686,7 @@ mod tests {
     }
 
     fn dir(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("grainflow-cli-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
-        d
+        crate::test_dir::scratch(&format!("cli-{name}"))
     }
 
     /// Regression: `--report FILE` ("Append one JSON line per report") was

@@ -116,11 +116,21 @@ pub struct McapRecorder {
 }
 
 /// The error for an existing file where a recording would go.
-fn exists(path: &Path) -> anyhow::Error {
+fn exists(what: &str, path: &Path) -> anyhow::Error {
     anyhow!(
-        "recording {}: the file exists; remove it or choose another name (or pass --overwrite to replace it)",
+        "{what} {}: the file exists; remove it or choose another name (or pass --overwrite to replace it)",
         path.display()
     )
+}
+
+/// Refuses an existing file at `path` unless `overwrite`, naming it as the
+/// `what` ("recording", "frame log", …): the rule of every output that
+/// `--overwrite` governs, checked before a command waits for a run.
+pub fn refuse_existing(what: &str, path: &Path, overwrite: bool) -> anyhow::Result<()> {
+    if !overwrite && std::fs::symlink_metadata(path).is_ok() {
+        return Err(exists(what, path));
+    }
+    Ok(())
 }
 
 /// `round(time × 1e9)`, 0 for a negative or non-finite time, saturating.
@@ -142,10 +152,7 @@ impl McapRecorder {
     /// command makes before it waits for a run (then [`create`](Self::create)
     /// refuses it again, atomically).
     pub fn check_target(path: &Path, overwrite: bool) -> anyhow::Result<()> {
-        if !overwrite && std::fs::symlink_metadata(path).is_ok() {
-            return Err(exists(path));
-        }
-        Ok(())
+        refuse_existing("recording", path, overwrite)
     }
 
     /// Creates the file at `path`; an existing file is an error naming it,
@@ -161,7 +168,9 @@ impl McapRecorder {
         };
         let file = match file {
             Ok(f) => f,
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => return Err(exists(path)),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                return Err(exists("recording", path))
+            }
             Err(e) => {
                 return Err(e).with_context(|| format!("creating recording {}", path.display()))
             }

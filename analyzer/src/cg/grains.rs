@@ -73,10 +73,21 @@ impl GrainTerms {
     }
 
     /// [`GrainTerms::compute`], given whether the id map fits the frame's
-    /// records: `map_len() == n` and [`GrainTerms::map_fits`] for every
-    /// record, checked by the caller's own pass over the records.
+    /// records ([`GrainTerms::map_fits_all`]), checked by the caller's own
+    /// pass over the records (`map_len() == n` and
+    /// [`GrainTerms::map_fits`] for every record).
     pub fn compute_with_map_check(&mut self, frame: &Frame<'_>, map_fits: bool) {
         compute_isa(self.isa(), self, frame, Some(map_fits));
+    }
+
+    /// Whether the id map fits `grains`: as many records as it was built
+    /// for, each with its id and kind ([`GrainTerms::map_fits`]).
+    pub fn map_fits_all(&self, grains: &[GrainRecord]) -> bool {
+        self.ids.len() == grains.len()
+            && grains
+                .iter()
+                .enumerate()
+                .fold(true, |same, (k, g)| same & self.map_fits(k, g))
     }
 
     /// How many records the id map was built for.
@@ -149,14 +160,7 @@ impl GrainTerms {
             n < NO_GRAIN as usize,
             "{n} grain records: more than the id map holds"
         );
-        let same = map_fits.unwrap_or_else(|| {
-            self.ids.len() == n
-                && frame
-                    .grains
-                    .iter()
-                    .enumerate()
-                    .fold(true, |same, (k, g)| same & self.map_fits(k, g))
-        });
+        let same = map_fits.unwrap_or_else(|| self.map_fits_all(frame.grains));
         if !same {
             self.ids.clear();
             self.ids.extend(frame.grains.iter().map(|g| g.id));
@@ -280,8 +284,8 @@ mod tests {
         // records made plate grains, the identity, the shuffle again,
         // reversed) gives every frame the terms of a fresh one, with the
         // same count of contacts naming an id not in the frame; so does one
-        // given the map check by its caller (`map_len`, `map_fits`), as the
-        // ensemble's pre-pass does.
+        // given the map check by its caller, as the ensemble's
+        // pre-pass does (record by record).
         let mut rng = Rng::new(5);
         let n = 60;
         let shuffled: Vec<u32> = (0..n as u32).map(|k| (k * 37 + 11) % n as u32).collect();
@@ -322,8 +326,7 @@ mod tests {
                 grains: &g,
                 contacts: &c,
             };
-            let fits = checked.map_len() == g.len()
-                && g.iter().enumerate().all(|(k, r)| checked.map_fits(k, r));
+            let fits = checked.map_fits_all(&g);
             checked.compute_with_map_check(&frame, fits);
             for t in [&reused, &checked] {
                 assert_eq!(t.force_moment, fresh.force_moment, "frame {f}");

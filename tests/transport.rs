@@ -429,9 +429,10 @@ fn a_frame_over_the_contact_capacity_stops_the_run_with_the_capacity_to_use() {
 /// Regression: a lossless simulator whose subscriber stalls (stopped here
 /// with SIGSTOP, as a SIGKILLed one with a full queue) ignored SIGINT while
 /// it waited for room: the wait ended only after `--send-timeout`, and then
-/// as a failure. Now the stop request ends the wait and the run stops as
-/// interrupted (exit 130, `stopped_early`), here with a send timeout of
-/// 600 s that the test's timeout would otherwise catch.
+/// as a failure. Now a stop request shortens every wait to the publisher's
+/// `STOP_GRACE` (2 s) and the run stops as interrupted (exit 130,
+/// `stopped_early`), here with a send timeout of 600 s that the test's
+/// timeout would otherwise catch.
 #[test]
 fn ctrl_c_ends_a_lossless_run_waiting_for_a_stalled_subscriber() {
     let dir = scratch("stalled");
@@ -468,4 +469,42 @@ fn ctrl_c_ends_a_lossless_run_waiting_for_a_stalled_subscriber() {
     kill("-KILL", &an.id().to_string());
     kill("-CONT", &an.id().to_string());
     let _ = an.wait();
+}
+
+/// Regression: a stop request ended a lossless send's wait at once, so a
+/// subscriber that was reading but behind (its queue full at that moment)
+/// lost the frame in flight and the end-of-run marker, and reported the
+/// simulator as vanished (exit 3; seen once in CI in
+/// `subscriber_joining_midway_gets_the_rest_and_ctrl_c_ends_the_run`). A
+/// subscriber slowed to 5 ms a frame keeps its queue full; after Ctrl-C it
+/// must still get the marker and end as interrupted, with no frame missed.
+#[test]
+fn ctrl_c_still_delivers_the_end_marker_to_a_slow_lossless_subscriber() {
+    let dir = scratch("slowstop");
+    let run = run_id("slowstop");
+    let (mut an, mut sim) = spawn_analyzer_then_sim(
+        &run,
+        &dir,
+        &["--delay-ms", "5"],
+        &["--frames-every", "1", "--steps", "100000000"],
+    );
+    let log = dir.join(format!("{run}-frames.jsonl"));
+    wait_lines(&log, 100, T);
+    kill("-INT", &sim.id().to_string());
+    let err = dir.join(format!("{run}-sim.err"));
+    assert_eq!(wait(&mut sim, "simulator", T), 130, "{}", text(&err));
+    assert_eq!(
+        wait(&mut an, "analyzer", T),
+        0,
+        "{}\n{}",
+        text(&dir.join(format!("{run}-an.err"))),
+        text(&err)
+    );
+    let l = json_lines(&log);
+    let end = end_line(&l);
+    assert!(
+        end["end"].as_str().unwrap().contains("interrupted"),
+        "{end}"
+    );
+    assert_eq!(end["missed"], 0, "{end}");
 }

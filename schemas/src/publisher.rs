@@ -38,14 +38,17 @@ pub enum PortError {
     )]
     RunIdInUse(String),
     /// A lossless subscriber did not take a sample within the send timeout.
-    #[error("run {run}: lossless delivery of {what} failed: a subscriber did not read for {secs:.1} s (--send-timeout); giving up")]
+    #[error("run {run}: lossless delivery of {what} failed: a subscriber did not read for {secs:.1} s ({limit}); giving up")]
     Stalled {
         /// Run id.
         run: String,
         /// What was being sent (`frame 12 (step 1200)`, …).
         what: String,
-        /// Timeout in seconds.
+        /// How long the send waited, in seconds.
         secs: f64,
+        /// Which limit that was (`--send-timeout`, or the grace after a
+        /// stop request).
+        limit: &'static str,
     },
     /// The records written do not match the header's counts.
     #[error("run {run}: a frame announced {want_grains} grains and {want_contacts} contacts but {grains} and {contacts} were written")]
@@ -113,13 +116,28 @@ pub fn termination_requested() -> bool {
     now
 }
 
-/// Waits for a lossless subscriber to make room, up to `timeout`; a
-/// termination request ends the wait at once (the send then fails and the
-/// caller, seeing [`termination_requested`], stops as interrupted instead
-/// of waiting out the timeout for a subscriber that may be dead).
+/// After a stop request, how long a lossless send still waits for a full
+/// subscriber (at most `--send-timeout`): long enough for one that is
+/// reading, only behind, to make room (the frame in flight and the
+/// end-of-run marker reach it), short enough that a stalled one holds the
+/// stopping run up for seconds, not the whole send timeout.
+pub const STOP_GRACE: Duration = Duration::from_secs(2);
+
+/// How long a lossless send waits for a full subscriber now: `timeout`, or
+/// [`STOP_GRACE`] once a stop was requested, whichever is shorter.
+fn wait_limit(timeout: Duration) -> Duration {
+    if termination_requested() {
+        timeout.min(STOP_GRACE)
+    } else {
+        timeout
+    }
+}
+
+/// Waits for a lossless subscriber to make room, up to [`wait_limit`] (the
+/// send then fails with [`PortError::Stalled`]).
 fn backpressure(timeout: Duration) -> impl Fn(&BackpressureInfo) -> BackpressureAction + Send {
     move |info: &BackpressureInfo| {
-        if info.elapsed_time < timeout && !termination_requested() {
+        if info.elapsed_time < wait_limit(timeout) {
             // Sleep instead of spinning hot while a subscriber catches up.
             std::thread::sleep(Duration::from_micros(50));
             BackpressureAction::Retry
@@ -316,11 +334,20 @@ impl FramePorts {
 
     fn send_error(&self, e: iceoryx2::port::SendError, what: impl FnOnce() -> String) -> PortError {
         match e {
-            iceoryx2::port::SendError::UnableToDeliver => PortError::Stalled {
-                run: self.run.to_string(),
-                what: what(),
-                secs: self.sizing.send_timeout.as_secs_f64(),
-            },
+            iceoryx2::port::SendError::UnableToDeliver => {
+                let timeout = self.sizing.send_timeout;
+                let limit = wait_limit(timeout);
+                PortError::Stalled {
+                    run: self.run.to_string(),
+                    what: what(),
+                    secs: limit.as_secs_f64(),
+                    limit: if limit < timeout {
+                        "the grace after the stop request"
+                    } else {
+                        "--send-timeout"
+                    },
+                }
+            }
             e => transport(&self.run, "sending", e),
         }
     }

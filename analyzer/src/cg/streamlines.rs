@@ -270,30 +270,51 @@ impl Grid {
         }
     }
 
-    /// Adds a grain's reduced slice sizes ([`PlaneTable`]) with the 11
-    /// planes of each of the `len` consecutive bins from `first` to the
-    /// plane totals `totals`, [`WEIGHT_LANES`] bins at a time.
+    /// Adds the reduced slice sizes ([`PlaneTable`]) of a group of grains
+    /// with the 11 planes of each of the `len` consecutive bins from
+    /// `first` (a window they share) to the plane totals `totals`:
+    /// `grains` holds each one's height and radius. Each group of
+    /// [`WEIGHT_LANES`] bins sums the grains' slices in registers (in the
+    /// order the grains come) and adds the sums to `totals` once.
     #[inline(always)]
-    pub fn add_plane_slices<const DIM: u32>(
+    pub fn add_group_plane_slices<const DIM: u32>(
         &self,
         first: i64,
         len: usize,
-        y: f64,
-        r: f64,
+        grains: &[[f64; 2]],
         totals: &mut PlaneTable,
     ) {
-        let (h, r2) = (self.plane_spacing, r * r);
+        let h = self.plane_spacing;
         for group in 0..len.div_ceil(WEIGHT_LANES) {
             let b0 = first + (group * WEIGHT_LANES) as i64;
-            let mut c = [0.0; WEIGHT_LANES];
-            for (q, cq) in c.iter_mut().enumerate() {
-                *cq = self.y_first + (b0 as f64 + q as f64) * self.bin_spacing - y;
+            let mut centres = [0.0; WEIGHT_LANES];
+            for (q, cq) in centres.iter_mut().enumerate() {
+                *cq = self.y_first + (b0 as f64 + q as f64) * self.bin_spacing;
             }
-            for k in 0..PLANES_PER_BIN {
-                let off = (k as f64 - 5.0) * h;
-                let lanes = totals.lanes_mut(k, b0);
-                for (t, &cq) in lanes.iter_mut().zip(&c) {
-                    *t += Self::reduced_slice::<DIM>(r2, cq + off);
+            let mut acc = [[0.0; WEIGHT_LANES]; PLANES_PER_BIN];
+            for &[y, r] in grains {
+                let r2 = r * r;
+                let mut c = [0.0; WEIGHT_LANES];
+                for (cq, &yq) in c.iter_mut().zip(&centres) {
+                    *cq = yq - y;
+                }
+                // The 11 planes written out (not a loop, which the compiler
+                // would vectorise across the planes with gathers and
+                // scatters of `acc`, rather than across the lanes).
+                macro_rules! planes {
+                    ($($k:literal)*) => {$(
+                        let off = ($k as f64 - 5.0) * h;
+                        for q in 0..WEIGHT_LANES {
+                            acc[$k][q] += Self::reduced_slice::<DIM>(r2, c[q] + off);
+                        }
+                    )*};
+                }
+                const { assert!(PLANES_PER_BIN == 11) };
+                planes!(0 1 2 3 4 5 6 7 8 9 10);
+            }
+            for (k, a) in acc.iter().enumerate() {
+                for (t, x) in totals.lanes_mut(k, b0).iter_mut().zip(a) {
+                    *t += x;
                 }
             }
         }
@@ -357,8 +378,19 @@ impl Grid {
                     *a *= std::f64::consts::PI;
                 }
             }
-            lanes.copy_from_slice(&acc[..lanes.len()]);
-            lanes_mass.copy_from_slice(&acc_mass[..lanes_mass.len()]);
+            // Whole groups as fixed-size copies (a vector store each, not
+            // a call to `memcpy`), only a window's last, partial group as a
+            // slice copy.
+            if let (Ok(l), Ok(lm)) = (
+                <&mut [f64; WEIGHT_LANES]>::try_from(&mut *lanes),
+                <&mut [f64; WEIGHT_LANES]>::try_from(&mut *lanes_mass),
+            ) {
+                *l = acc;
+                *lm = acc_mass;
+            } else {
+                lanes.copy_from_slice(&acc[..lanes.len()]);
+                lanes_mass.copy_from_slice(&acc_mass[..lanes_mass.len()]);
+            }
         }
     }
 

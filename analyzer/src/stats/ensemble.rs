@@ -229,6 +229,10 @@ const ACC_COLS: usize = 8;
 /// Grains are sorted by interval in chunks of this many records, so that a
 /// chunk's records stay in the L2 cache while its intervals are visited.
 const CHUNK: usize = 4096;
+/// Grains of one interval whose units and weights are formed, then added,
+/// together: a tile of units (448 bytes a grain) and weights stays in the
+/// L1 cache while the accumulator blocks pass over it.
+const TILE: usize = 32;
 /// Per-bin sums of a frame, from its moment rows: `ΣW`, `ΣW̃ρ`, `ΣW σ` (9),
 /// `ΣW χ/V`, `ΣW̃`.
 const BIN_SUMS: usize = 13;
@@ -250,13 +254,17 @@ struct Scratch {
     t: Vec<f64>,
     /// Largest free-grain radius of each chunk.
     chunk_radius: Vec<f64>,
-    /// Start of each interval's grains in `order`.
+    /// Per chunk of [`CHUNK`] records, the start of each interval's grains
+    /// in the chunk's part of `order` (`intervals + 1` entries a chunk).
     start: Vec<u32>,
-    /// Next free place of each interval in `order`.
+    /// Next free place of each interval in `order` (the sort's cursor).
     fill: Vec<u32>,
-    /// Chunk record indices sorted by interval.
+    /// Per chunk, its free grains' record indices (within the chunk)
+    /// sorted by interval, at the chunk's own records' places.
     order: Vec<u32>,
-    /// Unit moments of one interval's grains.
+    /// Height and radius of one interval's grains.
+    heights: Vec<[f64; 2]>,
+    /// Unit moments of one tile of an interval's grains.
     units: Vec<[f64; STRIDE]>,
     /// Window weights of one interval's grains: per grain `window` weights
     /// `W`, then `window` per-mass weights `W̃`.
@@ -732,11 +740,13 @@ fn frame_sums(
 
 dispatched! {
 /// The pass over the grain records that the moment passes need first: every
-/// free grain's interval and fraction (its key), the largest free radius of
-/// each chunk, and the frame's plane totals, from which the per-mass plane
+/// free grain's interval and fraction (its key), each chunk's records
+/// sorted by interval (a counting sort), the largest free radius of each
+/// chunk, and the frame's plane totals, from which the per-mass plane
 /// coefficients follow (the per-mass weights need them before any grain's
-/// moments): each grain's slices with the planes of the bins it reaches,
-/// j − f ..= j + 1 + f with f = ⌊(d̄ + r)/s⌋ (see [`moment_pass`]). The same
+/// moments): the slices of an interval's grains with the planes of the bins
+/// they reach, j − f ..= j + 1 + f with f = ⌊(d̄ + r)/s⌋ for the chunk's
+/// largest grain (see [`moment_pass`]), summed in registers. The same
 /// pass checks the records against the contact loop's id map
 /// ([`GrainTerms::map_fits`]). Returns whether the map fits, or the id and
 /// radius of a free grain over the radius bound.
@@ -765,33 +775,74 @@ fn pre_pass_in<const DIM: u32>(
     sc: &mut Scratch,
 ) -> Result<bool, (u32, f64)> {
     let s = grid.bin_spacing;
+    let intervals = grid.n_bins - 1;
     let mut fits = terms.map_len() == frame.grains.len();
     sc.plane_totals.clear();
     sc.key.clear();
     sc.t.clear();
     sc.chunk_radius.clear();
+    sc.start.clear();
+    sc.order.clear();
+    sc.order.resize(frame.grains.len(), 0);
     for (c, chunk) in frame.grains.chunks(CHUNK).enumerate() {
+        let base = c * CHUNK;
         let mut r_max: f64 = 0.0;
+        let s0 = sc.start.len();
+        sc.start.resize(s0 + intervals + 1, 0);
         for (i, g) in chunk.iter().enumerate() {
-            fits &= terms.map_fits(c * CHUNK + i, g);
+            fits &= terms.map_fits(base + i, g);
             if g.kind == kind::FREE && g.radius > 0.0 {
                 if g.radius > radius_bound {
                     return Err((g.id, g.radius));
                 }
                 r_max = r_max.max(g.radius);
-                let y = g.position[1];
-                let (j, t) = grid.interval(y);
-                let f = ((grid.mean_diameter + g.radius) / s) as usize;
-                let first = j as i64 - f as i64;
-                grid.add_plane_slices::<DIM>(first, 2 * f + 2, y, g.radius, &mut sc.plane_totals);
+                let (j, t) = grid.interval(g.position[1]);
                 sc.key.push(j as u32);
                 sc.t.push(t);
+                sc.start[s0 + j + 1] += 1;
             } else {
                 sc.key.push(u32::MAX);
                 sc.t.push(0.0);
             }
         }
         sc.chunk_radius.push(r_max);
+        // The chunk's records by interval (a counting sort).
+        let start = &mut sc.start[s0..];
+        for j in 0..intervals {
+            start[j + 1] += start[j];
+        }
+        sc.fill.clear();
+        sc.fill.extend_from_slice(&start[..intervals]);
+        let order = &mut sc.order[base..base + chunk.len()];
+        for (i, &key) in sc.key[base..].iter().enumerate() {
+            if key != u32::MAX {
+                let f = &mut sc.fill[key as usize];
+                order[*f as usize] = i as u32;
+                *f += 1;
+            }
+        }
+        // The plane totals, interval by interval: its grains share the
+        // window of the moment pass (bins j − f ..= j + 1 + f for the
+        // chunk's largest grain; the others' slices with the outer planes
+        // are 0).
+        let f = ((grid.mean_diameter + r_max) / s) as usize;
+        for j in 0..intervals {
+            let (a, b) = (start[j] as usize, start[j + 1] as usize);
+            if a == b {
+                continue;
+            }
+            sc.heights.clear();
+            sc.heights.extend(order[a..b].iter().map(|&i| {
+                let g = &chunk[i as usize];
+                [g.position[1], g.radius]
+            }));
+            grid.add_group_plane_slices::<DIM>(
+                j as i64 - f as i64,
+                2 * f + 2,
+                &sc.heights,
+                &mut sc.plane_totals,
+            );
+        }
     }
     sc.plane_coefficients
         .set_coefficients(&sc.plane_totals, &plane_weights());
@@ -801,10 +852,10 @@ fn pre_pass_in<const DIM: u32>(
 dispatched! {
 /// The frame's moment rows: each free grain's unit moments (velocities
 /// shifted by `shift`) times its bin weights, added to the rows of its
-/// interval, from the keys and plane coefficients of [`pre_pass`]. The
-/// records are taken in chunks of [`CHUNK`], sorted by interval (a counting
-/// sort); the grains of one interval share a window of consecutive rows,
-/// wide enough for the chunk's largest grain, and are added by
+/// interval, from the keys, the sorted chunks and the plane coefficients of
+/// [`pre_pass`]. The grains of one interval share a window of consecutive
+/// rows, wide enough for their chunk's largest grain; they are taken in
+/// tiles of [`TILE`], whose units and weights are formed and then added by
 /// [`accumulate`] with the accumulators in registers. `band`: on entry the
 /// slots the last pass may have written (cleared here, every other row being
 /// zero); on return a superset of the slots this pass wrote.
@@ -845,29 +896,9 @@ fn moment_pass_in<const DIM: u32>(
     band.clear(moments, intervals);
     for (c, chunk) in frame.grains.chunks(CHUNK).enumerate() {
         let base = c * CHUNK;
-        let keys = &sc.key[base..base + chunk.len()];
-        sc.start.clear();
-        sc.start.resize(intervals + 1, 0);
-        for &key in keys {
-            if key != u32::MAX {
-                sc.start[key as usize + 1] += 1;
-            }
-        }
+        let start = &sc.start[c * (intervals + 1)..(c + 1) * (intervals + 1)];
+        let order = &sc.order[base..base + chunk.len()];
         let r_max = sc.chunk_radius[c];
-        for j in 0..intervals {
-            sc.start[j + 1] += sc.start[j];
-        }
-        sc.fill.clear();
-        sc.fill.extend_from_slice(&sc.start[..intervals]);
-        sc.order.clear();
-        sc.order.resize(sc.start[intervals] as usize, 0);
-        for (i, &key) in keys.iter().enumerate() {
-            if key != u32::MAX {
-                let f = &mut sc.fill[key as usize];
-                sc.order[*f as usize] = i as u32;
-                *f += 1;
-            }
-        }
         // A grain of interval j reaches the bins j − f ..= j + 1 + f,
         // f = ⌊(d̄ + r)/s⌋: 2f + 2 rows, rounded up to whole accumulator
         // blocks, so at most 2f + 4 rows from slot h − f, the last being
@@ -877,62 +908,66 @@ fn moment_pass_in<const DIM: u32>(
         debug_assert!(f + 3 <= h);
         band.include(h - f..h - f + window);
         for j in 0..intervals {
-            let (a, b) = (sc.start[j] as usize, sc.start[j + 1] as usize);
+            let (a, b) = (start[j] as usize, start[j + 1] as usize);
             if a == b {
                 continue;
-            }
-            // Both buffers only grow, and every element the interval uses
-            // is overwritten below (the units' padding stays 0), so they
-            // are neither cleared nor copied into.
-            let count = b - a;
-            if sc.units.len() < count {
-                sc.units.resize(count, [0.0; STRIDE]);
-            }
-            if sc.weights.len() < 2 * count * window {
-                sc.weights.resize(2 * count * window, 0.0);
-            }
-            let first_bin = j as i64 - f as i64;
-            for (p, &i) in sc.order[a..b].iter().enumerate() {
-                let g = &chunk[i as usize];
-                let k = base + i as usize;
-                let y = g.position[1];
-                let t = sc.t[k];
-                let r = Grid::interpolate_at(shift, j, t);
-                let v = [
-                    g.velocity[0] - r[0],
-                    g.velocity[1] - r[1],
-                    g.velocity[2] - r[2],
-                ];
-                let vol = Grid::volume_in::<DIM>(g.radius);
-                let inv = 1.0 / vol;
-                unit_moments(
-                    &mut sc.units[p],
-                    v,
-                    t,
-                    g.mass / vol,
-                    &terms.stress(k, inv),
-                    terms.dissipation[k] / vol,
-                );
-                let (w, w_mass) =
-                    sc.weights[2 * p * window..2 * (p + 1) * window].split_at_mut(window);
-                grid.window_weights_with_mass::<DIM>(
-                    first_bin,
-                    y,
-                    g.radius,
-                    &sc.plane_coefficients,
-                    w,
-                    w_mass,
-                );
             }
             // Rows (j, q), q = b − j + h, for the bins j − f ..
             let row0 = j * slots + h - f;
             let rows = &mut moments[row0 * STRIDE..(row0 + window) * STRIDE];
-            accumulate(
-                &sc.units[..count],
-                &sc.weights[..2 * count * window],
-                window,
-                rows,
-            );
+            let first_bin = j as i64 - f as i64;
+            // The interval's grains in tiles of at most `TILE`, so that a
+            // tile's units and weights stay in the L1 cache while the
+            // accumulator blocks pass over them. Both buffers only grow, and
+            // every element a tile uses is overwritten below (the units'
+            // padding stays 0), so they are neither cleared nor copied into.
+            if sc.units.len() < TILE {
+                sc.units.resize(TILE, [0.0; STRIDE]);
+            }
+            if sc.weights.len() < 2 * TILE * window {
+                sc.weights.resize(2 * TILE * window, 0.0);
+            }
+            for tile in order[a..b].chunks(TILE) {
+                let count = tile.len();
+                for (p, &i) in tile.iter().enumerate() {
+                    let g = &chunk[i as usize];
+                    let k = base + i as usize;
+                    let y = g.position[1];
+                    let t = sc.t[k];
+                    let r = Grid::interpolate_at(shift, j, t);
+                    let v = [
+                        g.velocity[0] - r[0],
+                        g.velocity[1] - r[1],
+                        g.velocity[2] - r[2],
+                    ];
+                    let vol = Grid::volume_in::<DIM>(g.radius);
+                    let inv = 1.0 / vol;
+                    unit_moments(
+                        &mut sc.units[p],
+                        v,
+                        t,
+                        g.mass / vol,
+                        &terms.stress(k, inv),
+                        terms.dissipation[k] / vol,
+                    );
+                    let (w, w_mass) =
+                        sc.weights[2 * p * window..2 * (p + 1) * window].split_at_mut(window);
+                    grid.window_weights_with_mass::<DIM>(
+                        first_bin,
+                        y,
+                        g.radius,
+                        &sc.plane_coefficients,
+                        w,
+                        w_mass,
+                    );
+                }
+                accumulate(
+                    &sc.units[..count],
+                    &sc.weights[..2 * count * window],
+                    window,
+                    rows,
+                );
+            }
         }
     }
 }

@@ -223,9 +223,8 @@ fn fill_empty(nodes: &mut [[f64; 3]], filled: impl Fn(usize) -> bool) -> bool {
 /// Row stride of the moment arrays (54 moments padded to 56, so that rows
 /// are whole vector registers: seven of AVX-512, fourteen of AVX2).
 const STRIDE: usize = 56;
-/// Rows and columns of the accumulator block of [`accumulate`].
+/// Rows of the accumulator blocks of [`accumulate`].
 const ACC_ROWS: usize = 4;
-const ACC_COLS: usize = 8;
 /// Grains are sorted by interval in chunks of this many records, so that a
 /// chunk's records stay in the L2 cache while its intervals are visited.
 const CHUNK: usize = 4096;
@@ -440,6 +439,7 @@ impl Ensemble {
                 &mut self.scratch,
                 &mut self.frame_moments,
                 &mut self.frame_band,
+                isa == Isa::Avx512,
             );
             let (bins, profile) = (&mut self.frame_bins, &mut self.frame_profile);
             frame_sums(
@@ -867,17 +867,19 @@ fn moment_pass / moment_pass_isa(
     scratch: &mut Scratch,
     moments: &mut [f64],
     band: &mut Band,
+    wide: bool,
 ) -> () {
     if grid.dim == 3 {
-        moment_pass_in::<3>(grid, frame, terms, shift, scratch, moments, band)
+        moment_pass_in::<3>(grid, frame, terms, shift, scratch, moments, band, wide)
     } else {
-        moment_pass_in::<2>(grid, frame, terms, shift, scratch, moments, band)
+        moment_pass_in::<2>(grid, frame, terms, shift, scratch, moments, band, wide)
     }
 }
 }
 
 /// [`moment_pass`] in dimension `DIM` (the grid's), fixed at compile time.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn moment_pass_in<const DIM: u32>(
     grid: &Grid,
     frame: &Frame<'_>,
@@ -886,6 +888,7 @@ fn moment_pass_in<const DIM: u32>(
     sc: &mut Scratch,
     moments: &mut [f64],
     band: &mut Band,
+    wide: bool,
 ) {
     let h = band.h;
     let slots = band.slots();
@@ -961,12 +964,12 @@ fn moment_pass_in<const DIM: u32>(
                         w_mass,
                     );
                 }
-                accumulate(
-                    &sc.units[..count],
-                    &sc.weights[..2 * count * window],
-                    window,
-                    rows,
-                );
+                let (units, weights) = (&sc.units[..count], &sc.weights[..2 * count * window]);
+                if wide {
+                    accumulate::<16>(units, weights, window, rows);
+                } else {
+                    accumulate::<8>(units, weights, window, rows);
+                }
             }
         }
     }
@@ -975,36 +978,49 @@ fn moment_pass_in<const DIM: u32>(
 /// `rows[q] += Σ_g W_gq · units[g]` for the `window` rows of one
 /// interval, the first [`MASS_MOMENTS`] columns with `W̃_gq` instead
 /// (`weights`: per grain the `window` weights `W`, then the `window`
-/// weights `W̃`): [`ACC_ROWS`] rows by [`ACC_COLS`] columns at a time, so that
-/// the accumulators stay in registers (four AVX-512 or eight AVX2 ones)
-/// while the interval's grains stream past. Per element the additions are
-/// in grain order, the same in every build.
+/// weights `W̃`): [`ACC_ROWS`] rows by `COLS` columns at a time, so that
+/// the accumulators stay in registers while the interval's grains stream
+/// past: `COLS` = 16 (eight AVX-512 registers; two unit loads and four
+/// weight broadcasts per grain feed sixteen products, so the loop is bound
+/// by arithmetic rather than by loads), or 8 (for AVX2 and the baseline,
+/// whose fewer or narrower registers would not hold sixteen columns). Per
+/// element the additions are in grain order, whatever `COLS`: the results
+/// are the same in every build.
 #[inline(always)]
-fn accumulate(units: &[[f64; STRIDE]], weights: &[f64], window: usize, rows: &mut [f64]) {
+fn accumulate<const COLS: usize>(
+    units: &[[f64; STRIDE]],
+    weights: &[f64],
+    window: usize,
+    rows: &mut [f64],
+) {
     debug_assert!(window.is_multiple_of(ACC_ROWS) && rows.len() == window * STRIDE);
     debug_assert_eq!(weights.len(), 2 * window * units.len());
+    // The column blocks below are written for this layout.
+    const { assert!(STRIDE == 56 && MASS_MOMENTS == 11 && (COLS == 8 || COLS == 16)) };
     for (group, rows) in rows.chunks_exact_mut(ACC_ROWS * STRIDE).enumerate() {
-        let q0 = group * ACC_ROWS;
-        for col in (0..STRIDE).step_by(ACC_COLS) {
-            let block = Block {
-                units,
-                weights,
-                window,
-                q0,
-                col,
-            };
-            if col + ACC_COLS <= MASS_MOMENTS {
-                block.add::<ACC_COLS>(rows);
-            } else if col >= MASS_MOMENTS {
-                block.add::<0>(rows);
-            } else {
-                block.add::<{ MASS_MOMENTS % ACC_COLS }>(rows);
+        let block = |col| Block {
+            units,
+            weights,
+            window,
+            q0: group * ACC_ROWS,
+            col,
+        };
+        if COLS == 16 {
+            block(0).add::<11, 16>(rows);
+            block(16).add::<0, 16>(rows);
+            block(32).add::<0, 16>(rows);
+            block(48).add::<0, 8>(rows);
+        } else {
+            block(0).add::<8, 8>(rows);
+            block(8).add::<3, 8>(rows);
+            for col in (16..STRIDE).step_by(8) {
+                block(col).add::<0, 8>(rows);
             }
         }
     }
 }
 
-/// One [`ACC_ROWS`] × [`ACC_COLS`] block of [`accumulate`].
+/// One block of [`ACC_ROWS`] rows of [`accumulate`].
 struct Block<'a> {
     units: &'a [[f64; STRIDE]],
     weights: &'a [f64],
@@ -1014,19 +1030,19 @@ struct Block<'a> {
 }
 
 impl Block<'_> {
-    /// Adds the block, its first `MASS` columns with the per-mass weights
-    /// (a choice fixed at compile time, so each lane's weight is a plain
-    /// load).
+    /// Adds the block of `COLS` columns, its first `MASS` columns with the
+    /// per-mass weights (a choice fixed at compile time, so each lane's
+    /// weight is a plain load).
     #[inline(always)]
-    fn add<const MASS: usize>(&self, rows: &mut [f64]) {
+    fn add<const MASS: usize, const COLS: usize>(&self, rows: &mut [f64]) {
         let (q0, col) = (self.q0, self.col);
-        let mut acc = [[0.0; ACC_COLS]; ACC_ROWS];
+        let mut acc = [[0.0; COLS]; ACC_ROWS];
         for (r, a) in acc.iter_mut().enumerate() {
-            a.copy_from_slice(&rows[r * STRIDE + col..r * STRIDE + col + ACC_COLS]);
+            a.copy_from_slice(&rows[r * STRIDE + col..r * STRIDE + col + COLS]);
         }
         let window = self.window;
         for (u, ww) in self.units.iter().zip(self.weights.chunks_exact(2 * window)) {
-            let u = &u[col..col + ACC_COLS];
+            let u = &u[col..col + COLS];
             let w = &ww[q0..q0 + ACC_ROWS];
             let wm = &ww[window + q0..window + q0 + ACC_ROWS];
             for (r, a) in acc.iter_mut().enumerate() {
@@ -1037,7 +1053,7 @@ impl Block<'_> {
             }
         }
         for (r, a) in acc.iter().enumerate() {
-            rows[r * STRIDE + col..r * STRIDE + col + ACC_COLS].copy_from_slice(a);
+            rows[r * STRIDE + col..r * STRIDE + col + COLS].copy_from_slice(a);
         }
     }
 }

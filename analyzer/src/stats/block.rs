@@ -40,8 +40,9 @@
 //!
 //! # Numerics
 //! Samples are stored shifted by the first finite sample and all sums are
-//! Neumaier-compensated, so a mean of 1e6 with unit fluctuations keeps its
-//! digits. Non-finite samples are not used; [`BlockAverager::rejected`] counts
+//! Neumaier-compensated sums of plain partial sums of 32 block means, so a
+//! mean of 1e6 with unit fluctuations keeps its digits, and a push costs
+//! plain additions. Non-finite samples are not used; [`BlockAverager::rejected`] counts
 //! them.
 
 use super::Neumaier;
@@ -65,7 +66,16 @@ struct Level {
     last: f64,
     /// A block mean waiting for its partner to form a block of the next level.
     pending: Option<f64>,
+    /// Plain sums (`Σm`, `Σm²`, `Σ m_i m_{i+1}`) of the block means since the
+    /// last fold into the compensated sums, which happens every [`FOLD`]
+    /// means: a push costs plain additions, and the compensated sums still
+    /// see only [`FOLD`]-term partial sums.
+    #[serde(default)]
+    partial: [f64; 3],
 }
+
+/// Block means summed plainly before their sums enter the compensated ones.
+const FOLD: u64 = 32;
 
 impl Level {
     /// Add a block mean; returns the next level's block mean when a pair completes.
@@ -73,12 +83,18 @@ impl Level {
         if self.count == 0 {
             self.first = m;
         } else {
-            self.sum_lag.add(self.last * m);
+            self.partial[2] += self.last * m;
         }
         self.last = m;
         self.count += 1;
-        self.sum.add(m);
-        self.sum_sq.add(m * m);
+        self.partial[0] += m;
+        self.partial[1] += m * m;
+        if self.count.is_multiple_of(FOLD) {
+            self.sum.add(self.partial[0]);
+            self.sum_sq.add(self.partial[1]);
+            self.sum_lag.add(self.partial[2]);
+            self.partial = [0.0; 3];
+        }
         match self.pending.take() {
             Some(p) => Some(0.5 * (p + m)),
             None => {
@@ -88,11 +104,22 @@ impl Level {
         }
     }
 
+    /// `(Σm, Σm², Σ m_i m_{i+1})`: the compensated sums plus the open
+    /// partial ones.
+    fn sums(&self) -> [f64; 3] {
+        [
+            self.sum.value() + self.partial[0],
+            self.sum_sq.value() + self.partial[1],
+            self.sum_lag.value() + self.partial[2],
+        ]
+    }
+
     /// `(m̄, σ̂²)` of the shifted block means, `σ̂²` with the 1/n normalisation.
     fn mean_and_variance(&self) -> (f64, f64) {
         let n = self.count as f64;
-        let mean = self.sum.value() / n;
-        let var = ((self.sum_sq.value() - mean * self.sum.value()) / n).max(0.0);
+        let [sum, sum_sq, _] = self.sums();
+        let mean = sum / n;
+        let var = ((sum_sq - mean * sum) / n).max(0.0);
         (mean, var)
     }
 }
@@ -172,7 +199,7 @@ impl BlockAverager {
     /// Mean of all samples; `None` when empty.
     pub fn mean(&self) -> Option<f64> {
         let l = self.levels.first()?;
-        Some(self.shift? + l.sum.value() / l.count as f64)
+        Some(self.shift? + l.sums()[0] / l.count as f64)
     }
 
     /// Unbiased sample variance `s² = Σ(x − x̄)²/(N − 1)`; `None` for N < 2.
@@ -195,13 +222,14 @@ impl BlockAverager {
             .enumerate()
             .filter(|(_, l)| l.count >= 2)
             .map(|(k, l)| {
+                let [sum, sum_sq, sum_lag] = l.sums();
                 level_estimate(
                     k,
                     l.count,
                     LevelSums {
-                        sum: l.sum.value(),
-                        sum_sq: l.sum_sq.value(),
-                        sum_lag: l.sum_lag.value(),
+                        sum,
+                        sum_sq,
+                        sum_lag,
                         first: l.first,
                         last: l.last,
                     },

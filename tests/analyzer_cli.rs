@@ -107,7 +107,8 @@ fn recording(path: &Path, frames: u64) {
 /// Regression: `Duration::from_secs_f64` on unchecked values panicked
 /// (exit 101) for `--wait=-1`, `--wait nan`, `--wait 1e30`,
 /// `--wait-subscribers 1e30`, and `--report-every 1e30`. Now they are
-/// command-line errors naming the option, before any waiting.
+/// command-line errors naming the option, before any waiting (and a
+/// benchmark's rate, `bench-analysis --sim-rate`, must be positive).
 #[test]
 fn bad_durations_are_errors_naming_the_option_not_panics() {
     let dir = scratch("cli-durations");
@@ -147,6 +148,9 @@ fn bad_durations_are_errors_naming_the_option_not_panics() {
             "--idle-seconds",
             1,
         ),
+        (vec!["bench-analysis", "--sim-rate", "0"], "--sim-rate", 1),
+        (vec!["bench-analysis", "--sim-rate", "nan"], "--sim-rate", 1),
+        (vec!["bench-analysis", "--sim-rate=-4e6"], "--sim-rate", 1),
         (
             vec!["live", "--run-id", "no-such-run", "--report-every", "1e30"],
             "--report-every",

@@ -56,6 +56,10 @@ enum Command {
         /// Smaller frames (2 000 and 30 000 grains; a quick look).
         #[arg(long)]
         quick: bool,
+        /// The simulator's grain-steps per second per core on this machine
+        /// (`grainflow-sim bench`, one thread), for the cost column.
+        #[arg(long, default_value_t = crate::bench::analysis::SIM_GRAIN_STEPS_PER_CORE)]
+        sim_rate: f64,
     },
     /// Benchmark the frame transport against a Unix-socket baseline.
     BenchTransport(crate::bench::TransportBenchArgs),
@@ -107,7 +111,9 @@ where
         Command::Replay(a) => replay(a),
         Command::Info(a) => reccli::info(&a),
         Command::BenchTransport(a) => crate::bench::transport(&a).map(|()| 0),
-        Command::BenchAnalysis { quick } => crate::bench::analysis::run(quick).map(|()| 0),
+        Command::BenchAnalysis { quick, sim_rate } => {
+            crate::bench::analysis::run(quick, sim_rate).map(|()| 0)
+        }
     };
     match r {
         Ok(code) => std::process::exit(code),

@@ -2,8 +2,9 @@
 //! graining, one-pass ensemble, profiles) on synthetic sheared frames of
 //! 2 000, 30 000 and 100 000 grains, in grain and contact records per second
 //! on one core, and its cost against the simulator's time per frame at the
-//! default cadence (100 steps per frame at the simulator's measured 4.5 M
-//! grain-steps/s per core, README benchmark).
+//! default cadence (100 steps per frame at the simulator's grain-steps/s per
+//! core: `--sim-rate`, by default the 4.5 M of the README's simulator
+//! benchmark).
 //!
 //! A frame is a jittered cubic lattice of spacing 1 in a periodic
 //! `L × H × L` box, the bottom and top layers being plate grains, with three
@@ -34,8 +35,9 @@ use grainflow_schemas::records::kind;
 use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord, SCHEMA_VERSION};
 use std::time::Instant;
 
-/// Simulator grain-steps per second per core used for the cost ratio.
-const SIM_GRAIN_STEPS_PER_CORE: f64 = 4.5e6;
+/// Simulator grain-steps per second per core used for the cost ratio when
+/// `--sim-rate` is not given.
+pub const SIM_GRAIN_STEPS_PER_CORE: f64 = 4.5e6;
 /// Steps per frame at the default cadence.
 const STEPS_PER_FRAME: f64 = 100.0;
 
@@ -264,7 +266,11 @@ fn time_frames_once(f: &mut Synthetic, frames: usize) -> anyhow::Result<f64> {
 }
 
 /// Runs the benchmark and prints the table (stderr) and JSON (stdout).
-pub fn run(quick: bool) -> anyhow::Result<()> {
+pub fn run(quick: bool, sim_rate: f64) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        sim_rate.is_finite() && sim_rate > 0.0,
+        "--sim-rate {sim_rate}: the simulator's grain-steps per second must be a positive number"
+    );
     let sizes: &[(usize, usize)] = if quick {
         &[(2000, 20), (30000, 3)]
     } else {
@@ -280,7 +286,7 @@ pub fn run(quick: bool) -> anyhow::Result<()> {
         Isa::set_process_default(best);
         let s = time_frames(&mut f, frames)?;
         let floor = read_floor(&f, frames);
-        let sim = STEPS_PER_FRAME * f.grains.len() as f64 / SIM_GRAIN_STEPS_PER_CORE;
+        let sim = STEPS_PER_FRAME * f.grains.len() as f64 / sim_rate;
         rows.push(AnalysisRow {
             grains: f.grains.len(),
             contacts: f.contacts.len(),
@@ -294,7 +300,7 @@ pub fn run(quick: bool) -> anyhow::Result<()> {
             read_floor_ms_per_frame: 1e3 * floor,
         });
     }
-    eprintln!("| grains | contacts | isa | ms/frame | baseline ms/frame (speed-up) | read floor ms/frame (analysis ÷ floor) | grain records/s | contact records/s | cost vs simulator (100 steps/frame) |");
+    eprintln!("| grains | contacts | isa | ms/frame | baseline ms/frame (speed-up) | read floor ms/frame (analysis ÷ floor) | grain records/s | contact records/s | cost vs simulator (100 steps/frame at {sim_rate:.3e} grain-steps/s) |");
     eprintln!("|---|---|---|---|---|---|---|---|---|");
     for r in &rows {
         eprintln!(

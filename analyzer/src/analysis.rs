@@ -91,7 +91,7 @@
 use crate::cg::{derive_profile, BinProfile, Grid};
 use crate::fit::exponent::{fit_coefficients, CoefficientPoint, CoefficientReport, FitSettings};
 use crate::source::{Consumer, End, Flow, Frame, RunInfo, SourceStats};
-use crate::stats::block::{BlockAverager, BlockCovariance};
+use crate::stats::block::{BlockAverager, BlockCovariance, Deferred, Samples};
 use crate::stats::drift::{Drift, HalfSeries, DEFAULT_DRIFT_Z};
 use crate::stats::ensemble::Ensemble;
 pub use crate::stats::ensemble::Fluctuation;
@@ -559,9 +559,12 @@ pub struct Analysis {
     last_step: Option<u64>,
     /// Bulk φ, μ, I, Θ, T, R of the accepted frames (indices `BULK_*`).
     bulk_series: [BlockAverager; 6],
-    bin_series: Vec<[BlockAverager; BIN_SERIES]>,
-    bin_inputs: Vec<BlockCovariance<INPUTS>>,
-    bin_local_inputs: Vec<BlockCovariance<INPUTS>>,
+    /// Per bin: its value series, and the inputs of its derived values
+    /// (all frames and the frames where the bin is inside the gap), added
+    /// in bursts of [`crate::stats::block::DEFER`] frames.
+    bin_series: Deferred<[BlockAverager; BIN_SERIES]>,
+    bin_inputs: Deferred<BlockCovariance<INPUTS>>,
+    bin_local_inputs: Deferred<BlockCovariance<INPUTS>>,
     /// Bulk μ, T, R of the accepted frames, whole, for the drift test.
     drift_series: [HalfSeries; 3],
     servo: ServoSettling,
@@ -665,9 +668,9 @@ impl Analysis {
             dim: 0,
             last_step: None,
             bulk_series: Default::default(),
-            bin_series: Vec::new(),
-            bin_inputs: Vec::new(),
-            bin_local_inputs: Vec::new(),
+            bin_series: Deferred::default(),
+            bin_inputs: Deferred::default(),
+            bin_local_inputs: Deferred::default(),
             drift_series: Default::default(),
             servo: ServoSettling::new(settings.servo_window_steps, settings.servo_tolerance),
             thermo_power: Default::default(),
@@ -740,8 +743,11 @@ impl Analysis {
                     self.homogeneous =
                         grid.plates && frame.header.gravity.iter().all(|&g| g == 0.0);
                     self.bin_series =
-                        vec![std::array::from_fn(|_| BlockAverager::new()); grid.n_bins];
-                    self.bin_inputs = vec![BlockCovariance::new(); grid.n_bins];
+                        Deferred::new(vec![
+                            std::array::from_fn(|_| BlockAverager::new());
+                            grid.n_bins
+                        ]);
+                    self.bin_inputs = Deferred::new(vec![BlockCovariance::new(); grid.n_bins]);
                     self.bin_local_inputs = self.bin_inputs.clone();
                     self.ensemble = Some(Ensemble::new(grid, rmax));
                 }
@@ -809,20 +815,11 @@ impl Analysis {
                 s.push(x);
             }
         }
-        for ((all, local), b) in self
-            .bin_inputs
-            .iter_mut()
-            .zip(&mut self.bin_local_inputs)
-            .zip(&profile)
-        {
-            if let Some(x) = inputs(b, false) {
-                all.push(&x);
-            }
-            if let Some(x) = inputs(b, true) {
-                local.push(&x);
-            }
-        }
-        for (series, b) in self.bin_series.iter_mut().zip(&profile) {
+        self.bin_inputs
+            .push(profile.iter().map(|b| inputs(b, false)));
+        self.bin_local_inputs
+            .push(profile.iter().map(|b| inputs(b, true)));
+        self.bin_series.push(profile.iter().map(|b| {
             let mut values = [None; BIN_SERIES];
             values[S_PHI] = Some(b.packing_fraction);
             for i in 0..3 {
@@ -842,12 +839,8 @@ impl Analysis {
             values[S_PRODUCTION] = b.production.get();
             values[S_DIFFUSION] = b.diffusion.get();
             values[S_RESIDUAL] = b.residual.get();
-            for (s, x) in series.iter_mut().zip(values) {
-                if let Some(x) = x {
-                    s.push(x);
-                }
-            }
-        }
+            Samples::new(values)
+        }));
         Ok(())
     }
 
@@ -1037,10 +1030,14 @@ impl Analysis {
             let points = self.coefficient_points(&profile, &bv, d);
             fit_coefficients(&points, &FitSettings::default())
         });
-        let profile_errors = self
-            .bin_series
+        let (series, all, local) = (
+            self.bin_series.current(),
+            self.bin_inputs.current(),
+            self.bin_local_inputs.current(),
+        );
+        let profile_errors = series
             .iter()
-            .zip(self.bin_inputs.iter().zip(&self.bin_local_inputs))
+            .zip(all.iter().zip(local.iter()))
             .zip(&profile)
             .map(|((s, (all, local)), b)| {
                 let mut e = derived_errors(b, all, local, d);

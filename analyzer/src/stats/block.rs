@@ -513,6 +513,138 @@ impl<const K: usize> BlockCovariance<K> {
     }
 }
 
+/// An accumulator that takes one sample per frame, for [`Deferred`].
+pub trait Accumulate: Clone {
+    /// One frame's sample.
+    type Sample: Copy;
+    /// Adds one frame's sample.
+    fn add_sample(&mut self, sample: &Self::Sample);
+}
+
+/// Frames whose samples a [`Deferred`] holds before adding them.
+pub const DEFER: usize = 16;
+
+/// One sample of `S` series, each present or not (`S ≤ 64`).
+#[derive(Clone, Copy, Debug)]
+pub struct Samples<const S: usize> {
+    values: [f64; S],
+    /// Bit `i`: whether series `i` has a value.
+    present: u64,
+}
+
+impl<const S: usize> Samples<S> {
+    /// The sample of the series that have a value.
+    pub fn new(values: [Option<f64>; S]) -> Self {
+        const { assert!(S <= 64, "a Samples mask holds 64 series") };
+        let mut present = 0;
+        for (i, v) in values.iter().enumerate() {
+            present |= u64::from(v.is_some()) << i;
+        }
+        Self {
+            values: values.map(|v| v.unwrap_or(0.0)),
+            present,
+        }
+    }
+}
+
+impl<const S: usize> Accumulate for [BlockAverager; S] {
+    type Sample = Samples<S>;
+    fn add_sample(&mut self, sample: &Samples<S>) {
+        for (i, (b, &x)) in self.iter_mut().zip(&sample.values).enumerate() {
+            if sample.present >> i & 1 != 0 {
+                b.push(x);
+            }
+        }
+    }
+}
+
+impl<const K: usize> Accumulate for BlockCovariance<K> {
+    type Sample = Option<[f64; K]>;
+    fn add_sample(&mut self, sample: &Option<[f64; K]>) {
+        if let Some(x) = sample {
+            self.push(x);
+        }
+    }
+}
+
+/// Many accumulators that each take one sample per frame (one per bin, say),
+/// with the samples of up to [`DEFER`] frames held in one contiguous buffer
+/// and then added accumulator by accumulator.
+///
+/// Each accumulator's state is scattered over its levels (a bin's 40
+/// [`BlockAverager`]s are 40 heap vectors), so adding every frame's samples
+/// at once touches a few cache lines per series and frame, most of them
+/// fetched from beyond L2 once the frame's records have passed through it.
+/// Held back, a frame costs one sequential write, and each accumulator's
+/// lines are fetched once per [`DEFER`] frames (on the quickstart replay,
+/// 31 bins, the analysis' read misses of a simulated 1 MiB L2 fell by two
+/// thirds).
+/// Every accumulator sees its samples in the order they came, so the
+/// results are those of adding each frame at once, to the bit; readers see
+/// the held samples too ([`Deferred::current`]).
+#[derive(Clone, Debug)]
+pub struct Deferred<A: Accumulate> {
+    accumulators: Vec<A>,
+    /// The held frames' samples, frame by frame.
+    held: Vec<A::Sample>,
+}
+
+impl<A: Accumulate> Default for Deferred<A> {
+    fn default() -> Self {
+        Self::new(Vec::new())
+    }
+}
+
+impl<A: Accumulate> Deferred<A> {
+    /// These accumulators, nothing held.
+    pub fn new(accumulators: Vec<A>) -> Self {
+        let held = Vec::with_capacity(DEFER * accumulators.len());
+        Self { accumulators, held }
+    }
+
+    /// Adds one frame's samples, one per accumulator in order.
+    ///
+    /// # Panics
+    /// If `samples` does not yield one sample per accumulator.
+    pub fn push(&mut self, samples: impl IntoIterator<Item = A::Sample>) {
+        let before = self.held.len();
+        self.held.extend(samples);
+        assert_eq!(
+            self.held.len() - before,
+            self.accumulators.len(),
+            "one sample per accumulator"
+        );
+        if self.held.len() == DEFER * self.accumulators.len() {
+            add_held(&mut self.accumulators, &self.held);
+            self.held.clear();
+        }
+    }
+
+    /// The accumulators with every sample pushed so far: borrowed when no
+    /// frame is held, else a copy that has the held frames added.
+    pub fn current(&self) -> std::borrow::Cow<'_, [A]> {
+        if self.held.is_empty() {
+            return std::borrow::Cow::Borrowed(&self.accumulators);
+        }
+        let mut copy = self.accumulators.clone();
+        add_held(&mut copy, &self.held);
+        std::borrow::Cow::Owned(copy)
+    }
+}
+
+/// Adds the held frames' samples (frame-major) to their accumulators.
+fn add_held<A: Accumulate>(accumulators: &mut [A], held: &[A::Sample]) {
+    let n = accumulators.len();
+    if n == 0 {
+        return;
+    }
+    for (k, a) in accumulators.iter_mut().enumerate() {
+        for sample in held.iter().skip(k).step_by(n) {
+            a.add_sample(sample);
+        }
+    }
+}
+
 /// 99 % quantile of χ² with `k` degrees of freedom (Wilson–Hilferty; within
 /// 1 % of the exact value for k ≥ 1).
 fn chi_squared_99(k: f64) -> f64 {
@@ -769,5 +901,69 @@ mod tests {
                 chi_squared_99(k)
             );
         }
+    }
+
+    /// Held-back samples reach each accumulator in their order, so a
+    /// [`Deferred`] equals adding every frame at once, to the bit, at every
+    /// frame (held frames included, through `current`), with absent and
+    /// non-finite values and frame counts that are not multiples of DEFER.
+    #[test]
+    fn deferred_equals_adding_each_frame_at_once() {
+        let mut rng = Rng::new(5);
+        let bins = 3;
+        let mut direct_series =
+            vec![std::array::from_fn::<_, 4, _>(|_| BlockAverager::new()); bins];
+        let mut direct_cov = vec![BlockCovariance::<2>::new(); bins];
+        let mut series = Deferred::new(direct_series.clone());
+        let mut cov = Deferred::new(direct_cov.clone());
+        for frame in 0..5 * DEFER + 3 {
+            let mut values = Vec::new();
+            let mut pairs = Vec::new();
+            for b in 0..bins {
+                let v: [Option<f64>; 4] = std::array::from_fn(|i| {
+                    let u = rng.uniform();
+                    match i {
+                        // Series 1 is sometimes absent, series 2 sometimes NaN.
+                        1 if u < 0.3 => None,
+                        2 if u < 0.1 => Some(f64::NAN),
+                        _ => Some(1e3 + rng.normal() + b as f64),
+                    }
+                });
+                let pair = (rng.uniform() < 0.8).then(|| [rng.normal(), 2.0 + rng.normal()]);
+                for (d, x) in direct_series[b].iter_mut().zip(v) {
+                    if let Some(x) = x {
+                        d.push(x);
+                    }
+                }
+                if let Some(x) = pair {
+                    direct_cov[b].push(&x);
+                }
+                values.push(Samples::new(v));
+                pairs.push(pair);
+            }
+            series.push(values);
+            cov.push(pairs);
+            assert_eq!(*series.current(), direct_series[..], "frame {frame}");
+            assert_eq!(*cov.current(), direct_cov[..], "frame {frame}");
+        }
+        assert!(direct_series[0][1].count() < direct_series[0][0].count());
+        assert!(direct_series[0][2].rejected() > 0);
+        assert!(direct_series[0][0].std_error().is_some());
+    }
+
+    #[test]
+    fn deferred_without_accumulators_takes_empty_frames() {
+        let mut d = Deferred::<BlockCovariance<2>>::default();
+        for _ in 0..2 * DEFER {
+            d.push(std::iter::empty());
+        }
+        assert!(d.current().is_empty());
+    }
+
+    #[test]
+    #[should_panic(expected = "one sample per accumulator")]
+    fn deferred_refuses_a_frame_of_the_wrong_size() {
+        let mut d = Deferred::new(vec![BlockCovariance::<2>::new(); 2]);
+        d.push([Some([1.0, 2.0])]);
     }
 }

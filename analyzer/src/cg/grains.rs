@@ -118,28 +118,6 @@ const FREE_SLOT: u32 = 1 << 31;
 /// How many contact records ahead the contact loop prefetches.
 const PREFETCH_AHEAD: usize = 8;
 
-/// Hints the CPU to fetch the cache lines of `record` (no effect on
-/// results; a no-op off x86-64).
-#[inline(always)]
-fn prefetch<T>(record: &T) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-        let p = (record as *const T).cast::<i8>();
-        for line in (0..std::mem::size_of::<T>()).step_by(64) {
-            #[allow(unsafe_code)]
-            // SAFETY: `_mm_prefetch` needs SSE, which every x86-64 CPU has
-            // (it is in the target's baseline); a prefetch never faults and
-            // reads nothing the program sees.
-            unsafe {
-                _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(line))
-            };
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = record;
-}
-
 impl GrainTerms {
     #[inline(always)]
     fn compute_impl(&mut self, frame: &Frame<'_>, map_fits: Option<bool>) {
@@ -181,7 +159,7 @@ impl GrainTerms {
             // prefetcher fetches them ahead: ask for both cache lines of
             // the record PREFETCH_AHEAD places on.
             if let Some(ahead) = frame.contacts.get(k + PREFETCH_AHEAD) {
-                prefetch(ahead);
+                crate::stats::prefetch(ahead);
             }
             let (Some(a), Some(b)) = (lookup(c.i), lookup(c.j)) else {
                 self.unknown_contacts += 1;

@@ -55,14 +55,14 @@ pub const MIN_BLOCKS: u64 = 32;
 const Z_99: f64 = 2.326_347_874_040_841;
 
 /// Running statistics of the block means of one level (shifted values).
+///
+/// What every mean touches (`count`, `last`, `pending`, `partial`) comes
+/// first, in one 64-byte line; the compensated sums and `first`, touched
+/// once per [`FOLD`] means, in the next.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[repr(C, align(64))]
 struct Level {
     count: u64,
-    sum: Neumaier,
-    sum_sq: Neumaier,
-    /// `Σ m_i m_{i+1}` over consecutive block means.
-    sum_lag: Neumaier,
-    first: f64,
     last: f64,
     /// A block mean waiting for its partner to form a block of the next level.
     pending: Option<f64>,
@@ -72,7 +72,14 @@ struct Level {
     /// see only [`FOLD`]-term partial sums.
     #[serde(default)]
     partial: [f64; 3],
+    sum: Neumaier,
+    sum_sq: Neumaier,
+    /// `Σ m_i m_{i+1}` over consecutive block means.
+    sum_lag: Neumaier,
+    first: f64,
 }
+
+const _: () = assert!(std::mem::size_of::<Level>() == 128);
 
 /// Block means summed plainly before their sums enter the compensated ones.
 const FOLD: u64 = 32;
@@ -519,7 +526,14 @@ pub trait Accumulate: Clone {
     type Sample: Copy;
     /// Adds one frame's sample.
     fn add_sample(&mut self, sample: &Self::Sample);
+    /// Hints the CPU to fetch the state the next samples will touch (no
+    /// effect on results).
+    fn prefetch(&self) {}
 }
+
+/// Levels of a [`BlockAverager`] whose hot line [`Accumulate::prefetch`]
+/// asks for: 1 + 1/2 + 1/4 + … of a sample's work is in them.
+const PREFETCH_LEVELS: usize = 5;
 
 /// Frames whose samples a [`Deferred`] holds before adding them.
 pub const DEFER: usize = 16;
@@ -553,6 +567,13 @@ impl<const S: usize> Accumulate for [BlockAverager; S] {
         for (i, (b, &x)) in self.iter_mut().zip(&sample.values).enumerate() {
             if sample.present >> i & 1 != 0 {
                 b.push(x);
+            }
+        }
+    }
+    fn prefetch(&self) {
+        for b in self {
+            for l in b.levels.iter().take(PREFETCH_LEVELS) {
+                super::prefetch(&l.count);
             }
         }
     }
@@ -638,9 +659,13 @@ fn add_held<A: Accumulate>(accumulators: &mut [A], held: &[A::Sample]) {
     if n == 0 {
         return;
     }
-    for (k, a) in accumulators.iter_mut().enumerate() {
+    for k in 0..n {
+        // The next accumulator's state arrives while this one works.
+        if let Some(next) = accumulators.get(k + 1) {
+            next.prefetch();
+        }
         for sample in held.iter().skip(k).step_by(n) {
-            a.add_sample(sample);
+            accumulators[k].add_sample(sample);
         }
     }
 }

@@ -656,9 +656,6 @@ impl<A: Accumulate> Deferred<A> {
 /// Adds the held frames' samples (frame-major) to their accumulators.
 fn add_held<A: Accumulate>(accumulators: &mut [A], held: &[A::Sample]) {
     let n = accumulators.len();
-    if n == 0 {
-        return;
-    }
     for k in 0..n {
         // The next accumulator's state arrives while this one works.
         if let Some(next) = accumulators.get(k + 1) {

@@ -32,8 +32,10 @@ pub struct GrainTerms {
     ids: Vec<u32>,
     free: Vec<u8>,
     /// The force moment `Σ_c F_c ⊗ ℓ_c` (row-major, `Σ F_i ℓ_j`): the
-    /// contact stress times `V_g`.
-    pub force_moment: Vec<[f64; 9]>,
+    /// contact stress times `V_g`; each row padded to four (the fourth is
+    /// never read), so that a contact adds three whole 4-lane rows
+    /// `F_i (ℓ_0, ℓ_1, ℓ_2, 0)` to each of its grains.
+    force_moment: Vec<[[f64; 4]; 3]>,
     /// `χ_g` (energy per time, not divided by the volume).
     pub dissipation: Vec<f64>,
     /// Contacts of this frame that named a grain id not in the frame.
@@ -64,7 +66,15 @@ impl GrainTerms {
     /// given `1/V_g`.
     #[inline(always)]
     pub fn stress(&self, k: usize, inv_volume: f64) -> [f64; 9] {
-        self.force_moment[k].map(|x| x * inv_volume)
+        self.force_moment(k).map(|x| x * inv_volume)
+    }
+
+    /// The force moment `Σ_c F_c ⊗ ℓ_c` of record `k` (row-major): the
+    /// contact stress times `V_g`.
+    #[inline(always)]
+    pub fn force_moment(&self, k: usize) -> [f64; 9] {
+        let m = &self.force_moment[k];
+        std::array::from_fn(|x| m[x / 3][x % 3])
     }
 
     /// Computes the terms of `frame`.
@@ -123,7 +133,7 @@ impl GrainTerms {
     fn compute_impl(&mut self, frame: &Frame<'_>, map_fits: Option<bool>) {
         let n = frame.grains.len();
         self.force_moment.clear();
-        self.force_moment.resize(n, [0.0; 9]);
+        self.force_moment.resize(n, [[0.0; 4]; 3]);
         self.dissipation.clear();
         self.dissipation.resize(n, 0.0);
         self.unknown_contacts = 0;
@@ -168,24 +178,23 @@ impl GrainTerms {
             let (free_a, free_b) = (a & FREE_SLOT != 0, b & FREE_SLOT != 0);
             let (a, b) = ((a & !FREE_SLOT) as usize, (b & !FREE_SLOT) as usize);
             let share = if free_a && free_b { 0.5 } else { 1.0 };
-            // Both outer products first, then the two updates: no aliasing
-            // between the reads and the writes, so each is one vector pass.
-            let (mut fa, mut fb) = ([0.0; 9], [0.0; 9]);
-            for i in 0..3 {
-                for j in 0..3 {
-                    fa[3 * i + j] = c.force[i] * c.branch_i[j];
-                    fb[3 * i + j] = c.force[i] * c.branch_j[j];
-                }
-            }
+            // Row i of F ⊗ ℓ is F_i ℓ: a broadcast times one 4-lane vector
+            // (an 8-lane pattern of the F_i would be a gather).
+            let pad = |l: [f64; 3]| [l[0], l[1], l[2], 0.0];
+            let (li, lj) = (pad(c.branch_i), pad(c.branch_j));
             if free_a {
-                for (s, x) in self.force_moment[a].iter_mut().zip(&fa) {
-                    *s += x;
+                for (row, &f) in self.force_moment[a].iter_mut().zip(&c.force) {
+                    for (s, &l) in row.iter_mut().zip(&li) {
+                        *s += f * l;
+                    }
                 }
                 self.dissipation[a] += share * c.dissipation;
             }
             if free_b {
-                for (s, x) in self.force_moment[b].iter_mut().zip(&fb) {
-                    *s -= x;
+                for (row, &f) in self.force_moment[b].iter_mut().zip(&c.force) {
+                    for (s, &l) in row.iter_mut().zip(&lj) {
+                        *s -= f * l;
+                    }
                 }
                 self.dissipation[b] += share * c.dissipation;
             }
@@ -307,7 +316,9 @@ mod tests {
             let fits = checked.map_fits_all(&g);
             checked.compute_with_map_check(&frame, fits);
             for t in [&reused, &checked] {
-                assert_eq!(t.force_moment, fresh.force_moment, "frame {f}");
+                for k in 0..g.len() {
+                    assert_eq!(t.force_moment(k), fresh.force_moment(k), "frame {f}");
+                }
                 assert_eq!(t.dissipation, fresh.dissipation, "frame {f}");
                 assert_eq!(t.unknown_contacts, fresh.unknown_contacts, "frame {f}");
             }
@@ -317,7 +328,7 @@ mod tests {
             if f == 5 {
                 // The kinds changed, not the ids: a plate grain now is free.
                 assert!(!fits);
-                assert_ne!(fresh.force_moment[3], [0.0; 9]);
+                assert_ne!(fresh.force_moment(3), [0.0; 9]);
             }
         }
     }
@@ -351,11 +362,11 @@ mod tests {
             }
         }
         for k in 0..9 {
-            assert!((fresh.force_moment[rec][k] - m[k]).abs() < 1e-12, "{k}");
+            assert!((fresh.force_moment(rec)[k] - m[k]).abs() < 1e-12, "{k}");
         }
         assert!((fresh.dissipation[rec] - chi).abs() < 1e-12);
         // A plate grain gets nothing.
-        assert_eq!(fresh.force_moment[3], [0.0; 9]);
+        assert_eq!(fresh.force_moment(3), [0.0; 9]);
         assert_eq!(fresh.dissipation[3], 0.0);
     }
 }

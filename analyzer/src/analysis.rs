@@ -560,11 +560,10 @@ pub struct Analysis {
     /// Bulk φ, μ, I, Θ, T, R of the accepted frames (indices `BULK_*`).
     bulk_series: [BlockAverager; 6],
     /// Per bin: its value series, and the inputs of its derived values
-    /// (all frames and the frames where the bin is inside the gap), added
-    /// in bursts of [`crate::stats::block::DEFER`] frames.
+    /// (of all frames, and of the frames where the bin is inside the gap),
+    /// added in bursts of [`crate::stats::block::DEFER`] frames.
     bin_series: Deferred<[BlockAverager; BIN_SERIES]>,
-    bin_inputs: Deferred<BlockCovariance<INPUTS>>,
-    bin_local_inputs: Deferred<BlockCovariance<INPUTS>>,
+    bin_inputs: Deferred<(BlockCovariance<INPUTS>, BlockCovariance<INPUTS>)>,
     /// Bulk μ, T, R of the accepted frames, whole, for the drift test.
     drift_series: [HalfSeries; 3],
     servo: ServoSettling,
@@ -670,7 +669,6 @@ impl Analysis {
             bulk_series: Default::default(),
             bin_series: Deferred::default(),
             bin_inputs: Deferred::default(),
-            bin_local_inputs: Deferred::default(),
             drift_series: Default::default(),
             servo: ServoSettling::new(settings.servo_window_steps, settings.servo_tolerance),
             thermo_power: Default::default(),
@@ -747,8 +745,11 @@ impl Analysis {
                             std::array::from_fn(|_| BlockAverager::new());
                             grid.n_bins
                         ]);
-                    self.bin_inputs = Deferred::new(vec![BlockCovariance::new(); grid.n_bins]);
-                    self.bin_local_inputs = self.bin_inputs.clone();
+                    self.bin_inputs =
+                        Deferred::new(vec![
+                            (BlockCovariance::new(), BlockCovariance::new());
+                            grid.n_bins
+                        ]);
                     self.ensemble = Some(Ensemble::new(grid, rmax));
                 }
                 Err(crate::cg::GridError::NoFreeGrains { .. }) => {
@@ -816,9 +817,7 @@ impl Analysis {
             }
         }
         self.bin_inputs
-            .push(profile.iter().map(|b| inputs(b, false)));
-        self.bin_local_inputs
-            .push(profile.iter().map(|b| inputs(b, true)));
+            .push(profile.iter().map(|b| (inputs(b, false), inputs(b, true))));
         self.bin_series.push(profile.iter().map(|b| {
             let mut values = [None; BIN_SERIES];
             values[S_PHI] = Some(b.packing_fraction);
@@ -1030,14 +1029,10 @@ impl Analysis {
             let points = self.coefficient_points(&profile, &bv, d);
             fit_coefficients(&points, &FitSettings::default())
         });
-        let (series, all, local) = (
-            self.bin_series.current(),
-            self.bin_inputs.current(),
-            self.bin_local_inputs.current(),
-        );
+        let (series, inputs) = (self.bin_series.current(), self.bin_inputs.current());
         let profile_errors = series
             .iter()
-            .zip(all.iter().zip(local.iter()))
+            .zip(inputs.iter())
             .zip(&profile)
             .map(|((s, (all, local)), b)| {
                 let mut e = derived_errors(b, all, local, d);

@@ -579,6 +579,20 @@ impl<const S: usize> Accumulate for [BlockAverager; S] {
     }
 }
 
+/// Two accumulators that take their samples together (one buffer and one
+/// burst for both).
+impl<A: Accumulate, B: Accumulate> Accumulate for (A, B) {
+    type Sample = (A::Sample, B::Sample);
+    fn add_sample(&mut self, sample: &Self::Sample) {
+        self.0.add_sample(&sample.0);
+        self.1.add_sample(&sample.1);
+    }
+    fn prefetch(&self) {
+        self.0.prefetch();
+        self.1.prefetch();
+    }
+}
+
 impl<const K: usize> Accumulate for BlockCovariance<K> {
     type Sample = Option<[f64; K]>;
     fn add_sample(&mut self, sample: &Option<[f64; K]>) {
@@ -937,7 +951,13 @@ mod tests {
             vec![std::array::from_fn::<_, 4, _>(|_| BlockAverager::new()); bins];
         let mut direct_cov = vec![BlockCovariance::<2>::new(); bins];
         let mut series = Deferred::new(direct_series.clone());
-        let mut cov = Deferred::new(direct_cov.clone());
+        // The covariance blocks in pairs: the second takes the first's
+        // sample with its components swapped.
+        let mut cov = Deferred::new(vec![
+            (BlockCovariance::<2>::new(), BlockCovariance::new());
+            bins
+        ]);
+        let mut direct_swapped = direct_cov.clone();
         for frame in 0..5 * DEFER + 3 {
             let mut values = Vec::new();
             let mut pairs = Vec::new();
@@ -957,16 +977,20 @@ mod tests {
                         d.push(x);
                     }
                 }
-                if let Some(x) = pair {
+                let swapped = pair.map(|[x, y]| [y, x]);
+                if let (Some(x), Some(y)) = (pair, swapped) {
                     direct_cov[b].push(&x);
+                    direct_swapped[b].push(&y);
                 }
                 values.push(Samples::new(v));
-                pairs.push(pair);
+                pairs.push((pair, swapped));
             }
             series.push(values);
             cov.push(pairs);
             assert_eq!(*series.current(), direct_series[..], "frame {frame}");
-            assert_eq!(*cov.current(), direct_cov[..], "frame {frame}");
+            let (firsts, seconds): (Vec<_>, Vec<_>) = cov.current().iter().cloned().unzip();
+            assert_eq!(firsts, direct_cov, "frame {frame}");
+            assert_eq!(seconds, direct_swapped, "frame {frame}");
         }
         assert!(direct_series[0][1].count() < direct_series[0][0].count());
         assert!(direct_series[0][2].rejected() > 0);

@@ -399,3 +399,60 @@ fn live_record_write_error_shows_its_cause() {
     );
     assert!(!err.contains("panicked"), "{err}");
 }
+
+/// `bench-analysis --quick` runs and its JSON rows describe the frames it
+/// timed: the synthetic frames' sizes (about 2 000 and 30 000 grains, three
+/// contacts a grain less the top layer's +y ones), rates that are the
+/// record counts over the time per frame, and the phase breakdown in the
+/// same units: its phases, none negative, add up to the frame's time. No
+/// figure is compared with a speed.
+#[test]
+fn bench_analysis_rows_are_consistent() {
+    let (code, out, err) = run(analyze(&["bench-analysis", "--quick"]));
+    assert_eq!(code, Some(0), "{err}");
+    assert!(err.contains("where a frame's time goes"), "{err}");
+    let rows: Vec<serde_json::Value> = serde_json::from_str(&out).expect("JSON rows on stdout");
+    assert_eq!(rows.len(), 2, "{out}");
+    for (row, n) in rows.iter().zip([2000.0, 30000.0]) {
+        let f = |k: &str| row[k].as_f64().unwrap_or_else(|| panic!("{k} in {row}"));
+        let (grains, contacts, ms) = (f("grains"), f("contacts"), f("ms_per_frame"));
+        assert!((grains / n - 1.0).abs() < 0.1, "{row}");
+        assert!(contacts > 2.5 * grains && contacts < 3.0 * grains, "{row}");
+        let rel = |x: f64, y: f64| (x / y - 1.0).abs() < 1e-9;
+        assert!(rel(f("grain_records_per_s"), grains / (1e-3 * ms)), "{row}");
+        assert!(
+            rel(f("contact_records_per_s"), contacts / (1e-3 * ms)),
+            "{row}"
+        );
+        let p = &row["phases"];
+        let g = |k: &str| p[k].as_f64().unwrap_or_else(|| panic!("{k} in {p}"));
+        let per_grain = g("pre_pass_ns_per_grain")
+            + g("contacts_ns_per_contact") * contacts / grains
+            + g("moments_ns_per_grain")
+            + g("rest_ns_per_grain")
+            + g("outside_ns_per_grain");
+        assert!(
+            rel(per_grain, 1e6 * ms / grains),
+            "{per_grain} ns against {row}"
+        );
+        // Each phase is timed inside the frame's time: none is negative,
+        // so neither is the remainder outside the ensemble.
+        for k in [
+            "pre_pass_ns_per_grain",
+            "contacts_ns_per_contact",
+            "moments_ns_per_grain",
+            "rest_ns_per_grain",
+            "outside_ns_per_grain",
+        ] {
+            assert!(g(k) >= 0.0, "{k} in {p}");
+        }
+        // d̄ ≈ 0.95, spacing d̄/2, radii up to 0.5: 8 rows of 56 moments.
+        assert_eq!(p["accumulation_multiply_adds_per_grain"], 448, "{p}");
+        for k in [
+            "accumulation_floor_ns_per_grain",
+            "accumulation_at_peak_ns_per_grain",
+        ] {
+            assert!(g(k) > 0.0 && g(k).is_finite(), "{k} in {p}");
+        }
+    }
+}

@@ -697,6 +697,12 @@ impl Analysis {
         self.ensemble.as_ref()
     }
 
+    /// The ensemble accumulator, mutably (its phase clock), once the grid
+    /// is fixed.
+    pub fn ensemble_mut(&mut self) -> Option<&mut Ensemble> {
+        self.ensemble.as_mut()
+    }
+
     fn accept(&self, frame: &Frame<'_>) -> bool {
         match self.settings.start {
             StartPolicy::Step(n) => frame.header.step >= n,

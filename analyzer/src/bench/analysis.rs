@@ -26,10 +26,20 @@
 //! timed the same way on the same frame), which no analysis of the records
 //! can beat. `analysis ÷ floor` tells how far the analysis is from being
 //! limited by the records' size alone.
+//!
+//! A second table says where a frame's time goes, in nanoseconds per
+//! record: the phases of [`crate::stats::ensemble::Ensemble::process`]
+//! (its own clock, [`PhaseTimes`], read only in benchmarks) and the rest of
+//! the frame's analysis. Next to the moment passes stand two floors of
+//! their arithmetic: the register-blocked accumulation alone on one tile
+//! in the L1 cache ([`crate::stats::ensemble::Ensemble::accumulation_floor`]),
+//! and its multiply-adds at this core's measured peak rate
+//! ([`peak_multiply_add`]), the least time any code could take for them.
 
 use crate::analysis::{Analysis, Settings, StartPolicy};
 use crate::bench::synth::SplitMix64;
 use crate::source::{Consumer, Frame, RunInfo};
+use crate::stats::ensemble::{AccumulationFloor, PhaseTimes};
 use crate::stats::isa::Isa;
 use grainflow_schemas::records::kind;
 use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord, SCHEMA_VERSION};
@@ -175,6 +185,66 @@ pub struct AnalysisRow {
     pub baseline_ms_per_frame: f64,
     /// Milliseconds per frame to read every record word once (the floor).
     pub read_floor_ms_per_frame: f64,
+    /// Where the time of a frame goes, per record (the best ISA's timed
+    /// run).
+    pub phases: PhaseRow,
+}
+
+/// The phases of one frame's analysis in nanoseconds per record: those of
+/// [`crate::stats::ensemble::PhaseTimes`], the rest of the frame's
+/// analysis outside the ensemble, and the arithmetic floor of the moment
+/// passes.
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct PhaseRow {
+    /// Pre-pass, per grain record.
+    pub pre_pass_ns_per_grain: f64,
+    /// Contact loop, per contact record.
+    pub contacts_ns_per_contact: f64,
+    /// Moment passes, per grain record.
+    pub moments_ns_per_grain: f64,
+    /// The rest of `Ensemble::process`, per grain record.
+    pub rest_ns_per_grain: f64,
+    /// The frame's analysis outside `Ensemble::process` (steady state,
+    /// block averages, bulk values), per grain record.
+    pub outside_ns_per_grain: f64,
+    /// [`crate::stats::ensemble::Ensemble::accumulation_floor`], per grain
+    /// (the least of [`FLOOR_TRIES`]).
+    pub accumulation_floor_ns_per_grain: f64,
+    /// The multiply-adds of the accumulation per grain.
+    pub accumulation_multiply_adds_per_grain: usize,
+    /// This core's measured peak ([`peak_multiply_add`]), in nanoseconds
+    /// per `f64` multiply-add, times the accumulation's multiply-adds: the
+    /// least time any code could take for them on this core.
+    pub accumulation_at_peak_ns_per_grain: f64,
+}
+
+/// One timed run: seconds per frame, the phase times and the accumulation
+/// floor (seconds per grain).
+struct Timed {
+    seconds: f64,
+    phases: PhaseTimes,
+    accumulation_floor: AccumulationFloor,
+}
+
+impl PhaseRow {
+    fn new(t: &Timed, grains: usize, contacts: usize, peak: f64) -> Self {
+        let p = &t.phases;
+        let per_frame = 1e9 / p.frames.max(1) as f64;
+        let per_grain = per_frame / grains as f64;
+        let process = p.pre_pass + p.contacts + p.moments + p.rest;
+        Self {
+            pre_pass_ns_per_grain: p.pre_pass * per_grain,
+            contacts_ns_per_contact: p.contacts * per_frame / contacts.max(1) as f64,
+            moments_ns_per_grain: p.moments * per_grain,
+            rest_ns_per_grain: p.rest * per_grain,
+            outside_ns_per_grain: (t.seconds * p.frames as f64 - process) * per_grain,
+            accumulation_floor_ns_per_grain: 1e9 * t.accumulation_floor.seconds_per_grain,
+            accumulation_multiply_adds_per_grain: t.accumulation_floor.multiply_adds_per_grain,
+            accumulation_at_peak_ns_per_grain: 1e9
+                * peak
+                * t.accumulation_floor.multiply_adds_per_grain as f64,
+        }
+    }
 }
 
 /// Seconds per frame to read every 64-bit word of the frame's records once,
@@ -199,7 +269,7 @@ fn read_floor(f: &Synthetic, frames: usize) -> f64 {
         }
         acc.iter().fold(0u64, |s, &x| s.wrapping_add(x))
     };
-    let Ok(best) = best_of_three::<std::convert::Infallible>(|| {
+    let Ok((best, ())) = best_of_three::<(), std::convert::Infallible>(|| {
         let t0 = Instant::now();
         let mut sum = 0u64;
         for _ in 0..frames {
@@ -209,17 +279,21 @@ fn read_floor(f: &Synthetic, frames: usize) -> f64 {
             ));
         }
         std::hint::black_box(sum);
-        Ok(t0.elapsed().as_secs_f64() / frames as f64)
+        Ok((t0.elapsed().as_secs_f64() / frames as f64, ()))
     });
     best
 }
 
-/// The least of three runs of `once` (interference from other processes
-/// only ever adds time).
-fn best_of_three<E>(mut once: impl FnMut() -> Result<f64, E>) -> Result<f64, E> {
-    let mut best = f64::INFINITY;
-    for _ in 0..3 {
-        best = best.min(once()?);
+/// The run of least time of three runs of `once`, which returns a time and
+/// what goes with it (interference from other processes only ever adds
+/// time).
+fn best_of_three<T, E>(mut once: impl FnMut() -> Result<(f64, T), E>) -> Result<(f64, T), E> {
+    let mut best = once()?;
+    for _ in 0..2 {
+        let run = once()?;
+        if run.0 < best.0 {
+            best = run;
+        }
     }
     Ok(best)
 }
@@ -229,11 +303,76 @@ fn best_of_three<E>(mut once: impl FnMut() -> Result<f64, E>) -> Result<f64, E> 
 /// ever adds time). Wall time: the kernel's per-thread CPU time
 /// (`/proc/thread-self/schedstat`) advances in scheduler ticks here, too
 /// coarse for 20 frames of 0.4 ms.
-fn time_frames(f: &mut Synthetic, frames: usize) -> anyhow::Result<f64> {
-    best_of_three(|| time_frames_once(f, frames))
+fn time_frames(f: &mut Synthetic, frames: usize) -> anyhow::Result<Timed> {
+    let (seconds, (phases, accumulation_floor)) = best_of_three(|| {
+        let t = time_frames_once(f, frames)?;
+        anyhow::Ok((t.seconds, (t.phases, t.accumulation_floor)))
+    })?;
+    Ok(Timed {
+        seconds,
+        phases,
+        accumulation_floor,
+    })
 }
 
-fn time_frames_once(f: &mut Synthetic, frames: usize) -> anyhow::Result<f64> {
+/// Repetitions of the accumulation floor's tile (about 1 µs each).
+const FLOOR_REPS: usize = 20_000;
+/// Timings of the accumulation floor, of which the least is kept.
+const FLOOR_TRIES: usize = 5;
+
+/// Independent accumulators of [`peak_kernel`]: more than the adds'
+/// latency times their throughput, and, with their weights, within the 32
+/// AVX-512 registers.
+const PEAK_ACCUMULATORS: usize = 12;
+
+crate::stats::isa::dispatched! {
+/// `rounds` rounds of `a_k += w_k · u` on [`PEAK_ACCUMULATORS`] independent
+/// rows of eight `f64` (a multiply and an add, not fused, as in the moment
+/// accumulation). `u` grows by `du` every round, so that no product is
+/// hoisted out of the loop: one add more per [`PEAK_ACCUMULATORS`]
+/// multiply-adds, which makes the measured peak at most 1/24 slower than
+/// the core's.
+fn peak_kernel / peak_kernel_isa(
+    rounds: usize,
+    w: &[[f64; 8]; PEAK_ACCUMULATORS],
+    u: [f64; 8],
+    du: [f64; 8],
+) -> f64 {
+    let mut acc = [[0.0; 8]; PEAK_ACCUMULATORS];
+    let mut u = u;
+    for _ in 0..rounds {
+        for (x, d) in u.iter_mut().zip(&du) {
+            *x += d;
+        }
+        for (a, w) in acc.iter_mut().zip(w) {
+            for ((x, &wk), &uk) in a.iter_mut().zip(w).zip(&u) {
+                *x += wk * uk;
+            }
+        }
+    }
+    acc.iter().flatten().sum()
+}
+}
+
+/// This core's peak rate of `f64` multiply-adds (multiply, then add) with
+/// the instruction set `isa`, in seconds per multiply-add: the best of
+/// [`FLOOR_TRIES`] timings of [`peak_kernel`] (about 20 ms each on a
+/// 2.6 GHz AVX-512 core).
+pub fn peak_multiply_add(isa: Isa) -> f64 {
+    const ROUNDS: usize = 2_000_000;
+    let w: [[f64; 8]; PEAK_ACCUMULATORS] =
+        std::array::from_fn(|k| std::array::from_fn(|l| 1.0 + 1e-3 * (8 * k + l) as f64));
+    let mut best = f64::INFINITY;
+    for _ in 0..FLOOR_TRIES {
+        let t0 = Instant::now();
+        let (u, du) = std::hint::black_box(([1e-9; 8], [1e-16; 8]));
+        std::hint::black_box(peak_kernel_isa(isa, ROUNDS, &w, u, du));
+        best = best.min(t0.elapsed().as_secs_f64());
+    }
+    best / (ROUNDS * PEAK_ACCUMULATORS * 8) as f64
+}
+
+fn time_frames_once(f: &mut Synthetic, frames: usize) -> anyhow::Result<Timed> {
     let mut a = Analysis::new(Settings {
         start: StartPolicy::Step(0),
         ..Settings::default()
@@ -251,6 +390,8 @@ fn time_frames_once(f: &mut Synthetic, frames: usize) -> anyhow::Result<f64> {
         grains: &f.grains,
         contacts: &f.contacts,
     })?;
+    let no_grid = || anyhow::anyhow!("the warm-up frame fixed no grid");
+    a.ensemble_mut().ok_or_else(no_grid)?.set_phase_timing(true);
     let t0 = Instant::now();
     for k in 0..frames {
         f.header.frame_index = k as u64 + 1;
@@ -262,7 +403,22 @@ fn time_frames_once(f: &mut Synthetic, frames: usize) -> anyhow::Result<f64> {
             contacts: &f.contacts,
         })?;
     }
-    Ok(t0.elapsed().as_secs_f64() / frames as f64)
+    let seconds = t0.elapsed().as_secs_f64() / frames as f64;
+    let ensemble = a.ensemble().ok_or_else(no_grid)?;
+    Ok(Timed {
+        seconds,
+        phases: ensemble.phase_times().unwrap_or_default(),
+        accumulation_floor: (0..FLOOR_TRIES)
+            .filter_map(|_| ensemble.accumulation_floor(FLOOR_REPS))
+            .reduce(|a, b| {
+                if b.seconds_per_grain < a.seconds_per_grain {
+                    b
+                } else {
+                    a
+                }
+            })
+            .ok_or_else(no_grid)?,
+    })
 }
 
 /// Runs the benchmark and prints the table (stderr) and JSON (stdout).
@@ -276,15 +432,17 @@ pub fn run(quick: bool, sim_rate: f64) -> anyhow::Result<()> {
     } else {
         &[(2000, 200), (30000, 20), (100000, 8)]
     };
+    let peak = peak_multiply_add(Isa::detect());
     let mut rows = Vec::new();
     for &(n, frames) in sizes {
         let mut rng = SplitMix64::new(7);
         let mut f = frame(n, &mut rng);
         let best = Isa::detect();
         Isa::set_process_default(Isa::Baseline);
-        let base = time_frames(&mut f, frames)?;
+        let base = time_frames(&mut f, frames)?.seconds;
         Isa::set_process_default(best);
-        let s = time_frames(&mut f, frames)?;
+        let timed = time_frames(&mut f, frames)?;
+        let s = timed.seconds;
         let floor = read_floor(&f, frames);
         let sim = STEPS_PER_FRAME * f.grains.len() as f64 / sim_rate;
         rows.push(AnalysisRow {
@@ -298,6 +456,7 @@ pub fn run(quick: bool, sim_rate: f64) -> anyhow::Result<()> {
             isa: best.name(),
             baseline_ms_per_frame: 1e3 * base,
             read_floor_ms_per_frame: 1e3 * floor,
+            phases: PhaseRow::new(&timed, f.grains.len(), f.contacts.len(), peak),
         });
     }
     eprintln!("| grains | contacts | isa | ms/frame | baseline ms/frame (speed-up) | read floor ms/frame (analysis ÷ floor) | grain records/s | contact records/s | cost vs simulator (100 steps/frame at {sim_rate:.3e} grain-steps/s) |");
@@ -319,6 +478,34 @@ pub fn run(quick: bool, sim_rate: f64) -> anyhow::Result<()> {
         );
     }
     eprintln!("targets: at least 2.0e7 grain records/s per core; cost under 2 % of the simulator's time per frame");
+    eprintln!();
+    eprintln!("where a frame's time goes, ns per record (20 M grain records/s is 50 ns a grain record, its contacts included):");
+    eprintln!("| grains | pre-pass /grain | contact loop /contact (/grain) | moment passes /grain | of which the accumulation alone, in L1 (at this core's peak) /grain | rest of process /grain | outside the ensemble /grain | total /grain |");
+    eprintln!("|---|---|---|---|---|---|---|---|");
+    for r in &rows {
+        let p = &r.phases;
+        eprintln!(
+            "| {} | {:.1} | {:.1} ({:.1}) | {:.1} | {:.1} ({:.1}) | {:.1} | {:.1} | {:.1} |",
+            r.grains,
+            p.pre_pass_ns_per_grain,
+            p.contacts_ns_per_contact,
+            p.contacts_ns_per_contact * r.contacts as f64 / r.grains as f64,
+            p.moments_ns_per_grain,
+            p.accumulation_floor_ns_per_grain,
+            p.accumulation_at_peak_ns_per_grain,
+            p.rest_ns_per_grain,
+            p.outside_ns_per_grain,
+            1e9 / r.grain_records_per_s
+        );
+    }
+    if let Some(r) = rows.first() {
+        eprintln!(
+            "this core's peak ({}): {:.3} ns per f64 multiply-add; the accumulation has {} a grain",
+            Isa::detect().name(),
+            1e9 * peak,
+            r.phases.accumulation_multiply_adds_per_grain
+        );
+    }
     crate::cli::print_stdout(&format!("{}\n", serde_json::to_string_pretty(&rows)?))?;
     Ok(())
 }

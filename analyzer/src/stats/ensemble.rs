@@ -56,6 +56,7 @@ use crate::source::Frame;
 use crate::stats::isa::{dispatched, Isa};
 use crate::stats::Neumaier;
 use grainflow_schemas::records::kind;
+use std::time::Instant;
 
 /// Which mean the fluctuations are taken about.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -124,6 +125,53 @@ pub const MOMENTS: usize = 54;
 const PLAIN: usize = 10;
 /// Frame-mode contracted values per bin: T numerator, K (9), q_kin, q_con.
 const FRAME_VALUES: usize = 12;
+
+/// Wall time of each phase of [`Ensemble::process`], summed over the
+/// frames processed since [`Ensemble::set_phase_timing`] turned it on
+/// (benchmarks: off by default, and then no clock is read). Seconds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct PhaseTimes {
+    /// Frames timed.
+    pub frames: u64,
+    /// The pre-pass over the grain records: keys, the counting sort, the
+    /// plane totals ([`pre_pass`]).
+    pub pre_pass: f64,
+    /// The contact loop: the per-grain contact stress, dissipation and
+    /// their flux terms ([`GrainTerms`]).
+    pub contacts: f64,
+    /// The moment passes over the grains (two on the first frame).
+    pub moments: f64,
+    /// The rest: the frame's bin sums, the frame-mode contraction, the
+    /// run totals.
+    pub rest: f64,
+}
+
+/// [`Ensemble::accumulation_floor`]'s figures.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AccumulationFloor {
+    /// Seconds per grain.
+    pub seconds_per_grain: f64,
+    /// Its multiply-adds per grain (rows of the window × padded moments).
+    pub multiply_adds_per_grain: usize,
+}
+
+/// Reads the clock only when timing is on: `lap` returns the seconds since
+/// the last lap (0 when off).
+struct Laps(Option<Instant>);
+
+impl Laps {
+    fn lap(&mut self) -> f64 {
+        match &mut self.0 {
+            Some(t) => {
+                let now = Instant::now();
+                let d = now.duration_since(*t).as_secs_f64();
+                *t = now;
+                d
+            }
+            None => 0.0,
+        }
+    }
+}
 
 /// Fluctuation sums of one bin after contraction (before normalisation).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -317,6 +365,7 @@ pub struct Ensemble {
     run_plain: Vec<Neumaier>,
     run_frame_values: Vec<Neumaier>,
     frames: u64,
+    phase_times: Option<PhaseTimes>,
 }
 
 impl Ensemble {
@@ -354,6 +403,7 @@ impl Ensemble {
             run_plain: vec![Neumaier::default(); n * PLAIN],
             run_frame_values: vec![Neumaier::default(); n * FRAME_VALUES],
             frames: 0,
+            phase_times: None,
             grid,
         }
     }
@@ -378,6 +428,56 @@ impl Ensemble {
         ok
     }
 
+    /// Turns the phase clock of [`Ensemble::process`] on (from zero) or
+    /// off.
+    pub fn set_phase_timing(&mut self, on: bool) {
+        self.phase_times = on.then(PhaseTimes::default);
+    }
+
+    /// The phase times so far, when the clock is on.
+    pub fn phase_times(&self) -> Option<PhaseTimes> {
+        self.phase_times
+    }
+
+    /// The floor of the moment pass's arithmetic: the time [`accumulate`]
+    /// alone takes to add one grain's units into the
+    /// window of rows of the last frame's largest grain (`None` before a
+    /// frame), timed over `reps` repetitions of one full tile whose units
+    /// and weights sit in the L1 cache, with the accumulators of this
+    /// instruction set. Only the multiply-adds every grain needs; no weight,
+    /// unit moment or record is computed or read.
+    pub fn accumulation_floor(&self, reps: usize) -> Option<AccumulationFloor> {
+        let r_max = self.scratch.chunk_radius.iter().copied().reduce(f64::max)?;
+        let f = ((self.grid.mean_diameter + r_max) / self.grid.bin_spacing) as usize;
+        let window = (2 * f + 2).next_multiple_of(ACC_ROWS);
+        // Values near 1, so that no sum of the repetitions leaves the
+        // normal range.
+        let units: Vec<[f64; STRIDE]> = (0..TILE)
+            .map(|g| std::array::from_fn(|m| 1.0 + 1e-3 * ((g * STRIDE + m) % 97) as f64))
+            .collect();
+        let weights: Vec<f64> = (0..2 * TILE * window)
+            .map(|k| 1e-2 * (1 + k % 89) as f64)
+            .collect();
+        let mut rows = vec![0.0; window * STRIDE];
+        let isa = self.isa();
+        let t0 = Instant::now();
+        accumulate_reps_isa(
+            isa,
+            &units,
+            &weights,
+            window,
+            &mut rows,
+            reps,
+            isa == Isa::Avx512,
+        );
+        let seconds = t0.elapsed().as_secs_f64();
+        std::hint::black_box(&rows);
+        Some(AccumulationFloor {
+            seconds_per_grain: seconds / (reps * TILE) as f64,
+            multiply_adds_per_grain: window * STRIDE,
+        })
+    }
+
     /// Accepted frames so far.
     pub fn frames(&self) -> u64 {
         self.frames
@@ -398,6 +498,7 @@ impl Ensemble {
         let grid = &self.grid;
         let n = grid.n_bins;
         let isa = self.terms.isa();
+        let mut laps = Laps(self.phase_times.is_some().then(Instant::now));
         // The grain records' keys and the frame's plane totals first (they
         // depend on positions alone, so the very first frame's two moment
         // passes share them); the same pass checks that the contact loop's id
@@ -417,7 +518,10 @@ impl Ensemble {
             radius,
             bound: self.radius_bound,
         })?;
+        let pre = laps.lap();
         self.terms.compute_with_map_check(frame, fits);
+        let contacts = laps.lap();
+        let (mut moments, mut rest) = (0.0, 0.0);
         let first_pass = match (accept, &self.reference, &self.previous_profile) {
             (true, Some(r), _) | (_, _, Some(r)) => {
                 self.shift.copy_from_slice(r);
@@ -430,6 +534,7 @@ impl Ensemble {
         };
         let mut any = false;
         for pass in 0..=usize::from(first_pass) {
+            rest += laps.lap();
             moment_pass_isa(
                 isa,
                 grid,
@@ -441,6 +546,7 @@ impl Ensemble {
                 &mut self.frame_band,
                 isa == Isa::Avx512,
             );
+            moments += laps.lap();
             let (bins, profile) = (&mut self.frame_bins, &mut self.frame_profile);
             frame_sums(
                 &self.frame_moments,
@@ -543,6 +649,14 @@ impl Ensemble {
                 self.fold_block();
             }
             self.frames += 1;
+        }
+        rest += laps.lap();
+        if let Some(p) = &mut self.phase_times {
+            p.frames += 1;
+            p.pre_pass += pre;
+            p.contacts += contacts;
+            p.moments += moments;
+            p.rest += rest;
         }
         Ok(&self.frame_primary)
     }
@@ -973,6 +1087,28 @@ fn moment_pass_in<const DIM: u32>(
             }
         }
     }
+}
+
+dispatched! {
+/// [`accumulate`], `reps` times over the same tile (the benchmark of
+/// [`Ensemble::accumulation_floor`]).
+fn accumulate_reps / accumulate_reps_isa(
+    units: &[[f64; STRIDE]],
+    weights: &[f64],
+    window: usize,
+    rows: &mut [f64],
+    reps: usize,
+    wide: bool,
+) -> () {
+    for _ in 0..reps {
+        if wide {
+            accumulate::<16>(units, weights, window, rows);
+        } else {
+            accumulate::<8>(units, weights, window, rows);
+        }
+        std::hint::black_box(&mut *rows);
+    }
+}
 }
 
 /// `rows[q] += Σ_g W_gq · units[g]` for the `window` rows of one
@@ -1502,6 +1638,63 @@ mod tests {
         assert_eq!((band.lo, band.hi), (1, 7));
         let r: Vec<_> = band.row_ranges(2).collect();
         assert_eq!(r, vec![STRIDE..7 * STRIDE, 10 * STRIDE..16 * STRIDE]);
+    }
+
+    #[test]
+    fn the_phase_clock_changes_no_result_and_times_every_frame() {
+        // The same frames through two accumulators, one with the phase
+        // clock on: bit-identical fields (the first frame has two moment
+        // passes, the later ones one; two frames are transient); every
+        // frame timed once, each phase a non-negative time, and their sum
+        // within the wall time around the calls.
+        let grid = Grid::new(3, 1.0, 0.5, 0.0, 6.0, 16.0, true).unwrap();
+        let grains = |shift: f64| -> Vec<GrainRecord> {
+            (0..24)
+                .map(|k| GrainRecord {
+                    id: k,
+                    kind: kind::FREE,
+                    radius: 0.5,
+                    mass: 0.25,
+                    position: [0.0, 0.25 * k as f64 + 0.1, 0.0],
+                    velocity: [shift + 0.01 * k as f64, 0.002 * k as f64, -0.003],
+                    ..Default::default()
+                })
+                .collect()
+        };
+        let header = FrameHeader::default();
+        let frames: Vec<Vec<GrainRecord>> = (0..6).map(|f| grains(0.1 * f as f64)).collect();
+        let mut plain = Ensemble::new(grid.clone(), 0.5);
+        let mut timed = Ensemble::new(grid, 0.5);
+        assert_eq!(timed.phase_times(), None);
+        assert_eq!(timed.accumulation_floor(1), None, "no frame yet");
+        timed.set_phase_timing(true);
+        let mut wall = 0.0;
+        for (f, g) in frames.iter().enumerate() {
+            let frame = Frame {
+                header: &header,
+                grains: g,
+                contacts: &[],
+            };
+            let accept = f >= 2;
+            let a = plain.process(&frame, accept).unwrap().to_vec();
+            let t0 = Instant::now();
+            let b = timed.process(&frame, accept).unwrap().to_vec();
+            wall += t0.elapsed().as_secs_f64();
+            assert_eq!(a, b, "frame {f}");
+        }
+        let p = timed.phase_times().unwrap();
+        assert_eq!(p.frames, 6);
+        let phases = [p.pre_pass, p.contacts, p.moments, p.rest];
+        assert!(phases.iter().all(|&x| x >= 0.0), "{p:?}");
+        assert!(phases.iter().sum::<f64>() <= wall, "{p:?} against {wall} s");
+        assert!(p.moments > 0.0, "{p:?}");
+        // d̄ = 1, bin spacing 1/2, radius 1/2: a grain reaches the bins
+        // j − 3 ..= j + 4 of its interval j, 8 rows of 56 padded moments.
+        let floor = timed.accumulation_floor(2).unwrap();
+        assert_eq!(floor.multiply_adds_per_grain, 8 * 56);
+        assert!(floor.seconds_per_grain > 0.0 && floor.seconds_per_grain.is_finite());
+        timed.set_phase_timing(false);
+        assert_eq!(timed.phase_times(), None);
     }
 
     #[test]

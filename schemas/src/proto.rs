@@ -1,5 +1,5 @@
 //! The protobuf schemas of a recording (`schemas/proto/*.proto`) and their
-//! conversions to and from the [`records`](crate::records).
+//! conversions to and from the [`crate::records`].
 //!
 //! The `.proto` files are compiled at build time by protox (pure Rust) into
 //! one binary FileDescriptorSet, [`FILE_DESCRIPTOR_SET`], which a recording

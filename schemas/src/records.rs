@@ -51,7 +51,7 @@ pub mod message {
     /// A frame: header, grains, contacts.
     pub const FRAME: u32 = 0;
     /// The end-of-run marker: no records; `step` is the final step and
-    /// [`FrameHeader::end_reason`] says why the run ended.
+    /// [`super::FrameHeader::end_reason`] says why the run ended.
     pub const END_OF_RUN: u32 = 1;
 }
 

@@ -11,7 +11,7 @@
 //! (state and time step), [`setup`] (the physics-level description of a run),
 //! [`packing`] (generated shear cells), [`scene`] (the TOML input layer),
 //! [`run`] (the run loop, thermo and summary), [`publish`] (frames over
-//! iceoryx2 shared memory) and [`bench`].
+//! iceoryx2 shared memory) and [`mod@bench`].
 //!
 //! Units are arbitrary and consistent (SPEC §0). Sign conventions: `n` points
 //! from grain j to grain i, forces are forces on i; the bottom plate moves to

@@ -121,7 +121,7 @@ impl Material {
         Ok(())
     }
 
-    /// Effective shear modulus `G* = E*(1 − ν)/(2(2 − ν))` (SPEC §2 [fix]).
+    /// Effective shear modulus `G* = E*(1 − ν)/(2(2 − ν))` (SPEC §2, fix).
     pub fn effective_shear_modulus(&self) -> f64 {
         let nu = self.poisson_ratio;
         self.effective_youngs_modulus * (1.0 - nu) / (2.0 * (2.0 - nu))

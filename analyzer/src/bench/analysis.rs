@@ -208,7 +208,7 @@ pub struct PhaseRow {
     /// block averages, bulk values), per grain record.
     pub outside_ns_per_grain: f64,
     /// [`crate::stats::ensemble::Ensemble::accumulation_floor`], per grain
-    /// (the least of [`FLOOR_TRIES`]).
+    /// (the least of five).
     pub accumulation_floor_ns_per_grain: f64,
     /// The multiply-adds of the accumulation per grain.
     pub accumulation_multiply_adds_per_grain: usize,
@@ -356,7 +356,7 @@ fn peak_kernel / peak_kernel_isa(
 
 /// This core's peak rate of `f64` multiply-adds (multiply, then add) with
 /// the instruction set `isa`, in seconds per multiply-add: the best of
-/// [`FLOOR_TRIES`] timings of [`peak_kernel`] (about 20 ms each on a
+/// five timings of a kernel of independent multiply-adds (about 20 ms each on a
 /// 2.6 GHz AVX-512 core).
 pub fn peak_multiply_add(isa: Isa) -> f64 {
     const ROUNDS: usize = 2_000_000;

@@ -4,7 +4,7 @@
 //!   that records the stream into an MCAP file;
 //! * [`replay`]: [`ReplaySource`], a [`FrameSource`](crate::source::FrameSource)
 //!   that plays a recording back (also a truncated one);
-//! * [`info`]: what a recording holds ([`info()`]);
+//! * [`mod@info`]: what a recording holds ([`info()`]);
 //! * [`cli`]: the `record`, `replay` and `info` command-line arguments;
 //! * `read` (private): the linear file reader the last three share.
 //!

@@ -1,5 +1,5 @@
 //! Reports: profiles.json ([`profiles`]) and the terminal dashboard
-//! ([`dashboard`]): pure functions from an [`crate::analysis::Report`] to
+//! ([`mod@dashboard`]): pure functions from an [`crate::analysis::Report`] to
 //! strings or JSON values; writing them out is the binary's business, through
 //! [`write_atomic`], so that a reader (or a kill) never sees a half-written
 //! output file.

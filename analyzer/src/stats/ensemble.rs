@@ -41,7 +41,7 @@
 //! the grains (their slices only).
 //!
 //! Numerics: within a frame the moments are plain `f64` sums of shifted
-//! (small) velocities, summed plainly over blocks of [`FOLD_EVERY`] frames;
+//! (small) velocities, summed plainly over blocks of `FOLD_EVERY` (32) frames;
 //! the run totals are Neumaier-compensated sums of those block totals, so
 //! the result does not degrade with the number of frames or
 //! with the size of the mean velocity relative to the fluctuations.
@@ -134,7 +134,7 @@ pub struct PhaseTimes {
     /// Frames timed.
     pub frames: u64,
     /// The pre-pass over the grain records: keys, the counting sort, the
-    /// plane totals ([`pre_pass`]).
+    /// plane totals (`pre_pass`).
     pub pre_pass: f64,
     /// The contact loop: the per-grain contact stress, dissipation and
     /// their flux terms ([`GrainTerms`]).
@@ -328,8 +328,8 @@ struct Scratch {
 /// of the grains of interval `j` in bin `b = j + q − half_band`, so the
 /// bins a grain reaches are consecutive rows. The rows also hold the plain
 /// per-bin sums (`ΣW σ`, `ΣW χ/V`), so a frame is one pass over the grains
-/// ([`moment_pass`]); the frame's moments are added to a plain block sum,
-/// and every [`FOLD_EVERY`] frames the block enters the
+/// (`moment_pass`); the frame's moments are added to a plain block sum,
+/// and every `FOLD_EVERY` (32) frames the block enters the
 /// Neumaier-compensated run totals.
 ///
 /// The shift `R(y)` of a frame's velocities is the run's reference for an
@@ -439,7 +439,7 @@ impl Ensemble {
         self.phase_times
     }
 
-    /// The floor of the moment pass's arithmetic: the time [`accumulate`]
+    /// The floor of the moment pass's arithmetic: the time `accumulate`
     /// alone takes to add one grain's units into the
     /// window of rows of the last frame's largest grain (`None` before a
     /// frame), timed over `reps` repetitions of one full tile whose units

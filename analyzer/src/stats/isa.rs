@@ -1,7 +1,7 @@
 //! Runtime choice of the instruction set for the hot grain loops.
 //!
 //! The grain passes of [`crate::stats::ensemble::Ensemble::process`] are
-//! plain Rust; [`dispatched!`] runs them inside a function compiled for
+//! plain Rust; `dispatched!` runs them inside a function compiled for
 //! AVX-512 or AVX2 when the CPU has it (detected once per run), so the
 //! compiler vectorises the bin weights and the register-blocked moment
 //! accumulation eight or four doubles wide instead of two. The arithmetic

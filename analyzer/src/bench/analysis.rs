@@ -212,22 +212,26 @@ pub struct PhaseRow {
     pub accumulation_floor_ns_per_grain: f64,
     /// The multiply-adds of the accumulation per grain.
     pub accumulation_multiply_adds_per_grain: usize,
-    /// This core's measured peak ([`peak_multiply_add`]), in nanoseconds
-    /// per `f64` multiply-add, times the accumulation's multiply-adds: the
-    /// least time any code could take for them on this core.
+    /// This core's peak rate ([`peak_multiply_add`], the least of five
+    /// timings, each beside one of the accumulation floor's), nanoseconds
+    /// per `f64` multiply-add.
+    pub peak_ns_per_multiply_add: f64,
+    /// That peak times the accumulation's multiply-adds: the least time any
+    /// code could take for them on this core.
     pub accumulation_at_peak_ns_per_grain: f64,
 }
 
-/// One timed run: seconds per frame, the phase times and the accumulation
-/// floor (seconds per grain).
+/// One timed run: seconds per frame, the phase times, the accumulation
+/// floor (seconds per grain) and the core's peak (seconds per multiply-add).
 struct Timed {
     seconds: f64,
     phases: PhaseTimes,
     accumulation_floor: AccumulationFloor,
+    peak: f64,
 }
 
 impl PhaseRow {
-    fn new(t: &Timed, grains: usize, contacts: usize, peak: f64) -> Self {
+    fn new(t: &Timed, grains: usize, contacts: usize) -> Self {
         let p = &t.phases;
         let per_frame = 1e9 / p.frames.max(1) as f64;
         let per_grain = per_frame / grains as f64;
@@ -240,8 +244,9 @@ impl PhaseRow {
             outside_ns_per_grain: (t.seconds * p.frames as f64 - process) * per_grain,
             accumulation_floor_ns_per_grain: 1e9 * t.accumulation_floor.seconds_per_grain,
             accumulation_multiply_adds_per_grain: t.accumulation_floor.multiply_adds_per_grain,
+            peak_ns_per_multiply_add: 1e9 * t.peak,
             accumulation_at_peak_ns_per_grain: 1e9
-                * peak
+                * t.peak
                 * t.accumulation_floor.multiply_adds_per_grain as f64,
         }
     }
@@ -304,15 +309,11 @@ fn best_of_three<T, E>(mut once: impl FnMut() -> Result<(f64, T), E>) -> Result<
 /// (`/proc/thread-self/schedstat`) advances in scheduler ticks here, too
 /// coarse for 20 frames of 0.4 ms.
 fn time_frames(f: &mut Synthetic, frames: usize) -> anyhow::Result<Timed> {
-    let (seconds, (phases, accumulation_floor)) = best_of_three(|| {
+    let (_, timed) = best_of_three(|| {
         let t = time_frames_once(f, frames)?;
-        anyhow::Ok((t.seconds, (t.phases, t.accumulation_floor)))
+        anyhow::Ok((t.seconds, t))
     })?;
-    Ok(Timed {
-        seconds,
-        phases,
-        accumulation_floor,
-    })
+    Ok(timed)
 }
 
 /// Repetitions of the accumulation floor's tile (about 1 µs each).
@@ -354,22 +355,18 @@ fn peak_kernel / peak_kernel_isa(
 }
 }
 
-/// This core's peak rate of `f64` multiply-adds (multiply, then add) with
-/// the instruction set `isa`, in seconds per multiply-add: the best of
-/// five timings of a kernel of independent multiply-adds (about 20 ms each on a
-/// 2.6 GHz AVX-512 core).
+/// This core's rate of `f64` multiply-adds (multiply, then add) with the
+/// instruction set `isa`, in seconds per multiply-add, from one timing of
+/// a kernel of independent multiply-adds (about 20 ms on a 2.6 GHz AVX-512
+/// core); its least over several timings is the core's peak.
 pub fn peak_multiply_add(isa: Isa) -> f64 {
     const ROUNDS: usize = 2_000_000;
     let w: [[f64; 8]; PEAK_ACCUMULATORS] =
         std::array::from_fn(|k| std::array::from_fn(|l| 1.0 + 1e-3 * (8 * k + l) as f64));
-    let mut best = f64::INFINITY;
-    for _ in 0..FLOOR_TRIES {
-        let t0 = Instant::now();
-        let (u, du) = std::hint::black_box(([1e-9; 8], [1e-16; 8]));
-        std::hint::black_box(peak_kernel_isa(isa, ROUNDS, &w, u, du));
-        best = best.min(t0.elapsed().as_secs_f64());
-    }
-    best / (ROUNDS * PEAK_ACCUMULATORS * 8) as f64
+    let t0 = Instant::now();
+    let (u, du) = std::hint::black_box(([1e-9; 8], [1e-16; 8]));
+    std::hint::black_box(peak_kernel_isa(isa, ROUNDS, &w, u, du));
+    t0.elapsed().as_secs_f64() / (ROUNDS * PEAK_ACCUMULATORS * 8) as f64
 }
 
 fn time_frames_once(f: &mut Synthetic, frames: usize) -> anyhow::Result<Timed> {
@@ -405,19 +402,24 @@ fn time_frames_once(f: &mut Synthetic, frames: usize) -> anyhow::Result<Timed> {
     }
     let seconds = t0.elapsed().as_secs_f64() / frames as f64;
     let ensemble = a.ensemble().ok_or_else(no_grid)?;
+    // The floor and the peak alternately, so that the least of each comes
+    // from the same minutes of a machine whose speed drifts.
+    let (mut accumulation_floor, mut peak) = (None::<AccumulationFloor>, f64::INFINITY);
+    for _ in 0..FLOOR_TRIES {
+        let floor = ensemble
+            .accumulation_floor(FLOOR_REPS)
+            .ok_or_else(no_grid)?;
+        if accumulation_floor.is_none_or(|a| floor.seconds_per_grain < a.seconds_per_grain) {
+            accumulation_floor = Some(floor);
+        }
+        peak = peak.min(peak_multiply_add(ensemble.isa()));
+    }
+    let accumulation_floor = accumulation_floor.ok_or_else(no_grid)?;
     Ok(Timed {
         seconds,
         phases: ensemble.phase_times().unwrap_or_default(),
-        accumulation_floor: (0..FLOOR_TRIES)
-            .filter_map(|_| ensemble.accumulation_floor(FLOOR_REPS))
-            .reduce(|a, b| {
-                if b.seconds_per_grain < a.seconds_per_grain {
-                    b
-                } else {
-                    a
-                }
-            })
-            .ok_or_else(no_grid)?,
+        accumulation_floor,
+        peak,
     })
 }
 
@@ -432,7 +434,6 @@ pub fn run(quick: bool, sim_rate: f64) -> anyhow::Result<()> {
     } else {
         &[(2000, 200), (30000, 20), (100000, 8)]
     };
-    let peak = peak_multiply_add(Isa::detect());
     let mut rows = Vec::new();
     for &(n, frames) in sizes {
         let mut rng = SplitMix64::new(7);
@@ -456,7 +457,7 @@ pub fn run(quick: bool, sim_rate: f64) -> anyhow::Result<()> {
             isa: best.name(),
             baseline_ms_per_frame: 1e3 * base,
             read_floor_ms_per_frame: 1e3 * floor,
-            phases: PhaseRow::new(&timed, f.grains.len(), f.contacts.len(), peak),
+            phases: PhaseRow::new(&timed, f.grains.len(), f.contacts.len()),
         });
     }
     eprintln!("| grains | contacts | isa | ms/frame | baseline ms/frame (speed-up) | read floor ms/frame (analysis ÷ floor) | grain records/s | contact records/s | cost vs simulator (100 steps/frame at {sim_rate:.3e} grain-steps/s) |");
@@ -499,10 +500,14 @@ pub fn run(quick: bool, sim_rate: f64) -> anyhow::Result<()> {
         );
     }
     if let Some(r) = rows.first() {
+        let peaks: Vec<String> = rows
+            .iter()
+            .map(|r| format!("{:.3}", r.phases.peak_ns_per_multiply_add))
+            .collect();
         eprintln!(
-            "this core's peak ({}): {:.3} ns per f64 multiply-add; the accumulation has {} a grain",
-            Isa::detect().name(),
-            1e9 * peak,
+            "this core's peak ({}), measured beside each row's floor: {} ns per f64 multiply-add; the accumulation has {} a grain",
+            r.isa,
+            peaks.join(", "),
             r.phases.accumulation_multiply_adds_per_grain
         );
     }

@@ -429,10 +429,15 @@ pub fn run(quick: bool, sim_rate: f64) -> anyhow::Result<()> {
         sim_rate.is_finite() && sim_rate > 0.0,
         "--sim-rate {sim_rate}: the simulator's grain-steps per second must be a positive number"
     );
+    const { assert!(crate::stats::block::DEFER == 16) };
     let sizes: &[(usize, usize)] = if quick {
         &[(2000, 20), (30000, 3)]
     } else {
-        &[(2000, 200), (30000, 20), (100000, 8)]
+        // Whole multiples of the error-bar series' bursts
+        // (`stats::block::DEFER` frames), so that each timed run carries
+        // its share of them: with 8 frames of 100 000 grains no burst was
+        // timed at all.
+        &[(2000, 192), (30000, 32), (100000, 32)]
     };
     let mut rows = Vec::new();
     for &(n, frames) in sizes {

@@ -331,8 +331,10 @@ crate::stats::isa::dispatched! {
 /// rows of eight `f64` (a multiply and an add, not fused, as in the moment
 /// accumulation). `u` grows by `du` every round, so that no product is
 /// hoisted out of the loop: one add more per [`PEAK_ACCUMULATORS`]
-/// multiply-adds, which makes the measured peak at most 1/24 slower than
-/// the core's.
+/// multiply-adds, which makes the measured peak at most 1/12 slower than
+/// the core's (when the adds alone bound the loop). With AVX2 the
+/// accumulators and weights need more than its 16 registers, so some
+/// weights are read from L1 every round.
 fn peak_kernel / peak_kernel_isa(
     rounds: usize,
     w: &[[f64; 8]; PEAK_ACCUMULATORS],

@@ -456,3 +456,66 @@ fn bench_analysis_rows_are_consistent() {
         }
     }
 }
+
+/// `replay --timing` prints the breakdown of the analysis's time at the
+/// end, even with `--quiet`: one row per part, in milliseconds per frame,
+/// counting every frame but the first (which fixes the grid); the parts
+/// add up to the total. Its results are those of the same replay without
+/// it, byte for byte.
+#[test]
+fn replay_timing_prints_the_breakdown_and_changes_no_result() {
+    let dir = scratch("cli-timing");
+    let file = dir.join("run.mcap");
+    recording(&file, 40);
+    let f = file.to_str().unwrap();
+    let (plain, timed) = (dir.join("plain"), dir.join("timed"));
+    let (st, _, err) = run(analyze(&[
+        "replay",
+        "--quiet",
+        "--start",
+        "frame:0",
+        "--out",
+        plain.to_str().unwrap(),
+        f,
+    ]));
+    assert_eq!(st, Some(0), "{err}");
+    assert!(!err.contains("analysis timing"), "{err}");
+    let (st, _, err) = run(analyze(&[
+        "replay",
+        "--quiet",
+        "--timing",
+        "--start",
+        "frame:0",
+        "--out",
+        timed.to_str().unwrap(),
+        f,
+    ]));
+    assert_eq!(st, Some(0), "{err}");
+    assert!(
+        err.contains("analysis timing: 39 frames")
+            && err.contains("4 grain and 2 contact records a frame"),
+        "{err}"
+    );
+    let ms = |part: &str| -> f64 {
+        let line = err
+            .lines()
+            .find(|l| l.starts_with(&format!("| {part}")))
+            .unwrap_or_else(|| panic!("no row {part:?} in {err}"));
+        line.split('|').nth(2).unwrap().trim().parse().unwrap()
+    };
+    let parts = [
+        "pre-pass",
+        "contact loop",
+        "moment passes",
+        "rest of the coarse-graining",
+        "outside the coarse-graining",
+        "reports and output files",
+    ]
+    .map(ms);
+    assert!(parts.iter().all(|&x| x >= 0.0), "{err}");
+    // The rows are rounded to 1e-4 ms.
+    let total = ms("total");
+    assert!((parts.iter().sum::<f64>() - total).abs() <= 1e-3, "{err}");
+    let profiles = |d: &Path| std::fs::read(d.join("profiles.json")).unwrap();
+    assert_eq!(profiles(&plain), profiles(&timed));
+}

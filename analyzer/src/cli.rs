@@ -21,6 +21,7 @@ use crate::record::writer::refuse_existing;
 use crate::report;
 use crate::source::live::{LiveOptions, LiveSource};
 use crate::source::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats};
+use crate::stats::ensemble::PhaseTimes;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use grainflow_schemas::{service, RunId, ThermoRecord};
@@ -198,6 +199,11 @@ pub struct AnalysisArgs {
     /// appended to).
     #[arg(long, value_name = "FILE")]
     pub report: Option<PathBuf>,
+    /// At the end, print where the analysis's time went (stderr): the
+    /// phases of the coarse-graining, the rest of each frame's analysis and
+    /// the reports, per frame and per grain record.
+    #[arg(long)]
+    pub timing: bool,
 }
 
 impl AnalysisArgs {
@@ -270,6 +276,67 @@ pub struct LiveReport {
     /// The report built at the end of the run, and its profiles JSON when
     /// the output files needed it, for the recorder to reuse.
     final_report: Option<(Report, Option<serde_json::Value>)>,
+    /// With `--timing`: the time of the frames' analysis and of the reports.
+    timing: Option<Timing>,
+}
+
+/// What `--timing` sums. The ensemble's phase clock starts after the first
+/// frame (which fixes the grid and creates the ensemble), so that frame is
+/// not counted.
+#[derive(Clone, Copy, Debug, Default)]
+struct Timing {
+    /// Frames timed.
+    frames: u64,
+    /// Their grain and contact records.
+    grains: u64,
+    contacts: u64,
+    /// Seconds in `Analysis::frame` for those frames.
+    frame_seconds: f64,
+    /// Seconds building and writing reports and output files (every
+    /// refresh and at the end).
+    report_seconds: f64,
+}
+
+impl Timing {
+    /// The breakdown table, with the ensemble's phase times of the same
+    /// frames.
+    fn table(&self, phases: Option<PhaseTimes>) -> String {
+        use std::fmt::Write as _;
+        let n = self.frames.max(1) as f64;
+        let grains = self.grains as f64 / n;
+        let contacts = self.contacts as f64 / n;
+        let mut t = format!(
+            "analysis timing: {} frames (the first frame, which fixes the grid, is not counted), {grains:.0} grain and {contacts:.0} contact records a frame\n",
+            self.frames
+        );
+        t.push_str("| part | ms/frame | ns/grain record | share |\n|---|---|---|---|\n");
+        let total = self.frame_seconds + self.report_seconds;
+        let mut row = |name: &str, seconds: f64| {
+            let _ = writeln!(
+                t,
+                "| {name} | {:.4} | {:.1} | {:.1} % |",
+                1e3 * seconds / n,
+                1e9 * seconds / n / grains.max(1.0),
+                100.0 * seconds / total.max(f64::MIN_POSITIVE)
+            );
+        };
+        let p = phases.unwrap_or_default();
+        row("pre-pass (keys, sort, plane totals)", p.pre_pass);
+        row("contact loop (force moments, dissipation)", p.contacts);
+        row(
+            "moment passes (weights, unit moments, accumulation)",
+            p.moments,
+        );
+        row("rest of the coarse-graining (bin sums, run totals)", p.rest);
+        let ensemble = p.pre_pass + p.contacts + p.moments + p.rest;
+        row(
+            "outside the coarse-graining (steady state, error-bar series, bulk values)",
+            self.frame_seconds - ensemble,
+        );
+        row("reports and output files", self.report_seconds);
+        row("total", total);
+        t
+    }
 }
 
 impl LiveReport {
@@ -314,6 +381,7 @@ impl LiveReport {
             t0: Instant::now(),
             first_step: None,
             final_report: None,
+            timing: a.timing.then(Timing::default),
         })
     }
 
@@ -390,7 +458,23 @@ impl Consumer for LiveReport {
         self.analysis.begin(info)
     }
     fn frame(&mut self, f: &Frame<'_>) -> Result<Flow> {
+        let clocked = self
+            .analysis
+            .ensemble()
+            .is_some_and(|e| e.phase_times().is_some());
+        let t0 = self.timing.is_some().then(Instant::now);
         let flow = self.analysis.frame(f)?;
+        if let (Some(timing), Some(t0)) = (&mut self.timing, t0) {
+            if clocked {
+                timing.frames += 1;
+                timing.grains += f.grains.len() as u64;
+                timing.contacts += f.contacts.len() as u64;
+                timing.frame_seconds += t0.elapsed().as_secs_f64();
+            } else if let Some(e) = self.analysis.ensemble_mut() {
+                e.set_phase_timing(true);
+            }
+        }
+        let t_report = self.timing.is_some().then(Instant::now);
         self.first_step.get_or_insert(f.header.step);
         let draw_due = self.last.is_none_or(|t| t.elapsed() >= self.every);
         if draw_due {
@@ -417,6 +501,9 @@ impl Consumer for LiveReport {
             // drifts): no second ensemble profile on a refresh frame.
             converged = Some(r.convergence.converged);
         }
+        if let (Some(timing), Some(t)) = (&mut self.timing, t_report) {
+            timing.report_seconds += t.elapsed().as_secs_f64();
+        }
         if self.stop_when_converged && converged.unwrap_or_else(|| self.analysis.is_converged()) {
             eprintln!("converged: stopping");
             return Ok(Flow::Stop);
@@ -428,6 +515,7 @@ impl Consumer for LiveReport {
     }
     fn finish(&mut self, end: &End, stats: &SourceStats) -> Result<()> {
         self.analysis.finish(end, stats)?;
+        let t_report = Instant::now();
         let r = self.analysis.report();
         if let Some(s) = self.analysis.last_step() {
             self.draw(&r, s);
@@ -441,6 +529,11 @@ impl Consumer for LiveReport {
             _ => Ok(()),
         };
         self.final_report = Some((r, profiles));
+        if let Some(timing) = &mut self.timing {
+            timing.report_seconds += t_report.elapsed().as_secs_f64();
+            let phases = self.analysis.ensemble().and_then(|e| e.phase_times());
+            eprint!("{}", timing.table(phases));
+        }
         written
     }
 }

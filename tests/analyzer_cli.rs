@@ -469,27 +469,18 @@ fn replay_timing_prints_the_breakdown_and_changes_no_result() {
     recording(&file, 40);
     let f = file.to_str().unwrap();
     let (plain, timed) = (dir.join("plain"), dir.join("timed"));
-    let (st, _, err) = run(analyze(&[
-        "replay",
-        "--quiet",
-        "--start",
-        "frame:0",
-        "--out",
-        plain.to_str().unwrap(),
-        f,
-    ]));
+    let replay = |out: &Path, timing: bool| {
+        let out = out.to_str().unwrap();
+        let mut args = vec!["replay", "--quiet", "--start", "frame:0", "--out", out, f];
+        if timing {
+            args.push("--timing");
+        }
+        run(analyze(&args))
+    };
+    let (st, _, err) = replay(&plain, false);
     assert_eq!(st, Some(0), "{err}");
     assert!(!err.contains("analysis timing"), "{err}");
-    let (st, _, err) = run(analyze(&[
-        "replay",
-        "--quiet",
-        "--timing",
-        "--start",
-        "frame:0",
-        "--out",
-        timed.to_str().unwrap(),
-        f,
-    ]));
+    let (st, _, err) = replay(&timed, true);
     assert_eq!(st, Some(0), "{err}");
     assert!(
         err.contains("analysis timing: 39 frames")

@@ -328,7 +328,7 @@ impl Timing {
             p.moments,
         );
         row("rest of the coarse-graining (bin sums, run totals)", p.rest);
-        let ensemble = p.pre_pass + p.contacts + p.moments + p.rest;
+        let ensemble = p.total();
         row(
             "outside the coarse-graining (steady state, error-bar series, bulk values)",
             self.frame_seconds - ensemble,

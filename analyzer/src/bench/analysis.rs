@@ -235,7 +235,7 @@ impl PhaseRow {
         let p = &t.phases;
         let per_frame = 1e9 / p.frames.max(1) as f64;
         let per_grain = per_frame / grains as f64;
-        let process = p.pre_pass + p.contacts + p.moments + p.rest;
+        let process = p.total();
         Self {
             pre_pass_ns_per_grain: p.pre_pass * per_grain,
             contacts_ns_per_contact: p.contacts * per_frame / contacts.max(1) as f64,

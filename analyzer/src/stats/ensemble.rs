@@ -146,6 +146,13 @@ pub struct PhaseTimes {
     pub rest: f64,
 }
 
+impl PhaseTimes {
+    /// The four phases together: all of [`Ensemble::process`] timed.
+    pub fn total(&self) -> f64 {
+        self.pre_pass + self.contacts + self.moments + self.rest
+    }
+}
+
 /// [`Ensemble::accumulation_floor`]'s figures.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AccumulationFloor {
@@ -448,8 +455,7 @@ impl Ensemble {
     /// unit moment or record is computed or read.
     pub fn accumulation_floor(&self, reps: usize) -> Option<AccumulationFloor> {
         let r_max = self.scratch.chunk_radius.iter().copied().reduce(f64::max)?;
-        let f = ((self.grid.mean_diameter + r_max) / self.grid.bin_spacing) as usize;
-        let window = (2 * f + 2).next_multiple_of(ACC_ROWS);
+        let (_, window) = reach(&self.grid, r_max);
         // Values near 1, so that no sum of the repetitions leaves the
         // normal range.
         let units: Vec<[f64; STRIDE]> = (0..TILE)
@@ -852,6 +858,17 @@ fn frame_sums(
     }
 }
 
+/// How far the grains of one interval reach, for a chunk whose largest
+/// free radius is `r_max`: a grain of interval `j` reaches the bins
+/// `j − f ..= j + 1 + f`, `f = ⌊(d̄ + r_max)/s⌋`, so its window of the
+/// moment pass is `2f + 2` rows rounded up to whole accumulator blocks.
+/// Returns `(f, window)`.
+#[inline(always)]
+fn reach(grid: &Grid, r_max: f64) -> (usize, usize) {
+    let f = ((grid.mean_diameter + r_max) / grid.bin_spacing) as usize;
+    (f, (2 * f + 2).next_multiple_of(ACC_ROWS))
+}
+
 dispatched! {
 /// The pass over the grain records that the moment passes need first: every
 /// free grain's interval and fraction (its key), each chunk's records
@@ -888,7 +905,6 @@ fn pre_pass_in<const DIM: u32>(
     radius_bound: f64,
     sc: &mut Scratch,
 ) -> Result<bool, (u32, f64)> {
-    let s = grid.bin_spacing;
     let intervals = grid.n_bins - 1;
     let mut fits = terms.map_len() == frame.grains.len();
     sc.plane_totals.clear();
@@ -939,7 +955,7 @@ fn pre_pass_in<const DIM: u32>(
         // window of the moment pass (bins j − f ..= j + 1 + f for the
         // chunk's largest grain; the others' slices with the outer planes
         // are 0).
-        let f = ((grid.mean_diameter + r_max) / s) as usize;
+        let (f, _) = reach(grid, r_max);
         for j in 0..intervals {
             let (a, b) = (start[j] as usize, start[j + 1] as usize);
             if a == b {
@@ -1007,7 +1023,6 @@ fn moment_pass_in<const DIM: u32>(
     let h = band.h;
     let slots = band.slots();
     let intervals = grid.n_bins - 1;
-    let s = grid.bin_spacing;
     // Clear what the last pass wrote; then `band` grows to this pass's
     // windows (a superset of the rows it writes).
     band.clear(moments, intervals);
@@ -1020,8 +1035,7 @@ fn moment_pass_in<const DIM: u32>(
         // f = ⌊(d̄ + r)/s⌋: 2f + 2 rows, rounded up to whole accumulator
         // blocks, so at most 2f + 4 rows from slot h − f, the last being
         // h + f + 3 ≤ 2h since r ≤ radius_bound gives f ≤ h − 3.
-        let f = ((grid.mean_diameter + r_max) / s) as usize;
-        let window = (2 * f + 2).next_multiple_of(ACC_ROWS);
+        let (f, window) = reach(grid, r_max);
         debug_assert!(f + 3 <= h);
         band.include(h - f..h - f + window);
         for j in 0..intervals {

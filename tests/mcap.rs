@@ -555,6 +555,85 @@ fn python_reader_decodes_the_recording() {
 }
 
 /// Throughput figures (printed; no assertion on time). 10 000-grain frames.
+/// A consumer that stops (or fails) at its `n`-th frame.
+struct StopAt {
+    n: u64,
+    fail: bool,
+    frames: u64,
+    end: Option<End>,
+}
+
+impl Consumer for StopAt {
+    fn begin(&mut self, _: &RunInfo) -> anyhow::Result<()> {
+        Ok(())
+    }
+    fn frame(&mut self, _: &Frame<'_>) -> anyhow::Result<Flow> {
+        self.frames += 1;
+        if self.frames < self.n {
+            Ok(Flow::Continue)
+        } else if self.fail {
+            anyhow::bail!("consumer failed at frame {}", self.frames)
+        } else {
+            Ok(Flow::Stop)
+        }
+    }
+    fn thermo(&mut self, _: &ThermoRecord) -> anyhow::Result<Flow> {
+        Ok(Flow::Continue)
+    }
+    fn finish(&mut self, end: &End, _: &SourceStats) -> anyhow::Result<()> {
+        self.end = Some(end.clone());
+        Ok(())
+    }
+}
+
+/// The replay reads the file on a second thread, ahead of the consumer
+/// (160 messages here, ten times what it holds ready): a consumer that
+/// stops or fails at its third frame ends the replay there (no frame more
+/// is delivered, the reader does not hang), with the consumer's own error,
+/// and a damaged chunk beyond that point is not reported (the consumer
+/// never reached it), as when the reading was on the consumer's thread.
+#[test]
+fn a_consumer_that_stops_or_fails_ends_the_replay_there() {
+    let s = synthetic(40, 30, 3);
+    let good = tmp("stop_good.mcap");
+    drop(write(&good, &s, RecordOptions::default()));
+    let mut bytes = std::fs::read(&good).unwrap();
+    let late = bytes.len() * 9 / 10;
+    bytes[late] ^= 0x5a;
+    let bad = tmp("stop_bad.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+    let e = format!("{:#}", replay(&bad).err().unwrap());
+    assert!(
+        e.contains("corrupted"),
+        "the damage is found when read: {e}"
+    );
+    for path in [&good, &bad] {
+        for fail in [false, true] {
+            let mut src = ReplaySource::open(path).unwrap();
+            let mut c = StopAt {
+                n: 3,
+                fail,
+                frames: 0,
+                end: None,
+            };
+            let r = src.run(&mut c);
+            assert_eq!(c.frames, 3, "{} fail {fail}", path.display());
+            match r {
+                Ok((end, stats)) => {
+                    assert!(!fail);
+                    assert_eq!(end, End::Stopped);
+                    assert_eq!(stats.frames, 3);
+                }
+                Err(e) => {
+                    assert!(fail, "{e:#}");
+                    assert_eq!(format!("{e:#}"), "consumer failed at frame 3");
+                }
+            }
+            assert!(c.end.is_some(), "finish was called");
+        }
+    }
+}
+
 #[test]
 fn recording_and_replay_throughput_figures() {
     let frames = 20;

@@ -26,6 +26,8 @@ use std::collections::HashMap;
 use std::fs::File;
 use std::io::Read;
 use std::path::Path;
+use std::sync::mpsc;
+use std::sync::Arc;
 
 /// The error for a message on `topic` of the recording `path` that does not
 /// decode: "{path}: corrupted message on {topic}: {e}".
@@ -216,4 +218,110 @@ pub(crate) fn read_recording(
         }
     }
     Ok(ReadEnd::Complete)
+}
+
+/// Messages [`read_recording_ahead`]'s reader thread may hold ready (a few
+/// frames' worth: each frame is a header, a grain and a contact message).
+const AHEAD: usize = 16;
+
+/// An [`Item`] owned, to cross threads.
+enum OwnedItem {
+    Metadata(Metadata),
+    Message {
+        topic: Arc<str>,
+        log_time: u64,
+        data: Vec<u8>,
+    },
+}
+
+/// [`read_recording`] with the reading (file reads, decompression, CRC
+/// checks) on a second thread, up to [`AHEAD`] messages ahead of `f`,
+/// which runs on the calling thread: the same items in the same order, the
+/// same end and the same errors. The reader only hands out the messages of
+/// a chunk whose CRC it has checked, as [`read_recording`] does; when `f`
+/// stops or fails, what the reader had read ahead is dropped, and an error
+/// the reader met there is not reported (`f` never saw its chunk).
+pub(crate) fn read_recording_ahead(
+    path: &Path,
+    mut f: impl FnMut(Item<'_>) -> anyhow::Result<Flow>,
+) -> anyhow::Result<ReadEnd> {
+    let (items, received) = mpsc::sync_channel::<OwnedItem>(AHEAD);
+    // Message buffers back to the reader, so that they are reused.
+    let (spent, buffers) = mpsc::channel::<Vec<u8>>();
+    std::thread::scope(|scope| {
+        let reader = scope.spawn(move || {
+            let mut names: Vec<Arc<str>> = Vec::new();
+            read_recording(path, |item| {
+                let owned = match item {
+                    Item::Metadata(m) => OwnedItem::Metadata(m),
+                    Item::Message {
+                        topic,
+                        log_time,
+                        data,
+                    } => {
+                        let topic = match names.iter().find(|n| &***n == topic) {
+                            Some(n) => n.clone(),
+                            None => {
+                                names.push(Arc::from(topic));
+                                names[names.len() - 1].clone()
+                            }
+                        };
+                        let mut buf = buffers.try_recv().unwrap_or_default();
+                        buf.clear();
+                        buf.extend_from_slice(data);
+                        OwnedItem::Message {
+                            topic,
+                            log_time,
+                            data: buf,
+                        }
+                    }
+                };
+                // The receiving end gone: `f` stopped or failed.
+                Ok(if items.send(owned).is_ok() {
+                    Flow::Continue
+                } else {
+                    Flow::Stop
+                })
+            })
+        });
+        let mut outcome = None;
+        for item in received.iter() {
+            let (flow, buf) = match item {
+                OwnedItem::Metadata(m) => (f(Item::Metadata(m)), None),
+                OwnedItem::Message {
+                    topic,
+                    log_time,
+                    data,
+                } => {
+                    let flow = f(Item::Message {
+                        topic: &topic,
+                        log_time,
+                        data: &data,
+                    });
+                    (flow, Some(data))
+                }
+            };
+            match flow {
+                Ok(Flow::Continue) => {
+                    if let Some(b) = buf {
+                        let _ = spent.send(b);
+                    }
+                }
+                Ok(Flow::Stop) => {
+                    outcome = Some(Ok(ReadEnd::Stopped));
+                    break;
+                }
+                Err(e) => {
+                    outcome = Some(Err(e));
+                    break;
+                }
+            }
+        }
+        // A reader blocked on a full channel now fails to send and stops.
+        drop(received);
+        let read = reader
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        outcome.unwrap_or(read)
+    })
 }

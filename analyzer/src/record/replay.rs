@@ -6,7 +6,10 @@
 //! version than this build's with a [`SchemaVersionMismatch`] naming both;
 //! a missing, non-MCAP or non-grainflow file is an error naming the file.
 //!
-//! Running makes one linear pass (see the `read` module): frames are
+//! Running makes one linear pass (see the `read` module), its reading
+//! (file reads, decompression, CRC checks) on a second thread a few frames
+//! ahead of the consumer (`read_recording_ahead`), so that on two cores
+//! decoding and analysis overlap: frames are
 //! reassembled from their header, grain and contact messages (joined by
 //! `frame_index`) and handed over, with the thermo records, in recorded order,
 //! which is the order the recording source delivered them. The records are
@@ -30,7 +33,7 @@
 //! message) ends the stream too (the consumer's `finish` sees
 //! `complete: false`) and is returned as an error naming the file.
 
-use super::read::{corrupted, read_recording, Item, ReadEnd};
+use super::read::{corrupted, read_recording, read_recording_ahead, Item, ReadEnd};
 use super::{topics, META_END, META_RUN};
 use crate::source::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats};
 use anyhow::{anyhow, bail};
@@ -195,7 +198,7 @@ impl FrameSource for ReplaySource {
                 Flow::Stop
             }
         };
-        let read = read_recording(&path, |item| {
+        let read = read_recording_ahead(&path, |item| {
             let (topic, data) = match item {
                 Item::Message { topic, data, .. } => (topic, data),
                 Item::Metadata(m) if m.name == META_END => {

@@ -298,7 +298,6 @@ fn publish_options(a: &PublishArgs) -> Result<PublishOptions> {
 struct Outputs {
     thermo: Option<std::io::BufWriter<std::fs::File>>,
     publisher: Option<FramePublisher>,
-    dim: usize,
 }
 
 impl<D: Dim> Observer<D> for Outputs {
@@ -334,7 +333,7 @@ impl<D: Dim> Observer<D> for Outputs {
             run::write_thermo_line(w, t).map_err(|e| format!("writing thermo output: {e}"))?;
         }
         if let Some(p) = self.publisher.as_mut() {
-            p.publish_thermo(t, self.dim).map_err(|e| e.to_string())?;
+            p.publish_thermo(t).map_err(|e| e.to_string())?;
         }
         Ok(())
     }
@@ -382,11 +381,7 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
         }
         None => None,
     };
-    let mut out = Outputs {
-        thermo,
-        publisher,
-        dim: D::DIM,
-    };
+    let mut out = Outputs { thermo, publisher };
     // From here on SIGINT and SIGTERM stop the run at a step boundary
     // instead of killing the process: the thermo file ends with a whole
     // record, the summary (stopped_early: true) and the final state are

@@ -21,9 +21,7 @@ use crate::system::System;
 use grainflow_schemas::publisher::{FramePorts, PortError, Sizing};
 use grainflow_schemas::records::{contact_flags, end_reason, kind, message};
 use grainflow_schemas::service::{default_contact_capacity, FrameServiceInfo};
-use grainflow_schemas::{
-    ContactRecord, Delivery, FrameHeader, GrainRecord, RunId, ThermoRecord, SCHEMA_VERSION,
-};
+use grainflow_schemas::{ContactRecord, Delivery, FrameHeader, GrainRecord, RunId, SCHEMA_VERSION};
 use std::time::{Duration, Instant};
 
 /// Publishing options (`grainflow-sim run --publish ...`).
@@ -338,42 +336,9 @@ impl FramePublisher {
     }
 
     /// Publishes one thermo record.
-    pub fn publish_thermo(&mut self, t: &Thermo, dim: usize) -> Result<(), PublishError> {
+    pub fn publish_thermo(&mut self, t: &Thermo) -> Result<(), PublishError> {
         let t0 = Instant::now();
-        let arr = |v: &[f64]| {
-            let mut a = [0.0; 3];
-            for (k, x) in v.iter().take(3).enumerate() {
-                a[k] = *x;
-            }
-            a
-        };
-        let rec = ThermoRecord {
-            schema_version: SCHEMA_VERSION,
-            dim: dim as u32,
-            step: t.step,
-            time: t.time,
-            kinetic: t.kinetic,
-            rotational: t.rotational,
-            gravitational: t.gravitational,
-            normal_elastic: t.normal_elastic,
-            tangential_elastic: t.tangential_elastic,
-            stored: t.stored,
-            dissipated_dashpot: t.dissipated_dashpot,
-            dissipated_friction: t.dissipated_friction,
-            dissipated_slip: t.dissipated_slip,
-            dissipated_stiffness: t.dissipated_stiffness,
-            work_bottom: t.work_bottom,
-            work_top: t.work_top,
-            ledger: t.ledger,
-            wall_power: t.wall_power,
-            dissipation_rate: t.dissipation_rate,
-            plate_gap: t.plate_gap,
-            bottom_force: arr(&t.bottom_force),
-            top_force: arr(&t.top_force),
-            top_velocity: t.top_velocity,
-            contacts: t.contacts,
-        };
-        self.ports.send_thermo(rec)?;
+        self.ports.send_thermo(*t)?;
         self.stats.thermo += 1;
         self.stats.seconds += t0.elapsed().as_secs_f64();
         Ok(())

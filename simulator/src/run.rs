@@ -16,58 +16,15 @@
 use crate::math::{Dim, Vect};
 use crate::setup::Kind;
 use crate::system::{StepError, System};
+use grainflow_schemas::{ThermoRecord, SCHEMA_VERSION};
 use serde::Serialize;
 use std::io::{IsTerminal, Write};
 use std::time::Instant;
 
-/// One thermo record (SPEC §5), written as a JSON line.
-#[derive(Clone, Debug, Serialize)]
-pub struct Thermo {
-    /// Step.
-    pub step: u64,
-    /// Simulated time.
-    pub time: f64,
-    /// Translational kinetic energy.
-    pub kinetic: f64,
-    /// Rotational kinetic energy.
-    pub rotational: f64,
-    /// Gravitational potential energy.
-    pub gravitational: f64,
-    /// Normal elastic energy.
-    pub normal_elastic: f64,
-    /// Tangential elastic energy.
-    pub tangential_elastic: f64,
-    /// Sum of the stored energies.
-    pub stored: f64,
-    /// Cumulative dashpot dissipation.
-    pub dissipated_dashpot: f64,
-    /// Cumulative friction dissipation (slip plus stiffness change).
-    pub dissipated_friction: f64,
-    /// Of which slip.
-    pub dissipated_slip: f64,
-    /// Of which stiffness change.
-    pub dissipated_stiffness: f64,
-    /// Cumulative work of the bottom plate.
-    pub work_bottom: f64,
-    /// Cumulative work of the top plate.
-    pub work_top: f64,
-    /// `stored + dissipated − external_work` (constant up to integration error).
-    pub ledger: f64,
-    /// Instantaneous power of the plates on the grains.
-    pub wall_power: f64,
-    /// Dissipation rate over the last step.
-    pub dissipation_rate: f64,
-    /// Gap between the plates' inner faces.
-    pub plate_gap: f64,
-    /// Force of the grains on the bottom plate.
-    pub bottom_force: Vec<f64>,
-    /// Force of the grains on the top plate.
-    pub top_force: Vec<f64>,
-    /// Top plate y velocity.
-    pub top_velocity: f64,
-    /// Contacts with positive overlap.
-    pub contacts: u64,
-}
+/// One thermo record (SPEC §5): the record the simulator publishes
+/// ([`ThermoRecord`], shared with the analyzer), written to the thermo file
+/// as a JSON line by [`write_thermo_line`].
+pub type Thermo = ThermoRecord;
 
 /// Thermo record of the current state.
 pub fn thermo<D: Dim>(s: &System<D>) -> Thermo {
@@ -76,7 +33,10 @@ pub fn thermo<D: Dim>(s: &System<D>) -> Thermo {
     let vb = -s.drive.bottom_velocity;
     let wall_power =
         -(s.plates.bottom_force.get(0) * vb + s.plates.top_force.get(1) * s.plates.top_velocity);
-    Thermo {
+    let padded = |v: D::Vector| std::array::from_fn(|k| if k < D::DIM { v.get(k) } else { 0.0 });
+    ThermoRecord {
+        schema_version: SCHEMA_VERSION,
+        dim: D::DIM as u32,
         step: s.step,
         time: s.time,
         kinetic: st.kinetic,
@@ -95,10 +55,47 @@ pub fn thermo<D: Dim>(s: &System<D>) -> Thermo {
         wall_power,
         dissipation_rate: s.last_step_dissipation().total() / s.dt(),
         plate_gap: s.plate_gap(),
-        bottom_force: s.plates.bottom_force.to_vec(),
-        top_force: s.plates.top_force.to_vec(),
+        bottom_force: padded(s.plates.bottom_force),
+        top_force: padded(s.plates.top_force),
         top_velocity: s.plates.top_velocity,
         contacts: s.contact_count(),
+    }
+}
+
+/// A thermo record as the thermo file's JSON line: every field of the
+/// record but its schema version and dimension, in the record's order, the
+/// plate forces with the run's `dim` components.
+struct ThermoLine<'a>(&'a ThermoRecord);
+
+impl Serialize for ThermoLine<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeStruct;
+        let t = self.0;
+        let d = (t.dim as usize).min(3);
+        let mut m = s.serialize_struct("Thermo", 22)?;
+        m.serialize_field("step", &t.step)?;
+        m.serialize_field("time", &t.time)?;
+        m.serialize_field("kinetic", &t.kinetic)?;
+        m.serialize_field("rotational", &t.rotational)?;
+        m.serialize_field("gravitational", &t.gravitational)?;
+        m.serialize_field("normal_elastic", &t.normal_elastic)?;
+        m.serialize_field("tangential_elastic", &t.tangential_elastic)?;
+        m.serialize_field("stored", &t.stored)?;
+        m.serialize_field("dissipated_dashpot", &t.dissipated_dashpot)?;
+        m.serialize_field("dissipated_friction", &t.dissipated_friction)?;
+        m.serialize_field("dissipated_slip", &t.dissipated_slip)?;
+        m.serialize_field("dissipated_stiffness", &t.dissipated_stiffness)?;
+        m.serialize_field("work_bottom", &t.work_bottom)?;
+        m.serialize_field("work_top", &t.work_top)?;
+        m.serialize_field("ledger", &t.ledger)?;
+        m.serialize_field("wall_power", &t.wall_power)?;
+        m.serialize_field("dissipation_rate", &t.dissipation_rate)?;
+        m.serialize_field("plate_gap", &t.plate_gap)?;
+        m.serialize_field("bottom_force", &t.bottom_force[..d])?;
+        m.serialize_field("top_force", &t.top_force[..d])?;
+        m.serialize_field("top_velocity", &t.top_velocity)?;
+        m.serialize_field("contacts", &t.contacts)?;
+        m.end()
     }
 }
 
@@ -424,6 +421,6 @@ pub fn final_state<D: Dim>(s: &System<D>) -> Vec<GrainState> {
 
 /// Writes thermo records as JSON lines.
 pub fn write_thermo_line(w: &mut impl Write, t: &Thermo) -> std::io::Result<()> {
-    serde_json::to_writer(&mut *w, t).map_err(std::io::Error::other)?;
+    serde_json::to_writer(&mut *w, &ThermoLine(t)).map_err(std::io::Error::other)?;
     w.write_all(b"\n")
 }

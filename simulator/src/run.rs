@@ -424,3 +424,71 @@ pub fn write_thermo_line(w: &mut impl Write, t: &Thermo) -> std::io::Result<()> 
     serde_json::to_writer(&mut *w, &ThermoLine(t)).map_err(std::io::Error::other)?;
     w.write_all(b"\n")
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_thermo_line_has_the_documented_keys_in_order_and_dim_force_components() {
+        // The keys of the README's thermo list, in its order; the plate
+        // forces with the record's `dim` components (2D: the third, 0 in the
+        // record, is not written); no schema version or dimension.
+        let keys = [
+            "step",
+            "time",
+            "kinetic",
+            "rotational",
+            "gravitational",
+            "normal_elastic",
+            "tangential_elastic",
+            "stored",
+            "dissipated_dashpot",
+            "dissipated_friction",
+            "dissipated_slip",
+            "dissipated_stiffness",
+            "work_bottom",
+            "work_top",
+            "ledger",
+            "wall_power",
+            "dissipation_rate",
+            "plate_gap",
+            "bottom_force",
+            "top_force",
+            "top_velocity",
+            "contacts",
+        ];
+        for dim in [2u32, 3] {
+            let t = ThermoRecord {
+                dim,
+                step: 7,
+                kinetic: 0.25,
+                bottom_force: [1.0, 2.0, 3.0],
+                top_force: [4.0, 5.0, 6.0],
+                contacts: 9,
+                ..Default::default()
+            };
+            let mut line = Vec::new();
+            write_thermo_line(&mut line, &t).unwrap();
+            let line = String::from_utf8(line).unwrap();
+            assert!(line.ends_with("}\n"), "{line}");
+            let v: serde_json::Value = serde_json::from_str(&line).unwrap();
+            let obj = v.as_object().unwrap();
+            assert_eq!(obj.len(), keys.len(), "{line}");
+            let mut last = 0;
+            for k in keys {
+                let at = line
+                    .find(&format!("\"{k}\":"))
+                    .unwrap_or_else(|| panic!("{k}: {line}"));
+                assert!(at >= last, "{k} out of order: {line}");
+                last = at;
+            }
+            let d = dim as usize;
+            assert_eq!(v["bottom_force"], serde_json::json!([1.0, 2.0, 3.0][..d]));
+            assert_eq!(v["top_force"], serde_json::json!([4.0, 5.0, 6.0][..d]));
+            assert_eq!(v["step"], 7);
+            assert_eq!(v["kinetic"], 0.25);
+            assert_eq!(v["contacts"], 9);
+        }
+    }
+}

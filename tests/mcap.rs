@@ -554,7 +554,6 @@ fn python_reader_decodes_the_recording() {
     assert!(compared > 0);
 }
 
-/// Throughput figures (printed; no assertion on time). 10 000-grain frames.
 /// A consumer that stops (or fails) at its `n`-th frame.
 struct StopAt {
     n: u64,
@@ -591,23 +590,40 @@ impl Consumer for StopAt {
 /// stops or fails at its third frame ends the replay there (no frame more
 /// is delivered, the reader does not hang), with the consumer's own error,
 /// and a damaged chunk beyond that point is not reported (the consumer
-/// never reached it), as when the reading was on the consumer's thread.
+/// never reached it), as when the reading was on the consumer's thread:
+/// one far beyond, and one within the frames the reader has read ahead
+/// (each frame is a chunk; the reader holds 16 messages, four frames).
 #[test]
 fn a_consumer_that_stops_or_fails_ends_the_replay_there() {
     let s = synthetic(40, 30, 3);
     let good = tmp("stop_good.mcap");
     drop(write(&good, &s, RecordOptions::default()));
-    let mut bytes = std::fs::read(&good).unwrap();
-    let late = bytes.len() * 9 / 10;
-    bytes[late] ^= 0x5a;
-    let bad = tmp("stop_bad.mcap");
-    std::fs::write(&bad, &bytes).unwrap();
-    let e = format!("{:#}", replay(&bad).err().unwrap());
-    assert!(
-        e.contains("corrupted"),
-        "the damage is found when read: {e}"
-    );
-    for path in [&good, &bad] {
+    let bytes = std::fs::read(&good).unwrap();
+    let mut paths = vec![good];
+    for (name, frac, frames) in [
+        ("stop_late.mcap", 0.9, 30..40),
+        ("stop_near.mcap", 0.14, 4..8),
+    ] {
+        let mut damaged = bytes.clone();
+        damaged[(bytes.len() as f64 * frac) as usize] ^= 0x5a;
+        let bad = tmp(name);
+        std::fs::write(&bad, &damaged).unwrap();
+        // Where the damage is: the frames a full replay gets before it.
+        let mut src = ReplaySource::open(&bad).unwrap();
+        let mut c = Collect::default();
+        let e = format!("{:#}", src.run(&mut c).err().unwrap());
+        assert!(
+            e.contains("corrupted"),
+            "the damage is found when read: {e}"
+        );
+        let before = c.stream.frames().count();
+        assert!(
+            frames.contains(&before),
+            "{name}: damage after {before} frames"
+        );
+        paths.push(bad);
+    }
+    for path in &paths {
         for fail in [false, true] {
             let mut src = ReplaySource::open(path).unwrap();
             let mut c = StopAt {
@@ -634,6 +650,7 @@ fn a_consumer_that_stops_or_fails_ends_the_replay_there() {
     }
 }
 
+/// Throughput figures (printed; no assertion on time). 10 000-grain frames.
 #[test]
 fn recording_and_replay_throughput_figures() {
     let frames = 20;

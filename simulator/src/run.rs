@@ -33,7 +33,6 @@ pub fn thermo<D: Dim>(s: &System<D>) -> Thermo {
     let vb = -s.drive.bottom_velocity;
     let wall_power =
         -(s.plates.bottom_force.get(0) * vb + s.plates.top_force.get(1) * s.plates.top_velocity);
-    let padded = |v: D::Vector| std::array::from_fn(|k| if k < D::DIM { v.get(k) } else { 0.0 });
     ThermoRecord {
         schema_version: SCHEMA_VERSION,
         dim: D::DIM as u32,
@@ -55,8 +54,8 @@ pub fn thermo<D: Dim>(s: &System<D>) -> Thermo {
         wall_power,
         dissipation_rate: s.last_step_dissipation().total() / s.dt(),
         plate_gap: s.plate_gap(),
-        bottom_force: padded(s.plates.bottom_force),
-        top_force: padded(s.plates.top_force),
+        bottom_force: s.plates.bottom_force.to_array3(),
+        top_force: s.plates.top_force.to_array3(),
         top_velocity: s.plates.top_velocity,
         contacts: s.contact_count(),
     }

@@ -189,6 +189,15 @@ fn compare(stream: &[Primary], reference: &[Primary]) -> Differences {
     let collect = |p: &[Primary], f: &dyn Fn(&Primary) -> Vec<f64>| -> Vec<f64> {
         p.iter().flat_map(f).collect()
     };
+    // A bin whose only grain sits where the profile is its own velocity
+    // (frame fluctuations, a grain beyond the grid's end) has T = 0 up to
+    // rounding (the reference's 1e-38, the one-pass expansion's 1e-18 of
+    // the cancelling raw moments): where T is below 1e-9 of the largest,
+    // the difference is taken relative to the largest T.
+    let t_max = reference
+        .iter()
+        .filter_map(|r| r.granular_temperature)
+        .fold(0.0, f64::max);
     for (s, r) in stream.iter().zip(reference) {
         assert_eq!(s.velocity.is_some(), r.velocity.is_some());
         if let (Some(us), Some(ur)) = (s.velocity, r.velocity) {
@@ -200,8 +209,9 @@ fn compare(stream: &[Primary], reference: &[Primary]) -> Differences {
             }
         }
         if let (Some(ts), Some(tr)) = (s.granular_temperature, r.granular_temperature) {
-            assert!(tr > 0.0);
-            d.temperature = d.temperature.max((ts - tr).abs() / tr);
+            assert!(tr >= 0.0 && t_max > 0.0);
+            let scale = if tr > 1e-9 * t_max { tr } else { t_max };
+            d.temperature = d.temperature.max((ts - tr).abs() / scale);
         }
         assert_eq!(s.grain_density.is_some(), r.grain_density.is_some());
         if let (Some(rs), Some(rr)) = (s.grain_density, r.grain_density) {
@@ -238,8 +248,13 @@ fn compare(stream: &[Primary], reference: &[Primary]) -> Differences {
 
 /// The grid of a scene's first frame and that frame's largest radius.
 fn grid_of(scene: &Scene, seed: u64) -> (Grid, f64) {
+    grid_with_spacing(scene, seed, 0.5)
+}
+
+/// [`grid_of`] with bin spacing `spacing` (units of `d̄`).
+fn grid_with_spacing(scene: &Scene, seed: u64, spacing: f64) -> (Grid, f64) {
     let first = random_frame(scene, 0, seed);
-    let grid = Grid::from_frame(&first.frame(), 0.5).unwrap();
+    let grid = Grid::from_frame(&first.frame(), spacing).unwrap();
     let rmax = first.grains.iter().map(|g| g.radius).fold(0.0, f64::max);
     (grid, rmax)
 }
@@ -255,18 +270,33 @@ fn two_ensembles(scene: &Scene, seed: u64) -> (Ensemble, Ensemble) {
 /// reference over the accepted ones; returns the differences.
 fn run(scene: &Scene, frames: u64, seed: u64, mode: Fluctuation, transient: u64) -> Differences {
     let (grid, rmax) = grid_of(scene, seed);
+    run_on(grid, rmax, frames, mode, transient, |k| {
+        random_frame(scene, k, seed)
+    })
+}
+
+/// [`run`] on `grid` (free grains up to radius `rmax` in the first frame),
+/// frame `k` being `frame(k)`.
+fn run_on(
+    grid: Grid,
+    rmax: f64,
+    frames: u64,
+    mode: Fluctuation,
+    transient: u64,
+    frame: impl Fn(u64) -> Owned,
+) -> Differences {
     let mut stream = Ensemble::new(grid.clone(), rmax);
     let mut reference = TwoPass::new(grid, mode);
     let accepted = |k: u64| transient == 0 || k % transient != 1;
     for k in 0..frames {
-        let f = random_frame(scene, k, seed);
+        let f = frame(k);
         stream.process(&f.frame(), accepted(k)).unwrap();
         if accepted(k) {
             reference.pass1(&f.frame());
         }
     }
     for k in (0..frames).filter(|&k| accepted(k)) {
-        reference.pass2(&random_frame(scene, k, seed).frame());
+        reference.pass2(&frame(k).frame());
     }
     let s = stream.primary(mode).unwrap();
     // The reference sees only the accepted frames.
@@ -312,6 +342,55 @@ fn streaming_equals_two_pass_on_random_frames_3d_and_2d() {
         for mode in [Fluctuation::Ensemble, Fluctuation::Frame] {
             let d = run(&scene, 300, 7 + dim as u64, mode, 5);
             check(&d, &format!("dim {dim} {mode:?}"));
+        }
+    }
+}
+
+#[test]
+fn streaming_equals_two_pass_at_other_bin_spacings_and_beyond_the_grid() {
+    // Bin spacings whose planes share a grid with the bins' (0.25, 0.3,
+    // 0.45 and 1 d̄: the plane totals are summed on it) and one whose do not
+    // (0.37 d̄: bin by bin), in 3D and 2D. From the second frame on, three
+    // free grains lie beyond the grid's end bin centres (0.2 d̄ below the
+    // first, 0.3 d̄ above the last, and 3 d̄ below the first, touching no
+    // bin's plane), where the hat basis is clamped and the plane totals
+    // take them bin by bin.
+    for (spacing, common) in [
+        (0.25, true),
+        (0.3, true),
+        (0.45, true),
+        (1.0, true),
+        (0.37, false),
+    ] {
+        for dim in [3, 2] {
+            let scene = Scene {
+                dim,
+                grains: 60,
+                height: 6.0,
+                mean_velocity: 0.3,
+                shear_rate: 0.2,
+                fluctuation: 0.05,
+            };
+            let seed = 40 + dim as u64;
+            let (grid, rmax) = grid_with_spacing(&scene, seed, spacing);
+            assert_eq!(grid.common_planes().is_some(), common, "spacing {spacing}");
+            let (first, last) = (grid.bin_centre(0), grid.bin_centre(grid.n_bins - 1));
+            let d = grid.mean_diameter;
+            for mode in [Fluctuation::Ensemble, Fluctuation::Frame] {
+                let diff = run_on(grid.clone(), rmax, 120, mode, 0, |k| {
+                    let mut f = random_frame(&scene, k, seed);
+                    if k > 0 {
+                        for (g, y) in [first - 0.2 * d, last + 0.3 * d, first - 3.0 * d]
+                            .into_iter()
+                            .enumerate()
+                        {
+                            f.grains[2 + g].position[1] = y;
+                        }
+                    }
+                    f
+                });
+                check(&diff, &format!("spacing {spacing} dim {dim} {mode:?}"));
+            }
         }
     }
 }

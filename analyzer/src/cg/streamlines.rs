@@ -104,7 +104,46 @@ pub struct Grid {
     pub y_hi: f64,
     /// Whether the range comes from plates.
     pub plates: bool,
+    /// The common grid of every bin's planes, when there is one.
+    common: Option<CommonPlanes>,
     weights: [f64; PLANES_PER_BIN],
+}
+
+/// The planes of all bins on one grid of heights `y_first + p δ`: when the
+/// bin spacing and the plane spacing are whole multiples of one step `δ`
+/// (`s = n_s δ`, `h = n_h δ`, to 1e-12), plane `k` of bin `b` is grid point
+/// `p = n_s b + n_h (k − 5)`. At the default `s = d̄/2`, `h = d̄/5`:
+/// `δ = d̄/10`, `n_s = 5`, `n_h = 2`. Overlapping bins then share planes, and
+/// a frame's plane totals are sums over the grid's points, each grain's
+/// slices taken once ([`Grid::add_group_grid_slices`]) rather than once for
+/// every bin that holds the plane.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CommonPlanes {
+    /// The step `δ`.
+    pub step: f64,
+    /// `n_s`: steps per bin spacing.
+    pub per_bin: i64,
+    /// `n_h`: steps per plane spacing.
+    pub per_plane: i64,
+}
+
+/// The largest `n_s` of a [`CommonPlanes`] grid.
+const MAX_STEPS_PER_BIN: i64 = 16;
+
+impl CommonPlanes {
+    /// The grid of bin spacing `s` and plane spacing `h`, if both are whole
+    /// multiples of one step with `n_s ≤ 16` (the smallest such `n_s`).
+    fn of(s: f64, h: f64) -> Option<Self> {
+        (1..=MAX_STEPS_PER_BIN).find_map(|per_bin| {
+            let per_plane = (per_bin as f64 * h / s).round() as i64;
+            let step = s / per_bin as f64;
+            (per_plane >= 1 && (per_plane as f64 * step - h).abs() <= 1e-12 * h).then_some(Self {
+                step,
+                per_bin,
+                per_plane,
+            })
+        })
+    }
 }
 
 /// `⌊x⌋` of `x ∈ [0, 2³¹)` as an index (a 32-bit truncation: no libm
@@ -139,6 +178,7 @@ impl Grid {
             return Err(GridError::Geometry(format!("y range [{y_lo}, {y_hi}]")));
         }
         let y_first = y_lo - mean_diameter;
+        let plane_spacing = PLANE_SPACING * mean_diameter;
         let span = y_hi - y_lo + 2.0 * mean_diameter;
         let n_bins = ((span / bin_spacing) * (1.0 - 1e-12)).ceil() as usize + 1;
         if n_bins > 1_000_000 {
@@ -147,7 +187,7 @@ impl Grid {
         Ok(Self {
             dim,
             mean_diameter,
-            plane_spacing: PLANE_SPACING * mean_diameter,
+            plane_spacing,
             bin_spacing,
             y_first,
             n_bins: n_bins.max(2),
@@ -155,8 +195,34 @@ impl Grid {
             y_lo,
             y_hi,
             plates,
+            common: CommonPlanes::of(bin_spacing, plane_spacing),
             weights: plane_weights(),
         })
+    }
+
+    /// The common grid of the bins' planes, if any ([`CommonPlanes`]).
+    pub fn common_planes(&self) -> Option<CommonPlanes> {
+        self.common
+    }
+
+    /// Height of point `p` of the common grid `c`: `y_first + p δ`.
+    #[inline(always)]
+    fn grid_y(&self, c: CommonPlanes, p: i64) -> f64 {
+        self.y_first + p as f64 * c.step
+    }
+
+    /// Height of plane `k` (`0..11`) of bin `b` (which may be virtual):
+    /// `y_b + (k − 5) h`, computed as the common grid's point when there is
+    /// one, so that every route (the plane totals on the grid, the window
+    /// weights, the references) takes the same height for the same plane.
+    #[inline]
+    pub fn plane_y(&self, b: i64, k: usize) -> f64 {
+        match self.common {
+            Some(c) => self.grid_y(c, c.per_bin * b + c.per_plane * (k as i64 - 5)),
+            None => {
+                self.y_first + b as f64 * self.bin_spacing + (k as f64 - 5.0) * self.plane_spacing
+            }
+        }
     }
 
     /// The grid of a run from its first frame; `bin_spacing` in units of `d̄`.
@@ -273,39 +339,33 @@ impl Grid {
     /// Adds the reduced slice sizes ([`PlaneTable`]) of a group of grains
     /// with the 11 planes of each of the `len` consecutive bins from
     /// `first` (a window they share) to the plane totals `totals`:
-    /// `grains` holds each one's height and radius. Each group of
-    /// [`WEIGHT_LANES`] bins sums the grains' slices in registers (in the
-    /// order the grains come) and adds the sums to `totals` once.
+    /// `grains` holds each one's height and radius, `heights` the planes'
+    /// ([`PlaneTable::heights`]). Each group of [`WEIGHT_LANES`] bins sums
+    /// the grains' slices in registers (in the order the grains come) and
+    /// adds the sums to `totals` once.
     #[inline(always)]
     pub fn add_group_plane_slices<const DIM: u32>(
         &self,
         first: i64,
         len: usize,
         grains: &[[f64; 2]],
+        heights: &PlaneTable,
         totals: &mut PlaneTable,
     ) {
-        let h = self.plane_spacing;
         for group in 0..len.div_ceil(WEIGHT_LANES) {
             let b0 = first + (group * WEIGHT_LANES) as i64;
-            let mut centres = [0.0; WEIGHT_LANES];
-            for (q, cq) in centres.iter_mut().enumerate() {
-                *cq = self.y_first + (b0 as f64 + q as f64) * self.bin_spacing;
-            }
+            let ys: [[f64; WEIGHT_LANES]; PLANES_PER_BIN] =
+                std::array::from_fn(|k| *heights.lanes(k, b0));
             let mut acc = [[0.0; WEIGHT_LANES]; PLANES_PER_BIN];
             for &[y, r] in grains {
                 let r2 = r * r;
-                let mut c = [0.0; WEIGHT_LANES];
-                for (cq, &yq) in c.iter_mut().zip(&centres) {
-                    *cq = yq - y;
-                }
                 // The 11 planes written out (not a loop, which the compiler
                 // would vectorise across the planes with gathers and
                 // scatters of `acc`, rather than across the lanes).
                 macro_rules! planes {
                     ($($k:literal)*) => {$(
-                        let off = ($k as f64 - 5.0) * h;
                         for q in 0..WEIGHT_LANES {
-                            acc[$k][q] += Self::reduced_slice::<DIM>(r2, c[q] + off);
+                            acc[$k][q] += Self::reduced_slice::<DIM>(r2, ys[$k][q] - y);
                         }
                     )*};
                 }
@@ -320,13 +380,44 @@ impl Grid {
         }
     }
 
+    /// Adds the reduced slice sizes of a group of grains (height and
+    /// radius each) with the points `p0 .. p0 + totals.len()` of the common
+    /// grid `c` ([`CommonPlanes`]) to `totals` (one value a point, a whole
+    /// number of [`WEIGHT_LANES`]): each group of points sums the grains'
+    /// slices in registers, in the order the grains come, and adds the sums
+    /// once. The heights are [`Grid::plane_y`]'s, point for point.
+    #[inline(always)]
+    pub fn add_group_grid_slices<const DIM: u32>(
+        &self,
+        c: CommonPlanes,
+        p0: i64,
+        grains: &[[f64; 2]],
+        totals: &mut [f64],
+    ) {
+        for (group, out) in totals.chunks_exact_mut(WEIGHT_LANES).enumerate() {
+            let q0 = p0 + (group * WEIGHT_LANES) as i64;
+            let ys: [f64; WEIGHT_LANES] = std::array::from_fn(|q| self.grid_y(c, q0 + q as i64));
+            let mut acc = [0.0; WEIGHT_LANES];
+            for &[y, r] in grains {
+                let r2 = r * r;
+                for q in 0..WEIGHT_LANES {
+                    acc[q] += Self::reduced_slice::<DIM>(r2, ys[q] - y);
+                }
+            }
+            for (t, x) in out.iter_mut().zip(&acc) {
+                *t += x;
+            }
+        }
+    }
+
     /// The bin weights of a grain of radius `r` at height `y` for the
     /// `out.len()` consecutive bins from `first` (which may lie outside the
     /// grid: such bins are virtual, with centres continuing the grid's; 0 for
     /// a bin whose planes miss the grain): into `out` the per-volume weights
     /// `W_gb = Σ_k w_k S_g(y_b + k h)`, into `out_mass` the per-mass weights
     /// `W̃_gb = Σ_k c_bk s̃_g(y_b + k h)` with the frame's plane
-    /// coefficients `c_bk` ([`PlaneTable::set_coefficients`]). `DIM` is the
+    /// coefficients `c_bk` ([`PlaneTable::set_coefficients`]), the planes at
+    /// the heights of `heights` ([`PlaneTable::heights`]). `DIM` is the
     /// grid's dimension, fixed at compile time.
     ///
     /// The bins are taken [`WEIGHT_LANES`] at a time with the slice size
@@ -340,30 +431,26 @@ impl Grid {
         first: i64,
         y: f64,
         r: f64,
+        heights: &PlaneTable,
         coefficients: &PlaneTable,
         out: &mut [f64],
         out_mass: &mut [f64],
     ) {
         debug_assert_eq!(DIM, self.dim);
         debug_assert_eq!(out.len(), out_mass.len());
-        let (h, r2) = (self.plane_spacing, r * r);
+        let r2 = r * r;
         for (group, (lanes, lanes_mass)) in out
             .chunks_mut(WEIGHT_LANES)
             .zip(out_mass.chunks_mut(WEIGHT_LANES))
             .enumerate()
         {
             let b0 = first + (group * WEIGHT_LANES) as i64;
-            let mut c = [0.0; WEIGHT_LANES];
-            for (q, cq) in c.iter_mut().enumerate() {
-                *cq = self.y_first + (b0 as f64 + q as f64) * self.bin_spacing - y;
-            }
             let mut acc = [0.0; WEIGHT_LANES];
             let mut acc_mass = [0.0; WEIGHT_LANES];
             for (k, &wk) in self.weights.iter().enumerate() {
-                let off = (k as f64 - 5.0) * h;
-                let ck = coefficients.lanes(k, b0);
+                let (yk, ck) = (heights.lanes(k, b0), coefficients.lanes(k, b0));
                 for q in 0..WEIGHT_LANES {
-                    let d = c[q] + off;
+                    let d = yk[q] - y;
                     let s = Self::reduced_slice::<DIM>(r2, d);
                     if DIM == 3 {
                         acc[q] += wk * s;
@@ -397,10 +484,9 @@ impl Grid {
     /// The direct 11-plane sum of one bin weight (the reference of
     /// [`Grid::window_weights_with_mass`]).
     pub fn bin_weight_direct(&self, b: usize, y: f64, r: f64) -> f64 {
-        let yb = self.bin_centre(b);
         let mut w = 0.0;
         for (i, wk) in self.weights.iter().enumerate() {
-            let ys = yb + (i as f64 - 5.0) * self.plane_spacing;
+            let ys = self.plane_y(b as i64, i);
             w += wk * self.slice_size(r, ys - y);
         }
         w
@@ -467,6 +553,30 @@ impl PlaneTable {
             stride,
             below,
             bins,
+        }
+    }
+
+    /// The planes' heights [`Grid::plane_y`] of `grid`'s bins and the
+    /// virtual ones of [`PlaneTable::new`]`(grid.n_bins, below, above)`.
+    pub fn heights(grid: &Grid, below: usize, above: usize) -> Self {
+        let mut t = Self::new(grid.n_bins, below, above);
+        for k in 0..PLANES_PER_BIN {
+            for col in 0..t.stride {
+                t.values[k * t.stride + col] = grid.plane_y(col as i64 - below as i64, k);
+            }
+        }
+        t
+    }
+
+    /// Adds to the real bins' planes the totals of the common grid `c`
+    /// ([`CommonPlanes`]): `points[i]` is point `i + p0`'s.
+    pub fn add_grid_totals(&mut self, c: CommonPlanes, points: &[f64], p0: i64) {
+        for b in 0..self.bins as i64 {
+            for k in 0..PLANES_PER_BIN {
+                let p = c.per_bin * b + c.per_plane * (k as i64 - 5) - p0;
+                let i = self.start(k, b);
+                self.values[i] += points[usize::try_from(p).expect("grid point below the table")];
+            }
         }
     }
 
@@ -562,6 +672,46 @@ mod tests {
     }
 
     #[test]
+    fn bins_share_a_grid_of_planes_when_the_spacings_are_commensurate() {
+        // s/h = n_h/n_s in lowest terms with n_s ≤ 16, checked against
+        // the spacings' ratios worked out by hand; 0.37/0.2 = 37/20 and a
+        // spacing off by 1e-9 have none.
+        for (s, expected) in [
+            (0.5, Some((5, 2))),
+            (0.25, Some((5, 4))),
+            (0.3, Some((3, 2))),
+            (0.45, Some((9, 4))),
+            (1.0, Some((5, 1))),
+            (0.2, Some((1, 1))),
+            (0.37, None),
+            (0.5 + 1e-9, None),
+        ] {
+            let g = Grid::new(3, 1.3, s * 1.3, 0.0, 10.0, 1.0, true).unwrap();
+            let c = g.common_planes();
+            assert_eq!(c.map(|c| (c.per_bin, c.per_plane)), expected, "s = {s}");
+            for b in -4..g.n_bins as i64 + 4 {
+                for k in 0..PLANES_PER_BIN {
+                    let by_definition =
+                        g.y_first + b as f64 * g.bin_spacing + (k as f64 - 5.0) * g.plane_spacing;
+                    assert!(
+                        (g.plane_y(b, k) - by_definition).abs() < 1e-12,
+                        "s = {s}, bin {b}, plane {k}"
+                    );
+                }
+            }
+            // At the default spacing bin b's plane k is bin b + 2's plane
+            // k − 5, at the very same height.
+            if s == 0.5 {
+                for b in -4..g.n_bins as i64 {
+                    for k in 5..PLANES_PER_BIN {
+                        assert_eq!(g.plane_y(b, k), g.plane_y(b + 2, k - 5));
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
     fn interval_is_clamped_and_interpolates_linearly() {
         let g = Grid::new(3, 1.0, 0.5, 0.0, 4.0, 1.0, true).unwrap();
         assert_eq!(g.y_first, -1.0);
@@ -580,12 +730,13 @@ mod tests {
     /// are not looked at).
     fn all_weights(g: &Grid, y: f64, r: f64) -> Vec<f64> {
         let coefficients = PlaneTable::new(g.n_bins, 0, 0);
+        let heights = PlaneTable::heights(g, 0, 0);
         let mut out = vec![0.0; g.n_bins];
         let mut mass = vec![0.0; g.n_bins];
         if g.dim == 3 {
-            g.window_weights_with_mass::<3>(0, y, r, &coefficients, &mut out, &mut mass);
+            g.window_weights_with_mass::<3>(0, y, r, &heights, &coefficients, &mut out, &mut mass);
         } else {
-            g.window_weights_with_mass::<2>(0, y, r, &coefficients, &mut out, &mut mass);
+            g.window_weights_with_mass::<2>(0, y, r, &heights, &coefficients, &mut out, &mut mass);
         }
         out
     }

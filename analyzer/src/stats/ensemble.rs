@@ -50,7 +50,9 @@
 //! Frame mode uses the same moments: each frame's are contracted with that
 //! frame's own `δ` and the contracted values are summed over frames.
 
-use crate::cg::streamlines::{plane_weights, PlaneTable, PLANES_PER_BIN};
+use crate::cg::streamlines::{
+    plane_weights, CommonPlanes, PlaneTable, PLANES_PER_BIN, WEIGHT_LANES,
+};
 use crate::cg::{GrainTerms, Grid, Primary};
 use crate::source::Frame;
 use crate::stats::isa::{dispatched, Isa};
@@ -323,8 +325,18 @@ struct Scratch {
     /// Window weights of one interval's grains: per grain `window` weights
     /// `W`, then `window` per-mass weights `W̃`.
     weights: Vec<f64>,
+    /// Height and radius of the grains of an end interval that lie beyond
+    /// the grid (their slices are summed bin by bin).
+    beyond: Vec<[f64; 2]>,
+    /// The planes' heights ([`PlaneTable::heights`]).
+    plane_heights: PlaneTable,
     /// The frame's plane totals `D_bk`.
     plane_totals: PlaneTable,
+    /// With a common grid of the planes ([`CommonPlanes`]), the frame's
+    /// totals of its points from [`Scratch::grid_first`] on.
+    grid_totals: Vec<f64>,
+    /// The common grid's point of `grid_totals[0]`.
+    grid_first: i64,
     /// The frame's per-mass plane coefficients `c_bk`.
     plane_coefficients: PlaneTable,
 }
@@ -392,8 +404,12 @@ impl Ensemble {
             radius_bound,
             terms: GrainTerms::with_isa(Isa::detect_cached()),
             scratch: Scratch {
+                plane_heights: PlaneTable::heights(&grid, half_band, half_band + 8),
                 plane_totals: PlaneTable::new(n, half_band, half_band + 8),
                 plane_coefficients: PlaneTable::new(n, half_band, half_band + 8),
+                grid_totals: grid_points(&grid, radius_bound)
+                    .map_or(Vec::new(), |(_, len)| vec![0.0; len]),
+                grid_first: grid_points(&grid, radius_bound).map_or(0, |(first, _)| first),
                 ..Scratch::default()
             },
             frame_moments: vec![0.0; rows * STRIDE],
@@ -869,6 +885,35 @@ fn reach(grid: &Grid, r_max: f64) -> (usize, usize) {
     (f, (2 * f + 2).next_multiple_of(ACC_ROWS))
 }
 
+/// The points of the common grid of `grid`'s planes ([`CommonPlanes`])
+/// that an interval's grains reach, for grains up to radius `r_max`:
+/// `(e, lanes)`, the window of interval `j` being the `lanes` points from
+/// `n_s j − e` (`e` steps beyond `r_max`, and one more; a whole number of
+/// [`WEIGHT_LANES`]).
+#[inline(always)]
+fn grid_reach(c: CommonPlanes, r_max: f64) -> (i64, usize) {
+    let e = (r_max / c.step).ceil() as i64 + 1;
+    (
+        e,
+        ((c.per_bin + 2 * e + 1) as usize).next_multiple_of(WEIGHT_LANES),
+    )
+}
+
+/// The first point and the number of points of [`Scratch::grid_totals`]
+/// for grains up to radius `radius_bound` (`None`: no common grid): every
+/// interval's window and every plane of a real bin.
+fn grid_points(grid: &Grid, radius_bound: f64) -> Option<(i64, usize)> {
+    let c = grid.common_planes()?;
+    let (e, _) = grid_reach(c, radius_bound);
+    // The planes of the real bins reach 5 n_h = d̄/δ ≤ e points beyond the
+    // first and the last bin centre (radius_bound ≥ d̄).
+    let first = -e.max(5 * c.per_plane);
+    // A window of interval j ends before n_s (j + 1) + e' + 8 for its
+    // chunk's e' ≤ e.
+    let last = c.per_bin * (grid.n_bins as i64 - 1) + e.max(5 * c.per_plane) + WEIGHT_LANES as i64;
+    Some((first, (last - first) as usize))
+}
+
 dispatched! {
 /// The pass over the grain records that the moment passes need first: every
 /// free grain's interval and fraction (its key), each chunk's records
@@ -908,6 +953,7 @@ fn pre_pass_in<const DIM: u32>(
     let intervals = grid.n_bins - 1;
     let mut fits = terms.map_len() == frame.grains.len();
     sc.plane_totals.clear();
+    sc.grid_totals.iter_mut().for_each(|x| *x = 0.0);
     sc.key.clear();
     sc.t.clear();
     sc.chunk_radius.clear();
@@ -955,24 +1001,73 @@ fn pre_pass_in<const DIM: u32>(
         // window of the moment pass (bins j − f ..= j + 1 + f for the
         // chunk's largest grain; the others' slices with the outer planes
         // are 0).
+        // With a common grid of the planes, the interval's grains' slices
+        // with its window of grid points; only grains of the end intervals
+        // beyond the grid (clamped into them) take the bins' planes.
         let (f, _) = reach(grid, r_max);
+        let common = grid.common_planes().map(|c| (c, grid_reach(c, r_max)));
         for j in 0..intervals {
             let (a, b) = (start[j] as usize, start[j + 1] as usize);
             if a == b {
                 continue;
             }
             sc.heights.clear();
-            sc.heights.extend(order[a..b].iter().map(|&i| {
+            sc.beyond.clear();
+            let grains = order[a..b].iter().map(|&i| {
                 let g = &chunk[i as usize];
                 [g.position[1], g.radius]
-            }));
-            grid.add_group_plane_slices::<DIM>(
-                j as i64 - f as i64,
-                2 * f + 2,
+            });
+            let Some((c, (e, lanes))) = common else {
+                sc.heights.extend(grains);
+                grid.add_group_plane_slices::<DIM>(
+                    j as i64 - f as i64,
+                    2 * f + 2,
+                    &sc.heights,
+                    &sc.plane_heights,
+                    &mut sc.plane_totals,
+                );
+                continue;
+            };
+            let p0 = c.per_bin * j as i64 - e;
+            if j == 0 || j + 1 == intervals {
+                // The window covers [y_j − (e − 1)δ, y_{j+1} + (e − 1)δ]
+                // and more: a grain within half a step of the interval
+                // has its slices in it.
+                let (lo, hi) = (
+                    grid.bin_centre(j) - 0.5 * c.step,
+                    grid.bin_centre(j + 1) + 0.5 * c.step,
+                );
+                for [y, r] in grains {
+                    if y >= lo && y <= hi {
+                        sc.heights.push([y, r]);
+                    } else {
+                        sc.beyond.push([y, r]);
+                    }
+                }
+            } else {
+                sc.heights.extend(grains);
+            }
+            let at = (p0 - sc.grid_first) as usize;
+            grid.add_group_grid_slices::<DIM>(
+                c,
+                p0,
                 &sc.heights,
-                &mut sc.plane_totals,
+                &mut sc.grid_totals[at..at + lanes],
             );
+            if !sc.beyond.is_empty() {
+                grid.add_group_plane_slices::<DIM>(
+                    j as i64 - f as i64,
+                    2 * f + 2,
+                    &sc.beyond,
+                    &sc.plane_heights,
+                    &mut sc.plane_totals,
+                );
+            }
         }
+    }
+    if let Some(c) = grid.common_planes() {
+        sc.plane_totals
+            .add_grid_totals(c, &sc.grid_totals, sc.grid_first);
     }
     sc.plane_coefficients
         .set_coefficients(&sc.plane_totals, &plane_weights());
@@ -1087,6 +1182,7 @@ fn moment_pass_in<const DIM: u32>(
                         first_bin,
                         y,
                         g.radius,
+                        &sc.plane_heights,
                         &sc.plane_coefficients,
                         w,
                         w_mass,
@@ -1382,7 +1478,7 @@ fn direct_plane_totals(grid: &Grid, frame: &Frame<'_>) -> Vec<[f64; PLANES_PER_B
     {
         for (b, t) in totals.iter_mut().enumerate() {
             for (k, tk) in t.iter_mut().enumerate() {
-                let ys = grid.bin_centre(b) + (k as f64 - 5.0) * grid.plane_spacing;
+                let ys = grid.plane_y(b as i64, k);
                 *tk += grid.slice_size(g.radius, ys - g.position[1]);
             }
         }
@@ -1406,7 +1502,7 @@ fn direct_mass_weights(
         let (mut sum, mut filled) = (0.0, 0.0);
         for k in 0..PLANES_PER_BIN {
             if t[k] > 0.0 {
-                let ys = grid.bin_centre(b) + (k as f64 - 5.0) * grid.plane_spacing;
+                let ys = grid.plane_y(b as i64, k);
                 sum += w[k] * grid.slice_size(r, ys - y) / t[k];
                 filled += w[k];
             }

@@ -354,7 +354,8 @@ fn streaming_equals_two_pass_at_other_bin_spacings_and_beyond_the_grid() {
     // free grains lie beyond the grid's end bin centres (0.2 d̄ below the
     // first, 0.3 d̄ above the last, and 3 d̄ below the first, touching no
     // bin's plane), where the hat basis is clamped and the plane totals
-    // take them bin by bin.
+    // take them bin by bin; and two 0.01 d̄ beyond the ends, less than half
+    // a step of any of these grids, which the grid's points take.
     for (spacing, common) in [
         (0.25, true),
         (0.3, true),
@@ -380,9 +381,15 @@ fn streaming_equals_two_pass_at_other_bin_spacings_and_beyond_the_grid() {
                 let diff = run_on(grid.clone(), rmax, 120, mode, 0, |k| {
                     let mut f = random_frame(&scene, k, seed);
                     if k > 0 {
-                        for (g, y) in [first - 0.2 * d, last + 0.3 * d, first - 3.0 * d]
-                            .into_iter()
-                            .enumerate()
+                        for (g, y) in [
+                            first - 0.2 * d,
+                            last + 0.3 * d,
+                            first - 3.0 * d,
+                            first - 0.01 * d,
+                            last + 0.01 * d,
+                        ]
+                        .into_iter()
+                        .enumerate()
                         {
                             f.grains[2 + g].position[1] = y;
                         }
@@ -391,6 +398,61 @@ fn streaming_equals_two_pass_at_other_bin_spacings_and_beyond_the_grid() {
                 });
                 check(&diff, &format!("spacing {spacing} dim {dim} {mode:?}"));
             }
+        }
+    }
+}
+
+#[test]
+fn grains_at_the_rounding_edge_of_their_reach_weigh_in_every_bin_that_holds_their_slices() {
+    // Review of the common grid: a grain meets the outermost plane of the
+    // bin just beyond ⌊(d̄ + r)/s⌋ bins by rounding alone when (d̄ + r)/s is
+    // a whole number computed a little below it (d̄ = 0.7, r = 0.35,
+    // s = d̄/2: 3, computed 2.9999999999999996), with grains exactly at bin
+    // centres; or when a grain one ulp below a bin centre is counted in the
+    // interval above it (d̄ = 1, r = 0.4999999999999998, s = d̄/2). That
+    // plane is a point of the common grid, shared by bins inside the
+    // grain's window, so it holds the grain's slice, and the grain must
+    // weigh in that bin too, or the bin's per-mass weights sum to less than
+    // 1 (found: 24/25, and a bin velocity of 2.5102 against the
+    // reference's 2.48). Streaming must equal two-pass.
+    for (d, r, ulp_below) in [(0.7, 0.35, false), (1.0, 0.4999999999999998, true)] {
+        let grid = Grid::new(3, d, 0.5 * d, 0.0, 10.0, 1.0, true).unwrap();
+        assert!(grid.common_planes().is_some());
+        let rho = 6.0 / std::f64::consts::PI;
+        let frame = |k: u64| {
+            let mut grains = Vec::new();
+            for b in 1..grid.n_bins - 1 {
+                // Every bin centre in even frames, every third in odd ones.
+                if k % 2 == 1 && b % 3 != 0 {
+                    continue;
+                }
+                let mut y = grid.bin_centre(b);
+                if ulp_below && b == 9 {
+                    y = f64::from_bits(y.to_bits() - 1);
+                }
+                let u = 1.0 + (b as f64 + 0.37 * k as f64).sin();
+                grains.push(GrainRecord {
+                    id: b as u32,
+                    kind: kind::FREE,
+                    radius: r,
+                    mass: rho * 4.0 / 3.0 * std::f64::consts::PI * r * r * r,
+                    position: [0.5, y, 0.5],
+                    velocity: [u, 0.1 * u * u, 0.0],
+                    angular_velocity: [0.0; 3],
+                });
+            }
+            let header = FrameHeader {
+                dim: 3,
+                frame_index: k,
+                step: 10 * k,
+                box_lengths: [1.0, 12.0, 1.0],
+                ..Default::default()
+            };
+            Owned::new(header, grains, Vec::new())
+        };
+        for mode in [Fluctuation::Ensemble, Fluctuation::Frame] {
+            let diff = run_on(grid.clone(), r, 6, mode, 0, frame);
+            check(&diff, &format!("d̄ {d} r {r} {mode:?}"));
         }
     }
 }

@@ -575,7 +575,8 @@ impl PlaneTable {
             for k in 0..PLANES_PER_BIN {
                 let p = c.per_bin * b + c.per_plane * (k as i64 - 5) - p0;
                 let i = self.start(k, b);
-                self.values[i] += points[usize::try_from(p).expect("grid point below the table")];
+                let p = usize::try_from(p).ok().filter(|&p| p < points.len());
+                self.values[i] += points[p.expect("plane of a real bin outside the grid's points")];
             }
         }
     }
@@ -673,7 +674,7 @@ mod tests {
 
     #[test]
     fn bins_share_a_grid_of_planes_when_the_spacings_are_commensurate() {
-        // s/h = n_h/n_s in lowest terms with n_s ≤ 16, checked against
+        // s/h = n_s/n_h in lowest terms with n_s ≤ 16, checked against
         // the spacings' ratios worked out by hand; 0.37/0.2 = 37/20 and a
         // spacing off by 1e-9 have none.
         for (s, expected) in [

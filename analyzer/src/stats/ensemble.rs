@@ -318,7 +318,8 @@ struct Scratch {
     /// Per chunk, its free grains' record indices (within the chunk)
     /// sorted by interval, at the chunk's own records' places.
     order: Vec<u32>,
-    /// Height and radius of one interval's grains.
+    /// Height and radius of one interval's grains (with a common grid of
+    /// the planes, of those within the grid).
     heights: Vec<[f64; 2]>,
     /// Unit moments of one tile of an interval's grains.
     units: Vec<[f64; STRIDE]>,
@@ -397,6 +398,7 @@ impl Ensemble {
         let half_band =
             ((grid.mean_diameter + radius_bound) / grid.bin_spacing).ceil() as usize + 3;
         let n = grid.n_bins;
+        let points = grid_points(&grid, radius_bound);
         let slots = 2 * half_band + 1;
         let rows = (n - 1) * slots;
         Self {
@@ -407,9 +409,8 @@ impl Ensemble {
                 plane_heights: PlaneTable::heights(&grid, half_band, half_band + 8),
                 plane_totals: PlaneTable::new(n, half_band, half_band + 8),
                 plane_coefficients: PlaneTable::new(n, half_band, half_band + 8),
-                grid_totals: grid_points(&grid, radius_bound)
-                    .map_or(Vec::new(), |(_, len)| vec![0.0; len]),
-                grid_first: grid_points(&grid, radius_bound).map_or(0, |(first, _)| first),
+                grid_totals: vec![0.0; points.map_or(0, |(_, len)| len)],
+                grid_first: points.map_or(0, |(first, _)| first),
                 ..Scratch::default()
             },
             frame_moments: vec![0.0; rows * STRIDE],
@@ -876,12 +877,18 @@ fn frame_sums(
 
 /// How far the grains of one interval reach, for a chunk whose largest
 /// free radius is `r_max`: a grain of interval `j` reaches the bins
-/// `j − f ..= j + 1 + f`, `f = ⌊(d̄ + r_max)/s⌋`, so its window of the
-/// moment pass is `2f + 2` rows rounded up to whole accumulator blocks.
-/// Returns `(f, window)`.
+/// `j − f ..= j + 1 + f`, `f = ⌊(d̄ + r_max)/s + 10⁻⁹⌋`, so its window of
+/// the moment pass is `2f + 2` rows rounded up to whole accumulator blocks.
+/// The margin keeps in the window a bin whose outermost plane a grain meets
+/// by rounding alone: where `(d̄ + r_max)/s` is a whole number computed a
+/// little below it, or a grain a little below `y_j` is counted in interval
+/// `j`. Such a plane may be a grid point that bins inside the window share
+/// ([`CommonPlanes`]), whose total then holds the grain's slice, so the
+/// moment pass must weigh the grain in that bin too (or its per-mass
+/// weights would not sum to 1). Returns `(f, window)`.
 #[inline(always)]
 fn reach(grid: &Grid, r_max: f64) -> (usize, usize) {
-    let f = ((grid.mean_diameter + r_max) / grid.bin_spacing) as usize;
+    let f = ((grid.mean_diameter + r_max) / grid.bin_spacing + 1e-9) as usize;
     (f, (2 * f + 2).next_multiple_of(ACC_ROWS))
 }
 
@@ -921,8 +928,11 @@ dispatched! {
 /// chunk, and the frame's plane totals, from which the per-mass plane
 /// coefficients follow (the per-mass weights need them before any grain's
 /// moments): the slices of an interval's grains with the planes of the bins
-/// they reach, j − f ..= j + 1 + f with f = ⌊(d̄ + r)/s⌋ for the chunk's
-/// largest grain (see [`moment_pass`]), summed in registers. The same
+/// they reach, j − f ..= j + 1 + f for the chunk's largest grain
+/// ([`reach`]), summed in registers; with a common grid of the planes
+/// ([`CommonPlanes`]) the slices with the grid's points the interval's
+/// grains reach ([`grid_reach`]), each taken once, from which the bins'
+/// totals are read at the end. The same
 /// pass checks the records against the contact loop's id map
 /// ([`GrainTerms::map_fits`]). Returns whether the map fits, or the id and
 /// radius of a free grain over the radius bound.
@@ -999,11 +1009,11 @@ fn pre_pass_in<const DIM: u32>(
         }
         // The plane totals, interval by interval: its grains share the
         // window of the moment pass (bins j − f ..= j + 1 + f for the
-        // chunk's largest grain; the others' slices with the outer planes
-        // are 0).
-        // With a common grid of the planes, the interval's grains' slices
-        // with its window of grid points; only grains of the end intervals
-        // beyond the grid (clamped into them) take the bins' planes.
+        // chunk's largest grain, `reach`), whose planes hold all their
+        // slices. With a common grid of the planes, the slices with the
+        // interval's window of grid points instead; only grains of the end
+        // intervals beyond the grid (clamped into them) take the bins'
+        // planes.
         let (f, _) = reach(grid, r_max);
         let common = grid.common_planes().map(|c| (c, grid_reach(c, r_max)));
         for j in 0..intervals {

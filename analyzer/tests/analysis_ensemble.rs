@@ -25,6 +25,20 @@ struct Scene {
     fluctuation: f64,
 }
 
+/// A sheared scene of `grains` free grains between plates 6 apart, in
+/// dimension `dim`, moving at 0.3 plus 0.2 per unit height, with
+/// fluctuations of 0.05.
+fn sheared(dim: u32, grains: usize) -> Scene {
+    Scene {
+        dim,
+        grains,
+        height: 6.0,
+        mean_velocity: 0.3,
+        shear_rate: 0.2,
+        fluctuation: 0.05,
+    }
+}
+
 /// A small 3D scene sheared slowly, with small fluctuations.
 const SMALL_SLOW_SHEAR: Scene = Scene {
     dim: 3,
@@ -331,14 +345,7 @@ fn check(d: &Differences, what: &str) {
 #[test]
 fn streaming_equals_two_pass_on_random_frames_3d_and_2d() {
     for dim in [3, 2] {
-        let scene = Scene {
-            dim,
-            grains: 80,
-            height: 6.0,
-            mean_velocity: 0.3,
-            shear_rate: 0.2,
-            fluctuation: 0.05,
-        };
+        let scene = sheared(dim, 80);
         for mode in [Fluctuation::Ensemble, Fluctuation::Frame] {
             let d = run(&scene, 300, 7 + dim as u64, mode, 5);
             check(&d, &format!("dim {dim} {mode:?}"));
@@ -364,14 +371,7 @@ fn streaming_equals_two_pass_at_other_bin_spacings_and_beyond_the_grid() {
         (0.37, false),
     ] {
         for dim in [3, 2] {
-            let scene = Scene {
-                dim,
-                grains: 60,
-                height: 6.0,
-                mean_velocity: 0.3,
-                shear_rate: 0.2,
-                fluctuation: 0.05,
-            };
+            let scene = sheared(dim, 60);
             let seed = 40 + dim as u64;
             let (grid, rmax) = grid_with_spacing(&scene, seed, spacing);
             assert_eq!(grid.common_planes().is_some(), common, "spacing {spacing}");

@@ -318,17 +318,18 @@ struct Scratch {
     /// Per chunk, its free grains' record indices (within the chunk)
     /// sorted by interval, at the chunk's own records' places.
     order: Vec<u32>,
-    /// Height and radius of one interval's grains (with a common grid of
-    /// the planes, of those within the grid).
+    /// Height and radius of the grains of one interval whose slices are
+    /// summed on the common grid of the planes.
     heights: Vec<[f64; 2]>,
     /// Unit moments of one tile of an interval's grains.
     units: Vec<[f64; STRIDE]>,
     /// Window weights of one interval's grains: per grain `window` weights
     /// `W`, then `window` per-mass weights `W̃`.
     weights: Vec<f64>,
-    /// Height and radius of the grains of an end interval that lie beyond
-    /// the grid (their slices are summed bin by bin).
-    beyond: Vec<[f64; 2]>,
+    /// Height and radius of the grains of one interval whose slices are
+    /// summed bin by bin: all of them without a common grid of the planes,
+    /// else those of an end interval that lie beyond the grid.
+    by_bins: Vec<[f64; 2]>,
     /// The planes' heights ([`PlaneTable::heights`]).
     plane_heights: PlaneTable,
     /// The frame's plane totals `D_bk`.
@@ -1022,53 +1023,48 @@ fn pre_pass_in<const DIM: u32>(
                 continue;
             }
             sc.heights.clear();
-            sc.beyond.clear();
+            sc.by_bins.clear();
             let grains = order[a..b].iter().map(|&i| {
                 let g = &chunk[i as usize];
                 [g.position[1], g.radius]
             });
-            let Some((c, (e, lanes))) = common else {
-                sc.heights.extend(grains);
-                grid.add_group_plane_slices::<DIM>(
-                    j as i64 - f as i64,
-                    2 * f + 2,
-                    &sc.heights,
-                    &sc.plane_heights,
-                    &mut sc.plane_totals,
-                );
-                continue;
-            };
-            let p0 = c.per_bin * j as i64 - e;
-            if j == 0 || j + 1 == intervals {
-                // The window covers [y_j − (e − 1)δ, y_{j+1} + (e − 1)δ]
-                // and more: a grain within half a step of the interval
-                // has its slices in it.
-                let (lo, hi) = (
-                    grid.bin_centre(j) - 0.5 * c.step,
-                    grid.bin_centre(j + 1) + 0.5 * c.step,
-                );
-                for [y, r] in grains {
-                    if y >= lo && y <= hi {
-                        sc.heights.push([y, r]);
+            match common {
+                // No common grid: every grain takes the bins' planes.
+                None => sc.by_bins.extend(grains),
+                Some((c, (e, lanes))) => {
+                    let p0 = c.per_bin * j as i64 - e;
+                    if j == 0 || j + 1 == intervals {
+                        // The window covers [y_j − (e − 1)δ, y_{j+1} + (e − 1)δ]
+                        // and more: a grain within half a step of the
+                        // interval has its slices in it.
+                        let (lo, hi) = (
+                            grid.bin_centre(j) - 0.5 * c.step,
+                            grid.bin_centre(j + 1) + 0.5 * c.step,
+                        );
+                        for [y, r] in grains {
+                            if y >= lo && y <= hi {
+                                sc.heights.push([y, r]);
+                            } else {
+                                sc.by_bins.push([y, r]);
+                            }
+                        }
                     } else {
-                        sc.beyond.push([y, r]);
+                        sc.heights.extend(grains);
                     }
+                    let at = (p0 - sc.grid_first) as usize;
+                    grid.add_group_grid_slices::<DIM>(
+                        c,
+                        p0,
+                        &sc.heights,
+                        &mut sc.grid_totals[at..at + lanes],
+                    );
                 }
-            } else {
-                sc.heights.extend(grains);
             }
-            let at = (p0 - sc.grid_first) as usize;
-            grid.add_group_grid_slices::<DIM>(
-                c,
-                p0,
-                &sc.heights,
-                &mut sc.grid_totals[at..at + lanes],
-            );
-            if !sc.beyond.is_empty() {
+            if !sc.by_bins.is_empty() {
                 grid.add_group_plane_slices::<DIM>(
                     j as i64 - f as i64,
                     2 * f + 2,
-                    &sc.beyond,
+                    &sc.by_bins,
                     &sc.plane_heights,
                     &mut sc.plane_totals,
                 );

@@ -226,6 +226,15 @@ fn tmp(name: &str) -> PathBuf {
     p
 }
 
+/// `s` recorded with the default options to `tmp(name)`, finished: its
+/// path and its bytes.
+fn recorded(name: &str, s: &Stream) -> (PathBuf, Vec<u8>) {
+    let path = tmp(name);
+    drop(write(&path, s, RecordOptions::default()));
+    let bytes = std::fs::read(&path).unwrap();
+    (path, bytes)
+}
+
 fn write(path: &Path, s: &Stream, opts: RecordOptions) -> McapRecorder {
     let mut rec = McapRecorder::create(path, opts).unwrap();
     feed(s, &mut rec).unwrap();
@@ -345,9 +354,7 @@ fn info_describes_the_recording_and_reports_are_stored() {
 #[test]
 fn truncated_files_recover_every_complete_frame() {
     let s = synthetic(8, 30, 11);
-    let path = tmp("full.mcap");
-    drop(write(&path, &s, RecordOptions::default()));
-    let full = std::fs::read(&path).unwrap();
+    let (_, full) = recorded("full.mcap", &s);
     // Cut at a spread of offsets: in the header, in the middle of chunks, in
     // the summary.
     let mut last_recovered = 0;
@@ -427,9 +434,7 @@ fn bad_files_give_errors_naming_the_file() {
 
     // A byte flipped in the middle of the data: the chunk CRC catches it.
     let s = synthetic(6, 30, 5);
-    let good = tmp("good.mcap");
-    drop(write(&good, &s, RecordOptions::default()));
-    let mut bytes = std::fs::read(&good).unwrap();
+    let (_, mut bytes) = recorded("good.mcap", &s);
     let mid = bytes.len() / 2;
     bytes[mid] ^= 0x5a;
     let bad = tmp("corrupted.mcap");
@@ -596,9 +601,7 @@ impl Consumer for StopAt {
 #[test]
 fn a_consumer_that_stops_or_fails_ends_the_replay_there() {
     let s = synthetic(40, 30, 3);
-    let good = tmp("stop_good.mcap");
-    drop(write(&good, &s, RecordOptions::default()));
-    let bytes = std::fs::read(&good).unwrap();
+    let (good, bytes) = recorded("stop_good.mcap", &s);
     let mut paths = vec![good];
     for (name, frac, frames) in [
         ("stop_late.mcap", 0.9, 30..40),
@@ -709,9 +712,7 @@ fn recording_and_replay_throughput_figures() {
 #[test]
 fn an_existing_recording_is_refused_and_left_intact() {
     let s = synthetic(3, 8, 13);
-    let path = tmp("existing.mcap");
-    drop(write(&path, &s, RecordOptions::default()));
-    let before = std::fs::read(&path).unwrap();
+    let (path, before) = recorded("existing.mcap", &s);
     let e = format!(
         "{:#}",
         McapRecorder::create(&path, RecordOptions::default())

@@ -131,6 +131,13 @@ pub struct CommonPlanes {
 const MAX_STEPS_PER_BIN: i64 = 16;
 
 impl CommonPlanes {
+    /// The grid point of plane `k` (`0..11`) of bin `b`:
+    /// `n_s b + n_h (k − 5)`.
+    #[inline(always)]
+    pub fn point(self, b: i64, k: usize) -> i64 {
+        self.per_bin * b + self.per_plane * (k as i64 - 5)
+    }
+
     /// The grid of bin spacing `s` and plane spacing `h`, if both are whole
     /// multiples of one step with `n_s ≤ 16` (the smallest such `n_s`).
     fn of(s: f64, h: f64) -> Option<Self> {
@@ -218,7 +225,7 @@ impl Grid {
     #[inline]
     pub fn plane_y(&self, b: i64, k: usize) -> f64 {
         match self.common {
-            Some(c) => self.grid_y(c, c.per_bin * b + c.per_plane * (k as i64 - 5)),
+            Some(c) => self.grid_y(c, c.point(b, k)),
             None => {
                 self.y_first + b as f64 * self.bin_spacing + (k as f64 - 5.0) * self.plane_spacing
             }
@@ -573,7 +580,7 @@ impl PlaneTable {
     pub fn add_grid_totals(&mut self, c: CommonPlanes, points: &[f64], p0: i64) {
         for b in 0..self.bins as i64 {
             for k in 0..PLANES_PER_BIN {
-                let p = c.per_bin * b + c.per_plane * (k as i64 - 5) - p0;
+                let p = c.point(b, k) - p0;
                 let i = self.start(k, b);
                 let p = usize::try_from(p).ok().filter(|&p| p < points.len());
                 self.values[i] += points[p.expect("plane of a real bin outside the grid's points")];

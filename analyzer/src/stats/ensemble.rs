@@ -320,7 +320,7 @@ struct Scratch {
     order: Vec<u32>,
     /// Height and radius of the grains of one interval whose slices are
     /// summed on the common grid of the planes.
-    heights: Vec<[f64; 2]>,
+    on_grid: Vec<[f64; 2]>,
     /// Unit moments of one tile of an interval's grains.
     units: Vec<[f64; STRIDE]>,
     /// Window weights of one interval's grains: per grain `window` weights
@@ -1022,7 +1022,7 @@ fn pre_pass_in<const DIM: u32>(
             if a == b {
                 continue;
             }
-            sc.heights.clear();
+            sc.on_grid.clear();
             sc.by_bins.clear();
             let grains = order[a..b].iter().map(|&i| {
                 let g = &chunk[i as usize];
@@ -1043,19 +1043,19 @@ fn pre_pass_in<const DIM: u32>(
                         );
                         for [y, r] in grains {
                             if y >= lo && y <= hi {
-                                sc.heights.push([y, r]);
+                                sc.on_grid.push([y, r]);
                             } else {
                                 sc.by_bins.push([y, r]);
                             }
                         }
                     } else {
-                        sc.heights.extend(grains);
+                        sc.on_grid.extend(grains);
                     }
                     let at = (p0 - sc.grid_first) as usize;
                     grid.add_group_grid_slices::<DIM>(
                         c,
                         p0,
-                        &sc.heights,
+                        &sc.on_grid,
                         &mut sc.grid_totals[at..at + lanes],
                     );
                 }

@@ -1,0 +1,13 @@
+//! Dev-only fixtures shared by grainflow's tests and benchmarks: never a
+//! dependency of a product crate.
+//!
+//! - [`rng`]: the one deterministic generator (SplitMix64, from
+//!   `rand_xoshiro`) with the uniforms and normals tests draw;
+//! - [`sim`]: simulator scenes (sheared cells, tiled packings, the settling
+//!   drift study);
+//! - [`frames`]: synthetic frames of grain and contact records.
+#![warn(missing_docs)]
+
+pub mod frames;
+pub mod rng;
+pub mod sim;

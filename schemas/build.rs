@@ -1,6 +1,9 @@
 //! Compiles `proto/*.proto` with protox (pure Rust, no `protoc`) into one
 //! binary FileDescriptorSet (imports included, source info left out) at
-//! `$OUT_DIR/grainflow.fds`, embedded by `src/proto.rs`.
+//! `$OUT_DIR/grainflow.fds`, embedded by `src/proto.rs`, and generates the
+//! Rust message types from the same descriptors with prost-build
+//! (`$OUT_DIR/grainflow.rs`, `foxglove.rs`, `google.protobuf.rs`; the
+//! `.proto` comments become their doc comments).
 
 use std::path::PathBuf;
 
@@ -22,4 +25,15 @@ fn main() {
     let path = out.join("grainflow.fds");
     std::fs::write(&path, compiler.encode_file_descriptor_set())
         .unwrap_or_else(|e| panic!("writing {}: {e}", path.display()));
+    // The code generator gets the comments too (they become doc comments).
+    // google.protobuf.Timestamp is generated as well (no prost-types at run
+    // time).
+    let fds = compiler.include_source_info(true).file_descriptor_set();
+    if let Err(e) = prost_build::Config::new()
+        .compile_well_known_types()
+        .out_dir(&out)
+        .compile_fds(fds)
+    {
+        panic!("generating the protobuf message types: {e}");
+    }
 }

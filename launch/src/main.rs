@@ -19,12 +19,18 @@
 //! file, cannot start a process); 10 the simulator failed; 11 the analyzer
 //! failed (the launcher then stops the simulator, which finalises its
 //! outputs); 12 both failed; 130 interrupted (both finalised their outputs).
+//!
+//! The command line is parsed by clap; the launcher's reports go through
+//! `tracing` to stderr (`RUST_LOG`, default `info`); signals to the children
+//! are sent with rustix.
 
 mod launchfile;
 
 use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
 use grainflow_sim::scene::Scene;
 use launchfile::LaunchFile;
+use rustix::process::Signal;
 use std::io::{BufRead, IsTerminal, Write};
 use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
@@ -40,17 +46,39 @@ const EXIT_BOTH_FAILED: i32 = 12;
 const EXIT_INTERRUPTED: i32 = 130;
 
 fn main() {
-    let args: Vec<std::ffi::OsString> = std::env::args_os().collect();
-    match args.get(1).and_then(|a| a.to_str()) {
-        Some("sim") => grainflow_sim::cli::main_with(
-            std::iter::once("grainflow-sim".into()).chain(args[2..].iter().cloned()),
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            // --help and --version go to stdout with status 0; a bad command
+            // line is a launcher error (1), with clap's message and usage.
+            let code = if e.use_stderr() { 1 } else { 0 };
+            let _ = e.print();
+            std::process::exit(code);
+        }
+    };
+    let la = match cli.command {
+        Some(Cmd::Sim { args }) => grainflow_sim::cli::main_with(
+            std::iter::once(std::ffi::OsString::from("grainflow-sim")).chain(args),
         ),
-        Some("analyze") => grainflow_analyzer::cli::main_with(
-            std::iter::once("grainflow-analyze".into()).chain(args[2..].iter().cloned()),
+        Some(Cmd::Analyze { args }) => grainflow_analyzer::cli::main_with(
+            std::iter::once(std::ffi::OsString::from("grainflow-analyze")).chain(args),
         ),
-        _ => {}
-    }
-    match real_main(&args) {
+        Some(Cmd::Launch(a)) => Launch {
+            check_only: false,
+            file: Some(a.file),
+            steps: a.steps,
+            run_dir: a.run_dir,
+            stop_when_converged: a.stop_when == Some(StopWhen::Converged),
+        },
+        Some(Cmd::Check { file }) => Launch {
+            check_only: true,
+            file: Some(file),
+            ..Launch::default()
+        },
+        None => Launch::default(),
+    };
+    init_logging();
+    match real_main(&la) {
         Ok(code) => std::process::exit(code),
         Err(e) => {
             eprintln!("error: {e:#}");
@@ -59,9 +87,84 @@ fn main() {
     }
 }
 
-/// Options of `grainflow launch`.
-#[derive(Debug, Default)]
+/// The launcher's progress and failure reports go through `tracing` to
+/// stderr: `RUST_LOG` filters them (default `info`), and they print as plain
+/// lines (no time, level or target), as a user reads them.
+fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(false)
+        .without_time()
+        .with_level(false)
+        .with_target(false)
+        .try_init();
+}
+
+/// Runs the simulator and the analyzer side by side on one run id; without a
+/// command, the embedded quickstart.
+#[derive(Debug, Parser)]
+#[command(name = "grainflow", version)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Cmd>,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Run a launch file: the simulator and the analyzer on one run id.
+    Launch(LaunchArgs),
+    /// Validate a launch file and its scene.
+    Check {
+        /// The launch file.
+        file: PathBuf,
+    },
+    /// The simulator's command line (`grainflow-sim`).
+    #[command(disable_help_flag = true)]
+    Sim {
+        /// Arguments of `grainflow-sim`.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
+    },
+    /// The analyzer's command line (`grainflow-analyze`).
+    #[command(disable_help_flag = true)]
+    Analyze {
+        /// Arguments of `grainflow-analyze`.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
+    },
+}
+
+/// Arguments of `grainflow launch`.
+#[derive(Debug, clap::Args)]
 struct LaunchArgs {
+    /// The launch file.
+    file: PathBuf,
+    /// Steps to run (overrides the launch file's and the scene's).
+    #[arg(long, value_name = "N")]
+    steps: Option<u64>,
+    /// The run directory (created if missing; must be empty); default a new
+    /// `<run_dir>/<name>-<unix time>` under the launch file's `run_dir`.
+    #[arg(long, value_name = "DIR")]
+    run_dir: Option<PathBuf>,
+    /// Stop both processes once the analyzer's targets are met.
+    #[arg(long, value_enum, value_name = "CONDITION")]
+    stop_when: Option<StopWhen>,
+}
+
+/// `--stop-when` conditions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum StopWhen {
+    /// The analyzer converged (its target errors are met).
+    Converged,
+}
+
+/// What the launcher does: a launch or a check of one launch file (none:
+/// the embedded quickstart).
+#[derive(Debug, Default)]
+struct Launch {
     check_only: bool,
     file: Option<PathBuf>,
     steps: Option<u64>,
@@ -69,72 +172,7 @@ struct LaunchArgs {
     stop_when_converged: bool,
 }
 
-const USAGE: &str = "usage: grainflow [launch FILE [--steps N] [--run-dir DIR] [--stop-when converged]]\n       grainflow check FILE   (validate a launch file and its scene)\n       grainflow sim ...      (the simulator's command line)\n       grainflow analyze ...  (the analyzer's command line)";
-
-fn parse_args(args: &[std::ffi::OsString]) -> Result<Option<LaunchArgs>> {
-    let a: Vec<String> = args
-        .iter()
-        .skip(1)
-        .map(|s| s.to_string_lossy().into_owned())
-        .collect();
-    let mut out = LaunchArgs::default();
-    if a.is_empty() {
-        return Ok(Some(out));
-    }
-    match a[0].as_str() {
-        "-h" | "--help" | "help" => {
-            println!("{USAGE}");
-            return Ok(None);
-        }
-        "launch" => {}
-        "check" => out.check_only = true,
-        other => bail!("unknown command {other:?}\n{USAGE}"),
-    }
-    let mut i = 1;
-    while i < a.len() {
-        let val = |i: usize| -> Result<&String> {
-            a.get(i + 1)
-                .with_context(|| format!("{} needs a value", a[i]))
-        };
-        match a[i].as_str() {
-            "--steps" => {
-                out.steps = Some(val(i)?.parse().context("--steps")?);
-                i += 1;
-            }
-            "--run-dir" => {
-                out.run_dir = Some(PathBuf::from(val(i)?));
-                i += 1;
-            }
-            "--stop-when" => {
-                if val(i)? != "converged" {
-                    bail!(
-                        "--stop-when {}: the only condition is \"converged\"",
-                        a[i + 1]
-                    );
-                }
-                out.stop_when_converged = true;
-                i += 1;
-            }
-            s if s.starts_with('-') => bail!("unknown option {s}\n{USAGE}"),
-            s => {
-                if out.file.is_some() {
-                    bail!("one launch file at a time ({s})");
-                }
-                out.file = Some(PathBuf::from(s));
-            }
-        }
-        i += 1;
-    }
-    if out.file.is_none() {
-        bail!("{} needs a FILE\n{USAGE}", a[0]);
-    }
-    Ok(Some(out))
-}
-
-fn real_main(args: &[std::ffi::OsString]) -> Result<i32> {
-    let Some(la) = parse_args(args)? else {
-        return Ok(0);
-    };
+fn real_main(la: &Launch) -> Result<i32> {
     let (launch, launch_text, scene_text, scene_origin, scene_file) = match &la.file {
         None => {
             let l = LaunchFile::parse(QUICKSTART_LAUNCH, "launch/quickstart.toml (embedded)")?;
@@ -204,7 +242,7 @@ fn real_main(args: &[std::ffi::OsString]) -> Result<i32> {
             println!("launch file {} ({}): valid", launch.name, scene_origin);
             0
         } else {
-            eprintln!(
+            tracing::error!(
                 "grainflow: {}: its scene {scene_origin} failed the check",
                 launch.name
             );
@@ -226,7 +264,7 @@ fn real_main(args: &[std::ffi::OsString]) -> Result<i32> {
     write_new(&dir.join("launch.toml"), &launch_text)?;
     write_new(&dir.join("scene.toml"), &scene_text)?;
     let run_id = grainflow_schemas::RunId::generate();
-    eprintln!(
+    tracing::info!(
         "grainflow: run {run_id}, scene {:?} ({}D), outputs in {}",
         scene.file.name,
         scene.file.dim,
@@ -250,32 +288,33 @@ fn real_main(args: &[std::ffi::OsString]) -> Result<i32> {
         "failed"
     };
     if !ended.sim_ok() {
-        eprintln!(
+        tracing::error!(
             "grainflow: the simulator {failed} (status {}):\n{}",
             fmt_status(ended.sim),
             tail(&dir.join("simulator.log"), 8)
         );
     }
     if !ended.an_ok() {
-        eprintln!(
+        tracing::error!(
             "grainflow: the analyzer {failed} (status {}):\n{}",
             fmt_status(ended.an),
             tail(&dir.join("analyzer.log"), 8)
         );
         if ended.sim_stopped && ended.sim_ok() {
-            eprintln!("grainflow: the simulator was stopped (its outputs are finalised)");
+            tracing::info!("grainflow: the simulator was stopped (its outputs are finalised)");
         }
     }
     let code = ended.exit_code();
     if ended.interrupted {
         if ended.sim_ok() && ended.an_ok() {
-            eprintln!(
+            tracing::warn!(
                 "grainflow: interrupted; the simulator and the analyzer finalised their outputs"
             );
         } else {
-            eprintln!("grainflow: interrupted");
+            tracing::warn!("grainflow: interrupted");
         }
     }
+    // The run's result (what it wrote), printed whatever RUST_LOG says.
     eprintln!("grainflow: outputs in {}:", dir.display());
     let record = launch.record.enabled.then(|| launch.record.file_name());
     for f in launchfile::RUN_OUTPUTS.iter().copied().chain(record) {
@@ -481,11 +520,9 @@ fn forward_stderr(
     })
 }
 
-fn signal(child: &Child, sig: &str) {
-    let _ = Command::new("kill")
-        .args([sig, &child.id().to_string()])
-        .stderr(Stdio::null())
-        .status();
+/// Sends `sig` to a child (one that has ended already is not an error).
+fn signal(child: &Child, sig: Signal) {
+    let _ = rustix::process::kill_process(rustix::process::Pid::from_child(child), sig);
 }
 
 /// The launcher's own SIGINT/SIGTERM, latched (iceoryx2's flag is
@@ -588,15 +625,15 @@ fn supervise(
         if !intr && interrupted() {
             intr = true;
             if sim_st.is_none() {
-                signal(sim, "-TERM");
+                signal(sim, Signal::TERM);
             }
             if an_st.is_none() {
-                signal(an, "-TERM");
+                signal(an, Signal::TERM);
             }
         }
         if let (Some(a), None, false, false) = (an_st, sim_st, sim_stopped, intr) {
             if !a.success() || stop_when_converged {
-                signal(sim, "-INT");
+                signal(sim, Signal::INT);
                 sim_stopped = true;
             }
         }
@@ -613,7 +650,7 @@ fn supervise(
         // never connected (the simulator failed first), stop it.
         if let (Some(t), None, false) = (sim_end, an_st, an_stopped) {
             if t.elapsed() > Duration::from_secs(3) {
-                signal(an, "-TERM");
+                signal(an, Signal::TERM);
                 an_stopped = true;
             }
         }

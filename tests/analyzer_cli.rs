@@ -387,9 +387,10 @@ fn live_record_write_error_shows_its_cause() {
     // purpose. SIGTERM to our own `timeout` child, by its id, which passes
     // it on to the publisher.
     let mut publisher = publisher;
-    let _ = Command::new("kill")
-        .args(["-TERM", &publisher.id().to_string()])
-        .status();
+    let _ = rustix::process::kill_process(
+        rustix::process::Pid::from_child(&publisher),
+        rustix::process::Signal::TERM,
+    );
     let _ = publisher.wait();
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{err}");

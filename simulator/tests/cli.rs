@@ -759,12 +759,13 @@ fn interrupted_run_without_publish_closes_every_output() {
             assert!(polls < 6000, "no thermo output after 60 s");
             std::thread::sleep(std::time::Duration::from_millis(10));
         }
-        let pid = child.id().to_string();
-        let k = Command::new("kill")
-            .args([&format!("-{signal}"), pid.as_str()])
-            .status()
-            .expect("run kill");
-        assert!(k.success(), "kill -{signal} failed");
+        let sig = match signal {
+            "INT" => rustix::process::Signal::INT,
+            "TERM" => rustix::process::Signal::TERM,
+            other => panic!("signal {other} is not sent here"),
+        };
+        let k = rustix::process::kill_process(rustix::process::Pid::from_child(&child), sig);
+        assert!(k.is_ok(), "kill -{signal} failed: {k:?}");
         let status = wait_at_most(&mut child, 60, &format!("SIG{signal}"));
         let out = child.wait_with_output().expect("collect output");
         let err = String::from_utf8_lossy(&out.stderr);

@@ -163,12 +163,24 @@ pub fn wait_lines(p: &Path, n: usize, timeout: Duration) {
     }
 }
 
-/// Sends `sig` (e.g. `-INT`) to `pid` (a negative one: a process group)
-/// with kill(1); the test fails if kill does.
+/// Sends `sig` (e.g. `-INT`, as for kill(1)) to `pid` (a negative one: a
+/// process group) with rustix; the test fails if the signal cannot be sent.
 pub fn kill(sig: &str, pid: &str) {
-    let st = Command::new("kill")
-        .args([sig, "--", pid])
-        .status()
-        .unwrap();
-    assert!(st.success(), "kill {sig} {pid}");
+    use rustix::process::{kill_process, kill_process_group, Pid, Signal};
+    let signal = match sig.trim_start_matches('-') {
+        "INT" => Signal::INT,
+        "TERM" => Signal::TERM,
+        "KILL" => Signal::KILL,
+        "STOP" => Signal::STOP,
+        "CONT" => Signal::CONT,
+        other => panic!("kill: signal {other:?} is not one the tests use"),
+    };
+    let n: i32 = pid.parse().unwrap_or_else(|e| panic!("kill: pid {pid:?}: {e}"));
+    let target = Pid::from_raw(n.abs()).unwrap_or_else(|| panic!("kill: pid {pid:?}"));
+    let r = if n < 0 {
+        kill_process_group(target, signal)
+    } else {
+        kill_process(target, signal)
+    };
+    assert!(r.is_ok(), "kill {sig} {pid}: {r:?}");
 }

@@ -319,7 +319,7 @@ pub fn locate(text: &str, table: &str, key: &str) -> usize {
     } else {
         format!("{table}.{key}")
     };
-    spanned_line(text, &path).unwrap_or_else(|| scan_nth(text, table, 0, key))
+    spanned_line(text, &path).unwrap_or(0)
 }
 
 /// Like [`locate`], inside the `nth` (0-based) `[[table]]` entry of an array
@@ -331,159 +331,30 @@ pub fn locate_nth(text: &str, table: &str, nth: usize, key: &str) -> usize {
     } else {
         format!("{table}[{nth}].{key}")
     };
-    spanned_line(text, &path).unwrap_or_else(|| scan_nth(text, table, nth, key))
+    spanned_line(text, &path).unwrap_or(0)
 }
 
 /// Line (1-based) of the value at a dotted `path` (`material.friction`,
-/// `grain[2].position`, `grain[2]`) as the TOML parser sees it (so inline
-/// tables, dotted keys and arrays of inline tables count): a walk of the
-/// document that fails on purpose at that value, so that the parser reports
-/// where the value is written, as it does for its own errors (a value starts
-/// on its key's line: TOML has no line break between `=` and the value).
-/// `None` when the text does not parse or the path is not written.
+/// `grain[2].position`, `grain[2]`) from the spans of toml_edit's parse of
+/// the document, so inline tables, dotted keys and arrays of inline tables
+/// count (a value starts on its key's line: TOML has no line break between
+/// `=` and the value; a `[[table]]` entry starts at its header). `None` when
+/// the text does not parse or the path is not written.
 fn spanned_line(text: &str, path: &str) -> Option<usize> {
-    use serde::de::DeserializeSeed;
-    let mut steps = Vec::new();
+    let doc = toml_edit::ImDocument::parse(text).ok()?;
+    let mut item = doc.as_item();
     for seg in path.split('.') {
-        match seg.split_once('[') {
-            Some((name, index)) => {
-                steps.push(Step::Key(name));
-                steps.push(Step::Index(index.strip_suffix(']')?.parse().ok()?));
-            }
-            None => steps.push(Step::Key(seg)),
+        let (name, index) = match seg.split_once('[') {
+            Some((name, index)) => (name, Some(index.strip_suffix(']')?.parse::<usize>().ok()?)),
+            None => (seg, None),
+        };
+        item = item.get(name)?;
+        if let Some(i) = index {
+            item = item.get(i)?;
         }
     }
-    let e = Probe(&steps)
-        .deserialize(toml::Deserializer::new(text))
-        .err()?;
-    if e.message() != Probe::FOUND {
-        return None;
-    }
-    let start = e.span()?.start.min(text.len());
+    let start = item.span()?.start.min(text.len());
     Some(text[..start].matches('\n').count() + 1)
-}
-
-/// One step of a path into a TOML document.
-enum Step<'a> {
-    Key(&'a str),
-    Index(usize),
-}
-
-/// Walks the document along the steps; fails with [`Probe::FOUND`] at the
-/// value they lead to.
-struct Probe<'a, 'b>(&'b [Step<'a>]);
-
-impl Probe<'_, '_> {
-    const FOUND: &'static str = "grainflow: probed value found";
-
-    /// A scalar: the end of the path, or a path that goes nowhere.
-    fn leaf<E: serde::de::Error>(&self) -> Result<(), E> {
-        if self.0.is_empty() {
-            Err(E::custom(Self::FOUND))
-        } else {
-            Ok(())
-        }
-    }
-}
-
-impl<'de> serde::de::DeserializeSeed<'de> for Probe<'_, '_> {
-    type Value = ();
-    fn deserialize<De: serde::Deserializer<'de>>(self, d: De) -> Result<(), De::Error> {
-        d.deserialize_any(self)
-    }
-}
-
-impl<'de> serde::de::Visitor<'de> for Probe<'_, '_> {
-    type Value = ();
-    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-        f.write_str("a TOML value")
-    }
-    fn visit_bool<E: serde::de::Error>(self, _: bool) -> Result<(), E> {
-        self.leaf()
-    }
-    fn visit_i64<E: serde::de::Error>(self, _: i64) -> Result<(), E> {
-        self.leaf()
-    }
-    fn visit_u64<E: serde::de::Error>(self, _: u64) -> Result<(), E> {
-        self.leaf()
-    }
-    fn visit_f64<E: serde::de::Error>(self, _: f64) -> Result<(), E> {
-        self.leaf()
-    }
-    fn visit_str<E: serde::de::Error>(self, _: &str) -> Result<(), E> {
-        self.leaf()
-    }
-    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut a: A) -> Result<(), A::Error> {
-        let Some((first, rest)) = self.0.split_first() else {
-            return Err(serde::de::Error::custom(Self::FOUND));
-        };
-        while let Some(k) = a.next_key::<String>()? {
-            match first {
-                Step::Key(want) if *want == k => return a.next_value_seed(Probe(rest)),
-                _ => drop(a.next_value::<serde::de::IgnoredAny>()?),
-            }
-        }
-        Ok(())
-    }
-    fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut a: A) -> Result<(), A::Error> {
-        let Some((first, rest)) = self.0.split_first() else {
-            return Err(serde::de::Error::custom(Self::FOUND));
-        };
-        let mut n = 0;
-        loop {
-            match first {
-                Step::Index(i) if *i == n => {
-                    a.next_element_seed(Probe(rest))?;
-                    return Ok(());
-                }
-                _ => {
-                    if a.next_element::<serde::de::IgnoredAny>()?.is_none() {
-                        return Ok(());
-                    }
-                }
-            }
-            n += 1;
-        }
-    }
-}
-
-/// The line scanner behind [`locate_nth`] when the parser's spans do not
-/// find the key.
-fn scan_nth(text: &str, table: &str, nth: usize, key: &str) -> usize {
-    let mut current = String::new();
-    let mut seen: usize = 0;
-    let mut in_entry = false;
-    let dotted = format!("{table}.{key}");
-    for (n, raw) in text.lines().enumerate() {
-        let line = raw.split('#').next().unwrap_or("").trim();
-        if line.starts_with('[') {
-            let array = line.starts_with("[[");
-            current = line
-                .trim_matches(|c| c == '[' || c == ']')
-                .trim()
-                .to_string();
-            if array && current == table {
-                in_entry = seen == nth;
-                seen += 1;
-                if in_entry && key.is_empty() {
-                    return n + 1;
-                }
-            } else {
-                in_entry = !array && current == table && nth == 0;
-            }
-            continue;
-        }
-        if let Some((k, _)) = line.split_once('=') {
-            let k = k.trim();
-            if (in_entry || (table.is_empty() && current.is_empty())) && k == key {
-                return n + 1;
-            }
-            if current.is_empty() && !table.is_empty() && k == dotted {
-                return n + 1;
-            }
-        }
-    }
-    0
 }
 
 impl Scene {

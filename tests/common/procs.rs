@@ -175,7 +175,9 @@ pub fn kill(sig: &str, pid: &str) {
         "CONT" => Signal::CONT,
         other => panic!("kill: signal {other:?} is not one the tests use"),
     };
-    let n: i32 = pid.parse().unwrap_or_else(|e| panic!("kill: pid {pid:?}: {e}"));
+    let n: i32 = pid
+        .parse()
+        .unwrap_or_else(|e| panic!("kill: pid {pid:?}: {e}"));
     let target = Pid::from_raw(n.abs()).unwrap_or_else(|| panic!("kill: pid {pid:?}"));
     let r = if n < 0 {
         kill_process_group(target, signal)

@@ -107,8 +107,9 @@ fn recording(path: &Path, frames: u64) {
 /// Regression: `Duration::from_secs_f64` on unchecked values panicked
 /// (exit 101) for `--wait=-1`, `--wait nan`, `--wait 1e30`,
 /// `--wait-subscribers 1e30`, and `--report-every 1e30`. Now they are
-/// command-line errors naming the option, before any waiting (and a
-/// benchmark's rate, `bench-analysis --sim-rate`, must be positive).
+/// command-line errors naming the option, before any waiting. (The
+/// benchmarks' options, once subcommands, are checked in
+/// `analyzer/tests/benches.rs`.)
 #[test]
 fn bad_durations_are_errors_naming_the_option_not_panics() {
     let dir = scratch("cli-durations");
@@ -137,20 +138,6 @@ fn bad_durations_are_errors_naming_the_option_not_panics() {
             "--report-every",
             1,
         ),
-        (vec!["bench-transport", "--timeout", "1e30"], "--timeout", 1),
-        (
-            vec!["bench-transport", "--pause-ms", "nan"],
-            "--pause-ms",
-            1,
-        ),
-        (
-            vec!["bench-transport", "--idle-seconds=-1"],
-            "--idle-seconds",
-            1,
-        ),
-        (vec!["bench-analysis", "--sim-rate", "0"], "--sim-rate", 1),
-        (vec!["bench-analysis", "--sim-rate", "nan"], "--sim-rate", 1),
-        (vec!["bench-analysis", "--sim-rate=-4e6"], "--sim-rate", 1),
         (
             vec!["live", "--run-id", "no-such-run", "--report-every", "1e30"],
             "--report-every",
@@ -398,115 +385,4 @@ fn live_record_write_error_shows_its_cause() {
         "{err}"
     );
     assert!(!err.contains("panicked"), "{err}");
-}
-
-/// `bench-analysis --quick` runs and its JSON rows describe the frames it
-/// timed: the synthetic frames' sizes (about 2 000 and 30 000 grains, three
-/// contacts a grain less the top layer's +y ones), rates that are the
-/// record counts over the time per frame, and the phase breakdown in the
-/// same units: its phases, none negative, add up to the frame's time. No
-/// figure is compared with a speed.
-#[test]
-fn bench_analysis_rows_are_consistent() {
-    let (code, out, err) = run(analyze(&["bench-analysis", "--quick"]));
-    assert_eq!(code, Some(0), "{err}");
-    assert!(err.contains("where a frame's time goes"), "{err}");
-    let rows: Vec<serde_json::Value> = serde_json::from_str(&out).expect("JSON rows on stdout");
-    assert_eq!(rows.len(), 2, "{out}");
-    for (row, n) in rows.iter().zip([2000.0, 30000.0]) {
-        let f = |k: &str| row[k].as_f64().unwrap_or_else(|| panic!("{k} in {row}"));
-        let (grains, contacts, ms) = (f("grains"), f("contacts"), f("ms_per_frame"));
-        assert!((grains / n - 1.0).abs() < 0.1, "{row}");
-        assert!(contacts > 2.5 * grains && contacts < 3.0 * grains, "{row}");
-        let rel = |x: f64, y: f64| (x / y - 1.0).abs() < 1e-9;
-        assert!(rel(f("grain_records_per_s"), grains / (1e-3 * ms)), "{row}");
-        assert!(
-            rel(f("contact_records_per_s"), contacts / (1e-3 * ms)),
-            "{row}"
-        );
-        let p = &row["phases"];
-        let g = |k: &str| p[k].as_f64().unwrap_or_else(|| panic!("{k} in {p}"));
-        let per_grain = g("pre_pass_ns_per_grain")
-            + g("contacts_ns_per_contact") * contacts / grains
-            + g("moments_ns_per_grain")
-            + g("rest_ns_per_grain")
-            + g("outside_ns_per_grain");
-        assert!(
-            rel(per_grain, 1e6 * ms / grains),
-            "{per_grain} ns against {row}"
-        );
-        // Each phase is timed inside the frame's time: none is negative,
-        // so neither is the remainder outside the ensemble.
-        for k in [
-            "pre_pass_ns_per_grain",
-            "contacts_ns_per_contact",
-            "moments_ns_per_grain",
-            "rest_ns_per_grain",
-            "outside_ns_per_grain",
-        ] {
-            assert!(g(k) >= 0.0, "{k} in {p}");
-        }
-        // d̄ ≈ 0.95, spacing d̄/2, radii up to 0.5: 8 rows of 56 moments.
-        assert_eq!(p["accumulation_multiply_adds_per_grain"], 448, "{p}");
-        for k in [
-            "accumulation_floor_ns_per_grain",
-            "accumulation_at_peak_ns_per_grain",
-        ] {
-            assert!(g(k) > 0.0 && g(k).is_finite(), "{k} in {p}");
-        }
-    }
-}
-
-/// `replay --timing` prints the breakdown of the analysis's time at the
-/// end, even with `--quiet`: one row per part, in milliseconds per frame,
-/// counting every frame but the first (which fixes the grid); the parts
-/// add up to the total. Its results are those of the same replay without
-/// it, byte for byte.
-#[test]
-fn replay_timing_prints_the_breakdown_and_changes_no_result() {
-    let dir = scratch("cli-timing");
-    let file = dir.join("run.mcap");
-    recording(&file, 40);
-    let f = file.to_str().unwrap();
-    let (plain, timed) = (dir.join("plain"), dir.join("timed"));
-    let replay = |out: &Path, timing: bool| {
-        let out = out.to_str().unwrap();
-        let mut args = vec!["replay", "--quiet", "--start", "frame:0", "--out", out, f];
-        if timing {
-            args.push("--timing");
-        }
-        run(analyze(&args))
-    };
-    let (st, _, err) = replay(&plain, false);
-    assert_eq!(st, Some(0), "{err}");
-    assert!(!err.contains("analysis timing"), "{err}");
-    let (st, _, err) = replay(&timed, true);
-    assert_eq!(st, Some(0), "{err}");
-    assert!(
-        err.contains("analysis timing: 39 frames")
-            && err.contains("4 grain and 2 contact records a frame"),
-        "{err}"
-    );
-    let ms = |part: &str| -> f64 {
-        let line = err
-            .lines()
-            .find(|l| l.starts_with(&format!("| {part}")))
-            .unwrap_or_else(|| panic!("no row {part:?} in {err}"));
-        line.split('|').nth(2).unwrap().trim().parse().unwrap()
-    };
-    let parts = [
-        "pre-pass",
-        "contact loop",
-        "moment passes",
-        "rest of the coarse-graining",
-        "outside the coarse-graining",
-        "reports and output files",
-    ]
-    .map(ms);
-    assert!(parts.iter().all(|&x| x >= 0.0), "{err}");
-    // The rows are rounded to 1e-4 ms.
-    let total = ms("total");
-    assert!((parts.iter().sum::<f64>() - total).abs() <= 1e-3, "{err}");
-    let profiles = |d: &Path| std::fs::read(d.join("profiles.json")).unwrap();
-    assert_eq!(profiles(&plain), profiles(&timed));
 }

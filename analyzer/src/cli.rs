@@ -21,7 +21,6 @@ use crate::record::writer::refuse_existing;
 use crate::report;
 use crate::source::live::{LiveOptions, LiveSource};
 use crate::source::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats};
-use crate::stats::ensemble::PhaseTimes;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use grainflow_schemas::{service, RunId, ThermoRecord};
@@ -29,6 +28,8 @@ use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 use std::time::Duration;
 use std::time::Instant;
+
+mod timing;
 
 #[derive(Parser)]
 #[command(
@@ -52,18 +53,6 @@ enum Command {
     /// Describe a recording: channels, counts, frames, time range, run, scene,
     /// schema version.
     Info(reccli::InfoArgs),
-    /// Benchmark the analysis: records per second on synthetic frames.
-    BenchAnalysis {
-        /// Smaller frames (2 000 and 30 000 grains; a quick look).
-        #[arg(long)]
-        quick: bool,
-        /// The simulator's grain-steps per second per core on this machine
-        /// (`grainflow-sim bench`, one thread), for the cost column.
-        #[arg(long, default_value_t = crate::bench::analysis::SIM_GRAIN_STEPS_PER_CORE)]
-        sim_rate: f64,
-    },
-    /// Benchmark the frame transport against a Unix-socket baseline.
-    BenchTransport(crate::bench::TransportBenchArgs),
 }
 
 #[derive(clap::Args)]
@@ -111,10 +100,6 @@ where
         Command::Record(a) => reccli::record(&a),
         Command::Replay(a) => replay(a),
         Command::Info(a) => reccli::info(&a),
-        Command::BenchTransport(a) => crate::bench::transport(&a).map(|()| 0),
-        Command::BenchAnalysis { quick, sim_rate } => {
-            crate::bench::analysis::run(quick, sim_rate).map(|()| 0)
-        }
     };
     match r {
         Ok(code) => std::process::exit(code),
@@ -201,7 +186,8 @@ pub struct AnalysisArgs {
     pub report: Option<PathBuf>,
     /// At the end, print where the analysis's time went (stderr): the
     /// phases of the coarse-graining, the rest of each frame's analysis and
-    /// the reports, per frame and per grain record.
+    /// the reports, per frame and per grain record (only in a build with
+    /// the `timing` feature).
     #[arg(long)]
     pub timing: bool,
 }
@@ -213,6 +199,7 @@ impl AnalysisArgs {
             .start
             .parse()
             .map_err(|e| anyhow::anyhow!("--start {e}"))?;
+        timing::check_flag(self.timing)?;
         if self.servo_window == 0 {
             anyhow::bail!("--servo-window 0: must be at least 1 step");
         }
@@ -277,66 +264,7 @@ pub struct LiveReport {
     /// the output files needed it, for the recorder to reuse.
     final_report: Option<(Report, Option<serde_json::Value>)>,
     /// With `--timing`: the time of the frames' analysis and of the reports.
-    timing: Option<Timing>,
-}
-
-/// What `--timing` sums. The ensemble's phase clock starts after the first
-/// frame (which fixes the grid and creates the ensemble), so that frame is
-/// not counted.
-#[derive(Clone, Copy, Debug, Default)]
-struct Timing {
-    /// Frames timed.
-    frames: u64,
-    /// Their grain and contact records.
-    grains: u64,
-    contacts: u64,
-    /// Seconds in `Analysis::frame` for those frames.
-    frame_seconds: f64,
-    /// Seconds building and writing reports and output files (every
-    /// refresh and at the end).
-    report_seconds: f64,
-}
-
-impl Timing {
-    /// The breakdown table, with the ensemble's phase times of the same
-    /// frames.
-    fn table(&self, phases: Option<PhaseTimes>) -> String {
-        use std::fmt::Write as _;
-        let n = self.frames.max(1) as f64;
-        let grains = self.grains as f64 / n;
-        let contacts = self.contacts as f64 / n;
-        let mut t = format!(
-            "analysis timing: {} frames (the first frame, which fixes the grid, is not counted), {grains:.0} grain and {contacts:.0} contact records a frame\n",
-            self.frames
-        );
-        t.push_str("| part | ms/frame | ns/grain record | share |\n|---|---|---|---|\n");
-        let total = self.frame_seconds + self.report_seconds;
-        let mut row = |name: &str, seconds: f64| {
-            let _ = writeln!(
-                t,
-                "| {name} | {:.4} | {:.1} | {:.1} % |",
-                1e3 * seconds / n,
-                1e9 * seconds / n / grains.max(1.0),
-                100.0 * seconds / total.max(f64::MIN_POSITIVE)
-            );
-        };
-        let p = phases.unwrap_or_default();
-        row("pre-pass (keys, sort, plane totals)", p.pre_pass);
-        row("contact loop (force moments, dissipation)", p.contacts);
-        row(
-            "moment passes (weights, unit moments, accumulation)",
-            p.moments,
-        );
-        row("rest of the coarse-graining (bin sums, run totals)", p.rest);
-        let ensemble = p.total();
-        row(
-            "outside the coarse-graining (steady state, error-bar series, bulk values)",
-            self.frame_seconds - ensemble,
-        );
-        row("reports and output files", self.report_seconds);
-        row("total", total);
-        t
-    }
+    timing: Option<timing::Timing>,
 }
 
 impl LiveReport {
@@ -381,7 +309,7 @@ impl LiveReport {
             t0: Instant::now(),
             first_step: None,
             final_report: None,
-            timing: a.timing.then(Timing::default),
+            timing: timing::Timing::from_flag(a.timing),
         })
     }
 
@@ -458,21 +386,10 @@ impl Consumer for LiveReport {
         self.analysis.begin(info)
     }
     fn frame(&mut self, f: &Frame<'_>) -> Result<Flow> {
-        let clocked = self
-            .analysis
-            .ensemble()
-            .is_some_and(|e| e.phase_times().is_some());
-        let t0 = self.timing.is_some().then(Instant::now);
+        let clock = self.timing.as_ref().map(|t| t.frame_start(&self.analysis));
         let flow = self.analysis.frame(f)?;
-        if let (Some(timing), Some(t0)) = (&mut self.timing, t0) {
-            if clocked {
-                timing.frames += 1;
-                timing.grains += f.grains.len() as u64;
-                timing.contacts += f.contacts.len() as u64;
-                timing.frame_seconds += t0.elapsed().as_secs_f64();
-            } else if let Some(e) = self.analysis.ensemble_mut() {
-                e.set_phase_timing(true);
-            }
+        if let (Some(timing), Some(clock)) = (&mut self.timing, clock) {
+            timing.frame_end(clock, f, &mut self.analysis);
         }
         let t_report = self.timing.is_some().then(Instant::now);
         self.first_step.get_or_insert(f.header.step);
@@ -502,7 +419,7 @@ impl Consumer for LiveReport {
             converged = Some(r.convergence.converged);
         }
         if let (Some(timing), Some(t)) = (&mut self.timing, t_report) {
-            timing.report_seconds += t.elapsed().as_secs_f64();
+            timing.add_report(t);
         }
         if self.stop_when_converged && converged.unwrap_or_else(|| self.analysis.is_converged()) {
             eprintln!("converged: stopping");
@@ -530,9 +447,8 @@ impl Consumer for LiveReport {
         };
         self.final_report = Some((r, profiles));
         if let Some(timing) = &mut self.timing {
-            timing.report_seconds += t_report.elapsed().as_secs_f64();
-            let phases = self.analysis.ensemble().and_then(|e| e.phase_times());
-            eprint!("{}", timing.table(phases));
+            timing.add_report(t_report);
+            eprint!("{}", timing.table(&self.analysis));
         }
         written
     }

@@ -8,7 +8,6 @@
 #![warn(missing_docs)]
 
 pub mod analysis;
-pub mod bench;
 pub mod cg;
 pub mod cli;
 pub mod fit;

@@ -1,28 +1,24 @@
-//! The unit tests' deterministic generator: SplitMix64 with Box–Muller
-//! normals (one copy for the fit and statistics tests).
+//! The unit tests' deterministic generator: the testkit's SplitMix64 with
+//! midpoint uniforms and Box–Muller normals
+//! ([`grainflow_testkit::rng::MidpointRng`]), one copy for the fit and
+//! statistics tests, its draws as methods.
 
-use crate::bench::synth::SplitMix64;
+use grainflow_testkit::rng::{MidpointRng, Random};
 
-/// SplitMix64 (the library's, [`SplitMix64`]) with midpoint uniforms and
-/// Box–Muller normals.
-pub(crate) struct Rng(SplitMix64);
+/// [`MidpointRng`] with its draws as inherent methods.
+pub(crate) struct Rng(MidpointRng);
 
 impl Rng {
     /// A generator from a seed.
     pub(crate) fn new(seed: u64) -> Self {
-        Rng(SplitMix64::new(seed))
-    }
-    /// The next 64 random bits.
-    pub(crate) fn next_u64(&mut self) -> u64 {
-        self.0.next_u64()
+        Rng(MidpointRng::new(seed))
     }
     /// Uniform in (0, 1).
     pub(crate) fn uniform(&mut self) -> f64 {
-        ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        self.0.uniform()
     }
     /// Standard normal.
     pub(crate) fn normal(&mut self) -> f64 {
-        let (u1, u2) = (self.uniform(), self.uniform());
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        self.0.normal()
     }
 }

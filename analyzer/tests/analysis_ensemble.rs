@@ -9,9 +9,10 @@
 
 mod common;
 
+use common::reference::TwoPass;
 use common::{Owned, Random, Rng};
 use grainflow_analyzer::cg::{Grid, Primary};
-use grainflow_analyzer::stats::ensemble::{Ensemble, Fluctuation, TwoPass};
+use grainflow_analyzer::stats::ensemble::{Ensemble, Fluctuation};
 use grainflow_analyzer::stats::isa::Isa;
 use grainflow_schemas::records::kind;
 use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord};

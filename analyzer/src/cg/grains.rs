@@ -14,8 +14,8 @@
 //!   fields, but their contacts count in the free grains' terms.
 //!   Contacts naming an unknown grain id are skipped and counted.
 
+use crate::cg::isa::Isa;
 use crate::source::Frame;
-use crate::stats::isa::Isa;
 use grainflow_schemas::records::kind;
 use grainflow_schemas::GrainRecord;
 
@@ -114,7 +114,7 @@ impl GrainTerms {
     }
 }
 
-crate::stats::isa::dispatched! {
+crate::cg::isa::dispatched! {
     fn compute / compute_isa(terms: &mut GrainTerms, frame: &Frame<'_>, map_fits: Option<bool>) -> () {
         terms.compute_impl(frame, map_fits);
     }
@@ -169,7 +169,7 @@ impl GrainTerms {
             // prefetcher fetches them ahead: ask for both cache lines of
             // the record PREFETCH_AHEAD places on.
             if let Some(ahead) = frame.contacts.get(k + PREFETCH_AHEAD) {
-                crate::stats::prefetch(ahead);
+                crate::cg::isa::prefetch(ahead);
             }
             let (Some(a), Some(b)) = (lookup(c.i), lookup(c.j)) else {
                 self.unknown_contacts += 1;

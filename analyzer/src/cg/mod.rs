@@ -8,17 +8,27 @@
 //!   force moment `Σ_c F_c ⊗ ℓ_c` (the contact stress
 //!   `σ_g^con = (1/V_g) Σ_c F_c ⊗ ℓ_c` times `V_g`) and the dissipation
 //!   `χ_g = ½ Σ_c χ_c`;
+//! * [`moments`]: the moment layout of a (bin, interval) row and a grain's
+//!   unit moments;
+//! * [`frame`]: one frame's coarse-graining, its records into moment rows
+//!   and bin sums (the hot passes, built for the CPU's instruction set,
+//!   [`isa`]);
 //! * [`derivatives`]: `d/dy` on the bin grid;
 //! * [`fields`]: the primary bin fields and everything derived from them
 //!   (`γ̇`, `P`, `D`, `R`, `α`, `κ`, `μ`, `I`, `Θ`, `g d̄/√T`, `𝒳`, `𝒦`).
 //!
-//! The accumulation over frames (and the fluctuation moments) lives in
-//! [`crate::stats::ensemble`]; this module only has per-frame kernels and the
-//! algebra that turns averaged primary fields into the derived ones.
+//! The accumulation over frames (and the contraction of the moments into
+//! fluctuation sums) lives in [`crate::stats::ensemble`]; this module only
+//! has per-frame kernels and the algebra that turns averaged primary fields
+//! into the derived ones.
 
+pub(crate) mod band;
 pub mod derivatives;
 pub mod fields;
+pub mod frame;
 pub mod grains;
+pub mod isa;
+pub mod moments;
 pub mod streamlines;
 
 pub use fields::{derive_profile, BinProfile, Primary, Value};

@@ -4,30 +4,13 @@
 pub mod block;
 pub mod drift;
 pub mod ensemble;
-pub mod isa;
 pub mod steady;
 
-/// Hints the CPU to fetch the cache lines of `record` (no effect on
-/// results; a no-op off x86-64).
-#[inline(always)]
-pub(crate) fn prefetch<T>(record: &T) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-        let p = (record as *const T).cast::<i8>();
-        for line in (0..std::mem::size_of::<T>()).step_by(64) {
-            #[allow(unsafe_code)]
-            // SAFETY: `_mm_prefetch` needs SSE, which every x86-64 CPU has
-            // (it is in the target's baseline); a prefetch never faults and
-            // reads nothing the program sees.
-            unsafe {
-                _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(line))
-            };
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = record;
-}
+/// The instruction set of the hot grain loops (moved to [`crate::cg::isa`],
+/// beside the passes it dispatches; kept here under its old path).
+pub use crate::cg::isa;
+
+pub(crate) use crate::cg::isa::prefetch;
 
 /// A Neumaier-compensated sum.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]

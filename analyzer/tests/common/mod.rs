@@ -1,71 +1,18 @@
 //! Helpers shared by the analyzer's integration tests: deterministic random
-//! numbers, owned frames, a synthetic sheared slab and an [`Analysis`] run
-//! over frames. Each test file uses only some of them.
+//! numbers (the testkit's), owned frames, a synthetic sheared slab, an
+//! [`Analysis`] run over frames, and the two-pass reference of the ensemble
+//! ([`reference`]). Each test file uses only some of them.
 #![allow(dead_code)]
 
+pub mod reference;
+
 use grainflow_analyzer::analysis::{Analysis, Settings, StartPolicy};
-use grainflow_analyzer::bench::synth::SplitMix64;
 use grainflow_analyzer::source::{Consumer, End, Frame, RunInfo, SourceStats};
 use grainflow_schemas::records::kind;
 use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord, ThermoRecord};
 
-/// Uniform and standard normal numbers, for builders that take either
-/// generator.
-pub trait Random {
-    fn uniform(&mut self) -> f64;
-    fn normal(&mut self) -> f64;
-}
-
-/// SplitMix64: uniform `k / 2^53` in [0, 1), Box–Muller normals from
-/// `1 − u` and `v`.
-pub struct Rng(SplitMix64);
-
-impl Rng {
-    /// The generator seeded with `seed`.
-    pub fn new(seed: u64) -> Self {
-        Rng(SplitMix64::new(seed))
-    }
-    pub fn next_u64(&mut self) -> u64 {
-        self.0.next_u64()
-    }
-}
-
-impl Random for Rng {
-    /// Uniform in [0, 1).
-    fn uniform(&mut self) -> f64 {
-        self.0.unit()
-    }
-    /// Standard normal (Box–Muller).
-    fn normal(&mut self) -> f64 {
-        let u = 1.0 - self.uniform();
-        let v = self.uniform();
-        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
-    }
-}
-
-/// SplitMix64 with midpoint uniforms `(k + ½) / 2^53` in (0, 1) and
-/// Box–Muller normals from `u` and `v` directly: not the same numbers as
-/// [`Rng`] from the same state.
-pub struct MidpointRng(SplitMix64);
-
-impl MidpointRng {
-    /// The generator seeded with `seed`.
-    pub fn new(seed: u64) -> Self {
-        MidpointRng(SplitMix64::new(seed))
-    }
-}
-
-impl Random for MidpointRng {
-    /// Uniform in (0, 1).
-    fn uniform(&mut self) -> f64 {
-        ((self.0.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-    /// Standard normal (Box–Muller).
-    fn normal(&mut self) -> f64 {
-        let (u, v) = (self.uniform(), self.uniform());
-        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-    }
-}
+#[allow(unused_imports)]
+pub use grainflow_testkit::rng::{MidpointRng, Random, Rng};
 
 /// A frame that owns its records.
 pub struct Owned {

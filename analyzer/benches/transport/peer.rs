@@ -1,6 +1,6 @@
-//! The receiving peer: a second process (this executable, started as
-//! `bench-transport --peer ROLE ...`) and the line protocol between it and the
-//! parent.
+//! The receiving peer: a second process (this benchmark's executable,
+//! started as `transport --peer ROLE ...`) and the line protocol between it
+//! and the parent.
 //!
 //! The peer prints on stdout `ready` once it is attached, `ack` after each
 //! warm-up and latency frame (so that the parent sends the next frame only
@@ -119,7 +119,7 @@ pub struct PeerProcess {
 }
 
 impl PeerProcess {
-    /// Starts `current_exe() bench-transport --peer ROLE --peer-endpoint E ...`.
+    /// Starts `current_exe() --peer ROLE --peer-endpoint E ...`.
     pub fn spawn(
         role: &str,
         endpoint: &str,
@@ -128,7 +128,6 @@ impl PeerProcess {
     ) -> anyhow::Result<Self> {
         let exe = std::env::current_exe().context("locating this executable")?;
         let mut child = Command::new(exe)
-            .arg("bench-transport")
             .args(["--peer", role, "--peer-endpoint", endpoint])
             .args(["--peer-warmup", &plan.warmup.to_string()])
             .args(["--peer-latency", &plan.latency.to_string()])

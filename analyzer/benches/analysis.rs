@@ -1,21 +1,13 @@
-//! `grainflow-analyze bench-analysis`: throughput of the analysis (coarse
-//! graining, one-pass ensemble, profiles) on synthetic sheared frames of
-//! 2 000, 30 000 and 100 000 grains, in grain and contact records per second
-//! on one core, and its cost against the simulator's time per frame at the
-//! default cadence (100 steps per frame at the simulator's grain-steps/s per
-//! core: `--sim-rate`, by default the 4.5 M of the README's simulator
-//! benchmark).
+//! Throughput of the analysis (coarse graining, one-pass ensemble,
+//! profiles): `cargo bench -p grainflow-analyzer --bench analysis [--
+//! OPTIONS]` (`-- --quick` for 2 000 and 30 000 grains only; `-- --help`).
 //!
-//! A frame is a jittered cubic lattice of spacing 1 in a periodic
-//! `L × H × L` box, the bottom and top layers being plate grains, with three
-//! contacts per grain (to its +x, +y, +z neighbours, compressive along the
-//! branch with a small tangential part), a linear shear profile plus noise,
-//! and the step advancing by 100 per frame. Every frame is accepted
-//! (`start = step:0`). Like the simulator's frames, the records are in
-//! spatial order and the grain ids are not: the ids are a random
-//! permutation of the record indices (the simulator sorts its grains by
-//! position once and keeps the packing's ids), so the contact loop maps
-//! ids to records as it does on real frames.
+//! Synthetic sheared frames ([`grainflow_testkit::frames::sheared_lattice`])
+//! of 2 000, 30 000 and 100 000 grains, in grain and contact records per
+//! second on one core, and its cost against the simulator's time per frame
+//! at the default cadence (100 steps per frame at the simulator's
+//! grain-steps/s per core: `--sim-rate`, by default 4.5 M). Every frame is
+//! accepted (`start = step:0`), the step advancing by 100 per frame.
 //!
 //! Each size is timed with the grain loops built for the CPU's best
 //! instruction set ([`Isa::detect`]) and for the baseline, the best of three
@@ -28,21 +20,34 @@
 //! limited by the records' size alone.
 //!
 //! A second table says where a frame's time goes, in nanoseconds per
-//! record: the phases of [`crate::stats::ensemble::Ensemble::process`]
-//! (its own clock, [`PhaseTimes`], read only in benchmarks) and the rest of
-//! the frame's analysis. Next to the moment passes stand two floors of
-//! their arithmetic: the register-blocked accumulation alone on one tile
-//! in the L1 cache ([`crate::stats::ensemble::Ensemble::accumulation_floor`]),
-//! and its multiply-adds at this core's measured peak rate
-//! ([`peak_multiply_add`]), the least time any code could take for them.
+//! record: the phases of `Ensemble::process` (its own clock,
+//! [`PhaseTimes`], compiled only with the analyzer's `timing` feature,
+//! which the benchmarks turn on) and the rest of the frame's analysis.
+//! Next to the moment passes stand two floors of their arithmetic: the
+//! register-blocked accumulation alone on one tile in the L1 cache
+//! (`Ensemble::accumulation_floor`), and its multiply-adds at this core's
+//! measured peak rate ([`peak_multiply_add`]), the least time any code
+//! could take for them.
+//!
+//! Output: the tables on stderr, the rows as JSON on stdout, and the same
+//! JSON in a dated file under `analyzer/benches/results/`.
+// The unit tests of these modules run in `analyzer/tests/benches.rs`
+// (a bench has no test harness).
+#![cfg_attr(test, allow(unused_imports, dead_code))]
 
-use crate::analysis::{Analysis, Settings, StartPolicy};
-use crate::bench::synth::SplitMix64;
-use crate::source::{Consumer, Frame, RunInfo};
-use crate::stats::ensemble::{AccumulationFloor, PhaseTimes};
-use crate::stats::isa::Isa;
-use grainflow_schemas::records::kind;
-use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord, SCHEMA_VERSION};
+#[allow(dead_code)]
+mod common;
+
+use clap::Parser;
+use grainflow_analyzer::analysis::{Analysis, Settings, StartPolicy};
+use grainflow_analyzer::source::{Consumer, Frame, RunInfo};
+use grainflow_analyzer::stats::ensemble::timing::{
+    peak_multiply_add, AccumulationFloor, PhaseTimes,
+};
+use grainflow_analyzer::stats::isa::Isa;
+use grainflow_schemas::{ContactRecord, GrainRecord};
+use grainflow_testkit::frames::{sheared_lattice, ShearedLattice};
+use grainflow_testkit::rng::seeded;
 use std::time::Instant;
 
 /// Simulator grain-steps per second per core used for the cost ratio when
@@ -51,114 +56,39 @@ pub const SIM_GRAIN_STEPS_PER_CORE: f64 = 4.5e6;
 /// Steps per frame at the default cadence.
 const STEPS_PER_FRAME: f64 = 100.0;
 
-struct Synthetic {
-    header: FrameHeader,
-    grains: Vec<GrainRecord>,
-    contacts: Vec<ContactRecord>,
+/// Options of the analysis benchmark.
+#[derive(Clone, Debug, clap::Parser)]
+#[command(
+    name = "analysis",
+    about = "Throughput of the analysis on synthetic frames"
+)]
+pub struct AnalysisBenchArgs {
+    /// Smaller frames (2 000 and 30 000 grains; a quick look).
+    #[arg(long)]
+    pub quick: bool,
+    /// The simulator's grain-steps per second per core on this machine
+    /// (the simulator's throughput benchmark, one thread), for the cost
+    /// column.
+    #[arg(long, default_value_t = SIM_GRAIN_STEPS_PER_CORE)]
+    pub sim_rate: f64,
+    /// Passed by `cargo bench` (no effect).
+    #[arg(long, hide = true)]
+    pub bench: bool,
 }
 
-fn frame(n: usize, rng: &mut SplitMix64) -> Synthetic {
-    // L × L cross-section, H layers: n ≈ L² H.
-    let h = ((n as f64).cbrt() * 1.5).round().max(4.0) as usize;
-    let l = ((n as f64 / h as f64).sqrt().round() as usize).max(2);
-    let idx = |x: usize, y: usize, z: usize| (y * l + z) * l + x;
-    // Grain id of the record at lattice index k: a Fisher–Yates shuffle,
-    // from its own stream (the frame's other values are those of `rng`).
-    let mut ids: Vec<u32> = (0..(l * l * h) as u32).collect();
-    let mut shuffle = SplitMix64::new(0x1d5);
-    for k in (1..ids.len()).rev() {
-        let j = shuffle.below(k as u32 + 1) as usize;
-        ids.swap(k, j);
-    }
-    let mut grains = Vec::with_capacity(l * l * h);
-    for y in 0..h {
-        for z in 0..l {
-            for x in 0..l {
-                let k = if y == 0 {
-                    kind::BOTTOM_PLATE
-                } else if y == h - 1 {
-                    kind::TOP_PLATE
-                } else {
-                    kind::FREE
-                };
-                let r = 0.5 * rng.range(0.9, 1.0);
-                let ux = -1e-4 * (1.0 - y as f64 / (h - 1) as f64);
-                grains.push(GrainRecord {
-                    id: ids[idx(x, y, z)],
-                    kind: k,
-                    radius: r,
-                    mass: 1.909859317 * 4.0 / 3.0 * std::f64::consts::PI * r * r * r,
-                    position: [
-                        x as f64 + 0.5 + rng.range(-0.02, 0.02),
-                        y as f64 + 0.5,
-                        z as f64 + 0.5 + rng.range(-0.02, 0.02),
-                    ],
-                    velocity: [
-                        ux + rng.range(-1e-5, 1e-5),
-                        rng.range(-1e-5, 1e-5),
-                        rng.range(-1e-5, 1e-5),
-                    ],
-                    angular_velocity: [0.0; 3],
-                });
-            }
-        }
-    }
-    let mut contacts = Vec::with_capacity(3 * grains.len());
-    for y in 0..h {
-        for z in 0..l {
-            for x in 0..l {
-                let i = idx(x, y, z);
-                for (dir, j) in [
-                    (0usize, idx((x + 1) % l, y, z)),
-                    (
-                        1,
-                        if y + 1 < h {
-                            idx(x, y + 1, z)
-                        } else {
-                            usize::MAX
-                        },
-                    ),
-                    (2, idx(x, y, (z + 1) % l)),
-                ] {
-                    if j == usize::MAX {
-                        continue;
-                    }
-                    let mut branch_i = [0.0; 3];
-                    branch_i[dir] = 0.5;
-                    let mut branch_j = [0.0; 3];
-                    branch_j[dir] = -0.5;
-                    let mut force = [rng.range(-1e-7, 1e-7), 0.0, rng.range(-1e-7, 1e-7)];
-                    force[dir] = -1e-5 * rng.range(0.5, 1.5);
-                    let d = 1e-12 * rng.unit();
-                    contacts.push(ContactRecord {
-                        i: ids[i],
-                        j: ids[j],
-                        force,
-                        branch_i,
-                        branch_j,
-                        overlap: 1e-4,
-                        dissipation: d,
-                        dissipation_dashpot: d,
-                        ..Default::default()
-                    });
-                }
-            }
-        }
-    }
-    let header = FrameHeader {
-        schema_version: SCHEMA_VERSION,
-        dim: 3,
-        box_lengths: [l as f64, h as f64, l as f64],
-        plate_gap: (h - 2) as f64,
-        grain_count: grains.len() as u64,
-        contact_count: contacts.len() as u64,
-        dt: 0.2,
-        ..Default::default()
-    };
-    Synthetic {
-        header,
-        grains,
-        contacts,
+fn main() {
+    let args = AnalysisBenchArgs::parse();
+    let r = rows(args.quick, args.sim_rate).and_then(|rows| {
+        eprint!("{}", tables(&rows, args.sim_rate));
+        let json = serde_json::to_string_pretty(&rows)?;
+        println!("{json}");
+        let file = common::write_result("analysis", args.quick, &json)?;
+        eprintln!("results written to {}", file.display());
+        Ok(())
+    });
+    if let Err(e) = r {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
     }
 }
 
@@ -191,7 +121,7 @@ pub struct AnalysisRow {
 }
 
 /// The phases of one frame's analysis in nanoseconds per record: those of
-/// [`crate::stats::ensemble::PhaseTimes`], the rest of the frame's
+/// [`PhaseTimes`], the rest of the frame's
 /// analysis outside the ensemble, and the arithmetic floor of the moment
 /// passes.
 #[derive(Clone, Copy, Debug, serde::Serialize)]
@@ -207,7 +137,7 @@ pub struct PhaseRow {
     /// The frame's analysis outside `Ensemble::process` (steady state,
     /// block averages, bulk values), per grain record.
     pub outside_ns_per_grain: f64,
-    /// [`crate::stats::ensemble::Ensemble::accumulation_floor`], per grain
+    /// `Ensemble::accumulation_floor`, per grain
     /// (the least of five).
     pub accumulation_floor_ns_per_grain: f64,
     /// The multiply-adds of the accumulation per grain.
@@ -254,7 +184,7 @@ impl PhaseRow {
 
 /// Seconds per frame to read every 64-bit word of the frame's records once,
 /// the best of three repetitions of `frames` reads.
-fn read_floor(f: &Synthetic, frames: usize) -> f64 {
+fn read_floor(f: &ShearedLattice, frames: usize) -> f64 {
     let words = |g: &[GrainRecord], c: &[ContactRecord]| {
         let a: &[u64] = bytemuck::cast_slice(g);
         let b: &[u64] = bytemuck::cast_slice(c);
@@ -308,7 +238,7 @@ fn best_of_three<T, E>(mut once: impl FnMut() -> Result<(f64, T), E>) -> Result<
 /// ever adds time). Wall time: the kernel's per-thread CPU time
 /// (`/proc/thread-self/schedstat`) advances in scheduler ticks here, too
 /// coarse for 20 frames of 0.4 ms.
-fn time_frames(f: &mut Synthetic, frames: usize) -> anyhow::Result<Timed> {
+fn time_frames(f: &mut ShearedLattice, frames: usize) -> anyhow::Result<Timed> {
     let (_, timed) = best_of_three(|| {
         let t = time_frames_once(f, frames)?;
         anyhow::Ok((t.seconds, t))
@@ -321,57 +251,7 @@ const FLOOR_REPS: usize = 20_000;
 /// Timings of the accumulation floor, of which the least is kept.
 const FLOOR_TRIES: usize = 5;
 
-/// Independent accumulators of [`peak_kernel`]: more than the adds'
-/// latency times their throughput, and, with their weights, within the 32
-/// AVX-512 registers.
-const PEAK_ACCUMULATORS: usize = 12;
-
-crate::stats::isa::dispatched! {
-/// `rounds` rounds of `a_k += w_k · u` on [`PEAK_ACCUMULATORS`] independent
-/// rows of eight `f64` (a multiply and an add, not fused, as in the moment
-/// accumulation). `u` grows by `du` every round, so that no product is
-/// hoisted out of the loop: one add more per [`PEAK_ACCUMULATORS`]
-/// multiply-adds, which makes the measured peak at most 1/12 slower than
-/// the core's (when the adds alone bound the loop). With AVX2 the
-/// accumulators and weights need more than its 16 registers, so some
-/// weights are read from L1 every round.
-fn peak_kernel / peak_kernel_isa(
-    rounds: usize,
-    w: &[[f64; 8]; PEAK_ACCUMULATORS],
-    u: [f64; 8],
-    du: [f64; 8],
-) -> f64 {
-    let mut acc = [[0.0; 8]; PEAK_ACCUMULATORS];
-    let mut u = u;
-    for _ in 0..rounds {
-        for (x, d) in u.iter_mut().zip(&du) {
-            *x += d;
-        }
-        for (a, w) in acc.iter_mut().zip(w) {
-            for ((x, &wk), &uk) in a.iter_mut().zip(w).zip(&u) {
-                *x += wk * uk;
-            }
-        }
-    }
-    acc.iter().flatten().sum()
-}
-}
-
-/// This core's rate of `f64` multiply-adds (multiply, then add) with the
-/// instruction set `isa`, in seconds per multiply-add, from one timing of
-/// a kernel of independent multiply-adds (about 20 ms on a 2.6 GHz AVX-512
-/// core); its least over several timings is the core's peak.
-pub fn peak_multiply_add(isa: Isa) -> f64 {
-    const ROUNDS: usize = 2_000_000;
-    let w: [[f64; 8]; PEAK_ACCUMULATORS] =
-        std::array::from_fn(|k| std::array::from_fn(|l| 1.0 + 1e-3 * (8 * k + l) as f64));
-    let t0 = Instant::now();
-    let (u, du) = std::hint::black_box(([1e-9; 8], [1e-16; 8]));
-    std::hint::black_box(peak_kernel_isa(isa, ROUNDS, &w, u, du));
-    t0.elapsed().as_secs_f64() / (ROUNDS * PEAK_ACCUMULATORS * 8) as f64
-}
-
-fn time_frames_once(f: &mut Synthetic, frames: usize) -> anyhow::Result<Timed> {
+fn time_frames_once(f: &mut ShearedLattice, frames: usize) -> anyhow::Result<Timed> {
     let mut a = Analysis::new(Settings {
         start: StartPolicy::Step(0),
         ..Settings::default()
@@ -425,13 +305,13 @@ fn time_frames_once(f: &mut Synthetic, frames: usize) -> anyhow::Result<Timed> {
     })
 }
 
-/// Runs the benchmark and prints the table (stderr) and JSON (stdout).
-pub fn run(quick: bool, sim_rate: f64) -> anyhow::Result<()> {
+/// Times every frame size: one row each.
+pub fn rows(quick: bool, sim_rate: f64) -> anyhow::Result<Vec<AnalysisRow>> {
     anyhow::ensure!(
         sim_rate.is_finite() && sim_rate > 0.0,
         "--sim-rate {sim_rate}: the simulator's grain-steps per second must be a positive number"
     );
-    const { assert!(crate::stats::block::DEFER == 16) };
+    const { assert!(grainflow_analyzer::stats::block::DEFER == 16) };
     let sizes: &[(usize, usize)] = if quick {
         &[(2000, 20), (30000, 3)]
     } else {
@@ -443,8 +323,8 @@ pub fn run(quick: bool, sim_rate: f64) -> anyhow::Result<()> {
     };
     let mut rows = Vec::new();
     for &(n, frames) in sizes {
-        let mut rng = SplitMix64::new(7);
-        let mut f = frame(n, &mut rng);
+        let mut rng = seeded(7);
+        let mut f = sheared_lattice(n, &mut rng);
         let best = Isa::detect();
         Isa::set_process_default(Isa::Baseline);
         let base = time_frames(&mut f, frames)?.seconds;
@@ -467,10 +347,20 @@ pub fn run(quick: bool, sim_rate: f64) -> anyhow::Result<()> {
             phases: PhaseRow::new(&timed, f.grains.len(), f.contacts.len()),
         });
     }
-    eprintln!("| grains | contacts | isa | ms/frame | baseline ms/frame (speed-up) | read floor ms/frame (analysis ÷ floor) | grain records/s | contact records/s | cost vs simulator (100 steps/frame at {sim_rate:.3e} grain-steps/s) |");
-    eprintln!("|---|---|---|---|---|---|---|---|---|");
-    for r in &rows {
-        eprintln!(
+    Ok(rows)
+}
+
+/// The two tables of `rows` (Markdown).
+pub fn tables(rows: &[AnalysisRow], sim_rate: f64) -> String {
+    use std::fmt::Write as _;
+    let mut t = String::new();
+    let _ = writeln!(
+        t,
+        "| grains | contacts | isa | ms/frame | baseline ms/frame (speed-up) | read floor ms/frame (analysis ÷ floor) | grain records/s | contact records/s | cost vs simulator (100 steps/frame at {sim_rate:.3e} grain-steps/s) |");
+    let _ = writeln!(t, "|---|---|---|---|---|---|---|---|---|");
+    for r in rows {
+        let _ = writeln!(
+        t,
             "| {} | {} | {} | {:.3} | {:.3} ({:.2}×) | {:.4} ({:.1}×) | {:.3e} | {:.3e} | {:.2} % |",
             r.grains,
             r.contacts,
@@ -485,14 +375,21 @@ pub fn run(quick: bool, sim_rate: f64) -> anyhow::Result<()> {
             100.0 * r.cost_fraction
         );
     }
-    eprintln!("targets: at least 2.0e7 grain records/s per core; cost under 2 % of the simulator's time per frame");
-    eprintln!();
-    eprintln!("where a frame's time goes, ns per record (20 M grain records/s is 50 ns a grain record, its contacts included):");
-    eprintln!("| grains | pre-pass /grain | contact loop /contact (/grain) | moment passes /grain | of which the accumulation alone, in L1 (at this core's peak) /grain | rest of process /grain | outside the ensemble /grain | total /grain |");
-    eprintln!("|---|---|---|---|---|---|---|---|");
-    for r in &rows {
+    let _ = writeln!(
+        t,
+        "targets: at least 2.0e7 grain records/s per core; cost under 2 % of the simulator's time per frame");
+    t.push('\n');
+    let _ = writeln!(
+        t,
+        "where a frame's time goes, ns per record (20 M grain records/s is 50 ns a grain record, its contacts included):");
+    let _ = writeln!(
+        t,
+        "| grains | pre-pass /grain | contact loop /contact (/grain) | moment passes /grain | of which the accumulation alone, in L1 (at this core's peak) /grain | rest of process /grain | outside the ensemble /grain | total /grain |");
+    let _ = writeln!(t, "|---|---|---|---|---|---|---|---|");
+    for r in rows {
         let p = &r.phases;
-        eprintln!(
+        let _ = writeln!(
+            t,
             "| {} | {:.1} | {:.1} ({:.1}) | {:.1} | {:.1} ({:.1}) | {:.1} | {:.1} | {:.1} |",
             r.grains,
             p.pre_pass_ns_per_grain,
@@ -511,38 +408,13 @@ pub fn run(quick: bool, sim_rate: f64) -> anyhow::Result<()> {
             .iter()
             .map(|r| format!("{:.3}", r.phases.peak_ns_per_multiply_add))
             .collect();
-        eprintln!(
+        let _ = writeln!(
+        t,
             "this core's peak ({}), measured beside each row's floor: {} ns per f64 multiply-add; the accumulation has {} a grain",
             r.isa,
             peaks.join(", "),
             r.phases.accumulation_multiply_adds_per_grain
         );
     }
-    crate::cli::print_stdout(&format!("{}\n", serde_json::to_string_pretty(&rows)?))?;
-    Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn synthetic_frame_is_consistent() {
-        let mut rng = SplitMix64::new(1);
-        let f = frame(2000, &mut rng);
-        assert_eq!(f.header.grain_count as usize, f.grains.len());
-        assert_eq!(f.header.contact_count as usize, f.contacts.len());
-        let n = f.grains.len();
-        assert!(f
-            .contacts
-            .iter()
-            .all(|c| (c.i as usize) < n && (c.j as usize) < n));
-        // The ids are a permutation of the record indices, not the identity.
-        let mut ids: Vec<u32> = f.grains.iter().map(|g| g.id).collect();
-        assert!(ids.iter().enumerate().any(|(k, &id)| id as usize != k));
-        ids.sort_unstable();
-        assert!(ids.iter().enumerate().all(|(k, &id)| id as usize == k));
-        assert!(f.grains.iter().any(|g| g.kind == kind::FREE));
-        assert!(f.contacts.len() > 2 * n);
-    }
+    t
 }

@@ -233,12 +233,12 @@ pub fn decode_frame(bytes: &[u8]) -> Result<Decoded, DecodeError> {
 
 #[cfg(test)]
 mod tests {
+    use super::super::payload::Payload;
     use super::*;
-    use crate::bench::synth::SynthFrame;
 
     #[test]
     fn round_trip() {
-        let f = SynthFrame::new(50, 3);
+        let f = Payload::new(50, 3);
         let h = FrameHeader {
             schema_version: 1,
             dim: 3,

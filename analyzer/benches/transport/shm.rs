@@ -13,8 +13,8 @@
 //! contact records in place.
 
 use super::clock;
+use super::payload::Payload;
 use super::peer::Recorder;
-use super::synth::SynthFrame;
 use anyhow::{anyhow, bail, Context};
 use grainflow_schemas::records::message;
 use grainflow_schemas::service::{self, event};
@@ -139,7 +139,7 @@ impl ShmSender {
     }
 
     /// Writes `frame` into a loaned sample, stamps it and sends it.
-    pub fn send(&mut self, frame: &SynthFrame, index: u64) -> anyhow::Result<()> {
+    pub fn send(&mut self, frame: &Payload, index: u64) -> anyhow::Result<()> {
         let (ng, nc) = (frame.grains.len(), frame.contacts.len());
         let mut sample = self
             .publisher

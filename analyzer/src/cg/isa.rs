@@ -1,7 +1,7 @@
 //! Runtime choice of the instruction set for the hot grain loops.
 //!
-//! The grain passes of [`crate::stats::ensemble::Ensemble::process`] are
-//! plain Rust; `dispatched!` runs them inside a function compiled for
+//! The grain passes of a frame's coarse-graining ([`crate::cg::frame`],
+//! [`crate::cg::grains`]) are plain Rust; `dispatched!` runs them inside a function compiled for
 //! AVX-512 or AVX2 when the CPU has it (detected once per run), so the
 //! compiler vectorises the bin weights and the register-blocked moment
 //! accumulation eight or four doubles wide instead of two. The arithmetic
@@ -40,7 +40,7 @@ impl Isa {
     }
 
     /// The process-wide choice: [`Isa::detect`] on first use, or what
-    /// [`Isa::set_process_default`] chose since.
+    /// `Isa::set_process_default` (the `timing` feature) chose since.
     pub fn detect_cached() -> Self {
         match PROCESS_ISA.load(Ordering::Relaxed) {
             UNSET => {
@@ -55,8 +55,9 @@ impl Isa {
     }
 
     /// Sets the process-wide choice used by analyses created afterwards
-    /// (the benchmark compares both); `false` and no change when this CPU
-    /// cannot run `isa`.
+    /// (the benchmark compares both; only with the `timing` feature);
+    /// `false` and no change when this CPU cannot run `isa`.
+    #[cfg(feature = "timing")]
     pub fn set_process_default(isa: Isa) -> bool {
         let ok = isa.supported();
         if ok {
@@ -90,19 +91,41 @@ impl Isa {
     }
 }
 
+/// Hints the CPU to fetch the cache lines of `record` (no effect on
+/// results; a no-op off x86-64).
+#[inline(always)]
+pub(crate) fn prefetch<T>(record: &T) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        let p = (record as *const T).cast::<i8>();
+        for line in (0..std::mem::size_of::<T>()).step_by(64) {
+            #[allow(unsafe_code)]
+            // SAFETY: `_mm_prefetch` needs SSE, which every x86-64 CPU has
+            // (it is in the target's baseline); a prefetch never faults and
+            // reads nothing the program sees.
+            unsafe {
+                _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(line))
+            };
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = record;
+}
+
 /// Defines the `#[inline(always)]` function `$inner(args…) body` and
 /// `$name(isa, args…)`, which runs it compiled for `isa`: `$inner` is
 /// inlined into copies built with `#[target_feature(enable = "avx2")]` and
 /// `#[target_feature(enable = "avx512f,avx2")]`, and into the baseline
 /// path.
 macro_rules! dispatched {
-    ($(#[$m:meta])* fn $inner:ident / $name:ident ($($arg:ident : $ty:ty),* $(,)?) -> $ret:ty $body:block) => {
+    ($(#[$m:meta])* $vis:vis fn $inner:ident / $name:ident ($($arg:ident : $ty:ty),* $(,)?) -> $ret:ty $body:block) => {
         $(#[$m])*
         #[inline(always)]
         fn $inner($($arg: $ty),*) -> $ret $body
 
         #[doc = concat!("[`", stringify!($inner), "`] for the chosen instruction set.")]
-        fn $name(isa: $crate::stats::isa::Isa, $($arg: $ty),*) -> $ret {
+        $vis fn $name(isa: $crate::cg::isa::Isa, $($arg: $ty),*) -> $ret {
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx2")]
@@ -114,7 +137,7 @@ macro_rules! dispatched {
                     $inner($($arg),*)
                 }
                 match isa {
-                    $crate::stats::isa::Isa::Avx512 if isa.supported() => {
+                    $crate::cg::isa::Isa::Avx512 if isa.supported() => {
                         #[allow(unsafe_code)]
                         // SAFETY: calling a `#[target_feature(enable =
                         // "avx512f,avx2")]` function is sound when the CPU
@@ -122,7 +145,7 @@ macro_rules! dispatched {
                         // above (cached atomic loads).
                         return unsafe { avx512($($arg),*) };
                     }
-                    $crate::stats::isa::Isa::Avx2 if isa.supported() => {
+                    $crate::cg::isa::Isa::Avx2 if isa.supported() => {
                         #[allow(unsafe_code)]
                         // SAFETY: as above, for AVX2.
                         return unsafe { avx2($($arg),*) };

@@ -10,8 +10,8 @@
 
 use super::clock;
 use super::codec::{decode_frame, encode_frame};
+use super::payload::{checksum_of, Payload};
 use super::peer::Recorder;
-use super::synth::{checksum_of, SynthFrame};
 use anyhow::{bail, Context};
 use grainflow_schemas::records::message;
 use grainflow_schemas::{FrameHeader, SCHEMA_VERSION};
@@ -71,7 +71,7 @@ impl UdsSender {
         }
     }
 
-    fn write(&mut self, h: &FrameHeader, frame: Option<&SynthFrame>) -> anyhow::Result<()> {
+    fn write(&mut self, h: &FrameHeader, frame: Option<&Payload>) -> anyhow::Result<()> {
         let Some(stream) = self.stream.as_mut() else {
             bail!("baseline peer not connected");
         };
@@ -89,7 +89,7 @@ impl UdsSender {
     }
 
     /// Stamps, serialises and writes `frame`.
-    pub fn send(&mut self, frame: &SynthFrame, index: u64) -> anyhow::Result<()> {
+    pub fn send(&mut self, frame: &Payload, index: u64) -> anyhow::Result<()> {
         let h = FrameHeader {
             schema_version: SCHEMA_VERSION,
             dim: 3,

@@ -1,37 +1,50 @@
-//! `grainflow-analyze bench-transport`: the frame transport benchmark of the
-//! transport issue, with real processes.
+//! The frame transport benchmark, with real processes:
+//! `cargo bench -p grainflow-analyzer --bench transport [-- OPTIONS]`
+//! (`-- --help` lists them; `-- --quick` for a quick look).
 //!
 //! For frames of 1 000, 10 000 and 100 000 grains (3 contacts per grain,
-//! [`synth`]), the parent publishes and a peer process (this executable,
-//! `bench-transport --peer ROLE`, [`peer`]) receives, once over iceoryx2
-//! shared memory configured like the real run ([`shm`]) and once through the
-//! baseline, serialisation plus a Unix domain socket ([`uds`], [`codec`]).
-//! Figures: publish-to-receive latency of frames sent one at a time (the next
-//! frame only after the peer acknowledged the previous one and a pause), and
+//! [`payload`]), the parent publishes and a peer process (this executable,
+//! `--peer ROLE`, [`peer`]) receives, once over iceoryx2 shared memory
+//! configured like the real run ([`shm`]) and once through the baseline,
+//! serialisation plus a Unix domain socket ([`uds`], [`codec`]). Figures:
+//! publish-to-receive latency of frames sent one at a time (the next frame
+//! only after the peer acknowledged the previous one and a pause), and
 //! delivered frames per second with the sender going as fast as it can
-//! (lossless). Latencies are differences of `CLOCK_MONOTONIC` readings in the
-//! two processes ([`clock`]). Then the idle CPU of a subscriber ([`idle`]).
-//! Output: a table on stderr and one JSON object on stdout ([`report`]).
+//! (lossless). Latencies are differences of `CLOCK_MONOTONIC` readings in
+//! the two processes ([`clock`]). Then the idle CPU of a subscriber
+//! ([`idle`]). Output: a table on stderr, one JSON object on stdout
+//! ([`report`]), and the same JSON in a dated file under
+//! `analyzer/benches/results/`.
+// The unit tests of these modules run in `analyzer/tests/benches.rs`
+// (a bench has no test harness).
+#![cfg_attr(test, allow(unused_imports, dead_code))]
 
-pub mod analysis;
 pub mod clock;
 pub mod codec;
+#[path = "../common/mod.rs"]
+pub mod common;
 pub mod idle;
+pub mod payload;
 pub mod peer;
 pub mod report;
 pub mod shm;
-pub mod synth;
 pub mod uds;
 
 use anyhow::{bail, Context};
+use clap::Parser;
+use grainflow_testkit::frames::CONTACTS_PER_GRAIN;
+use payload::Payload;
 use peer::{PeerProcess, Plan, Recorder};
 use report::{BenchResults, LatencySummary, SizeFigures, TransportFigures};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
-use synth::{SynthFrame, CONTACTS_PER_GRAIN};
 
-/// Options of `grainflow-analyze bench-transport`.
-#[derive(Clone, Debug, clap::Args)]
+/// Options of the transport benchmark.
+#[derive(Clone, Debug, clap::Parser)]
+#[command(
+    name = "transport",
+    about = "Frame transport: iceoryx2 against a Unix-socket baseline"
+)]
 pub struct TransportBenchArgs {
     /// Internal: run as the receiving peer process (`shm` or `uds`).
     #[arg(long, hide = true)]
@@ -64,6 +77,17 @@ pub struct TransportBenchArgs {
     /// after SECS.
     #[arg(long, value_name = "SECS", default_value_t = 60.0)]
     pub timeout: f64,
+    /// Passed by `cargo bench` (no effect).
+    #[arg(long, hide = true)]
+    pub bench: bool,
+}
+
+fn main() {
+    let args = TransportBenchArgs::parse();
+    if let Err(e) = transport(&args) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
 }
 
 /// Frame counts of one frame size.
@@ -113,7 +137,7 @@ pub fn transport(args: &TransportBenchArgs) -> anyhow::Result<()> {
     let pause = Duration::from_secs_f64(args.pause_ms.max(0.0) * 1e-3);
     let mut sizes = Vec::new();
     for sp in plans(args.quick) {
-        let frame = SynthFrame::new(sp.grains, 0x6752_6169_6E66_6C6F ^ sp.grains as u64);
+        let frame = Payload::new(sp.grains, 0x6752_6169_6E66_6C6F ^ sp.grains as u64);
         let contacts = sp.grains * CONTACTS_PER_GRAIN;
         let bytes = codec::encoded_len(sp.grains, contacts);
         eprintln!(
@@ -162,7 +186,10 @@ pub fn transport(args: &TransportBenchArgs) -> anyhow::Result<()> {
     };
     results.targets = results.targets();
     eprint!("\n{}", results.table());
-    println!("{}", serde_json::to_string_pretty(&results)?);
+    let json = serde_json::to_string_pretty(&results)?;
+    println!("{json}");
+    let file = common::write_result("transport", args.quick, &json)?;
+    eprintln!("results written to {}", file.display());
     Ok(())
 }
 
@@ -185,12 +212,12 @@ fn run_peer(role: &str, args: &TransportBenchArgs, timeout: Duration) -> anyhow:
 
 /// What a transport sends: one frame, or the end-of-run marker.
 trait Sender {
-    fn send(&mut self, frame: &SynthFrame, index: u64) -> anyhow::Result<()>;
+    fn send(&mut self, frame: &Payload, index: u64) -> anyhow::Result<()>;
     fn end(&mut self, index: u64) -> anyhow::Result<()>;
 }
 
 impl Sender for shm::ShmSender {
-    fn send(&mut self, frame: &SynthFrame, index: u64) -> anyhow::Result<()> {
+    fn send(&mut self, frame: &Payload, index: u64) -> anyhow::Result<()> {
         shm::ShmSender::send(self, frame, index)
     }
     fn end(&mut self, index: u64) -> anyhow::Result<()> {
@@ -199,7 +226,7 @@ impl Sender for shm::ShmSender {
 }
 
 impl Sender for uds::UdsSender {
-    fn send(&mut self, frame: &SynthFrame, index: u64) -> anyhow::Result<()> {
+    fn send(&mut self, frame: &Payload, index: u64) -> anyhow::Result<()> {
         uds::UdsSender::send(self, frame, index)
     }
     fn end(&mut self, index: u64) -> anyhow::Result<()> {
@@ -208,7 +235,7 @@ impl Sender for uds::UdsSender {
 }
 
 fn run_shm(
-    frame: &SynthFrame,
+    frame: &Payload,
     plan: Plan,
     pause: Duration,
     timeout: Duration,
@@ -228,7 +255,7 @@ fn run_shm(
 }
 
 fn run_uds(
-    frame: &SynthFrame,
+    frame: &Payload,
     plan: Plan,
     pause: Duration,
     timeout: Duration,
@@ -252,7 +279,7 @@ fn run_uds(
 fn drive(
     tx: &mut dyn Sender,
     peer: PeerProcess,
-    frame: &SynthFrame,
+    frame: &Payload,
     plan: Plan,
     pause: Duration,
     timeout: Duration,

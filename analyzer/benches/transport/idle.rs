@@ -121,12 +121,12 @@ fn idle_run(run: &RunId, timeout: Duration) -> anyhow::Result<FramePorts> {
     )?)
 }
 
-/// The real `grainflow-analyze live` (this executable) on an idle run.
+/// The real `grainflow-analyze live` (the package's binary, built by
+/// `cargo bench`) on an idle run.
 pub fn analyzer(seconds: f64, timeout: Duration) -> anyhow::Result<AnalyzerIdle> {
     let run = RunId::new(&format!("bench-idle-{}", std::process::id()))?;
     let publisher = idle_run(&run, timeout)?;
-    let exe = std::env::current_exe().context("locating this executable")?;
-    let mut child = Command::new(exe)
+    let mut child = Command::new(env!("CARGO_BIN_EXE_grainflow-analyze"))
         .args(["live", "--run-id", run.as_str(), "--wait", "60"])
         .stdin(Stdio::null())
         .stdout(Stdio::null())

@@ -1,9 +1,10 @@
-//! Runtime choice of the instruction set for the hot grain loops.
+//! Runtime choice of the instruction set for the hot grain loops, and the
+//! cache hint they share (`prefetch`).
 //!
-//! The grain passes of a frame's coarse-graining ([`crate::cg::frame`],
-//! [`crate::cg::grains`]) are plain Rust; `dispatched!` runs them inside a function compiled for
-//! AVX-512 or AVX2 when the CPU has it (detected once per run), so the
-//! compiler vectorises the bin weights and the register-blocked moment
+//! The grain passes of a frame's coarse-graining (`crate::cg::frame`,
+//! [`crate::cg::grains`]) are plain Rust; `dispatched!` runs them inside a
+//! function compiled for AVX-512 or AVX2 when the CPU has it (detected once
+//! per run), so the compiler vectorises the bin weights and the register-blocked moment
 //! accumulation eight or four doubles wide instead of two. The arithmetic
 //! is the same element-wise IEEE operations in the same order (Rust never
 //! contracts `a * b + c` into a fused multiply-add, and no float reduction

@@ -8,9 +8,9 @@
 //!   force moment `Σ_c F_c ⊗ ℓ_c` (the contact stress
 //!   `σ_g^con = (1/V_g) Σ_c F_c ⊗ ℓ_c` times `V_g`) and the dissipation
 //!   `χ_g = ½ Σ_c χ_c`;
-//! * [`moments`]: the moment layout of a (bin, interval) row and a grain's
+//! * `moments`: the moment layout of a (bin, interval) row and a grain's
 //!   unit moments;
-//! * [`frame`]: one frame's coarse-graining, its records into moment rows
+//! * `frame`: one frame's coarse-graining, its records into moment rows
 //!   and bin sums (the hot passes, built for the CPU's instruction set,
 //!   [`isa`]);
 //! * [`derivatives`]: `d/dy` on the bin grid;
@@ -25,10 +25,10 @@
 pub(crate) mod band;
 pub mod derivatives;
 pub mod fields;
-pub mod frame;
+pub(crate) mod frame;
 pub mod grains;
 pub mod isa;
-pub mod moments;
+pub(crate) mod moments;
 pub mod streamlines;
 
 pub use fields::{derive_profile, BinProfile, Primary, Value};

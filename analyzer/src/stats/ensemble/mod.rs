@@ -1,7 +1,7 @@
 //! Exact streaming ensemble averages of the bin fields (SPEC §6, §7): the
 //! accumulator of a run ([`Ensemble`]), its run totals and their
 //! contraction into the averaged primary fields. A frame's moment rows come
-//! from [`crate::cg::frame`] (layout: [`crate::cg::moments`]); the
+//! from `crate::cg::frame` (layout: `crate::cg::moments`); the
 //! contraction is [`contract`]'s; the instrumentation benchmarks use is in
 //! `timing` (the `timing` feature).
 //!

@@ -22,7 +22,7 @@ pub struct PhaseTimes {
     /// plane totals (`pre_pass`).
     pub pre_pass: f64,
     /// The contact loop: the per-grain contact stress, dissipation and
-    /// their flux terms ([`GrainTerms`]).
+    /// their flux terms ([`crate::cg::GrainTerms`]).
     pub contacts: f64,
     /// The moment passes over the grains (two on the first frame).
     pub moments: f64,

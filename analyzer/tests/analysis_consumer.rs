@@ -6,7 +6,7 @@ mod common;
 
 use common::{analyse, begun, from_frame_zero, sheared_slab, thermo, Owned, Random, Rng};
 use grainflow_analyzer::analysis::{Analysis, Settings, StartPolicy, Targets};
-use grainflow_analyzer::report::{dashboard, log_line};
+use grainflow_analyzer::report::{dashboard, log_line, profiles_json};
 use grainflow_analyzer::source::{Consumer, End, SourceStats};
 use grainflow_schemas::records::kind;
 use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord, ThermoRecord};
@@ -94,8 +94,8 @@ fn explicit_start_policies() {
 #[test]
 fn profiles_json_is_deterministic_and_free_of_nan() {
     let settings = from_frame_zero();
-    let a = run(settings, 40).profiles_json().to_string();
-    let b = run(settings, 40).profiles_json().to_string();
+    let a = profiles_json(&run(settings, 40).report()).to_string();
+    let b = profiles_json(&run(settings, 40).report()).to_string();
     assert_eq!(a, b, "same frames, same bytes");
     assert!(!a.contains("NaN") && !a.contains("inf"));
     let v: serde_json::Value = serde_json::from_str(&a).unwrap();
@@ -247,7 +247,7 @@ fn degenerate_frames_give_nulls_with_reasons_never_nan() {
         "the empty first frame cannot fix the grid"
     );
     assert_eq!(r.frames.unknown_contacts, 1);
-    let text = a.profiles_json().to_string();
+    let text = profiles_json(&a.report()).to_string();
     assert!(!text.contains("NaN"));
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
     let bins = v["bins"].as_array().unwrap();

@@ -7,7 +7,7 @@ mod common;
 
 use common::{begun, from_frame_zero, sheared_slab, thermo, MidpointRng, Owned, Random};
 use grainflow_analyzer::analysis::{Analysis, Settings, StartPolicy, Targets};
-use grainflow_analyzer::report::dashboard;
+use grainflow_analyzer::report::{dashboard, profiles_json};
 use grainflow_analyzer::source::Consumer;
 
 /// A sheared slab (see [`common::sheared_slab`]) of `n` free grains (radii
@@ -69,7 +69,7 @@ fn every_defined_bin_value_has_an_error_bar_once_32_frames_are_used() {
     for k in 0..40 {
         a.frame(&frame(k, 60, 1, 0.0).frame()).unwrap();
         if k == 30 {
-            let v = a.profiles_json();
+            let v = profiles_json(&a.report());
             for b in v["bins"].as_array().unwrap() {
                 for key in SCALARS {
                     assert!(b[format!("{key}_se")].is_null(), "{key} at 31 frames");
@@ -77,7 +77,7 @@ fn every_defined_bin_value_has_an_error_bar_once_32_frames_are_used() {
             }
         }
     }
-    let v = a.profiles_json();
+    let v = profiles_json(&a.report());
     let bins = v["bins"].as_array().unwrap();
     let (mut defined, mut undefined) = (0, 0);
     for b in bins {
@@ -157,7 +157,7 @@ fn derived_error_bars_match_the_scatter_of_independent_runs() {
         for k in 0..64 {
             a.frame(&frame(k, 60, 1000 + run, 0.0).frame()).unwrap();
         }
-        let v = a.profiles_json();
+        let v = profiles_json(&a.report());
         let bins = v["bins"].as_array().unwrap();
         if run == 0 {
             bulk_bins = (0..bins.len())

@@ -1,0 +1,438 @@
+//! The streaming analysis: a frame consumer that coarse-grains, averages and
+//! reports (issue 4).
+//!
+//! Per frame: the grid is fixed from the first frame with free grains
+//! ([`Grid::from_frame`](crate::cg::Grid::from_frame)); the frame is coarse-grained by
+//! [`Ensemble::process`](crate::stats::ensemble::Ensemble::process), which returns the frame's own profile; that profile
+//! feeds the steady-state detector and, for accepted frames, the per-frame
+//! time series behind the error bars. Accepted frames are folded into the
+//! exact ensemble totals; transient frames are counted, never mixed in.
+//!
+//! # Steady state (SPEC §7) and the automatic start
+//! Two imbalances `Ė`: from the thermo records (wall power against the
+//! dissipation rate, [`SteadyDetector`](crate::stats::steady::SteadyDetector)) and from the profiles (the frames'
+//! `∫P dy` against `∫χ dy`, through a second [`SteadyDetector`](crate::stats::steady::SteadyDetector); the report
+//! also gives [`energy_imbalance`](crate::stats::steady::energy_imbalance) of the ensemble profiles). With
+//! [`StartPolicy::Auto`] a frame is accepted once, as of the data received
+//! *before* the frame,
+//! 1. the detector says steady (SPEC §7, unchanged): the thermo-based one
+//!    when any thermo record arrived, else the profile-based one; and
+//! 2. a pressure servo on the top plate has settled ([`ServoSettling`](crate::stats::steady::ServoSettling)):
+//!    the mean top-plate pressure over the trailing
+//!    [`Settings::servo_window_steps`] (10 000) steps, exact from the gap's
+//!    change through SPEC §4's servo law, is within
+//!    [`Settings::servo_tolerance`] (10 %) of the imposed `P`, from the frame
+//!    headers.
+//!
+//! The second condition is ours, not SPEC §7's: the energy balance is
+//! reached within a few hundred steps, while the gap (and with it `φ`, `p`,
+//! `μ`) relaxes over a shear strain of order 0.1–1 (in the quickstart the
+//! ledger is balanced from step 3000, the gap compacts until step ~30 000 and
+//! dilates until ~60 000, and the mean top-plate pressure over steps
+//! 3000–100 000 is 6 % under `P`); DEM users wait for the wall to settle
+//! before sampling. It adds nothing for a fixed gap or without plates
+//! (always settled) and delays by at least one window a run that has a
+//! servo. Acceptance is latched: once the run is steady every later frame
+//! is used. `Step(n)` accepts frames with `step ≥ n`, `Frame(n)` those with
+//! `frame_index ≥ n` (neither looks at the servo).
+//!
+//! # Bulk, error bars, convergence
+//! The bulk is the middle half of the gap ([`Grid::is_bulk`](crate::cg::Grid::is_bulk)). Bulk values of
+//! the ensemble profile: `φ`, `T`, `ρ`, `p`, `σ_xy`, `γ̇`, `χ`, `R` are averaged
+//! over the bulk bins (defined values only), then `μ = σ_xy/p`,
+//! `I = γ̇ d̄ √(ρ/p)`, `Θ = ρT/p`. The same bulk values are formed for every
+//! accepted frame from its own profile (frame fluctuations: the ensemble mean
+//! is not final while streaming) and pushed into [`BlockAverager`](crate::stats::block::BlockAverager)s, whose
+//! plateau standard error, integrated autocorrelation time and effective
+//! number of frames are reported with the ensemble values.
+//!
+//! Per bin (`*_se` in the profiles), from the accepted frames' own profiles:
+//! - the fields `φ`, `u` (3), `T`, `p`, `σ`, `σ^con`, `σ^kin` (9 each), `q_y`
+//!   and its two parts, `χ`, and `P`, `D`, `R`: the blocking error of the
+//!   frame values;
+//! - the ratios `μ`, `α`, `κ`, `I`, `Θ`, `g d̄/√T`, `𝒳`, `𝒦`, `|dT/dy| d̄/T`:
+//!   the delta-method error of the ratio of the ensemble inputs. The inputs
+//!   `q_y`, `dT/dy`, `T`, `p`, `χ`, `D`, `γ̇`, `σ_xy`, `ρ` of each frame are
+//!   blocked together ([`BlockCovariance`](crate::stats::block::BlockCovariance)); each ratio is a power product
+//!   `c Π x_i^{e_i}`, its gradient at the ensemble inputs gives the
+//!   linearised series whose blocking error is the ratio's error, with the
+//!   inputs' correlations (e.g. `σ_xy` and `p`, which move together) taken
+//!   into account. Frame ratios themselves are not averaged: a frame's
+//!   `dT/dy` (the denominator of `κ`) crosses zero. `μ`, `Θ`, `𝒳` and `ρ`
+//!   use a second block of the bin's own inputs only, so that they have an
+//!   error where the derivatives are undefined. `γ̇`, `dT/dy`, `ρ` come from
+//!   the same blocks. Linearisation holds while the relative errors of the
+//!   inputs are small; for `κ`, `𝒦` with `dT/dy` ≈ 0 (homogeneous shear) the
+//!   value itself is noise and so is its error bar.
+//!
+//! A bin value's error is `None` (null) before 32 frames gave its inputs,
+//! and wherever the value itself is undefined (in report.json as in
+//! profiles.json: [`BinErrors::only_where_defined`]).
+//!
+//! Convergence: `se(μ)/|μ| < rel_err_mu`, `se(T)/T < rel_err_t`, and
+//! `se(R_bulk)/χ_bulk < rel_err_residual` (the residual is near zero, so
+//! its error is measured against the dissipation), **and** the three
+//! series are stationary: the accepted frames' bulk `μ`, `T` and `R` are
+//! kept whole ([`HalfSeries`](crate::stats::drift::HalfSeries), about 200 bytes per frame for the three) and
+//! the mean of the second half must lie within `drift_z` (3) combined
+//! blocking errors of the first half's ([`crate::stats::drift`]; `|z| < 3`
+//! is a 0.3 % false alarm per stationary Gaussian signal, 2 would be 4.6 %).
+//! A trend that moves a mean by many of its errors over the run (the
+//! quickstart's bulk μ rising from 0.29 to 0.34 while the servo settled)
+//! thus keeps the flag off even when the whole run's error is under target.
+//! Fewer than 64 accepted frames (32 per half) are not stationary.
+//!
+//! # Coefficients
+//! A run with zero gravity and plates is homogeneous shear: one point (the
+//! bulk values) marked homogeneous, which [`fit_coefficients`](crate::fit::exponent::fit_coefficients) reports as
+//! insufficient data. Otherwise every bin inside the gap with all inputs
+//! defined is a point; SPEC §8's filters are applied by the fit.
+
+//! # Modules
+//! [`acceptance`] decides which frames enter the ensemble, [`bulk`] keeps
+//! the bulk series, their convergence and the thermo and plate sums,
+//! [`errors`] the per-bin error bars, [`report`] assembles the [`Report`];
+//! [`Analysis`] here feeds them frame by frame.
+
+mod acceptance;
+mod bulk;
+mod errors;
+mod report;
+
+pub use crate::stats::ensemble::Fluctuation;
+pub use acceptance::{StartPolicy, Steadiness};
+pub use bulk::{Bulk, Convergence, Estimate, Targets};
+pub use errors::BinErrors;
+pub use report::{FrameCounts, Report};
+
+use crate::cg::{derive_profile, BinProfile, Grid, GridError};
+use crate::source::{Consumer, End, Flow, Frame, RunInfo, SourceStats};
+use crate::stats::ensemble::{Ensemble, EnsembleError};
+use crate::stats::steady::{
+    DEFAULT_SERVO_TOLERANCE, DEFAULT_SERVO_WINDOW_STEPS, DEFAULT_THRESHOLD,
+};
+use acceptance::Acceptance;
+use bulk::{bulk_values, BulkSeries, PlateSums, ThermoSums};
+use errors::BinSeries;
+use grainflow_schemas::records::kind;
+use grainflow_schemas::ThermoRecord;
+use serde::Serialize;
+
+/// Settings of an [`Analysis`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub struct Settings {
+    /// Fluctuation definition (default ensemble).
+    pub fluctuation: Fluctuation,
+    /// Start of the accumulation (default auto).
+    pub start: StartPolicy,
+    /// Bin spacing in units of `d̄` (default 0.5).
+    pub bin_spacing: Option<f64>,
+    /// Convergence targets.
+    pub targets: Targets,
+    /// Threshold on `|Ė|` (default 0.1, SPEC §7).
+    pub steady_threshold: f64,
+    /// Trailing window of the servo-settling test, in steps (default
+    /// 10 000; see the module documentation).
+    pub servo_window_steps: u64,
+    /// Tolerance on the relative mismatch of the mean top-plate pressure
+    /// over that window (default 0.1).
+    pub servo_tolerance: f64,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Self {
+            fluctuation: Fluctuation::Ensemble,
+            start: StartPolicy::Auto,
+            bin_spacing: None,
+            targets: Targets::default(),
+            steady_threshold: DEFAULT_THRESHOLD,
+            servo_window_steps: DEFAULT_SERVO_WINDOW_STEPS,
+            servo_tolerance: DEFAULT_SERVO_TOLERANCE,
+        }
+    }
+}
+
+/// Why a frame could not be analysed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum AnalysisError {
+    /// The grid could not be fixed from the frame.
+    #[error(transparent)]
+    Grid(#[from] GridError),
+    /// The ensemble refused the frame.
+    #[error(transparent)]
+    Ensemble(#[from] EnsembleError),
+}
+
+/// The frame consumer: coarse-grains each frame, feeds the acceptance
+/// test, and folds accepted frames into the ensemble and the series behind
+/// the error bars.
+#[derive(Debug)]
+pub struct Analysis {
+    settings: Settings,
+    info: RunInfo,
+    ensemble: Option<Ensemble>,
+    counts: FrameCounts,
+    /// Dimension (0 before the grid is fixed).
+    dim: u32,
+    /// Homogeneous shear (no gravity, plates), from the first frame.
+    homogeneous: bool,
+    last_step: Option<u64>,
+    acceptance: Acceptance,
+    bulk: BulkSeries,
+    bins: BinSeries,
+    thermo: ThermoSums,
+    plates: PlateSums,
+    end: Option<End>,
+}
+
+impl Analysis {
+    /// A new analysis.
+    pub fn new(settings: Settings) -> Self {
+        Self {
+            settings,
+            info: RunInfo::default(),
+            ensemble: None,
+            counts: FrameCounts::default(),
+            dim: 0,
+            homogeneous: false,
+            last_step: None,
+            acceptance: Acceptance::new(
+                settings.start,
+                settings.steady_threshold,
+                settings.servo_window_steps,
+                settings.servo_tolerance,
+            ),
+            bulk: BulkSeries::default(),
+            bins: BinSeries::default(),
+            thermo: ThermoSums::default(),
+            plates: PlateSums::default(),
+            end: None,
+        }
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &Settings {
+        &self.settings
+    }
+
+    /// The grid, once fixed.
+    pub fn grid(&self) -> Option<&Grid> {
+        self.ensemble.as_ref().map(Ensemble::grid)
+    }
+
+    /// The ensemble accumulator, once the grid is fixed.
+    pub fn ensemble(&self) -> Option<&Ensemble> {
+        self.ensemble.as_ref()
+    }
+
+    /// The ensemble accumulator, mutably (its phase clock), once the grid
+    /// is fixed.
+    pub fn ensemble_mut(&mut self) -> Option<&mut Ensemble> {
+        self.ensemble.as_mut()
+    }
+
+    /// Fixes the grid from `frame` unless it is fixed; `false` if the frame
+    /// has no free grain (the grid waits for a later frame).
+    fn fix_grid(&mut self, frame: &Frame<'_>) -> Result<bool, AnalysisError> {
+        if self.ensemble.is_some() {
+            return Ok(true);
+        }
+        let spacing = self
+            .settings
+            .bin_spacing
+            .unwrap_or(crate::cg::streamlines::DEFAULT_BIN_SPACING);
+        match Grid::from_frame(frame, spacing) {
+            Ok(grid) => {
+                let rmax = frame
+                    .grains
+                    .iter()
+                    .filter(|g| g.kind == kind::FREE)
+                    .map(|g| g.radius)
+                    .fold(0.0, f64::max);
+                self.dim = grid.dim;
+                self.homogeneous = grid.plates && frame.header.gravity.iter().all(|&g| g == 0.0);
+                self.bins = BinSeries::new(grid.n_bins);
+                self.ensemble = Some(Ensemble::new(grid, rmax));
+                Ok(true)
+            }
+            Err(GridError::NoFreeGrains { .. }) => Ok(false),
+            Err(e) => Err(e.into()),
+        }
+    }
+
+    /// Coarse-grains one frame (the body of [`Consumer::frame`]).
+    pub fn push_frame(&mut self, frame: &Frame<'_>) -> Result<(), AnalysisError> {
+        self.counts.received += 1;
+        self.last_step = Some(
+            self.last_step
+                .map_or(frame.header.step, |s| s.max(frame.header.step)),
+        );
+        if !self.fix_grid(frame)? {
+            self.counts.unusable += 1;
+            return Ok(());
+        }
+        let accept = self.acceptance.accepts(frame, self.counts.thermo > 0);
+        let ens = self.ensemble.as_mut().expect("grid fixed above");
+        ens.process(frame, accept)?;
+        let grid = ens.grid();
+        let profile = derive_profile(ens.frame_primary(), grid);
+        self.counts.unknown_contacts += ens.grain_terms().unknown_contacts;
+        self.acceptance.observe_frame(frame, &profile, grid);
+        if !accept {
+            self.counts.transient += 1;
+            return Ok(());
+        }
+        self.acceptance.latch(frame.header.step);
+        self.counts.used += 1;
+        self.plates.push(frame.header);
+        self.bulk.push(&bulk_values(&profile, grid.mean_diameter));
+        self.bins.push(&profile);
+        Ok(())
+    }
+
+    /// Takes one thermo record (the body of [`Consumer::thermo`]).
+    pub fn push_thermo(&mut self, t: &ThermoRecord) {
+        self.counts.thermo += 1;
+        self.last_step = Some(self.last_step.map_or(t.step, |s| s.max(t.step)));
+        let rates = self.thermo.push(t, self.acceptance.is_accepting());
+        // The energy put in is the plates' work and gravity's: a chute,
+        // driven by gravity alone, has no wall power at all.
+        self.acceptance
+            .observe_thermo(t.step, rates.wall + rates.gravity, rates.dissipation);
+    }
+
+    /// Whether bulk `μ`, `T` and the residual meet their error targets and
+    /// the run is stationary.
+    ///
+    /// Called on every frame by `--stop-when-converged`: the conditions that
+    /// need no ensemble profile (stationarity, error bars available) are
+    /// tested first, and the profile is built only when they hold.
+    pub fn is_converged(&self) -> bool {
+        let drifts = self.bulk.drifts();
+        let targets = self.settings.targets;
+        if !(BulkSeries::is_stationary(&drifts, targets.drift_z) && self.bulk.has_errors()) {
+            return false;
+        }
+        let d = self.grid().map_or(1.0, |g| g.mean_diameter);
+        self.bulk
+            .convergence(&bulk_values(&self.ensemble_profile(), d), &drifts, targets)
+            .converged
+    }
+
+    fn ensemble_profile(&self) -> Vec<BinProfile> {
+        self.ensemble
+            .as_ref()
+            .and_then(|e| {
+                e.primary(self.settings.fluctuation)
+                    .map(|p| derive_profile(&p, e.grid()))
+            })
+            .unwrap_or_default()
+    }
+
+    /// The current report.
+    pub fn report(&self) -> Report {
+        let parts = report::Parts {
+            run_id: &self.info.run_id,
+            dim: self.dim,
+            fluctuation: self.settings.fluctuation,
+            grid: self.grid(),
+            homogeneous: self.homogeneous,
+            counts: self.counts,
+            last_step: self.last_step,
+            acceptance: &self.acceptance,
+            bulk: &self.bulk,
+            bins: &self.bins,
+            thermo: &self.thermo,
+            plates: &self.plates,
+            convergence_targets: self.settings.targets,
+            end: self.end.as_ref(),
+        };
+        report::assemble(parts, self.ensemble_profile())
+    }
+
+    /// The last step seen (frames or thermo records).
+    pub fn last_step(&self) -> Option<u64> {
+        self.last_step
+    }
+}
+
+impl Consumer for Analysis {
+    fn begin(&mut self, info: &RunInfo) -> anyhow::Result<()> {
+        self.info = info.clone();
+        Ok(())
+    }
+
+    fn frame(&mut self, frame: &Frame<'_>) -> anyhow::Result<Flow> {
+        self.push_frame(frame)?;
+        Ok(Flow::Continue)
+    }
+
+    fn thermo(&mut self, t: &ThermoRecord) -> anyhow::Result<Flow> {
+        self.push_thermo(t);
+        Ok(Flow::Continue)
+    }
+
+    fn finish(&mut self, end: &End, stats: &SourceStats) -> anyhow::Result<()> {
+        self.end = Some(end.clone());
+        self.counts.missed = stats.missed;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Thermo records of a gravity-driven steady flow: the plates do no
+    /// work, gravity's power (minus the rate of change of the potential
+    /// energy) equals the dissipation rate. With the plates' power only, the
+    /// imbalance would be −1 and the run never steady.
+    #[test]
+    fn a_flow_driven_by_gravity_alone_is_steady_from_the_thermo_records() {
+        let mut a = Analysis::new(Settings::default());
+        let (power, dt) = (2.5, 1e-3);
+        for k in 0..40u64 {
+            let time = (k * 100) as f64 * dt;
+            let dissipated = power * time;
+            a.push_thermo(&ThermoRecord {
+                step: k * 100,
+                time,
+                gravitational: -1.0e4 - power * time,
+                dissipated_dashpot: 0.4 * dissipated,
+                dissipated_friction: 0.6 * dissipated,
+                wall_power: 0.0,
+                dissipation_rate: power,
+                ..Default::default()
+            });
+        }
+        let e = a
+            .acceptance
+            .thermo_steady
+            .imbalance()
+            .expect("samples in the window");
+        // The interval rates are exact differences: Ė = 0 up to rounding of
+        // the cumulative values (|Δ| ~ 1e-16 · 1e4 / 0.25 per interval).
+        assert!(e.abs() < 1e-9, "imbalance {e}");
+        assert!(a.acceptance.thermo_steady.is_steady());
+        // The first record has no interval: gravity's power is unknown
+        // there and the sample is rejected, not read as Ė = −1.
+        assert_eq!(a.acceptance.thermo_steady.rejected(), 1);
+        // Plate power and gravity's are reported apart.
+        a.acceptance.latch(0);
+        let t = |k: u64| (k * 100) as f64 * dt;
+        a.push_thermo(&ThermoRecord {
+            step: 4000,
+            time: t(40),
+            gravitational: -1.0e4 - power * t(40),
+            dissipated_dashpot: 0.4 * power * t(40),
+            dissipated_friction: 0.6 * power * t(40),
+            ..Default::default()
+        });
+        let r = a.report();
+        assert_eq!(r.wall_power_thermo, Some(0.0));
+        let g = r.gravity_power_thermo.expect("one accepted interval");
+        assert!((g - power).abs() < 1e-9 * power, "{g}");
+    }
+}

@@ -158,7 +158,7 @@ fn run_info() -> RunInfo {
 }
 
 /// Pushes `s` into `c` as a source would.
-fn feed(s: &Stream, c: &mut dyn Consumer) -> anyhow::Result<()> {
+fn feed<C: Consumer>(s: &Stream, c: &mut C) -> Result<(), C::Error> {
     c.begin(&run_info())?;
     for i in &s.items {
         match i {
@@ -196,21 +196,23 @@ struct Collect {
 }
 
 impl Consumer for Collect {
-    fn begin(&mut self, info: &RunInfo) -> anyhow::Result<()> {
+    type Error = std::convert::Infallible;
+
+    fn begin(&mut self, info: &RunInfo) -> Result<(), Self::Error> {
         self.info = Some(info.clone());
         Ok(())
     }
-    fn frame(&mut self, f: &Frame<'_>) -> anyhow::Result<Flow> {
+    fn frame(&mut self, f: &Frame<'_>) -> Result<Flow, Self::Error> {
         self.stream
             .items
             .push(Ok((*f.header, f.grains.to_vec(), f.contacts.to_vec())));
         Ok(Flow::Continue)
     }
-    fn thermo(&mut self, t: &ThermoRecord) -> anyhow::Result<Flow> {
+    fn thermo(&mut self, t: &ThermoRecord) -> Result<Flow, Self::Error> {
         self.stream.items.push(Err(*t));
         Ok(Flow::Continue)
     }
-    fn finish(&mut self, end: &End, _: &SourceStats) -> anyhow::Result<()> {
+    fn finish(&mut self, end: &End, _: &SourceStats) -> Result<(), Self::Error> {
         self.end = Some(end.clone());
         Ok(())
     }
@@ -364,12 +366,14 @@ fn truncated_files_recover_every_complete_frame() {
         let cut = ((full.len() as f64 * frac) as usize).max(9);
         let p = tmp(&format!("cut_{cut}.mcap"));
         std::fs::write(&p, &full[..cut]).unwrap();
-        let r = ReplaySource::open(&p).and_then(|mut src| {
-            src.warn = false;
-            let mut c = Collect::default();
-            let (end, stats) = src.run(&mut c)?;
-            Ok((c, end, stats))
-        });
+        let r = ReplaySource::open(&p)
+            .map_err(anyhow::Error::from)
+            .and_then(|mut src| {
+                src.warn = false;
+                let mut c = Collect::default();
+                let (end, stats) = src.run(&mut c)?;
+                Ok((c, end, stats))
+            });
         match r {
             Ok((c, end, stats)) => {
                 assert_eq!(end, End::EndOfFile { complete: false }, "cut at {cut}");
@@ -568,6 +572,8 @@ struct StopAt {
 }
 
 impl Consumer for StopAt {
+    type Error = anyhow::Error;
+
     fn begin(&mut self, _: &RunInfo) -> anyhow::Result<()> {
         Ok(())
     }
@@ -614,7 +620,7 @@ fn a_consumer_that_stops_or_fails_ends_the_replay_there() {
         // Where the damage is: the frames a full replay gets before it.
         let mut src = ReplaySource::open(&bad).unwrap();
         let mut c = Collect::default();
-        let e = format!("{:#}", src.run(&mut c).err().unwrap());
+        let e = format!("{:#}", anyhow::Error::from(src.run(&mut c).err().unwrap()));
         assert!(
             e.contains("corrupted"),
             "the damage is found when read: {e}"
@@ -772,7 +778,7 @@ fn a_failed_write_keeps_its_cause_for_every_later_call() {
     .unwrap();
     let s = synthetic(2, 8, 19);
     let e = feed(&s, &mut rec).expect_err("writing to /dev/full must fail");
-    let first = format!("{e:#}");
+    let first = format!("{:#}", anyhow::Error::from(e));
     assert!(
         first.contains("/dev/full") && first.contains("No space left on device"),
         "{first}"

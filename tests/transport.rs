@@ -291,7 +291,7 @@ fn killed_simulator_is_noticed_and_the_next_run_starts_clean() {
     assert!(end_line(&l)["end"]
         .as_str()
         .unwrap()
-        .contains("PublisherLost"));
+        .contains("publisher lost"));
     println!("SIGKILL noticed after {:.2} s", noticed.as_secs_f64());
     // The same run id again: the dead process's resources are cleaned up.
     let dir2 = scratch("sigkill2");
@@ -350,7 +350,7 @@ fn two_concurrent_runs_stay_separate() {
 
 #[test]
 fn subscriber_of_another_schema_version_refuses_to_connect() {
-    use grainflow_analyzer::source::live::{LiveOptions, LiveSource, SchemaMismatch};
+    use grainflow_analyzer::source::live::{LiveError, LiveOptions, LiveSource};
     use grainflow_schemas::{RunId, SCHEMA_VERSION};
     let dir = scratch("schema");
     let run = run_id("schema");
@@ -377,9 +377,9 @@ fn subscriber_of_another_schema_version_refuses_to_connect() {
         Ok(_) => panic!("connected despite a schema mismatch"),
         Err(e) => e,
     };
-    let m = e
-        .downcast_ref::<SchemaMismatch>()
-        .expect("a SchemaMismatch error");
+    let LiveError::Schema(m) = &e else {
+        panic!("a SchemaMismatch error: {e}");
+    };
     assert_eq!((m.ours, m.theirs), (SCHEMA_VERSION + 1, SCHEMA_VERSION));
     let msg = e.to_string();
     assert!(

@@ -20,7 +20,7 @@ use crate::record::republish::{RepublishOptions, Republisher};
 use crate::record::writer::refuse_existing;
 use crate::report;
 use crate::source::live::{LiveOptions, LiveSource};
-use crate::source::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats};
+use crate::source::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats, StreamError};
 use crate::stats::ensemble::PhaseTimes;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -454,8 +454,10 @@ impl LiveReport {
 }
 
 impl Consumer for LiveReport {
+    type Error = anyhow::Error;
+
     fn begin(&mut self, info: &RunInfo) -> Result<()> {
-        self.analysis.begin(info)
+        Ok(self.analysis.begin(info)?)
     }
     fn frame(&mut self, f: &Frame<'_>) -> Result<Flow> {
         let clocked = self
@@ -511,7 +513,7 @@ impl Consumer for LiveReport {
         Ok(flow)
     }
     fn thermo(&mut self, t: &ThermoRecord) -> Result<Flow> {
-        self.analysis.thermo(t)
+        Ok(self.analysis.thermo(t)?)
     }
     fn finish(&mut self, end: &End, stats: &SourceStats) -> Result<()> {
         self.analysis.finish(end, stats)?;
@@ -598,10 +600,37 @@ fn replay(a: ReplayCmd) -> Result<i32> {
     reccli::replay(&a.replay, &mut report)
 }
 
+/// A consumer whose errors are `anyhow` errors (the binary's edge), so that
+/// consumers of different error types share a [`Tee`].
+struct Anyhow<'a, C>(&'a mut C);
+
+impl<C> Consumer for Anyhow<'_, C>
+where
+    C: Consumer,
+    C::Error: Into<anyhow::Error>,
+{
+    type Error = anyhow::Error;
+
+    fn begin(&mut self, info: &RunInfo) -> Result<()> {
+        self.0.begin(info).map_err(Into::into)
+    }
+    fn frame(&mut self, f: &Frame<'_>) -> Result<Flow> {
+        self.0.frame(f).map_err(Into::into)
+    }
+    fn thermo(&mut self, t: &ThermoRecord) -> Result<Flow> {
+        self.0.thermo(t).map_err(Into::into)
+    }
+    fn finish(&mut self, end: &End, stats: &SourceStats) -> Result<()> {
+        self.0.finish(end, stats).map_err(Into::into)
+    }
+}
+
 /// Several consumers fed by one source, in order.
-struct Tee<'a>(Vec<&'a mut dyn Consumer>);
+struct Tee<'a>(Vec<&'a mut dyn Consumer<Error = anyhow::Error>>);
 
 impl Consumer for Tee<'_> {
+    type Error = anyhow::Error;
+
     fn begin(&mut self, info: &RunInfo) -> Result<()> {
         self.0.iter_mut().try_for_each(|c| c.begin(info))
     }
@@ -702,18 +731,24 @@ fn live(a: LiveArgs) -> Result<i32> {
         None => None,
     };
     let mut report = LiveReport::new(&a.analysis, settings)?;
-    let mut consumers: Vec<&mut dyn Consumer> = vec![&mut report];
-    if let Some(l) = log.as_mut() {
+    let mut recorder = a.record.recorder()?;
+    let mut log_any = log.as_mut().map(|l| {
         l.delay = Duration::from_millis(a.delay_ms.unwrap_or(0));
         l.last_frame_path = a.last_frame.clone();
+        Anyhow(l)
+    });
+    let mut recorder_any = recorder.as_mut().map(Anyhow);
+    let mut consumers: Vec<&mut dyn Consumer<Error = anyhow::Error>> = vec![&mut report];
+    if let Some(l) = log_any.as_mut() {
         consumers.push(l);
     }
-    let mut recorder = a.record.recorder()?;
-    if let Some(r) = recorder.as_mut() {
+    if let Some(r) = recorder_any.as_mut() {
         consumers.push(r);
     }
     let mut tee = Tee(consumers);
-    let result = source.run(&mut tee);
+    let result = source
+        .run(&mut tee)
+        .map_err(StreamError::into_error::<anyhow::Error>);
     drop(tee);
     let recorded = match recorder {
         Some(r) => finish_recording(r, &mut report),
@@ -733,7 +768,7 @@ fn live(a: LiveArgs) -> Result<i32> {
         (Ok(x), Ok(())) => x,
     };
     eprintln!(
-        "run {} ended: {:?}; {} frames received, {} missed, {} thermo records",
+        "run {} ended: {}; {} frames received, {} missed, {} thermo records",
         source.run_id(),
         end,
         stats.frames,
@@ -765,7 +800,7 @@ fn finish_recording(mut r: crate::record::McapRecorder, report: &mut LiveReport)
         r.write_report(report_name(PROFILES), &profiles)?;
         r.write_report(report_name(SUMMARY), &serde_json::to_value(summary)?)?;
     }
-    r.close()
+    Ok(r.close()?)
 }
 
 #[cfg(test)]

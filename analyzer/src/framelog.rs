@@ -7,6 +7,22 @@ use grainflow_schemas::payload_checksum;
 use std::io::Write;
 use std::time::Duration;
 
+/// Why the frame log failed.
+#[derive(Debug, thiserror::Error)]
+pub enum FrameLogError {
+    /// Writing the log failed.
+    #[error("writing the frame log: {0}")]
+    Log(#[from] std::io::Error),
+    /// Writing the last frame's records failed.
+    #[error("writing {}: {error}", path.display())]
+    LastFrame {
+        /// The `--last-frame` file.
+        path: std::path::PathBuf,
+        /// The I/O error.
+        error: std::io::Error,
+    },
+}
+
 /// Writes the frame log.
 pub struct FrameLog<W: Write> {
     out: W,
@@ -36,7 +52,9 @@ impl<W: Write> FrameLog<W> {
 }
 
 impl<W: Write> Consumer for FrameLog<W> {
-    fn begin(&mut self, info: &RunInfo) -> anyhow::Result<()> {
+    type Error = FrameLogError;
+
+    fn begin(&mut self, info: &RunInfo) -> Result<(), FrameLogError> {
         writeln!(
             self.out,
             "{}",
@@ -46,7 +64,7 @@ impl<W: Write> Consumer for FrameLog<W> {
         Ok(())
     }
 
-    fn frame(&mut self, f: &Frame<'_>) -> anyhow::Result<Flow> {
+    fn frame(&mut self, f: &Frame<'_>) -> Result<Flow, FrameLogError> {
         // The checksum is defined over the payload words; rebuild them from
         // the borrowed records (the same bytes).
         self.words.clear();
@@ -93,18 +111,20 @@ impl<W: Write> Consumer for FrameLog<W> {
         Ok(Flow::Continue)
     }
 
-    fn finish(&mut self, end: &End, stats: &SourceStats) -> anyhow::Result<()> {
+    fn finish(&mut self, end: &End, stats: &SourceStats) -> Result<(), FrameLogError> {
         writeln!(
             self.out,
             "{}",
-            serde_json::json!({"end": format!("{end:?}"), "frames": stats.frames,
+            serde_json::json!({"end": end.to_string(), "frames": stats.frames,
                 "missed": stats.missed, "first_frame": stats.first_frame,
                 "thermo": stats.thermo, "checksum_errors": self.checksum_errors})
         )?;
         self.out.flush()?;
         if let (Some(p), Some(v)) = (&self.last_frame_path, &self.last) {
-            std::fs::write(p, serde_json::to_string(v)?)
-                .map_err(|e| anyhow::anyhow!("writing {}: {e}", p.display()))?;
+            std::fs::write(p, v.to_string()).map_err(|error| FrameLogError::LastFrame {
+                path: p.clone(),
+                error,
+            })?;
         }
         Ok(())
     }

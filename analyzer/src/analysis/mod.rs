@@ -359,22 +359,24 @@ impl Analysis {
 }
 
 impl Consumer for Analysis {
-    fn begin(&mut self, info: &RunInfo) -> anyhow::Result<()> {
+    type Error = AnalysisError;
+
+    fn begin(&mut self, info: &RunInfo) -> Result<(), AnalysisError> {
         self.info = info.clone();
         Ok(())
     }
 
-    fn frame(&mut self, frame: &Frame<'_>) -> anyhow::Result<Flow> {
+    fn frame(&mut self, frame: &Frame<'_>) -> Result<Flow, AnalysisError> {
         self.push_frame(frame)?;
         Ok(Flow::Continue)
     }
 
-    fn thermo(&mut self, t: &ThermoRecord) -> anyhow::Result<Flow> {
+    fn thermo(&mut self, t: &ThermoRecord) -> Result<Flow, AnalysisError> {
         self.push_thermo(t);
         Ok(Flow::Continue)
     }
 
-    fn finish(&mut self, end: &End, stats: &SourceStats) -> anyhow::Result<()> {
+    fn finish(&mut self, end: &End, stats: &SourceStats) -> Result<(), AnalysisError> {
         self.end = Some(end.clone());
         self.counts.missed = stats.missed;
         Ok(())

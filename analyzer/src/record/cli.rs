@@ -17,7 +17,7 @@ use super::{
     EXIT_SIMULATOR_FAILED, EXIT_TRUNCATED,
 };
 use crate::source::live::{LiveOptions, LiveSource};
-use crate::source::{Consumer, End, FrameSource};
+use crate::source::{Consumer, End, FrameSource, StreamError};
 use anyhow::Context;
 use grainflow_schemas::RunId;
 use std::path::PathBuf;
@@ -88,7 +88,7 @@ impl RecordOutputArgs {
     /// before waiting for a run.
     pub fn check_target(&self) -> anyhow::Result<()> {
         match &self.record {
-            Some(p) => McapRecorder::check_target(p, self.options.overwrite),
+            Some(p) => Ok(McapRecorder::check_target(p, self.options.overwrite)?),
             None => Ok(()),
         }
     }
@@ -187,10 +187,12 @@ pub fn record(a: &RecordArgs) -> anyhow::Result<i32> {
         source.info().scene,
         a.file.display()
     );
-    let (end, stats) = source.run(&mut rec)?;
+    let (end, stats) = source
+        .run(&mut rec)
+        .map_err(StreamError::into_error::<anyhow::Error>)?;
     let w = rec.stats();
     eprintln!(
-        "run {} ended: {:?}; recorded {} frames ({} missed by the transport), {} thermo records into {}",
+        "run {} ended: {}; recorded {} frames ({} missed by the transport), {} thermo records into {}",
         source.run_id(),
         end,
         w.frames,
@@ -218,11 +220,17 @@ pub fn open_replay(a: &ReplayArgs) -> anyhow::Result<ReplaySource> {
 
 /// Runs `replay` into `consumer` (the caller composes the analysis and any
 /// other consumers).
-pub fn replay(a: &ReplayArgs, consumer: &mut dyn Consumer) -> anyhow::Result<i32> {
+pub fn replay<C>(a: &ReplayArgs, consumer: &mut C) -> anyhow::Result<i32>
+where
+    C: Consumer + ?Sized,
+    C::Error: Into<anyhow::Error>,
+{
     let mut src = open_replay(a)?;
-    let (end, stats) = src.run(consumer)?;
+    let (end, stats) = src
+        .run(consumer)
+        .map_err(StreamError::into_error::<anyhow::Error>)?;
     eprintln!(
-        "replay of {} ended: {:?}; {} frames, {} thermo records{}",
+        "replay of {} ended: {}; {} frames, {} thermo records{}",
         a.file.display(),
         end,
         stats.frames,

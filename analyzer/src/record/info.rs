@@ -1,6 +1,7 @@
 //! [`info()`]: what a recording holds, from one linear pass (so it works on a
 //! truncated file too, and reports the truncation).
 
+use super::error::RecordingError;
 use super::read::{corrupted, read_recording, Item, ReadEnd};
 use super::{topics, META_END, META_RUN};
 use crate::source::Flow;
@@ -84,7 +85,7 @@ fn range<T: Copy>(r: &mut Option<(T, T)>, v: T) {
 /// the cut; a non-MCAP or corrupted file, and an MCAP file that is not a
 /// grainflow recording (no grainflow run metadata and no frame header, or a
 /// grainflow topic carrying other messages), is an error naming the file.
-pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
+pub fn info(path: &Path) -> Result<InfoReport, RecordingError> {
     let mut r = InfoReport {
         path: path.to_path_buf(),
         file_bytes: std::fs::metadata(path).map(|m| m.len()).unwrap_or(0),
@@ -182,15 +183,17 @@ pub fn info(path: &Path) -> anyhow::Result<InfoReport> {
         Ok(Flow::Continue)
     })?;
     if !grainflow {
-        anyhow::bail!(
-            "{}: not a grainflow recording: an MCAP file without grainflow run metadata or frame headers{}",
-            path.display(),
-            if matches!(end, ReadEnd::Truncated { .. }) {
-                " (cut off)"
-            } else {
-                ""
-            }
-        );
+        return Err(super::read::invalid(
+            path,
+            format!(
+                "not a grainflow recording: an MCAP file without grainflow run metadata or frame headers{}",
+                if matches!(end, ReadEnd::Truncated { .. }) {
+                    " (cut off)"
+                } else {
+                    ""
+                }
+            ),
+        ));
     }
     r.channels = channels;
     match end {

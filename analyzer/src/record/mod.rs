@@ -5,6 +5,7 @@
 //! * [`replay`]: [`ReplaySource`], a [`FrameSource`](crate::source::FrameSource)
 //!   that plays a recording back (also a truncated one);
 //! * [`mod@info`]: what a recording holds ([`info()`]);
+//! * [`error`]: what they fail with ([`RecordingError`], [`RepublishError`]);
 //! * [`cli`]: the `record`, `replay` and `info` command-line arguments;
 //! * `read` (private): the linear file reader the last three share.
 //!
@@ -39,12 +40,14 @@
 //! source's counters.
 
 pub mod cli;
+pub mod error;
 pub mod info;
 mod read;
 pub mod replay;
 pub mod republish;
 pub mod writer;
 
+pub use error::{RecordingError, RepublishError};
 pub use info::{info, InfoReport};
 pub use replay::{ReplaySource, SchemaVersionMismatch};
 pub use writer::{Compression, McapRecorder, RecordOptions, RecorderStats};

@@ -15,9 +15,9 @@
 //!   encoding or schema is not grainflow's: a foreign MCAP file that happens
 //!   to use the same topic names).
 
+use super::error::RecordingError;
 use super::topics;
 use crate::source::Flow;
-use anyhow::{anyhow, bail, Context};
 use grainflow_schemas::proto::names;
 use mcap::records::{Metadata, Record};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
@@ -31,8 +31,20 @@ use std::sync::Arc;
 
 /// The error for a message on `topic` of the recording `path` that does not
 /// decode: "{path}: corrupted message on {topic}: {e}".
-pub(crate) fn corrupted(path: &Path, topic: &str, e: impl std::fmt::Display) -> anyhow::Error {
-    anyhow!("{}: corrupted message on {topic}: {e}", path.display())
+pub(crate) fn corrupted(path: &Path, topic: &str, e: impl std::fmt::Display) -> RecordingError {
+    RecordingError::Corrupted {
+        path: path.to_path_buf(),
+        topic: topic.to_string(),
+        detail: e.to_string(),
+    }
+}
+
+/// "{path}: {reason}".
+pub(crate) fn invalid(path: &Path, reason: String) -> RecordingError {
+    RecordingError::Invalid {
+        path: path.to_path_buf(),
+        reason,
+    }
 }
 
 /// The protobuf message a grainflow recording carries on `topic`, for the
@@ -55,7 +67,7 @@ fn check_channel(
     topic: &str,
     message_encoding: &str,
     schema: Option<&(String, String)>,
-) -> anyhow::Result<()> {
+) -> Result<(), RecordingError> {
     let Some(want) = expected_schema(topic) else {
         return Ok(());
     };
@@ -66,10 +78,9 @@ fn check_channel(
             Some((name, enc)) => format!("schema {name:?} ({enc})"),
             None => "no schema".to_string(),
         };
-        bail!(
-            "{}: not a grainflow recording: channel {topic} has message encoding {message_encoding:?} and {schema}; a grainflow recording carries protobuf {want} messages there",
-            path.display()
-        );
+        return Err(invalid(path, format!(
+            "not a grainflow recording: channel {topic} has message encoding {message_encoding:?} and {schema}; a grainflow recording carries protobuf {want} messages there"
+        )));
     }
     Ok(())
 }
@@ -98,10 +109,12 @@ pub(crate) enum ReadEnd {
 /// message, in file order.
 pub(crate) fn read_recording(
     path: &Path,
-    mut f: impl FnMut(Item<'_>) -> anyhow::Result<Flow>,
-) -> anyhow::Result<ReadEnd> {
-    let mut file =
-        File::open(path).with_context(|| format!("opening recording {}", path.display()))?;
+    mut f: impl FnMut(Item<'_>) -> Result<Flow, RecordingError>,
+) -> Result<ReadEnd, RecordingError> {
+    let mut file = File::open(path).map_err(|source| RecordingError::Open {
+        path: path.to_path_buf(),
+        source,
+    })?;
     let file_len = file.metadata().map(|m| m.len()).unwrap_or(0);
     // A chunk (or record) is never larger than the file, and a chunk
     // decompresses to at most 256× its size here: a length field beyond that
@@ -117,7 +130,10 @@ pub(crate) fn read_recording(
     let mut schemas: HashMap<u16, (String, String)> = HashMap::new();
     let mut bytes_read: u64 = 0;
     let mut seen_header = false;
-    let fail = |e: McapError, bytes_read: u64, seen_header: bool| -> anyhow::Result<ReadEnd> {
+    let fail = |e: McapError,
+                bytes_read: u64,
+                seen_header: bool|
+     -> Result<ReadEnd, RecordingError> {
         match e {
             McapError::UnexpectedEof if seen_header => Ok(ReadEnd::Truncated {
                 reason: format!("the file ends inside a record after {bytes_read} bytes"),
@@ -133,22 +149,26 @@ pub(crate) fn read_recording(
                     "the last chunk is incomplete after {bytes_read} of {file_len} bytes (a recorder stopped while writing it)"
                 ),
             }),
-            McapError::UnexpectedEof if !seen_header => Err(anyhow!(
-                "{}: not an MCAP file (only {bytes_read} bytes, shorter than an MCAP header)",
-                path.display()
+            McapError::UnexpectedEof if !seen_header => Err(invalid(
+                path,
+                format!(
+                    "not an MCAP file (only {bytes_read} bytes, shorter than an MCAP header)"
+                ),
             )),
-            McapError::BadMagic => Err(anyhow!(
-                "{}: not an MCAP file (it does not start with the MCAP magic bytes{})",
-                path.display(),
-                if seen_header {
-                    " or its end magic is damaged"
-                } else {
-                    ""
-                }
+            McapError::BadMagic => Err(invalid(
+                path,
+                format!(
+                    "not an MCAP file (it does not start with the MCAP magic bytes{})",
+                    if seen_header {
+                        " or its end magic is damaged"
+                    } else {
+                        ""
+                    }
+                ),
             )),
-            e => Err(anyhow!(
-                "{}: corrupted MCAP data (after {bytes_read} bytes read): {e}",
-                path.display()
+            e => Err(invalid(
+                path,
+                format!("corrupted MCAP data (after {bytes_read} bytes read): {e}"),
             )),
         }
     };
@@ -164,7 +184,12 @@ pub(crate) fn read_recording(
                     match file.read(buf) {
                         Ok(n) => break n,
                         Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-                        Err(e) => return Err(anyhow!("reading recording {}: {e}", path.display())),
+                        Err(error) => {
+                            return Err(RecordingError::Read {
+                                path: path.to_path_buf(),
+                                error,
+                            })
+                        }
                     }
                 };
                 bytes_read += n as u64;
@@ -197,10 +222,12 @@ pub(crate) fn read_recording(
                     Record::Metadata(m) => f(Item::Metadata(m))?,
                     Record::Message { header, data } => {
                         let Some(topic) = topics.get(&header.channel_id) else {
-                            return Err(anyhow!(
-                                "{}: corrupted MCAP data: a message on unknown channel {}",
-                                path.display(),
-                                header.channel_id
+                            return Err(invalid(
+                                path,
+                                format!(
+                                    "corrupted MCAP data: a message on unknown channel {}",
+                                    header.channel_id
+                                ),
                             ));
                         };
                         f(Item::Message {
@@ -243,8 +270,8 @@ enum OwnedItem {
 /// the reader met there is not reported (`f` never saw its chunk).
 pub(crate) fn read_recording_ahead(
     path: &Path,
-    mut f: impl FnMut(Item<'_>) -> anyhow::Result<Flow>,
-) -> anyhow::Result<ReadEnd> {
+    mut f: impl FnMut(Item<'_>) -> Result<Flow, RecordingError>,
+) -> Result<ReadEnd, RecordingError> {
     let (items, received) = mpsc::sync_channel::<OwnedItem>(AHEAD);
     // Message buffers back to the reader, so that they are reused.
     let (spent, buffers) = mpsc::channel::<Vec<u8>>();

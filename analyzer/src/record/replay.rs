@@ -33,10 +33,10 @@
 //! message) ends the stream too (the consumer's `finish` sees
 //! `complete: false`) and is returned as an error naming the file.
 
-use super::read::{corrupted, read_recording, read_recording_ahead, Item, ReadEnd};
+use super::error::RecordingError;
+use super::read::{corrupted, invalid, read_recording, read_recording_ahead, Item, ReadEnd};
 use super::{topics, META_END, META_RUN};
-use crate::source::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats};
-use anyhow::{anyhow, bail};
+use crate::source::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats, StreamError};
 use grainflow_schemas::proto::{self, PackedRecords};
 use grainflow_schemas::{ContactRecord, FrameHeader, GrainRecord, SCHEMA_VERSION};
 use prost::Message;
@@ -67,11 +67,15 @@ pub struct ReplaySource {
     incomplete: Option<String>,
 }
 
-fn decode<M: Message + Default>(path: &Path, topic: &str, data: &[u8]) -> anyhow::Result<M> {
+fn decode<M: Message + Default>(
+    path: &Path,
+    topic: &str,
+    data: &[u8],
+) -> Result<M, RecordingError> {
     M::decode(data).map_err(|e| corrupted(path, topic, e))
 }
 
-fn check_version(path: &Path, recorded: u32) -> anyhow::Result<()> {
+fn check_version(path: &Path, recorded: u32) -> Result<(), RecordingError> {
     if recorded != SCHEMA_VERSION {
         return Err(SchemaVersionMismatch {
             path: path.to_path_buf(),
@@ -85,7 +89,7 @@ fn check_version(path: &Path, recorded: u32) -> anyhow::Result<()> {
 
 impl ReplaySource {
     /// Opens the recording at `path` and checks its schema version.
-    pub fn open(path: &Path) -> anyhow::Result<Self> {
+    pub fn open(path: &Path) -> Result<Self, RecordingError> {
         let mut metadata = None;
         let mut first_header = None;
         let end = read_recording(path, |item| {
@@ -103,12 +107,12 @@ impl ReplaySource {
         })?;
         let info = if let Some(m) = &metadata {
             let v = m.get("schema_version").ok_or_else(|| {
-                anyhow!("{}: run metadata without a schema version", path.display())
+                invalid(path, "run metadata without a schema version".to_string())
             })?;
             let v: u32 = v.parse().map_err(|_| {
-                anyhow!(
-                    "{}: run metadata: schema version {v:?} is not a number",
-                    path.display()
+                invalid(
+                    path,
+                    format!("run metadata: schema version {v:?} is not a number"),
                 )
             })?;
             check_version(path, v)?;
@@ -129,11 +133,13 @@ impl ReplaySource {
                 delivery: "recorded".to_string(),
             }
         } else {
-            bail!(
-                "{}: an MCAP file without grainflow run metadata or frames{} (not a grainflow recording?)",
-                path.display(),
-                if matches!(end, ReadEnd::Truncated { .. }) { ", cut off" } else { "" }
-            );
+            return Err(invalid(
+                path,
+                format!(
+                    "an MCAP file without grainflow run metadata or frames{} (not a grainflow recording?)",
+                    if matches!(end, ReadEnd::Truncated { .. }) { ", cut off" } else { "" }
+                ),
+            ));
         };
         Ok(ReplaySource {
             path: path.to_path_buf(),
@@ -175,23 +181,28 @@ struct Pending {
 }
 
 impl FrameSource for ReplaySource {
-    fn run(&mut self, consumer: &mut dyn Consumer) -> anyhow::Result<(End, SourceStats)> {
+    type Error = RecordingError;
+
+    fn run<C: Consumer + ?Sized>(
+        &mut self,
+        consumer: &mut C,
+    ) -> Result<(End, SourceStats), StreamError<RecordingError, C::Error>> {
         let mut stats = SourceStats::default();
         if let Err(e) = consumer.begin(&self.info) {
             let _ = consumer.finish(&End::Stopped, &stats);
-            return Err(e);
+            return Err(StreamError::Consumer(e));
         }
         let path = self.path.clone();
         let mut pending: Option<Pending> = None;
         let mut grains: Vec<GrainRecord> = Vec::new();
         let mut contacts: Vec<ContactRecord> = Vec::new();
         let mut last_index: Option<u64> = None;
-        let mut consumer_err: Option<anyhow::Error> = None;
+        let mut consumer_err: Option<C::Error> = None;
         let mut dropped = 0u64;
         let mut orphan: Option<u64> = None;
         let mut end_frames: Option<String> = None;
         self.incomplete = None;
-        let flow_of = |r: anyhow::Result<Flow>, err: &mut Option<anyhow::Error>| match r {
+        let flow_of = |r: Result<Flow, C::Error>, err: &mut Option<C::Error>| match r {
             Ok(f) => f,
             Err(e) => {
                 *err = Some(e);
@@ -211,7 +222,7 @@ impl FrameSource for ReplaySource {
                 topics::HEADER => {
                     let h = decode::<proto::FrameHeader>(&path, topic, data)?
                         .to_record()
-                        .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+                        .map_err(|e| invalid(&path, e.to_string()))?;
                     check_version(&path, h.schema_version)?;
                     if pending.is_some() {
                         dropped += 1;
@@ -244,22 +255,21 @@ impl FrameSource for ReplaySource {
                         pend.contacts = true;
                         p.unpack_data_into(records, &mut contacts)
                     };
-                    r.map_err(|e| anyhow!("{}: {e}", path.display()))?;
+                    r.map_err(|e| invalid(&path, e.to_string()))?;
                     if pend.grains && pend.contacts {
                         let pend = pending.take().expect("checked above");
                         let h = pend.header;
                         if grains.len() as u64 != h.grain_count
                             || contacts.len() as u64 != h.contact_count
                         {
-                            bail!(
-                                "{}: frame {}: the header announces {} grains and {} contacts, the recording holds {} and {}",
-                                path.display(),
+                            return Err(invalid(&path, format!(
+                                "frame {}: the header announces {} grains and {} contacts, the recording holds {} and {}",
                                 h.frame_index,
                                 h.grain_count,
                                 h.contact_count,
                                 grains.len(),
                                 contacts.len()
-                            );
+                            )));
                         }
                         if let Some(l) = last_index {
                             if h.frame_index > l + 1 {
@@ -282,7 +292,7 @@ impl FrameSource for ReplaySource {
                 topics::THERMO => {
                     let t = decode::<proto::Thermo>(&path, topic, data)?
                         .to_record()
-                        .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+                        .map_err(|e| invalid(&path, e.to_string()))?;
                     stats.thermo += 1;
                     let r = consumer.thermo(&t);
                     return Ok(flow_of(r, &mut consumer_err));
@@ -341,17 +351,20 @@ impl FrameSource for ReplaySource {
             }
             Err(e) => (
                 End::EndOfFile { complete: false },
-                Some(e.context(format!(
-                    "replay stopped after {} complete frames",
-                    stats.frames
-                ))),
+                Some(RecordingError::ReplayStopped {
+                    frames: stats.frames,
+                    source: Box::new(e),
+                }),
             ),
         };
         let fin = consumer.finish(&end, &stats);
-        if let Some(e) = consumer_err.or(failure) {
-            return Err(e);
+        if let Some(e) = consumer_err {
+            return Err(StreamError::Consumer(e));
         }
-        fin?;
+        if let Some(e) = failure {
+            return Err(StreamError::Source(e));
+        }
+        fin.map_err(StreamError::Consumer)?;
         Ok((end, stats))
     }
 }

@@ -10,8 +10,8 @@
 //! end-of-run marker: `completed` for a complete file, `failed` for a
 //! truncated one.
 
+use super::error::RepublishError;
 use crate::source::{Consumer, End, Flow, Frame, RunInfo, SourceStats};
-use anyhow::{bail, Context};
 use grainflow_schemas::publisher::{FramePorts, Sizing};
 use grainflow_schemas::records::{end_reason, message, run_id_bytes};
 use grainflow_schemas::service::FrameServiceInfo;
@@ -59,7 +59,7 @@ impl Republisher {
         }
     }
 
-    fn open(&mut self, f: &Frame<'_>) -> anyhow::Result<()> {
+    fn open(&mut self, f: &Frame<'_>) -> Result<FramePorts, RepublishError> {
         let grains = f.header.grain_count;
         let info = FrameServiceInfo {
             schema_version: f.header.schema_version,
@@ -93,18 +93,16 @@ impl Republisher {
             if t0.elapsed() > self.opts.wait_subscribers
                 || crate::source::live::termination_requested()
             {
-                bail!(
-                    "run {}: waited {:.1} s for {} subscriber(s), {} connected",
-                    self.opts.run_id,
-                    t0.elapsed().as_secs_f64(),
-                    self.opts.subscribers,
-                    ports.subscribers()
-                );
+                return Err(RepublishError::NoSubscribers {
+                    run: self.opts.run_id.to_string(),
+                    seconds: t0.elapsed().as_secs_f64(),
+                    wanted: self.opts.subscribers,
+                    connected: ports.subscribers(),
+                });
             }
             std::thread::sleep(Duration::from_millis(5));
         }
-        self.ports = Some(ports);
-        Ok(())
+        Ok(ports)
     }
 
     fn header(&self, h: &FrameHeader) -> FrameHeader {
@@ -117,16 +115,18 @@ impl Republisher {
 }
 
 impl Consumer for Republisher {
-    fn begin(&mut self, info: &RunInfo) -> anyhow::Result<()> {
+    type Error = RepublishError;
+
+    fn begin(&mut self, info: &RunInfo) -> Result<(), RepublishError> {
         self.info = info.clone();
         Ok(())
     }
 
-    fn frame(&mut self, f: &Frame<'_>) -> anyhow::Result<Flow> {
+    fn frame(&mut self, f: &Frame<'_>) -> Result<Flow, RepublishError> {
         if self.ports.is_none() {
-            self.open(f)?;
+            let opened = self.open(f)?;
+            let ports = &*self.ports.insert(opened);
             // Thermo records recorded before the first frame go out first.
-            let ports = self.ports.as_ref().context("ports")?;
             for t in self.pending_thermo.drain(..) {
                 ports.send_thermo(t)?;
             }
@@ -138,20 +138,21 @@ impl Consumer for Republisher {
                 let el = t_wall0.elapsed().as_secs_f64();
                 if due > el {
                     let Ok(wait) = Duration::try_from_secs_f64(due - el) else {
-                        bail!(
-                            "--realtime: frame {} (time {}) is due in {} s, longer than a wait can be (--seconds-per-time-unit {})",
-                            f.header.frame_index,
-                            f.header.time,
-                            due - el,
-                            self.opts.seconds_per_time_unit
-                        );
+                        return Err(RepublishError::Pacing {
+                            frame: f.header.frame_index,
+                            time: f.header.time,
+                            due: due - el,
+                            seconds_per_time_unit: self.opts.seconds_per_time_unit,
+                        });
                     };
                     std::thread::sleep(wait);
                 }
             }
         }
         let h = self.header(f.header);
-        let ports = self.ports.as_ref().context("ports")?;
+        let Some(ports) = self.ports.as_ref() else {
+            unreachable!("opened above");
+        };
         ports.send_frame(&h, true, |w| {
             for g in f.grains {
                 w.grain(*g);
@@ -165,7 +166,7 @@ impl Consumer for Republisher {
         Ok(Flow::Continue)
     }
 
-    fn thermo(&mut self, t: &ThermoRecord) -> anyhow::Result<Flow> {
+    fn thermo(&mut self, t: &ThermoRecord) -> Result<Flow, RepublishError> {
         match &self.ports {
             Some(p) => p.send_thermo(*t)?,
             None => self.pending_thermo.push(*t),
@@ -173,7 +174,7 @@ impl Consumer for Republisher {
         Ok(Flow::Continue)
     }
 
-    fn finish(&mut self, end: &End, _stats: &SourceStats) -> anyhow::Result<()> {
+    fn finish(&mut self, end: &End, _stats: &SourceStats) -> Result<(), RepublishError> {
         let Some(ports) = &self.ports else {
             return Ok(());
         };

@@ -17,9 +17,9 @@
 //! An existing file is refused (nothing recorded before is replaced) unless
 //! [`RecordOptions::overwrite`] is set.
 
+use super::error::RecordingError;
 use super::{topics, META_END, META_RUN};
 use crate::source::{Consumer, End, Flow, Frame, RunInfo, SourceStats};
-use anyhow::{anyhow, bail, Context};
 use grainflow_schemas::proto::{self, foxglove, names, NumericType, Packed, PackedRecords};
 use grainflow_schemas::{FrameHeader, GrainRecord, ThermoRecord, SCHEMA_VERSION};
 use mcap::records::{MessageHeader, Metadata};
@@ -116,17 +116,17 @@ pub struct McapRecorder {
 }
 
 /// The error for an existing file where a recording would go.
-fn exists(what: &str, path: &Path) -> anyhow::Error {
-    anyhow!(
-        "{what} {}: the file exists; remove it or choose another name (or pass --overwrite to replace it)",
-        path.display()
-    )
+fn exists(what: &str, path: &Path) -> RecordingError {
+    RecordingError::Exists {
+        what: what.to_string(),
+        path: path.to_path_buf(),
+    }
 }
 
 /// Refuses an existing file at `path` unless `overwrite`, naming it as the
 /// `what` ("recording", "frame log", …): the rule of every output that
 /// `--overwrite` governs, checked before a command waits for a run.
-pub fn refuse_existing(what: &str, path: &Path, overwrite: bool) -> anyhow::Result<()> {
+pub fn refuse_existing(what: &str, path: &Path, overwrite: bool) -> Result<(), RecordingError> {
     if !overwrite && std::fs::symlink_metadata(path).is_ok() {
         return Err(exists(what, path));
     }
@@ -151,13 +151,13 @@ impl McapRecorder {
     /// Refuses an existing file at `path` unless `overwrite`: the check a
     /// command makes before it waits for a run (then [`create`](Self::create)
     /// refuses it again, atomically).
-    pub fn check_target(path: &Path, overwrite: bool) -> anyhow::Result<()> {
+    pub fn check_target(path: &Path, overwrite: bool) -> Result<(), RecordingError> {
         refuse_existing("recording", path, overwrite)
     }
 
     /// Creates the file at `path`; an existing file is an error naming it,
     /// unless [`RecordOptions::overwrite`] (then it is truncated).
-    pub fn create(path: &Path, opts: RecordOptions) -> anyhow::Result<Self> {
+    pub fn create(path: &Path, opts: RecordOptions) -> Result<Self, RecordingError> {
         let file = if opts.overwrite {
             File::create(path)
         } else {
@@ -171,8 +171,11 @@ impl McapRecorder {
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
                 return Err(exists("recording", path))
             }
-            Err(e) => {
-                return Err(e).with_context(|| format!("creating recording {}", path.display()))
+            Err(source) => {
+                return Err(RecordingError::Create {
+                    path: path.to_path_buf(),
+                    source,
+                })
             }
         };
         let compression = match opts.compression {
@@ -188,7 +191,10 @@ impl McapRecorder {
             .profile("grainflow")
             .library(concat!("grainflow-analyzer/", env!("CARGO_PKG_VERSION")))
             .create(BufWriter::with_capacity(1 << 20, file))
-            .with_context(|| format!("starting recording {}", path.display()))?;
+            .map_err(|source| RecordingError::Start {
+                path: path.to_path_buf(),
+                source,
+            })?;
         Ok(McapRecorder {
             path: path.to_path_buf(),
             opts,
@@ -220,40 +226,50 @@ impl McapRecorder {
 
     /// "recording {path}: {what}: {e}" with `e`'s causes (an mcap I/O error
     /// says which: `No space left on device`).
-    fn err<E>(&self, what: &str, e: E) -> anyhow::Error
+    fn err<E>(&self, what: &'static str, e: E) -> RecordingError
     where
         E: std::error::Error + Send + Sync + 'static,
     {
-        anyhow::Error::new(e).context(format!("recording {}: {what}", self.path.display()))
+        RecordingError::Write {
+            path: self.path.clone(),
+            what,
+            source: Box::new(e),
+        }
     }
 
     /// The error of a call after a failed write: the first error again.
-    fn earlier(&self, first: &str) -> anyhow::Error {
-        anyhow!(
-            "{first} (the recording stopped at that error; {} holds what was written before it)",
-            self.path.display()
-        )
+    fn earlier(&self, first: &str) -> RecordingError {
+        RecordingError::Stopped {
+            path: self.path.clone(),
+            first: first.to_string(),
+        }
     }
 
-    fn writer(&mut self) -> anyhow::Result<&mut mcap::Writer<BufWriter<File>>> {
+    fn writer(&mut self) -> Result<&mut mcap::Writer<BufWriter<File>>, RecordingError> {
         if let Some(first) = &self.failed {
             return Err(self.earlier(first));
         }
         match self.writer.as_mut() {
             Some(w) => Ok(w),
-            None => bail!("recording {}: already closed", self.path.display()),
+            None => Err(RecordingError::Closed {
+                path: self.path.clone(),
+            }),
         }
     }
 
-    fn check<T>(&mut self, what: &str, r: mcap::McapResult<T>) -> anyhow::Result<T> {
+    fn check<T>(
+        &mut self,
+        what: &'static str,
+        r: mcap::McapResult<T>,
+    ) -> Result<T, RecordingError> {
         r.map_err(|e| {
             let e = self.err(what, e);
-            self.failed.get_or_insert_with(|| format!("{e:#}"));
+            self.failed.get_or_insert_with(|| e.chain());
             e
         })
     }
 
-    fn add_channels(&mut self) -> anyhow::Result<Channels> {
+    fn add_channels(&mut self) -> Result<Channels, RecordingError> {
         if let Some(c) = self.channels {
             return Ok(c);
         }
@@ -296,7 +312,12 @@ impl McapRecorder {
     }
 
     /// Encodes `msg` and writes it on `channel` at `log_time`.
-    fn put(&mut self, channel: u16, log_time: u64, msg: &impl Message) -> anyhow::Result<()> {
+    fn put(
+        &mut self,
+        channel: u16,
+        log_time: u64,
+        msg: &impl Message,
+    ) -> Result<(), RecordingError> {
         self.buf.clear();
         let r = msg.encode(&mut self.buf);
         r.map_err(|e| self.err("encoding a message", e))?;
@@ -311,14 +332,14 @@ impl McapRecorder {
         log_time: u64,
         h: &FrameHeader,
         records: &[T],
-    ) -> anyhow::Result<()> {
+    ) -> Result<(), RecordingError> {
         self.buf.clear();
         PackedRecords::encode_packed(h.frame_index, h.step, records, &mut self.buf);
         self.put_encoded(channel, log_time)
     }
 
     /// Writes the message already encoded in `self.buf`.
-    fn put_encoded(&mut self, channel: u16, log_time: u64) -> anyhow::Result<()> {
+    fn put_encoded(&mut self, channel: u16, log_time: u64) -> Result<(), RecordingError> {
         let buf = std::mem::take(&mut self.buf);
         let header = MessageHeader {
             channel_id: channel,
@@ -333,7 +354,11 @@ impl McapRecorder {
         self.check("writing a message", r)
     }
 
-    fn metadata(&mut self, name: &str, metadata: BTreeMap<String, String>) -> anyhow::Result<()> {
+    fn metadata(
+        &mut self,
+        name: &str,
+        metadata: BTreeMap<String, String>,
+    ) -> Result<(), RecordingError> {
         let w = self.writer()?;
         let r = w.write_metadata(&Metadata {
             name: name.to_string(),
@@ -346,7 +371,11 @@ impl McapRecorder {
     /// `[A-Za-z0-9_-]` name) as a `grainflow.Report` message on topic
     /// `/grainflow/<name>`, at the time of the last frame. Before
     /// [`close`](Self::close) (see [`RecordOptions::defer_close`]).
-    pub fn write_report(&mut self, name: &str, json: &serde_json::Value) -> anyhow::Result<()> {
+    pub fn write_report(
+        &mut self,
+        name: &str,
+        json: &serde_json::Value,
+    ) -> Result<(), RecordingError> {
         let valid = !name.is_empty()
             && name
                 .chars()
@@ -355,10 +384,10 @@ impl McapRecorder {
                 .iter()
                 .any(|t| topics::report_name(t) == name);
         if !valid {
-            bail!(
-                "recording {}: invalid report name {name:?} (letters, digits, '_', '-'; not a frame channel)",
-                self.path.display()
-            );
+            return Err(RecordingError::ReportName {
+                path: self.path.clone(),
+                name: name.to_string(),
+            });
         }
         let c = self.add_channels()?;
         let channel = match self.reports.get(name) {
@@ -383,7 +412,7 @@ impl McapRecorder {
     }
 
     /// Finalises the file (summary, indexes) if not done yet. Idempotent.
-    pub fn close(&mut self) -> anyhow::Result<()> {
+    pub fn close(&mut self) -> Result<(), RecordingError> {
         if let Some(first) = &self.failed {
             self.writer = None;
             return Err(self.earlier(first));
@@ -395,7 +424,7 @@ impl McapRecorder {
             let r = std::io::Write::flush(&mut inner);
             if let Err(e) = r {
                 let e = self.err("flushing", e);
-                self.failed = Some(format!("{e:#}"));
+                self.failed = Some(e.chain());
                 return Err(e);
             }
         }
@@ -445,14 +474,16 @@ impl Drop for McapRecorder {
     fn drop(&mut self) {
         if self.writer.is_some() && self.failed.is_none() {
             if let Err(e) = self.close() {
-                eprintln!("warning: {e:#}");
+                eprintln!("warning: {}", e.chain());
             }
         }
     }
 }
 
 impl Consumer for McapRecorder {
-    fn begin(&mut self, info: &RunInfo) -> anyhow::Result<()> {
+    type Error = RecordingError;
+
+    fn begin(&mut self, info: &RunInfo) -> Result<(), RecordingError> {
         self.add_channels()?;
         let mut m = BTreeMap::new();
         m.insert(
@@ -473,16 +504,16 @@ impl Consumer for McapRecorder {
             m.insert("scene_text".to_string(), t.clone());
         }
         if info.schema_version != 0 && info.schema_version != SCHEMA_VERSION {
-            bail!(
-                "recording {}: the source delivers schema version {}, this recorder writes schema version {SCHEMA_VERSION}",
-                self.path.display(),
-                info.schema_version
-            );
+            return Err(RecordingError::SourceSchema {
+                path: self.path.clone(),
+                theirs: info.schema_version,
+                ours: SCHEMA_VERSION,
+            });
         }
         self.metadata(META_RUN, m)
     }
 
-    fn frame(&mut self, f: &Frame<'_>) -> anyhow::Result<Flow> {
+    fn frame(&mut self, f: &Frame<'_>) -> Result<Flow, RecordingError> {
         let c = self.add_channels()?;
         let h = f.header;
         let t = self.time_ns(h.time);
@@ -503,7 +534,7 @@ impl Consumer for McapRecorder {
         Ok(Flow::Continue)
     }
 
-    fn thermo(&mut self, rec: &ThermoRecord) -> anyhow::Result<Flow> {
+    fn thermo(&mut self, rec: &ThermoRecord) -> Result<Flow, RecordingError> {
         let c = self.add_channels()?;
         let t = self.time_ns(rec.time);
         self.put(c.thermo, t, &proto::Thermo::from(rec))?;
@@ -511,7 +542,7 @@ impl Consumer for McapRecorder {
         Ok(Flow::Continue)
     }
 
-    fn finish(&mut self, end: &End, stats: &SourceStats) -> anyhow::Result<()> {
+    fn finish(&mut self, end: &End, stats: &SourceStats) -> Result<(), RecordingError> {
         if self.writer.is_none() || self.failed.is_some() {
             return self.close();
         }

@@ -11,9 +11,18 @@ pub mod profiles;
 pub use dashboard::{dashboard, log_line};
 pub use profiles::profiles_json;
 
-use anyhow::Context;
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// An output file that could not be written.
+#[derive(Debug, thiserror::Error)]
+#[error("writing {}: {error}", path.display())]
+pub struct WriteError {
+    /// The file.
+    pub path: PathBuf,
+    /// The I/O error.
+    pub error: std::io::Error,
+}
 
 /// Replaces the file at `path` with `bytes` atomically: writes them to a
 /// temporary file in the same directory (`.<name>.tmp-<pid>`), syncs it and
@@ -21,10 +30,17 @@ use std::path::Path;
 /// either its previous content or the new one, never a truncated mix, even
 /// if the process is killed meanwhile. The temporary file is removed on an
 /// error. Errors name `path`.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    let name = path
-        .file_name()
-        .with_context(|| format!("writing {}: not a file name", path.display()))?;
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
+    let fail = |error| WriteError {
+        path: path.to_path_buf(),
+        error,
+    };
+    let Some(name) = path.file_name() else {
+        return Err(fail(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "not a file name",
+        )));
+    };
     let mut tmp_name = std::ffi::OsString::from(".");
     tmp_name.push(name);
     tmp_name.push(format!(".tmp-{}", std::process::id()));
@@ -38,7 +54,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     })();
     if let Err(e) = r {
         let _ = std::fs::remove_file(&tmp);
-        return Err(e).with_context(|| format!("writing {}", path.display()));
+        return Err(fail(e));
     }
     Ok(())
 }

@@ -16,8 +16,7 @@
 //! cleanup, at most [`LiveOptions::liveness_interval`] plus the cleanup); a
 //! consumer stop; SIGINT/SIGTERM.
 
-use super::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats};
-use anyhow::{anyhow, bail, Context};
+use super::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats, StreamError};
 use grainflow_schemas::records::{end_reason, message};
 use grainflow_schemas::service::{self, FrameServiceInfo};
 use grainflow_schemas::{split_payload, FrameHeader, RunId, ThermoRecord, SCHEMA_VERSION};
@@ -64,6 +63,83 @@ pub struct SchemaMismatch {
     pub theirs: u32,
 }
 
+/// Why the live source failed; every message names the run once it is
+/// known.
+#[derive(Debug, thiserror::Error)]
+pub enum LiveError {
+    /// The publisher's schema version is not ours.
+    #[error(transparent)]
+    Schema(#[from] SchemaMismatch),
+    /// Listing the runs failed.
+    #[error("listing the runs: {0}")]
+    ListRuns(String),
+    /// Several runs publish and none was chosen.
+    #[error("{count} runs are publishing ({runs}); choose one with --run-id")]
+    SeveralRuns {
+        /// How many.
+        count: usize,
+        /// Their ids, comma-separated.
+        runs: String,
+    },
+    /// A run id or service name is invalid.
+    #[error("{0}")]
+    Name(String),
+    /// Nothing appeared within `--wait`.
+    #[error("no {what} after waiting {seconds:.1} s")]
+    TimedOut {
+        /// What was waited for.
+        what: String,
+        /// The wait.
+        seconds: f64,
+    },
+    /// Ctrl-C (or SIGTERM) while waiting.
+    #[error("interrupted while waiting for {what}")]
+    Interrupted {
+        /// What was waited for.
+        what: String,
+    },
+    /// The iceoryx2 node could not be created.
+    #[error("creating the iceoryx2 node: {0}")]
+    Node(String),
+    /// An iceoryx2 call on the run's services failed.
+    #[error("run {run}: {what}: {detail}")]
+    Transport {
+        /// Run id.
+        run: String,
+        /// What was being done.
+        what: &'static str,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// The services could not be opened within 5 s.
+    #[error(
+        "run {run}: opening its services failed: frames {frames}, thermo {thermo}, events {events}"
+    )]
+    Open {
+        /// Run id.
+        run: String,
+        /// The frame service's error, if any.
+        frames: String,
+        /// The thermo service's.
+        thermo: String,
+        /// The event service's.
+        events: String,
+    },
+    /// A frame whose payload does not match its header.
+    #[error("run {run}: {detail}")]
+    Payload {
+        /// Run id.
+        run: String,
+        /// What is wrong.
+        detail: String,
+    },
+}
+
+/// `Some(e)` as iceoryx2 names it, `None` as "none".
+fn opt_err<E: std::fmt::Debug>(e: Option<E>) -> String {
+    e.map_or("none".to_string(), |e| format!("{e:?}"))
+}
+
 type FrameSub = iceoryx2::port::subscriber::Subscriber<ipc::Service, [u64], FrameHeader>;
 type ThermoSub = iceoryx2::port::subscriber::Subscriber<ipc::Service, ThermoRecord, ()>;
 type FrameService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
@@ -99,40 +175,50 @@ pub fn termination_requested() -> bool {
     grainflow_schemas::publisher::termination_requested()
 }
 
-fn pick_run(opts: &LiveOptions, cfg: &iceoryx2::config::Config) -> anyhow::Result<Option<RunId>> {
+fn pick_run(
+    opts: &LiveOptions,
+    cfg: &iceoryx2::config::Config,
+) -> Result<Option<RunId>, LiveError> {
     if let Some(r) = &opts.run_id {
         return Ok(Some(r.clone()));
     }
-    let runs = service::list_runs(cfg).map_err(|e| anyhow!(e))?;
+    let runs = service::list_runs(cfg).map_err(LiveError::ListRuns)?;
     match runs.len() {
         0 => Ok(None),
-        1 => Ok(Some(RunId::new(&runs[0].run_id)?)),
-        _ => bail!(
-            "{} runs are publishing ({}); choose one with --run-id",
-            runs.len(),
-            runs.iter()
+        1 => Ok(Some(
+            RunId::new(&runs[0].run_id).map_err(|e| LiveError::Name(e.to_string()))?,
+        )),
+        count => Err(LiveError::SeveralRuns {
+            count,
+            runs: runs
+                .iter()
                 .map(|r| r.run_id.as_str())
                 .collect::<Vec<_>>()
-                .join(", ")
-        ),
+                .join(", "),
+        }),
     }
 }
 
 impl LiveSource {
     /// Waits for the run and connects. Fails on a schema mismatch (the error
     /// is a [`SchemaMismatch`]), on timeout, or on Ctrl-C while waiting.
-    pub fn connect(opts: LiveOptions) -> anyhow::Result<Self> {
+    pub fn connect(opts: LiveOptions) -> Result<Self, LiveError> {
         let cfg = service::config();
         let t0 = Instant::now();
         let mut announced = false;
-        let timed_out = |what: &str| -> anyhow::Result<()> {
+        let timed_out = |what: &str| -> Result<(), LiveError> {
             if let Some(w) = opts.wait {
                 if t0.elapsed() >= w {
-                    bail!("no {what} after waiting {:.1} s", w.as_secs_f64());
+                    return Err(LiveError::TimedOut {
+                        what: what.to_string(),
+                        seconds: w.as_secs_f64(),
+                    });
                 }
             }
             if termination_requested() {
-                bail!("interrupted while waiting for {what}");
+                return Err(LiveError::Interrupted {
+                    what: what.to_string(),
+                });
             }
             Ok(())
         };
@@ -140,7 +226,7 @@ impl LiveSource {
         let node = NodeBuilder::new()
             .config(&cfg)
             .create::<ipc::Service>()
-            .context("creating the iceoryx2 node")?;
+            .map_err(|e| LiveError::Node(e.to_string()))?;
         let run = loop {
             if let Some(r) = pick_run(&opts, &cfg)? {
                 break r;
@@ -152,14 +238,20 @@ impl LiveSource {
             timed_out("run publishing")?;
             std::thread::sleep(Duration::from_millis(100));
         };
-        let frames_name = ServiceName::new(&run.frames_service())?;
-        let thermo_name = ServiceName::new(&run.thermo_service())?;
+        let name = |n: String| ServiceName::new(&n).map_err(|e| LiveError::Name(e.to_string()));
+        let frames_name = name(run.frames_service())?;
+        let thermo_name = name(run.thermo_service())?;
+        let transport = |what: &'static str, detail: String| LiveError::Transport {
+            run: run.to_string(),
+            what,
+            detail,
+        };
         let info = loop {
             let d = ipc::Service::details(&frames_name, &cfg, MessagingPattern::PublishSubscribe)
-                .map_err(|e| anyhow!("run {run}: reading service details: {e:?}"))?;
+                .map_err(|e| transport("reading service details", format!("{e:?}")))?;
             if let Some(d) = d {
                 let info = FrameServiceInfo::from_attributes(d.static_details.attributes())
-                    .map_err(|e| anyhow!("run {run}: frame service: {e}"))?;
+                    .map_err(|e| transport("frame service", e.to_string()))?;
                 if info.schema_version != opts.schema_version {
                     return Err(SchemaMismatch {
                         run: run.to_string(),
@@ -195,12 +287,12 @@ impl LiveSource {
                 (Ok(f), Ok(t), Ok(e)) => break (f, t, e),
                 (f, t, e) => {
                     if t_open.elapsed() > Duration::from_secs(5) {
-                        bail!(
-                            "run {run}: opening its services failed: frames {:?}, thermo {:?}, events {:?}",
-                            f.err(),
-                            t.err(),
-                            e.err()
-                        );
+                        return Err(LiveError::Open {
+                            run: run.to_string(),
+                            frames: opt_err(f.err()),
+                            thermo: opt_err(t.err()),
+                            events: opt_err(e.err()),
+                        });
                     }
                     std::thread::sleep(Duration::from_millis(20));
                 }
@@ -211,15 +303,20 @@ impl LiveSource {
             .subscriber_builder()
             .buffer_size(opts.buffer.clamp(1, max_buf.max(1)))
             .create()
-            .map_err(|e| anyhow!("run {run}: creating the frame subscriber: {e:?} (too many subscribers? the simulator's --max-subscribers)"))?;
+            .map_err(|e| {
+                transport(
+                    "creating the frame subscriber",
+                    format!("{e:?} (too many subscribers? the simulator's --max-subscribers)"),
+                )
+            })?;
         let thermo_sub = thermo
             .subscriber_builder()
             .create()
-            .map_err(|e| anyhow!("run {run}: creating the thermo subscriber: {e:?}"))?;
+            .map_err(|e| transport("creating the thermo subscriber", format!("{e:?}")))?;
         let listener = events
             .listener_builder()
             .create()
-            .map_err(|e| anyhow!("run {run}: creating the event listener: {e:?}"))?;
+            .map_err(|e| transport("creating the event listener", format!("{e:?}")))?;
         Ok(LiveSource {
             frames_sub,
             thermo_sub,
@@ -253,7 +350,12 @@ impl LiveSource {
 }
 
 impl FrameSource for LiveSource {
-    fn run(&mut self, consumer: &mut dyn Consumer) -> anyhow::Result<(End, SourceStats)> {
+    type Error = LiveError;
+
+    fn run<C: Consumer + ?Sized>(
+        &mut self,
+        consumer: &mut C,
+    ) -> Result<(End, SourceStats), StreamError<LiveError, C::Error>> {
         let info = RunInfo {
             run_id: self.run.to_string(),
             dim: self.info.dim,
@@ -264,11 +366,18 @@ impl FrameSource for LiveSource {
         let mut stats = SourceStats::default();
         let mut last_index: Option<u64> = None;
         let mut last_step: Option<u64> = None;
-        let mut failure: Option<anyhow::Error> = None;
+        let mut failure: Option<StreamError<LiveError, C::Error>> = None;
+        let transport = |what: &'static str, detail: String| {
+            StreamError::Source(LiveError::Transport {
+                run: self.run.to_string(),
+                what,
+                detail,
+            })
+        };
         let mut last_data = Instant::now();
         if let Err(e) = consumer.begin(&info) {
             let _ = consumer.finish(&End::Stopped, &stats);
-            return Err(e);
+            return Err(StreamError::Consumer(e));
         }
         let end = 'outer: loop {
             // Thermo records first: they are small and cumulative.
@@ -281,14 +390,14 @@ impl FrameSource for LiveSource {
                             Ok(Flow::Continue) => {}
                             Ok(Flow::Stop) => break 'outer End::Stopped,
                             Err(e) => {
-                                failure = Some(e);
+                                failure = Some(StreamError::Consumer(e));
                                 break 'outer End::Stopped;
                             }
                         }
                     }
                     Ok(None) => break,
                     Err(e) => {
-                        failure = Some(anyhow!("run {}: receiving thermo: {e:?}", self.run));
+                        failure = Some(transport("receiving thermo", format!("{e:?}")));
                         break 'outer End::Stopped;
                     }
                 }
@@ -298,21 +407,21 @@ impl FrameSource for LiveSource {
                     Ok(Some(s)) => s,
                     Ok(None) => break,
                     Err(e) => {
-                        failure = Some(anyhow!("run {}: receiving a frame: {e:?}", self.run));
+                        failure = Some(transport("receiving a frame", format!("{e:?}")));
                         break 'outer End::Stopped;
                     }
                 };
                 last_data = Instant::now();
                 let h = *sample.user_header();
                 if h.schema_version != self.opts.schema_version {
-                    failure = Some(
+                    failure = Some(StreamError::Source(
                         SchemaMismatch {
                             run: self.run.to_string(),
                             ours: self.opts.schema_version,
                             theirs: h.schema_version,
                         }
                         .into(),
-                    );
+                    ));
                     break 'outer End::Stopped;
                 }
                 if let Some(l) = last_index {
@@ -326,7 +435,7 @@ impl FrameSource for LiveSource {
                     while let Ok(Some(s)) = self.thermo_sub.receive() {
                         stats.thermo += 1;
                         if let Err(e) = consumer.thermo(s.payload()) {
-                            failure = Some(e);
+                            failure = Some(StreamError::Consumer(e));
                             break;
                         }
                     }
@@ -341,7 +450,10 @@ impl FrameSource for LiveSource {
                 let (grains, contacts) = match split_payload(&h, sample.payload()) {
                     Ok(x) => x,
                     Err(e) => {
-                        failure = Some(anyhow!("run {}: {e}", self.run));
+                        failure = Some(StreamError::Source(LiveError::Payload {
+                            run: self.run.to_string(),
+                            detail: e.to_string(),
+                        }));
                         break 'outer End::Stopped;
                     }
                 };
@@ -357,7 +469,7 @@ impl FrameSource for LiveSource {
                     Ok(Flow::Continue) => {}
                     Ok(Flow::Stop) => break 'outer End::Stopped,
                     Err(e) => {
-                        failure = Some(e);
+                        failure = Some(StreamError::Consumer(e));
                         break 'outer End::Stopped;
                     }
                 }
@@ -382,7 +494,7 @@ impl FrameSource for LiveSource {
         if let Some(e) = failure {
             return Err(e);
         }
-        fin?;
+        fin.map_err(StreamError::Consumer)?;
         Ok((end, stats))
     }
 }

@@ -11,6 +11,10 @@
 //! Stop behaviour: a consumer returning `Ok(Flow::Stop)` ends the stream
 //! cleanly (the source still calls `finish`); a consumer error ends it too
 //! and is returned by the source after `finish`.
+//!
+//! Errors: a consumer names its own error type ([`Consumer::Error`], as
+//! ripgrep's `Sink::Error`), a source its own ([`FrameSource::Error`]);
+//! [`FrameSource::run`] returns either, as a [`StreamError`].
 
 pub mod live;
 
@@ -95,20 +99,98 @@ pub struct SourceStats {
 
 /// Receives a stream of frames.
 pub trait Consumer {
+    /// What the consumer's calls fail with.
+    type Error;
     /// Once, before any frame.
-    fn begin(&mut self, info: &RunInfo) -> anyhow::Result<()>;
+    fn begin(&mut self, info: &RunInfo) -> Result<(), Self::Error>;
     /// Every frame, in frame-index order (gaps possible in lossy mode).
-    fn frame(&mut self, frame: &Frame<'_>) -> anyhow::Result<Flow>;
+    fn frame(&mut self, frame: &Frame<'_>) -> Result<Flow, Self::Error>;
     /// Every thermo record.
-    fn thermo(&mut self, _t: &ThermoRecord) -> anyhow::Result<Flow> {
+    fn thermo(&mut self, _t: &ThermoRecord) -> Result<Flow, Self::Error> {
         Ok(Flow::Continue)
     }
     /// Once, at the end, whatever ended the stream.
-    fn finish(&mut self, end: &End, stats: &SourceStats) -> anyhow::Result<()>;
+    fn finish(&mut self, end: &End, stats: &SourceStats) -> Result<(), Self::Error>;
 }
 
 /// Something that pushes frames into a consumer.
 pub trait FrameSource {
+    /// What the source itself fails with (transport, file).
+    type Error;
     /// Runs the stream to its end. Returns how it ended and the counters.
-    fn run(&mut self, consumer: &mut dyn Consumer) -> anyhow::Result<(End, SourceStats)>;
+    /// When both the source and the consumer failed, the consumer's error
+    /// is returned (it ended the stream).
+    fn run<C: Consumer + ?Sized>(
+        &mut self,
+        consumer: &mut C,
+    ) -> Result<(End, SourceStats), StreamError<Self::Error, C::Error>>;
+}
+
+/// Why a stream failed: the source (`S`) or the consumer (`C`).
+#[derive(Debug)]
+pub enum StreamError<S, C> {
+    /// The source failed.
+    Source(S),
+    /// The consumer failed.
+    Consumer(C),
+}
+
+impl<S, C> StreamError<S, C> {
+    /// Either error as one type (`anyhow::Error` at the binary's edge).
+    pub fn into_error<E>(self) -> E
+    where
+        S: Into<E>,
+        C: Into<E>,
+    {
+        match self {
+            StreamError::Source(s) => s.into(),
+            StreamError::Consumer(c) => c.into(),
+        }
+    }
+}
+
+impl<S: std::fmt::Display, C: std::fmt::Display> std::fmt::Display for StreamError<S, C> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            StreamError::Source(s) => s.fmt(f),
+            StreamError::Consumer(c) => c.fmt(f),
+        }
+    }
+}
+
+impl<S, C> std::error::Error for StreamError<S, C>
+where
+    S: std::error::Error,
+    C: std::error::Error,
+{
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            StreamError::Source(s) => s.source(),
+            StreamError::Consumer(c) => c.source(),
+        }
+    }
+}
+
+impl std::fmt::Display for End {
+    /// In words: "end-of-run marker at step 200000 (completed)".
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            End::Marker { step, reason } => {
+                write!(f, "end-of-run marker at step {step} ({reason})")
+            }
+            End::PublisherLost { last_step: Some(s) } => write!(
+                f,
+                "publisher lost without an end-of-run marker after step {s}"
+            ),
+            End::PublisherLost { last_step: None } => {
+                write!(
+                    f,
+                    "publisher lost without an end-of-run marker before any frame"
+                )
+            }
+            End::Stopped => write!(f, "stopped"),
+            End::EndOfFile { complete: true } => write!(f, "end of the recording"),
+            End::EndOfFile { complete: false } => write!(f, "end of a truncated recording"),
+        }
+    }
 }

@@ -16,167 +16,488 @@
 //! have one error per component (`u_se`, `sigma_se`, …). An
 //! undefined value is `null` with `f_reason`. No NaN is ever written. Keys are sorted (serde_json's map), numbers are shortest
 //! round-trip decimals, so the same report gives the same bytes.
+//!
+//! The file is typed: [`BinEntry`] per bin and [`Summary`], serialised
+//! through a [`serde_json::Value`], whose map sorts the keys (also those of
+//! the nested `convergence` and `fits`), whatever the order of the fields.
 
-use crate::analysis::{BinErrors, Estimate, Report};
-use crate::cg::{BinProfile, Value};
-use serde_json::{json, Map, Value as Json};
+use crate::analysis::{BinErrors, Convergence, Fluctuation, Report};
+use crate::cg::BinProfile;
+use crate::fit::exponent::CoefficientReport;
+use serde::Serialize;
+use serde_json::Value as Json;
 
-fn num(x: f64) -> Json {
-    if x.is_finite() {
-        json!(x)
-    } else {
-        Json::Null
+/// A number of profiles.json: `null` for none, and for NaN or infinity.
+type Num = Option<f64>;
+
+fn num(x: f64) -> Num {
+    x.is_finite().then_some(x)
+}
+
+fn opt(x: Option<f64>) -> Num {
+    x.and_then(num)
+}
+
+/// One bin of profiles.json.
+#[derive(Serialize)]
+struct BinEntry {
+    /// `y`, the bin centre.
+    y: Num,
+    /// Whether the bin lies inside the gap.
+    inside_gap: bool,
+    /// Whether the bin is in the bulk.
+    bulk: bool,
+    /// `⟨u⟩`.
+    u: [Num; 3],
+    /// Why `u` is undefined.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    u_reason: Option<&'static str>,
+    /// Errors of `u`.
+    u_se: [Num; 3],
+    /// `σ`, row-major.
+    sigma: [Num; 9],
+    /// Errors of `σ`.
+    sigma_se: [Num; 9],
+    /// `σ^con`, row-major.
+    sigma_con: [Num; 9],
+    /// Errors of `σ^con`.
+    sigma_con_se: [Num; 9],
+    /// `σ^kin`, row-major.
+    sigma_kin: [Num; 9],
+    /// Errors of `σ^kin`.
+    sigma_kin_se: [Num; 9],
+    /// `phi`.
+    phi: Num,
+    /// Error of `phi`.
+    phi_se: Num,
+    /// `T`.
+    #[serde(rename = "T")]
+    temperature: Num,
+    /// Why `T` is undefined.
+    #[serde(rename = "T_reason", skip_serializing_if = "Option::is_none")]
+    temperature_reason: Option<&'static str>,
+    /// Error of `T`.
+    #[serde(rename = "T_se")]
+    temperature_se: Num,
+    /// `p`.
+    p: Num,
+    /// Error of `p`.
+    p_se: Num,
+    /// `q_y`.
+    q_y: Num,
+    /// Error of `q_y`.
+    q_y_se: Num,
+    /// `q_y_contact`.
+    q_y_contact: Num,
+    /// Error of `q_y_contact`.
+    q_y_contact_se: Num,
+    /// `q_y_kinetic`.
+    q_y_kinetic: Num,
+    /// Error of `q_y_kinetic`.
+    q_y_kinetic_se: Num,
+    /// `chi`.
+    chi: Num,
+    /// Error of `chi`.
+    chi_se: Num,
+    /// `rho`.
+    rho: Num,
+    /// Why `rho` is undefined.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    rho_reason: Option<&'static str>,
+    /// Error of `rho`.
+    rho_se: Num,
+    /// `shear_rate`.
+    shear_rate: Num,
+    /// Why `shear_rate` is undefined.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    shear_rate_reason: Option<&'static str>,
+    /// Error of `shear_rate`.
+    shear_rate_se: Num,
+    /// `dT_dy`.
+    #[serde(rename = "dT_dy")]
+    dt_dy: Num,
+    /// Why `dT_dy` is undefined.
+    #[serde(rename = "dT_dy_reason", skip_serializing_if = "Option::is_none")]
+    dt_dy_reason: Option<&'static str>,
+    /// Error of `dT_dy`.
+    #[serde(rename = "dT_dy_se")]
+    dt_dy_se: Num,
+    /// `production`.
+    production: Num,
+    /// Why `production` is undefined.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    production_reason: Option<&'static str>,
+    /// Error of `production`.
+    production_se: Num,
+    /// `diffusion`.
+    diffusion: Num,
+    /// Why `diffusion` is undefined.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    diffusion_reason: Option<&'static str>,
+    /// Error of `diffusion`.
+    diffusion_se: Num,
+    /// `residual`.
+    residual: Num,
+    /// Why `residual` is undefined.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    residual_reason: Option<&'static str>,
+    /// Error of `residual`.
+    residual_se: Num,
+    /// `alpha`.
+    alpha: Num,
+    /// Why `alpha` is undefined.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    alpha_reason: Option<&'static str>,
+    /// Error of `alpha`.
+    alpha_se: Num,
+    /// `kappa`.
+    kappa: Num,
+    /// Why `kappa` is undefined.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    kappa_reason: Option<&'static str>,
+    /// Error of `kappa`.
+    kappa_se: Num,
+    /// `mu`.
+    mu: Num,
+    /// Why `mu` is undefined.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    mu_reason: Option<&'static str>,
+    /// Error of `mu`.
+    mu_se: Num,
+    /// `I`.
+    #[serde(rename = "I")]
+    inertial: Num,
+    /// Why `I` is undefined.
+    #[serde(rename = "I_reason", skip_serializing_if = "Option::is_none")]
+    inertial_reason: Option<&'static str>,
+    /// Error of `I`.
+    #[serde(rename = "I_se")]
+    inertial_se: Num,
+    /// `Theta`.
+    #[serde(rename = "Theta")]
+    theta: Num,
+    /// Why `Theta` is undefined.
+    #[serde(rename = "Theta_reason", skip_serializing_if = "Option::is_none")]
+    theta_reason: Option<&'static str>,
+    /// Error of `Theta`.
+    #[serde(rename = "Theta_se")]
+    theta_se: Num,
+    /// `gd_sqrtT`.
+    #[serde(rename = "gd_sqrtT")]
+    gd_sqrt_t: Num,
+    /// Why `gd_sqrtT` is undefined.
+    #[serde(rename = "gd_sqrtT_reason", skip_serializing_if = "Option::is_none")]
+    gd_sqrt_t_reason: Option<&'static str>,
+    /// Error of `gd_sqrtT`.
+    #[serde(rename = "gd_sqrtT_se")]
+    gd_sqrt_t_se: Num,
+    /// `X`.
+    #[serde(rename = "X")]
+    x: Num,
+    /// Why `X` is undefined.
+    #[serde(rename = "X_reason", skip_serializing_if = "Option::is_none")]
+    x_reason: Option<&'static str>,
+    /// Error of `X`.
+    #[serde(rename = "X_se")]
+    x_se: Num,
+    /// `K`.
+    #[serde(rename = "K")]
+    k: Num,
+    /// Why `K` is undefined.
+    #[serde(rename = "K_reason", skip_serializing_if = "Option::is_none")]
+    k_reason: Option<&'static str>,
+    /// Error of `K`.
+    #[serde(rename = "K_se")]
+    k_se: Num,
+    /// `grad_T_ratio`.
+    #[serde(rename = "grad_T_ratio")]
+    grad_t_ratio: Num,
+    /// Why `grad_T_ratio` is undefined.
+    #[serde(rename = "grad_T_ratio_reason", skip_serializing_if = "Option::is_none")]
+    grad_t_ratio_reason: Option<&'static str>,
+    /// Error of `grad_T_ratio`.
+    #[serde(rename = "grad_T_ratio_se")]
+    grad_t_ratio_se: Num,
+}
+
+/// The entry of bin `b` with its errors `e` (already none where a value
+/// is undefined: [`BinErrors::only_where_defined`]).
+fn bin_entry(b: &BinProfile, e: &BinErrors) -> BinEntry {
+    BinEntry {
+        y: num(b.y),
+        inside_gap: b.inside_gap,
+        bulk: b.bulk,
+        u: b.velocity.map(|v| opt(v.get())),
+        u_reason: b.velocity[0].reason(),
+        u_se: e.velocity.map(opt),
+        sigma: b.stress.map(num),
+        sigma_se: e.stress.map(opt),
+        sigma_con: b.contact_stress.map(num),
+        sigma_con_se: e.contact_stress.map(opt),
+        sigma_kin: b.kinetic_stress.map(num),
+        sigma_kin_se: e.kinetic_stress.map(opt),
+        phi: num(b.packing_fraction),
+        phi_se: opt(e.packing_fraction),
+        temperature: opt(b.granular_temperature.get()),
+        temperature_reason: b.granular_temperature.reason(),
+        temperature_se: opt(e.granular_temperature),
+        p: num(b.pressure),
+        p_se: opt(e.pressure),
+        q_y: num(b.energy_flux),
+        q_y_se: opt(e.energy_flux),
+        q_y_contact: num(b.energy_flux_contact),
+        q_y_contact_se: opt(e.energy_flux_contact),
+        q_y_kinetic: num(b.energy_flux_kinetic),
+        q_y_kinetic_se: opt(e.energy_flux_kinetic),
+        chi: num(b.dissipation),
+        chi_se: opt(e.dissipation),
+        rho: opt(b.grain_density.get()),
+        rho_reason: b.grain_density.reason(),
+        rho_se: opt(e.grain_density),
+        shear_rate: opt(b.shear_rate.get()),
+        shear_rate_reason: b.shear_rate.reason(),
+        shear_rate_se: opt(e.shear_rate),
+        dt_dy: opt(b.temperature_derivative.get()),
+        dt_dy_reason: b.temperature_derivative.reason(),
+        dt_dy_se: opt(e.temperature_derivative),
+        production: opt(b.production.get()),
+        production_reason: b.production.reason(),
+        production_se: opt(e.production),
+        diffusion: opt(b.diffusion.get()),
+        diffusion_reason: b.diffusion.reason(),
+        diffusion_se: opt(e.diffusion),
+        residual: opt(b.residual.get()),
+        residual_reason: b.residual.reason(),
+        residual_se: opt(e.residual),
+        alpha: opt(b.relative_diffusion.get()),
+        alpha_reason: b.relative_diffusion.reason(),
+        alpha_se: opt(e.relative_diffusion),
+        kappa: opt(b.conductivity.get()),
+        kappa_reason: b.conductivity.reason(),
+        kappa_se: opt(e.conductivity),
+        mu: opt(b.friction.get()),
+        mu_reason: b.friction.reason(),
+        mu_se: opt(e.friction),
+        inertial: opt(b.inertial_number.get()),
+        inertial_reason: b.inertial_number.reason(),
+        inertial_se: opt(e.inertial_number),
+        theta: opt(b.scaled_temperature.get()),
+        theta_reason: b.scaled_temperature.reason(),
+        theta_se: opt(e.scaled_temperature),
+        gd_sqrt_t: opt(b.fluidity_scaled.get()),
+        gd_sqrt_t_reason: b.fluidity_scaled.reason(),
+        gd_sqrt_t_se: opt(e.fluidity_scaled),
+        x: opt(b.dissipation_scaled.get()),
+        x_reason: b.dissipation_scaled.reason(),
+        x_se: opt(e.dissipation_scaled),
+        k: opt(b.conductivity_scaled.get()),
+        k_reason: b.conductivity_scaled.reason(),
+        k_se: opt(e.conductivity_scaled),
+        grad_t_ratio: opt(b.temperature_gradient_ratio.get()),
+        grad_t_ratio_reason: b.temperature_gradient_ratio.reason(),
+        grad_t_ratio_se: opt(e.temperature_gradient_ratio),
     }
 }
 
-fn opt(x: Option<f64>) -> Json {
-    x.map_or(Json::Null, num)
+/// The summary of profiles.json.
+#[derive(Serialize)]
+struct Summary<'a> {
+    /// Run id.
+    run_id: &'a str,
+    /// Dimension.
+    dim: u32,
+    /// Fluctuation definition.
+    fluctuation: Fluctuation,
+    /// `d̄`.
+    mean_diameter: Num,
+    /// Bin spacing.
+    bin_spacing: Num,
+    /// Plane size `A`.
+    plane_size: Num,
+    /// Homogeneous shear.
+    homogeneous: bool,
+    /// Frames received.
+    frames_received: u64,
+    /// Frames used.
+    frames_used: u64,
+    /// Frames missed.
+    frames_missed: u64,
+    /// Frames transient.
+    frames_transient: u64,
+    /// Frames unusable.
+    frames_unusable: u64,
+    /// Step of the first accepted frame.
+    steady_from_step: Option<u64>,
+    /// Servo mismatch.
+    servo_mismatch: Num,
+    /// `Ė` of the ensemble profiles.
+    imbalance_ensemble: Num,
+    /// Bulk value `phi_bulk`.
+    phi_bulk: Num,
+    /// Its standard error.
+    phi_bulk_se: Num,
+    /// Its integrated autocorrelation time.
+    phi_bulk_tau_int: Num,
+    /// Its effective number of frames.
+    phi_bulk_n_eff: Num,
+    /// Bulk value `mu_bulk`.
+    mu_bulk: Num,
+    /// Its standard error.
+    mu_bulk_se: Num,
+    /// Its integrated autocorrelation time.
+    mu_bulk_tau_int: Num,
+    /// Its effective number of frames.
+    mu_bulk_n_eff: Num,
+    /// Bulk value `I_bulk`.
+    #[serde(rename = "I_bulk")]
+    i_bulk: Num,
+    /// Its standard error.
+    #[serde(rename = "I_bulk_se")]
+    i_bulk_se: Num,
+    /// Its integrated autocorrelation time.
+    #[serde(rename = "I_bulk_tau_int")]
+    i_bulk_tau_int: Num,
+    /// Its effective number of frames.
+    #[serde(rename = "I_bulk_n_eff")]
+    i_bulk_n_eff: Num,
+    /// Bulk value `Theta_bulk`.
+    #[serde(rename = "Theta_bulk")]
+    theta_bulk: Num,
+    /// Its standard error.
+    #[serde(rename = "Theta_bulk_se")]
+    theta_bulk_se: Num,
+    /// Its integrated autocorrelation time.
+    #[serde(rename = "Theta_bulk_tau_int")]
+    theta_bulk_tau_int: Num,
+    /// Its effective number of frames.
+    #[serde(rename = "Theta_bulk_n_eff")]
+    theta_bulk_n_eff: Num,
+    /// Bulk value `T_bulk`.
+    #[serde(rename = "T_bulk")]
+    t_bulk: Num,
+    /// Its standard error.
+    #[serde(rename = "T_bulk_se")]
+    t_bulk_se: Num,
+    /// Its integrated autocorrelation time.
+    #[serde(rename = "T_bulk_tau_int")]
+    t_bulk_tau_int: Num,
+    /// Its effective number of frames.
+    #[serde(rename = "T_bulk_n_eff")]
+    t_bulk_n_eff: Num,
+    /// Bulk value `residual_bulk`.
+    residual_bulk: Num,
+    /// Its standard error.
+    residual_bulk_se: Num,
+    /// Its integrated autocorrelation time.
+    residual_bulk_tau_int: Num,
+    /// Its effective number of frames.
+    residual_bulk_n_eff: Num,
+    /// Bulk `χ`.
+    chi_bulk: Num,
+    /// Bulk `p`.
+    p_bulk: Num,
+    /// rms of `|R|/χ` in the bulk.
+    residual_rms_bulk: Num,
+    /// max of `|R|/χ` in the bulk.
+    residual_max_bulk: Num,
+    /// `A ∫χ dy`.
+    dissipation_total: Num,
+    /// `σ_xy` at the bottom plate.
+    plate_stress_xy: Num,
+    /// `σ_yy` at the top plate.
+    plate_stress_yy: Num,
+    /// The convergence flag.
+    converged: bool,
+    /// The convergence figures.
+    convergence: &'a Convergence,
+    /// The coefficient fits.
+    fits: Option<&'a CoefficientReport>,
+    /// The exponent r.
+    r: Num,
+    /// Its error.
+    r_error: Num,
 }
 
-fn put(m: &mut Map<String, Json>, key: &str, v: Value, se: Option<f64>) {
-    match v {
-        Value::Defined(x) => {
-            m.insert(key.into(), num(x));
-        }
-        Value::Undefined(reason) => {
-            m.insert(key.into(), Json::Null);
-            m.insert(format!("{key}_reason"), json!(reason));
-        }
+/// The summary of report `r`.
+fn summary(r: &Report) -> Summary<'_> {
+    let c = r.coefficients.as_ref();
+    Summary {
+        run_id: &r.run_id,
+        dim: r.dim,
+        fluctuation: r.fluctuation,
+        mean_diameter: opt(r.mean_diameter),
+        bin_spacing: opt(r.bin_spacing),
+        plane_size: opt(r.plane_size),
+        homogeneous: r.homogeneous,
+        frames_received: r.frames.received,
+        frames_used: r.frames.used,
+        frames_missed: r.frames.missed,
+        frames_transient: r.frames.transient,
+        frames_unusable: r.frames.unusable,
+        steady_from_step: r.steady.steady_from_step,
+        servo_mismatch: opt(r.steady.servo_mismatch),
+        imbalance_ensemble: opt(r.steady.imbalance_ensemble),
+        phi_bulk: opt(r.bulk.packing_fraction.value),
+        phi_bulk_se: opt(r.bulk.packing_fraction.se),
+        phi_bulk_tau_int: opt(r.bulk.packing_fraction.tau_int),
+        phi_bulk_n_eff: opt(r.bulk.packing_fraction.n_eff),
+        mu_bulk: opt(r.bulk.friction.value),
+        mu_bulk_se: opt(r.bulk.friction.se),
+        mu_bulk_tau_int: opt(r.bulk.friction.tau_int),
+        mu_bulk_n_eff: opt(r.bulk.friction.n_eff),
+        i_bulk: opt(r.bulk.inertial_number.value),
+        i_bulk_se: opt(r.bulk.inertial_number.se),
+        i_bulk_tau_int: opt(r.bulk.inertial_number.tau_int),
+        i_bulk_n_eff: opt(r.bulk.inertial_number.n_eff),
+        theta_bulk: opt(r.bulk.scaled_temperature.value),
+        theta_bulk_se: opt(r.bulk.scaled_temperature.se),
+        theta_bulk_tau_int: opt(r.bulk.scaled_temperature.tau_int),
+        theta_bulk_n_eff: opt(r.bulk.scaled_temperature.n_eff),
+        t_bulk: opt(r.bulk.granular_temperature.value),
+        t_bulk_se: opt(r.bulk.granular_temperature.se),
+        t_bulk_tau_int: opt(r.bulk.granular_temperature.tau_int),
+        t_bulk_n_eff: opt(r.bulk.granular_temperature.n_eff),
+        residual_bulk: opt(r.bulk.residual.value),
+        residual_bulk_se: opt(r.bulk.residual.se),
+        residual_bulk_tau_int: opt(r.bulk.residual.tau_int),
+        residual_bulk_n_eff: opt(r.bulk.residual.n_eff),
+        chi_bulk: opt(r.bulk.dissipation),
+        p_bulk: opt(r.bulk.pressure),
+        residual_rms_bulk: opt(r.bulk.residual_ratio_rms),
+        residual_max_bulk: opt(r.bulk.residual_ratio_max),
+        dissipation_total: opt(r.dissipation_total),
+        plate_stress_xy: opt(r.plate_stress_xy),
+        plate_stress_yy: opt(r.plate_stress_yy),
+        converged: r.convergence.converged,
+        convergence: &r.convergence,
+        fits: r.coefficients.as_ref(),
+        r: opt(c.and_then(|c| c.r)),
+        r_error: opt(c.and_then(|c| c.r_error)),
     }
-    // `se` is already none where `v` is undefined
-    // (`BinErrors::only_where_defined`).
-    m.insert(format!("{key}_se"), opt(se));
 }
 
-fn bin_json(b: &BinProfile, e: &BinErrors) -> Json {
-    let mut m = Map::new();
-    m.insert("y".into(), num(b.y));
-    m.insert("inside_gap".into(), json!(b.inside_gap));
-    m.insert("bulk".into(), json!(b.bulk));
-    let d = Value::Defined;
-    put(&mut m, "phi", d(b.packing_fraction), e.packing_fraction);
-    m.insert(
-        "u".into(),
-        Json::Array(b.velocity.iter().map(|v| opt(v.get())).collect()),
-    );
-    if let Some(r) = b.velocity[0].reason() {
-        m.insert("u_reason".into(), json!(r));
-    }
-    m.insert(
-        "u_se".into(),
-        Json::Array(e.velocity.iter().map(|&x| opt(x)).collect()),
-    );
-    put(&mut m, "T", b.granular_temperature, e.granular_temperature);
-    put(&mut m, "p", d(b.pressure), e.pressure);
-    let arr = |a: &[f64; 9]| Json::Array(a.iter().map(|&x| num(x)).collect());
-    m.insert("sigma".into(), arr(&b.stress));
-    m.insert("sigma_con".into(), arr(&b.contact_stress));
-    m.insert("sigma_kin".into(), arr(&b.kinetic_stress));
-    let arr_se = |a: &[Option<f64>; 9]| Json::Array(a.iter().map(|&x| opt(x)).collect());
-    m.insert("sigma_se".into(), arr_se(&e.stress));
-    m.insert("sigma_con_se".into(), arr_se(&e.contact_stress));
-    m.insert("sigma_kin_se".into(), arr_se(&e.kinetic_stress));
-    put(&mut m, "q_y", d(b.energy_flux), e.energy_flux);
-    put(
-        &mut m,
-        "q_y_contact",
-        d(b.energy_flux_contact),
-        e.energy_flux_contact,
-    );
-    put(
-        &mut m,
-        "q_y_kinetic",
-        d(b.energy_flux_kinetic),
-        e.energy_flux_kinetic,
-    );
-    put(&mut m, "chi", d(b.dissipation), e.dissipation);
-    put(&mut m, "rho", b.grain_density, e.grain_density);
-    put(&mut m, "shear_rate", b.shear_rate, e.shear_rate);
-    put(
-        &mut m,
-        "dT_dy",
-        b.temperature_derivative,
-        e.temperature_derivative,
-    );
-    put(&mut m, "production", b.production, e.production);
-    put(&mut m, "diffusion", b.diffusion, e.diffusion);
-    put(&mut m, "residual", b.residual, e.residual);
-    put(&mut m, "alpha", b.relative_diffusion, e.relative_diffusion);
-    put(&mut m, "kappa", b.conductivity, e.conductivity);
-    put(&mut m, "mu", b.friction, e.friction);
-    put(&mut m, "I", b.inertial_number, e.inertial_number);
-    put(&mut m, "Theta", b.scaled_temperature, e.scaled_temperature);
-    put(&mut m, "gd_sqrtT", b.fluidity_scaled, e.fluidity_scaled);
-    put(&mut m, "X", b.dissipation_scaled, e.dissipation_scaled);
-    put(&mut m, "K", b.conductivity_scaled, e.conductivity_scaled);
-    put(
-        &mut m,
-        "grad_T_ratio",
-        b.temperature_gradient_ratio,
-        e.temperature_gradient_ratio,
-    );
-    Json::Object(m)
-}
-
-fn est(m: &mut Map<String, Json>, key: &str, e: &Estimate) {
-    m.insert(key.into(), opt(e.value));
-    m.insert(format!("{key}_se"), opt(e.se));
-    m.insert(format!("{key}_tau_int"), opt(e.tau_int));
-    m.insert(format!("{key}_n_eff"), opt(e.n_eff));
+/// The whole file.
+#[derive(Serialize)]
+struct Profiles<'a> {
+    /// The bins, bottom to top.
+    bins: Vec<BinEntry>,
+    /// The run's figures.
+    summary: Summary<'a>,
 }
 
 /// profiles.json of a report.
 pub fn profiles_json(r: &Report) -> Json {
     let default_errors = BinErrors::default();
-    let bins: Vec<Json> = r
+    let bins = r
         .profiles
         .iter()
         .enumerate()
-        .map(|(k, b)| bin_json(b, r.profile_errors.get(k).unwrap_or(&default_errors)))
+        .map(|(k, b)| bin_entry(b, r.profile_errors.get(k).unwrap_or(&default_errors)))
         .collect();
-    let mut s = Map::new();
-    s.insert("run_id".into(), json!(r.run_id));
-    s.insert("dim".into(), json!(r.dim));
-    s.insert("fluctuation".into(), json!(r.fluctuation));
-    s.insert("mean_diameter".into(), opt(r.mean_diameter));
-    s.insert("bin_spacing".into(), opt(r.bin_spacing));
-    s.insert("plane_size".into(), opt(r.plane_size));
-    s.insert("homogeneous".into(), json!(r.homogeneous));
-    s.insert("frames_received".into(), json!(r.frames.received));
-    s.insert("frames_used".into(), json!(r.frames.used));
-    s.insert("frames_missed".into(), json!(r.frames.missed));
-    s.insert("frames_transient".into(), json!(r.frames.transient));
-    s.insert("frames_unusable".into(), json!(r.frames.unusable));
-    s.insert("steady_from_step".into(), json!(r.steady.steady_from_step));
-    s.insert("servo_mismatch".into(), opt(r.steady.servo_mismatch));
-    s.insert(
-        "imbalance_ensemble".into(),
-        opt(r.steady.imbalance_ensemble),
-    );
-    est(&mut s, "phi_bulk", &r.bulk.packing_fraction);
-    est(&mut s, "mu_bulk", &r.bulk.friction);
-    est(&mut s, "I_bulk", &r.bulk.inertial_number);
-    est(&mut s, "Theta_bulk", &r.bulk.scaled_temperature);
-    est(&mut s, "T_bulk", &r.bulk.granular_temperature);
-    est(&mut s, "residual_bulk", &r.bulk.residual);
-    s.insert("chi_bulk".into(), opt(r.bulk.dissipation));
-    s.insert("p_bulk".into(), opt(r.bulk.pressure));
-    s.insert("residual_rms_bulk".into(), opt(r.bulk.residual_ratio_rms));
-    s.insert("residual_max_bulk".into(), opt(r.bulk.residual_ratio_max));
-    s.insert("dissipation_total".into(), opt(r.dissipation_total));
-    s.insert("plate_stress_xy".into(), opt(r.plate_stress_xy));
-    s.insert("plate_stress_yy".into(), opt(r.plate_stress_yy));
-    s.insert("converged".into(), json!(r.convergence.converged));
-    s.insert(
-        "convergence".into(),
-        serde_json::to_value(r.convergence).unwrap_or(Json::Null),
-    );
-    let fits = r.coefficients.as_ref().map_or(Json::Null, |c| {
-        serde_json::to_value(c).unwrap_or(Json::Null)
-    });
-    s.insert("fits".into(), fits);
-    let c = r.coefficients.as_ref();
-    s.insert("r".into(), opt(c.and_then(|c| c.r)));
-    s.insert("r_error".into(), opt(c.and_then(|c| c.r_error)));
-    json!({ "bins": bins, "summary": Json::Object(s) })
+    let profiles = Profiles {
+        bins,
+        summary: summary(r),
+    };
+    // Nothing here can fail to serialise (string keys, no custom code).
+    serde_json::to_value(profiles).unwrap_or(Json::Null)
 }

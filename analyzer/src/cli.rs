@@ -270,7 +270,7 @@ pub struct LiveReport {
     report_file: Option<std::io::BufWriter<std::fs::File>>,
     last_outputs: Option<Instant>,
     stop_when_converged: bool,
-    drawn_lines: usize,
+    redraw: report::dashboard::Redraw,
     t0: Instant,
     first_step: Option<u64>,
     /// The report built at the end of the run, and its profiles JSON when
@@ -377,7 +377,7 @@ impl LiveReport {
             },
             last_outputs: None,
             stop_when_converged: a.stop_when_converged,
-            drawn_lines: 0,
+            redraw: Default::default(),
             t0: Instant::now(),
             first_step: None,
             final_report: None,
@@ -415,12 +415,9 @@ impl LiveReport {
         }
         if self.tty {
             let text = format!("{}\n{rates}", report::dashboard::dashboard(r));
-            let mut err = std::io::stderr().lock();
-            if self.drawn_lines > 0 {
-                let _ = write!(err, "\x1b[{}F\x1b[J", self.drawn_lines);
-            }
-            let _ = writeln!(err, "{text}");
-            self.drawn_lines = text.lines().count();
+            let _ = self
+                .redraw
+                .draw_on_terminal(&mut std::io::stderr().lock(), &text);
         } else {
             eprintln!("{line}");
         }

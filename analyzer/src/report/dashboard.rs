@@ -2,9 +2,53 @@
 //! (frames/s, steps/s) are wall-clock figures the binary adds; a report holds
 //! only what the frames determine.
 
-use crate::analysis::{Estimate, Report};
-use crate::fit::exponent::FitStatus;
+use crate::analysis::{Estimate, Fluctuation, Report};
+use crate::fit::exponent::{CoefficientReport, FilterCounts, FitStatus};
 use std::fmt::Write;
+
+fn fluctuation_name(f: Fluctuation) -> &'static str {
+    match f {
+        Fluctuation::Ensemble => "ensemble",
+        Fluctuation::Frame => "frame",
+    }
+}
+
+/// "1 point with α outside [0, 1], 2 points with I ≤ 1e-6": the points the
+/// filters removed, in words (none: "no point").
+fn excluded_words(x: &FilterCounts) -> String {
+    let parts: Vec<String> = [
+        (x.non_finite, "with a value not finite"),
+        (x.alpha_out_of_range, "with α outside [0, 1]"),
+        (x.low_inertial_number, "with I ≤ 1e-6"),
+        (x.not_steady, "with |R|/χ ≥ 0.1"),
+    ]
+    .iter()
+    .filter(|(n, _)| *n > 0)
+    .map(|&(n, what)| format!("{n} point{} {what}", if n == 1 { "" } else { "s" }))
+    .collect();
+    if parts.is_empty() {
+        "no point".to_string()
+    } else {
+        parts.join(", ")
+    }
+}
+
+/// The fit status in words. When no point passed the filters, the fit's
+/// reason ends in its counters' debug form: say what was removed instead.
+fn status_words(c: &CoefficientReport) -> String {
+    match &c.status {
+        FitStatus::Ok => "ok".to_string(),
+        FitStatus::InsufficientData { .. } if c.n_points == 0 => {
+            let x = &c.excluded;
+            let total = x.non_finite + x.alpha_out_of_range + x.low_inertial_number + x.not_steady;
+            format!(
+                "INSUFFICIENT DATA (no point passes the filters; of {total}: {})",
+                excluded_words(x)
+            )
+        }
+        FitStatus::InsufficientData { reason } => format!("INSUFFICIENT DATA ({reason})"),
+    }
+}
 
 fn g(x: Option<f64>) -> String {
     match x {
@@ -45,10 +89,7 @@ fn coefficients(r: &Report) -> String {
         f.as_ref()
             .map_or("—".into(), |f| format!("{:.3}±{:.2}", f.m, f.m_error))
     };
-    let status = match &c.status {
-        FitStatus::Ok => "ok".to_string(),
-        FitStatus::InsufficientData { reason } => format!("INSUFFICIENT DATA ({reason})"),
-    };
+    let status = status_words(c);
     let r_text = match (c.r, c.r_error) {
         (Some(x), Some(e)) => format!("{x:.3}±{e:.3}"),
         (Some(x), None) => format!("{x:.3}"),
@@ -69,10 +110,10 @@ pub fn dashboard(r: &Report) -> String {
     let f = &r.frames;
     let _ = writeln!(
         s,
-        "run {}  {}D  fluctuations: {:?}  step {}",
+        "run {}  {}D  fluctuations: {}  step {}",
         if r.run_id.is_empty() { "?" } else { &r.run_id },
         r.dim,
-        r.fluctuation,
+        fluctuation_name(r.fluctuation),
         r.last_step.map_or("—".into(), |x| x.to_string())
     );
     let _ = writeln!(
@@ -188,4 +229,121 @@ pub fn log_line(r: &Report) -> String {
         r.convergence.stationary,
         r.convergence.converged
     )
+}
+
+/// Redraws the dashboard in place on a terminal: each refresh moves the
+/// cursor up over the rows the previous one took and clears them. Lines
+/// are wrapped at the terminal's width here, so that the rows counted are
+/// the rows drawn whatever the width (a line the terminal wrapped itself
+/// would take a row more than counted and leave a stale row behind), and
+/// cut to the terminal's height, which the cursor cannot move above.
+#[derive(Debug, Default)]
+pub struct Redraw {
+    /// Rows drawn by the last refresh.
+    rows: u16,
+}
+
+/// `line` in pieces of at most `width` characters (one empty piece for an
+/// empty line).
+fn wrap(line: &str, width: usize) -> Vec<String> {
+    let chars: Vec<char> = line.chars().collect();
+    if chars.is_empty() {
+        return vec![String::new()];
+    }
+    chars
+        .chunks(width.max(1))
+        .map(|c| c.iter().collect())
+        .collect()
+}
+
+impl Redraw {
+    /// Replaces the previous refresh's rows on `out` by `text`, for a
+    /// terminal of `width` columns and `height` rows.
+    pub fn draw(
+        &mut self,
+        out: &mut impl std::io::Write,
+        text: &str,
+        (width, height): (u16, u16),
+    ) -> std::io::Result<()> {
+        use crossterm::{cursor, queue, style, terminal};
+        if self.rows > 0 {
+            queue!(
+                out,
+                cursor::MoveToPreviousLine(self.rows),
+                terminal::Clear(terminal::ClearType::FromCursorDown)
+            )?;
+        }
+        let max_rows = usize::from(height.saturating_sub(1).max(1));
+        let rows: Vec<String> = text
+            .lines()
+            .flat_map(|l| wrap(l, usize::from(width)))
+            .take(max_rows)
+            .collect();
+        for r in &rows {
+            queue!(out, style::Print(r), style::Print("\n"))?;
+        }
+        out.flush()?;
+        self.rows = rows.len() as u16;
+        Ok(())
+    }
+
+    /// [`Redraw::draw`] at the size of the terminal (80 × 24 when it
+    /// cannot be read).
+    pub fn draw_on_terminal(
+        &mut self,
+        out: &mut impl std::io::Write,
+        text: &str,
+    ) -> std::io::Result<()> {
+        let size = crossterm::terminal::size().unwrap_or((80, 24));
+        self.draw(out, text, size)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fit::exponent::{fit_coefficients, CoefficientPoint, FitSettings};
+
+    #[test]
+    fn excluded_points_are_told_in_words_not_debug_text() {
+        let p = CoefficientPoint {
+            phi: 0.5,
+            inertial_number: 1e-3,
+            relative_diffusion: 2.0,
+            residual_ratio: 0.0,
+            fluidity_scaled: 1.0,
+            dissipation_scaled: 1.0,
+            conductivity_scaled: Some(1.0),
+            temperature_gradient_ratio: 0.1,
+            mu: 0.3,
+            homogeneous: false,
+        };
+        let c = fit_coefficients(&[p], &FitSettings::default());
+        let s = status_words(&c);
+        assert!(!s.contains("FilterCounts") && !s.contains('{'), "{s}");
+        assert!(s.contains("1 point with α outside [0, 1]"), "{s}");
+    }
+
+    /// Regression: a line wider than the terminal wrapped, took a row more
+    /// than the cursor went back over, and each refresh left a stale row.
+    #[test]
+    fn a_refresh_goes_back_over_every_row_it_drew() {
+        let mut r = Redraw::default();
+        let mut out = Vec::new();
+        let text = format!("short\n{}\nend", "x".repeat(25));
+        r.draw(&mut out, &text, (10, 45)).unwrap();
+        assert_eq!(r.rows, 5, "1 + 3 wrapped + 1");
+        let first = String::from_utf8(out.clone()).unwrap();
+        assert!(first.lines().all(|l| l.chars().count() <= 10), "{first}");
+        out.clear();
+        r.draw(&mut out, "a\nb", (10, 45)).unwrap();
+        let second = String::from_utf8(out).unwrap();
+        assert!(second.starts_with("\x1b[5F\x1b[J"), "{second:?}");
+        assert_eq!(r.rows, 2);
+        // Never more rows than the terminal has (the cursor cannot go
+        // above its top).
+        let mut out = Vec::new();
+        r.draw(&mut out, &"line\n".repeat(100), (80, 24)).unwrap();
+        assert_eq!(r.rows, 23);
+    }
 }

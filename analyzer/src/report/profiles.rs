@@ -213,7 +213,10 @@ struct BinEntry {
     #[serde(rename = "grad_T_ratio")]
     grad_t_ratio: Num,
     /// Why `grad_T_ratio` is undefined.
-    #[serde(rename = "grad_T_ratio_reason", skip_serializing_if = "Option::is_none")]
+    #[serde(
+        rename = "grad_T_ratio_reason",
+        skip_serializing_if = "Option::is_none"
+    )]
     grad_t_ratio_reason: Option<&'static str>,
     /// Error of `grad_T_ratio`.
     #[serde(rename = "grad_T_ratio_se")]

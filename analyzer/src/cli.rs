@@ -105,6 +105,7 @@ where
     I: IntoIterator<Item = T>,
     T: Into<std::ffi::OsString> + Clone,
 {
+    init_logging();
     let cli = Cli::parse_from(args);
     let r = match cli.command {
         Command::Live(a) => live(a),
@@ -122,6 +123,42 @@ where
             eprintln!("error: {e:#}");
             std::process::exit(1);
         }
+    }
+}
+
+/// Sets up logging for the analyzer's messages: `tracing` events on
+/// stderr, filtered by `RUST_LOG` (default `info`), each written as its
+/// message alone (no time, level, target or span), so that they read as
+/// plain lines. A second call (the launcher's, a test's) keeps the first
+/// setup.
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(false)
+        .event_format(MessageOnly)
+        .try_init();
+}
+
+/// The event format of [`init_logging`]: the event's fields (its message)
+/// and a newline.
+struct MessageOnly;
+
+impl<S, N> tracing_subscriber::fmt::FormatEvent<S, N> for MessageOnly
+where
+    S: tracing::Subscriber + for<'a> tracing_subscriber::registry::LookupSpan<'a>,
+    N: for<'a> tracing_subscriber::fmt::FormatFields<'a> + 'static,
+{
+    fn format_event(
+        &self,
+        ctx: &tracing_subscriber::fmt::FmtContext<'_, S, N>,
+        mut writer: tracing_subscriber::fmt::format::Writer<'_>,
+        event: &tracing::Event<'_>,
+    ) -> std::fmt::Result {
+        ctx.field_format().format_fields(writer.by_ref(), event)?;
+        writeln!(writer)
     }
 }
 
@@ -419,7 +456,7 @@ impl LiveReport {
                 .redraw
                 .draw_on_terminal(&mut std::io::stderr().lock(), &text);
         } else {
-            eprintln!("{line}");
+            tracing::info!("{line}");
         }
     }
 
@@ -504,7 +541,7 @@ impl Consumer for LiveReport {
             timing.report_seconds += t.elapsed().as_secs_f64();
         }
         if self.stop_when_converged && converged.unwrap_or_else(|| self.analysis.is_converged()) {
-            eprintln!("converged: stopping");
+            tracing::info!("converged: stopping");
             return Ok(Flow::Stop);
         }
         Ok(flow)
@@ -708,7 +745,7 @@ fn live(a: LiveArgs) -> Result<i32> {
         }
     }
     let mut source = LiveSource::connect(opts)?;
-    eprintln!(
+    tracing::info!(
         "attached to run {} (scene {:?}, {}D, {})",
         source.run_id(),
         source.info().scene,
@@ -757,14 +794,14 @@ fn live(a: LiveArgs) -> Result<i32> {
         (Err(e), Err(later)) => {
             let (first, later) = (format!("{e:#}"), format!("{later:#}"));
             if !later.contains(&first) && !first.contains(&later) {
-                eprintln!("error: {later}");
+                tracing::error!("error: {later}");
             }
             return Err(e);
         }
         (Err(e), Ok(())) | (Ok(_), Err(e)) => return Err(e),
         (Ok(x), Ok(())) => x,
     };
-    eprintln!(
+    tracing::info!(
         "run {} ended: {}; {} frames received, {} missed, {} thermo records",
         source.run_id(),
         end,
@@ -773,7 +810,7 @@ fn live(a: LiveArgs) -> Result<i32> {
         stats.thermo
     );
     if let End::PublisherLost { last_step } = &end {
-        eprintln!(
+        tracing::error!(
             "error: the simulator of run {} vanished without an end-of-run marker (last step received: {}); results cover the frames received",
             source.run_id(),
             last_step.map_or("none".to_string(), |s| s.to_string())

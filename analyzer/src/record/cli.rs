@@ -181,7 +181,7 @@ pub fn record(a: &RecordArgs) -> anyhow::Result<i32> {
     };
     let mut source = LiveSource::connect(live)?;
     let mut rec = McapRecorder::create(&a.file, opts)?;
-    eprintln!(
+    tracing::info!(
         "recording run {} (scene {:?}) into {}",
         source.run_id(),
         source.info().scene,
@@ -191,7 +191,7 @@ pub fn record(a: &RecordArgs) -> anyhow::Result<i32> {
         .run(&mut rec)
         .map_err(StreamError::into_error::<anyhow::Error>)?;
     let w = rec.stats();
-    eprintln!(
+    tracing::info!(
         "run {} ended: {}; recorded {} frames ({} missed by the transport), {} thermo records into {}",
         source.run_id(),
         end,
@@ -207,7 +207,7 @@ pub fn record(a: &RecordArgs) -> anyhow::Result<i32> {
 pub fn open_replay(a: &ReplayArgs) -> anyhow::Result<ReplaySource> {
     let src = ReplaySource::open(&a.file)?;
     let i = src.run_info();
-    eprintln!(
+    tracing::info!(
         "replaying {}: run {} (scene {:?}, {}D, schema v{})",
         a.file.display(),
         i.run_id,
@@ -229,7 +229,7 @@ where
     let (end, stats) = src
         .run(consumer)
         .map_err(StreamError::into_error::<anyhow::Error>)?;
-    eprintln!(
+    tracing::info!(
         "replay of {} ended: {}; {} frames, {} thermo records{}",
         a.file.display(),
         end,

@@ -187,6 +187,8 @@ impl FrameSource for ReplaySource {
         &mut self,
         consumer: &mut C,
     ) -> Result<(End, SourceStats), StreamError<RecordingError, C::Error>> {
+        // Spans: the run at `info`, each frame at `trace`.
+        let _run = tracing::info_span!("run", run_id = %self.info.run_id).entered();
         let mut stats = SourceStats::default();
         if let Err(e) = consumer.begin(&self.info) {
             let _ = consumer.finish(&End::Stopped, &stats);
@@ -281,6 +283,9 @@ impl FrameSource for ReplaySource {
                             stats.first_frame = Some(h.frame_index);
                         }
                         stats.frames += 1;
+                        let _frame =
+                            tracing::trace_span!("frame", index = h.frame_index, step = h.step)
+                                .entered();
                         let r = consumer.frame(&Frame {
                             header: &h,
                             grains: &grains,
@@ -326,7 +331,7 @@ impl FrameSource for ReplaySource {
                 if !missing.is_empty() {
                     let m = missing.join("; ");
                     if self.warn {
-                        eprintln!(
+                        tracing::warn!(
                             "warning: {} is incomplete: {m}; the results cover the {} complete frames read",
                             self.path.display(),
                             stats.frames
@@ -339,7 +344,7 @@ impl FrameSource for ReplaySource {
             Ok(ReadEnd::Stopped) => (End::Stopped, None),
             Ok(ReadEnd::Truncated { reason }) => {
                 if self.warn {
-                    eprintln!(
+                    tracing::warn!(
                         "warning: {} is truncated ({reason}; no summary: was the recorder killed?): recovered {} complete frames and {} thermo records{}",
                         self.path.display(),
                         stats.frames,

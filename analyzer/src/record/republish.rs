@@ -84,9 +84,10 @@ impl Republisher {
                 send_timeout: Duration::from_secs(30),
             },
         )?;
-        eprintln!(
+        tracing::info!(
             "republishing as run {} (analyze with: grainflow-analyze live --run-id {})",
-            self.opts.run_id, self.opts.run_id
+            self.opts.run_id,
+            self.opts.run_id
         );
         let t0 = Instant::now();
         while ports.subscribers() < self.opts.subscribers {

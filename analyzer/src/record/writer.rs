@@ -474,7 +474,7 @@ impl Drop for McapRecorder {
     fn drop(&mut self) {
         if self.writer.is_some() && self.failed.is_none() {
             if let Err(e) = self.close() {
-                eprintln!("warning: {}", e.chain());
+                tracing::warn!("warning: {}", e.chain());
             }
         }
     }

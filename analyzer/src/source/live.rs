@@ -232,7 +232,9 @@ impl LiveSource {
                 break r;
             }
             if !announced {
-                eprintln!("waiting for a simulator to publish (grainflow-sim run SCENE --publish)");
+                tracing::info!(
+                    "waiting for a simulator to publish (grainflow-sim run SCENE --publish)"
+                );
                 announced = true;
             }
             timed_out("run publishing")?;
@@ -263,7 +265,7 @@ impl LiveSource {
                 break info;
             }
             if !announced {
-                eprintln!("waiting for run {run} to start publishing");
+                tracing::info!("waiting for run {run} to start publishing");
                 announced = true;
             }
             timed_out(&format!("run {run}"))?;
@@ -363,6 +365,9 @@ impl FrameSource for LiveSource {
             schema_version: self.info.schema_version,
             delivery: self.info.delivery.name().to_string(),
         };
+        // Spans: the run at `info`, each frame at `trace` (free unless
+        // `RUST_LOG` asks for it).
+        let _run = tracing::info_span!("run", run_id = %info.run_id).entered();
         let mut stats = SourceStats::default();
         let mut last_index: Option<u64> = None;
         let mut last_step: Option<u64> = None;
@@ -459,6 +464,8 @@ impl FrameSource for LiveSource {
                 };
                 stats.frames += 1;
                 last_step = Some(h.step);
+                let _frame =
+                    tracing::trace_span!("frame", index = h.frame_index, step = h.step).entered();
                 let flow = consumer.frame(&Frame {
                     header: &h,
                     grains,

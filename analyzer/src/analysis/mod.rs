@@ -87,11 +87,11 @@
 //! bulk values) marked homogeneous, which [`fit_coefficients`](crate::fit::exponent::fit_coefficients) reports as
 //! insufficient data. Otherwise every bin inside the gap with all inputs
 //! defined is a point; SPEC §8's filters are applied by the fit.
-
+//!
 //! # Modules
-//! [`acceptance`] decides which frames enter the ensemble, [`bulk`] keeps
+//! `acceptance` decides which frames enter the ensemble, `bulk` keeps
 //! the bulk series, their convergence and the thermo and plate sums,
-//! [`errors`] the per-bin error bars, [`report`] assembles the [`Report`];
+//! `errors` the per-bin error bars, `report` assembles the [`Report`];
 //! [`Analysis`] here feeds them frame by frame.
 
 mod acceptance;

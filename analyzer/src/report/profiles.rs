@@ -17,7 +17,7 @@
 //! undefined value is `null` with `f_reason`. No NaN is ever written. Keys are sorted (serde_json's map), numbers are shortest
 //! round-trip decimals, so the same report gives the same bytes.
 //!
-//! The file is typed: [`BinEntry`] per bin and [`Summary`], serialised
+//! The file is typed: `BinEntry` per bin and `Summary`, serialised
 //! through a [`serde_json::Value`], whose map sorts the keys (also those of
 //! the nested `convergence` and `fits`), whatever the order of the fields.
 

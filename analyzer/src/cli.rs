@@ -20,7 +20,7 @@ use crate::record::republish::{RepublishOptions, Republisher};
 use crate::record::writer::refuse_existing;
 use crate::report;
 use crate::source::live::{LiveOptions, LiveSource};
-use crate::source::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats};
+use crate::source::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats, StreamError};
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use grainflow_schemas::{service, RunId, ThermoRecord};
@@ -94,6 +94,7 @@ where
     I: IntoIterator<Item = T>,
     T: Into<std::ffi::OsString> + Clone,
 {
+    init_logging();
     let cli = Cli::parse_from(args);
     let r = match cli.command {
         Command::Live(a) => live(a),
@@ -107,6 +108,42 @@ where
             eprintln!("error: {e:#}");
             std::process::exit(1);
         }
+    }
+}
+
+/// Sets up logging for the analyzer's messages: `tracing` events on
+/// stderr, filtered by `RUST_LOG` (default `info`), each written as its
+/// message alone (no time, level, target or span), so that they read as
+/// plain lines. A second call (the launcher's, a test's) keeps the first
+/// setup.
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(false)
+        .event_format(MessageOnly)
+        .try_init();
+}
+
+/// The event format of [`init_logging`]: the event's fields (its message)
+/// and a newline.
+struct MessageOnly;
+
+impl<S, N> tracing_subscriber::fmt::FormatEvent<S, N> for MessageOnly
+where
+    S: tracing::Subscriber + for<'a> tracing_subscriber::registry::LookupSpan<'a>,
+    N: for<'a> tracing_subscriber::fmt::FormatFields<'a> + 'static,
+{
+    fn format_event(
+        &self,
+        ctx: &tracing_subscriber::fmt::FmtContext<'_, S, N>,
+        mut writer: tracing_subscriber::fmt::format::Writer<'_>,
+        event: &tracing::Event<'_>,
+    ) -> std::fmt::Result {
+        ctx.field_format().format_fields(writer.by_ref(), event)?;
+        writeln!(writer)
     }
 }
 
@@ -257,7 +294,7 @@ pub struct LiveReport {
     report_file: Option<std::io::BufWriter<std::fs::File>>,
     last_outputs: Option<Instant>,
     stop_when_converged: bool,
-    drawn_lines: usize,
+    redraw: report::dashboard::Redraw,
     t0: Instant,
     first_step: Option<u64>,
     /// The report built at the end of the run, and its profiles JSON when
@@ -305,7 +342,7 @@ impl LiveReport {
             },
             last_outputs: None,
             stop_when_converged: a.stop_when_converged,
-            drawn_lines: 0,
+            redraw: Default::default(),
             t0: Instant::now(),
             first_step: None,
             final_report: None,
@@ -343,14 +380,11 @@ impl LiveReport {
         }
         if self.tty {
             let text = format!("{}\n{rates}", report::dashboard::dashboard(r));
-            let mut err = std::io::stderr().lock();
-            if self.drawn_lines > 0 {
-                let _ = write!(err, "\x1b[{}F\x1b[J", self.drawn_lines);
-            }
-            let _ = writeln!(err, "{text}");
-            self.drawn_lines = text.lines().count();
+            let _ = self
+                .redraw
+                .draw_on_terminal(&mut std::io::stderr().lock(), &text);
         } else {
-            eprintln!("{line}");
+            tracing::info!("{line}");
         }
     }
 
@@ -382,8 +416,10 @@ impl LiveReport {
 }
 
 impl Consumer for LiveReport {
+    type Error = anyhow::Error;
+
     fn begin(&mut self, info: &RunInfo) -> Result<()> {
-        self.analysis.begin(info)
+        Ok(self.analysis.begin(info)?)
     }
     fn frame(&mut self, f: &Frame<'_>) -> Result<Flow> {
         let clock = self.timing.as_ref().map(|t| t.frame_start(&self.analysis));
@@ -422,13 +458,13 @@ impl Consumer for LiveReport {
             timing.add_report(t);
         }
         if self.stop_when_converged && converged.unwrap_or_else(|| self.analysis.is_converged()) {
-            eprintln!("converged: stopping");
+            tracing::info!("converged: stopping");
             return Ok(Flow::Stop);
         }
         Ok(flow)
     }
     fn thermo(&mut self, t: &ThermoRecord) -> Result<Flow> {
-        self.analysis.thermo(t)
+        Ok(self.analysis.thermo(t)?)
     }
     fn finish(&mut self, end: &End, stats: &SourceStats) -> Result<()> {
         self.analysis.finish(end, stats)?;
@@ -514,10 +550,37 @@ fn replay(a: ReplayCmd) -> Result<i32> {
     reccli::replay(&a.replay, &mut report)
 }
 
+/// A consumer whose errors are `anyhow` errors (the binary's edge), so that
+/// consumers of different error types share a [`Tee`].
+struct Anyhow<'a, C>(&'a mut C);
+
+impl<C> Consumer for Anyhow<'_, C>
+where
+    C: Consumer,
+    C::Error: Into<anyhow::Error>,
+{
+    type Error = anyhow::Error;
+
+    fn begin(&mut self, info: &RunInfo) -> Result<()> {
+        self.0.begin(info).map_err(Into::into)
+    }
+    fn frame(&mut self, f: &Frame<'_>) -> Result<Flow> {
+        self.0.frame(f).map_err(Into::into)
+    }
+    fn thermo(&mut self, t: &ThermoRecord) -> Result<Flow> {
+        self.0.thermo(t).map_err(Into::into)
+    }
+    fn finish(&mut self, end: &End, stats: &SourceStats) -> Result<()> {
+        self.0.finish(end, stats).map_err(Into::into)
+    }
+}
+
 /// Several consumers fed by one source, in order.
-struct Tee<'a>(Vec<&'a mut dyn Consumer>);
+struct Tee<'a>(Vec<&'a mut dyn Consumer<Error = anyhow::Error>>);
 
 impl Consumer for Tee<'_> {
+    type Error = anyhow::Error;
+
     fn begin(&mut self, info: &RunInfo) -> Result<()> {
         self.0.iter_mut().try_for_each(|c| c.begin(info))
     }
@@ -598,7 +661,7 @@ fn live(a: LiveArgs) -> Result<i32> {
         }
     }
     let mut source = LiveSource::connect(opts)?;
-    eprintln!(
+    tracing::info!(
         "attached to run {} (scene {:?}, {}D, {})",
         source.run_id(),
         source.info().scene,
@@ -618,18 +681,24 @@ fn live(a: LiveArgs) -> Result<i32> {
         None => None,
     };
     let mut report = LiveReport::new(&a.analysis, settings)?;
-    let mut consumers: Vec<&mut dyn Consumer> = vec![&mut report];
-    if let Some(l) = log.as_mut() {
+    let mut recorder = a.record.recorder()?;
+    let mut log_any = log.as_mut().map(|l| {
         l.delay = Duration::from_millis(a.delay_ms.unwrap_or(0));
         l.last_frame_path = a.last_frame.clone();
+        Anyhow(l)
+    });
+    let mut recorder_any = recorder.as_mut().map(Anyhow);
+    let mut consumers: Vec<&mut dyn Consumer<Error = anyhow::Error>> = vec![&mut report];
+    if let Some(l) = log_any.as_mut() {
         consumers.push(l);
     }
-    let mut recorder = a.record.recorder()?;
-    if let Some(r) = recorder.as_mut() {
+    if let Some(r) = recorder_any.as_mut() {
         consumers.push(r);
     }
     let mut tee = Tee(consumers);
-    let result = source.run(&mut tee);
+    let result = source
+        .run(&mut tee)
+        .map_err(StreamError::into_error::<anyhow::Error>);
     drop(tee);
     let recorded = match recorder {
         Some(r) => finish_recording(r, &mut report),
@@ -641,15 +710,15 @@ fn live(a: LiveArgs) -> Result<i32> {
         (Err(e), Err(later)) => {
             let (first, later) = (format!("{e:#}"), format!("{later:#}"));
             if !later.contains(&first) && !first.contains(&later) {
-                eprintln!("error: {later}");
+                tracing::error!("error: {later}");
             }
             return Err(e);
         }
         (Err(e), Ok(())) | (Ok(_), Err(e)) => return Err(e),
         (Ok(x), Ok(())) => x,
     };
-    eprintln!(
-        "run {} ended: {:?}; {} frames received, {} missed, {} thermo records",
+    tracing::info!(
+        "run {} ended: {}; {} frames received, {} missed, {} thermo records",
         source.run_id(),
         end,
         stats.frames,
@@ -657,7 +726,7 @@ fn live(a: LiveArgs) -> Result<i32> {
         stats.thermo
     );
     if let End::PublisherLost { last_step } = &end {
-        eprintln!(
+        tracing::error!(
             "error: the simulator of run {} vanished without an end-of-run marker (last step received: {}); results cover the frames received",
             source.run_id(),
             last_step.map_or("none".to_string(), |s| s.to_string())
@@ -681,7 +750,7 @@ fn finish_recording(mut r: crate::record::McapRecorder, report: &mut LiveReport)
         r.write_report(report_name(PROFILES), &profiles)?;
         r.write_report(report_name(SUMMARY), &serde_json::to_value(summary)?)?;
     }
-    r.close()
+    Ok(r.close()?)
 }
 
 #[cfg(test)]

@@ -17,7 +17,7 @@ use super::{
     EXIT_SIMULATOR_FAILED, EXIT_TRUNCATED,
 };
 use crate::source::live::{LiveOptions, LiveSource};
-use crate::source::{Consumer, End, FrameSource};
+use crate::source::{Consumer, End, FrameSource, StreamError};
 use anyhow::Context;
 use grainflow_schemas::RunId;
 use std::path::PathBuf;
@@ -88,7 +88,7 @@ impl RecordOutputArgs {
     /// before waiting for a run.
     pub fn check_target(&self) -> anyhow::Result<()> {
         match &self.record {
-            Some(p) => McapRecorder::check_target(p, self.options.overwrite),
+            Some(p) => Ok(McapRecorder::check_target(p, self.options.overwrite)?),
             None => Ok(()),
         }
     }
@@ -181,16 +181,18 @@ pub fn record(a: &RecordArgs) -> anyhow::Result<i32> {
     };
     let mut source = LiveSource::connect(live)?;
     let mut rec = McapRecorder::create(&a.file, opts)?;
-    eprintln!(
+    tracing::info!(
         "recording run {} (scene {:?}) into {}",
         source.run_id(),
         source.info().scene,
         a.file.display()
     );
-    let (end, stats) = source.run(&mut rec)?;
+    let (end, stats) = source
+        .run(&mut rec)
+        .map_err(StreamError::into_error::<anyhow::Error>)?;
     let w = rec.stats();
-    eprintln!(
-        "run {} ended: {:?}; recorded {} frames ({} missed by the transport), {} thermo records into {}",
+    tracing::info!(
+        "run {} ended: {}; recorded {} frames ({} missed by the transport), {} thermo records into {}",
         source.run_id(),
         end,
         w.frames,
@@ -205,7 +207,7 @@ pub fn record(a: &RecordArgs) -> anyhow::Result<i32> {
 pub fn open_replay(a: &ReplayArgs) -> anyhow::Result<ReplaySource> {
     let src = ReplaySource::open(&a.file)?;
     let i = src.run_info();
-    eprintln!(
+    tracing::info!(
         "replaying {}: run {} (scene {:?}, {}D, schema v{})",
         a.file.display(),
         i.run_id,
@@ -218,11 +220,17 @@ pub fn open_replay(a: &ReplayArgs) -> anyhow::Result<ReplaySource> {
 
 /// Runs `replay` into `consumer` (the caller composes the analysis and any
 /// other consumers).
-pub fn replay(a: &ReplayArgs, consumer: &mut dyn Consumer) -> anyhow::Result<i32> {
+pub fn replay<C>(a: &ReplayArgs, consumer: &mut C) -> anyhow::Result<i32>
+where
+    C: Consumer + ?Sized,
+    C::Error: Into<anyhow::Error>,
+{
     let mut src = open_replay(a)?;
-    let (end, stats) = src.run(consumer)?;
-    eprintln!(
-        "replay of {} ended: {:?}; {} frames, {} thermo records{}",
+    let (end, stats) = src
+        .run(consumer)
+        .map_err(StreamError::into_error::<anyhow::Error>)?;
+    tracing::info!(
+        "replay of {} ended: {}; {} frames, {} thermo records{}",
         a.file.display(),
         end,
         stats.frames,

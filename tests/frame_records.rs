@@ -9,7 +9,7 @@
 //! dissipation of that step (`last_step_dissipation`, accumulated in the
 //! force pass), to 1e-12 relative, for each of the three parts.
 
-use grainflow_sim::bench::{cell_params, sheared_setup};
+use grainflow_testkit::sim::{cell_params, sheared_setup};
 use grainflow_sim::math::D3;
 use grainflow_sim::packing::cell;
 use grainflow_sim::system::System;

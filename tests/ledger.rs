@@ -4,7 +4,7 @@
 mod common;
 
 use common::{grain, open_box};
-use grainflow_sim::bench::settling_drift;
+use grainflow_testkit::sim::settling_drift;
 use grainflow_sim::material::{DampingConvention, Material};
 use grainflow_sim::math::{Vect, D3};
 use grainflow_sim::system::System;

@@ -18,7 +18,7 @@
 mod common;
 
 use common::{grain, open_box};
-use grainflow_sim::bench::sheared_setup;
+use grainflow_testkit::sim::sheared_setup;
 use grainflow_sim::material::{DampingConvention, Material};
 use grainflow_sim::math::{Dim, Vect, D2, D3};
 use grainflow_sim::packing::{cell, contact_time_at_pressure, Cell, CellParams, SplitMix64};

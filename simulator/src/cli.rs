@@ -1,4 +1,4 @@
-//! The `grainflow-sim` command line (check, run, bench): the input/output
+//! The `grainflow-sim` command line (check, run): the input/output
 //! edge of the simulator. The `grainflow-sim` binary and the launcher's
 //! `grainflow sim ...` both call [`main_with`].
 
@@ -117,15 +117,6 @@ enum Command {
     },
     /// Run a scene.
     Run(Box<RunArgs>),
-    /// Benchmark: grain-steps per second and ledger drift against dt.
-    Bench {
-        /// Smaller cells (a quick look; not the reported figures).
-        #[arg(long)]
-        quick: bool,
-        /// Directory of cached packings.
-        #[arg(long)]
-        cache_dir: Option<PathBuf>,
-    },
 }
 
 /// Parses `args` (the first is the program name) and runs the command;
@@ -142,10 +133,6 @@ where
             allow_large_dt,
         } => check(&scene, allow_large_dt),
         Command::Run(args) => run_cmd(*args),
-        Command::Bench { quick, cache_dir } => {
-            let dir = cache_dir.or_else(default_cache_dir);
-            crate::bench::run_all(quick, dir.as_deref()).map_err(anyhow::Error::msg)
-        }
     };
     if let Err(e) = r {
         eprintln!("error: {e:#}");
@@ -230,7 +217,7 @@ fn check(path: &std::path::Path, allow: bool) -> Result<()> {
 /// as in `grainflow-sim check SCENE | head -1`) is no error: the rest of the
 /// text is not wanted; `Ok(false)` says so, and the caller carries on (a run
 /// still writes its files and keeps its exit status).
-pub(crate) fn print_stdout(text: &str) -> Result<bool> {
+fn print_stdout(text: &str) -> Result<bool> {
     let mut out = std::io::stdout().lock();
     match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
         Ok(()) => Ok(true),

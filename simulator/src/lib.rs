@@ -11,14 +11,14 @@
 //! (state and time step), [`setup`] (the physics-level description of a run),
 //! [`packing`] (generated shear cells), [`scene`] (the TOML input layer),
 //! [`run`] (the run loop, thermo and summary), [`publish`] (frames over
-//! iceoryx2 shared memory) and [`mod@bench`].
+//! iceoryx2 shared memory) and [`cli`] (the command line). The throughput
+//! benchmark lives apart, in `benches/throughput.rs`.
 //!
 //! Units are arbitrary and consistent (SPEC §0). Sign conventions: `n` points
 //! from grain j to grain i, forces are forces on i; the bottom plate moves to
 //! −x; gravity is `g (sin ψ, −cos ψ, 0)`.
 #![warn(missing_docs)]
 
-pub mod bench;
 pub mod check;
 pub mod cli;
 pub mod contact;

@@ -1,4 +1,4 @@
-//! `grainflow-sim`: check, run and benchmark DEM scenes (see [`grainflow_sim::cli`]).
+//! `grainflow-sim`: check and run DEM scenes (see [`grainflow_sim::cli`]).
 
 fn main() {
     grainflow_sim::cli::main_with(std::env::args_os())

@@ -1,4 +1,5 @@
-//! Reference scenarios shared by the validation tests and the benchmark.
+//! Reference scenarios shared by the validation tests and the benchmark
+//! (`benches/throughput.rs`, through `grainflow_testkit::sim`).
 
 use crate::material::Material;
 use crate::math::{Dim, Vect};

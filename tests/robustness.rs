@@ -21,7 +21,9 @@ use common::{grain, open_box};
 use grainflow_testkit::sim::sheared_setup;
 use grainflow_sim::material::{DampingConvention, Material};
 use grainflow_sim::math::{Dim, Vect, D2, D3};
-use grainflow_sim::packing::{cell, contact_time_at_pressure, Cell, CellParams, SplitMix64};
+use grainflow_sim::packing::{
+    cell, contact_time_at_pressure, seeded, Cell, CellParams, SplitMix64, Uniform,
+};
 use grainflow_sim::setup::{Drive, GrainInit, Kind, Setup};
 use grainflow_sim::system::System;
 use std::collections::HashSet;
@@ -120,7 +122,7 @@ impl CollisionCounter {
 /// Velocity and angular velocity components uniform with standard deviation
 /// `sd_v` (net momentum not removed).
 fn lattice_gas<D: Dim>(seed: u64, jitter: f64, sd_v: f64, dt: f64) -> Setup<D> {
-    let mut rng = SplitMix64(seed);
+    let mut rng = seeded(seed);
     let three = D::DIM == 3;
     let n = if three { 4 * 4 * 4 * 5 } else { 16 * 18 };
     let diam: Vec<f64> = (0..n).map(|_| 1.0 + sym(&mut rng, 0.15)).collect();
@@ -783,7 +785,7 @@ fn size_ratio_three_collisions_close_the_ledger() {
 
     // Periodic mixture: 30 grains of d = 1.5 and 100 of d = 0.5 in a 6^3
     // box (packing fraction 0.28), random sequential placement.
-    let mut rng = SplitMix64(5);
+    let mut rng = seeded(5);
     let l = 6.0;
     let lv = <D3 as Dim>::Vector::from_slice(&[l, l, l]);
     let mut grains: Vec<GrainInit<D3>> = Vec::new();

@@ -105,30 +105,28 @@ struct CacheFile {
     grains: Vec<Vec<f64>>,
 }
 
-/// SplitMix64: a small, fully specified generator (stable across versions).
-#[derive(Clone, Debug)]
-pub struct SplitMix64(pub u64);
+/// The packings' generator: SplitMix64 (Steele, Lea and Flood 2014; Vigna's
+/// reference `splitmix64.c`), a small, fully specified generator whose output
+/// is stable across versions. Seed it with [`rand_core::SeedableRng::seed_from_u64`]
+/// (the seed is the generator's state) or [`seeded`].
+pub use rand_xoshiro::SplitMix64;
 
-impl SplitMix64 {
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    pub fn uniform(&mut self) -> f64 {
+/// A SplitMix64 generator whose state is `seed`.
+pub fn seeded(seed: u64) -> SplitMix64 {
+    <SplitMix64 as rand_core::SeedableRng>::seed_from_u64(seed)
+}
+
+/// Uniform numbers on `[0, 1)` from any 64-bit generator: the top 53 bits of
+/// the next output times `2^-53` (every value a multiple of `2^-53`).
+pub trait Uniform: rand_core::RngCore {
+    /// Uniform in `[0, 1)`.
+    #[inline]
+    fn uniform(&mut self) -> f64 {
         (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
-    /// Standard normal (Box–Muller).
-    pub fn normal(&mut self) -> f64 {
-        let u1 = 1.0 - self.uniform();
-        let u2 = self.uniform();
-        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
-    }
 }
+
+impl<R: rand_core::RngCore + ?Sized> Uniform for R {}
 
 fn fnv1a(s: &str) -> u64 {
     let mut h = 0xcbf2_9ce4_8422_2325u64;
@@ -232,7 +230,7 @@ pub fn contact_time_at_pressure(dim: usize, pressure: f64, e_star: f64, density:
 }
 
 fn generate<D: Dim>(p: &CellParams, threads: usize) -> Result<Cell<D>, String> {
-    let mut rng = SplitMix64(p.seed ^ 0x6772_6169_6e66_6c6f);
+    let mut rng = seeded(p.seed ^ 0x6772_6169_6e66_6c6f);
     let dmax = 1.0 + p.polydispersity;
     let tp = p.plate_thickness * dmax;
     let area: f64 = p.cross_section.iter().product();
@@ -499,4 +497,55 @@ fn random_sequential_addition<D: Dim>(
         }
     }
     Ok(pos)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand_core::RngCore;
+
+    /// The generator this module carried before `rand_xoshiro` (kept here as
+    /// the reference the packings were made with).
+    struct Previous(u64);
+
+    impl Previous {
+        fn next_u64(&mut self) -> u64 {
+            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = self.0;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^ (z >> 31)
+        }
+    }
+
+    #[test]
+    fn splitmix64_matches_the_reference_values() {
+        // Vigna's splitmix64.c with state 1477776061723855037.
+        let mut r = seeded(1_477_776_061_723_855_037);
+        for want in [
+            1_985_237_415_132_408_290u64,
+            2_979_275_885_539_914_483,
+            13_511_426_838_097_143_398,
+            8_488_337_342_461_049_707,
+            15_141_737_807_933_549_159,
+        ] {
+            assert_eq!(r.next_u64(), want);
+        }
+    }
+
+    #[test]
+    fn seeding_and_uniforms_are_those_of_the_previous_generator() {
+        for seed in [0u64, 1, 7, 5 ^ 0x6772_6169_6e66_6c6f, u64::MAX] {
+            let (mut a, mut b) = (seeded(seed), Previous(seed));
+            for _ in 0..1000 {
+                assert_eq!(a.next_u64(), b.next_u64());
+            }
+            let mut a = seeded(seed);
+            let mut b = Previous(seed);
+            for _ in 0..1000 {
+                let want = (b.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64);
+                assert_eq!(a.uniform().to_bits(), want.to_bits());
+            }
+        }
+    }
 }

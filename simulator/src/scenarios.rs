@@ -3,7 +3,7 @@
 
 use crate::material::Material;
 use crate::math::{Dim, Vect};
-use crate::packing::SplitMix64;
+use crate::packing::{seeded, Uniform};
 use crate::setup::{Drive, GrainInit, Kind, Setup, Wall};
 
 /// The SI's time-step calibration (SPEC §3): `n` grains (200 in the SI),
@@ -12,7 +12,7 @@ use crate::setup::{Drive, GrainInit, Kind, Setup, Wall};
 /// standard deviation 1e-4; default material. Grains start on a loose lattice
 /// of spacing 1.25 in a 5 × 5 cross-section (4 × 4 per layer).
 pub fn settling<D: Dim>(n: usize, dt: f64, seed: u64) -> Setup<D> {
-    let mut rng = SplitMix64(seed);
+    let mut rng = seeded(seed);
     let l = 5.0;
     let per_row = 4usize;
     let spacing = l / per_row as f64;

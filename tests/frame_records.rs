@@ -9,10 +9,10 @@
 //! dissipation of that step (`last_step_dissipation`, accumulated in the
 //! force pass), to 1e-12 relative, for each of the three parts.
 
-use grainflow_testkit::sim::{cell_params, sheared_setup};
 use grainflow_sim::math::D3;
 use grainflow_sim::packing::cell;
 use grainflow_sim::system::System;
+use grainflow_testkit::sim::{cell_params, sheared_setup};
 
 #[test]
 fn contact_dissipation_records_toggled_per_frame_sum_to_the_step_dissipation() {

@@ -4,10 +4,10 @@
 mod common;
 
 use common::{grain, open_box};
-use grainflow_testkit::sim::settling_drift;
 use grainflow_sim::material::{DampingConvention, Material};
 use grainflow_sim::math::{Vect, D3};
 use grainflow_sim::system::System;
+use grainflow_testkit::sim::settling_drift;
 
 /// SI settling test: 200 grains, g = 1e-7, floor at y = 0, velocity std 1e-4.
 /// The drift `(E + dissipated − work − E0)/E0` after t = 4e4 (all grains at

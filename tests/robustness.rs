@@ -18,7 +18,6 @@
 mod common;
 
 use common::{grain, open_box};
-use grainflow_testkit::sim::sheared_setup;
 use grainflow_sim::material::{DampingConvention, Material};
 use grainflow_sim::math::{Dim, Vect, D2, D3};
 use grainflow_sim::packing::{
@@ -26,6 +25,7 @@ use grainflow_sim::packing::{
 };
 use grainflow_sim::setup::{Drive, GrainInit, Kind, Setup};
 use grainflow_sim::system::System;
+use grainflow_testkit::sim::sheared_setup;
 use std::collections::HashSet;
 use std::sync::OnceLock;
 use std::time::Instant;

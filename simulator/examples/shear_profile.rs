@@ -1,8 +1,8 @@
 //! Profiling driver: a tiled sheared 3D cell (`cargo run --release --example shear_profile -- THREADS STEPS FRICTION [SKIN]`).
-use grainflow_testkit::sim::{cell_params, sheared_setup, tile};
 use grainflow_sim::math::D3;
 use grainflow_sim::packing::cell;
 use grainflow_sim::system::System;
+use grainflow_testkit::sim::{cell_params, sheared_setup, tile};
 
 fn main() {
     let a: Vec<String> = std::env::args().collect();

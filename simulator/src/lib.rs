@@ -7,8 +7,9 @@
 //! servo-controlled top plate and gravity at any angle (§4).
 //!
 //! Layers: [`math`] (dimension-generic vectors), [`material`] and [`contact`]
-//! (the pure contact law), [`neighbor`] (cell and Verlet lists), [`system`]
-//! (state and time step), [`setup`] (the physics-level description of a run),
+//! (the pure contact law), [`integrate`] (velocity Verlet with rotation),
+//! [`ledger`] (the energy ledger), [`neighbor`] (cell and Verlet lists),
+//! [`system`] (state and the order of one step), [`setup`] (the physics-level description of a run),
 //! [`packing`] (generated shear cells), [`scene`] (the TOML input layer),
 //! [`run`] (the run loop, thermo and summary), [`publish`] (frames over
 //! iceoryx2 shared memory) and [`cli`] (the command line). The throughput
@@ -22,6 +23,8 @@
 pub mod check;
 pub mod cli;
 pub mod contact;
+pub mod integrate;
+pub mod ledger;
 pub mod material;
 pub mod math;
 pub mod neighbor;

@@ -1,4 +1,9 @@
-//! The simulation state and the velocity-Verlet step (SPEC §3, §4).
+//! The simulation state and the order of one velocity-Verlet step (SPEC §3,
+//! §4). The physics it orders lives in named modules: the integrator's
+//! half-kicks and drift in [`crate::integrate`], the contact law in
+//! [`crate::contact`] (the flat walls in [`crate::contact::wall`]), the
+//! energy ledger in [`crate::ledger`], the neighbour list in
+//! [`crate::neighbor`], the diagnosis of a blown-up step in `diagnostics`.
 //!
 //! Grain data are struct-of-arrays. One step is
 //! 1. half-kick and drift (free grains), rigid motion of the plates;
@@ -15,98 +20,27 @@
 //! number of threads.
 //!
 //! Velocity-dependent forces use the half-step velocities `v(t + Δt/2)`, as in
-//! LAMMPS. The ledger's external work is the plates' work
-//! `−½ (F_p(t) + F_p(t+Δt))·v_p Δt` (force on the plate, plate velocity over
-//! the step); gravity enters through its potential `−m g·x` evaluated at
-//! unwrapped positions (periodic image counts are kept), so chute flows along a
-//! periodic axis keep a continuous ledger.
+//! LAMMPS. The pair pass and the gather stay fused loops over the grains,
+//! calling `#[inline(always)]` kernels of those modules.
 
+use crate::contact::wall::{wall_contact, WallContact};
 use crate::contact::{self, ContactLaw, Dissipation, History, PairConst, Spring};
+use crate::integrate;
+use crate::ledger;
 use crate::material::Material;
 use crate::math::{Dim, Vect};
 use crate::neighbor::{shift_table, BuildGeometry, NeighborList, IMAGE_CODES};
 use crate::setup::{Drive, Kind, Setup, SetupError, Wall};
-use thiserror::Error;
 
 /// Grains per reduction chunk (fixed, independent of the thread count).
 pub const CHUNK: usize = 256;
 /// Grains below which pair-force recursion stops splitting.
 const PAIR_CHUNK: usize = 128;
 
-/// A numerical failure during a run.
-#[derive(Debug, Error)]
-pub enum StepError {
-    /// A non-finite value appeared.
-    #[error("non-finite state at step {step}: grain id {grain} ({kind:?}) has {what}; its contacts: {contacts}")]
-    NotFinite {
-        /// Step at which it was detected.
-        step: u64,
-        /// Grain id.
-        grain: u32,
-        /// Grain kind.
-        kind: Kind,
-        /// What is non-finite.
-        what: String,
-        /// The grain's contacts (ids and overlaps).
-        contacts: String,
-    },
-}
+mod diagnostics;
+pub use diagnostics::StepError;
 
-/// Cumulative ledger terms since the start.
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
-pub struct Cumulative {
-    /// Energy dissipated by dashpots.
-    pub dashpot: f64,
-    /// Energy dissipated by frictional slip.
-    pub slip: f64,
-    /// Energy lost by tangential stiffness changes.
-    pub stiffness: f64,
-    /// Work done by the bottom plate on the grains.
-    pub work_bottom: f64,
-    /// Work done by the top plate on the grains.
-    pub work_top: f64,
-}
-
-impl Cumulative {
-    /// Total dissipated energy.
-    pub fn dissipated(&self) -> f64 {
-        self.dashpot + self.slip + self.stiffness
-    }
-    /// Friction dissipation (slip plus stiffness change).
-    pub fn friction(&self) -> f64 {
-        self.slip + self.stiffness
-    }
-    /// Total external work.
-    pub fn external_work(&self) -> f64 {
-        self.work_bottom + self.work_top
-    }
-}
-
-/// Stored energies at one instant (free grains and contacts).
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
-pub struct Stored {
-    /// Translational kinetic energy `Σ ½ m |v|²`.
-    pub kinetic: f64,
-    /// Rotational kinetic energy `Σ ½ I |ω|²`.
-    pub rotational: f64,
-    /// Gravitational potential `−Σ m g·x` (unwrapped, origin at the box corner).
-    pub gravitational: f64,
-    /// Hertz energy `Σ (2/5) k_n δ²`.
-    pub normal_elastic: f64,
-    /// Tangential spring energy `Σ |F_te|²/(2 k_t)`.
-    pub tangential_elastic: f64,
-}
-
-impl Stored {
-    /// Sum of all stored energies.
-    pub fn total(&self) -> f64 {
-        self.kinetic
-            + self.rotational
-            + self.gravitational
-            + self.normal_elastic
-            + self.tangential_elastic
-    }
-}
+pub use crate::ledger::{Cumulative, Stored};
 
 /// Per-grain accumulator written by the pair pass.
 #[derive(Clone, Copy, Debug, Default)]
@@ -693,25 +627,15 @@ impl<D: Dim> System<D> {
     }
 
     fn gravitational_energy(&self) -> f64 {
-        let g = self.drive.gravity;
-        let l = self.box_lengths;
-        let mut total = 0.0;
-        // Fixed chunks in fixed order.
-        for c0 in (0..self.len()).step_by(CHUNK) {
-            let mut s = 0.0;
-            for i in c0..(c0 + CHUNK).min(self.len()) {
-                if self.kind[i] != Kind::Free {
-                    continue;
-                }
-                let mut x = self.pos[i];
-                for k in 0..D::DIM {
-                    x.set(k, x.get(k) + self.image_count[i][k] as f64 * l.get(k));
-                }
-                s -= self.mass[i] * g.dot(x);
-            }
-            total += s;
-        }
-        total
+        ledger::gravitational_energy::<D>(
+            self.drive.gravity,
+            self.box_lengths,
+            &self.kind,
+            &self.mass,
+            &self.pos,
+            &self.image_count,
+            CHUNK,
+        )
     }
 
     /// Unwrapped position of storage index `i`.
@@ -870,11 +794,14 @@ impl<D: Dim> System<D> {
         let nt = self.last.top_force;
         let vb = -self.drive.bottom_velocity;
         let vt = self.plates.top_velocity;
-        self.cumulative.work_bottom -= 0.5 * (old_bottom.get(0) + nb.get(0)) * vb * dt;
-        self.cumulative.work_top -= 0.5 * (old_top.get(1) + nt.get(1)) * vt * dt;
-        self.cumulative.dashpot += self.last.diss.dashpot;
-        self.cumulative.slip += self.last.diss.slip;
-        self.cumulative.stiffness += self.last.diss.stiffness;
+        self.cumulative.book_step(
+            (old_bottom.get(0), nb.get(0)),
+            vb,
+            (old_top.get(1), nt.get(1)),
+            vt,
+            dt,
+            self.last.diss,
+        );
         self.plates.bottom_force = nb;
         self.plates.top_force = nt;
         self.plates.bottom_displacement += vb * dt;
@@ -888,68 +815,28 @@ impl<D: Dim> System<D> {
         Ok(())
     }
 
-    /// Half-kick and drift of free grains; rigid plate motion.
+    /// Half-kick and drift of free grains; rigid plate motion ([`integrate::drift`]).
     fn drift<const FRICTION: bool>(&mut self) {
-        let dt = self.law.dt;
-        let h = 0.5 * dt;
-        let vb = D::unit(0) * (-self.drive.bottom_velocity);
-        let vt = D::unit(1) * self.plates.top_velocity;
-        let (force, torque, kind, inv_mass, inv_inertia, pab) = (
-            &self.force,
-            &self.torque,
-            &self.kind,
-            &self.inv_mass,
-            &self.inv_inertia,
-            &self.pos_at_build,
-        );
-        let pos = &mut self.pos;
-        let vel = &mut self.vel;
-        let omega = &mut self.omega;
-        let dp = &mut self.disp_partials;
-        let serial = self.pool.is_none();
-        type Slices<'a, D> = (
-            (
-                (&'a mut [<D as Dim>::Vector], &'a mut [<D as Dim>::Vector]),
-                &'a mut [<D as Dim>::AngVector],
-            ),
-            &'a mut f64,
-        );
-        let body = |(c, (((p, v), w), d)): (usize, Slices<'_, D>)| {
-            let base = c * CHUNK;
-            let mut m = 0.0f64;
-            for k in 0..p.len() {
-                let i = base + k;
-                match kind[i] {
-                    Kind::Free => {
-                        v[k] += force[i] * (inv_mass[i] * h);
-                        if FRICTION {
-                            w[k] += torque[i] * (inv_inertia[i] * h);
-                        }
-                    }
-                    Kind::BottomPlate => v[k] = vb,
-                    Kind::TopPlate => v[k] = vt,
-                }
-                p[k] += v[k] * dt;
-                m = m.max((p[k] - pab[i]).norm2());
-            }
-            *d = m;
+        let inputs = integrate::DriftInputs::<D> {
+            force: &self.force,
+            torque: &self.torque,
+            kind: &self.kind,
+            inv_mass: &self.inv_mass,
+            inv_inertia: &self.inv_inertia,
+            pos_at_build: &self.pos_at_build,
+            bottom_velocity: D::unit(0) * (-self.drive.bottom_velocity),
+            top_velocity: D::unit(1) * self.plates.top_velocity,
+            dt: self.law.dt,
         };
-        if serial {
-            pos.chunks_mut(CHUNK)
-                .zip(vel.chunks_mut(CHUNK))
-                .zip(omega.chunks_mut(CHUNK))
-                .zip(dp.iter_mut())
-                .enumerate()
-                .for_each(body);
-        } else {
-            use rayon::prelude::*;
-            pos.par_chunks_mut(CHUNK)
-                .zip(vel.par_chunks_mut(CHUNK))
-                .zip(omega.par_chunks_mut(CHUNK))
-                .zip(dp.par_iter_mut())
-                .enumerate()
-                .for_each(body);
-        }
+        integrate::drift::<D, FRICTION>(
+            &inputs,
+            &mut self.pos,
+            &mut self.vel,
+            &mut self.omega,
+            &mut self.disp_partials,
+            CHUNK,
+            self.pool.is_none(),
+        );
     }
 
     /// Pair forces, gather, walls, gravity and (if `kick`) the second half-kick.
@@ -1067,53 +954,39 @@ impl<D: Dim> System<D> {
                 // Flat walls (static, infinite mass and radius).
                 for (wi, wall) in walls.iter().enumerate() {
                     let slot = k * nwp + wi;
-                    let r = radius[i];
-                    let x = pos[i].get(wall.axis);
-                    let (dist, sign) = if wall.min_side {
-                        (x, 1.0)
-                    } else {
-                        (lengths.get(wall.axis) - x, -1.0)
-                    };
-                    let nrm = D::unit(wall.axis) * sign;
-                    let delta = r - dist;
                     let hst = &mut wh[slot];
                     let mut dummy = Spring::default();
                     let sp = if FRICTION { &mut ws[slot] } else { &mut dummy };
-                    if delta <= 0.0 {
-                        if hst.overlap > 0.0 {
-                            let mut vc = v[k];
-                            if FRICTION {
-                                vc += D::ang_cross(w[k], nrm * (-(r - 0.5 * hst.overlap)));
-                            }
-                            let d = contact::open::<D::Vector, FRICTION>(&law, vc, hst, sp);
+                    match wall_contact::<D, FRICTION>(
+                        &law,
+                        wall,
+                        lengths.get(wall.axis),
+                        radius[i],
+                        pos[i],
+                        v[k],
+                        w[k],
+                        inv_mass[i],
+                        hst,
+                        sp,
+                    ) {
+                        WallContact::Apart => {}
+                        WallContact::Opened(d) => {
                             p.diss.dashpot += d.dashpot;
                             p.diss.stiffness += d.stiffness;
                         }
-                        continue;
+                        WallContact::Touching { outcome: o, torque } => {
+                            fi += o.force;
+                            if FRICTION {
+                                ti += torque;
+                            }
+                            p.diss.dashpot += o.dissipation.dashpot;
+                            p.diss.slip += o.dissipation.slip;
+                            p.diss.stiffness += o.dissipation.stiffness;
+                            p.normal_energy += o.normal_energy;
+                            p.tangential_energy += o.tangential_energy;
+                            p.contacts += 1;
+                        }
                     }
-                    let li = nrm * (-(r - 0.5 * delta));
-                    let mut vc = v[k];
-                    if FRICTION {
-                        vc += D::ang_cross(w[k], li);
-                    }
-                    let mut vc_old = vc;
-                    if FRICTION && hst.overlap > 0.0 {
-                        vc_old = v[k] + D::ang_cross(w[k], nrm * (-(r - 0.5 * hst.overlap)));
-                    }
-                    let pc = PairConst::new(&law, r, f64::INFINITY, inv_mass[i], 0.0);
-                    let o = contact::evaluate::<D::Vector, FRICTION>(
-                        &law, nrm, delta, pc, vc, vc_old, hst, sp,
-                    );
-                    fi += o.force;
-                    if FRICTION {
-                        ti += D::moment(li, o.force);
-                    }
-                    p.diss.dashpot += o.dissipation.dashpot;
-                    p.diss.slip += o.dissipation.slip;
-                    p.diss.stiffness += o.dissipation.stiffness;
-                    p.normal_energy += o.normal_energy;
-                    p.tangential_energy += o.tangential_energy;
-                    p.contacts += 1;
                 }
                 if GRAVITY {
                     fi += g * mass[i];
@@ -1123,9 +996,9 @@ impl<D: Dim> System<D> {
                     t[k] = ti;
                 }
                 if kick {
-                    v[k] += fi * (inv_mass[i] * h);
+                    integrate::kick(&mut v[k], fi, inv_mass[i], h);
                     if FRICTION {
-                        w[k] += ti * (inv_inertia[i] * h);
+                        integrate::kick(&mut w[k], ti, inv_inertia[i], h);
                     }
                 }
                 p.kinetic += 0.5 * mass[i] * v[k].norm2();
@@ -1180,70 +1053,6 @@ impl<D: Dim> System<D> {
             return Err(self.diagnose());
         }
         Ok(())
-    }
-
-    fn diagnose(&self) -> StepError {
-        // The initial force evaluation runs with Δt = 0 (see `new`): step 0.
-        let step = if self.law.dt == 0.0 { 0 } else { self.step + 1 };
-        for i in 0..self.len() {
-            let what = if !self.pos[i].is_finite() {
-                "a non-finite position"
-            } else if !self.vel[i].is_finite() {
-                "a non-finite velocity"
-            } else if !self.force[i].is_finite() {
-                "a non-finite force"
-            } else if !self.omega[i].is_finite() {
-                "a non-finite angular velocity"
-            } else if !(self.mass[i] * self.vel[i].norm2()).is_finite() {
-                "a kinetic energy that overflows"
-            } else {
-                continue;
-            };
-            return StepError::NotFinite {
-                step,
-                grain: self.id[i],
-                kind: self.kind[i],
-                what: what.to_string(),
-                contacts: self.contacts_of(i),
-            };
-        }
-        StepError::NotFinite {
-            step,
-            grain: u32::MAX,
-            kind: Kind::Free,
-            what: "a non-finite energy or dissipation".into(),
-            contacts: String::new(),
-        }
-    }
-
-    fn contacts_of(&self, i: usize) -> String {
-        let mut s = Vec::new();
-        for k in self.nl.start[i] as usize..self.nl.start[i + 1] as usize {
-            if self.hist[k].overlap != 0.0 || !self.pair_force[k].is_finite() {
-                let j = self.nl.entries[k].j as usize;
-                s.push(format!(
-                    "{}(overlap {:e})",
-                    self.id[j], self.hist[k].overlap
-                ));
-            }
-        }
-        for &k in
-            &self.nl.rev_pair[self.nl.rev_start[i] as usize..self.nl.rev_start[i + 1] as usize]
-        {
-            let k = k as usize;
-            if self.hist[k].overlap != 0.0 || !self.pair_force[k].is_finite() {
-                let owner = self.nl.start.partition_point(|&st| st as usize <= k) - 1;
-                s.push(format!(
-                    "{}(overlap {:e})",
-                    self.id[owner], self.hist[k].overlap
-                ));
-            }
-        }
-        if s.is_empty() {
-            "none".into()
-        } else {
-            s.join(", ")
-        }
     }
 
     /// Number of the grain–grain contacts [`System::for_each_contact`]

@@ -1,6 +1,7 @@
-//! The pair contact law of SPEC §2 as a pure kernel: Hertz normal force with the
-//! Tsuji dashpot ([`normal`]), Mindlin tangential force with history and the
-//! Coulomb cap ([`tangential`]), and the per-contact dissipation booking.
+//! The pair contact law of SPEC §2 as a pure kernel: Hertz normal force
+//! ([`normal`]) with the Tsuji dashpot ([`damping`]), Mindlin tangential force
+//! with history and the Coulomb cap ([`tangential`]), the flat-wall contact
+//! ([`wall`]), and the per-contact dissipation booking.
 //!
 //! Dissipation is booked consistently with velocity Verlet: over a step the
 //! energy a force exchanges with the grains is half its old value times the
@@ -29,8 +30,10 @@
 //!
 //! All energies here are per step (`χ Δt`); divide by `Δt` for rates.
 
+pub mod damping;
 pub mod normal;
 pub mod tangential;
+pub mod wall;
 
 pub use tangential::Spring;
 
@@ -134,7 +137,7 @@ impl PairConst {
         let mstar = 1.0 / (inv_mi + inv_mj);
         Self {
             rstar,
-            damping_prefactor: normal::damping_prefactor(law.beta, law.e_star, mstar),
+            damping_prefactor: damping::damping_prefactor(law.beta, law.e_star, mstar),
         }
     }
 }
@@ -172,7 +175,7 @@ pub fn evaluate<V: Vect, const FRICTION: bool>(
             a,
             1.0 / a,
             law.kt_factor,
-            law.tangential_damping_ratio * nf.damping,
+            damping::tangential_coefficient(law.tangential_damping_ratio, nf.damping),
             law.friction,
             nf.magnitude,
             n,
@@ -191,7 +194,7 @@ pub fn evaluate<V: Vect, const FRICTION: bool>(
         tangential_energy = t.energy;
         h.sliding = t.sliding;
     }
-    diss.dashpot = -0.5 * (h.damping.dot(v_old) + damping.dot(v)) * dt;
+    diss.dashpot = damping::dashpot_work(h.damping, v_old, damping, v, dt);
     h.damping = damping;
     h.overlap = delta;
     PairOutcome {
@@ -213,7 +216,7 @@ pub fn open<V: Vect, const FRICTION: bool>(
     spring: &mut Spring<V>,
 ) -> Dissipation {
     let mut d = Dissipation {
-        dashpot: -0.5 * h.damping.dot(v_old) * law.dt,
+        dashpot: damping::opening_work(h.damping, v_old, law.dt),
         ..Dissipation::default()
     };
     if FRICTION {

@@ -1,4 +1,8 @@
-//! Hertz normal force with the Tsuji dashpot and the no-attraction clamp (SPEC §2).
+//! Hertz normal force with the Tsuji dashpot ([`super::damping`]) and the
+//! no-attraction clamp (SPEC §2).
+
+use super::damping;
+pub use super::damping::damping_prefactor;
 
 /// Normal part of one contact at overlap `δ > 0`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -29,7 +33,7 @@ pub fn hertz_tsuji(
     let a = (rstar * delta).sqrt();
     let kn = (4.0 / 3.0) * e_star * a;
     let elastic = kn * delta;
-    let gn = damping_prefactor * a.sqrt();
+    let gn = damping::normal_coefficient(damping_prefactor, a);
     let magnitude = (elastic - gn * vn).max(0.0);
     NormalForce {
         contact_radius: a,
@@ -38,12 +42,6 @@ pub fn hertz_tsuji(
         damping_part: magnitude - elastic,
         energy: 0.4 * kn * delta * delta,
     }
-}
-
-/// `β √((4/3) E* m*)` of a pair.
-#[inline(always)]
-pub fn damping_prefactor(beta: f64, e_star: f64, mstar: f64) -> f64 {
-    beta * ((4.0 / 3.0) * e_star * mstar).sqrt()
 }
 
 #[cfg(test)]

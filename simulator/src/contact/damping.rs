@@ -1,0 +1,44 @@
+//! The Tsuji dashpot (SPEC §2): normal damping `γ_n = β √(m* k_n)` with the
+//! Hertz stiffness `k_n = (4/3) E* a`, tangential damping `γ_t = A_t γ_n`,
+//! and the work a dashpot force does over a step (the dissipation booking of
+//! [`super`]).
+//!
+//! `β = c·A(e)` comes from the material (`Material::damping_beta`); with
+//! `damping_prefactor = β √((4/3) E* m*)`, computed once per pair, the
+//! coefficient is `γ_n = damping_prefactor · √a`.
+
+use crate::math::Vect;
+
+/// `β √((4/3) E* m*)` of a pair.
+#[inline(always)]
+pub fn damping_prefactor(beta: f64, e_star: f64, mstar: f64) -> f64 {
+    beta * ((4.0 / 3.0) * e_star * mstar).sqrt()
+}
+
+/// Normal dashpot coefficient `γ_n = damping_prefactor · √a` at contact
+/// radius `a`.
+#[inline(always)]
+pub fn normal_coefficient(damping_prefactor: f64, a: f64) -> f64 {
+    damping_prefactor * a.sqrt()
+}
+
+/// Tangential dashpot coefficient `γ_t = A_t γ_n`.
+#[inline(always)]
+pub fn tangential_coefficient(tangential_damping_ratio: f64, gn: f64) -> f64 {
+    tangential_damping_ratio * gn
+}
+
+/// Energy a dashpot dissipates over a step, Verlet-consistent:
+/// `−½ (F_d(t)·v° + F_d(t+Δt)·v) Δt`, with `v°` the contact velocity through
+/// the old branch vectors and `v` through the new ones.
+#[inline(always)]
+pub fn dashpot_work<V: Vect>(old: V, v_old: V, new: V, v: V, dt: f64) -> f64 {
+    -0.5 * (old.dot(v_old) + new.dot(v)) * dt
+}
+
+/// The same on the step a contact opens: only the old force's half,
+/// `−½ F_d(t)·v° Δt`.
+#[inline(always)]
+pub fn opening_work<V: Vect>(old: V, v_old: V, dt: f64) -> f64 {
+    -0.5 * old.dot(v_old) * dt
+}

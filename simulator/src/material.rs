@@ -66,6 +66,10 @@ pub struct Material {
     pub poisson_ratio: f64,
     /// Grain density `ρ`.
     pub density: f64,
+    /// The contact law's sub-models (`[contact]` of a scene; the default is
+    /// the law of SPEC §2). Carried with the material because the law's
+    /// constants derive from it.
+    pub contact: crate::contact::Models,
 }
 
 impl Default for Material {
@@ -78,6 +82,7 @@ impl Default for Material {
             effective_youngs_modulus: 1.0,
             poisson_ratio: 0.3,
             density: 6.0 / std::f64::consts::PI,
+            contact: crate::contact::Models::default(),
         }
     }
 }

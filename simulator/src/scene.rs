@@ -296,6 +296,43 @@ pub struct SceneFile {
     /// Neighbour list.
     #[serde(default)]
     pub neighbor: NeighborSection,
+    /// The contact law's sub-models by name.
+    #[serde(default)]
+    pub contact: ContactSection,
+}
+
+fn d_normal_model() -> String {
+    crate::contact::NORMAL_MODELS[0].into()
+}
+fn d_damping_model() -> String {
+    crate::contact::DAMPING_MODELS[0].into()
+}
+fn d_tangential_model() -> String {
+    crate::contact::TANGENTIAL_MODELS[0].into()
+}
+
+/// `[contact]`: the contact law as a composition of named sub-models
+/// (LAMMPS GRANULAR's design). Defaults: `normal = "hertz"`,
+/// `damping = "tsuji"`, `tangential = "mindlin"` (the law of SPEC §2);
+/// `tangential = "none"` is the frictionless law (with `material.friction = 0`).
+#[derive(Clone, Debug, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContactSection {
+    /// Normal sub-model (`hertz`).
+    #[serde(default = "d_normal_model")]
+    pub normal: String,
+    /// Damping sub-model (`tsuji`).
+    #[serde(default = "d_damping_model")]
+    pub damping: String,
+    /// Tangential sub-model (`mindlin` or `none`).
+    #[serde(default = "d_tangential_model")]
+    pub tangential: String,
+}
+
+impl Default for ContactSection {
+    fn default() -> Self {
+        toml::from_str("").expect("defaults")
+    }
 }
 
 /// A scene with its origin.
@@ -629,6 +666,23 @@ impl Scene {
         if f.dim != 2 && f.dim != 3 {
             return Err(self.invalid("", "dim", format!("dim = {} must be 2 or 3", f.dim)));
         }
+        match self.contact_models() {
+            Err(e) => return Err(self.invalid("contact", e.slot, e.to_string())),
+            Ok(m) => {
+                if m.tangential == crate::contact::TangentialChoice::None
+                    && f.material.friction != 0.0
+                {
+                    return Err(self.invalid(
+                        "contact",
+                        "tangential",
+                        format!(
+                            "tangential = \"none\" is the frictionless law: it needs material.friction = 0 (it is {})",
+                            f.material.friction
+                        ),
+                    ));
+                }
+            }
+        }
         if DampingConvention::from_name(&f.material.damping).is_none() {
             return Err(self.invalid(
                 "material",
@@ -844,7 +898,14 @@ impl Scene {
             effective_youngs_modulus: m.effective_youngs_modulus,
             poisson_ratio: m.poisson_ratio,
             density: m.density,
+            contact: self.contact_models().unwrap_or_default(),
         }
+    }
+
+    /// The contact law's sub-models named in `[contact]`.
+    pub fn contact_models(&self) -> Result<crate::contact::Models, crate::contact::UnknownModel> {
+        let c = &self.file.contact;
+        crate::contact::Models::from_names(&c.normal, &c.damping, &c.tangential)
     }
 
     /// Mean free-grain diameter of the scene (1 for generated cells).

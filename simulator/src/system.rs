@@ -13,8 +13,9 @@
 //!    second half-kick, and fixed-size chunk partial sums for the ledger;
 //! 5. plate forces, external work, servo update.
 //!
-//! The physics a scene needs is chosen by const generics (`FRICTION`,
-//! `GRAVITY`, `RECORD`), so disabled physics costs nothing in the loops.
+//! The physics a scene needs is chosen by generics (the contact law as a
+//! [`ContactModel`] type, `GRAVITY`, `RECORD`, and `FRICTION` in the drift), so
+//! disabled physics costs nothing in the loops.
 //! Every reduction runs over fixed chunks combined in a fixed order, and every
 //! per-grain sum in list order, so the trajectory is bitwise identical for any
 //! number of threads.
@@ -24,7 +25,10 @@
 //! calling `#[inline(always)]` kernels of those modules.
 
 use crate::contact::wall::{wall_contact, WallContact};
-use crate::contact::{self, ContactLaw, Dissipation, History, PairConst, Spring};
+use crate::contact::{
+    self, ContactLaw, ContactModel, Dissipation, HertzTsuji, HertzTsujiMindlin, History, PairConst,
+    Spring,
+};
 use crate::integrate;
 use crate::ledger;
 use crate::material::Material;
@@ -190,7 +194,7 @@ struct PairOut<'a, D: Dim> {
     diss: &'a mut [Dissipation],
 }
 
-fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
+fn pair_pass<D: Dim, M: ContactModel, const RECORD: bool>(
     ctx: &PairCtx<'_, D>,
     lo: usize,
     hi: usize,
@@ -207,7 +211,7 @@ fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
         let (d0, d1) = split(out.diss, pm);
         rayon::join(
             || {
-                pair_pass::<D, FRICTION, RECORD>(
+                pair_pass::<D, M, RECORD>(
                     ctx,
                     lo,
                     mid,
@@ -222,7 +226,7 @@ fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
                 )
             },
             || {
-                pair_pass::<D, FRICTION, RECORD>(
+                pair_pass::<D, M, RECORD>(
                     ctx,
                     mid,
                     hi,
@@ -239,11 +243,11 @@ fn pair_pass<D: Dim, const FRICTION: bool, const RECORD: bool>(
         );
         return;
     }
-    pair_leaf::<D, FRICTION, RECORD>(ctx, lo, hi, out);
+    pair_leaf::<D, M, RECORD>(ctx, lo, hi, out);
 }
 
 /// Serial pair forces of grains `lo..hi` (the recursion's leaf).
-fn pair_leaf<D: Dim, const FRICTION: bool, const RECORD: bool>(
+fn pair_leaf<D: Dim, M: ContactModel, const RECORD: bool>(
     ctx: &PairCtx<'_, D>,
     lo: usize,
     hi: usize,
@@ -271,7 +275,7 @@ fn pair_leaf<D: Dim, const FRICTION: bool, const RECORD: bool>(
             // separation is exactly `dx − (v_i − v_j) Δt`.
             let v_through_old = |h: &History<D::Vector>| -> D::Vector {
                 let vtr = vi - ctx.vel[j];
-                if !FRICTION || h.overlap <= 0.0 {
+                if !M::FRICTION || h.overlap <= 0.0 {
                     return vtr;
                 }
                 // |dx_old| = r_i + r_j − δ_old: no square root needed.
@@ -294,12 +298,12 @@ fn pair_leaf<D: Dim, const FRICTION: bool, const RECORD: bool>(
                     // The contact opens on this step.
                     let v_old = v_through_old(h);
                     let mut dummy = Spring::default();
-                    let sp = if FRICTION {
+                    let sp = if M::FRICTION {
                         &mut out.spring[kk]
                     } else {
                         &mut dummy
                     };
-                    let dd = contact::open::<D::Vector, FRICTION>(law, v_old, h, sp);
+                    let dd = contact::open::<D::Vector, M>(law, v_old, h, sp);
                     a.diss.dashpot += dd.dashpot;
                     a.diss.stiffness += dd.stiffness;
                     if RECORD {
@@ -310,7 +314,7 @@ fn pair_leaf<D: Dim, const FRICTION: bool, const RECORD: bool>(
                 }
                 // Zero pair force: the gather then needs no contact test.
                 out.force[kk] = D::Vector::default();
-                if FRICTION {
+                if M::FRICTION {
                     out.torque[kk] = D::AngVector::default();
                 }
                 continue;
@@ -321,21 +325,21 @@ fn pair_leaf<D: Dim, const FRICTION: bool, const RECORD: bool>(
             // Branch vectors ℓ_i = −b_i n, ℓ_j = b_j n.
             let bi = ri - 0.5 * delta;
             let bj = rj - 0.5 * delta;
-            if FRICTION {
+            if M::FRICTION {
                 v -= D::ang_cross(wi * bi + ctx.omega[j] * bj, n);
             }
             let mut dummy = Spring::default();
-            let sp = if FRICTION {
+            let sp = if M::FRICTION {
                 &mut out.spring[kk]
             } else {
                 &mut dummy
             };
-            let v_old = if FRICTION && h.overlap > 0.0 {
+            let v_old = if M::FRICTION && h.overlap > 0.0 {
                 v_through_old(h)
             } else {
                 v
             };
-            let o = contact::evaluate::<D::Vector, FRICTION>(
+            let o = contact::evaluate::<D::Vector, M>(
                 law,
                 n,
                 delta,
@@ -347,7 +351,7 @@ fn pair_leaf<D: Dim, const FRICTION: bool, const RECORD: bool>(
             );
             a.force += o.force;
             out.force[kk] = o.force;
-            if FRICTION {
+            if M::FRICTION {
                 // ℓ_i × F = −b_i (n × F); −ℓ_j × F = −b_j (n × F).
                 let nf = D::moment(n, o.force);
                 a.torque -= nf * bi;
@@ -408,7 +412,10 @@ impl<D: Dim> System<D> {
                 inv_inertia.push(0.0);
             }
         }
-        let friction = setup.material.friction > 0.0;
+        // Friction needs a tangential sub-model; with none (or μ_g = 0) the
+        // frictionless law runs.
+        let friction = setup.material.friction > 0.0
+            && setup.material.contact.tangential == contact::TangentialChoice::Mindlin;
         let gravity = setup.drive.gravity.norm2() > 0.0;
         let threads = if threads == 0 {
             rayon::current_num_threads()
@@ -727,18 +734,9 @@ impl<D: Dim> System<D> {
                 }
             }
         }
-        self.pair_const.clear();
-        for i in 0..self.len() {
-            for e in &self.nl.entries[self.nl.start[i] as usize..self.nl.start[i + 1] as usize] {
-                let j = e.j as usize;
-                self.pair_const.push(PairConst::new(
-                    &self.law,
-                    self.radius[i],
-                    self.radius[j],
-                    self.inv_mass[i],
-                    self.inv_mass[j],
-                ));
-            }
+        match self.friction {
+            true => self.fill_pair_constants::<HertzTsujiMindlin>(),
+            false => self.fill_pair_constants::<HertzTsuji>(),
         }
         self.pair_force.clear();
         self.pair_force.resize(m, D::Vector::default());
@@ -755,16 +753,38 @@ impl<D: Dim> System<D> {
         self.rebuilds += 1;
     }
 
+    /// Per-pair constants of the list under contact model `M`.
+    fn fill_pair_constants<M: ContactModel>(&mut self) {
+        self.pair_const.clear();
+        for i in 0..self.len() {
+            for e in &self.nl.entries[self.nl.start[i] as usize..self.nl.start[i + 1] as usize] {
+                let j = e.j as usize;
+                self.pair_const.push(PairConst::new::<M>(
+                    &self.law,
+                    self.radius[i],
+                    self.radius[j],
+                    self.inv_mass[i],
+                    self.inv_mass[j],
+                ));
+            }
+        }
+    }
+
+    /// Runs the force pass monomorphized for the scene: the contact law
+    /// ([`HertzTsujiMindlin`] with friction, [`HertzTsuji`] without), gravity
+    /// on or off, per-contact records on or off.
     fn forces_dispatch(&mut self, kick: bool) -> Result<(), StepError> {
+        type F = HertzTsujiMindlin;
+        type N = HertzTsuji;
         match (self.friction, self.gravity, self.record) {
-            (true, true, true) => self.evaluate_forces::<true, true, true>(kick),
-            (true, true, false) => self.evaluate_forces::<true, true, false>(kick),
-            (true, false, true) => self.evaluate_forces::<true, false, true>(kick),
-            (true, false, false) => self.evaluate_forces::<true, false, false>(kick),
-            (false, true, true) => self.evaluate_forces::<false, true, true>(kick),
-            (false, true, false) => self.evaluate_forces::<false, true, false>(kick),
-            (false, false, true) => self.evaluate_forces::<false, false, true>(kick),
-            (false, false, false) => self.evaluate_forces::<false, false, false>(kick),
+            (true, true, true) => self.evaluate_forces::<F, true, true>(kick),
+            (true, true, false) => self.evaluate_forces::<F, true, false>(kick),
+            (true, false, true) => self.evaluate_forces::<F, false, true>(kick),
+            (true, false, false) => self.evaluate_forces::<F, false, false>(kick),
+            (false, true, true) => self.evaluate_forces::<N, true, true>(kick),
+            (false, true, false) => self.evaluate_forces::<N, true, false>(kick),
+            (false, false, true) => self.evaluate_forces::<N, false, true>(kick),
+            (false, false, false) => self.evaluate_forces::<N, false, false>(kick),
         }
     }
 
@@ -840,7 +860,7 @@ impl<D: Dim> System<D> {
     }
 
     /// Pair forces, gather, walls, gravity and (if `kick`) the second half-kick.
-    fn evaluate_forces<const FRICTION: bool, const GRAVITY: bool, const RECORD: bool>(
+    fn evaluate_forces<M: ContactModel, const GRAVITY: bool, const RECORD: bool>(
         &mut self,
         kick: bool,
     ) -> Result<(), StepError> {
@@ -865,9 +885,9 @@ impl<D: Dim> System<D> {
             diss: &mut self.pair_diss,
         };
         if self.pool.is_none() {
-            pair_leaf::<D, FRICTION, RECORD>(&ctx, 0, n, out);
+            pair_leaf::<D, M, RECORD>(&ctx, 0, n, out);
         } else {
-            pair_pass::<D, FRICTION, RECORD>(&ctx, 0, n, out);
+            pair_pass::<D, M, RECORD>(&ctx, 0, n, out);
         }
 
         // Gather pass.
@@ -928,7 +948,7 @@ impl<D: Dim> System<D> {
                 for &pk in &rp[rs[i] as usize..rs[i + 1] as usize] {
                     let pk = pk as usize;
                     fi -= pf[pk];
-                    if FRICTION {
+                    if M::FRICTION {
                         ti += pt[pk];
                     }
                 }
@@ -956,8 +976,12 @@ impl<D: Dim> System<D> {
                     let slot = k * nwp + wi;
                     let hst = &mut wh[slot];
                     let mut dummy = Spring::default();
-                    let sp = if FRICTION { &mut ws[slot] } else { &mut dummy };
-                    match wall_contact::<D, FRICTION>(
+                    let sp = if M::FRICTION {
+                        &mut ws[slot]
+                    } else {
+                        &mut dummy
+                    };
+                    match wall_contact::<D, M>(
                         &law,
                         wall,
                         lengths.get(wall.axis),
@@ -976,7 +1000,7 @@ impl<D: Dim> System<D> {
                         }
                         WallContact::Touching { outcome: o, torque } => {
                             fi += o.force;
-                            if FRICTION {
+                            if M::FRICTION {
                                 ti += torque;
                             }
                             p.diss.dashpot += o.dissipation.dashpot;
@@ -992,17 +1016,17 @@ impl<D: Dim> System<D> {
                     fi += g * mass[i];
                 }
                 f[k] = fi;
-                if FRICTION {
+                if M::FRICTION {
                     t[k] = ti;
                 }
                 if kick {
                     integrate::kick(&mut v[k], fi, inv_mass[i], h);
-                    if FRICTION {
+                    if M::FRICTION {
                         integrate::kick(&mut w[k], ti, inv_inertia[i], h);
                     }
                 }
                 p.kinetic += 0.5 * mass[i] * v[k].norm2();
-                if FRICTION {
+                if M::FRICTION {
                     p.rotational += 0.5 / inv_inertia[i] * w[k].norm2();
                 }
             }

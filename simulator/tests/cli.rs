@@ -694,6 +694,47 @@ fn cached_packing_reproduces_the_fresh_run() {
     assert!(states[0] == states[1], "fresh and cached packings differ");
 }
 
+/// `[contact]` selects the law by name: writing today's sub-models out
+/// (`hertz`, `tsuji`, `mindlin`) runs the same law bit for bit as leaving the
+/// table out, and `tangential = "none"` is the frictionless law of
+/// `material.friction = 0`.
+#[test]
+fn contact_table_names_the_law_and_defaults_to_todays() {
+    let tmp = TempDir::new("contact-table");
+    let cache = tmp.path("cache");
+    let run = |name: &str, text: &str| -> String {
+        let p = tmp.write(&format!("{name}.toml"), text);
+        let out = tmp.path(&format!("{name}.json"));
+        let o = sim(&[
+            "run",
+            s(&p),
+            "--steps",
+            "60",
+            "--threads",
+            "1",
+            "--quiet",
+            "--cache-dir",
+            s(&cache),
+            "--final-state",
+            s(&out),
+        ]);
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
+        std::fs::read_to_string(&out).expect("final state")
+    };
+    let named = "[contact]\nnormal = \"hertz\"\ndamping = \"tsuji\"\ntangential = \"mindlin\"\n";
+    let plain = run("plain", CELL);
+    assert!(plain == run("named", &format!("{CELL}{named}")));
+    let frictionless = format!("{CELL}[material]\nfriction = 0.0\n");
+    let f0 = run("frictionless", &frictionless);
+    assert!(f0 != plain, "friction = 0 changed nothing");
+    assert!(
+        f0 == run(
+            "none",
+            &format!("{frictionless}[contact]\ntangential = \"none\"\n")
+        )
+    );
+}
+
 /// Two grains for as long as anyone waits (stopped by a signal).
 fn endless_two_grains() -> String {
     TWO_GRAINS

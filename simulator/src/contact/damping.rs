@@ -1,4 +1,4 @@
-//! The Tsuji dashpot (SPEC §2): normal damping `γ_n = β √(m* k_n)` with the
+//! The damping sub-model (SPEC §2), Tsuji's dashpot ([`Tsuji`]): normal damping `γ_n = β √(m* k_n)` with the
 //! Hertz stiffness `k_n = (4/3) E* a`, tangential damping `γ_t = A_t γ_n`,
 //! and the work a dashpot force does over a step (the dissipation booking of
 //! [`super`]).
@@ -8,6 +8,39 @@
 //! coefficient is `γ_n = damping_prefactor · √a`.
 
 use crate::math::Vect;
+
+/// A damping sub-model: the dashpot coefficients of a contact.
+pub trait DampingModel: 'static {
+    /// The scene-file name (`[contact] damping = "..."`).
+    const NAME: &'static str;
+    /// The part of the normal coefficient fixed per pair (computed when the
+    /// neighbour list is built) from `β`, `E*` and the reduced mass `m*`.
+    fn prefactor(beta: f64, e_star: f64, mstar: f64) -> f64;
+    /// Normal coefficient `γ_n` at contact radius `a`.
+    fn normal_coefficient(prefactor: f64, a: f64) -> f64;
+    /// Tangential coefficient `γ_t` from the normal one and `A_t`.
+    fn tangential_coefficient(tangential_damping_ratio: f64, gn: f64) -> f64;
+}
+
+/// Tsuji's dashpot `γ_n = β √(m* k_n)` on the Hertz stiffness, `γ_t = A_t γ_n`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Tsuji;
+
+impl DampingModel for Tsuji {
+    const NAME: &'static str = "tsuji";
+    #[inline(always)]
+    fn prefactor(beta: f64, e_star: f64, mstar: f64) -> f64 {
+        damping_prefactor(beta, e_star, mstar)
+    }
+    #[inline(always)]
+    fn normal_coefficient(prefactor: f64, a: f64) -> f64 {
+        normal_coefficient(prefactor, a)
+    }
+    #[inline(always)]
+    fn tangential_coefficient(tangential_damping_ratio: f64, gn: f64) -> f64 {
+        tangential_coefficient(tangential_damping_ratio, gn)
+    }
+}
 
 /// `β √((4/3) E* m*)` of a pair.
 #[inline(always)]

@@ -1,7 +1,13 @@
-//! The pair contact law of SPEC §2 as a pure kernel: Hertz normal force
-//! ([`normal`]) with the Tsuji dashpot ([`damping`]), Mindlin tangential force
-//! with history and the Coulomb cap ([`tangential`]), the flat-wall contact
-//! ([`wall`]), and the per-contact dissipation booking.
+//! The pair contact law of SPEC §2 as a pure kernel, composed of named
+//! sub-models as in LAMMPS GRANULAR: a normal model ([`normal`]: `hertz`), a
+//! damping model ([`damping`]: `tsuji`) and a tangential model
+//! ([`tangential`]: `mindlin`, or `none`), composed by [`Law`] into a
+//! [`ContactModel`] that the system's loops are monomorphized over (no
+//! per-contact branching on scene flags). Today's law is
+//! [`HertzTsujiMindlin`]; frictionless scenes run [`HertzTsuji`]. A scene
+//! selects the sub-models by name (`[contact]`, [`Models::from_names`]).
+//! Also here: the flat-wall contact ([`wall`]) and the per-contact
+//! dissipation booking.
 //!
 //! Dissipation is booked consistently with velocity Verlet: over a step the
 //! energy a force exchanges with the grains is half its old value times the
@@ -35,10 +41,128 @@ pub mod normal;
 pub mod tangential;
 pub mod wall;
 
-pub use tangential::Spring;
+pub use damping::{DampingModel, Tsuji};
+pub use normal::{Hertz, NormalModel};
+pub use tangential::{Frictionless, Mindlin, Spring, TangentialModel};
 
 use crate::material::Material;
 use crate::math::Vect;
+use std::marker::PhantomData;
+
+/// A contact law: one normal, one damping and one tangential sub-model.
+pub trait ContactModel: 'static {
+    /// Normal sub-model.
+    type Normal: NormalModel;
+    /// Damping sub-model.
+    type Damping: DampingModel;
+    /// Tangential sub-model.
+    type Tangential: TangentialModel;
+    /// Whether the law has a tangential force (torques, rotation and
+    /// tangential history are simulated).
+    const FRICTION: bool;
+}
+
+/// The composition of sub-models `N`, `Dm` and `T` (a type, never a value).
+pub struct Law<N, Dm, T>(PhantomData<fn() -> (N, Dm, T)>);
+
+impl<N: NormalModel, Dm: DampingModel, T: TangentialModel> ContactModel for Law<N, Dm, T> {
+    type Normal = N;
+    type Damping = Dm;
+    type Tangential = T;
+    const FRICTION: bool = T::ACTIVE;
+}
+
+/// The law of SPEC §2: Hertz, Tsuji, Mindlin with the Coulomb cap.
+pub type HertzTsujiMindlin = Law<Hertz, Tsuji, Mindlin>;
+/// The frictionless law: Hertz and Tsuji, no tangential force.
+pub type HertzTsuji = Law<Hertz, Tsuji, Frictionless>;
+
+/// Names of the normal sub-models a scene can select.
+pub const NORMAL_MODELS: [&str; 1] = [Hertz::NAME];
+/// Names of the damping sub-models a scene can select.
+pub const DAMPING_MODELS: [&str; 1] = [Tsuji::NAME];
+/// Names of the tangential sub-models a scene can select.
+pub const TANGENTIAL_MODELS: [&str; 2] = [Mindlin::NAME, Frictionless::NAME];
+
+/// Normal sub-model selected by a scene.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum NormalChoice {
+    /// [`Hertz`].
+    #[default]
+    Hertz,
+}
+
+/// Damping sub-model selected by a scene.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum DampingChoice {
+    /// [`Tsuji`].
+    #[default]
+    Tsuji,
+}
+
+/// Tangential sub-model selected by a scene.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum TangentialChoice {
+    /// [`Mindlin`] (frictionless all the same when `μ_g = 0`).
+    #[default]
+    Mindlin,
+    /// [`Frictionless`].
+    None,
+}
+
+/// The sub-models of a run's contact law, as selected by name (defaults:
+/// `hertz`, `tsuji`, `mindlin`). The system picks the [`ContactModel`] type
+/// from it once, at the dispatch of its passes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Models {
+    /// Normal sub-model.
+    pub normal: NormalChoice,
+    /// Damping sub-model.
+    pub damping: DampingChoice,
+    /// Tangential sub-model.
+    pub tangential: TangentialChoice,
+}
+
+/// A sub-model name that no sub-model has.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("unknown {slot} model {name:?} (known: {})", known.join(", "))]
+pub struct UnknownModel {
+    /// `normal`, `damping` or `tangential`.
+    pub slot: &'static str,
+    /// The name given.
+    pub name: String,
+    /// The names there are.
+    pub known: &'static [&'static str],
+}
+
+impl Models {
+    /// Maps the three names to sub-models.
+    pub fn from_names(normal: &str, damping: &str, tangential: &str) -> Result<Self, UnknownModel> {
+        let unknown = |slot, name: &str, known| UnknownModel {
+            slot,
+            name: name.to_string(),
+            known,
+        };
+        let normal = match normal {
+            n if n == Hertz::NAME => NormalChoice::Hertz,
+            n => return Err(unknown("normal", n, &NORMAL_MODELS)),
+        };
+        let damping = match damping {
+            n if n == Tsuji::NAME => DampingChoice::Tsuji,
+            n => return Err(unknown("damping", n, &DAMPING_MODELS)),
+        };
+        let tangential = match tangential {
+            n if n == Mindlin::NAME => TangentialChoice::Mindlin,
+            n if n == Frictionless::NAME => TangentialChoice::None,
+            n => return Err(unknown("tangential", n, &TANGENTIAL_MODELS)),
+        };
+        Ok(Self {
+            normal,
+            damping,
+            tangential,
+        })
+    }
+}
 
 /// Constants of the contact law, derived once per run from the material.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -126,9 +250,16 @@ pub struct PairConst {
 }
 
 impl PairConst {
-    /// Constants of a pair of radii and inverse masses (0 for a plate or wall).
+    /// Constants of a pair of radii and inverse masses (0 for a plate or
+    /// wall) under contact model `M`.
     #[inline]
-    pub fn new(law: &ContactLaw, ri: f64, rj: f64, inv_mi: f64, inv_mj: f64) -> Self {
+    pub fn new<M: ContactModel>(
+        law: &ContactLaw,
+        ri: f64,
+        rj: f64,
+        inv_mi: f64,
+        inv_mj: f64,
+    ) -> Self {
         let rstar = if rj.is_finite() {
             ri * rj / (ri + rj)
         } else {
@@ -137,7 +268,7 @@ impl PairConst {
         let mstar = 1.0 / (inv_mi + inv_mj);
         Self {
             rstar,
-            damping_prefactor: damping::damping_prefactor(law.beta, law.e_star, mstar),
+            damping_prefactor: M::Damping::prefactor(law.beta, law.e_star, mstar),
         }
     }
 }
@@ -146,10 +277,11 @@ impl PairConst {
 /// relative contact velocity (half step) through the current branch vectors
 /// and `v_old` through the previous step's (equal to `v` for a new or a
 /// frictionless contact), `h` and the tangential state
-/// `spring` are updated in place. `FRICTION = false` skips the tangential law
-/// entirely and never touches `spring`.
+/// `spring` are updated in place. A model without a tangential force
+/// (`M::FRICTION = false`) skips the tangential law entirely and never
+/// touches `spring`.
 #[inline(always)]
-pub fn evaluate<V: Vect, const FRICTION: bool>(
+pub fn evaluate<V: Vect, M: ContactModel>(
     law: &ContactLaw,
     n: V,
     delta: f64,
@@ -160,22 +292,28 @@ pub fn evaluate<V: Vect, const FRICTION: bool>(
     spring: &mut Spring<V>,
 ) -> PairOutcome<V> {
     let vn = v.dot(n);
-    let nf = normal::hertz_tsuji(law.e_star, pc.damping_prefactor, delta, pc.rstar, vn);
+    let nf = normal::normal_force::<M::Normal, M::Damping>(
+        law.e_star,
+        pc.damping_prefactor,
+        delta,
+        pc.rstar,
+        vn,
+    );
     let mut force = n * nf.magnitude;
     let mut damping = n * nf.damping_part;
     let mut diss = Dissipation::default();
     let mut tangential_energy = 0.0;
     let dt = law.dt;
-    if FRICTION {
+    if M::FRICTION {
         let vt = v - n * vn;
         let a = nf.contact_radius;
         let old_spring = spring.force;
-        let t = tangential::mindlin(
+        let t = M::Tangential::force(
             spring,
             a,
             1.0 / a,
             law.kt_factor,
-            damping::tangential_coefficient(law.tangential_damping_ratio, nf.damping),
+            M::Damping::tangential_coefficient(law.tangential_damping_ratio, nf.damping),
             law.friction,
             nf.magnitude,
             n,
@@ -209,7 +347,7 @@ pub fn evaluate<V: Vect, const FRICTION: bool>(
 /// resets the history. `v_old` is the relative contact velocity through the
 /// previous step's branch vectors.
 #[inline(never)]
-pub fn open<V: Vect, const FRICTION: bool>(
+pub fn open<V: Vect, M: ContactModel>(
     law: &ContactLaw,
     v_old: V,
     h: &mut History<V>,
@@ -219,7 +357,7 @@ pub fn open<V: Vect, const FRICTION: bool>(
         dashpot: damping::opening_work(h.damping, v_old, law.dt),
         ..Dissipation::default()
     };
-    if FRICTION {
+    if M::FRICTION {
         d.stiffness = spring.force.norm2() * spring.inv_radius * (0.5 / law.kt_factor);
         *spring = Spring::default();
     }
@@ -247,11 +385,20 @@ mod tests {
             z: 0.0,
         };
         let mut s = Spring::default();
-        let pc = PairConst::new(&law, 0.5, 0.5, 1.0, 1.0);
-        let o = evaluate::<V3, false>(&law, n, 1e-3, pc, v, v, &mut h, &mut s);
+        let pc = PairConst::new::<HertzTsujiMindlin>(&law, 0.5, 0.5, 1.0, 1.0);
+        let o = evaluate::<V3, HertzTsuji>(&law, n, 1e-3, pc, v, v, &mut h, &mut s);
         assert_eq!(o.force.y, 0.0);
         assert!(o.force.x > 0.0);
-        let o = evaluate::<V3, true>(&law, n, 1e-3, pc, v, v, &mut History::default(), &mut s);
+        let o = evaluate::<V3, HertzTsujiMindlin>(
+            &law,
+            n,
+            1e-3,
+            pc,
+            v,
+            v,
+            &mut History::default(),
+            &mut s,
+        );
         assert!(o.force.y < 0.0, "friction opposes the tangential motion");
     }
 }

@@ -1,8 +1,9 @@
-//! Hertz normal force with the Tsuji dashpot ([`super::damping`]) and the
-//! no-attraction clamp (SPEC §2).
+//! The normal sub-model (SPEC §2): Hertz's elastic force ([`Hertz`]), and the
+//! normal force it makes with a damping sub-model ([`super::damping`]) and
+//! the no-attraction clamp ([`normal_force`]).
 
-use super::damping;
 pub use super::damping::damping_prefactor;
+use super::damping::{DampingModel, Tsuji};
 
 /// Normal part of one contact at overlap `δ > 0`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -19,6 +20,68 @@ pub struct NormalForce {
     pub energy: f64,
 }
 
+/// Elastic part of a normal force at overlap `δ > 0`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Elastic {
+    /// Contact radius `a`.
+    pub contact_radius: f64,
+    /// Elastic force magnitude (repulsive, along `n`).
+    pub force: f64,
+    /// Stored elastic energy.
+    pub energy: f64,
+}
+
+/// A normal sub-model: the elastic normal force of a pair with reduced
+/// radius `R*` and effective modulus `E*` at overlap `δ`.
+pub trait NormalModel: 'static {
+    /// The scene-file name (`[contact] normal = "..."`).
+    const NAME: &'static str;
+    /// Elastic force, contact radius and stored energy at overlap `δ > 0`.
+    fn elastic(e_star: f64, delta: f64, rstar: f64) -> Elastic;
+}
+
+/// Hertz: `a = √(R* δ)`, `k_n = (4/3) E* a`, force `k_n δ`, energy
+/// `(2/5) k_n δ²`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Hertz;
+
+impl NormalModel for Hertz {
+    const NAME: &'static str = "hertz";
+    #[inline(always)]
+    fn elastic(e_star: f64, delta: f64, rstar: f64) -> Elastic {
+        let a = (rstar * delta).sqrt();
+        let kn = (4.0 / 3.0) * e_star * a;
+        Elastic {
+            contact_radius: a,
+            force: kn * delta,
+            energy: 0.4 * kn * delta * delta,
+        }
+    }
+}
+
+/// Normal force of normal model `N` with damping model `Dm` and the
+/// no-attraction clamp: `max(0, F_el − γ_n v·n)`. `vn = v·n` (negative on
+/// approach); `damping_prefactor` is the pair's ([`DampingModel::prefactor`]).
+#[inline(always)]
+pub fn normal_force<N: NormalModel, Dm: DampingModel>(
+    e_star: f64,
+    damping_prefactor: f64,
+    delta: f64,
+    rstar: f64,
+    vn: f64,
+) -> NormalForce {
+    let el = N::elastic(e_star, delta, rstar);
+    let gn = Dm::normal_coefficient(damping_prefactor, el.contact_radius);
+    let magnitude = (el.force - gn * vn).max(0.0);
+    NormalForce {
+        contact_radius: el.contact_radius,
+        damping: gn,
+        magnitude,
+        damping_part: magnitude - el.force,
+        energy: el.energy,
+    }
+}
+
 /// Hertz–Tsuji normal force, `k_n = (4/3) E* a`. `vn = v·n` (negative on
 /// approach); `damping_prefactor = β √((4/3) E* m*)`, so that
 /// `γ_n = β √(m* k_n) = damping_prefactor · √a`.
@@ -30,18 +93,7 @@ pub fn hertz_tsuji(
     rstar: f64,
     vn: f64,
 ) -> NormalForce {
-    let a = (rstar * delta).sqrt();
-    let kn = (4.0 / 3.0) * e_star * a;
-    let elastic = kn * delta;
-    let gn = damping::normal_coefficient(damping_prefactor, a);
-    let magnitude = (elastic - gn * vn).max(0.0);
-    NormalForce {
-        contact_radius: a,
-        damping: gn,
-        magnitude,
-        damping_part: magnitude - elastic,
-        energy: 0.4 * kn * delta * delta,
-    }
+    normal_force::<Hertz, Tsuji>(e_star, damping_prefactor, delta, rstar, vn)
 }
 
 #[cfg(test)]

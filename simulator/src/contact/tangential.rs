@@ -1,5 +1,6 @@
-//! Mindlin tangential force with history, unloading rescale and the Coulomb cap
-//! on the total tangential force (SPEC §2, steps 1–5).
+//! The tangential sub-model (SPEC §2, steps 1–5): Mindlin's tangential force
+//! with history, unloading rescale and the Coulomb cap on the total
+//! tangential force ([`Mindlin`]), or none at all ([`Frictionless`]).
 //!
 //! With `k_t = 8G* a` and `a = √(R* δ)`, the unloading factor is
 //! `B = min(1, √(δ/δ_old)) = min(1, a/a_old)`, so the history keeps `1/a` and
@@ -35,6 +36,89 @@ pub struct TangentialForce<V> {
     pub energy: f64,
     /// Stored energy of the rescaled spring, `|F_res|²/(2 k_t)`.
     pub rescaled_energy: f64,
+}
+
+/// A tangential sub-model: the tangential force of a contact and its
+/// history.
+pub trait TangentialModel: 'static {
+    /// The scene-file name (`[contact] tangential = "..."`).
+    const NAME: &'static str;
+    /// Whether the model exerts a tangential force at all. Without one
+    /// (`false`) there is no tangential history, no torque and no rotation:
+    /// the system skips all three, and never calls [`TangentialModel::force`].
+    const ACTIVE: bool;
+    /// One step of the tangential force, updating `spring` in place
+    /// (arguments as for [`mindlin`]).
+    fn force<V: Vect>(
+        spring: &mut Spring<V>,
+        a: f64,
+        inv_a: f64,
+        kt_factor: f64,
+        gt: f64,
+        mu: f64,
+        fn_mag: f64,
+        n: V,
+        vt: V,
+        dt: f64,
+    ) -> TangentialForce<V>;
+}
+
+/// Mindlin's tangential spring with history, the unloading rescale and the
+/// Coulomb cap ([`mindlin`]).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Mindlin;
+
+impl TangentialModel for Mindlin {
+    const NAME: &'static str = "mindlin";
+    const ACTIVE: bool = true;
+    #[inline(always)]
+    fn force<V: Vect>(
+        spring: &mut Spring<V>,
+        a: f64,
+        inv_a: f64,
+        kt_factor: f64,
+        gt: f64,
+        mu: f64,
+        fn_mag: f64,
+        n: V,
+        vt: V,
+        dt: f64,
+    ) -> TangentialForce<V> {
+        mindlin(spring, a, inv_a, kt_factor, gt, mu, fn_mag, n, vt, dt)
+    }
+}
+
+/// No tangential force (frictionless grains): what a scene with
+/// `material.friction = 0` runs.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Frictionless;
+
+impl TangentialModel for Frictionless {
+    const NAME: &'static str = "none";
+    const ACTIVE: bool = false;
+    #[inline(always)]
+    fn force<V: Vect>(
+        _spring: &mut Spring<V>,
+        _a: f64,
+        _inv_a: f64,
+        _kt_factor: f64,
+        _gt: f64,
+        _mu: f64,
+        _fn_mag: f64,
+        _n: V,
+        _vt: V,
+        _dt: f64,
+    ) -> TangentialForce<V> {
+        TangentialForce {
+            force: V::default(),
+            damping_part: V::default(),
+            rescaled: V::default(),
+            sliding: false,
+            stiffness_loss: 0.0,
+            energy: 0.0,
+            rescaled_energy: 0.0,
+        }
+    }
 }
 
 /// One Mindlin step, updating `spring` in place. `a` is the contact radius and

@@ -3,7 +3,7 @@
 //! grain, with the same law and booking as a grain pair (`R* = r`,
 //! `m* = m`, branch vector `ℓ = −(r − δ/2) n`).
 
-use super::{ContactLaw, Dissipation, History, PairConst, PairOutcome, Spring};
+use super::{ContactLaw, ContactModel, Dissipation, History, PairConst, PairOutcome, Spring};
 use crate::math::{Dim, Vect};
 use crate::setup::Wall;
 
@@ -29,7 +29,7 @@ pub enum WallContact<D: Dim> {
 /// are the pair's history (updated in place; `spring` is untouched without
 /// friction).
 #[inline(always)]
-pub fn wall_contact<D: Dim, const FRICTION: bool>(
+pub fn wall_contact<D: Dim, M: ContactModel>(
     law: &ContactLaw,
     wall: &Wall,
     box_length: f64,
@@ -52,26 +52,25 @@ pub fn wall_contact<D: Dim, const FRICTION: bool>(
     if delta <= 0.0 {
         if hst.overlap > 0.0 {
             let mut vc = v;
-            if FRICTION {
+            if M::FRICTION {
                 vc += D::ang_cross(w, nrm * (-(r - 0.5 * hst.overlap)));
             }
-            return WallContact::Opened(super::open::<D::Vector, FRICTION>(law, vc, hst, spring));
+            return WallContact::Opened(super::open::<D::Vector, M>(law, vc, hst, spring));
         }
         return WallContact::Apart;
     }
     let li = nrm * (-(r - 0.5 * delta));
     let mut vc = v;
-    if FRICTION {
+    if M::FRICTION {
         vc += D::ang_cross(w, li);
     }
     let mut vc_old = vc;
-    if FRICTION && hst.overlap > 0.0 {
+    if M::FRICTION && hst.overlap > 0.0 {
         vc_old = v + D::ang_cross(w, nrm * (-(r - 0.5 * hst.overlap)));
     }
-    let pc = PairConst::new(law, r, f64::INFINITY, inv_m, 0.0);
-    let outcome =
-        super::evaluate::<D::Vector, FRICTION>(law, nrm, delta, pc, vc, vc_old, hst, spring);
-    let torque = if FRICTION {
+    let pc = PairConst::new::<M>(law, r, f64::INFINITY, inv_m, 0.0);
+    let outcome = super::evaluate::<D::Vector, M>(law, nrm, delta, pc, vc, vc_old, hst, spring);
+    let torque = if M::FRICTION {
         D::moment(li, outcome.force)
     } else {
         D::AngVector::default()

@@ -126,6 +126,7 @@ where
     I: IntoIterator<Item = T>,
     T: Into<std::ffi::OsString> + Clone,
 {
+    init_logging();
     let cli = Cli::parse_from(args);
     let r = match cli.command {
         Command::Check {
@@ -135,10 +136,45 @@ where
         Command::Run(args) => run_cmd(*args),
     };
     if let Err(e) = r {
+        // The command's one error line, printed whatever the log filter.
         eprintln!("error: {e:#}");
         std::process::exit(1);
     }
     std::process::exit(0)
+}
+
+/// Installs the process's `tracing` subscriber: events on stderr as plain
+/// lines (the message alone: no time, level, target or span), filtered by
+/// `RUST_LOG` (default `info`; e.g. `RUST_LOG=grainflow_sim::packing=debug`
+/// traces the packing preparation). A second call (or a subscriber already
+/// installed by the embedding program) changes nothing.
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .event_format(PlainLine)
+        .try_init();
+}
+
+/// Formats an event as its fields alone (the message first), one line.
+struct PlainLine;
+
+impl<S, N> tracing_subscriber::fmt::FormatEvent<S, N> for PlainLine
+where
+    S: tracing::Subscriber + for<'a> tracing_subscriber::registry::LookupSpan<'a>,
+    N: for<'a> tracing_subscriber::fmt::FormatFields<'a> + 'static,
+{
+    fn format_event(
+        &self,
+        ctx: &tracing_subscriber::fmt::FmtContext<'_, S, N>,
+        mut writer: tracing_subscriber::fmt::format::Writer<'_>,
+        event: &tracing::Event<'_>,
+    ) -> std::fmt::Result {
+        ctx.field_format().format_fields(writer.by_ref(), event)?;
+        writeln!(writer)
+    }
 }
 
 fn dt_guard(scene: &Scene, allow: bool) -> Result<crate::check::Derived> {
@@ -302,7 +338,7 @@ impl<D: Dim> Observer<D> for Outputs {
                     // stalled subscriber: that is the interrupt, not a
                     // failure (the frame is not delivered).
                     if publish::termination_requested() {
-                        eprintln!("frame at step {} not delivered: {e}", s.step);
+                        tracing::warn!("frame at step {} not delivered: {e}", s.step);
                         return Ok(true);
                     }
                     return Err(e.to_string());
@@ -353,7 +389,7 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
             let p = FramePublisher::create(&sys, &scene.file.name, o)
                 .with_context(|| format!("{}: publishing", scene.path))?;
             let (slot, slots) = p.shared_memory();
-            eprintln!(
+            tracing::info!(
                 "publishing run {} ({} grains, up to {} contacts per frame, {} slots of {:.2} MiB = {:.1} MiB of shared memory); analyze with: grainflow-analyze live --run-id {}",
                 p.run_id(),
                 sys.len(),
@@ -391,7 +427,7 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
             // Interrupted while a subscriber stalls: it cannot take the
             // marker either; the run's outputs are still closed whole.
             (Ok(s), Err(e)) if s.stopped_early => {
-                eprintln!("{}: end-of-run marker not delivered: {e}", scene.path)
+                tracing::warn!("{}: end-of-run marker not delivered: {e}", scene.path)
             }
             (Ok(_), r) => {
                 r.with_context(|| format!("{}: publishing the end-of-run marker", scene.path))?
@@ -422,7 +458,7 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
             .with_context(|| format!("writing final state {}", p.display()))?;
     }
     if s.stopped_early {
-        eprintln!("interrupted at step {}", sys.step);
+        tracing::warn!("interrupted at step {}", sys.step);
         std::process::exit(130);
     }
     Ok(())

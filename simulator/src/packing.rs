@@ -149,7 +149,7 @@ pub fn cell<D: Dim>(
         if let Ok(text) = std::fs::read_to_string(f) {
             match serde_json::from_str::<CacheFile>(&text) {
                 Ok(c) if c.key == key => return Ok(from_cache::<D>(&c)),
-                _ => eprintln!(
+                _ => tracing::warn!(
                     "warning: ignoring unreadable or foreign packing cache {}",
                     f.display()
                 ),
@@ -180,7 +180,7 @@ pub fn cell<D: Dim>(
             std::fs::rename(&tmp, f)
         };
         if let Err(e) = write() {
-            eprintln!("warning: cannot cache the packing in {}: {e}", f.display());
+            tracing::warn!("warning: cannot cache the packing in {}: {e}", f.display());
         }
     }
     Ok(c)
@@ -327,8 +327,8 @@ fn generate<D: Dim>(p: &CellParams, threads: usize) -> Result<Cell<D>, String> {
         } else {
             settled = 0;
         }
-        if std::env::var_os("GRAINFLOW_PACKING_TRACE").is_some() && cyc % 20 == 0 {
-            eprintln!(
+        if cyc % 20 == 0 {
+            tracing::debug!(
                 "cycle {cyc}: sigma_yy/P = {ratio:.4}, ke/grain = {ke_per_grain:.3e}, elastic/grain = {:.3e}, L_y = {:.4}",
                 sys.stored().normal_elastic / sys.len() as f64,
                 sys.box_lengths.get(1)

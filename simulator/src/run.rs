@@ -268,7 +268,22 @@ pub fn run_observed<D: Dim>(
         .product();
     let faces = inner_faces(s);
     let top0 = s.plates.top_displacement;
+    let _run = tracing::info_span!("run", scene, steps = opts.steps).entered();
     let tty = std::io::stderr().is_terminal();
+    // The progress bar: on a terminal only (elsewhere, a plain line per tenth
+    // of the run), never with `progress` off.
+    let bar = (opts.progress && tty).then(|| {
+        let b = indicatif::ProgressBar::with_draw_target(
+            Some(opts.steps),
+            indicatif::ProgressDrawTarget::stderr(),
+        );
+        b.set_style(
+            indicatif::ProgressStyle::with_template("[{bar:30}] {percent:>3}% step {msg}")
+                .expect("a valid template")
+                .progress_chars("= "),
+        );
+        b
+    });
     let t0 = Instant::now();
     let mut last_print = t0;
     let mut last_decile = 0;
@@ -302,23 +317,21 @@ pub fn run_observed<D: Dim>(
             let rate = done as f64 * n / el.max(1e-9);
             let eta = el / frac.max(1e-9) - el;
             let decile = (frac * 10.0) as u64;
-            if tty && now.duration_since(last_print).as_secs_f64() > 0.25 {
-                let w = 30;
-                let f = ((frac * w as f64) as usize).min(w);
-                eprint!(
-                    "\r[{}{}] {:5.1}% step {}/{}  {:.0} steps/s  {:.2e} grain-steps/s  ETA {:.0}s   ",
-                    "=".repeat(f),
-                    " ".repeat(w - f),
-                    100.0 * frac,
-                    s.step,
-                    end,
-                    rate / n,
-                    rate,
-                    eta
-                );
-                last_print = now;
+            if let Some(bar) = &bar {
+                if now.duration_since(last_print).as_secs_f64() > 0.25 {
+                    bar.set_position(done);
+                    bar.set_message(format!(
+                        "{}/{}  {:.0} steps/s  {:.2e} grain-steps/s  ETA {:.0}s",
+                        s.step,
+                        end,
+                        rate / n,
+                        rate,
+                        eta
+                    ));
+                    last_print = now;
+                }
             } else if !tty && decile > last_decile {
-                eprintln!(
+                tracing::info!(
                     "{:3.0}% step {}/{}  {:.0} steps/s  {:.2e} grain-steps/s  ETA {:.0}s",
                     100.0 * frac,
                     s.step,
@@ -332,8 +345,8 @@ pub fn run_observed<D: Dim>(
         }
     }
     let wall = t0.elapsed().as_secs_f64();
-    if opts.progress && tty {
-        eprintln!();
+    if let Some(bar) = bar {
+        bar.finish();
     }
     let fin = s.stored().total();
     let dissipated = s.cumulative.dissipated() - c0.dissipated();

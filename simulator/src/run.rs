@@ -278,7 +278,7 @@ pub fn run_observed<D: Dim>(
             indicatif::ProgressDrawTarget::stderr(),
         );
         b.set_style(
-            indicatif::ProgressStyle::with_template("[{bar:30}] {percent:>3}% step {msg}")
+            indicatif::ProgressStyle::with_template("[{bar:30}] {percent:>3}% step {wide_msg}")
                 .expect("a valid template")
                 .progress_chars("= "),
         );
@@ -346,6 +346,16 @@ pub fn run_observed<D: Dim>(
     }
     let wall = t0.elapsed().as_secs_f64();
     if let Some(bar) = bar {
+        let done = s.step - start;
+        let rate = done as f64 * n / wall.max(1e-9);
+        bar.set_position(done);
+        bar.set_message(format!(
+            "{}/{}  {:.0} steps/s  {:.2e} grain-steps/s",
+            s.step,
+            end,
+            rate / n,
+            rate
+        ));
         bar.finish();
     }
     let fin = s.stored().total();

@@ -63,7 +63,7 @@ pub trait ContactModel: 'static {
 }
 
 /// The composition of sub-models `N`, `Dm` and `T` (a type, never a value).
-pub struct Law<N, Dm, T>(PhantomData<fn() -> (N, Dm, T)>);
+pub struct Law<N, Dm, T>(PhantomData<(N, Dm, T)>);
 
 impl<N: NormalModel, Dm: DampingModel, T: TangentialModel> ContactModel for Law<N, Dm, T> {
     type Normal = N;

@@ -51,16 +51,15 @@ pub struct DriftInputs<'a, D: Dim> {
 }
 
 /// Half-kick and drift of the free grains, rigid motion of the plate grains,
-/// over chunks of `chunk` grains (in parallel unless `serial`); writes each
+/// over chunks of `CHUNK` grains (in parallel unless `serial`); writes each
 /// chunk's largest squared displacement since the last list build into
 /// `max_disp2` (one entry per chunk). `FRICTION = false` leaves `omega` alone.
-pub fn drift<D: Dim, const FRICTION: bool>(
+pub fn drift<D: Dim, const FRICTION: bool, const CHUNK: usize>(
     inp: &DriftInputs<'_, D>,
     pos: &mut [D::Vector],
     vel: &mut [D::Vector],
     omega: &mut [D::AngVector],
     max_disp2: &mut [f64],
-    chunk: usize,
     serial: bool,
 ) {
     let dt = inp.dt;
@@ -82,7 +81,7 @@ pub fn drift<D: Dim, const FRICTION: bool>(
         &'a mut f64,
     );
     let body = |(c, (((p, v), w), d)): (usize, Slices<'_, D>)| {
-        let base = c * chunk;
+        let base = c * CHUNK;
         let mut m = 0.0f64;
         for k in 0..p.len() {
             let i = base + k;
@@ -102,17 +101,17 @@ pub fn drift<D: Dim, const FRICTION: bool>(
         *d = m;
     };
     if serial {
-        pos.chunks_mut(chunk)
-            .zip(vel.chunks_mut(chunk))
-            .zip(omega.chunks_mut(chunk))
+        pos.chunks_mut(CHUNK)
+            .zip(vel.chunks_mut(CHUNK))
+            .zip(omega.chunks_mut(CHUNK))
             .zip(max_disp2.iter_mut())
             .enumerate()
             .for_each(body);
     } else {
         use rayon::prelude::*;
-        pos.par_chunks_mut(chunk)
-            .zip(vel.par_chunks_mut(chunk))
-            .zip(omega.par_chunks_mut(chunk))
+        pos.par_chunks_mut(CHUNK)
+            .zip(vel.par_chunks_mut(CHUNK))
+            .zip(omega.par_chunks_mut(CHUNK))
             .zip(max_disp2.par_iter_mut())
             .enumerate()
             .for_each(body);

@@ -19,7 +19,7 @@
 //!    thickness form the bottom plate, the next `grains` grains in y order are
 //!    free, the rest form the top plate.
 //!
-//! Set `GRAINFLOW_PACKING_TRACE=1` to print the compression every 20 cycles.
+//! `RUST_LOG=grainflow_sim::packing=debug` logs the compression every 20 cycles.
 //!
 //! Unlike the SI (gravitational settling of a large pile), the compression is
 //! uniaxial without gravity; with the grains' own friction it ends close to

@@ -848,13 +848,12 @@ impl<D: Dim> System<D> {
             top_velocity: D::unit(1) * self.plates.top_velocity,
             dt: self.law.dt,
         };
-        integrate::drift::<D, FRICTION>(
+        integrate::drift::<D, FRICTION, CHUNK>(
             &inputs,
             &mut self.pos,
             &mut self.vel,
             &mut self.omega,
             &mut self.disp_partials,
-            CHUNK,
             self.pool.is_none(),
         );
     }

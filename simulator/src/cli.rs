@@ -1,4 +1,4 @@
-//! The `grainflow-sim` command line (check, run, bench): the input/output
+//! The `grainflow-sim` command line (check, run): the input/output
 //! edge of the simulator. The `grainflow-sim` binary and the launcher's
 //! `grainflow sim ...` both call [`main_with`].
 
@@ -117,15 +117,6 @@ enum Command {
     },
     /// Run a scene.
     Run(Box<RunArgs>),
-    /// Benchmark: grain-steps per second and ledger drift against dt.
-    Bench {
-        /// Smaller cells (a quick look; not the reported figures).
-        #[arg(long)]
-        quick: bool,
-        /// Directory of cached packings.
-        #[arg(long)]
-        cache_dir: Option<PathBuf>,
-    },
 }
 
 /// Parses `args` (the first is the program name) and runs the command;
@@ -135,6 +126,7 @@ where
     I: IntoIterator<Item = T>,
     T: Into<std::ffi::OsString> + Clone,
 {
+    init_logging();
     let cli = Cli::parse_from(args);
     let r = match cli.command {
         Command::Check {
@@ -142,16 +134,47 @@ where
             allow_large_dt,
         } => check(&scene, allow_large_dt),
         Command::Run(args) => run_cmd(*args),
-        Command::Bench { quick, cache_dir } => {
-            let dir = cache_dir.or_else(default_cache_dir);
-            crate::bench::run_all(quick, dir.as_deref()).map_err(anyhow::Error::msg)
-        }
     };
     if let Err(e) = r {
+        // The command's one error line, printed whatever the log filter.
         eprintln!("error: {e:#}");
         std::process::exit(1);
     }
     std::process::exit(0)
+}
+
+/// Installs the process's `tracing` subscriber: events on stderr as plain
+/// lines (the message alone: no time, level, target or span), filtered by
+/// `RUST_LOG` (default `info`; e.g. `RUST_LOG=grainflow_sim::packing=debug`
+/// traces the packing preparation). A second call (or a subscriber already
+/// installed by the embedding program) changes nothing.
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .event_format(PlainLine)
+        .try_init();
+}
+
+/// Formats an event as its fields alone (the message first), one line.
+struct PlainLine;
+
+impl<S, N> tracing_subscriber::fmt::FormatEvent<S, N> for PlainLine
+where
+    S: tracing::Subscriber + for<'a> tracing_subscriber::registry::LookupSpan<'a>,
+    N: for<'a> tracing_subscriber::fmt::FormatFields<'a> + 'static,
+{
+    fn format_event(
+        &self,
+        ctx: &tracing_subscriber::fmt::FmtContext<'_, S, N>,
+        mut writer: tracing_subscriber::fmt::format::Writer<'_>,
+        event: &tracing::Event<'_>,
+    ) -> std::fmt::Result {
+        ctx.field_format().format_fields(writer.by_ref(), event)?;
+        writeln!(writer)
+    }
 }
 
 fn dt_guard(scene: &Scene, allow: bool) -> Result<crate::check::Derived> {
@@ -230,7 +253,7 @@ fn check(path: &std::path::Path, allow: bool) -> Result<()> {
 /// as in `grainflow-sim check SCENE | head -1`) is no error: the rest of the
 /// text is not wanted; `Ok(false)` says so, and the caller carries on (a run
 /// still writes its files and keeps its exit status).
-pub(crate) fn print_stdout(text: &str) -> Result<bool> {
+fn print_stdout(text: &str) -> Result<bool> {
     let mut out = std::io::stdout().lock();
     match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
         Ok(()) => Ok(true),
@@ -315,7 +338,7 @@ impl<D: Dim> Observer<D> for Outputs {
                     // stalled subscriber: that is the interrupt, not a
                     // failure (the frame is not delivered).
                     if publish::termination_requested() {
-                        eprintln!("frame at step {} not delivered: {e}", s.step);
+                        tracing::warn!("frame at step {} not delivered: {e}", s.step);
                         return Ok(true);
                     }
                     return Err(e.to_string());
@@ -366,7 +389,7 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
             let p = FramePublisher::create(&sys, &scene.file.name, o)
                 .with_context(|| format!("{}: publishing", scene.path))?;
             let (slot, slots) = p.shared_memory();
-            eprintln!(
+            tracing::info!(
                 "publishing run {} ({} grains, up to {} contacts per frame, {} slots of {:.2} MiB = {:.1} MiB of shared memory); analyze with: grainflow-analyze live --run-id {}",
                 p.run_id(),
                 sys.len(),
@@ -404,7 +427,7 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
             // Interrupted while a subscriber stalls: it cannot take the
             // marker either; the run's outputs are still closed whole.
             (Ok(s), Err(e)) if s.stopped_early => {
-                eprintln!("{}: end-of-run marker not delivered: {e}", scene.path)
+                tracing::warn!("{}: end-of-run marker not delivered: {e}", scene.path)
             }
             (Ok(_), r) => {
                 r.with_context(|| format!("{}: publishing the end-of-run marker", scene.path))?
@@ -435,7 +458,7 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
             .with_context(|| format!("writing final state {}", p.display()))?;
     }
     if s.stopped_early {
-        eprintln!("interrupted at step {}", sys.step);
+        tracing::warn!("interrupted at step {}", sys.step);
         std::process::exit(130);
     }
     Ok(())

@@ -7,21 +7,24 @@
 //! servo-controlled top plate and gravity at any angle (§4).
 //!
 //! Layers: [`math`] (dimension-generic vectors), [`material`] and [`contact`]
-//! (the pure contact law), [`neighbor`] (cell and Verlet lists), [`system`]
-//! (state and time step), [`setup`] (the physics-level description of a run),
+//! (the pure contact law), [`integrate`] (velocity Verlet with rotation),
+//! [`ledger`] (the energy ledger), [`neighbor`] (cell and Verlet lists),
+//! [`system`] (state and the order of one step), [`setup`] (the physics-level description of a run),
 //! [`packing`] (generated shear cells), [`scene`] (the TOML input layer),
 //! [`run`] (the run loop, thermo and summary), [`publish`] (frames over
-//! iceoryx2 shared memory) and [`mod@bench`].
+//! iceoryx2 shared memory) and [`cli`] (the command line). The throughput
+//! benchmark lives apart, in `benches/throughput.rs`.
 //!
 //! Units are arbitrary and consistent (SPEC §0). Sign conventions: `n` points
 //! from grain j to grain i, forces are forces on i; the bottom plate moves to
 //! −x; gravity is `g (sin ψ, −cos ψ, 0)`.
 #![warn(missing_docs)]
 
-pub mod bench;
 pub mod check;
 pub mod cli;
 pub mod contact;
+pub mod integrate;
+pub mod ledger;
 pub mod material;
 pub mod math;
 pub mod neighbor;

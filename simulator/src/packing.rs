@@ -19,7 +19,7 @@
 //!    thickness form the bottom plate, the next `grains` grains in y order are
 //!    free, the rest form the top plate.
 //!
-//! Set `GRAINFLOW_PACKING_TRACE=1` to print the compression every 20 cycles.
+//! `RUST_LOG=grainflow_sim::packing=debug` logs the compression every 20 cycles.
 //!
 //! Unlike the SI (gravitational settling of a large pile), the compression is
 //! uniaxial without gravity; with the grains' own friction it ends close to
@@ -105,30 +105,28 @@ struct CacheFile {
     grains: Vec<Vec<f64>>,
 }
 
-/// SplitMix64: a small, fully specified generator (stable across versions).
-#[derive(Clone, Debug)]
-pub struct SplitMix64(pub u64);
+/// The packings' generator: SplitMix64 (Steele, Lea and Flood 2014; Vigna's
+/// reference `splitmix64.c`), a small, fully specified generator whose output
+/// is stable across versions. Seed it with [`rand_core::SeedableRng::seed_from_u64`]
+/// (the seed is the generator's state) or [`seeded`].
+pub use rand_xoshiro::SplitMix64;
 
-impl SplitMix64 {
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    pub fn uniform(&mut self) -> f64 {
+/// A SplitMix64 generator whose state is `seed`.
+pub fn seeded(seed: u64) -> SplitMix64 {
+    <SplitMix64 as rand_core::SeedableRng>::seed_from_u64(seed)
+}
+
+/// Uniform numbers on `[0, 1)` from any 64-bit generator: the top 53 bits of
+/// the next output times `2^-53` (every value a multiple of `2^-53`).
+pub trait Uniform: rand_core::RngCore {
+    /// Uniform in `[0, 1)`.
+    #[inline]
+    fn uniform(&mut self) -> f64 {
         (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
-    /// Standard normal (Box–Muller).
-    pub fn normal(&mut self) -> f64 {
-        let u1 = 1.0 - self.uniform();
-        let u2 = self.uniform();
-        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
-    }
 }
+
+impl<R: rand_core::RngCore + ?Sized> Uniform for R {}
 
 fn fnv1a(s: &str) -> u64 {
     let mut h = 0xcbf2_9ce4_8422_2325u64;
@@ -151,7 +149,7 @@ pub fn cell<D: Dim>(
         if let Ok(text) = std::fs::read_to_string(f) {
             match serde_json::from_str::<CacheFile>(&text) {
                 Ok(c) if c.key == key => return Ok(from_cache::<D>(&c)),
-                _ => eprintln!(
+                _ => tracing::warn!(
                     "warning: ignoring unreadable or foreign packing cache {}",
                     f.display()
                 ),
@@ -182,7 +180,7 @@ pub fn cell<D: Dim>(
             std::fs::rename(&tmp, f)
         };
         if let Err(e) = write() {
-            eprintln!("warning: cannot cache the packing in {}: {e}", f.display());
+            tracing::warn!("warning: cannot cache the packing in {}: {e}", f.display());
         }
     }
     Ok(c)
@@ -232,7 +230,7 @@ pub fn contact_time_at_pressure(dim: usize, pressure: f64, e_star: f64, density:
 }
 
 fn generate<D: Dim>(p: &CellParams, threads: usize) -> Result<Cell<D>, String> {
-    let mut rng = SplitMix64(p.seed ^ 0x6772_6169_6e66_6c6f);
+    let mut rng = seeded(p.seed ^ 0x6772_6169_6e66_6c6f);
     let dmax = 1.0 + p.polydispersity;
     let tp = p.plate_thickness * dmax;
     let area: f64 = p.cross_section.iter().product();
@@ -329,8 +327,8 @@ fn generate<D: Dim>(p: &CellParams, threads: usize) -> Result<Cell<D>, String> {
         } else {
             settled = 0;
         }
-        if std::env::var_os("GRAINFLOW_PACKING_TRACE").is_some() && cyc % 20 == 0 {
-            eprintln!(
+        if cyc % 20 == 0 {
+            tracing::debug!(
                 "cycle {cyc}: sigma_yy/P = {ratio:.4}, ke/grain = {ke_per_grain:.3e}, elastic/grain = {:.3e}, L_y = {:.4}",
                 sys.stored().normal_elastic / sys.len() as f64,
                 sys.box_lengths.get(1)
@@ -499,4 +497,55 @@ fn random_sequential_addition<D: Dim>(
         }
     }
     Ok(pos)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand_core::RngCore;
+
+    /// The generator this module carried before `rand_xoshiro` (kept here as
+    /// the reference the packings were made with).
+    struct Previous(u64);
+
+    impl Previous {
+        fn next_u64(&mut self) -> u64 {
+            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = self.0;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^ (z >> 31)
+        }
+    }
+
+    #[test]
+    fn splitmix64_matches_the_reference_values() {
+        // Vigna's splitmix64.c with state 1477776061723855037.
+        let mut r = seeded(1_477_776_061_723_855_037);
+        for want in [
+            1_985_237_415_132_408_290u64,
+            2_979_275_885_539_914_483,
+            13_511_426_838_097_143_398,
+            8_488_337_342_461_049_707,
+            15_141_737_807_933_549_159,
+        ] {
+            assert_eq!(r.next_u64(), want);
+        }
+    }
+
+    #[test]
+    fn seeding_and_uniforms_are_those_of_the_previous_generator() {
+        for seed in [0u64, 1, 7, 5 ^ 0x6772_6169_6e66_6c6f, u64::MAX] {
+            let (mut a, mut b) = (seeded(seed), Previous(seed));
+            for _ in 0..1000 {
+                assert_eq!(a.next_u64(), b.next_u64());
+            }
+            let mut a = seeded(seed);
+            let mut b = Previous(seed);
+            for _ in 0..1000 {
+                let want = (b.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64);
+                assert_eq!(a.uniform().to_bits(), want.to_bits());
+            }
+        }
+    }
 }

@@ -13,6 +13,7 @@ use grainflow_testkit::sim::settling_drift;
 /// The drift `(E + dissipated − work − E0)/E0` after t = 4e4 (all grains at
 /// rest on the floor by then) for dt in {0.8, 0.4, 0.2, 0.1}.
 #[test]
+#[ignore = "slow group: cargo test --release --workspace -- --ignored"]
 fn settling_ledger_drift_is_second_order() {
     let dts = [0.8, 0.4, 0.2, 0.1];
     let drifts: Vec<f64> = dts

@@ -13,6 +13,7 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 #[test]
+#[ignore = "slow group: cargo test --release --workspace -- --ignored"]
 fn steady_simple_shear_identities_on_real_frames() {
     let dir = scratch("real-frames").join("run");
     let mut child = Command::new(env!("CARGO_BIN_EXE_grainflow"))

@@ -1312,6 +1312,7 @@ fn cell_generation_converges() {
 /// ledger must not move, so the drift over the second half of the run must
 /// stay below 1e-5. The wall time is measured and printed, not asserted.
 #[test]
+#[ignore = "slow group: cargo test --release --workspace -- --ignored"]
 fn ten_million_steps_stay_bounded() {
     let n = 32;
     let setup = grainflow_sim::scenarios::settling::<D3>(n, 0.2, 9);

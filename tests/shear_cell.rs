@@ -12,6 +12,7 @@ use grainflow_sim::setup::{Drive, Setup};
 use grainflow_sim::system::System;
 
 #[test]
+#[ignore = "slow group: cargo test --release --workspace -- --ignored"]
 fn sheared_cell_holds_pressure_and_has_literature_friction_and_packing() {
     let m = Material::default();
     let (p, n) = (1e-5, 1000usize);

@@ -1,4 +1,4 @@
-//! Binary collisions against closed forms and SPEC §2 reference values
+//! Binary collisions against closed forms and simulator/README.md, Contact law reference values
 //! (validation items 1, 2 and 9 of the simulator issue).
 
 mod common;

@@ -29,7 +29,7 @@ fn settling_ledger_drift_is_second_order() {
         };
         println!("| {} | {:.3e} | {} |", dts[k], drifts[k], order);
     }
-    // SPEC/issue: below 0.1 % at dt = 0.2 (the paper reports 0.5 %).
+    // simulator/README.md, Validation: below 0.1 % at dt = 0.2 (the paper reports 0.5 %).
     assert!(drifts[2].abs() < 1e-3, "drift at dt = 0.2: {}", drifts[2]);
     for k in 1..dts.len() {
         let order = (drifts[k - 1] / drifts[k]).abs().ln() / 2f64.ln();

@@ -7,7 +7,7 @@
 //! --nocapture`); no test asserts on wall-clock time.
 //!
 //! The energy ledger is `L = stored().total() + dissipated − external work`
-//! (SPEC §3); its drift `(L_end − L_start)/L_start` is the accuracy figure.
+//! (simulator/README.md, Integration); its drift `(L_end − L_start)/L_start` is the accuracy figure.
 //!
 //! Runtime: the 10^7-step run dominates (about 4 minutes on the 2-core
 //! machine): `System::step` has a fixed cost of 15–25 µs whatever the grain
@@ -759,10 +759,10 @@ fn binary<D: Dim>(
 /// oblique impacts in an open box, small grain onto large and large onto
 /// small, then a periodic bidisperse mixture.
 ///
-/// Tolerances: the head-on restitution of this law depends on β only (SPEC
-/// §2), so it must be the paper value 0.7877 ± 0.002 as for equal grains
+/// Tolerances: the head-on restitution of this law depends on β only (simulator/README.md,
+/// Normal damping), so it must be the paper value 0.7877 ± 0.002 as for equal grains
 /// (collisions.rs); the ledger error of one collision is second order in dt
-/// (SPEC: < 1e-5 of the impact energy at dt = 0.002 for d = 1); at dt = 0.01
+/// (simulator/README.md, Reference values: < 1e-5 of the impact energy at dt = 0.002 for d = 1); at dt = 0.01
 /// with ~600 steps per contact we allow 1e-4.
 #[test]
 fn size_ratio_three_collisions_close_the_ledger() {
@@ -1181,7 +1181,7 @@ fn fast_separation_books_the_opening_step_whatever_the_skin() {
     assert!(rel < 1e-12, "dissipation depends on the skin: {rel:e}");
 }
 
-/// One oblique impact of two d = 1 spheres (SPEC §2 reference case:
+/// One oblique impact of two d = 1 spheres (simulator/README.md, Contact law reference case:
 /// relative speed 0.01 at `angle` from the normal, default material, paper
 /// damping); returns (most negative one-step dissipation / impact energy,
 /// its contact step, its parts, the collision's total dissipation / impact energy).
@@ -1229,7 +1229,7 @@ fn one_step_dissipation(angle_deg: f64, dt: f64) -> (f64, u64, [f64; 3], f64) {
     (worst / e_imp, at, parts, total / e_imp)
 }
 
-/// SPEC §2 states `χ_c = χ_dash + χ_slip + χ_stiff ≥ 0`, but its sliding
+/// simulator/README.md, Contact law states `χ_c = χ_dash + χ_slip + χ_stiff ≥ 0`, but its sliding
 /// rule ("the spring holds exactly the friction force", `F_te = F_t`) makes a
 /// sliding step store more spring energy than the step's work when the
 /// dashpot dominates the trial force (first touch, stick→slip switches), so

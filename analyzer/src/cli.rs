@@ -188,7 +188,7 @@ pub struct AnalysisArgs {
     /// Target standard error of the bulk residual over the bulk χ.
     #[arg(long, default_value_t = Targets::default().rel_err_residual)]
     pub target_residual: f64,
-    /// Steady when |Ė| averaged over 100 steps is below this (SPEC §7).
+    /// Steady when |Ė| averaged over 100 steps is below this (analyzer/README.md, Steady state).
     #[arg(long, default_value_t = Settings::default().steady_threshold)]
     pub steady_threshold: f64,
     /// Converged also needs the bulk μ, T and residual stationary: the

@@ -1,9 +1,9 @@
 //! grainflow's streaming analyzer.
 //!
 //! Layers: [`source`] (frame sources and the consumer trait they push into),
-//! [`cg`] (coarse-graining kernels, SPEC §6), [`stats`] (streaming ensemble
+//! [`cg`] (coarse-graining kernels, analyzer/README.md, Coarse-graining), [`stats`] (streaming ensemble
 //! averages, error bars, steady state), [`fit`] (coefficient fits and the
-//! exponent r, SPEC §8), [`analysis`] (the consumer that ties them together)
+//! exponent r, analyzer/README.md, Fits and the exponent r), [`analysis`] (the consumer that ties them together)
 //! and [`report`] (profiles.json and the dashboard).
 #![warn(missing_docs)]
 

@@ -286,7 +286,7 @@ fn a_stationary_correlated_friction_converges() {
     assert!(c.stationary && c.converged, "{c:?}");
 }
 
-/// Frames whose headers carry a servo (SPEC §4, γ_sc = 10, target force
+/// Frames whose headers carry a servo (simulator/README.md, Scenes, γ_sc = 10, target force
 /// `P A` = 1e-3 on the 6 × 6 plates) with a gap relaxing as `12 + δ e^{−t/τ}`, τ = 20 000 steps,
 /// δ = −0.15; balanced thermo records from step 0, every 50 steps.
 fn run_servo(settings: Settings, frames: u64) -> Analysis {
@@ -313,7 +313,7 @@ fn run_servo(settings: Settings, frames: u64) -> Analysis {
 
 #[test]
 fn auto_start_waits_for_a_relaxing_servo() {
-    // The ledger is balanced from the start (SPEC §7 alone would accept
+    // The ledger is balanced from the start (analyzer/README.md, Steady state alone would accept
     // from step 100), but the gap dilates and the mean top-plate pressure
     // over the trailing 10 000 steps is 0.4865 e^{−s/τ} above P: under 10 % from step 31 700
     // (stats::steady's unit test solves it), so with the frame of step 31 700

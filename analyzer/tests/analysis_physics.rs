@@ -1,5 +1,5 @@
 //! Physics checks of the coarse-graining on hand-built frames with known
-//! answers (SPEC §6 "Checks that must hold"; issue 4 validation item 1), in
+//! answers (analyzer/README.md, Coarse-graining "Checks that must hold"; issue 4 validation item 1), in
 //! 2D and 3D.
 //!
 //! The lattice: grains of radius ½ on a simple cubic (square in 2D) lattice of
@@ -385,7 +385,7 @@ fn cell_integral_of_dissipation_equals_the_contact_sum() {
 /// are magnitudes: the same as the unmirrored flow's, bin by bin, and
 /// equal to `|σ_xy|/p` and `|γ̇| d̄ √(ρ/p)` formed from the bin's own
 /// values. (With signed values every mirrored bin would have `I < 0` and
-/// fail SPEC §8's `I > 1e-6`.)
+/// fail analyzer/README.md, Fits and the exponent r `I > 1e-6`.)
 #[test]
 fn a_flow_sheared_the_other_way_has_the_same_friction_and_inertial_number() {
     let lattice_with = |shear_rate: f64, f_t: f64| Lattice {

@@ -1,7 +1,7 @@
 //! `grainflow-schemas`: the only code the simulator and the analyzer share.
 //!
 //! * [`records`]: the `#[repr(C)]` frame, grain, contact and thermo records
-//!   (SPEC §5) as they lie in shared memory, with their safety contract;
+//!   (schemas/README.md, Frame records) as they lie in shared memory, with their safety contract;
 //! * [`proto`]: the protobuf schemas of a recording (MCAP) and their
 //!   conversions to and from the records;
 //! * [`service`]: service names, attributes and event ids of a run, and the

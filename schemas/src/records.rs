@@ -1,12 +1,12 @@
-//! The frame records of SPEC §5, exactly as they lie in shared memory.
+//! The frame records of schemas/README.md, Frame records, exactly as they lie in shared memory.
 //!
 //! One frame is one iceoryx2 sample: a [`FrameHeader`] (the sample's user
 //! header) and a payload of `u64` words holding `grain_count` [`GrainRecord`]s
 //! followed by `contact_count` [`ContactRecord`]s. All records are
 //! `#[repr(C)]`, 8-byte aligned, made of `u32`/`u64`/`f64` fields only, and have
 //! no implicit padding (proved at compile time below and by `bytemuck::Pod`).
-//! Everything is in the simulator's units (SPEC §0: `d = 1`, `ρ = 1`,
-//! `E = 1`) and in native byte order (both processes run on one machine).
+//! Everything is in the simulator's units (simulator/README.md, Units and default material: mean `d = 1`, `ρ = 6/π`,
+//! `E* = 1`) and in native byte order (both processes run on one machine).
 //!
 //! 2D frames use the same layout: `z` components are zero and the angular
 //! velocity is its `z` component (`angular_velocity[2]`).
@@ -88,7 +88,7 @@ pub mod contact_flags {
 /// Length of the run id field.
 pub const RUN_ID_LEN: usize = 32;
 
-/// The header of every sample on the frame service (SPEC §5).
+/// The header of every sample on the frame service (schemas/README.md, Frame records).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, ZeroCopySend)]
 #[type_name("grainflow::FrameHeader")]
@@ -163,7 +163,7 @@ impl FrameHeader {
     }
 }
 
-/// One grain (SPEC §5).
+/// One grain (schemas/README.md, Frame records).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable, ZeroCopySend)]
 #[type_name("grainflow::GrainRecord")]
@@ -184,7 +184,7 @@ pub struct GrainRecord {
     pub angular_velocity: [f64; 3],
 }
 
-/// One contact (SPEC §5): every contact with positive overlap, and the
+/// One contact (schemas/README.md, Frame records): every contact with positive overlap, and the
 /// contacts that opened during the frame's step (overlap ≤ 0, zero force)
 /// whose dissipation in that step is non-zero, so that the contacts'
 /// dissipation adds up to the simulator's dissipation rate.
@@ -225,7 +225,7 @@ impl ContactRecord {
     }
 }
 
-/// One thermo record (SPEC §5), on the thermo service.
+/// One thermo record (schemas/README.md, Frame records), on the thermo service.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable, ZeroCopySend)]
 #[type_name("grainflow::ThermoRecord")]

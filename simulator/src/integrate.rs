@@ -1,4 +1,4 @@
-//! Velocity Verlet with rotation (SPEC §3): the half-kicks and the drift.
+//! Velocity Verlet with rotation (simulator/README.md, Integration): the half-kicks and the drift.
 //!
 //! One step of the free grains is
 //! 1. half-kick `v += F(t) Δt/2m`, `ω += T(t) Δt/2I`, then drift

@@ -1,4 +1,4 @@
-//! The energy ledger (SPEC §3, §4): what is stored ([`Stored`]), what has
+//! The energy ledger (simulator/README.md, Energy ledger): what is stored ([`Stored`]), what has
 //! been dissipated and worked since the start ([`Cumulative`]), and how one
 //! step is booked into it.
 //!

@@ -2,9 +2,9 @@
 //!
 //! Dry, frictional, polydisperse spheres (3D) and disks (2D) with the
 //! Hertz–Mindlin contact law, Tsuji damping and Coulomb friction of
-//! `SPEC.md` §2, integrated by velocity Verlet with rotation (§3), in periodic
+//! simulator/README.md (Contact law), integrated by velocity Verlet with rotation (Integration), in periodic
 //! shear cells between rough plates with a sliding bottom plate, a
-//! servo-controlled top plate and gravity at any angle (§4).
+//! servo-controlled top plate and gravity at any angle (Scenes).
 //!
 //! Layers: [`math`] (dimension-generic vectors), [`material`] and [`contact`]
 //! (the pure contact law), [`integrate`] (velocity Verlet with rotation),
@@ -15,7 +15,7 @@
 //! iceoryx2 shared memory) and [`cli`] (the command line). The throughput
 //! benchmark lives apart, in `benches/throughput.rs`.
 //!
-//! Units are arbitrary and consistent (SPEC §0). Sign conventions: `n` points
+//! Units are arbitrary and consistent (simulator/README.md, Units and default material). Sign conventions: `n` points
 //! from grain j to grain i, forces are forces on i; the bottom plate moves to
 //! −x; gravity is `g (sin ψ, −cos ψ, 0)`.
 #![warn(missing_docs)]

@@ -1,4 +1,4 @@
-//! Material parameters and the normal damping conventions (SPEC §0, §2).
+//! Material parameters and the normal damping conventions (simulator/README.md, Units and default material; Normal damping).
 //!
 //! The normal dashpot is `γ_n = c · A(e) · √(m* k_n)` with the SI's polynomial
 //! `A(e)`. The damping convention fixes `c`:
@@ -49,7 +49,7 @@ impl DampingConvention {
     }
 }
 
-/// Grain material (SPEC §0 defaults).
+/// Grain material (the defaults of simulator/README.md, Units and default material).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Material {
     /// Coefficient of restitution `e` (the target; see [`DampingConvention`]).
@@ -67,7 +67,7 @@ pub struct Material {
     /// Grain density `ρ`.
     pub density: f64,
     /// The contact law's sub-models (`[contact]` of a scene; the default is
-    /// the law of SPEC §2). Carried with the material because the law's
+    /// the law of simulator/README.md, Contact law). Carried with the material because the law's
     /// constants derive from it.
     pub contact: crate::contact::Models,
 }
@@ -126,7 +126,7 @@ impl Material {
         Ok(())
     }
 
-    /// Effective shear modulus `G* = E*(1 − ν)/(2(2 − ν))` (SPEC §2, fix).
+    /// Effective shear modulus `G* = E*(1 − ν)/(2(2 − ν))` (simulator/README.md, Contact law, fix).
     pub fn effective_shear_modulus(&self) -> f64 {
         let nu = self.poisson_ratio;
         self.effective_youngs_modulus * (1.0 - nu) / (2.0 * (2.0 - nu))
@@ -234,7 +234,7 @@ mod tests {
 
     #[test]
     fn paper_and_tsuji_effective_restitution_match_spec() {
-        // SPEC §2: paper 0.7877 clamped (0.7777 unclamped); tsuji 0.7182 clamped, 0.6999 unclamped.
+        // simulator/README.md, Contact law: paper 0.7877 clamped (0.7777 unclamped); tsuji 0.7182 clamped, 0.6999 unclamped.
         let a = tsuji_polynomial(0.7);
         assert!((restitution_of_beta(a, true) - 0.7877).abs() < 5e-4);
         assert!((restitution_of_beta(a, false) - 0.7777).abs() < 5e-4);

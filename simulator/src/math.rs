@@ -6,7 +6,7 @@
 //! component and no inner loop branches on the dimension. In 2D the angular
 //! velocity is a scalar (rotation about z only, the LAMMPS 2D convention).
 //!
-//! Units are the simulation's arbitrary consistent units (SPEC §0).
+//! Units are the simulation's arbitrary consistent units (simulator/README.md, Units and default material).
 
 use std::fmt::Debug;
 use std::ops::{Add, AddAssign, Mul, Neg, Sub, SubAssign};

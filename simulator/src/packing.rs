@@ -1,5 +1,5 @@
 //! Generated shear cells: a seeded dense random packing cut into rough plates
-//! and a free granular layer (SPEC §4), cached on disk by its parameters.
+//! and a free granular layer (simulator/README.md, Scenes), cached on disk by its parameters.
 //!
 //! Protocol (deterministic from the seed):
 //! 1. diameters uniform in `1 ± polydispersity`, count `M` chosen so that the

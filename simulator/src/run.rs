@@ -21,7 +21,7 @@ use serde::Serialize;
 use std::io::{IsTerminal, Write};
 use std::time::Instant;
 
-/// One thermo record (SPEC §5): the record the simulator publishes
+/// One thermo record (schemas/README.md, Frame records): the record the simulator publishes
 /// ([`ThermoRecord`], shared with the analyzer), written to the thermo file
 /// as a JSON line by [`write_thermo_line`].
 pub type Thermo = ThermoRecord;

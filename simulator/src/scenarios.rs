@@ -6,7 +6,7 @@ use crate::math::{Dim, Vect};
 use crate::packing::{seeded, Uniform};
 use crate::setup::{Drive, GrainInit, Kind, Setup, Wall};
 
-/// The SI's time-step calibration (SPEC §3): `n` grains (200 in the SI),
+/// The SI's time-step calibration (simulator/README.md, Integration): `n` grains (200 in the SI),
 /// periodic x and z, settling under `g = 1e-7` onto a flat floor at `y = 0`,
 /// initially not touching, velocity components uniform with mean 0 and
 /// standard deviation 1e-4; default material. Grains start on a loose lattice

@@ -5,7 +5,7 @@
 //! snake_case names of the simulator issue's scene format. Every error names
 //! the file and the key, and the line where the key is written.
 //!
-//! Defaults live here, in one place (SPEC §0 material).
+//! Defaults live here, in one place (simulator/README.md, Units and default material).
 
 use crate::material::{DampingConvention, Material};
 use crate::math::{Dim, Vect};
@@ -313,7 +313,7 @@ fn d_tangential_model() -> String {
 
 /// `[contact]`: the contact law as a composition of named sub-models
 /// (LAMMPS GRANULAR's design). Defaults: `normal = "hertz"`,
-/// `damping = "tsuji"`, `tangential = "mindlin"` (the law of SPEC §2);
+/// `damping = "tsuji"`, `tangential = "mindlin"` (the law of simulator/README.md, Contact law);
 /// `tangential = "none"` is the frictionless law (with `material.friction = 0`).
 #[derive(Clone, Debug, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]

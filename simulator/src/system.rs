@@ -1,5 +1,5 @@
-//! The simulation state and the order of one velocity-Verlet step (SPEC §3,
-//! §4). The physics it orders lives in named modules: the integrator's
+//! The simulation state and the order of one velocity-Verlet step (simulator/README.md, Integration
+//! and Scenes). The physics it orders lives in named modules: the integrator's
 //! half-kicks and drift in [`crate::integrate`], the contact law in
 //! [`crate::contact`] (the flat walls in [`crate::contact::wall`]), the
 //! energy ledger in [`crate::ledger`], the neighbour list in

@@ -1,5 +1,5 @@
 //! Which frames enter the ensemble: the start policy, the two steady-state
-//! detectors of SPEC §7 (thermo ledger and frame profiles) and the
+//! detectors of analyzer/README.md, Steady state (thermo ledger and frame profiles) and the
 //! servo-settling test, latched once the first frame is accepted (see the
 //! [`crate::analysis`] documentation for the policy and why).
 
@@ -12,7 +12,7 @@ use serde::Serialize;
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum StartPolicy {
-    /// Once the flow is steady (SPEC §7).
+    /// Once the flow is steady (analyzer/README.md, Steady state).
     #[default]
     Auto,
     /// From this simulation step on.
@@ -40,7 +40,7 @@ impl std::str::FromStr for StartPolicy {
     }
 }
 
-/// Steady-state figures (SPEC §7).
+/// Steady-state figures (analyzer/README.md, Steady state).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Steadiness {
     /// `Ė` of the thermo ledger over the detector window.
@@ -106,7 +106,7 @@ impl Acceptance {
         }
     }
 
-    /// SPEC §7 on the data so far: the thermo-based detector when any
+    /// analyzer/README.md, Steady state on the data so far: the thermo-based detector when any
     /// thermo record arrived, else the profile-based one.
     fn energy_steady(&self, thermo_seen: bool) -> bool {
         if thermo_seen {

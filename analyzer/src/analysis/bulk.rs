@@ -27,7 +27,7 @@ pub struct Targets {
     pub rel_err_mu: f64,
     /// On `se(T_bulk)/T_bulk` (default 0.05).
     pub rel_err_t: f64,
-    /// On `se(R_bulk)/χ_bulk` (default 0.1, the SPEC §8 `|R|/χ` cut).
+    /// On `se(R_bulk)/χ_bulk` (default 0.1, the analyzer/README.md, Fits and the exponent r `|R|/χ` cut).
     pub rel_err_residual: f64,
     /// Limit on `|z|` of the half-against-half drift test of bulk `μ`, `T`
     /// and `R` (default 3, see [`crate::stats::drift`]).

@@ -8,23 +8,23 @@
 //! time series behind the error bars. Accepted frames are folded into the
 //! exact ensemble totals; transient frames are counted, never mixed in.
 //!
-//! # Steady state (SPEC §7) and the automatic start
+//! # Steady state (analyzer/README.md, Steady state) and the automatic start
 //! Two imbalances `Ė`: from the thermo records (wall power against the
 //! dissipation rate, [`SteadyDetector`](crate::stats::steady::SteadyDetector)) and from the profiles (the frames'
 //! `∫P dy` against `∫χ dy`, through a second [`SteadyDetector`](crate::stats::steady::SteadyDetector); the report
 //! also gives [`energy_imbalance`](crate::stats::steady::energy_imbalance) of the ensemble profiles). With
 //! [`StartPolicy::Auto`] a frame is accepted once, as of the data received
 //! *before* the frame,
-//! 1. the detector says steady (SPEC §7, unchanged): the thermo-based one
+//! 1. the detector says steady (analyzer/README.md, Steady state, unchanged): the thermo-based one
 //!    when any thermo record arrived, else the profile-based one; and
 //! 2. a pressure servo on the top plate has settled ([`ServoSettling`](crate::stats::steady::ServoSettling)):
 //!    the mean top-plate pressure over the trailing
 //!    [`Settings::servo_window_steps`] (10 000) steps, exact from the gap's
-//!    change through SPEC §4's servo law, is within
+//!    change through simulator/README.md, Scenes servo law, is within
 //!    [`Settings::servo_tolerance`] (10 %) of the imposed `P`, from the frame
 //!    headers.
 //!
-//! The second condition is ours, not SPEC §7's: the energy balance is
+//! The second condition is ours, not analyzer/README.md, Steady state: the energy balance is
 //! reached within a few hundred steps, while the gap (and with it `φ`, `p`,
 //! `μ`) relaxes over a shear strain of order 0.1–1 (in the quickstart the
 //! ledger is balanced from step 3000, the gap compacts until step ~30 000 and
@@ -86,7 +86,7 @@
 //! A run with zero gravity and plates is homogeneous shear: one point (the
 //! bulk values) marked homogeneous, which [`fit_coefficients`](crate::fit::exponent::fit_coefficients) reports as
 //! insufficient data. Otherwise every bin inside the gap with all inputs
-//! defined is a point; SPEC §8's filters are applied by the fit.
+//! defined is a point; analyzer/README.md, Fits and the exponent r filters are applied by the fit.
 //!
 //! # Modules
 //! `acceptance` decides which frames enter the ensemble, `bulk` keeps
@@ -130,7 +130,7 @@ pub struct Settings {
     pub bin_spacing: Option<f64>,
     /// Convergence targets.
     pub targets: Targets,
-    /// Threshold on `|Ė|` (default 0.1, SPEC §7).
+    /// Threshold on `|Ė|` (default 0.1, analyzer/README.md, Steady state).
     pub steady_threshold: f64,
     /// Trailing window of the servo-settling test, in steps (default
     /// 10 000; see the module documentation).

@@ -1,7 +1,7 @@
 //! What is reported: the [`Report`] (report.json, and the source of
 //! profiles.json and the dashboard in [`crate::report`]) assembled from the
 //! ensemble profile and the parts of the analysis that own each figure;
-//! and the coefficient points handed to the fits (SPEC §8).
+//! and the coefficient points handed to the fits (analyzer/README.md, Fits and the exponent r).
 
 use super::acceptance::{Acceptance, Steadiness};
 use super::bulk::{bulk_values, Bulk, BulkSeries, BulkValues, Convergence, PlateSums, ThermoSums};
@@ -77,7 +77,7 @@ pub struct Report {
     pub gravity_power_thermo: Option<f64>,
     /// Convergence.
     pub convergence: Convergence,
-    /// Live coefficients and r (SPEC §8).
+    /// Live coefficients and r (analyzer/README.md, Fits and the exponent r).
     pub coefficients: Option<CoefficientReport>,
     /// Per-bin ensemble profiles.
     pub profiles: Vec<BinProfile>,

@@ -1,4 +1,4 @@
-//! Bin fields: the primary averages and the derived quantities (SPEC §6).
+//! Bin fields: the primary averages and the derived quantities (analyzer/README.md, Coarse-graining).
 //!
 //! Primary fields of a bin (per-volume `[·]`, per-mass `{·}`, see
 //! [`super::streamlines`]): packing fraction `φ = [1]`, mean velocity
@@ -15,7 +15,7 @@
 //! conductivity `κ = −q_y/(dT/dy)`, friction `μ = |σ_xy|/p`, inertial
 //! number `I = |γ̇| d̄ √(ρ/p)`, `Θ = ρT/p`, fluidity `g = |γ̇|/μ` scaled
 //! `g d̄/√T`,
-//! `𝒳 = χ d̄/(p√T)`, `𝒦 = κ√T/(p d̄)`, and `|dT/dy| d̄/T` (SPEC §8's κ
+//! `𝒳 = χ d̄/(p√T)`, `𝒦 = κ√T/(p d̄)`, and `|dT/dy| d̄/T` (analyzer/README.md, Fits and the exponent r κ
 //! filter). A quantity that cannot be formed is a [`Value::Undefined`] with
 //! the reason, never NaN.
 
@@ -152,7 +152,7 @@ pub struct BinProfile {
     pub relative_diffusion: Value,
     /// `κ = −q_y/(dT/dy)`.
     pub conductivity: Value,
-    /// `μ = |σ_xy|/p` (SPEC §6 writes `σ_xy/p` for its flows, where
+    /// `μ = |σ_xy|/p` (analyzer/README.md, Coarse-graining writes `σ_xy/p` for its flows, where
     /// `σ_xy > 0`; a magnitude where `u_x` has a maximum, as in a chute).
     pub friction: Value,
     /// `I = |γ̇| d̄ √(ρ/p)`.

@@ -1,4 +1,4 @@
-//! One frame's coarse-graining (SPEC §6): its grain records turned into
+//! One frame's coarse-graining (analyzer/README.md, Coarse-graining): its grain records turned into
 //! moment rows per (bin, interval) ([`crate::cg::moments`]) and into the
 //! frame's per-bin sums and own velocity profile.
 //!

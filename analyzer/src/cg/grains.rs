@@ -1,4 +1,4 @@
-//! Per-grain contact terms from a frame's contact records (SPEC §6).
+//! Per-grain contact terms from a frame's contact records (analyzer/README.md, Coarse-graining).
 //!
 //! * Contact stress `σ_g^con = (1/V_g) Σ_c F_c ⊗ ℓ_c`, row-major
 //!   `σ_ij = (1/V_g) Σ_c F_i ℓ_j` (`i` the force component, `j` the branch

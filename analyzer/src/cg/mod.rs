@@ -1,4 +1,4 @@
-//! Coarse-graining of frames into y-profiles (SPEC §6).
+//! Coarse-graining of frames into y-profiles (analyzer/README.md, Coarse-graining).
 //!
 //! Responsibilities, one file each:
 //! * [`streamlines`]: the geometry — streamline planes every `h = 0.2 d̄`,

@@ -1,5 +1,5 @@
 //! The moment layout of one (bin, interval) row of the coarse-graining
-//! (SPEC §6, §7): which weighted sum each column holds, and one grain's
+//! (analyzer/README.md, Coarse-graining and Ensemble averages): which weighted sum each column holds, and one grain's
 //! unit moments (its row before the bin weights).
 //!
 //! A grain `g` of interval `j` (bin centres `y_j ≤ y_g < y_{j+1}`, interval

@@ -1,4 +1,4 @@
-//! Streamline planes, bins and the hat basis (SPEC §6).
+//! Streamline planes, bins and the hat basis (analyzer/README.md, Coarse-graining).
 //!
 //! * Planes `y_s` every `h = 0.2 d̄`; a grain of radius `r` at height `y_g`
 //!   overlaps plane `y_s` with size `S_g = π(r² − (y_s − y_g)²)` in 3D (an
@@ -9,7 +9,7 @@
 //!   is `2 d̄` wide. A grain's *bin weight* is `W_gb = Σ_k w_k S_g(y_b + k h)`.
 //!   Per-volume bin fields are `[f]_b = (1/A) Σ_g f_g W_gb` (exactly the
 //!   triangular mean of the planes' `[f]_s`). Per-mass bin fields are, as
-//!   SPEC §6 writes, the triangular mean of the planes' ratios
+//!   analyzer/README.md, Coarse-graining writes, the triangular mean of the planes' ratios
 //!   `{f}_s = Σ_g f_g S_g / Σ_g S_g`, over the planes that cross a grain
 //!   (the weights `w_k` of those renormalised; a plane crossing no grain has
 //!   no value): `{f}_b = Σ_g f_g W̃_gb` with the per-mass weights
@@ -645,7 +645,7 @@ impl PlaneTable {
     /// grain's per-mass weight `W̃_gb = Σ_k c_bk s̃_g(y_b + k h)` sums over
     /// the grains to 1 in every bin with a grain: the bin's per-mass value
     /// `Σ_g W̃_gb f_g` is the triangular-weighted mean of its planes'
-    /// `{f}_s = Σ_g f_g S_g / Σ_g S_g` (SPEC §6), over the planes that
+    /// `{f}_s = Σ_g f_g S_g / Σ_g S_g` (analyzer/README.md, Coarse-graining), over the planes that
     /// cross a grain.
     pub fn set_coefficients(&mut self, totals: &PlaneTable, weights: &[f64; PLANES_PER_BIN]) {
         debug_assert_eq!(self.values.len(), totals.values.len());

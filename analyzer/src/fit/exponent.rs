@@ -1,4 +1,4 @@
-//! The linearised coefficient slopes `m_f` and the exponent r of `μΘ^r = f(I)` (SPEC §8).
+//! The linearised coefficient slopes `m_f` and the exponent r of `μΘ^r = f(I)` (analyzer/README.md, Fits and the exponent r).
 //!
 //! Responsibilities, all pure functions of plain data:
 //! - [`m_f`]: a linear fit `f = a + bφ` rewritten around `φ₀` as
@@ -8,7 +8,7 @@
 //!   root of
 //!   `W(r) = ½(1 − m̃_X + 2m̃_K(m̃_X − 1)) r² + ½(m̃_X − m̃_K) r − 1/8`
 //!   (note the quadratic coefficient factorises as `½(1 − m̃_X)(1 − 2m̃_K)`);
-//! - [`fit_coefficients`]: the SPEC §8 pipeline from coarse-grained points to
+//! - [`fit_coefficients`]: the analyzer/README.md, Fits and the exponent r pipeline from coarse-grained points to
 //!   the fits of `g d̄/√T`, `𝒳`, `𝒦` and `μ` against φ, their slopes `m`, the
 //!   exponent r, and the error bars from the α cut-offs.
 //!
@@ -24,9 +24,9 @@
 //! +∞ as `A → 0⁻`. It is also the weaker Θ-dependence `μ ∝ Θ^{−r}`. The
 //! SI's least-dissipation argument only separates the positive from the
 //! negative root, so this tie-break is our choice, not the paper's; the
-//! paper's own sets (SPEC §8) have `A > 0` and a single positive root.
+//! paper's own sets (analyzer/README.md, Fits and the exponent r) have `A > 0` and a single positive root.
 //!
-//! # The fit pipeline (SPEC §8)
+//! # The fit pipeline (analyzer/README.md, Fits and the exponent r)
 //! 1. Points (one per y-bin of a heterogeneous run, one per homogeneous run)
 //!    are kept when all their fields used are finite, `0 ≤ α ≤ 1`,
 //!    `I > 1e-6` and `|R|/χ < 0.1`. For `𝒦` also `α > 0.05`,
@@ -55,17 +55,17 @@ use serde::{Deserialize, Serialize};
 
 use super::odr::{odr_line, LineFit};
 
-/// Points with `I` at or below this are dropped ("sparsity", SPEC §8).
+/// Points with `I` at or below this are dropped ("sparsity", analyzer/README.md, Fits and the exponent r).
 pub const MIN_INERTIAL_NUMBER: f64 = 1e-6;
-/// Points with `|R|/χ` at or above this are dropped (not steady, SPEC §8).
+/// Points with `|R|/χ` at or above this are dropped (not steady, analyzer/README.md, Fits and the exponent r).
 pub const MAX_RESIDUAL_RATIO: f64 = 0.1;
-/// `𝒦` is used only where `α` exceeds this (SPEC §8).
+/// `𝒦` is used only where `α` exceeds this (analyzer/README.md, Fits and the exponent r).
 pub const CONDUCTIVITY_MIN_ALPHA: f64 = 0.05;
-/// `𝒦` is used only where `|dT/dy| d̄/T` exceeds this (SPEC §8).
+/// `𝒦` is used only where `|dT/dy| d̄/T` exceeds this (analyzer/README.md, Fits and the exponent r).
 pub const CONDUCTIVITY_MIN_GRADIENT: f64 = 0.05;
 
 /// `m_f = −bφ₀/(a + bφ₀)`: the slope of the fit `f = a + bφ` in the rescaled
-/// form `f/f₀ = 1 − m_f(φ/φ₀ − 1)`, `f₀ = a + bφ₀` (SPEC §8).
+/// form `f/f₀ = 1 − m_f(φ/φ₀ − 1)`, `f₀ = a + bφ₀` (analyzer/README.md, Fits and the exponent r).
 ///
 /// Infinite or NaN when `a + bφ₀ = 0`; [`fit_coefficients`] reports such a fit
 /// as absent.
@@ -73,7 +73,7 @@ pub fn m_f(a: f64, b: f64, phi0: f64) -> f64 {
     -b * phi0 / (a + b * phi0)
 }
 
-/// The coefficients `(A, B, C)` of `W(r) = A r² + B r + C` (SPEC §8):
+/// The coefficients `(A, B, C)` of `W(r) = A r² + B r + C` (analyzer/README.md, Fits and the exponent r):
 /// `A = ½(1 − m̃_X + 2m̃_K(m̃_X − 1))`, `B = ½(m̃_X − m̃_K)`, `C = −1/8`,
 /// with `m̃_X = m_x/m_mu`, `m̃_K = m_k/m_mu`.
 pub fn w_coefficients(m_x: f64, m_k: f64, m_mu: f64) -> (f64, f64, f64) {
@@ -85,7 +85,7 @@ pub fn w_coefficients(m_x: f64, m_k: f64, m_mu: f64) -> (f64, f64, f64) {
     )
 }
 
-/// `W(r)` of SPEC §8 for the slopes `(m_x, m_k, m_mu)`.
+/// `W(r)` of analyzer/README.md, Fits and the exponent r for the slopes `(m_x, m_k, m_mu)`.
 pub fn w_polynomial(r: f64, m_x: f64, m_k: f64, m_mu: f64) -> f64 {
     let (a, b, c) = w_coefficients(m_x, m_k, m_mu);
     (a * r + b) * r + c
@@ -124,7 +124,7 @@ fn why(discriminant: f64, roots: &[f64]) -> String {
     }
 }
 
-/// The exponent r: the positive real root of `W(r)` (SPEC §8), the smallest
+/// The exponent r: the positive real root of `W(r)` (analyzer/README.md, Fits and the exponent r), the smallest
 /// one if there are two (see the module documentation for why).
 ///
 /// # Errors
@@ -163,7 +163,7 @@ pub fn exponent_r(m_x: f64, m_k: f64, m_mu: f64) -> Result<f64, NoPositiveRoot> 
     }
 }
 
-/// Settings of [`fit_coefficients`]; the SPEC §8 filter thresholds are the
+/// Settings of [`fit_coefficients`]; the analyzer/README.md, Fits and the exponent r filter thresholds are the
 /// module constants.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
@@ -189,7 +189,7 @@ impl Default for FitSettings {
     }
 }
 
-/// One data point of the SPEC §8 fits: a y-bin of a heterogeneous run, or the
+/// One data point of the analyzer/README.md, Fits and the exponent r fits: a y-bin of a heterogeneous run, or the
 /// bin average of a homogeneous-shear run.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct CoefficientPoint {
@@ -255,7 +255,7 @@ pub struct CoefficientFit {
     pub m_all: Option<f64>,
 }
 
-/// How many points the SPEC §8 filters removed, by the first filter failed.
+/// How many points the analyzer/README.md, Fits and the exponent r filters removed, by the first filter failed.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct FilterCounts {
     /// φ, I, α, |R|/χ or μ not finite.
@@ -406,7 +406,7 @@ impl CutoffFits {
     }
 }
 
-/// Whether a point passes the common SPEC §8 filters; counts the failures.
+/// Whether a point passes the common analyzer/README.md, Fits and the exponent r filters; counts the failures.
 fn passes(p: &CoefficientPoint, counts: &mut FilterCounts) -> bool {
     let finite = [
         p.phi,
@@ -517,7 +517,7 @@ fn max_abs_diff(center: f64, others: impl IntoIterator<Item = Option<f64>>) -> O
         .reduce(f64::max)
 }
 
-/// The SPEC §8 pipeline: filters, `μ₀`/`φ₀`, the orthogonal-distance fits
+/// The analyzer/README.md, Fits and the exponent r pipeline: filters, `μ₀`/`φ₀`, the orthogonal-distance fits
 /// at the three α cut-offs, the slopes `m_f`, r and their error bars (see the
 /// module documentation for each step and the choices made).
 ///
@@ -658,7 +658,7 @@ mod tests {
 
     #[test]
     fn paper_test_vectors() {
-        // SPEC §8: (37.6, 39.4, 12.3) → 0.157 and (101.5, 701.0, 27.6) → 0.174, ±0.0005.
+        // analyzer/README.md, Fits and the exponent r: (37.6, 39.4, 12.3) → 0.157 and (101.5, 701.0, 27.6) → 0.174, ±0.0005.
         let r3 = exponent_r(37.6, 39.4, 12.3).unwrap();
         let r2 = exponent_r(101.5, 701.0, 27.6).unwrap();
         assert!((r3 - 0.157).abs() < 5e-4, "3D r = {r3}");

@@ -1,6 +1,6 @@
 //! Orthogonal-distance (total least squares) straight-line fits `y = a + b x`.
 //!
-//! SPEC §8 asks for "orthogonal-distance linear fits `a + bφ`" of the scaled
+//! analyzer/README.md, Fits and the exponent r asks for "orthogonal-distance linear fits `a + bφ`" of the scaled
 //! transport coefficients against the packing fraction. The two variables have
 //! different units and very different spreads (φ varies by ~0.02 around 0.6,
 //! `𝒳` or `𝒦` by orders of magnitude more), so a distance "orthogonal to the

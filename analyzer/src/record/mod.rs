@@ -28,7 +28,7 @@
 //! off anywhere loses at most the frame being written.
 //!
 //! Times: `log_time` = `publish_time` = `round(time × 1e9)` where `time` is
-//! the simulation time in simulation units (SPEC §0): one simulation time
+//! the simulation time in simulation units (simulator/README.md, Units and default material): one simulation time
 //! unit is shown as one second by MCAP tools. Clamped to be non-decreasing
 //! over the file (a thermo record and the frame of the same step share a
 //! time) and to 0 for a negative or non-finite time.

@@ -1,4 +1,4 @@
-//! Steady-state detection (SPEC §7).
+//! Steady-state detection (analyzer/README.md, Steady state).
 //!
 //! The energy imbalance is `Ė = ∫(P − χ)dy / ∫(P + χ)dy` (P production, χ
 //! dissipation); a run is steady when the average of `|Ė|` over the last 100
@@ -9,8 +9,8 @@
 //!   minus the rate of change of the potential energy; the dissipation rate
 //!   in place of `∫χ dy`), which needs no frames.
 //!
-//! Beyond SPEC §7, [`ServoSettling`] says whether the top plate's servo has
-//! settled (see there): the energy balance of §7 is reached within a few
+//! Beyond analyzer/README.md, Steady state, [`ServoSettling`] says whether the top plate's servo has
+//! settled (see there): the energy balance of analyzer/README.md, Steady state, is reached within a few
 //! hundred steps, while the gap under a pressure servo relaxes (compaction,
 //! then shear dilation) over a shear strain of order 0.1–1.
 
@@ -18,9 +18,9 @@ use std::collections::VecDeque;
 
 use serde::Serialize;
 
-/// SPEC §7 window, in steps.
+/// analyzer/README.md, Steady state window, in steps.
 pub const DEFAULT_WINDOW_STEPS: u64 = 100;
-/// SPEC §7 threshold on `|Ė|`.
+/// analyzer/README.md, Steady state threshold on `|Ė|`.
 pub const DEFAULT_THRESHOLD: f64 = 0.1;
 /// Fewest samples the detector's window holds, whatever their spacing.
 pub const MIN_WINDOW_SAMPLES: usize = 2;
@@ -29,7 +29,7 @@ pub const MIN_WINDOW_SAMPLES: usize = 2;
 ///
 /// The integrals are midpoint (bin) sums `Σ f_b dy`: each value stands for the
 /// bin of width `dy` centred on it, so for bins that tile the cell the sum is
-/// the cell integral (the same one the χ check of SPEC §6 uses). With a
+/// the cell integral (the same one the χ check of analyzer/README.md, Coarse-graining uses). With a
 /// uniform `dy` the factor cancels in the ratio; it is still required to be
 /// finite and positive.
 ///
@@ -58,7 +58,7 @@ struct Sample {
     dissipation_rate: f64,
 }
 
-/// Steady-state detector on the thermo ledger (SPEC §7).
+/// Steady-state detector on the thermo ledger (analyzer/README.md, Steady state).
 ///
 /// The window holds the samples of the last `window_steps` steps, i.e. those
 /// with `latest_step − step < window_steps`, and never fewer than
@@ -87,7 +87,7 @@ pub struct SteadyDetector {
 }
 
 impl Default for SteadyDetector {
-    /// The SPEC §7 detector: 100 steps, threshold 0.1.
+    /// The analyzer/README.md, Steady state detector: 100 steps, threshold 0.1.
     fn default() -> Self {
         Self::new(DEFAULT_WINDOW_STEPS, DEFAULT_THRESHOLD)
     }
@@ -211,7 +211,7 @@ struct PlateSample {
 
 /// Whether a pressure-servo top plate has settled.
 ///
-/// SPEC §4's servo moves the top plate with `v_y = (F_y − F_target)/γ_sc`,
+/// simulator/README.md, Scenes servo moves the top plate with `v_y = (F_y − F_target)/γ_sc`,
 /// so over any interval the mean force of the grains on the plate is
 /// exactly `⟨F_y⟩ = F_target + γ_sc Δgap/Δt`: the gap's change gives the
 /// mean pressure without the noise of the instantaneous force. The relative

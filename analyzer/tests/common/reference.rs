@@ -1,6 +1,6 @@
 //! The straightforward two-pass reference of the one-pass ensemble
 //! ([`grainflow_analyzer::stats::ensemble::Ensemble`]): direct sums by the
-//! definitions of SPEC §6 (every bin's 11 planes, the slice sizes), with
+//! definitions of analyzer/README.md, Coarse-graining (every bin's 11 planes, the slice sizes), with
 //! compensated sums, through the public API of the coarse-graining only.
 
 use grainflow_analyzer::cg::streamlines::{plane_weights, PLANES_PER_BIN};

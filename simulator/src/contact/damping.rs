@@ -1,4 +1,4 @@
-//! The damping sub-model (SPEC §2), Tsuji's dashpot ([`Tsuji`]): normal damping `γ_n = β √(m* k_n)` with the
+//! The damping sub-model (simulator/README.md, Contact law), Tsuji's dashpot ([`Tsuji`]): normal damping `γ_n = β √(m* k_n)` with the
 //! Hertz stiffness `k_n = (4/3) E* a`, tangential damping `γ_t = A_t γ_n`,
 //! and the work a dashpot force does over a step (the dissipation booking of
 //! [`super`]).

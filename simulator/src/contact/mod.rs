@@ -1,4 +1,4 @@
-//! The pair contact law of SPEC §2 as a pure kernel, composed of named
+//! The pair contact law of simulator/README.md, Contact law as a pure kernel, composed of named
 //! sub-models as in LAMMPS GRANULAR: a normal model ([`normal`]: `hertz`), a
 //! damping model ([`damping`]: `tsuji`) and a tangential model
 //! ([`tangential`]: `mindlin`, or `none`), composed by [`Law`] into a
@@ -23,7 +23,7 @@
 //!   less its damping part, which the dashpot term already books; this avoids
 //!   counting the old dashpot twice on a stuck→sliding step) and
 //!   `ΔU_t = |F_te(t+Δt)|²/2k_t − |F_res|²/2k_t`;
-//! - stiffness change `|F_te(t)|²/2k_t(t) − |F_res|²/2k_t(t+Δt)` (SPEC §2),
+//! - stiffness change `|F_te(t)|²/2k_t(t) − |F_res|²/2k_t(t+Δt)` (simulator/README.md, Contact law),
 //!   plus, while stuck, `−½ (F_te(t)·v° − F_res·v) Δt`: the grains felt the old
 //!   spring force, not the rescaled one, over the first half-step. This term
 //!   is of relative order `|ΔF_te|/|F_te|` per step; without it (and without
@@ -72,7 +72,7 @@ impl<N: NormalModel, Dm: DampingModel, T: TangentialModel> ContactModel for Law<
     const FRICTION: bool = T::ACTIVE;
 }
 
-/// The law of SPEC §2: Hertz, Tsuji, Mindlin with the Coulomb cap.
+/// The law of simulator/README.md, Contact law: Hertz, Tsuji, Mindlin with the Coulomb cap.
 pub type HertzTsujiMindlin = Law<Hertz, Tsuji, Mindlin>;
 /// The frictionless law: Hertz and Tsuji, no tangential force.
 pub type HertzTsuji = Law<Hertz, Tsuji, Frictionless>;

@@ -1,4 +1,4 @@
-//! The normal sub-model (SPEC §2): Hertz's elastic force ([`Hertz`]), and the
+//! The normal sub-model (simulator/README.md, Contact law): Hertz's elastic force ([`Hertz`]), and the
 //! normal force it makes with a damping sub-model ([`super::damping`]) and
 //! the no-attraction clamp ([`normal_force`]).
 

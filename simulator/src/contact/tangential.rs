@@ -1,4 +1,4 @@
-//! The tangential sub-model (SPEC §2, steps 1–5): Mindlin's tangential force
+//! The tangential sub-model (simulator/README.md, Contact law, steps 1–5): Mindlin's tangential force
 //! with history, unloading rescale and the Coulomb cap on the total
 //! tangential force ([`Mindlin`]), or none at all ([`Frictionless`]).
 //!

@@ -1,4 +1,4 @@
-//! The flat-wall contact (SPEC §4): a static wall of infinite mass and
+//! The flat-wall contact (simulator/README.md, Scenes): a static wall of infinite mass and
 //! radius at `x_axis = 0` (`min_side`) or `x_axis = L_axis`, against one
 //! grain, with the same law and booking as a grain pair (`R* = r`,
 //! `m* = m`, branch vector `ℓ = −(r − δ/2) n`).

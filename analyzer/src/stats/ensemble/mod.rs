@@ -1,4 +1,4 @@
-//! Exact streaming ensemble averages of the bin fields (SPEC §6, §7): the
+//! Exact streaming ensemble averages of the bin fields (analyzer/README.md, Ensemble averages): the
 //! accumulator of a run ([`Ensemble`]), its run totals and their
 //! contraction into the averaged primary fields. A frame's moment rows come
 //! from `crate::cg::frame` (layout: `crate::cg::moments`); the
@@ -725,7 +725,7 @@ mod tests {
         }
     }
 
-    /// SPEC §6's per-mass bin value, by hand: per plane `{f}_s = Σ_g f_g
+    /// analyzer/README.md, Coarse-graining per-mass bin value, by hand: per plane `{f}_s = Σ_g f_g
     /// S_g / Σ_g S_g`, the bin the triangular-weighted mean of its planes
     /// that cross a grain, the ensemble value the mean over the frames of
     /// the frames' bin values. Three grains of different sizes and heights
@@ -843,7 +843,7 @@ mod tests {
                 "bin {b} T: {got} vs {temperature}"
             );
             // The pooled ratio Σ_f Σ_g W u / Σ_f Σ_g W of the per-volume
-            // weights W (the definition before SPEC §6 was read as above).
+            // weights W (the definition before analyzer/README.md, Coarse-graining was read as above).
             let (mut num, mut den) = (0.0, 0.0);
             for g in frames.iter().flatten() {
                 let x = grid.bin_weight_direct(b, g.position[1], g.radius);

@@ -812,7 +812,7 @@ fn incomplete_frames_are_reported_and_give_the_truncated_status() {
     let mut src = ReplaySource::open(&full).unwrap();
     let (end, _) = src.run(&mut Collect::default()).unwrap();
     assert_eq!(src.incomplete(), None);
-    assert_eq!(record::cli::replay_exit_code(&end, false), 0);
+    assert_eq!(grainflow_analyzer::cli::replay_exit_code(&end, false), 0);
 
     let half = tmp("incomplete_half.mcap");
     filtered(&full, &half, |t, k| {
@@ -829,7 +829,7 @@ fn incomplete_frames_are_reported_and_give_the_truncated_status() {
         "{m}"
     );
     assert_eq!(
-        record::cli::replay_exit_code(&end, src.incomplete().is_some()),
+        grainflow_analyzer::cli::replay_exit_code(&end, src.incomplete().is_some()),
         record::EXIT_TRUNCATED
     );
     // info says so too.

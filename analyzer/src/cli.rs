@@ -15,7 +15,6 @@
 
 use crate::analysis::{Analysis, Fluctuation, Report, Settings, StartPolicy, Targets};
 use crate::framelog::FrameLog;
-use crate::record::cli as reccli;
 use crate::record::republish::{RepublishOptions, Republisher};
 use crate::record::writer::refuse_existing;
 use crate::report;
@@ -29,7 +28,13 @@ use std::path::PathBuf;
 use std::time::Duration;
 use std::time::Instant;
 
+mod recording;
+mod stdout;
 mod timing;
+
+use recording as reccli;
+pub use recording::{exit_code, replay_exit_code};
+pub use stdout::print_stdout;
 
 #[derive(Parser)]
 #[command(
@@ -144,17 +149,6 @@ where
     ) -> std::fmt::Result {
         ctx.field_format().format_fields(writer.by_ref(), event)?;
         writeln!(writer)
-    }
-}
-
-/// Writes `text` to stdout and flushes it. A closed stdout (the reader went
-/// away: `grainflow-analyze info FILE | head`) is not an error: the rest of
-/// the output is unwanted, so it is dropped quietly (no panic, no message).
-pub fn print_stdout(text: &str) -> Result<()> {
-    let mut out = std::io::stdout().lock();
-    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
-        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
-        r => r.context("writing to stdout"),
     }
 }
 

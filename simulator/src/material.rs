@@ -87,6 +87,20 @@ impl Default for Material {
     }
 }
 
+impl Material {
+    /// The contact law's constants for this material and a time step.
+    pub fn contact_law(&self, dt: f64) -> crate::contact::ContactLaw {
+        crate::contact::ContactLaw {
+            e_star: self.effective_youngs_modulus,
+            kt_factor: 8.0 * self.effective_shear_modulus(),
+            beta: self.damping_beta(),
+            tangential_damping_ratio: self.tangential_damping_ratio,
+            friction: self.friction,
+            dt,
+        }
+    }
+}
+
 /// An unphysical material.
 #[derive(Debug, Error, PartialEq)]
 pub enum MaterialError {

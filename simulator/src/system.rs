@@ -507,7 +507,7 @@ impl<D: Dim> System<D> {
             // walls, so that the chunked passes zip uniformly).
             wall_hist: vec![History::default(); n * nw.max(1)],
             wall_spring: vec![Spring::default(); n * nw.max(1)],
-            law: ContactLaw::new(&setup.material, setup.dt),
+            law: setup.material.contact_law(setup.dt),
             material: setup.material,
             drive: setup.drive,
             box_lengths: setup.box_lengths,

@@ -6,8 +6,10 @@
 //!   that plays a recording back (also a truncated one);
 //! * [`mod@info`]: what a recording holds ([`info()`]);
 //! * [`error`]: what they fail with ([`RecordingError`], [`RepublishError`]);
-//! * [`cli`]: the `record`, `replay` and `info` command-line arguments;
-//! * `read` (private): the linear file reader the last three share.
+//! * `read` (private): the linear file reader they share.
+//!
+//! The `record`, `replay` and `info` commands are the binary's edge, in
+//! `crate::cli` (its `recording` module); this layer has no CLI.
 //!
 //! # File layout
 //! Channels (all `protobuf`, schemas from
@@ -39,7 +41,6 @@
 //! [`META_END`] (written last): how the recorded stream ended and the
 //! source's counters.
 
-pub mod cli;
 pub mod error;
 pub mod info;
 mod read;

@@ -45,7 +45,6 @@ pub use damping::{DampingModel, Tsuji};
 pub use normal::{Hertz, NormalModel};
 pub use tangential::{Frictionless, Mindlin, Spring, TangentialModel};
 
-use crate::material::Material;
 use crate::math::Vect;
 use std::marker::PhantomData;
 
@@ -164,7 +163,8 @@ impl Models {
     }
 }
 
-/// Constants of the contact law, derived once per run from the material.
+/// Constants of the contact law, derived once per run from the material
+/// ([`crate::material::Material::contact_law`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ContactLaw {
     /// `E*`.
@@ -179,20 +179,6 @@ pub struct ContactLaw {
     pub friction: f64,
     /// `Δt`.
     pub dt: f64,
-}
-
-impl ContactLaw {
-    /// Derives the law's constants from a material and a time step.
-    pub fn new(m: &Material, dt: f64) -> Self {
-        Self {
-            e_star: m.effective_youngs_modulus,
-            kt_factor: 8.0 * m.effective_shear_modulus(),
-            beta: m.damping_beta(),
-            tangential_damping_ratio: m.tangential_damping_ratio,
-            friction: m.friction,
-            dt,
-        }
-    }
 }
 
 /// Per-contact state carried between steps. A zero state is "no contact".
@@ -372,7 +358,7 @@ mod tests {
 
     #[test]
     fn frictionless_evaluation_has_no_tangential_force() {
-        let law = ContactLaw::new(&Material::default(), 0.2);
+        let law = crate::material::Material::default().contact_law(0.2);
         let mut h = History::default();
         let n = V3 {
             x: 1.0,

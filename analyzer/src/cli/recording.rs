@@ -11,8 +11,8 @@
 //! [`parse_seconds`]: a negative, non-finite or too large value is a
 //! command-line error naming the option (exit 2).
 
-use super::writer::Compression;
-use super::{
+use crate::record::writer::Compression;
+use crate::record::{
     info::info as read_info, McapRecorder, RecordOptions, ReplaySource, EXIT_PUBLISHER_LOST,
     EXIT_SIMULATOR_FAILED, EXIT_TRUNCATED,
 };
@@ -258,7 +258,7 @@ pub fn info(a: &InfoArgs) -> anyhow::Result<i32> {
     } else {
         r.to_string()
     };
-    crate::cli::print_stdout(&text)?;
+    super::stdout::print_stdout(&text)?;
     Ok(if r.complete && r.incomplete.is_none() {
         0
     } else {

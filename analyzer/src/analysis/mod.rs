@@ -84,7 +84,7 @@
 //!
 //! # Coefficients
 //! A run with zero gravity and plates is homogeneous shear: one point (the
-//! bulk values) marked homogeneous, which [`fit_coefficients`](crate::fit::exponent::fit_coefficients) reports as
+//! bulk values) marked homogeneous, which [`fit_coefficients`](crate::fit::coefficients::fit_coefficients) reports as
 //! insufficient data. Otherwise every bin inside the gap with all inputs
 //! defined is a point; analyzer/README.md, Fits and the exponent r filters are applied by the fit.
 //!

@@ -7,7 +7,9 @@ use super::acceptance::{Acceptance, Steadiness};
 use super::bulk::{bulk_values, Bulk, BulkSeries, BulkValues, Convergence, PlateSums, ThermoSums};
 use super::errors::{BinErrors, BinSeries};
 use crate::cg::{BinProfile, Grid};
-use crate::fit::exponent::{fit_coefficients, CoefficientPoint, CoefficientReport, FitSettings};
+use crate::fit::coefficients::{
+    fit_coefficients, CoefficientPoint, CoefficientReport, FitSettings,
+};
 use crate::source::End;
 use crate::stats::ensemble::Fluctuation;
 use crate::stats::steady::energy_imbalance;

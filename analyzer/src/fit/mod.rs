@@ -2,11 +2,14 @@
 //!
 //! - [`odr`]: orthogonal-distance straight-line fits `y = a + b x` (the
 //!   axis scaling and the uncertainty formula are documented there);
-//! - [`exponent`]: the linearisation slopes `m_f = −bφ₀/(a + bφ₀)`, the
-//!   exponent r as the positive root of `W(r)`, and the whole analyzer/README.md, Fits and the exponent r
-//!   pipeline from coarse-grained points to a [`exponent::CoefficientReport`].
+//! - [`exponent`]: the linearisation slopes `m_f = −bφ₀/(a + bφ₀)` and the
+//!   exponent r as the positive root of `W(r)`;
+//! - [`coefficients`]: the whole pipeline from coarse-grained points (filters,
+//!   `μ₀`, `φ₀`, the fits, the α cut-off errors) to a
+//!   [`coefficients::CoefficientReport`].
 //!
 //! Everything here is a pure function of plain data: no I/O, no logging.
 
+pub mod coefficients;
 pub mod exponent;
 pub mod odr;

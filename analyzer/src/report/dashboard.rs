@@ -3,7 +3,7 @@
 //! only what the frames determine.
 
 use crate::analysis::{Estimate, Fluctuation, Report};
-use crate::fit::exponent::{CoefficientReport, FilterCounts, FitStatus};
+use crate::fit::coefficients::{CoefficientReport, FilterCounts, FitStatus};
 use std::fmt::Write;
 
 fn fluctuation_name(f: Fluctuation) -> &'static str {
@@ -85,7 +85,7 @@ fn coefficients(r: &Report) -> String {
     let Some(c) = &r.coefficients else {
         return "no profile yet".into();
     };
-    let m = |f: &Option<crate::fit::exponent::CoefficientFit>| {
+    let m = |f: &Option<crate::fit::coefficients::CoefficientFit>| {
         f.as_ref()
             .map_or("—".into(), |f| format!("{:.3}±{:.2}", f.m, f.m_error))
     };
@@ -302,7 +302,7 @@ impl Redraw {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fit::exponent::{fit_coefficients, CoefficientPoint, FitSettings};
+    use crate::fit::coefficients::{fit_coefficients, CoefficientPoint, FitSettings};
 
     #[test]
     fn excluded_points_are_told_in_words_not_debug_text() {

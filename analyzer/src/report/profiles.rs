@@ -23,7 +23,7 @@
 
 use crate::analysis::{BinErrors, Convergence, Fluctuation, Report};
 use crate::cg::BinProfile;
-use crate::fit::exponent::CoefficientReport;
+use crate::fit::coefficients::CoefficientReport;
 use serde::Serialize;
 use serde_json::Value as Json;
 

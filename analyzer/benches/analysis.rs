@@ -36,8 +36,6 @@
 #![cfg_attr(test, allow(unused_imports, dead_code))]
 
 #[allow(dead_code)]
-mod common;
-
 use clap::Parser;
 use grainflow_analyzer::analysis::{Analysis, Settings, StartPolicy};
 use grainflow_analyzer::source::{Consumer, Frame, RunInfo};
@@ -82,7 +80,13 @@ fn main() {
         eprint!("{}", tables(&rows, args.sim_rate));
         let json = serde_json::to_string_pretty(&rows)?;
         println!("{json}");
-        let file = common::write_result("analysis", args.quick, &json)?;
+        let file = grainflow_testkit::bench::write_result(
+            env!("CARGO_MANIFEST_DIR"),
+            "analysis",
+            args.quick,
+            serde_json::from_str(&json)?,
+        )
+        .map_err(anyhow::Error::msg)?;
         eprintln!("results written to {}", file.display());
         Ok(())
     });

@@ -116,41 +116,7 @@ where
     }
 }
 
-/// Sets up logging for the analyzer's messages: `tracing` events on
-/// stderr, filtered by `RUST_LOG` (default `info`), each written as its
-/// message alone (no time, level, target or span), so that they read as
-/// plain lines. A second call (the launcher's, a test's) keeps the first
-/// setup.
-pub fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(false)
-        .event_format(MessageOnly)
-        .try_init();
-}
-
-/// The event format of [`init_logging`]: the event's fields (its message)
-/// and a newline.
-struct MessageOnly;
-
-impl<S, N> tracing_subscriber::fmt::FormatEvent<S, N> for MessageOnly
-where
-    S: tracing::Subscriber + for<'a> tracing_subscriber::registry::LookupSpan<'a>,
-    N: for<'a> tracing_subscriber::fmt::FormatFields<'a> + 'static,
-{
-    fn format_event(
-        &self,
-        ctx: &tracing_subscriber::fmt::FmtContext<'_, S, N>,
-        mut writer: tracing_subscriber::fmt::format::Writer<'_>,
-        event: &tracing::Event<'_>,
-    ) -> std::fmt::Result {
-        ctx.field_format().format_fields(writer.by_ref(), event)?;
-        writeln!(writer)
-    }
-}
+pub use grainflow_schemas::logging::init as init_logging;
 
 /// Default seconds between dashboard refreshes (`--report-every`).
 pub const DEFAULT_REPORT_EVERY: f64 = 1.0;

@@ -77,7 +77,7 @@ fn main() {
         },
         None => Launch::default(),
     };
-    init_logging();
+    grainflow_schemas::logging::init();
     match real_main(&la) {
         Ok(code) => std::process::exit(code),
         Err(e) => {
@@ -85,22 +85,6 @@ fn main() {
             std::process::exit(1);
         }
     }
-}
-
-/// The launcher's progress and failure reports go through `tracing` to
-/// stderr: `RUST_LOG` filters them (default `info`), and they print as plain
-/// lines (no time, level or target), as a user reads them.
-fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(false)
-        .without_time()
-        .with_level(false)
-        .with_target(false)
-        .try_init();
 }
 
 /// Runs the simulator and the analyzer side by side on one run id; without a

@@ -5,12 +5,15 @@
 //! * [`proto`]: the protobuf schemas of a recording (MCAP) and their
 //!   conversions to and from the records;
 //! * [`service`]: service names, attributes and event ids of a run, and the
-//!   iceoryx2 configuration both sides use.
+//!   iceoryx2 configuration both sides use;
+//! * [`logging`]: the processes' log on stderr (`tracing`, `RUST_LOG`), one
+//!   setup for the simulator, the analyzer and the launcher.
 //!
 //! Nothing outside this crate knows the record layout; nothing outside this
 //! crate and the two transport modules (`grainflow_sim::publish`,
 //! `grainflow_analyzer::source::live`) knows iceoryx2.
 
+pub mod logging;
 pub mod proto;
 pub mod publisher;
 pub mod records;

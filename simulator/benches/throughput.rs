@@ -26,7 +26,7 @@ use grainflow_testkit::sim::{cell_params, settling_drift, sheared_setup, tile};
 use serde_json::{json, Value};
 use std::io::Write;
 use std::path::PathBuf;
-use std::time::{Instant, SystemTime, UNIX_EPOCH};
+use std::time::Instant;
 
 /// Grain-steps per second, contacts per grain and rebuilds per step of
 /// `steps` steps after `warm` warm-up steps.
@@ -62,28 +62,6 @@ fn row(open: &mut bool, line: &str) {
             *open = false;
         }
     }
-}
-
-/// `YYYY-MM-DDTHH-MM-SSZ` of a Unix time (civil calendar, UTC).
-fn utc_stamp(secs: u64) -> String {
-    let days = (secs / 86_400) as i64;
-    let rem = secs % 86_400;
-    // Howard Hinnant's civil_from_days.
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    format!(
-        "{y:04}-{m:02}-{d:02}T{:02}-{:02}-{:02}Z",
-        rem / 3600,
-        rem % 3600 / 60,
-        rem % 60
-    )
 }
 
 struct Options {
@@ -125,9 +103,6 @@ fn options() -> Result<Options, String> {
 
 fn run() -> Result<(), String> {
     let o = options()?;
-    let started = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
     let (n3, l3, n2, l2, warm, steps) = if o.quick {
         (1000, 8.0, 1000, 60.0, 200, 300)
     } else {
@@ -246,25 +221,16 @@ fn run() -> Result<(), String> {
         prev = Some((drift, dt));
     }
     if o.save {
-        let stamp = utc_stamp(started);
-        let doc: Value = json!({
-            "benchmark": "throughput",
-            "started_utc": stamp,
-            "quick": o.quick,
-            "available_parallelism": std::thread::available_parallelism().map_or(0, |n| n.get()),
-            "package_version": env!("CARGO_PKG_VERSION"),
+        let figures: Value = json!({
             "throughput": throughput,
             "settling": settling,
         });
-        let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-            .join("benches")
-            .join("results");
-        std::fs::create_dir_all(&dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
-        let suffix = if o.quick { "-quick" } else { "" };
-        let path = dir.join(format!("throughput-{stamp}{suffix}.json"));
-        let text = serde_json::to_string_pretty(&doc).map_err(|e| e.to_string())?;
-        std::fs::write(&path, text + "\n")
-            .map_err(|e| format!("writing {}: {e}", path.display()))?;
+        let path = grainflow_testkit::bench::write_result(
+            env!("CARGO_MANIFEST_DIR"),
+            "throughput",
+            o.quick,
+            figures,
+        )?;
         eprintln!("results written to {}", path.display());
     }
     Ok(())

@@ -143,39 +143,7 @@ where
     std::process::exit(0)
 }
 
-/// Installs the process's `tracing` subscriber: events on stderr as plain
-/// lines (the message alone: no time, level, target or span), filtered by
-/// `RUST_LOG` (default `info`; e.g. `RUST_LOG=grainflow_sim::packing=debug`
-/// traces the packing preparation). A second call (or a subscriber already
-/// installed by the embedding program) changes nothing.
-pub fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .event_format(PlainLine)
-        .try_init();
-}
-
-/// Formats an event as its fields alone (the message first), one line.
-struct PlainLine;
-
-impl<S, N> tracing_subscriber::fmt::FormatEvent<S, N> for PlainLine
-where
-    S: tracing::Subscriber + for<'a> tracing_subscriber::registry::LookupSpan<'a>,
-    N: for<'a> tracing_subscriber::fmt::FormatFields<'a> + 'static,
-{
-    fn format_event(
-        &self,
-        ctx: &tracing_subscriber::fmt::FmtContext<'_, S, N>,
-        mut writer: tracing_subscriber::fmt::format::Writer<'_>,
-        event: &tracing::Event<'_>,
-    ) -> std::fmt::Result {
-        ctx.field_format().format_fields(writer.by_ref(), event)?;
-        writeln!(writer)
-    }
-}
+pub use grainflow_schemas::logging::init as init_logging;
 
 fn dt_guard(scene: &Scene, allow: bool) -> Result<crate::check::Derived> {
     let d = crate::check::derive(scene);

@@ -21,8 +21,6 @@
 
 pub mod clock;
 pub mod codec;
-#[path = "../common/mod.rs"]
-pub mod common;
 pub mod idle;
 pub mod payload;
 pub mod peer;
@@ -188,7 +186,13 @@ pub fn transport(args: &TransportBenchArgs) -> anyhow::Result<()> {
     eprint!("\n{}", results.table());
     let json = serde_json::to_string_pretty(&results)?;
     println!("{json}");
-    let file = common::write_result("transport", args.quick, &json)?;
+    let file = grainflow_testkit::bench::write_result(
+        env!("CARGO_MANIFEST_DIR"),
+        "transport",
+        args.quick,
+        serde_json::from_str(&json)?,
+    )
+    .map_err(anyhow::Error::msg)?;
     eprintln!("results written to {}", file.display());
     Ok(())
 }

@@ -5,9 +5,13 @@
 //!   `rand_xoshiro`) with the uniforms and normals tests draw;
 //! - [`sim`]: simulator scenes (sheared cells, tiled packings, the settling
 //!   drift study);
-//! - [`frames`]: synthetic frames of grain and contact records.
+//! - [`frames`]: synthetic frames of grain and contact records;
+//! - [`recordings`]: small MCAP recordings built in-process;
+//! - [`bench`]: the benchmarks' dated result files.
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod frames;
+pub mod recordings;
 pub mod rng;
 pub mod sim;

@@ -1,5 +1,7 @@
-//! Dimension-generic small vectors.
+//! Dimension-generic small vectors: the dimension alias module.
 //!
+//! [`V2`] and [`V3`] are `nalgebra`'s `Vector2<f64>` and `Vector3<f64>`; as in
+//! parry and rapier, a dimension names its `Vector` and `AngVector` types.
 //! One physics source serves 3D spheres and 2D disks. The dimension is a type
 //! ([`D2`] or [`D3`]) implementing [`Dim`]; its associated `Vector` and
 //! `AngVector` types are chosen at compile time, so a 2D run never touches a z
@@ -93,31 +95,56 @@ impl Vect for f64 {
     }
 }
 
-macro_rules! vector_type {
-    ($name:ident, $len:expr, $($f:ident),+) => {
-        /// A small fixed-size vector of `f64`.
-        #[derive(Clone, Copy, Default, Debug, PartialEq)]
-        pub struct $name { $(#[allow(missing_docs)] pub $f: f64),+ }
-        impl Add for $name { type Output = Self; #[inline(always)] fn add(self, o: Self) -> Self { Self { $($f: self.$f + o.$f),+ } } }
-        impl Sub for $name { type Output = Self; #[inline(always)] fn sub(self, o: Self) -> Self { Self { $($f: self.$f - o.$f),+ } } }
-        impl Mul<f64> for $name { type Output = Self; #[inline(always)] fn mul(self, s: f64) -> Self { Self { $($f: self.$f * s),+ } } }
-        impl Neg for $name { type Output = Self; #[inline(always)] fn neg(self) -> Self { Self { $($f: -self.$f),+ } } }
-        impl AddAssign for $name { #[inline(always)] fn add_assign(&mut self, o: Self) { $(self.$f += o.$f;)+ } }
-        impl SubAssign for $name { #[inline(always)] fn sub_assign(&mut self, o: Self) { $(self.$f -= o.$f;)+ } }
-        impl Vect for $name {
-            const LEN: usize = $len;
-            #[inline(always)] fn dot(self, o: Self) -> f64 { 0.0 $(+ self.$f * o.$f)+ }
-            #[inline(always)] fn get(self, k: usize) -> f64 { [$(self.$f),+][k] }
-            #[inline(always)] fn set(&mut self, k: usize, v: f64) {
-                let mut i = 0usize;
-                $( if i == k { self.$f = v; } i += 1; )+
-                let _ = i;
-            }
+/// Two-component vector (positions, velocities and forces of 2D disks).
+pub type V2 = nalgebra::Vector2<f64>;
+/// Three-component vector (3D positions, velocities, forces, angular velocities).
+pub type V3 = nalgebra::Vector3<f64>;
+
+// The operators (`+`, `-`, `* f64`, unary `-`, `+=`, `-=`) are nalgebra's,
+// component by component, so each component is one IEEE operation as before.
+// `dot` is written out in the fixed order `0.0 + x·x' + y·y' (+ z·z')`, not
+// nalgebra's `dot`, so that sums keep their rounding and final states stay
+// bitwise identical to the hand-made vectors this module used to define.
+impl Vect for V2 {
+    const LEN: usize = 2;
+    #[inline(always)]
+    fn dot(self, o: Self) -> f64 {
+        0.0 + self.x * o.x + self.y * o.y
+    }
+    #[inline(always)]
+    fn get(self, k: usize) -> f64 {
+        [self.x, self.y][k]
+    }
+    #[inline(always)]
+    fn set(&mut self, k: usize, v: f64) {
+        match k {
+            0 => self.x = v,
+            1 => self.y = v,
+            _ => {}
         }
-    };
+    }
 }
-vector_type!(V2, 2, x, y);
-vector_type!(V3, 3, x, y, z);
+
+impl Vect for V3 {
+    const LEN: usize = 3;
+    #[inline(always)]
+    fn dot(self, o: Self) -> f64 {
+        0.0 + self.x * o.x + self.y * o.y + self.z * o.z
+    }
+    #[inline(always)]
+    fn get(self, k: usize) -> f64 {
+        [self.x, self.y, self.z][k]
+    }
+    #[inline(always)]
+    fn set(&mut self, k: usize, v: f64) {
+        match k {
+            0 => self.x = v,
+            1 => self.y = v,
+            2 => self.z = v,
+            _ => {}
+        }
+    }
+}
 
 /// Compile-time spatial dimension.
 pub trait Dim: Copy + Clone + Debug + Send + Sync + Default + 'static {
@@ -157,10 +184,7 @@ impl Dim for D2 {
     const INERTIA_FACTOR: f64 = 0.5;
     #[inline(always)]
     fn ang_cross(w: f64, l: V2) -> V2 {
-        V2 {
-            x: -w * l.y,
-            y: w * l.x,
-        }
+        V2::new(-w * l.y, w * l.x)
     }
     #[inline(always)]
     fn moment(l: V2, f: V2) -> f64 {
@@ -192,11 +216,11 @@ impl Dim for D3 {
 /// 3D cross product.
 #[inline(always)]
 pub fn cross(a: V3, b: V3) -> V3 {
-    V3 {
-        x: a.y * b.z - a.z * b.y,
-        y: a.z * b.x - a.x * b.z,
-        z: a.x * b.y - a.y * b.x,
-    }
+    V3::new(
+        a.y * b.z - a.z * b.y,
+        a.z * b.x - a.x * b.z,
+        a.x * b.y - a.y * b.x,
+    )
 }
 
 #[cfg(test)]
@@ -206,27 +230,15 @@ mod tests {
     #[test]
     fn cross_products_agree_between_dimensions() {
         // ω = ω_z ẑ: ω × ℓ in 3D must equal the 2D formula.
-        let l = V3 {
-            x: 0.3,
-            y: -0.7,
-            z: 0.0,
-        };
-        let w = V3 {
-            x: 0.0,
-            y: 0.0,
-            z: 1.3,
-        };
+        let l = V3::new(0.3, -0.7, 0.0);
+        let w = V3::new(0.0, 0.0, 1.3);
         let c3 = D3::ang_cross(w, l);
-        let c2 = D2::ang_cross(1.3, V2 { x: 0.3, y: -0.7 });
+        let c2 = D2::ang_cross(1.3, V2::new(0.3, -0.7));
         assert_eq!((c3.x, c3.y, c3.z), (c2.x, c2.y, 0.0));
-        let f = V3 {
-            x: 2.0,
-            y: 0.5,
-            z: 0.0,
-        };
+        let f = V3::new(2.0, 0.5, 0.0);
         assert_eq!(
             D3::moment(l, f).z,
-            D2::moment(V2 { x: 0.3, y: -0.7 }, V2 { x: 2.0, y: 0.5 })
+            D2::moment(V2::new(0.3, -0.7), V2::new(2.0, 0.5))
         );
     }
 
@@ -235,15 +247,8 @@ mod tests {
         let mut v = V3::default();
         v.set(2, 4.0);
         v.set(0, 1.0);
-        assert_eq!(
-            v,
-            V3 {
-                x: 1.0,
-                y: 0.0,
-                z: 4.0
-            }
-        );
+        assert_eq!(v, V3::new(1.0, 0.0, 4.0));
         assert_eq!(v.get(2), 4.0);
-        assert_eq!(V2::from_slice(&[1.0, 2.0, 3.0]), V2 { x: 1.0, y: 2.0 });
+        assert_eq!(V2::from_slice(&[1.0, 2.0, 3.0]), V2::new(1.0, 2.0));
     }
 }

@@ -314,11 +314,7 @@ mod tests {
             (s >> 11) as f64 / (1u64 << 53) as f64
         };
         let pos = (0..n)
-            .map(|_| V3 {
-                x: l.x * rnd(),
-                y: l.y * rnd(),
-                z: l.z * rnd(),
-            })
+            .map(|_| V3::new(l.x * rnd(), l.y * rnd(), l.z * rnd()))
             .collect();
         let radius = (0..n).map(|_| 0.4 + 0.2 * rnd()).collect();
         (pos, radius)
@@ -328,11 +324,7 @@ mod tests {
     fn finds_the_same_pairs_as_brute_force_across_periodic_boundaries() {
         // Pseudo-random grains in a periodic 6 x 5 x 6 box.
         // Pseudo-random grains in a periodic 6 x 5 x 6 box.
-        let l = V3 {
-            x: 6.0,
-            y: 5.0,
-            z: 6.0,
-        };
+        let l = V3::new(6.0, 5.0, 6.0);
         let n = 150;
         let (pos, radius) = random_grains(12345, n, l);
         let kind = vec![Kind::Free; n];
@@ -373,11 +365,7 @@ mod tests {
 
     #[test]
     fn parallel_build_gives_the_same_list() {
-        let l = V3 {
-            x: 30.0,
-            y: 12.0,
-            z: 30.0,
-        };
+        let l = V3::new(30.0, 12.0, 30.0);
         let n = 6000;
         let (pos, radius) = random_grains(99, n, l);
         let kind = vec![Kind::Free; n];

@@ -374,16 +374,8 @@ mod tests {
     fn frictionless_evaluation_has_no_tangential_force() {
         let law = ContactLaw::new(&Material::default(), 0.2);
         let mut h = History::default();
-        let n = V3 {
-            x: 1.0,
-            y: 0.0,
-            z: 0.0,
-        };
-        let v = V3 {
-            x: -0.01,
-            y: 0.02,
-            z: 0.0,
-        };
+        let n = V3::new(1.0, 0.0, 0.0);
+        let v = V3::new(-0.01, 0.02, 0.0);
         let mut s = Spring::default();
         let pc = PairConst::new::<HertzTsujiMindlin>(&law, 0.5, 0.5, 1.0, 1.0);
         let o = evaluate::<V3, HertzTsuji>(&law, n, 1e-3, pc, v, v, &mut h, &mut s);

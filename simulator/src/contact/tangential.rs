@@ -206,16 +206,8 @@ mod tests {
 
     #[test]
     fn coulomb_caps_the_total_force() {
-        let n = V3 {
-            x: 1.0,
-            y: 0.0,
-            z: 0.0,
-        };
-        let vt = V3 {
-            x: 0.0,
-            y: 1.0,
-            z: 0.0,
-        };
+        let n = V3::new(1.0, 0.0, 0.0);
+        let vt = V3::new(0.0, 1.0, 0.0);
         let mut s = Spring::default();
         let t = mindlin(&mut s, 0.03, 1.0 / 0.03, 1.647, 0.1, 0.15, 1e-3, n, vt, 0.2);
         assert!(t.sliding);
@@ -226,23 +218,8 @@ mod tests {
     #[test]
     fn rotation_keeps_the_magnitude_and_unloading_scales_it() {
         // Old force partly along the new normal, contact radius halved.
-        let n = V3 {
-            x: 0.0,
-            y: 0.0,
-            z: 1.0,
-        };
-        for old in [
-            V3 {
-                x: 1e-4,
-                y: 0.0,
-                z: 1e-4,
-            },
-            V3 {
-                x: 1e-4,
-                y: 2e-5,
-                z: 1e-7,
-            },
-        ] {
+        let n = V3::new(0.0, 0.0, 1.0);
+        for old in [V3::new(1e-4, 0.0, 1e-4), V3::new(1e-4, 2e-5, 1e-7)] {
             let mut s = Spring {
                 force: old,
                 inv_radius: 1.0 / 0.02,

@@ -7,9 +7,12 @@
 //!    are kept when all their fields used are finite, `0 ≤ α ≤ 1`,
 //!    `I > 1e-6` and `|R|/χ < 0.1`. For `𝒦` also `α > 0.05`,
 //!    `|dT/dy| d̄/T > 0.05` and `𝒦` defined.
-//! 2. `μ₀` and a first `φ₀` come from the kept homogeneous point of lowest I;
-//!    if no homogeneous point is kept, from the kept point of lowest I
-//!    ([`CoefficientReport::mu0_from_homogeneous`] says which).
+//! 2. `μ₀` and a first `φ₀` come from a given reference
+//!    ([`FitSettings::reference`]) when there is one, else from the kept
+//!    homogeneous point of lowest I; if no homogeneous point is kept, from the
+//!    kept point of lowest I, and the status is then
+//!    [`FitStatus::ReferenceNotHomogeneous`], not `Ok`
+//!    ([`CoefficientReport::reference`] says where the reference came from).
 //! 3. For each α cut-off — central `α < alpha_central` (0.8), tight
 //!    `α < alpha_tight` (0.6), all `α ≤ 1` — the points with `φ ≥ φ₀`
 //!    (first estimate; the paper uses it "to exclude subcritical data") are
@@ -19,10 +22,21 @@
 //!    `m_f` of that cut-off uses this refined `φ₀` (the paper's
 //!    "self-consistent set of coefficients"; the selection itself is not
 //!    repeated with the refined value).
-//! 4. Reported: the central fits; `m_error` = the largest `|m_central − m|`
-//!    over the tight and all-α fits; r from the central `m`'s and
-//!    `r_error` = the largest `|r_central − r|` over r evaluated with the
-//!    tight and the all-α `m`'s; `phi0_error` the same for `φ₀`.
+//! 4. Reported: the central fits and two parts of each error bar:
+//!    - the statistical part (`m_stat`, `phi0_stat`, `r_stat`): the
+//!      delete-one jackknife of the *whole* central cut-off fit. Each point
+//!      that enters any of the four fits is left out in turn, every fit it
+//!      belongs to is redone without it ([`leave_one_out_lines`]), `φ₀` is
+//!      refined again from the replicate `μ(φ)` line, and `m_f` and r are
+//!      recomputed from the replicate lines and `φ₀`;
+//!      `σ² = (n−1)/n Σ_j (θ_(j) − θ̄)²` over the n points. The errors of the
+//!      slopes and of `φ₀` and their correlations (all fits share the
+//!      points, and every `m_f` shares `φ₀`) are thus propagated to `m_f`
+//!      and r without linearisation;
+//!    - the cut-off part (`m_cut`, `phi0_cut`, `r_cut`): the largest
+//!      `|θ_central − θ|` over the tight and the all-α fits;
+//!    - `m_error`, `phi0_error`, `r_error`: the two in quadrature, present
+//!      only when both are.
 //! 5. A fit needs `min_points` points spanning at least `min_phi_span` in φ
 //!    and a defined line; otherwise it is absent and the status says why.
 //!    The status is [`FitStatus::Ok`] when all four central fits exist.
@@ -30,7 +44,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::exponent::{exponent_r, m_f, NoPositiveRoot};
-use super::odr::{odr_line, LineFit};
+use super::odr::{leave_one_out_lines, odr_line, LineFit};
 
 /// Points with `I` at or below this are dropped ("sparsity", analyzer/README.md, Fits and the exponent r).
 pub const MIN_INERTIAL_NUMBER: f64 = 1e-6;
@@ -40,6 +54,20 @@ pub const MAX_RESIDUAL_RATIO: f64 = 0.1;
 pub const CONDUCTIVITY_MIN_ALPHA: f64 = 0.05;
 /// `𝒦` is used only where `|dT/dy| d̄/T` exceeds this (analyzer/README.md, Fits and the exponent r).
 pub const CONDUCTIVITY_MIN_GRADIENT: f64 = 0.05;
+
+/// A reference point `(μ₀, φ₀)` given from outside the fitted points: a
+/// table.json of an earlier `fit`, or numbers on the command line.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+pub struct GivenReference {
+    /// `μ₀`.
+    pub mu0: f64,
+    /// `φ₀`: the first estimate, which selects `φ ≥ φ₀` (the fit refines it).
+    pub phi0: f64,
+    /// Where it came from, in words: `given (--reference FILE)` or
+    /// `given (--mu0/--phi0)`.
+    pub source: String,
+}
 
 /// Settings of [`fit_coefficients`]; the analyzer/README.md, Fits and the exponent r filter thresholds are the
 /// module constants.
@@ -54,6 +82,9 @@ pub struct FitSettings {
     pub min_points: usize,
     /// Smallest φ range (max − min) a fit accepts (default 0.005).
     pub min_phi_span: f64,
+    /// A given reference `(μ₀, φ₀)`, used instead of the lowest-I point
+    /// (default none).
+    pub reference: Option<GivenReference>,
 }
 
 impl Default for FitSettings {
@@ -63,6 +94,7 @@ impl Default for FitSettings {
             alpha_tight: 0.6,
             min_points: 5,
             min_phi_span: 0.005,
+            reference: None,
         }
     }
 }
@@ -103,6 +135,58 @@ pub enum FitStatus {
         /// Human-readable explanation (point counts, φ span, degeneracy).
         reason: String,
     },
+    /// All four central fits exist, but `μ₀` and `φ₀` come from the lowest-I
+    /// point of a heterogeneous run, not from a homogeneous shear or a given
+    /// reference (the paper takes them from the lowest-I homogeneous shear).
+    ReferenceNotHomogeneous {
+        /// Which point was taken.
+        reason: String,
+    },
+}
+
+impl FitStatus {
+    /// `ok`, `insufficient-data` or `reference-not-homogeneous`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            FitStatus::Ok => "ok",
+            FitStatus::InsufficientData { .. } => "insufficient-data",
+            FitStatus::ReferenceNotHomogeneous { .. } => "reference-not-homogeneous",
+        }
+    }
+
+    /// The reason, unless the status is `Ok`.
+    pub fn reason(&self) -> Option<&str> {
+        match self {
+            FitStatus::Ok => None,
+            FitStatus::InsufficientData { reason }
+            | FitStatus::ReferenceNotHomogeneous { reason } => Some(reason),
+        }
+    }
+}
+
+/// What kind of point `μ₀`, `φ₀` came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ReferenceKind {
+    /// The lowest-I homogeneous point among the fitted points.
+    Homogeneous,
+    /// [`FitSettings::reference`].
+    Given,
+    /// The lowest-I point of all, none being homogeneous.
+    LowestIHeterogeneous,
+}
+
+/// Where `μ₀` and the first `φ₀` came from.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct FitReference {
+    /// The kind of point.
+    pub kind: ReferenceKind,
+    /// In words: `homogeneous point` / `lowest-I point of a heterogeneous
+    /// run` (a caller that knows the runs names them, see
+    /// [`crate::fit::table`]), or the given reference's source.
+    pub source: String,
+    /// Index of the reference point in the input points (none when given).
+    pub point: Option<usize>,
 }
 
 /// One coefficient's central fit `a + bφ` and its slope `m_f`.
@@ -114,9 +198,15 @@ pub struct CoefficientFit {
     pub b: f64,
     /// `m_f = −bφ₀/(a + bφ₀)` with the central refined `φ₀`.
     pub m: f64,
-    /// Largest `|m − m_alt|` over the tight and all-α fits present
-    /// (`f64::INFINITY`, serialised as null, when neither exists).
+    /// `√(m_stat² + m_cut²)` (`f64::INFINITY`, serialised as null, when
+    /// either part is unknown).
     pub m_error: f64,
+    /// Jackknife standard error of `m` over the points of the central fits
+    /// (module documentation, step 4; `f64::INFINITY` when not estimable).
+    pub m_stat: f64,
+    /// Largest `|m − m_alt|` over the tight and all-α fits present
+    /// (`f64::INFINITY` when neither exists).
+    pub m_cut: f64,
     /// Number of points in the central fit.
     pub n: usize,
     /// Jackknife standard error of `a` (see [`crate::fit::odr`]).
@@ -168,17 +258,28 @@ pub struct CoefficientReport {
     pub friction: Option<CoefficientFit>,
     /// r from the central `m_X, m_K, m_μ`.
     pub r: Option<f64>,
-    /// Largest `|r − r_alt|` over the alternative cut-offs that give a root.
+    /// `√(r_stat² + r_cut²)`, when both are known.
     pub r_error: Option<f64>,
+    /// Jackknife standard error of r over the points of the central fits
+    /// (none when a replicate has no positive root).
+    pub r_stat: Option<f64>,
+    /// Largest `|r − r_alt|` over the alternative cut-offs that give a root.
+    pub r_cut: Option<f64>,
     /// Why r or an alternative r is missing, if it is.
     pub r_message: Option<String>,
     /// The first `φ₀` estimate (reference point's φ), used to select `φ ≥ φ₀`.
     pub phi0_initial: Option<f64>,
-    /// Largest `|φ₀ − φ₀_alt|` over the alternative cut-offs' `μ(φ)` fits.
+    /// `√(phi0_stat² + phi0_cut²)`, when both are known.
     pub phi0_error: Option<f64>,
-    /// Whether `μ₀`, `φ₀` came from a homogeneous point (else from the
-    /// lowest-I point of all).
+    /// Jackknife standard error of the refined `φ₀`.
+    pub phi0_stat: Option<f64>,
+    /// Largest `|φ₀ − φ₀_alt|` over the alternative cut-offs' `μ(φ)` fits.
+    pub phi0_cut: Option<f64>,
+    /// Whether `μ₀`, `φ₀` came from a homogeneous point (else from a given
+    /// reference or the lowest-I point of all).
     pub mu0_from_homogeneous: bool,
+    /// Where `μ₀`, `φ₀` came from (none without any point or reference).
+    pub reference: Option<FitReference>,
     /// r with the tight cut-off's slopes.
     pub r_tight: Option<f64>,
     /// r with the all-α slopes.
@@ -256,12 +357,36 @@ impl Cutoff {
     }
 }
 
-/// One line fit with its φ range.
+/// One line fit with its φ range, its points and its leave-one-out lines.
 #[derive(Clone, Debug)]
 struct RawFit {
     line: LineFit,
     phi_min: f64,
     phi_max: f64,
+    /// Indices (into the kept points, ascending) of the fitted points.
+    members: Vec<usize>,
+    /// The line without each member, parallel to `members`.
+    loo: Vec<Option<(f64, f64)>>,
+}
+
+impl RawFit {
+    /// The line without kept point `j`: the full line when `j` is not a
+    /// member; `None` when that subset has no line.
+    fn line_without(&self, j: usize) -> Option<(f64, f64)> {
+        match self.members.binary_search(&j) {
+            Ok(k) => self.loo.get(k).copied().flatten(),
+            Err(_) => Some((self.line.a, self.line.b)),
+        }
+    }
+}
+
+/// The jackknife standard errors of one cut-off's whole fit (module
+/// documentation, step 4).
+#[derive(Clone, Debug, Default)]
+struct Jackknife {
+    phi0: Option<f64>,
+    m: [Option<f64>; 4],
+    r: Option<f64>,
 }
 
 /// Fits of one cut-off: `φ₀` from `μ(φ)` and the slopes of each quantity.
@@ -269,6 +394,7 @@ struct RawFit {
 struct CutoffFits {
     phi0: Option<f64>,
     fits: [Result<(RawFit, f64), String>; 4],
+    stat: Jackknife,
 }
 
 impl CutoffFits {
@@ -321,12 +447,13 @@ fn fit_quantity(
     phi0_initial: f64,
     settings: &FitSettings,
 ) -> Result<RawFit, String> {
-    let (mut xs, mut ys) = (Vec::new(), Vec::new());
-    for p in kept {
+    let (mut xs, mut ys, mut members) = (Vec::new(), Vec::new(), Vec::new());
+    for (j, p) in kept.iter().enumerate() {
         if p.phi >= phi0_initial && cutoff.admits(p.relative_diffusion) {
             if let Some(v) = q.value(p) {
                 xs.push(p.phi);
                 ys.push(v);
+                members.push(j);
             }
         }
     }
@@ -351,11 +478,82 @@ fn fit_quantity(
     }
     let line = odr_line(&xs, &ys)
         .ok_or_else(|| format!("{what} have no defined line (no spread or no correlation)"))?;
+    let loo = leave_one_out_lines(&xs, &ys).unwrap_or_else(|| vec![None; xs.len()]);
     Ok(RawFit {
         line,
         phi_min,
         phi_max,
+        members,
+        loo,
     })
+}
+
+/// The refined `φ₀ = (μ₀ − a)/b` of a `μ(φ)` line, if finite.
+fn refined_phi0(a: f64, b: f64, mu0: f64) -> Option<f64> {
+    let phi0 = (mu0 - a) / b;
+    (b != 0.0 && phi0.is_finite()).then_some(phi0)
+}
+
+/// `√((n−1)/n Σ (θ_j − θ̄)²)` of the replicates; `None` when one is missing
+/// or there are fewer than 2.
+fn jackknife_error(replicates: &[Option<f64>]) -> Option<f64> {
+    let values: Option<Vec<f64>> = replicates
+        .iter()
+        .map(|v| v.filter(|v| v.is_finite()))
+        .collect();
+    let values = values?;
+    let n = values.len();
+    if n < 2 {
+        return None;
+    }
+    let nf = n as f64;
+    let mean = values.iter().sum::<f64>() / nf;
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() * (nf - 1.0) / nf;
+    Some(var.sqrt())
+}
+
+/// The jackknife of a cut-off's whole fit: each point of any fit left out
+/// in turn, `φ₀`, every `m_f` and r recomputed.
+fn jackknife(raw: &[Result<RawFit, String>; 4], mu0: f64) -> Jackknife {
+    let mut union: Vec<usize> = raw
+        .iter()
+        .flatten()
+        .flat_map(|f| f.members.iter().copied())
+        .collect();
+    union.sort_unstable();
+    union.dedup();
+    let mut phi0s = Vec::with_capacity(union.len());
+    let mut ms: [Vec<Option<f64>>; 4] = Default::default();
+    let mut rs = Vec::with_capacity(union.len());
+    for &j in &union {
+        let lines: [Option<(f64, f64)>; 4] =
+            std::array::from_fn(|q| raw[q].as_ref().ok().and_then(|f| f.line_without(j)));
+        let phi0 = lines[Quantity::Friction as usize].and_then(|(a, b)| refined_phi0(a, b, mu0));
+        phi0s.push(phi0);
+        let m: [Option<f64>; 4] = std::array::from_fn(|q| {
+            let (a, b) = lines[q]?;
+            Some(m_f(a, b, phi0?)).filter(|m| m.is_finite())
+        });
+        for q in 0..4 {
+            ms[q].push(m[q]);
+        }
+        rs.push(
+            m[Quantity::Dissipation as usize]
+                .zip(m[Quantity::Conductivity as usize])
+                .zip(m[Quantity::Friction as usize])
+                .and_then(|((x, k), mu)| exponent_r(x, k, mu).ok()),
+        );
+    }
+    Jackknife {
+        phi0: jackknife_error(&phi0s),
+        m: std::array::from_fn(|q| {
+            raw[q]
+                .is_ok()
+                .then(|| jackknife_error(&ms[q]))
+                .flatten()
+        }),
+        r: jackknife_error(&rs),
+    }
 }
 
 /// All fits of one cut-off.
@@ -368,9 +566,10 @@ fn fit_cutoff(
 ) -> CutoffFits {
     let raw = Quantity::ALL.map(|q| fit_quantity(kept, q, cutoff, phi0_initial, settings));
     let phi0 = match &raw[Quantity::Friction as usize] {
-        Ok(f) => f.line.x_at(mu0).filter(|v| v.is_finite()),
+        Ok(f) => refined_phi0(f.line.a, f.line.b, mu0),
         Err(_) => None,
     };
+    let stat = jackknife(&raw, mu0);
     let fits = std::array::from_fn(|i| {
         let name = Quantity::ALL[i].name();
         let f = raw[i].clone()?;
@@ -384,7 +583,7 @@ fn fit_cutoff(
             Err(format!("{name}: a + b phi0 = 0 at phi0 = {phi0}"))
         }
     });
-    CutoffFits { phi0, fits }
+    CutoffFits { phi0, fits, stat }
 }
 
 fn max_abs_diff(center: f64, others: impl IntoIterator<Item = Option<f64>>) -> Option<f64> {
@@ -393,6 +592,11 @@ fn max_abs_diff(center: f64, others: impl IntoIterator<Item = Option<f64>>) -> O
         .flatten()
         .map(|v| (v - center).abs())
         .reduce(f64::max)
+}
+
+/// `√(a² + b²)` when both parts are known.
+fn quadrature(a: Option<f64>, b: Option<f64>) -> Option<f64> {
+    a.zip(b).map(|(a, b)| a.hypot(b)).filter(|e| e.is_finite())
 }
 
 /// The analyzer/README.md, Fits and the exponent r pipeline: filters, `μ₀`/`φ₀`, the orthogonal-distance fits
@@ -410,28 +614,69 @@ pub fn fit_coefficients(points: &[CoefficientPoint], settings: &FitSettings) -> 
             .min_by(|p, q| p.inertial_number.total_cmp(&q.inertial_number))
             .copied()
     };
+    let index_of = |p: &CoefficientPoint| points.iter().position(|q| std::ptr::eq(q, p));
     let homogeneous_ref = lowest_i(true);
-    let reference = homogeneous_ref.or_else(|| lowest_i(false));
+    // (μ₀, φ₀, where from).
+    let reference: Option<(f64, f64, FitReference)> = match &settings.reference {
+        Some(g) => Some((
+            g.mu0,
+            g.phi0,
+            FitReference {
+                kind: ReferenceKind::Given,
+                source: g.source.clone(),
+                point: None,
+            },
+        )),
+        None => match homogeneous_ref {
+            Some(p) => Some((
+                p.mu,
+                p.phi,
+                FitReference {
+                    kind: ReferenceKind::Homogeneous,
+                    source: "homogeneous point".to_string(),
+                    point: index_of(p),
+                },
+            )),
+            None => lowest_i(false).map(|p| {
+                (
+                    p.mu,
+                    p.phi,
+                    FitReference {
+                        kind: ReferenceKind::LowestIHeterogeneous,
+                        source: "lowest-I point of a heterogeneous run".to_string(),
+                        point: index_of(p),
+                    },
+                )
+            }),
+        },
+    };
     let mut report = CoefficientReport {
         status: FitStatus::Ok,
         n_points: kept.len(),
-        phi0: reference.map(|p| p.phi),
-        mu0: reference.map(|p| p.mu),
+        phi0: reference.as_ref().map(|r| r.1),
+        mu0: reference.as_ref().map(|r| r.0),
         fluidity: None,
         dissipation: None,
         conductivity: None,
         friction: None,
         r: None,
         r_error: None,
+        r_stat: None,
+        r_cut: None,
         r_message: None,
-        phi0_initial: reference.map(|p| p.phi),
+        phi0_initial: reference.as_ref().map(|r| r.1),
         phi0_error: None,
-        mu0_from_homogeneous: homogeneous_ref.is_some(),
+        phi0_stat: None,
+        phi0_cut: None,
+        mu0_from_homogeneous: reference
+            .as_ref()
+            .is_some_and(|r| r.2.kind == ReferenceKind::Homogeneous),
+        reference: reference.as_ref().map(|r| r.2.clone()),
         r_tight: None,
         r_all: None,
         excluded,
     };
-    let Some(reference) = reference else {
+    let Some((mu0, phi0_initial, _)) = reference else {
         report.status = FitStatus::InsufficientData {
             reason: format!(
                 "no point passes the filters (0 <= alpha <= 1, I > {MIN_INERTIAL_NUMBER:e}, \
@@ -443,7 +688,6 @@ pub fn fit_coefficients(points: &[CoefficientPoint], settings: &FitSettings) -> 
         report.r_message = Some("no data".to_string());
         return report;
     };
-    let (mu0, phi0_initial) = (reference.mu, reference.phi);
 
     let central = fit_cutoff(
         &kept,
@@ -463,7 +707,9 @@ pub fn fit_coefficients(points: &[CoefficientPoint], settings: &FitSettings) -> 
 
     if let Some(phi0) = central.phi0 {
         report.phi0 = Some(phi0);
-        report.phi0_error = max_abs_diff(phi0, [tight.phi0, all.phi0]);
+        report.phi0_cut = max_abs_diff(phi0, [tight.phi0, all.phi0]);
+        report.phi0_stat = central.stat.phi0;
+        report.phi0_error = quadrature(report.phi0_stat, report.phi0_cut);
     }
 
     let mut reasons = Vec::new();
@@ -471,11 +717,15 @@ pub fn fit_coefficients(points: &[CoefficientPoint], settings: &FitSettings) -> 
         let fit = match &central.fits[q as usize] {
             Ok((raw, m)) => {
                 let (m_tight, m_all) = (tight.m(q), all.m(q));
+                let m_cut = max_abs_diff(*m, [m_tight, m_all]);
+                let m_stat = central.stat.m[q as usize];
                 Some(CoefficientFit {
                     a: raw.line.a,
                     b: raw.line.b,
                     m: *m,
-                    m_error: max_abs_diff(*m, [m_tight, m_all]).unwrap_or(f64::INFINITY),
+                    m_error: quadrature(m_stat, m_cut).unwrap_or(f64::INFINITY),
+                    m_stat: m_stat.unwrap_or(f64::INFINITY),
+                    m_cut: m_cut.unwrap_or(f64::INFINITY),
                     n: raw.line.n,
                     sigma_a: raw.line.sigma_a,
                     sigma_b: raw.line.sigma_b,
@@ -501,6 +751,18 @@ pub fn fit_coefficients(points: &[CoefficientPoint], settings: &FitSettings) -> 
         report.status = FitStatus::InsufficientData {
             reason: reasons.join("; "),
         };
+    } else if report
+        .reference
+        .as_ref()
+        .is_some_and(|r| r.kind == ReferenceKind::LowestIHeterogeneous)
+    {
+        report.status = FitStatus::ReferenceNotHomogeneous {
+            reason: format!(
+                "mu0 = {mu0}, phi0 = {phi0_initial} from the lowest-I point (I = {:e}) of a \
+                 heterogeneous run: no homogeneous run and no given reference",
+                lowest_i(false).map_or(f64::NAN, |p| p.inertial_number)
+            ),
+        };
     }
 
     let mut messages = Vec::new();
@@ -522,7 +784,14 @@ pub fn fit_coefficients(points: &[CoefficientPoint], settings: &FitSettings) -> 
     report.r_all = alternative("all alpha", &all);
     report.r = r_central;
     if let Some(r) = r_central {
-        report.r_error = max_abs_diff(r, [report.r_tight, report.r_all]);
+        report.r_cut = max_abs_diff(r, [report.r_tight, report.r_all]);
+        report.r_stat = central.stat.r;
+        if report.r_stat.is_none() {
+            messages.push(
+                "r_stat: a jackknife replicate has no positive root of W(r)".to_string(),
+            );
+        }
+        report.r_error = quadrature(report.r_stat, report.r_cut);
     }
     if !messages.is_empty() {
         report.r_message = Some(messages.join("; "));
@@ -674,17 +943,23 @@ mod tests {
         assert!(m_all > 40.0, "the mixed fit is steeper: {m_all}");
         assert!((x.m_all.unwrap() - m_all).abs() < 1e-8);
         assert!(
-            (x.m_error - (m_all - 37.6)).abs() < 1e-8,
+            (x.m_cut - (m_all - 37.6)).abs() < 1e-8,
             "{} vs {}",
-            x.m_error,
+            x.m_cut,
             m_all - 37.6
         );
+        // The central fit is exact: its jackknife part vanishes and the
+        // error is the cut-off part.
+        assert!(x.m_stat < 1e-8, "m_stat {}", x.m_stat);
+        assert!((x.m_error - x.m_cut).abs() < 1e-8);
         // Other coefficients are unaffected.
         assert!(rep.friction.as_ref().unwrap().m_error < 1e-8);
         // r error from r at the all-α slopes.
         let r_all = exponent_r(m_all, 39.4, 12.3).unwrap();
         assert!((rep.r_all.unwrap() - r_all).abs() < 1e-9);
-        assert!((rep.r_error.unwrap() - (r_all - rep.r.unwrap()).abs()).abs() < 1e-9);
+        assert!((rep.r_cut.unwrap() - (r_all - rep.r.unwrap()).abs()).abs() < 1e-9);
+        assert!(rep.r_stat.unwrap() < 1e-9);
+        assert!((rep.r_error.unwrap() - rep.r_cut.unwrap()).abs() < 1e-9);
         assert!(rep.r_error.unwrap() > 0.01);
     }
 
@@ -817,7 +1092,7 @@ mod tests {
     fn insufficient(rep: &CoefficientReport) -> &str {
         match &rep.status {
             FitStatus::InsufficientData { reason } => reason,
-            FitStatus::Ok => panic!("expected insufficient data: {rep:?}"),
+            _ => panic!("expected insufficient data: {rep:?}"),
         }
     }
 
@@ -924,5 +1199,131 @@ mod tests {
         assert_eq!(s.alpha_central, 0.7);
         assert_eq!(s.min_points, 5);
         assert!(serde_json::from_str::<FitSettings>(r#"{"alpha_central": 0.7}"#).is_err());
+    }
+
+    // ---- reference and statistical errors ----------------------------------
+
+    #[test]
+    fn a_heterogeneous_reference_is_not_ok() {
+        let mut het = synthetic();
+        for p in &mut het {
+            p.homogeneous = false;
+        }
+        let rep = fit_coefficients(&het, &FitSettings::default());
+        assert!(rep.friction.is_some() && rep.dissipation.is_some());
+        match &rep.status {
+            FitStatus::ReferenceNotHomogeneous { reason } => {
+                assert!(reason.contains("lowest-I point"), "{reason}")
+            }
+            s => panic!("status {s:?}"),
+        }
+        assert_eq!(rep.status.name(), "reference-not-homogeneous");
+        let r = rep.reference.as_ref().unwrap();
+        assert_eq!(r.kind, ReferenceKind::LowestIHeterogeneous);
+        assert_eq!(r.source, "lowest-I point of a heterogeneous run");
+        // The first kinetic point (index 40) has the lowest I.
+        assert_eq!(r.point, Some(40));
+    }
+
+    #[test]
+    fn a_given_reference_replaces_the_lowest_i_point() {
+        // Heterogeneous points only, the true (μ₀, φ₀) given: the laws are
+        // recovered and the status is Ok.
+        let het: Vec<CoefficientPoint> = synthetic()
+            .into_iter()
+            .filter(|p| !p.homogeneous)
+            .collect();
+        let settings = FitSettings {
+            reference: Some(GivenReference {
+                mu0: MU0,
+                phi0: PHI0,
+                source: "given (--mu0/--phi0)".into(),
+            }),
+            ..FitSettings::default()
+        };
+        let rep = fit_coefficients(&het, &settings);
+        assert_eq!(rep.status, FitStatus::Ok, "{rep:?}");
+        let r = rep.reference.as_ref().unwrap();
+        assert_eq!(r.kind, ReferenceKind::Given);
+        assert_eq!(r.source, "given (--mu0/--phi0)");
+        assert_eq!(r.point, None);
+        assert!(!rep.mu0_from_homogeneous);
+        assert_eq!((rep.mu0, rep.phi0_initial), (Some(MU0), Some(PHI0)));
+        assert!((rep.phi0.unwrap() - PHI0).abs() < 1e-12);
+        for (k, f) in fits(&rep).iter().enumerate() {
+            assert!((f.m - M3D[k]).abs() < 1e-8, "{k}: {}", f.m);
+        }
+        // A given φ₀ off the μ line: the refined φ₀ is where the line is μ₀.
+        let mut off = settings.clone();
+        off.reference.as_mut().unwrap().phi0 = 0.613;
+        let rep = fit_coefficients(&het, &off);
+        assert_eq!(rep.phi0_initial, Some(0.613));
+        assert!((rep.phi0.unwrap() - PHI0).abs() < 1e-9, "{:?}", rep.phi0);
+    }
+
+    /// Monte-Carlo check of the statistical error bars: 60 points on the 3D
+    /// laws (φ uniform in [0.612, 0.632], α = 0.3 so that the three
+    /// cut-offs select the same points and the cut-off part is zero), each
+    /// coefficient with Gaussian noise of 3 % of its change over the φ
+    /// range, the homogeneous reference exact. Over 400 realisations the
+    /// standard deviation of each m, of φ₀ and of r must match the mean
+    /// reported `*_stat` within 20 %.
+    #[test]
+    fn jackknife_errors_match_the_monte_carlo_spread() {
+        let mut rng = crate::test_rng::Rng::new(20260101);
+        let realisations = 400;
+        let (lo, hi) = (0.612, 0.632);
+        let scale: Vec<f64> = (0..4)
+            .map(|k| 0.03 * (eval(F0[k], M3D[k], lo) - eval(F0[k], M3D[k], hi)).abs())
+            .collect();
+        let mut ms: [Vec<f64>; 4] = Default::default();
+        let mut m_stats: [Vec<f64>; 4] = Default::default();
+        let (mut rs, mut r_stats, mut phis, mut phi_stats) = (vec![], vec![], vec![], vec![]);
+        for _ in 0..realisations {
+            let mut pts: Vec<CoefficientPoint> = (0..60)
+                .map(|_| {
+                    let phi = lo + (hi - lo) * rng.uniform();
+                    let mut p = point(phi, 0.3, M3D);
+                    p.fluidity_scaled += scale[0] * rng.normal();
+                    p.dissipation_scaled += scale[1] * rng.normal();
+                    p.conductivity_scaled = p.conductivity_scaled.map(|v| v + scale[2] * rng.normal());
+                    p.mu += scale[3] * rng.normal();
+                    p
+                })
+                .collect();
+            let mut h = point(PHI0, 0.0, M3D);
+            h.homogeneous = true;
+            h.inertial_number = 1e-4;
+            pts.push(h);
+            let rep = fit_coefficients(&pts, &FitSettings::default());
+            assert_eq!(rep.status, FitStatus::Ok);
+            for (k, f) in fits(&rep).iter().enumerate() {
+                assert!(f.m_cut < 1e-12, "the cut-offs select the same points");
+                assert!((f.m_error - f.m_stat).abs() < 1e-12);
+                ms[k].push(f.m);
+                m_stats[k].push(f.m_stat);
+            }
+            rs.push(rep.r.unwrap());
+            r_stats.push(rep.r_stat.unwrap());
+            phis.push(rep.phi0.unwrap());
+            phi_stats.push(rep.phi0_stat.unwrap());
+        }
+        let sd = |v: &[f64]| {
+            let n = v.len() as f64;
+            let m = v.iter().sum::<f64>() / n;
+            (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+        };
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let names = ["m_g", "m_X", "m_K", "m_mu"];
+        let mut rows: Vec<(&str, f64, f64)> = (0..4)
+            .map(|k| (names[k], sd(&ms[k]), mean(&m_stats[k])))
+            .collect();
+        rows.push(("phi0", sd(&phis), mean(&phi_stats)));
+        rows.push(("r", sd(&rs), mean(&r_stats)));
+        for (name, spread, reported) in rows {
+            let ratio = reported / spread;
+            println!("{name}: Monte-Carlo sd {spread:.4e}, mean jackknife se {reported:.4e}, ratio {ratio:.3}");
+            assert!((0.8..1.25).contains(&ratio), "{name}: ratio {ratio}");
+        }
     }
 }

@@ -117,6 +117,29 @@ pub fn deming_line(x: &[f64], y: &[f64], delta: f64) -> Option<LineFit> {
     fit(x, y, Scaling::ErrorVarianceRatio(delta))
 }
 
+/// The standardised-major-axis lines `(a, b)` of [`odr_line`] with each
+/// point left out in turn (the jackknife replicates behind `sigma_a`,
+/// `sigma_b`), in the order of the points: entry `i` is the fit without
+/// point `i`, `None` where that subset has no defined line. O(n) by
+/// down-dating the co-moments.
+///
+/// Returns `None` when [`odr_line`] of all the points would, or for fewer
+/// than 3 points.
+pub fn leave_one_out_lines(x: &[f64], y: &[f64]) -> Option<Vec<Option<(f64, f64)>>> {
+    let n = x.len();
+    if n < 3 || y.len() != n || x.iter().chain(y).any(|v| !v.is_finite()) {
+        return None;
+    }
+    let all = Moments::of(x, y);
+    all.line(Scaling::StandardDeviation)?;
+    Some(
+        x.iter()
+            .zip(y)
+            .map(|(&xi, &yi)| all.without(xi, yi).line(Scaling::StandardDeviation))
+            .collect(),
+    )
+}
+
 /// How the two axes are weighted against each other.
 #[derive(Clone, Copy, Debug)]
 enum Scaling {

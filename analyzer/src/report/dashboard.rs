@@ -47,6 +47,78 @@ fn status_words(c: &CoefficientReport) -> String {
             )
         }
         FitStatus::InsufficientData { reason } => format!("INSUFFICIENT DATA ({reason})"),
+        FitStatus::ReferenceNotHomogeneous { .. } => "REFERENCE NOT HOMOGENEOUS".to_string(),
+    }
+}
+
+/// Width of the dashboard's coefficients line, its label included: it
+/// fits a 160-column terminal.
+pub const COEFFICIENTS_WIDTH: usize = 160;
+
+/// `x` with about three significant digits (fixed point).
+fn sig3(x: f64) -> String {
+    let a = x.abs();
+    if !x.is_finite() {
+        "?".to_string()
+    } else if a >= 100.0 {
+        format!("{x:.0}")
+    } else if a >= 10.0 {
+        format!("{x:.1}")
+    } else if a >= 1.0 {
+        format!("{x:.2}")
+    } else {
+        format!("{x:.3}")
+    }
+}
+
+/// `value±error` (`±?` for an unknown error).
+fn with_error(x: f64, e: Option<f64>) -> String {
+    match e.filter(|e| e.is_finite()) {
+        Some(e) => format!("{}±{}", sig3(x), sig3(e)),
+        None => format!("{}±?", sig3(x)),
+    }
+}
+
+/// The coefficients line: r and the four slopes with their errors first,
+/// then `φ₀`, `μ₀`, where the reference came from, the point count and the
+/// status; cut to fit [`COEFFICIENTS_WIDTH`] with its label.
+fn coefficients(r: &Report) -> String {
+    let Some(c) = &r.coefficients else {
+        return "no profile yet".into();
+    };
+    let m = |f: &Option<crate::fit::coefficients::CoefficientFit>| {
+        f.as_ref()
+            .map_or("—".into(), |f| with_error(f.m, Some(f.m_error)))
+    };
+    let r_text = match c.r {
+        Some(x) => format!("{:.3}±{}", x, c.r_error.map_or("?".into(), |e| format!("{e:.3}"))),
+        None => "—".into(),
+    };
+    let phi0 = c.phi0.map_or("—".into(), |p| match c.phi0_error {
+        Some(e) => format!("{p:.4}±{e:.4}"),
+        None => format!("{p:.4}±?"),
+    });
+    let mu0 = c.mu0.map_or("—".into(), |m| format!("{m:.3}"));
+    let source = c
+        .reference
+        .as_ref()
+        .map_or("none".to_string(), |x| x.source.clone());
+    let line = format!(
+        "r {r_text}  m_X {} m_K {} m_μ {} m_g {}  φ0 {phi0} μ0 {mu0} (ref {source})  {} pts  {}",
+        m(&c.dissipation),
+        m(&c.conductivity),
+        m(&c.friction),
+        m(&c.fluidity),
+        c.n_points,
+        status_words(c)
+    );
+    let room = COEFFICIENTS_WIDTH - "coeffs   ".len();
+    if line.chars().count() > room {
+        let mut cut: String = line.chars().take(room - 1).collect();
+        cut.push('…');
+        cut
+    } else {
+        line
     }
 }
 
@@ -79,29 +151,6 @@ fn flag(b: bool) -> &'static str {
     } else {
         "no"
     }
-}
-
-fn coefficients(r: &Report) -> String {
-    let Some(c) = &r.coefficients else {
-        return "no profile yet".into();
-    };
-    let m = |f: &Option<crate::fit::coefficients::CoefficientFit>| {
-        f.as_ref()
-            .map_or("—".into(), |f| format!("{:.3}±{:.2}", f.m, f.m_error))
-    };
-    let status = status_words(c);
-    let r_text = match (c.r, c.r_error) {
-        (Some(x), Some(e)) => format!("{x:.3}±{e:.3}"),
-        (Some(x), None) => format!("{x:.3}"),
-        _ => c.r_message.clone().unwrap_or_else(|| "—".into()),
-    };
-    format!(
-        "{status}; {} points; m_X {} m_K {} m_mu {} r {r_text}",
-        c.n_points,
-        m(&c.dissipation),
-        m(&c.conductivity),
-        m(&c.friction)
-    )
 }
 
 /// A compact multi-line dashboard for a terminal.

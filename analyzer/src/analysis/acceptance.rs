@@ -54,6 +54,9 @@ pub struct Steadiness {
     pub servo_mismatch: Option<f64>,
     /// Whether the servo has settled (true without a servo).
     pub servo_settled: bool,
+    /// Whether there is a pressure servo (plates, a target pressure, a
+    /// moving top plate).
+    pub servo_active: bool,
     /// Whether frames are being accepted.
     pub steady: bool,
     /// Step of the first accepted frame.
@@ -164,6 +167,7 @@ impl Acceptance {
             imbalance_ensemble,
             servo_mismatch: self.servo.mismatch(),
             servo_settled: self.servo.is_settled(),
+            servo_active: self.servo.active(),
             steady: self.accepting,
             steady_from_step: self.steady_from_step,
         }

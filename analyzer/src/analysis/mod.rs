@@ -98,14 +98,19 @@ mod acceptance;
 mod bulk;
 mod errors;
 mod report;
+mod verdict;
 
 pub use crate::stats::ensemble::Fluctuation;
 pub use acceptance::{StartPolicy, Steadiness};
 pub use bulk::{Bulk, Convergence, Estimate, Targets};
 pub use errors::BinErrors;
 pub use report::{FrameCounts, Report};
+pub use verdict::{
+    Criterion, Family, SteadyState, STEADY_PRESSURE_MISMATCH, STEADY_RESIDUAL_RMS,
+};
 
 use crate::cg::{derive_profile, BinProfile, Grid, GridError};
+use crate::fit::coefficients::FitSettings;
 use crate::source::{Consumer, End, Flow, Frame, RunInfo, SourceStats};
 use crate::stats::ensemble::{Ensemble, EnsembleError};
 use crate::stats::steady::{
@@ -185,6 +190,12 @@ pub struct Analysis {
     thermo: ThermoSums,
     plates: PlateSums,
     end: Option<End>,
+    /// Plates and gravity from the first frame with free grains.
+    scene: Option<(bool, [f64; 3])>,
+    /// Whether the bottom plate moved in any frame.
+    bottom_moving: bool,
+    /// The settings of the live coefficient fits (a given reference).
+    fit: FitSettings,
 }
 
 impl Analysis {
@@ -209,7 +220,27 @@ impl Analysis {
             thermo: ThermoSums::default(),
             plates: PlateSums::default(),
             end: None,
+            scene: None,
+            bottom_moving: false,
+            fit: FitSettings::default(),
         }
+    }
+
+    /// The settings of the live coefficient fits (default
+    /// [`FitSettings::default`]; a given reference goes here).
+    pub fn set_fit_settings(&mut self, fit: FitSettings) {
+        self.fit = fit;
+    }
+
+    /// The settings of the live coefficient fits.
+    pub fn fit_settings(&self) -> &FitSettings {
+        &self.fit
+    }
+
+    /// The run's family, once a frame fixed the grid.
+    pub fn family(&self) -> Option<Family> {
+        self.scene
+            .map(|(plates, g)| Family::classify(plates, g, self.bottom_moving))
     }
 
     /// The settings.
@@ -253,6 +284,7 @@ impl Analysis {
                     .fold(0.0, f64::max);
                 self.dim = grid.dim;
                 self.homogeneous = grid.plates && frame.header.gravity.iter().all(|&g| g == 0.0);
+                self.scene = Some((grid.plates, frame.header.gravity));
                 self.bins = BinSeries::new(grid.n_bins);
                 self.ensemble = Some(Ensemble::new(grid, rmax));
                 Ok(true)
@@ -269,6 +301,9 @@ impl Analysis {
             self.last_step
                 .map_or(frame.header.step, |s| s.max(frame.header.step)),
         );
+        if frame.header.bottom_velocity.iter().any(|&v| v != 0.0) {
+            self.bottom_moving = true;
+        }
         if !self.fix_grid(frame)? {
             self.counts.unusable += 1;
             return Ok(());
@@ -348,6 +383,8 @@ impl Analysis {
             plates: &self.plates,
             convergence_targets: self.settings.targets,
             end: self.end.as_ref(),
+            family: self.family(),
+            fit: &self.fit,
         };
         report::assemble(parts, self.ensemble_profile())
     }

@@ -7,9 +7,11 @@ use super::acceptance::{Acceptance, Steadiness};
 use super::bulk::{bulk_values, Bulk, BulkSeries, BulkValues, Convergence, PlateSums, ThermoSums};
 use super::errors::{BinErrors, BinSeries};
 use crate::cg::{BinProfile, Grid};
+use super::verdict::{steady_state, Family, SteadyState};
 use crate::fit::coefficients::{
-    fit_coefficients, CoefficientPoint, CoefficientReport, FitSettings,
+    fit_coefficients, CoefficientPoint, CoefficientReport, FitSettings, ReferenceKind,
 };
+use crate::fit::points::RunPoint;
 use crate::source::End;
 use crate::stats::ensemble::Fluctuation;
 use crate::stats::steady::energy_imbalance;
@@ -79,6 +81,12 @@ pub struct Report {
     pub gravity_power_thermo: Option<f64>,
     /// Convergence.
     pub convergence: Convergence,
+    /// The run's family (from the frames: plates, gravity, bottom plate).
+    pub family: Option<Family>,
+    /// The steady-state verdict (three criteria with their figures).
+    pub steady_state: SteadyState,
+    /// The points fed to the fits, with their errors.
+    pub points: Vec<RunPoint>,
     /// Live coefficients and r (analyzer/README.md, Fits and the exponent r).
     pub coefficients: Option<CoefficientReport>,
     /// Per-bin ensemble profiles.
@@ -106,6 +114,8 @@ pub(super) struct Parts<'a> {
     pub(super) plates: &'a PlateSums,
     pub(super) convergence_targets: super::bulk::Targets,
     pub(super) end: Option<&'a End>,
+    pub(super) family: Option<Family>,
+    pub(super) fit: &'a FitSettings,
 }
 
 /// The report of the ensemble `profile` (empty before the grid is fixed or
@@ -127,11 +137,23 @@ pub(super) fn assemble(p: Parts<'_>, profile: Vec<BinProfile>) -> Report {
     let dissipation_total = grid
         .filter(|_| !profile.is_empty())
         .map(|g| profile.iter().map(|b| b.dissipation).sum::<f64>() * g.bin_spacing * g.plane_size);
-    let coefficients = (!profile.is_empty()).then(|| {
-        let points = coefficient_points(p.homogeneous, &profile, &bv, d);
-        fit_coefficients(&points, &FitSettings::default())
-    });
     let profile_errors = p.bins.errors(&profile, d);
+    let points = if profile.is_empty() {
+        Vec::new()
+    } else {
+        run_points(p.homogeneous, &profile, &profile_errors, &bv, &bulk, d)
+    };
+    let coefficients = (!profile.is_empty()).then(|| {
+        let fit_points: Vec<CoefficientPoint> =
+            points.iter().map(RunPoint::coefficient_point).collect();
+        let mut c = fit_coefficients(&fit_points, p.fit);
+        if let Some(r) = c.reference.as_mut() {
+            if r.kind == ReferenceKind::Homogeneous {
+                r.source = format!("homogeneous run {}", p.run_id);
+            }
+        }
+        c
+    });
     let used = p.counts.used;
     let plates = grid
         .filter(|_| used > 0)
@@ -141,6 +163,7 @@ pub(super) fn assemble(p: Parts<'_>, profile: Vec<BinProfile>) -> Report {
     let convergence: Convergence = p
         .bulk
         .convergence(&bv, &p.bulk.drifts(), p.convergence_targets);
+    let steady_state = steady_state(&convergence, &bulk, &steady);
     Report {
         run_id: p.run_id.to_string(),
         dim: p.dim,
@@ -160,6 +183,9 @@ pub(super) fn assemble(p: Parts<'_>, profile: Vec<BinProfile>) -> Report {
         wall_power_thermo: thermo.map(|r| r.wall),
         gravity_power_thermo: thermo.map(|r| r.gravity),
         convergence,
+        family: p.family,
+        steady_state,
+        points,
         coefficients,
         profiles: profile,
         profile_errors,
@@ -167,63 +193,104 @@ pub(super) fn assemble(p: Parts<'_>, profile: Vec<BinProfile>) -> Report {
     }
 }
 
-/// The points of the coefficient fits: one, the bulk values `bv`, for
-/// homogeneous shear; else every bin inside the gap with all inputs
-/// defined.
-fn coefficient_points(
+/// The points of the coefficient fits with their errors: one, the bulk
+/// values `bv`, for homogeneous shear (errors: the bulk estimates' for `φ`,
+/// `μ`, `I`, `Θ` and `|R|/χ`, the others unknown); else every bin inside
+/// the gap with all inputs defined (errors: the bin's, `|R|/χ` from that of
+/// `R` over `χ`).
+fn run_points(
     homogeneous: bool,
     profile: &[BinProfile],
+    errors: &[BinErrors],
     bv: &BulkValues,
+    bulk: &Bulk,
     d: f64,
-) -> Vec<CoefficientPoint> {
+) -> Vec<RunPoint> {
     if homogeneous {
-        // One point: the bulk averages.
-        let point = (|| {
-            let p = bv.pressure.filter(|&p| p > 0.0)?;
-            let t = bv.temperature.filter(|&t| t > 0.0)?;
-            let chi = bv.dissipation.filter(|&c| c > 0.0)?;
-            let mu = bv.mu.filter(|&m| m != 0.0)?;
-            let g = bv.shear_rate?;
-            let kappa = bv
-                .temperature_derivative
-                .filter(|&dt| dt != 0.0)
-                .zip(bv.energy_flux)
-                .map(|(dt, q)| -q / dt);
-            Some(CoefficientPoint {
-                phi: bv.phi?,
-                inertial_number: bv.inertial?,
-                relative_diffusion: bv.diffusion? / chi,
-                residual_ratio: (bv.residual?).abs() / chi,
-                fluidity_scaled: g / mu * d / t.sqrt(),
-                dissipation_scaled: chi * d / (p * t.sqrt()),
-                conductivity_scaled: kappa.map(|k| k * t.sqrt() / (p * d)),
-                temperature_gradient_ratio: bv
-                    .temperature_derivative
-                    .map_or(0.0, |x| x.abs() * d / t),
-                mu,
-                homogeneous: true,
-            })
-        })();
-        return point.into_iter().collect();
+        let Some(point) = homogeneous_point(bv, d) else {
+            return Vec::new();
+        };
+        let mut rp = RunPoint::new(&point, None, bulk.scaled_temperature.value);
+        rp.phi_se = bulk.packing_fraction.se;
+        rp.mu_se = bulk.friction.se;
+        rp.inertial_number_se = bulk.inertial_number.se;
+        rp.scaled_temperature_se = bulk.scaled_temperature.se;
+        rp.residual_ratio_se = bulk
+            .residual
+            .se
+            .zip(bv.dissipation.filter(|&c| c > 0.0))
+            .map(|(s, c)| s / c);
+        return vec![rp];
     }
+    let none = BinErrors::default();
     profile
         .iter()
-        .filter(|b| b.inside_gap)
-        .filter_map(|b| {
-            Some(CoefficientPoint {
-                phi: b.packing_fraction,
-                inertial_number: b.inertial_number.get()?,
-                relative_diffusion: b.relative_diffusion.get()?,
-                residual_ratio: (b.residual.get()? / b.dissipation).abs(),
-                fluidity_scaled: b.fluidity_scaled.get()?,
-                dissipation_scaled: b.dissipation_scaled.get()?,
-                conductivity_scaled: b.conductivity_scaled.get(),
-                temperature_gradient_ratio: b.temperature_gradient_ratio.get()?,
-                mu: b.friction.get()?,
-                homogeneous: false,
-            })
+        .enumerate()
+        .filter(|(_, b)| b.inside_gap)
+        .filter_map(|(k, b)| {
+            let point = bin_point(b)?;
+            let e = errors.get(k).unwrap_or(&none);
+            let mut rp = RunPoint::new(&point, Some(b.y), b.scaled_temperature.get());
+            rp.phi_se = e.packing_fraction;
+            rp.inertial_number_se = e.inertial_number;
+            rp.alpha_se = e.relative_diffusion;
+            rp.residual_ratio_se = e
+                .residual
+                .filter(|_| b.dissipation > 0.0)
+                .map(|s| s / b.dissipation);
+            rp.fluidity_scaled_se = e.fluidity_scaled;
+            rp.dissipation_scaled_se = e.dissipation_scaled;
+            rp.conductivity_scaled_se = e.conductivity_scaled.filter(|_| point.conductivity_scaled.is_some());
+            rp.mu_se = e.friction;
+            rp.scaled_temperature_se = e.scaled_temperature;
+            rp.temperature_gradient_ratio_se = e.temperature_gradient_ratio;
+            Some(rp)
         })
         .collect()
+}
+
+/// A bin's point, when all its fit inputs are defined.
+fn bin_point(b: &BinProfile) -> Option<CoefficientPoint> {
+    Some(CoefficientPoint {
+        phi: b.packing_fraction,
+        inertial_number: b.inertial_number.get()?,
+        relative_diffusion: b.relative_diffusion.get()?,
+        residual_ratio: (b.residual.get()? / b.dissipation).abs(),
+        fluidity_scaled: b.fluidity_scaled.get()?,
+        dissipation_scaled: b.dissipation_scaled.get()?,
+        conductivity_scaled: b.conductivity_scaled.get(),
+        temperature_gradient_ratio: b.temperature_gradient_ratio.get()?,
+        mu: b.friction.get()?,
+        homogeneous: false,
+    })
+}
+
+/// A homogeneous run's one point: the bulk values `bv`.
+fn homogeneous_point(bv: &BulkValues, d: f64) -> Option<CoefficientPoint> {
+    let p = bv.pressure.filter(|&p| p > 0.0)?;
+    let t = bv.temperature.filter(|&t| t > 0.0)?;
+    let chi = bv.dissipation.filter(|&c| c > 0.0)?;
+    let mu = bv.mu.filter(|&m| m != 0.0)?;
+    let g = bv.shear_rate?;
+    let kappa = bv
+        .temperature_derivative
+        .filter(|&dt| dt != 0.0)
+        .zip(bv.energy_flux)
+        .map(|(dt, q)| -q / dt);
+    Some(CoefficientPoint {
+        phi: bv.phi?,
+        inertial_number: bv.inertial?,
+        relative_diffusion: bv.diffusion? / chi,
+        residual_ratio: (bv.residual?).abs() / chi,
+        fluidity_scaled: g / mu * d / t.sqrt(),
+        dissipation_scaled: chi * d / (p * t.sqrt()),
+        conductivity_scaled: kappa.map(|k| k * t.sqrt() / (p * d)),
+        temperature_gradient_ratio: bv
+            .temperature_derivative
+            .map_or(0.0, |x| x.abs() * d / t),
+        mu,
+        homogeneous: true,
+    })
 }
 
 /// How a stream ended, in words.

@@ -286,6 +286,10 @@ pub struct CoefficientReport {
     pub r_all: Option<f64>,
     /// Points removed by the filters.
     pub excluded: FilterCounts,
+    /// Per input point, whether it entered one of the central fits (not
+    /// serialised).
+    #[serde(skip)]
+    pub used: Vec<bool>,
 }
 
 /// The four fitted quantities, in report order.
@@ -607,7 +611,11 @@ fn quadrature(a: Option<f64>, b: Option<f64>) -> Option<f64> {
 /// data give [`FitStatus::InsufficientData`] with the reason.
 pub fn fit_coefficients(points: &[CoefficientPoint], settings: &FitSettings) -> CoefficientReport {
     let mut excluded = FilterCounts::default();
-    let kept: Vec<&CoefficientPoint> = points.iter().filter(|p| passes(p, &mut excluded)).collect();
+    let (kept_index, kept): (Vec<usize>, Vec<&CoefficientPoint>) = points
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| passes(p, &mut excluded))
+        .unzip();
     let lowest_i = |homogeneous_only: bool| {
         kept.iter()
             .filter(|p| p.homogeneous || !homogeneous_only)
@@ -675,6 +683,7 @@ pub fn fit_coefficients(points: &[CoefficientPoint], settings: &FitSettings) -> 
         r_tight: None,
         r_all: None,
         excluded,
+        used: vec![false; points.len()],
     };
     let Some((mu0, phi0_initial, _)) = reference else {
         report.status = FitStatus::InsufficientData {
@@ -705,6 +714,11 @@ pub fn fit_coefficients(points: &[CoefficientPoint], settings: &FitSettings) -> 
     );
     let all = fit_cutoff(&kept, Cutoff::All, mu0, phi0_initial, settings);
 
+    for f in central.fits.iter().flatten() {
+        for &j in &f.0.members {
+            report.used[kept_index[j]] = true;
+        }
+    }
     if let Some(phi0) = central.phi0 {
         report.phi0 = Some(phi0);
         report.phi0_cut = max_abs_diff(phi0, [tight.phi0, all.phi0]);

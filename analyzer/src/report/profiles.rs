@@ -1,4 +1,10 @@
-//! profiles.json: `{bins: [...], summary: {...}}` (issue 4, "Reporting").
+//! profiles.json: `{bins: [...], points: [...], summary: {...}}` (issue 4,
+//! "Reporting"; the points and the summary's `family` and `steady_state`,
+//! issue 22).
+//!
+//! `points` are exactly the points the run feeds to the fits
+//! ([`RunPoint`]: one per inside-gap bin with its fit inputs defined, or a
+//! homogeneous run's one bulk point), with their standard errors.
 //!
 //! Every bin is an object with `y`, `inside_gap`, `bulk`, the fields `phi`,
 //! `u` (three components), `T`, `p`, `sigma`, `sigma_con`, `sigma_kin` (nine
@@ -21,9 +27,10 @@
 //! through a [`serde_json::Value`], whose map sorts the keys (also those of
 //! the nested `convergence` and `fits`), whatever the order of the fields.
 
-use crate::analysis::{BinErrors, Convergence, Fluctuation, Report};
+use crate::analysis::{BinErrors, Convergence, Fluctuation, Report, SteadyState};
 use crate::cg::BinProfile;
 use crate::fit::coefficients::CoefficientReport;
+use crate::fit::points::RunPoint;
 use serde::Serialize;
 use serde_json::Value as Json;
 
@@ -319,6 +326,11 @@ struct Summary<'a> {
     plane_size: Num,
     /// Homogeneous shear.
     homogeneous: bool,
+    /// The family (`simple-shear`, `shear-gravity`, `chute`,
+    /// `moving-plate`, `other`), null before the first frame.
+    family: Option<&'static str>,
+    /// The steady-state verdict.
+    steady_state: &'a SteadyState,
     /// Frames received.
     frames_received: u64,
     /// Frames used.
@@ -432,6 +444,8 @@ fn summary(r: &Report) -> Summary<'_> {
         bin_spacing: opt(r.bin_spacing),
         plane_size: opt(r.plane_size),
         homogeneous: r.homogeneous,
+        family: r.family.map(|f| f.name()),
+        steady_state: &r.steady_state,
         frames_received: r.frames.received,
         frames_used: r.frames.used,
         frames_missed: r.frames.missed,
@@ -484,6 +498,8 @@ fn summary(r: &Report) -> Summary<'_> {
 struct Profiles<'a> {
     /// The bins, bottom to top.
     bins: Vec<BinEntry>,
+    /// The points fed to the fits.
+    points: &'a [RunPoint],
     /// The run's figures.
     summary: Summary<'a>,
 }
@@ -499,6 +515,7 @@ pub fn profiles_json(r: &Report) -> Json {
         .collect();
     let profiles = Profiles {
         bins,
+        points: &r.points,
         summary: summary(r),
     };
     // Nothing here can fail to serialise (string keys, no custom code).

@@ -28,6 +28,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 use std::time::Instant;
 
+pub mod fit;
 mod recording;
 mod stdout;
 mod timing;
@@ -58,6 +59,10 @@ enum Command {
     /// Describe a recording: channels, counts, frames, time range, run, scene,
     /// schema version.
     Info(reccli::InfoArgs),
+    /// Fit the transport coefficients and r across runs: the points of the
+    /// steady runs' profiles.json files pooled; writes table.json, table.md
+    /// and points.csv.
+    Fit(fit::FitArgs),
 }
 
 #[derive(clap::Args)]
@@ -106,6 +111,7 @@ where
         Command::Record(a) => reccli::record(&a),
         Command::Replay(a) => replay(a),
         Command::Info(a) => reccli::info(&a),
+        Command::Fit(a) => fit::fit(&a),
     };
     match r {
         Ok(code) => std::process::exit(code),
@@ -187,6 +193,9 @@ pub struct AnalysisArgs {
     /// the `timing` feature).
     #[arg(long)]
     pub timing: bool,
+    /// The reference point of the live fits.
+    #[command(flatten)]
+    pub reference: fit::ReferenceArgs,
 }
 
 impl AnalysisArgs {
@@ -272,8 +281,10 @@ impl LiveReport {
             std::fs::create_dir_all(d)
                 .with_context(|| format!("creating output directory {}", d.display()))?;
         }
+        let mut analysis = Analysis::new(settings);
+        analysis.set_fit_settings(a.reference.fit_settings()?);
         Ok(LiveReport {
-            analysis: Analysis::new(settings),
+            analysis,
             out: a.out.clone(),
             every: Duration::try_from_secs_f64(a.report_every.max(1.0))
                 .map_err(|_| anyhow::anyhow!("--report-every {}: too long", a.report_every))?,

@@ -53,7 +53,13 @@ fn tiny_run(name: &str, edit: impl Fn(String) -> String) -> Value {
     let mut an = spawn_analyzer(
         &run,
         &dir,
-        &["--quiet", "--start", "frame:0", "--out", out.to_str().unwrap()],
+        &[
+            "--quiet",
+            "--start",
+            "frame:0",
+            "--out",
+            out.to_str().unwrap(),
+        ],
     );
     std::thread::sleep(Duration::from_millis(300));
     let mut sim = spawn_sim(&scene, &run, &dir, &["--frames-every", "5"]);
@@ -105,7 +111,11 @@ fn points_of_real_runs_agree_with_their_bins_and_bulk() {
         ("Theta", "Theta_bulk"),
     ] {
         close(&p[key], s[bulk].as_f64(), key);
-        close(&p[format!("{key}_se")], s[format!("{bulk}_se")].as_f64(), key);
+        close(
+            &p[format!("{key}_se")],
+            s[format!("{bulk}_se")].as_f64(),
+            key,
+        );
     }
     let chi = s["chi_bulk"].as_f64().unwrap();
     close(
@@ -121,7 +131,10 @@ fn points_of_real_runs_agree_with_their_bins_and_bulk() {
     // The verdict has its three criteria with their figures.
     let v = &s["steady_state"];
     for c in ["stationary", "residual", "pressure"] {
-        assert!(v[c]["holds"].is_boolean() && v[c]["limit"].is_number(), "{v}");
+        assert!(
+            v[c]["holds"].is_boolean() && v[c]["limit"].is_number(),
+            "{v}"
+        );
     }
     assert_eq!(v["residual"]["value"], s["residual_rms_bulk"]);
     assert_eq!(v["pressure"]["limit"], 0.05);
@@ -142,9 +155,17 @@ fn points_of_real_runs_agree_with_their_bins_and_bulk() {
         .iter()
         .filter(|b| {
             b["inside_gap"] == true
-                && ["I", "alpha", "residual", "gd_sqrtT", "X", "grad_T_ratio", "mu"]
-                    .iter()
-                    .all(|k| b[k].is_number())
+                && [
+                    "I",
+                    "alpha",
+                    "residual",
+                    "gd_sqrtT",
+                    "X",
+                    "grad_T_ratio",
+                    "mu",
+                ]
+                .iter()
+                .all(|k| b[k].is_number())
         })
         .collect();
     let pts = g["points"].as_array().unwrap();
@@ -324,7 +345,11 @@ fn fit_equals_a_direct_fit_of_the_steady_runs_points() {
     close(&t["phi0_error"], d.phi0_error, "phi0_error");
     close(&t["mu0"], Some(MU0), "mu0");
     // The slopes are near the laws' (the noise is 1 %).
-    assert!((t["m_mu"].as_f64().unwrap() - 12.3).abs() < 2.0, "{}", t["m_mu"]);
+    assert!(
+        (t["m_mu"].as_f64().unwrap() - 12.3).abs() < 2.0,
+        "{}",
+        t["m_mu"]
+    );
     // Runs: the chute listed, not used, with why.
     let runs = t["runs"].as_array().unwrap();
     assert_eq!(runs.len(), 4);
@@ -352,12 +377,18 @@ fn fit_equals_a_direct_fit_of_the_steady_runs_points() {
     );
     assert!(lines[1].starts_with("shear-low,simple-shear,true,,0.611,0.0001,0.0001,,"));
     assert_eq!(
-        lines.iter().filter(|l| l.starts_with("chute,chute,false,")).count(),
+        lines
+            .iter()
+            .filter(|l| l.starts_with("chute,chute,false,"))
+            .count(),
         8
     );
     // stdout: a line per run, then the table row.
     assert_eq!(
-        stdout.lines().filter(|l| l.starts_with("chute  chute  NOT STEADY")).count(),
+        stdout
+            .lines()
+            .filter(|l| l.starts_with("chute  chute  NOT STEADY"))
+            .count(),
         1,
         "{stdout}"
     );
@@ -435,8 +466,14 @@ fn bad_input_is_an_error_naming_the_file_and_the_key() {
     for (file, words) in [
         (&missing, vec!["reading", "nope/profiles.json"]),
         (&bad_json, vec!["bad/profiles.json", "not a JSON document"]),
-        (&no_mu, vec!["nomu/profiles.json", "key points[2].mu: missing"]),
-        (&no_dim, vec!["nodim/profiles.json", "key summary.dim: missing"]),
+        (
+            &no_mu,
+            vec!["nomu/profiles.json", "key points[2].mu: missing"],
+        ),
+        (
+            &no_dim,
+            vec!["nodim/profiles.json", "key summary.dim: missing"],
+        ),
         (&two_d, vec!["twod/profiles.json", "same dim"]),
     ] {
         let (st, _, err) = analyze(&["fit", good, file.to_str().unwrap(), "--out", o]);
@@ -445,7 +482,10 @@ fn bad_input_is_an_error_naming_the_file_and_the_key() {
             assert!(err.contains(w), "{}: {err}", file.display());
         }
         assert!(!err.contains("panicked"), "{err}");
-        assert!(!out.join("table.json").exists(), "a refused fit wrote its table");
+        assert!(
+            !out.join("table.json").exists(),
+            "a refused fit wrote its table"
+        );
     }
     // The reference options: both or neither, not with --reference.
     let (st, _, err) = analyze(&["fit", good, "--out", o, "--mu0", "0.3"]);
@@ -455,13 +495,25 @@ fn bad_input_is_an_error_naming_the_file_and_the_key() {
     assert_eq!(st, Some(1), "{err}");
     assert!(err.contains("--phi0 1.5"), "{err}");
     let (st, _, err) = analyze(&[
-        "fit", good, "--out", o, "--reference", good, "--mu0", "0.3", "--phi0", "0.6",
+        "fit",
+        good,
+        "--out",
+        o,
+        "--reference",
+        good,
+        "--mu0",
+        "0.3",
+        "--phi0",
+        "0.6",
     ]);
     assert_eq!(st, Some(2), "{err}");
     // A --reference file without mu0 (a profiles.json, not a table.json).
     let (st, _, err) = analyze(&["fit", good, "--out", o, "--reference", good]);
     assert_eq!(st, Some(1), "{err}");
-    assert!(err.contains(good) && err.contains("key mu0: missing"), "{err}");
+    assert!(
+        err.contains(good) && err.contains("key mu0: missing"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -472,12 +524,24 @@ fn a_replay_with_a_given_reference_says_where_it_came_from() {
     let r = rec.to_str().unwrap();
     let out = dir.join("given");
     let (st, _, err) = analyze(&[
-        "replay", r, "--quiet", "--start", "frame:0", "--mu0", "0.3", "--phi0", "0.6", "--out",
+        "replay",
+        r,
+        "--quiet",
+        "--start",
+        "frame:0",
+        "--mu0",
+        "0.3",
+        "--phi0",
+        "0.6",
+        "--out",
         out.to_str().unwrap(),
     ]);
     assert_eq!(st, Some(0), "{err}");
     let fits = &read_json(&out.join("profiles.json"))["summary"]["fits"];
-    assert_eq!(fits["reference"]["source"], "given (--mu0/--phi0)", "{fits}");
+    assert_eq!(
+        fits["reference"]["source"], "given (--mu0/--phi0)",
+        "{fits}"
+    );
     assert_eq!(fits["reference"]["kind"], "given");
     assert_eq!(fits["mu0"], 0.3);
     assert_eq!(fits["phi0_initial"], 0.6);
@@ -516,7 +580,13 @@ fn a_replay_with_a_given_reference_says_where_it_came_from() {
     bad["phi0"] = Value::Null;
     let bad_file = dir.join("bad-table.json");
     std::fs::write(&bad_file, bad.to_string()).unwrap();
-    let (st, _, err) = analyze(&["replay", r, "--quiet", "--reference", bad_file.to_str().unwrap()]);
+    let (st, _, err) = analyze(&[
+        "replay",
+        r,
+        "--quiet",
+        "--reference",
+        bad_file.to_str().unwrap(),
+    ]);
     assert_eq!(st, Some(1), "{err}");
     assert!(
         err.contains("bad-table.json") && err.contains("key phi0: null"),

@@ -105,9 +105,7 @@ pub use acceptance::{StartPolicy, Steadiness};
 pub use bulk::{Bulk, Convergence, Estimate, Targets};
 pub use errors::BinErrors;
 pub use report::{FrameCounts, Report};
-pub use verdict::{
-    Criterion, Family, SteadyState, STEADY_PRESSURE_MISMATCH, STEADY_RESIDUAL_RMS,
-};
+pub use verdict::{Criterion, Family, SteadyState, STEADY_PRESSURE_MISMATCH, STEADY_RESIDUAL_RMS};
 
 use crate::cg::{derive_profile, BinProfile, Grid, GridError};
 use crate::fit::coefficients::FitSettings;

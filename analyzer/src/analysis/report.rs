@@ -6,8 +6,8 @@
 use super::acceptance::{Acceptance, Steadiness};
 use super::bulk::{bulk_values, Bulk, BulkSeries, BulkValues, Convergence, PlateSums, ThermoSums};
 use super::errors::{BinErrors, BinSeries};
-use crate::cg::{BinProfile, Grid};
 use super::verdict::{steady_state, Family, SteadyState};
+use crate::cg::{BinProfile, Grid};
 use crate::fit::coefficients::{
     fit_coefficients, CoefficientPoint, CoefficientReport, FitSettings, ReferenceKind,
 };
@@ -240,7 +240,9 @@ fn run_points(
                 .map(|s| s / b.dissipation);
             rp.fluidity_scaled_se = e.fluidity_scaled;
             rp.dissipation_scaled_se = e.dissipation_scaled;
-            rp.conductivity_scaled_se = e.conductivity_scaled.filter(|_| point.conductivity_scaled.is_some());
+            rp.conductivity_scaled_se = e
+                .conductivity_scaled
+                .filter(|_| point.conductivity_scaled.is_some());
             rp.mu_se = e.friction;
             rp.scaled_temperature_se = e.scaled_temperature;
             rp.temperature_gradient_ratio_se = e.temperature_gradient_ratio;
@@ -285,9 +287,7 @@ fn homogeneous_point(bv: &BulkValues, d: f64) -> Option<CoefficientPoint> {
         fluidity_scaled: g / mu * d / t.sqrt(),
         dissipation_scaled: chi * d / (p * t.sqrt()),
         conductivity_scaled: kappa.map(|k| k * t.sqrt() / (p * d)),
-        temperature_gradient_ratio: bv
-            .temperature_derivative
-            .map_or(0.0, |x| x.abs() * d / t),
+        temperature_gradient_ratio: bv.temperature_derivative.map_or(0.0, |x| x.abs() * d / t),
         mu,
         homogeneous: true,
     })

@@ -128,7 +128,10 @@ pub fn steady_state(c: &Convergence, bulk: &Bulk, steady: &Steadiness) -> Steady
         value: rms,
         limit: STEADY_RESIDUAL_RMS,
     };
-    let mismatch = steady.servo_mismatch.filter(|x| x.is_finite()).map(f64::abs);
+    let mismatch = steady
+        .servo_mismatch
+        .filter(|x| x.is_finite())
+        .map(f64::abs);
     let pressure = Criterion {
         holds: !steady.servo_active || mismatch.is_some_and(|m| m < STEADY_PRESSURE_MISMATCH),
         value: if steady.servo_active { mismatch } else { None },
@@ -179,7 +182,10 @@ mod tests {
         assert_eq!(Family::classify(true, down, true), Family::ShearGravity);
         assert_eq!(Family::classify(true, angled, true), Family::MovingPlate);
         assert_eq!(Family::classify(true, angled, false), Family::Chute);
-        assert_eq!(Family::classify(true, [1e-8, 0.0, 0.0], false), Family::Chute);
+        assert_eq!(
+            Family::classify(true, [1e-8, 0.0, 0.0], false),
+            Family::Chute
+        );
         assert_eq!(Family::classify(true, down, false), Family::Other);
         assert_eq!(Family::classify(false, down, true), Family::Other);
         assert_eq!(Family::classify(true, [0.0; 3], false), Family::Other);

@@ -550,12 +550,7 @@ fn jackknife(raw: &[Result<RawFit, String>; 4], mu0: f64) -> Jackknife {
     }
     Jackknife {
         phi0: jackknife_error(&phi0s),
-        m: std::array::from_fn(|q| {
-            raw[q]
-                .is_ok()
-                .then(|| jackknife_error(&ms[q]))
-                .flatten()
-        }),
+        m: std::array::from_fn(|q| raw[q].is_ok().then(|| jackknife_error(&ms[q])).flatten()),
         r: jackknife_error(&rs),
     }
 }
@@ -801,9 +796,7 @@ pub fn fit_coefficients(points: &[CoefficientPoint], settings: &FitSettings) -> 
         report.r_cut = max_abs_diff(r, [report.r_tight, report.r_all]);
         report.r_stat = central.stat.r;
         if report.r_stat.is_none() {
-            messages.push(
-                "r_stat: a jackknife replicate has no positive root of W(r)".to_string(),
-            );
+            messages.push("r_stat: a jackknife replicate has no positive root of W(r)".to_string());
         }
         report.r_error = quadrature(report.r_stat, report.r_cut);
     }
@@ -1243,10 +1236,8 @@ mod tests {
     fn a_given_reference_replaces_the_lowest_i_point() {
         // Heterogeneous points only, the true (μ₀, φ₀) given: the laws are
         // recovered and the status is Ok.
-        let het: Vec<CoefficientPoint> = synthetic()
-            .into_iter()
-            .filter(|p| !p.homogeneous)
-            .collect();
+        let het: Vec<CoefficientPoint> =
+            synthetic().into_iter().filter(|p| !p.homogeneous).collect();
         let settings = FitSettings {
             reference: Some(GivenReference {
                 mu0: MU0,
@@ -1300,7 +1291,8 @@ mod tests {
                     let mut p = point(phi, 0.3, M3D);
                     p.fluidity_scaled += scale[0] * rng.normal();
                     p.dissipation_scaled += scale[1] * rng.normal();
-                    p.conductivity_scaled = p.conductivity_scaled.map(|v| v + scale[2] * rng.normal());
+                    p.conductivity_scaled =
+                        p.conductivity_scaled.map(|v| v + scale[2] * rng.normal());
                     p.mu += scale[3] * rng.normal();
                     p
                 })

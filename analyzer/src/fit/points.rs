@@ -215,7 +215,10 @@ pub fn type_name(v: &Json) -> &'static str {
 /// the wrong type.
 pub fn parse_points(v: &Json) -> Result<Vec<RunPoint>, KeyError> {
     let items = v.as_array().ok_or_else(|| {
-        KeyError::new("points", format!("expected an array, found {}", type_name(v)))
+        KeyError::new(
+            "points",
+            format!("expected an array, found {}", type_name(v)),
+        )
     })?;
     items
         .iter()

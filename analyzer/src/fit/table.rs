@@ -559,7 +559,14 @@ mod tests {
     fn runs() -> Vec<RunPoints> {
         let het = |off: f64| {
             (0..20)
-                .map(|i| point(0.612 + 0.001 * i as f64 + off, [0.1, 0.4, 0.7][i % 3], false, 1e-3))
+                .map(|i| {
+                    point(
+                        0.612 + 0.001 * i as f64 + off,
+                        [0.1, 0.4, 0.7][i % 3],
+                        false,
+                        1e-3,
+                    )
+                })
                 .collect::<Vec<_>>()
         };
         vec![
@@ -570,12 +577,13 @@ mod tests {
             run(
                 "chute",
                 false,
-                (0..10).map(|i| {
-                    let mut p = point(0.62 + 0.001 * i as f64, 0.3, false, 1e-3);
-                    p.mu = Some(5.0);
-                    p
-                })
-                .collect(),
+                (0..10)
+                    .map(|i| {
+                        let mut p = point(0.62 + 0.001 * i as f64, 0.3, false, 1e-3);
+                        p.mu = Some(5.0);
+                        p
+                    })
+                    .collect(),
             ),
         ]
     }
@@ -601,10 +609,28 @@ mod tests {
         assert_eq!(t.runs[3].why_not.as_deref(), Some("drifting"));
         assert!(t.runs[1].points_used > 0);
         let json = serde_json::to_value(&t).unwrap();
-        for key in ["version", "dim", "runs", "n_points", "mu0", "phi0", "phi0_error", "m_g",
-            "m_g_error", "m_X", "m_X_error", "m_X_stat", "m_X_cut", "m_K", "m_mu", "r",
-            "r_error", "reference", "status", "fits"]
-        {
+        for key in [
+            "version",
+            "dim",
+            "runs",
+            "n_points",
+            "mu0",
+            "phi0",
+            "phi0_error",
+            "m_g",
+            "m_g_error",
+            "m_X",
+            "m_X_error",
+            "m_X_stat",
+            "m_X_cut",
+            "m_K",
+            "m_mu",
+            "r",
+            "r_error",
+            "reference",
+            "status",
+            "fits",
+        ] {
             assert!(json.get(key).is_some(), "{key}");
         }
         assert!(json.get("reason").is_none());
@@ -614,16 +640,28 @@ mod tests {
         assert_eq!(lines.len(), 1 + 1 + 20 + 20 + 10);
         assert!(lines[0].starts_with("run,family,used,y,phi,phi_se,I,I_se,alpha"));
         assert!(lines[0].ends_with("mu,mu_se,Theta,Theta_se"));
-        assert!(lines[1].starts_with("low,shear-gravity,true,,0.611,"), "{}", lines[1]);
-        assert!(lines.last().unwrap().starts_with("chute,shear-gravity,false,"));
+        assert!(
+            lines[1].starts_with("low,shear-gravity,true,,0.611,"),
+            "{}",
+            lines[1]
+        );
+        assert!(lines
+            .last()
+            .unwrap()
+            .starts_with("chute,shear-gravity,false,"));
         assert!(lines.iter().all(|l| l.split(',').count() == 22));
         // table.md: both paper rows and ours under the 3D one.
         let md = t.markdown();
-        let i3 = md.find("| 3D paper | 0.32 | 0.611 ± 0.002 | 37.6 ± 15.7").unwrap();
+        let i3 = md
+            .find("| 3D paper | 0.32 | 0.611 ± 0.002 | 37.6 ± 15.7")
+            .unwrap();
         let ours = md.find("| 3D ours | 0.320 | 0.6110 ± ").unwrap();
         let i2 = md.find("| 2D paper | 0.23 | 0.825 ± 0.001").unwrap();
         assert!(i3 < ours && ours < i2, "{md}");
-        assert!(md.contains("| chute | shear-gravity | no | no | 10 | 0 | drifting |"), "{md}");
+        assert!(
+            md.contains("| chute | shear-gravity | no | no | 10 | 0 | drifting |"),
+            "{md}"
+        );
     }
 
     #[test]
@@ -647,12 +685,18 @@ mod tests {
             e.to_string(),
             "runs of different dimensions: low is 3D, grav-b is 2D"
         );
-        assert_eq!(aggregate(&[], &FitSettings::default()).unwrap_err(), AggregateError::NoRuns);
+        assert_eq!(
+            aggregate(&[], &FitSettings::default()).unwrap_err(),
+            AggregateError::NoRuns
+        );
     }
 
     #[test]
     fn names_are_made_unique() {
-        let n: Vec<String> = ["a", "b", "a", "a-2", "a"].iter().map(|s| s.to_string()).collect();
+        let n: Vec<String> = ["a", "b", "a", "a-2", "a"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
         assert_eq!(unique_names(&n), ["a", "b", "a-2", "a-2-2", "a-3"]);
     }
 

@@ -83,7 +83,12 @@ fn with_error(x: f64, e: Option<f64>) -> String {
 /// then `φ₀`, `μ₀`, where the reference came from, the point count and the
 /// status; cut to fit [`COEFFICIENTS_WIDTH`] with its label.
 fn coefficients(r: &Report) -> String {
-    let Some(c) = &r.coefficients else {
+    coefficients_line(r.coefficients.as_ref())
+}
+
+/// [`coefficients`] of a fit report.
+fn coefficients_line(c: Option<&CoefficientReport>) -> String {
+    let Some(c) = c else {
         return "no profile yet".into();
     };
     let m = |f: &Option<crate::fit::coefficients::CoefficientFit>| {
@@ -91,7 +96,11 @@ fn coefficients(r: &Report) -> String {
             .map_or("—".into(), |f| with_error(f.m, Some(f.m_error)))
     };
     let r_text = match c.r {
-        Some(x) => format!("{:.3}±{}", x, c.r_error.map_or("?".into(), |e| format!("{e:.3}"))),
+        Some(x) => format!(
+            "{:.3}±{}",
+            x,
+            c.r_error.map_or("?".into(), |e| format!("{e:.3}"))
+        ),
         None => "—".into(),
     };
     let phi0 = c.phi0.map_or("—".into(), |p| match c.phi0_error {
@@ -394,5 +403,70 @@ mod tests {
         let mut out = Vec::new();
         r.draw(&mut out, &"line\n".repeat(100), (80, 24)).unwrap();
         assert_eq!(r.rows, 23);
+    }
+
+    #[test]
+    fn the_coefficients_line_fits_160_columns_with_the_errors() {
+        use crate::fit::coefficients::{FitReference, ReferenceKind};
+        // The paper's 3D laws, exact: every slope and r with an error.
+        let law = |phi: f64, f0: f64, m: f64| f0 * (1.0 - m * (phi / 0.611 - 1.0));
+        let pts: Vec<CoefficientPoint> = (0..30)
+            .map(|i| {
+                let phi = 0.611 + 0.0007 * i as f64;
+                CoefficientPoint {
+                    phi,
+                    inertial_number: if i == 0 { 1e-4 } else { 1e-3 },
+                    relative_diffusion: [0.1, 0.5, 0.7][i % 3],
+                    residual_ratio: 0.01,
+                    fluidity_scaled: law(phi, 0.8, 33.4),
+                    dissipation_scaled: law(phi, 1.5, 37.6),
+                    conductivity_scaled: Some(law(phi, 2.0, 39.4)),
+                    temperature_gradient_ratio: 0.2,
+                    mu: law(phi, 0.32, 12.3),
+                    homogeneous: i == 0,
+                }
+            })
+            .collect();
+        let mut c = fit_coefficients(&pts, &FitSettings::default());
+        let line = format!("coeffs   {}", coefficients_line(Some(&c)));
+        assert!(line.chars().count() <= COEFFICIENTS_WIDTH, "{line}");
+        for part in [
+            "r 0.157±0.000",
+            "m_X 37.6±0.0",
+            "m_K 39.4±0.0",
+            "m_μ 12.3±0.0",
+            "m_g 33.4±0.0",
+        ] {
+            assert!(line.contains(part), "{part}: {line}");
+        }
+        assert!(
+            line.contains("(ref homogeneous point)") && line.ends_with(" ok"),
+            "{line}"
+        );
+        // Large slopes, a long reference path and a long reason: cut, the
+        // numbers first.
+        for f in [&mut c.dissipation, &mut c.conductivity] {
+            let f = f.as_mut().unwrap();
+            f.m = -7731.234;
+            f.m_error = 21134.5;
+        }
+        c.reference = Some(FitReference {
+            kind: ReferenceKind::Given,
+            source: format!(
+                "given (--reference /{}/table.json)",
+                "very-long-dir/".repeat(10)
+            ),
+            point: None,
+        });
+        c.status = FitStatus::InsufficientData {
+            reason: "x".repeat(300),
+        };
+        let line = format!("coeffs   {}", coefficients_line(Some(&c)));
+        assert_eq!(line.chars().count(), COEFFICIENTS_WIDTH, "{line}");
+        assert!(
+            line.contains("m_X -7731±21134 m_K -7731±21134 m_μ 12.3±0.000"),
+            "{line}"
+        );
+        assert!(line.ends_with('…'));
     }
 }

@@ -87,9 +87,15 @@
 //! bulk values) marked homogeneous, which [`fit_coefficients`](crate::fit::coefficients::fit_coefficients) reports as
 //! insufficient data. Otherwise every bin inside the gap with all inputs
 //! defined is a point; analyzer/README.md, Fits and the exponent r filters are applied by the fit.
+//! The points go into the report with their errors (profiles.json's
+//! `points`), and the fit takes the [`FitSettings`] set with
+//! [`Analysis::set_fit_settings`] (a given reference `μ₀`, `φ₀`). The
+//! report also carries the run's [`Family`] and its [`SteadyState`]
+//! verdict (`verdict`).
 //!
 //! # Modules
-//! `acceptance` decides which frames enter the ensemble, `bulk` keeps
+//! `acceptance` decides which frames enter the ensemble, `verdict` names
+//! the family and judges the steady state, `bulk` keeps
 //! the bulk series, their convergence and the thermo and plate sums,
 //! `errors` the per-bin error bars, `report` assembles the [`Report`];
 //! [`Analysis`] here feeds them frame by frame.

@@ -104,6 +104,9 @@ fn points_of_real_runs_agree_with_their_bins_and_bulk() {
     let p = &pts[0];
     assert_eq!(p["y"], Value::Null);
     assert_eq!(p["homogeneous"], true);
+    // No gradients, no diffusion: α is 0 by homogeneity (the paper's
+    // α₁ = 0.0), whatever the sampled bulk D.
+    assert_eq!(p["alpha"], 0.0);
     for (key, bulk) in [
         ("phi", "phi_bulk"),
         ("mu", "mu_bulk"),

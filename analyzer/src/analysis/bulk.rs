@@ -410,6 +410,8 @@ impl ThermoSums {
 pub(super) struct PlateSums {
     bottom_x: Neumaier,
     top_y: Neumaier,
+    /// The imposed pressure `P` of the last accepted frame (0: none).
+    pressure: f64,
 }
 
 impl PlateSums {
@@ -417,6 +419,18 @@ impl PlateSums {
     pub(super) fn push(&mut self, h: &FrameHeader) {
         self.bottom_x.add(h.bottom_force[0]);
         self.top_y.add(h.top_force[1]);
+        self.pressure = h.pressure;
+    }
+
+    /// The relative mismatch `p̄/P − 1` of the mean top-plate pressure over
+    /// `frames` accepted frames (`p̄` the mean of the headers' top-plate
+    /// y-forces over the plane size) against the imposed `P`; `None`
+    /// without an imposed pressure or a frame.
+    pub(super) fn pressure_mismatch(&self, frames: u64, plane_size: f64) -> Option<f64> {
+        let p = self.pressure;
+        (frames > 0 && p > 0.0 && p.is_finite() && plane_size > 0.0)
+            .then(|| self.top_y.value() / frames as f64 / plane_size / p - 1.0)
+            .filter(|m| m.is_finite())
     }
 
     /// `σ_xy` at the bottom plate and `σ_yy` at the top plate, means over
@@ -427,5 +441,33 @@ impl PlateSums {
             self.bottom_x.value() / n / plane_size,
             -self.top_y.value() / n / plane_size,
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The pressure criterion's figure is the mean of the headers' top-plate
+    /// force over the plane size, against the imposed pressure: frames
+    /// alternating 0.9 P A and 1.3 P A average to 1.1 P A, a mismatch of
+    /// +10 % (analytic); without a frame or an imposed P there is none.
+    #[test]
+    fn pressure_mismatch_is_the_mean_top_force_over_p() {
+        let (p, area) = (2e-6, 64.0);
+        let mut sums = PlateSums::default();
+        assert_eq!(sums.pressure_mismatch(0, area), None);
+        let mut h: FrameHeader = bytemuck::Zeroable::zeroed();
+        h.pressure = p;
+        for k in 0..10 {
+            h.top_force[1] = if k % 2 == 0 { 0.9 } else { 1.3 } * p * area;
+            sums.push(&h);
+        }
+        let m = sums.pressure_mismatch(10, area).unwrap();
+        assert!((m - 0.1).abs() < 1e-12, "{m}");
+        let mut none = PlateSums::default();
+        h.pressure = 0.0;
+        none.push(&h);
+        assert_eq!(none.pressure_mismatch(1, area), None);
     }
 }

@@ -163,7 +163,8 @@ pub(super) fn assemble(p: Parts<'_>, profile: Vec<BinProfile>) -> Report {
     let convergence: Convergence = p
         .bulk
         .convergence(&bv, &p.bulk.drifts(), p.convergence_targets);
-    let steady_state = steady_state(&convergence, &bulk, &steady);
+    let pressure_mismatch = grid.and_then(|g| p.plates.pressure_mismatch(used, g.plane_size));
+    let steady_state = steady_state(&convergence, &bulk, &steady, pressure_mismatch);
     Report {
         run_id: p.run_id.to_string(),
         dim: p.dim,
@@ -282,7 +283,11 @@ fn homogeneous_point(bv: &BulkValues, d: f64) -> Option<CoefficientPoint> {
     Some(CoefficientPoint {
         phi: bv.phi?,
         inertial_number: bv.inertial?,
-        relative_diffusion: bv.diffusion? / chi,
+        // Homogeneous shear has no gradients: D vanishes identically and
+        // α = 0 (the paper's homogeneous α₁ = 0.0). The measured bulk D is
+        // sampling noise about 0, negative half the time, and the
+        // 0 ≤ α ≤ 1 filter would then drop the run's only point.
+        relative_diffusion: 0.0,
         residual_ratio: (bv.residual?).abs() / chi,
         fluidity_scaled: g / mu * d / t.sqrt(),
         dissipation_scaled: chi * d / (p * t.sqrt()),

@@ -21,10 +21,13 @@
 //!    `|z|`;
 //! 2. residual: the rms of `|R|/χ` over the bulk bins below
 //!    [`STEADY_RESIDUAL_RMS`] (0.1);
-//! 3. pressure: the mean top-plate pressure over the last servo window
-//!    (`servo_mismatch`, exact from the gap's change through the servo law)
-//!    within [`STEADY_PRESSURE_MISMATCH`] (5 %) of `P`; holds without a
-//!    pressure servo (a fixed gap), and not before a full window.
+//! 3. pressure: the mean top-plate pressure over the accepted part of the
+//!    run (the frame headers' top-plate force over the plane size, averaged
+//!    over the accepted frames) within [`STEADY_PRESSURE_MISMATCH`] (5 %) of
+//!    `P`; holds without a pressure servo (a fixed gap). Not the last servo
+//!    window's `servo_mismatch` (the automatic start's test): over 10 000
+//!    steps a gap fluctuation of 0.01 d̄ is already 39 % of `P = 2e-6` (γ_sc
+//!    10, 8 × 8 d̄), so that figure is noise at the paper's pressures.
 
 use super::bulk::{Bulk, Convergence};
 use super::Steadiness;
@@ -100,7 +103,7 @@ pub struct SteadyState {
     pub stationary: Criterion,
     /// Bulk `|R|/χ` rms.
     pub residual: Criterion,
-    /// `|Δp/P|` of the mean top-plate pressure over the last servo window
+    /// `|p̄/P − 1|` of the mean top-plate pressure over the accepted frames
     /// (value null and holding without a servo).
     pub pressure: Criterion,
     /// Whether there is a pressure servo.
@@ -110,7 +113,15 @@ pub struct SteadyState {
 }
 
 /// The verdict from the report's figures.
-pub fn steady_state(c: &Convergence, bulk: &Bulk, steady: &Steadiness) -> SteadyState {
+///
+/// `pressure_mismatch` is `p̄/P − 1` of the mean top-plate pressure over the
+/// accepted frames (`None` before a frame is accepted).
+pub fn steady_state(
+    c: &Convergence,
+    bulk: &Bulk,
+    steady: &Steadiness,
+    pressure_mismatch: Option<f64>,
+) -> SteadyState {
     let zs = [c.drift_mu, c.drift_t, c.drift_residual];
     let max_z = zs
         .iter()
@@ -128,10 +139,7 @@ pub fn steady_state(c: &Convergence, bulk: &Bulk, steady: &Steadiness) -> Steady
         value: rms,
         limit: STEADY_RESIDUAL_RMS,
     };
-    let mismatch = steady
-        .servo_mismatch
-        .filter(|x| x.is_finite())
-        .map(f64::abs);
+    let mismatch = pressure_mismatch.filter(|x| x.is_finite()).map(f64::abs);
     let pressure = Criterion {
         holds: !steady.servo_active || mismatch.is_some_and(|m| m < STEADY_PRESSURE_MISMATCH),
         value: if steady.servo_active { mismatch } else { None },
@@ -157,7 +165,7 @@ pub fn steady_state(c: &Convergence, bulk: &Bulk, steady: &Steadiness) -> Steady
                 100.0 * m,
                 100.0 * STEADY_PRESSURE_MISMATCH
             ),
-            None => "no full servo window yet".to_string(),
+            None => "no accepted frame yet".to_string(),
         });
     }
     SteadyState {
@@ -212,13 +220,13 @@ mod tests {
             imbalance_thermo: None,
             imbalance_frames: None,
             imbalance_ensemble: None,
-            servo_mismatch: mismatch,
+            servo_mismatch: None,
             servo_settled: true,
             servo_active: servo,
             steady: true,
             steady_from_step: Some(0),
         };
-        steady_state(&c, &bulk, &steady)
+        steady_state(&c, &bulk, &steady, mismatch)
     }
 
     #[test]
@@ -236,12 +244,12 @@ mod tests {
             assert!(why.contains(part), "{why}");
         }
         // No servo: the pressure criterion holds without a figure; a servo
-        // without a full window does not.
+        // before an accepted frame does not.
         let fixed = inputs(1.0, 0.05, None, false);
         assert!(fixed.holds && fixed.pressure.value.is_none());
         let early = inputs(1.0, 0.05, None, true);
         assert!(!early.holds);
-        assert!(early.why_not.unwrap().contains("servo window"));
+        assert!(early.why_not.unwrap().contains("accepted frame"));
         // The limits are strict: 5 % off is not within 5 %.
         assert!(!inputs(1.0, 0.05, Some(0.05), true).holds);
         assert!(!inputs(1.0, 0.1, Some(0.0), true).holds);

@@ -1,5 +1,6 @@
-//! Reports: profiles.json ([`profiles`]) and the terminal dashboard
-//! ([`mod@dashboard`]): pure functions from an [`crate::analysis::Report`] to
+//! Reports: profiles.json ([`profiles`]), the terminal dashboard
+//! ([`mod@dashboard`]), the run's figures ([`plot`]) and the sweep's Fig. 2
+//! ([`scalings`]): pure functions from an [`crate::analysis::Report`] to
 //! strings or JSON values; writing them out is the binary's business, through
 //! [`write_atomic`], so that a reader (or a kill) never sees a half-written
 //! output file.
@@ -7,6 +8,7 @@
 pub mod dashboard;
 pub mod plot;
 pub mod profiles;
+pub mod scalings;
 
 pub use dashboard::{dashboard, log_line};
 pub use profiles::profiles_json;

@@ -86,7 +86,8 @@ fn launch_file_runs_both_processes_and_leaves_every_output() {
     assert!((0.4..0.75).contains(&phi_max), "phi {phi_max}");
     assert!(text(&dir.join("analyzer.log")).contains("completed"));
     assert!(text(&dir.join("profiles.svg")).starts_with("<svg"));
-    assert!(text(&dir.join("terms.svg")).contains("<title>−χ</title>"));
+    // The legend of terms.svg names −χ (plotters writes text lines alone).
+    assert!(text(&dir.join("terms.svg")).contains("\n−χ\n"));
 
     // Replay of the recording with the same analysis settings: the same
     // profiles.json, byte for byte.

@@ -396,6 +396,33 @@ fn fit_equals_a_direct_fit_of_the_steady_runs_points() {
         "{stdout}"
     );
     assert!(stdout.contains("| 3D ours |"), "{stdout}");
+    // Fig. 2 holds every point of the steady runs: one marker per defined
+    // value of g d/sqrt(T), X, K and mu, counted from the input files; the
+    // not-steady chute's points are not drawn.
+    let expected: usize = files
+        .iter()
+        .map(|f| read_json(f))
+        .filter(|v| v["summary"]["steady_state"]["holds"] == true)
+        .map(|v| {
+            v["points"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|p| {
+                    ["gd_sqrtT", "X", "K", "mu"]
+                        .iter()
+                        .filter(|k| p[**k].is_number())
+                        .count()
+                })
+                .sum::<usize>()
+        })
+        .sum();
+    assert!(expected >= 3 * 31, "{expected}");
+    let svg = std::fs::read_to_string(out.join("scalings.svg")).unwrap();
+    let markers = svg.lines().filter(|l| l.starts_with("<circle")).count();
+    assert_eq!(markers, expected);
+    let png = std::fs::read(out.join("scalings.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     // Same input, same bytes.
     let first = std::fs::read(out.join("table.json")).unwrap();
     assert_eq!(analyze(&args).0, Some(0));

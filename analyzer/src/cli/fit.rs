@@ -9,6 +9,7 @@
 use crate::fit::coefficients::{FitSettings, GivenReference};
 use crate::fit::points::{boolean, parse_points, type_name, KeyError};
 use crate::fit::table::{aggregate, unique_names, RunPoints, Table};
+use crate::report::scalings::{scalings_png, scalings_svg, ScalingFit, ScalingPoint};
 use crate::report::write_atomic;
 use anyhow::{bail, Context, Result};
 use serde_json::Value as Json;
@@ -238,7 +239,36 @@ pub fn read_runs(files: &[PathBuf]) -> Result<Vec<RunPoints>> {
     Ok(runs)
 }
 
-/// Writes table.json, table.md and points.csv into `dir`, each atomically.
+/// The points Fig. 2 shows: every point of the steady runs, with its run
+/// and family.
+fn scaling_points(table: &Table) -> Vec<ScalingPoint> {
+    let mut out = Vec::new();
+    for (run, points) in table.runs.iter().zip(&table.points) {
+        if !run.steady {
+            continue;
+        }
+        for p in points {
+            let Some(phi) = p.phi else { continue };
+            let pair = |v: Option<f64>, e: Option<f64>| v.map(|v| (v, e));
+            out.push(ScalingPoint {
+                run: run.name.clone(),
+                family: run.family.clone(),
+                phi,
+                phi_se: p.phi_se,
+                values: [
+                    pair(p.fluidity_scaled, p.fluidity_scaled_se),
+                    pair(p.dissipation_scaled, p.dissipation_scaled_se),
+                    pair(p.conductivity_scaled, p.conductivity_scaled_se),
+                    pair(p.mu, p.mu_se),
+                ],
+            });
+        }
+    }
+    out
+}
+
+/// Writes table.json, table.md, points.csv, scalings.svg and (with a font)
+/// scalings.png into `dir`, each atomically.
 pub fn write_table(dir: &Path, table: &Table) -> Result<()> {
     std::fs::create_dir_all(dir)
         .with_context(|| format!("creating output directory {}", dir.display()))?;
@@ -250,11 +280,24 @@ pub fn write_table(dir: &Path, table: &Table) -> Result<()> {
     ] {
         write_atomic(&dir.join(name), text.as_bytes())?;
     }
-    // ---- Fig. 2 goes here -------------------------------------------------
-    // The lead wires `grainflow_analyzer::report::scalings::scalings_svg(...)`
-    // (another helper's) here: write `dir/scalings.svg` and `scalings.png`
-    // from `table` (its per-run points, `table.used`, the central fits in
-    // `table.fits` and `table.phi0`) with `write_atomic`, as above.
+    // Fig. 2: the points of the steady runs (those the table pools), the
+    // central fits over their φ ranges, φ₀ and μ₀.
+    let points = scaling_points(table);
+    let f = &table.fits;
+    let fits = [&f.fluidity, &f.dissipation, &f.conductivity, &f.friction].map(|c| {
+        c.as_ref().map(|c| ScalingFit {
+            a: c.a,
+            b: c.b,
+            phi_min: c.phi_min,
+            phi_max: c.phi_max,
+        })
+    });
+    let svg = scalings_svg(table.dim, &points, &fits, table.phi0, table.mu0);
+    write_atomic(&dir.join("scalings.svg"), svg.as_bytes())?;
+    match scalings_png(table.dim, &points, &fits, table.phi0, table.mu0) {
+        Ok(png) => write_atomic(&dir.join("scalings.png"), &png)?,
+        Err(e) => tracing::warn!("scalings.png not written: {e}"),
+    }
     Ok(())
 }
 

@@ -8,7 +8,7 @@
 
 use crate::fit::coefficients::{FitSettings, GivenReference};
 use crate::fit::points::{boolean, parse_points, type_name, KeyError};
-use crate::fit::table::{aggregate, unique_names, RunPoints, Table};
+use crate::fit::table::{aggregate, extrapolated_reference, unique_names, RunPoints, Table};
 use crate::report::scalings::{scalings_png, scalings_svg, ScalingFit, ScalingPoint};
 use crate::report::write_atomic;
 use anyhow::{bail, Context, Result};
@@ -128,6 +128,11 @@ pub struct FitArgs {
     /// The reference point (default: the lowest-I homogeneous run).
     #[command(flatten)]
     pub reference: ReferenceArgs,
+    /// Take μ₀, φ₀ from lines μ(I), φ(I) through the steady homogeneous
+    /// runs, extrapolated to I → 0 (for sweeps that cannot afford the
+    /// paper's I = O(1e-4); table.json's `reference` says so).
+    #[arg(long, conflicts_with_all = ["reference", "mu0", "phi0"])]
+    pub extrapolate_reference: bool,
 }
 
 fn key_error(path: &Path, e: KeyError) -> anyhow::Error {
@@ -304,8 +309,14 @@ pub fn write_table(dir: &Path, table: &Table) -> Result<()> {
 /// `fit`: exit 0 once the files are written (a missing fit is a status in
 /// them), an error (exit 1) on bad input.
 pub fn fit(a: &FitArgs) -> Result<i32> {
-    let settings = a.reference.fit_settings()?;
+    let mut settings = a.reference.fit_settings()?;
     let runs = read_runs(&a.files)?;
+    if a.extrapolate_reference {
+        let r = extrapolated_reference(&runs)
+            .map_err(|e| anyhow::anyhow!("--extrapolate-reference: {e}"))?;
+        check_reference(r.mu0, r.phi0, "extrapolated mu0", "extrapolated phi0")?;
+        settings.reference = Some(r);
+    }
     let table = aggregate(&runs, &settings)?;
     write_table(&a.out, &table)?;
     super::print_stdout(&table.summary_text())?;

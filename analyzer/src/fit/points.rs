@@ -14,7 +14,7 @@ use serde::Serialize;
 use serde_json::Value as Json;
 
 /// One point of profiles.json's `points`.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct RunPoint {
     /// Bin centre; null for a homogeneous run's bulk point.
     pub y: Option<f64>,

@@ -13,7 +13,7 @@
 
 use super::coefficients::{
     fit_coefficients, CoefficientFit, CoefficientPoint, CoefficientReport, FitSettings,
-    ReferenceKind,
+    GivenReference, ReferenceKind,
 };
 use super::paper::{paper_fits, PaperFit};
 use super::points::RunPoint;
@@ -705,5 +705,91 @@ mod tests {
         assert_eq!(csv_field("a,b"), "\"a,b\"");
         assert_eq!(csv_field("say \"x\""), "\"say \"\"x\"\"\"");
         assert_eq!(csv_field("plain"), "plain");
+    }
+}
+
+/// The reference point extrapolated to `I → 0`: least-squares lines
+/// `μ = μ₀ + a I` and `φ = φ₀ + b I` through the homogeneous points of the
+/// steady runs, evaluated at `I = 0`. For sweeps whose lowest affordable `I`
+/// is above the paper's `O(10⁻⁴)` (a strain of a few at `I = 10⁻⁴` is about
+/// 10⁸ steps): the dense limit of `μ(I) = μ_s + (μ_2 − μ_s)/(1 + I_0/I)` is
+/// linear in `I`. Needs two or more points at distinct `I`.
+pub fn extrapolated_reference(runs: &[RunPoints]) -> Result<GivenReference, String> {
+    let pts: Vec<(f64, f64, f64)> = runs
+        .iter()
+        .filter(|r| r.steady)
+        .flat_map(|r| &r.points)
+        .filter(|p| p.homogeneous)
+        .filter_map(|p| Some((p.inertial_number?, p.mu?, p.phi?)))
+        .filter(|(i, m, f)| i.is_finite() && m.is_finite() && f.is_finite() && *i > 0.0)
+        .collect();
+    let n = pts.len() as f64;
+    let mean = |f: &dyn Fn(&(f64, f64, f64)) -> f64| pts.iter().map(f).sum::<f64>() / n;
+    let (mi, mm, mf) = (mean(&|p| p.0), mean(&|p| p.1), mean(&|p| p.2));
+    let sii: f64 = pts.iter().map(|p| (p.0 - mi).powi(2)).sum();
+    if pts.len() < 2 || !(sii > 0.0) {
+        return Err(format!(
+            "extrapolating the reference to I -> 0 needs homogeneous points of steady runs at two or more inertial numbers; found {}",
+            pts.len()
+        ));
+    }
+    let slope = |y: &dyn Fn(&(f64, f64, f64)) -> f64, my: f64| {
+        pts.iter().map(|p| (p.0 - mi) * (y(p) - my)).sum::<f64>() / sii
+    };
+    let (a, b) = (slope(&|p| p.1, mm), slope(&|p| p.2, mf));
+    let (mu0, phi0) = (mm - a * mi, mf - b * mi);
+    let lo = pts.iter().map(|p| p.0).fold(f64::INFINITY, f64::min);
+    let hi = pts.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max);
+    Ok(GivenReference {
+        mu0,
+        phi0,
+        source: format!(
+            "extrapolated to I -> 0 from {} homogeneous runs (I {lo:.2e} to {hi:.2e}; dmu/dI {a:.3}, dphi/dI {b:.3})",
+            pts.len()
+        ),
+    })
+}
+
+#[cfg(test)]
+mod extrapolation_tests {
+    use super::*;
+
+    fn run(i: f64, steady: bool) -> RunPoints {
+        let p = RunPoint {
+            inertial_number: Some(i),
+            mu: Some(0.32 + 0.8 * i),
+            phi: Some(0.611 - 0.27 * i),
+            homogeneous: true,
+            ..RunPoint::default()
+        };
+        RunPoints {
+            name: format!("ss-{i}"),
+            file: String::new(),
+            dim: 3,
+            family: "simple-shear".into(),
+            steady,
+            why_not: None,
+            converged: true,
+            points: vec![p],
+        }
+    }
+
+    /// Points on the lines `μ = 0.32 + 0.8 I`, `φ = 0.611 − 0.27 I` give
+    /// back their intercepts (analytic); a non-steady run is left out; one
+    /// inertial number is not enough.
+    #[test]
+    fn the_intercepts_of_exact_lines() {
+        let runs = [
+            run(1e-2, true),
+            run(3e-3, true),
+            run(1e-3, true),
+            run(0.5, false),
+        ];
+        let r = extrapolated_reference(&runs).unwrap();
+        assert!((r.mu0 - 0.32).abs() < 1e-12, "{r:?}");
+        assert!((r.phi0 - 0.611).abs() < 1e-12, "{r:?}");
+        assert!(r.source.contains("from 3 homogeneous runs"), "{}", r.source);
+        let e = extrapolated_reference(&runs[..1]).unwrap_err();
+        assert!(e.contains("two or more"), "{e}");
     }
 }

@@ -22,6 +22,11 @@
 //! target_temperature = 0.05
 //! target_residual = 0.1
 //! report_every = 1.0         # seconds between dashboard refreshes
+//! # The reference point of the live coefficient fits (optional): either
+//! # reference = "table.json"   # a fit table, relative to the launch file
+//! # or both of
+//! # mu0 = 0.32
+//! # phi0 = 0.611
 //!
 //! [record]
 //! enabled = false
@@ -153,6 +158,46 @@ pub struct AnalyzerOptions {
     pub target_residual: f64,
     /// Seconds between dashboard refreshes.
     pub report_every: f64,
+    /// A fit table (`table.json` of `grainflow-analyze fit`) whose `mu0`
+    /// and `phi0` are the live fits' reference point; relative to the
+    /// launch file. Not together with `mu0`/`phi0`.
+    pub reference: Option<PathBuf>,
+    /// The reference friction coefficient μ₀ (with `phi0`).
+    pub mu0: Option<f64>,
+    /// The reference packing fraction φ₀ (with `mu0`).
+    pub phi0: Option<f64>,
+}
+
+impl AnalyzerOptions {
+    /// The `grainflow-analyze live` arguments of the reference point:
+    /// `--reference FILE` (resolved against `base`, the launch file's
+    /// directory; the file must exist) or `--mu0 X --phi0 Y`; none when no
+    /// reference is given. `origin` names the launch file in errors.
+    pub fn reference_args(&self, base: &Path, origin: &str) -> Result<Vec<String>, LaunchError> {
+        if let Some(r) = &self.reference {
+            let p = base.join(r);
+            if !p.is_file() {
+                return Err(LaunchError {
+                    file: origin.to_string(),
+                    msg: format!(
+                        "analyzer.reference = {:?}: no such file {} (a table.json of `grainflow-analyze fit`, relative to the launch file)",
+                        r.display().to_string(),
+                        p.display()
+                    ),
+                });
+            }
+            return Ok(vec!["--reference".into(), p.display().to_string()]);
+        }
+        Ok(match (self.mu0, self.phi0) {
+            (Some(m), Some(p)) => vec![
+                "--mu0".into(),
+                m.to_string(),
+                "--phi0".into(),
+                p.to_string(),
+            ],
+            _ => Vec::new(),
+        })
+    }
 }
 
 impl Default for AnalyzerOptions {
@@ -167,6 +212,9 @@ impl Default for AnalyzerOptions {
             target_temperature: t.rel_err_t,
             target_residual: t.rel_err_residual,
             report_every: grainflow_analyzer::cli::DEFAULT_REPORT_EVERY,
+            reference: None,
+            mu0: None,
+            phi0: None,
         }
     }
 }
@@ -264,6 +312,7 @@ impl LaunchFile {
                 return Err(err(format!("{k} = {v}: must be positive")));
             }
         }
+        check_reference(&f.analyzer).map_err(err)?;
         if let Some(name) = &f.record.file {
             if let Some(why) = bad_record_file(name) {
                 return Err(err(format!("record.file = {name:?}: {why}")));
@@ -279,6 +328,38 @@ impl LaunchFile {
             msg: format!("cannot read: {e}"),
         })
     }
+}
+
+/// The reference keys of `[analyzer]`: `mu0` and `phi0` together or not
+/// at all, not with `reference`; μ₀ ≥ 0 and 0 < φ₀ < 1.
+pub fn check_reference(a: &AnalyzerOptions) -> Result<(), String> {
+    match (&a.reference, a.mu0, a.phi0) {
+        (Some(_), Some(_), _) | (Some(_), _, Some(_)) => {
+            return Err("analyzer.reference and analyzer.mu0/phi0: give the reference point one way, a fit table or both values".into())
+        }
+        (None, Some(_), None) => {
+            return Err("analyzer.mu0 without analyzer.phi0: give both (or analyzer.reference = \"table.json\")".into())
+        }
+        (None, None, Some(_)) => {
+            return Err("analyzer.phi0 without analyzer.mu0: give both (or analyzer.reference = \"table.json\")".into())
+        }
+        _ => {}
+    }
+    if let Some(m) = a.mu0 {
+        if !(m.is_finite() && m >= 0.0) {
+            return Err(format!(
+                "analyzer.mu0 = {m}: must be a friction coefficient >= 0"
+            ));
+        }
+    }
+    if let Some(p) = a.phi0 {
+        if !(p.is_finite() && p > 0.0 && p < 1.0) {
+            return Err(format!(
+                "analyzer.phi0 = {p}: must be a packing fraction in (0, 1)"
+            ));
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -364,5 +445,53 @@ mod tests {
         }
         let l = LaunchFile::parse(base, "x.toml").unwrap();
         assert_eq!(l.record.file_name(), "run.mcap");
+    }
+
+    #[test]
+    fn reference_keys_come_as_a_file_or_as_both_values() {
+        let base = "version = 1\nname = \"a\"\nscene = \"s.toml\"\n[analyzer]\n";
+        for (extra, want) in [
+            ("mu0 = 0.3\n", "analyzer.mu0 without analyzer.phi0"),
+            ("phi0 = 0.6\n", "analyzer.phi0 without analyzer.mu0"),
+            (
+                "reference = \"t.json\"\nmu0 = 0.3\nphi0 = 0.6\n",
+                "give the reference point one way",
+            ),
+            ("mu0 = -0.3\nphi0 = 0.6\n", "analyzer.mu0 = -0.3"),
+            ("mu0 = 0.3\nphi0 = 1.6\n", "analyzer.phi0 = 1.6"),
+        ] {
+            let e = LaunchFile::parse(&format!("{base}{extra}"), "x.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.starts_with("x.toml: ") && e.contains(want),
+                "{extra}: {e}"
+            );
+        }
+        let l = LaunchFile::parse(&format!("{base}mu0 = 0.32\nphi0 = 0.611\n"), "x.toml").unwrap();
+        assert_eq!(
+            l.analyzer.reference_args(Path::new("."), "x.toml").unwrap(),
+            ["--mu0", "0.32", "--phi0", "0.611"]
+        );
+        let l = LaunchFile::parse(
+            &format!("{base}reference = \"no-such-table.json\"\n"),
+            "x.toml",
+        )
+        .unwrap();
+        let e = l
+            .analyzer
+            .reference_args(Path::new("/nonexistent-dir"), "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("x.toml: analyzer.reference = \"no-such-table.json\": no such file /nonexistent-dir/no-such-table.json"),
+            "{e}"
+        );
+        let l = LaunchFile::parse(base, "x.toml").unwrap();
+        assert!(l
+            .analyzer
+            .reference_args(Path::new("."), "x.toml")
+            .unwrap()
+            .is_empty());
     }
 }

@@ -5,6 +5,9 @@
 //! * `grainflow launch FILE [--steps N] [--run-dir DIR] [--stop-when converged]`.
 //! * `grainflow check FILE`: the launch file parses and its scene passes
 //!   `grainflow-sim check`.
+//! * `grainflow sweep FILE [--jobs N] [--dir DIR] [--resume]`: the runs of a
+//!   sweep file, each a launch of its own, and the fit across them
+//!   (`sweepfile.rs` reads the file, `sweep.rs` runs it).
 //! * `grainflow sim ...` and `grainflow analyze ...`: the simulator's and the
 //!   analyzer's own command lines (`grainflow-sim`, `grainflow-analyze`); the
 //!   launcher starts its two processes this way, so one binary is enough.
@@ -25,6 +28,8 @@
 //! are sent with rustix.
 
 mod launchfile;
+mod sweep;
+mod sweepfile;
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
@@ -63,8 +68,22 @@ fn main() {
         Some(Cmd::Analyze { args }) => grainflow_analyzer::cli::main_with(
             std::iter::once(std::ffi::OsString::from("grainflow-analyze")).chain(args),
         ),
+        Some(Cmd::Sweep(a)) => {
+            grainflow_schemas::logging::init();
+            let code = std::env::current_exe()
+                .context("locating the grainflow executable")
+                .and_then(|exe| sweep::run(&a, &exe));
+            match code {
+                Ok(code) => std::process::exit(code),
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    std::process::exit(1);
+                }
+            }
+        }
         Some(Cmd::Launch(a)) => Launch {
             check_only: false,
+            exit_with_parent: a.exit_with_parent,
             file: Some(a.file),
             steps: a.steps,
             run_dir: a.run_dir,
@@ -100,6 +119,8 @@ struct Cli {
 enum Cmd {
     /// Run a launch file: the simulator and the analyzer on one run id.
     Launch(LaunchArgs),
+    /// Run a sweep file: its runs, several at once, and the fit across them.
+    Sweep(sweep::SweepArgs),
     /// Validate a launch file and its scene.
     Check {
         /// The launch file.
@@ -136,6 +157,11 @@ struct LaunchArgs {
     /// Stop both processes once the analyzer's targets are met.
     #[arg(long, value_enum, value_name = "CONDITION")]
     stop_when: Option<StopWhen>,
+    /// (For `grainflow sweep`.) Get SIGTERM when the process PID (the
+    /// sweep) ends, killed or not: a killed sweep leaves no launch running
+    /// on without it.
+    #[arg(long, value_name = "PID", hide = true)]
+    exit_with_parent: Option<i32>,
 }
 
 /// `--stop-when` conditions.
@@ -154,9 +180,19 @@ struct Launch {
     steps: Option<u64>,
     run_dir: Option<PathBuf>,
     stop_when_converged: bool,
+    exit_with_parent: Option<i32>,
 }
 
 fn real_main(la: &Launch) -> Result<i32> {
+    if let Some(parent) = la.exit_with_parent {
+        rustix::process::set_parent_process_death_signal(Some(Signal::TERM))
+            .context("asking for SIGTERM when the sweep ends")?;
+        // The sweep may have ended before the request was in place.
+        if rustix::process::getppid().map(|p| p.as_raw_nonzero().get()) != Some(parent) {
+            tracing::warn!("grainflow: the sweep that started this launch has ended; not starting");
+            return Ok(EXIT_INTERRUPTED);
+        }
+    }
     let (launch, launch_text, scene_text, scene_origin, scene_file) = match &la.file {
         None => {
             let l = LaunchFile::parse(QUICKSTART_LAUNCH, "launch/quickstart.toml (embedded)")?;
@@ -194,6 +230,21 @@ fn real_main(la: &Launch) -> Result<i32> {
             (l, text, scene, origin, scene_path)
         }
     };
+    // The reference point of the live fits (a file relative to the launch
+    // file, which must exist, or mu0/phi0).
+    let launch_base = la
+        .file
+        .as_deref()
+        .and_then(Path::parent)
+        .unwrap_or(Path::new("launch"));
+    let launch_origin = la
+        .file
+        .as_ref()
+        .map(|p| p.display().to_string())
+        .unwrap_or_else(|| "launch/quickstart.toml (embedded)".into());
+    let reference_args = launch
+        .analyzer
+        .reference_args(launch_base, &launch_origin)?;
     // The scene must pass the simulator's checks before anything starts;
     // errors name the user's scene file (or the launch file's scene_inline).
     let scene = validate_scene(&scene_text, &scene_origin)?;
@@ -255,7 +306,14 @@ fn real_main(la: &Launch) -> Result<i32> {
         dir.display()
     );
     let steps = la.steps.or(launch.simulator.steps);
-    let mut an = spawn_analyzer(&exe, &launch, &run_id, &dir, la.stop_when_converged)?;
+    let mut an = spawn_analyzer(
+        &exe,
+        &launch,
+        &run_id,
+        &dir,
+        la.stop_when_converged,
+        &reference_args,
+    )?;
     let mut sim = spawn_simulator(&exe, &launch, &run_id, &dir, steps)?;
     let an_log = forward_stderr(an.stderr.take(), dir.join("analyzer.log"), true);
     let sim_log = forward_stderr(sim.stderr.take(), dir.join("simulator.log"), false);
@@ -449,6 +507,7 @@ fn spawn_analyzer(
     run: &grainflow_schemas::RunId,
     dir: &Path,
     stop_when_converged: bool,
+    reference_args: &[String],
 ) -> Result<Child> {
     let a = &l.analyzer;
     let mut c = Command::new(exe);
@@ -462,7 +521,8 @@ fn spawn_analyzer(
         .args(["--target-mu", &a.target_mu.to_string()])
         .args(["--target-temperature", &a.target_temperature.to_string()])
         .args(["--target-residual", &a.target_residual.to_string()])
-        .args(["--report-every", &a.report_every.to_string()]);
+        .args(["--report-every", &a.report_every.to_string()])
+        .args(reference_args);
     if l.record.enabled {
         // A plain .mcap name that is none of the other outputs (checked by
         // LaunchFile::parse).

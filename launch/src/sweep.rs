@@ -260,6 +260,9 @@ fn run_result(dir: &Path) -> String {
 
 /// Runs a sweep; returns the exit status.
 pub fn run(args: &SweepArgs, exe: &Path) -> Result<i32> {
+    // Ctrl-C/SIGTERM captured from the start: one before the first run
+    // starts none.
+    let mut interrupt = crate::Interrupt::install();
     let sweep = Sweep::load(&args.file, &|text, origin| {
         crate::validate_scene(text, origin).map(drop)
     })?;
@@ -361,7 +364,6 @@ pub fn run(args: &SweepArgs, exe: &Path) -> Result<i32> {
         sweep.name,
         dir.display()
     );
-    let mut interrupt = crate::Interrupt::install();
     let mut pending: std::collections::VecDeque<usize> = (0..total).filter(|i| !done[*i]).collect();
     let mut running: Vec<Running> = Vec::new();
     let mut failed: Vec<String> = Vec::new();

@@ -1,0 +1,440 @@
+//! End-to-end tests of `grainflow sweep`, real processes: bad sweep files
+//! refused before anything starts (file, line, key), the tiny sweep of
+//! three short runs (every run's outputs, the run lines, the fit across
+//! runs), `--resume` after a killed and after an interrupted sweep (the
+//! completed run untouched, the incomplete one moved aside and redone), a
+//! run that fails while the others finish, and the launch files' reference
+//! keys.
+
+mod common;
+
+use common::procs::*;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+const T: Duration = Duration::from_secs(300);
+
+fn grainflow() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_grainflow"));
+    c.env("GRAINFLOW_CACHE", cache_dir());
+    c
+}
+
+fn json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(&text(p)).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+/// Runs `grainflow sweep` to its end: (exit code, stderr).
+fn sweep(file: &Path, dir: &Path, extra: &[&str]) -> (i32, String) {
+    let err = dir.with_extension("stderr");
+    let mut child = grainflow()
+        .arg("sweep")
+        .arg(file)
+        .arg("--dir")
+        .arg(dir)
+        .args(extra)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&err).unwrap())
+        .spawn()
+        .unwrap();
+    let code = wait(&mut child, "grainflow sweep", T);
+    (code, text(&err))
+}
+
+/// The 1-based line of the first line of `text` containing `needle`
+/// (computed from the file, independently of the launcher).
+fn line_with(text: &str, needle: &str) -> usize {
+    text.lines()
+        .position(|l| l.contains(needle))
+        .unwrap_or_else(|| panic!("{needle:?} not in the file"))
+        + 1
+}
+
+/// A sweep file in `dir` over the small test scene, `[simulator]` defaults
+/// for short runs, and the given `[[run]]` tables.
+fn sweep_file(dir: &Path, name: &str, runs: &str) -> PathBuf {
+    let p = dir.join(format!("{name}.toml"));
+    std::fs::write(
+        &p,
+        format!(
+            "version = 1\nname = {name:?}\n[simulator]\nthreads = 1\nframes_every = 10\nsteps = 3000\n[analyzer]\nstart = \"step:500\"\n{runs}"
+        ),
+    )
+    .unwrap();
+    p
+}
+
+fn scene() -> String {
+    format!("{:?}", small_scene().display().to_string())
+}
+
+#[test]
+fn bad_sweep_files_are_refused_naming_file_line_and_key() {
+    let scratch = scratch("sweep-bad");
+    let s = scene();
+    // (case, [[run]] tables, extra [analyzer] keys, text on the offending
+    // line, the message)
+    let cases: Vec<(&str, String, &str, &str, &str)> = vec![
+        (
+            "unknown-key",
+            format!("[[run]]\nname = \"a\"\nscene = {s}\nsetp = {{ \"time.steps\" = 10 }}\n"),
+            "",
+            "setp",
+            "unknown field `setp`",
+        ),
+        (
+            "missing-scene",
+            "[[run]]\nname = \"a\"\nscene = \"no-such-scene.toml\"\n".to_string(),
+            "",
+            "no-such-scene",
+            "run \"a\": scene: cannot read the scene",
+        ),
+        (
+            "bad-set-key",
+            format!("[[run]]\nname = \"a\"\nscene = {s}\nset = {{ \"drive.presure\" = 1e-6 }}\n"),
+            "",
+            "presure",
+            "has no key drive.presure",
+        ),
+        (
+            "bad-set-type",
+            format!(
+                "[[run]]\nname = \"a\"\nscene = {s}\n[run.set]\n\"drive.pressure\" = \"high\"\n"
+            ),
+            "",
+            "\"high\"",
+            "drive.pressure is a number in",
+        ),
+        (
+            "set-fails-the-check",
+            format!("[[run]]\nname = \"a\"\nscene = {s}\nset = {{ \"cell.grains\" = 0 }}\n"),
+            "",
+            "cell.grains",
+            "cell.grains`: must be at least 1",
+        ),
+        (
+            "duplicate-name",
+            format!(
+                "[[run]]\nname = \"a\"\nscene = {s}\n[[run]]\nname = \"a\"  # again\nscene = {s}\n"
+            ),
+            "",
+            "# again",
+            "duplicate run name",
+        ),
+        (
+            "unsafe-name",
+            format!("[[run]]\nname = \"../a\"\nscene = {s}\n"),
+            "",
+            "../a",
+            "use letters, digits, - and _",
+        ),
+        (
+            "reserved-name",
+            format!("[[run]]\nname = \"inputs\"\nscene = {s}\n"),
+            "",
+            "\"inputs\"",
+            "(not \"inputs\"",
+        ),
+        (
+            "mu0-without-phi0",
+            format!("[[run]]\nname = \"a\"\nscene = {s}\n"),
+            "mu0 = 0.3\n",
+            "[analyzer]",
+            "analyzer.mu0 without analyzer.phi0",
+        ),
+    ];
+    for (name, runs, analyzer, needle, want) in cases {
+        let file = sweep_file(&scratch, name, &runs);
+        let t = text(&file).replace("[analyzer]\n", &format!("[analyzer]\n{analyzer}"));
+        std::fs::write(&file, &t).unwrap();
+        let dir = scratch.join(format!("{name}-out"));
+        let (code, err) = sweep(&file, &dir, &[]);
+        assert_eq!(code, 1, "{name}: {err}");
+        assert!(err.contains(want), "{name}: wanted {want:?} in:\n{err}");
+        let head = format!("{}:{}: ", file.display(), line_with(&t, needle));
+        assert!(err.contains(&head), "{name}: wanted {head:?} in:\n{err}");
+        assert!(!dir.exists(), "{name}: the sweep directory was created");
+    }
+}
+
+#[test]
+fn tiny_sweep_runs_every_run_and_fits_across_them() {
+    let scratch = scratch("sweep-tiny");
+    let dir = scratch.join("out");
+    let file = root().join("tests/sweeps/tiny.toml");
+    let (code, err) = sweep(&file, &dir, &["--jobs", "2"]);
+    assert_eq!(code, 0, "{err}");
+    for (run, steps, pressure) in [
+        ("shear-fast", 3000, 1e-5),
+        ("shear-slow", 3000, 1e-5),
+        ("shear-low-p", 2500, 5e-6),
+    ] {
+        let rd = dir.join(run);
+        for f in [
+            "scene.toml",
+            "launch.toml",
+            "thermo.jsonl",
+            "summary.json",
+            "profiles.json",
+            "report.json",
+            "simulator.log",
+            "analyzer.log",
+            "launcher.log",
+            "sweep-run.json",
+        ] {
+            assert!(rd.join(f).exists(), "{run}/{f} missing:\n{err}");
+        }
+        assert_eq!(json(&rd.join("summary.json"))["steps"], steps, "{run}");
+        let marker = json(&rd.join("sweep-run.json"));
+        assert_eq!(marker["status"], "completed", "{run}");
+        assert_eq!(marker["exit_status"], 0, "{run}");
+        assert_eq!(marker["steps"], steps, "{run}");
+        let scene: toml::Table = toml::from_str(&text(&rd.join("scene.toml"))).unwrap();
+        assert_eq!(
+            scene["drive"]["pressure"].as_float(),
+            Some(pressure),
+            "{run}"
+        );
+        assert_eq!(
+            text(&rd.join("scene.toml")),
+            text(&dir.join("inputs").join(run).join("scene.toml"))
+        );
+        assert!(err.contains(&format!("start {run} ")), "{err}");
+        assert!(err.contains(&format!("end {run}: completed in ")), "{err}");
+    }
+    let slow: toml::Table = toml::from_str(&text(&dir.join("shear-slow/scene.toml"))).unwrap();
+    assert_eq!(slow["drive"]["bottom_velocity"].as_float(), Some(1.5e-4));
+    let seed: toml::Table = toml::from_str(&text(&dir.join("shear-low-p/scene.toml"))).unwrap();
+    assert_eq!(seed["cell"]["seed"].as_integer(), Some(2));
+    assert!(err.contains("3 of 3 runs completed, 0 failed"), "{err}");
+    // The fit across runs (grainflow analyze fit): its table lists the
+    // three runs once the fit command exists; until then its failure is a
+    // warning and the sweep still succeeds.
+    let fit_exists = grainflow()
+        .args(["analyze", "fit", "--help"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .unwrap()
+        .success();
+    if fit_exists {
+        let table = json(&dir.join("table.json"));
+        let runs = table["runs"].as_array().expect("table.json runs");
+        assert_eq!(runs.len(), 3, "{table}");
+        assert!(err.contains("the table across 3 completed run(s)"), "{err}");
+    } else {
+        assert!(err.contains("warning: the fit across runs failed"), "{err}");
+        assert!(!dir.join("table.json").exists());
+    }
+    // A second sweep into the same directory without --resume is refused
+    // and leaves it as it was.
+    let before = text(&dir.join("shear-fast/sweep-run.json"));
+    let (code, err) = sweep(&file, &dir, &[]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("is not empty; continue it with --resume"),
+        "{err}"
+    );
+    assert_eq!(text(&dir.join("shear-fast/sweep-run.json")), before);
+}
+
+/// The bytes of every file under `d`, by relative path.
+fn snapshot(d: &Path) -> Vec<(PathBuf, Vec<u8>, std::time::SystemTime)> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(d).unwrap() {
+        let p = e.unwrap().path();
+        let m = std::fs::metadata(&p).unwrap();
+        out.push((p.clone(), std::fs::read(&p).unwrap(), m.modified().unwrap()));
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn resume_after_a_killed_and_an_interrupted_sweep() {
+    let scratch = scratch("sweep-resume");
+    let dir = scratch.join("out");
+    let s = scene();
+    let long = format!(
+        "[[run]]\nname = \"first\"\nscene = {s}\n[[run]]\nname = \"second\"\nscene = {s}\nsteps = 100000000\n"
+    );
+    let short = long.replace("steps = 100000000", "steps = 2000");
+    let file = sweep_file(&scratch, "resume", &long);
+    let start = |extra: &[&str]| {
+        grainflow()
+            .arg("sweep")
+            .arg(&file)
+            .arg("--dir")
+            .arg(&dir)
+            .args(["--jobs", "1"])
+            .args(extra)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap()
+    };
+    // 1. Killed (SIGKILL) during its second run: the launch it started gets
+    // SIGTERM from the kernel and finalises.
+    let mut child = start(&[]);
+    wait_lines(&dir.join("second/thermo.jsonl"), 20, T);
+    kill("-KILL", &child.id().to_string());
+    let _ = wait(&mut child, "killed sweep", T);
+    let first = snapshot(&dir.join("first"));
+    assert_eq!(
+        json(&dir.join("first/sweep-run.json"))["status"],
+        "completed"
+    );
+    // 2. Resumed and interrupted (SIGINT) during the redone second run:
+    // exit 130, the run's outputs finalised, no new run started.
+    let mut child = start(&["--resume"]);
+    let killed = dir.join("second.incomplete-1");
+    let t0 = std::time::Instant::now();
+    while !killed.exists() {
+        assert!(t0.elapsed() < T, "the killed run was not moved aside");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    wait_lines(&dir.join("second/thermo.jsonl"), 20, T);
+    kill("-INT", &child.id().to_string());
+    assert_eq!(wait(&mut child, "interrupted sweep", T), 130);
+    let m = json(&dir.join("second/sweep-run.json"));
+    assert_eq!(m["status"], "interrupted", "{m}");
+    assert_eq!(
+        json(&dir.join("second/summary.json"))["stopped_early"],
+        true
+    );
+    assert!(
+        killed.join("thermo.jsonl").exists(),
+        "the killed run was not moved aside"
+    );
+    assert!(killed.join("launcher.log").exists());
+    // 3. Resumed with a sweep file whose (incomplete) second run is short:
+    // it is redone, the first kept byte for byte.
+    std::fs::write(&file, text(&file).replace(&long, &short)).unwrap();
+    let (code, err) = sweep(&file, &dir, &["--resume", "--jobs", "1"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("second: incomplete, moved aside to"), "{err}");
+    assert!(!err.contains("start first"), "{err}");
+    assert!(dir.join("second.incomplete-2/thermo.jsonl").exists());
+    assert_eq!(
+        json(&dir.join("second/sweep-run.json"))["status"],
+        "completed"
+    );
+    assert_eq!(json(&dir.join("second/summary.json"))["steps"], 2000);
+    assert!(
+        snapshot(&dir.join("first")) == first,
+        "the completed run was touched"
+    );
+    // 4. A completed run whose settings changed is refused, naming the key;
+    // nothing is moved.
+    std::fs::write(
+        &file,
+        text(&file).replace(
+            "name = \"first\"\n",
+            "name = \"first\"\nset = { \"drive.pressure\" = 2e-5 }\n",
+        ),
+    )
+    .unwrap();
+    let (code, err) = sweep(&file, &dir, &["--resume"]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("first (line") && err.contains("changed scene.drive.pressure"),
+        "{err}"
+    );
+    assert!(snapshot(&dir.join("first")) == first);
+    assert!(!dir.join("first.changed-1").exists());
+}
+
+#[test]
+fn a_failed_run_is_reported_while_the_others_finish() {
+    let scratch = scratch("sweep-fail");
+    let dir = scratch.join("out");
+    let s = scene();
+    // A cross-section below twice the neighbour cut-off passes the scene
+    // check and fails when the simulator builds the cell.
+    let file = sweep_file(
+        &scratch,
+        "failing",
+        &format!(
+            "[[run]]\nname = \"good-1\"\nscene = {s}\n[[run]]\nname = \"bad\"\nscene = {s}\nset = {{ \"cell.cross_section\" = [0.5, 0.5] }}\n[[run]]\nname = \"good-2\"\nscene = {s}\nsteps = 2000\n"
+        ),
+    );
+    let (code, err) = sweep(&file, &dir, &["--jobs", "1"]);
+    assert_eq!(code, 20, "{err}");
+    assert!(
+        err.contains("end bad: failed (exit 10: the simulator failed)"),
+        "{err}"
+    );
+    assert!(err.contains("generating the cell"), "{err}");
+    assert!(
+        err.contains("2 of 3 runs completed, 1 failed (bad)"),
+        "{err}"
+    );
+    for run in ["good-1", "good-2"] {
+        assert_eq!(
+            json(&dir.join(run).join("sweep-run.json"))["status"],
+            "completed"
+        );
+    }
+    let m = json(&dir.join("bad/sweep-run.json"));
+    assert_eq!(m["status"], "failed");
+    assert_eq!(m["exit_status"], 10);
+}
+
+#[test]
+fn launch_file_reference_keys_are_checked() {
+    let scratch = scratch("launch-reference");
+    let write = |name: &str, extra: &str| {
+        let p = scratch.join(name);
+        std::fs::write(
+            &p,
+            format!(
+                "version = 1\nname = \"r\"\nscene = {}\n[analyzer]\n{extra}",
+                scene()
+            ),
+        )
+        .unwrap();
+        p
+    };
+    let check = |p: &Path| {
+        let o = grainflow().arg("check").arg(p).output().unwrap();
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    let p = write("mu0.toml", "mu0 = 0.3\n");
+    let (code, err) = check(&p);
+    assert_eq!(code, Some(1));
+    assert!(
+        err.contains(&format!(
+            "{}: analyzer.mu0 without analyzer.phi0",
+            p.display()
+        )),
+        "{err}"
+    );
+    let p = write(
+        "both.toml",
+        "reference = \"t.json\"\nmu0 = 0.3\nphi0 = 0.6\n",
+    );
+    let (code, err) = check(&p);
+    assert_eq!(code, Some(1));
+    assert!(err.contains("give the reference point one way"), "{err}");
+    let p = write("missing.toml", "reference = \"no-table.json\"\n");
+    let (code, err) = check(&p);
+    assert_eq!(code, Some(1));
+    assert!(
+        err.contains(&format!(
+            "{}: analyzer.reference = \"no-table.json\": no such file {}",
+            p.display(),
+            scratch.join("no-table.json").display()
+        )),
+        "{err}"
+    );
+    std::fs::write(scratch.join("table.json"), "{}").unwrap();
+    let p = write("ok.toml", "reference = \"table.json\"\n");
+    let (code, err) = check(&p);
+    assert_eq!(code, Some(0), "{err}");
+    let p = write("values.toml", "mu0 = 0.3\nphi0 = 0.6\n");
+    assert_eq!(check(&p).0, Some(0));
+}

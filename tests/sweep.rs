@@ -438,3 +438,90 @@ fn launch_file_reference_keys_are_checked() {
     let p = write("values.toml", "mu0 = 0.3\nphi0 = 0.6\n");
     assert_eq!(check(&p).0, Some(0));
 }
+
+/// The shipped sweeps (launch/sweeps/) parse and every run's scene, with
+/// its overrides, passes the simulator's checks.
+#[test]
+fn every_shipped_sweep_passes_the_check() {
+    for (file, runs) in [
+        ("paper-3d", 24),
+        ("paper-2d", 24),
+        ("quick-3d", 5),
+        ("quick-2d", 6),
+    ] {
+        let p = root().join("launch/sweeps").join(format!("{file}.toml"));
+        let o = grainflow()
+            .arg("sweep")
+            .arg(&p)
+            .arg("--check")
+            .output()
+            .unwrap();
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            o.status.success(),
+            "{file}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert!(out.contains(&format!(": {runs} runs, ")), "{file}: {out}");
+    }
+}
+
+/// The paper sweeps are the SI's rows scaled as launch/README.md says:
+/// each row's comment carries the SI's P, U, g, psi; its `set` must keep P
+/// and psi, scale U by s = H/H_SI and g by 1/s (H = 16 d in 3D, 30 d in 2D;
+/// H_SI = 41 / 29 d in 3D, 150 / 68 d in 2D for gravity / simple-shear
+/// rows), to the 4 digits written (relative 1e-3).
+#[test]
+fn paper_sweeps_are_the_si_rows_scaled() {
+    let num = |line: &str, key: &str| -> f64 {
+        let at = line
+            .find(&format!(" {key} = "))
+            .map(|a| a + 1)
+            .unwrap_or_else(|| panic!("{key} in {line}"));
+        line[at + key.len() + 3..]
+            .split(',')
+            .next()
+            .unwrap_or_default()
+            .trim()
+            .trim_end_matches('.')
+            .parse()
+            .unwrap_or_else(|e| panic!("{key} in {line}: {e}"))
+    };
+    for (dim, h, h_grav, h_shear) in [(3, 16.0, 41.0, 29.0), (2, 30.0, 150.0, 68.0)] {
+        let p = root().join(format!("launch/sweeps/paper-{dim}d.toml"));
+        let t = text(&p);
+        let sweep: toml::Table = toml::from_str(&t).unwrap();
+        let runs = sweep["run"].as_array().unwrap();
+        let rows: Vec<&str> = t
+            .lines()
+            .filter(|l| l.starts_with(&format!("# SI {dim}D row ")))
+            .collect();
+        assert_eq!(rows.len(), 24);
+        assert_eq!(runs.len(), 24);
+        for (row, run) in rows.iter().zip(runs) {
+            let set = run["set"].as_table().unwrap();
+            let get = |k: &str| {
+                set[k]
+                    .as_float()
+                    .or(set[k].as_integer().map(|i| i as f64))
+                    .unwrap()
+            };
+            let s = if row.contains("simple-shear") {
+                h / h_shear
+            } else {
+                h / h_grav
+            };
+            let close = |a: f64, b: f64| (a - b).abs() <= 1e-3 * b.abs();
+            let (p_si, u_si, g_si) = (num(row, "P"), num(row, "U"), num(row, "g"));
+            assert!(close(get("drive.pressure"), p_si), "{row}: {set:?}");
+            assert!(
+                close(get("drive.bottom_velocity"), u_si * s),
+                "{row}: {set:?}"
+            );
+            assert!(close(get("drive.gravity"), g_si / s), "{row}: {set:?}");
+            if g_si > 0.0 {
+                assert_eq!(get("drive.gravity_angle_deg"), num(row, "psi"), "{row}");
+            }
+        }
+    }
+}

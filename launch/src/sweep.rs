@@ -62,6 +62,10 @@ pub struct SweepArgs {
     /// sweep file's (moved aside to `<run>.changed-N`) instead of refusing.
     #[arg(long, requires = "resume")]
     pub redo_changed: bool,
+    /// Only check the sweep file (every run materialised and its scene
+    /// checked), print the runs, start nothing.
+    #[arg(long, conflicts_with_all = ["resume", "dir", "jobs"])]
+    pub check: bool,
 }
 
 /// The default number of runs at once: the cores over the most threads a
@@ -266,6 +270,21 @@ pub fn run(args: &SweepArgs, exe: &Path) -> Result<i32> {
     let sweep = Sweep::load(&args.file, &|text, origin| {
         crate::validate_scene(text, origin).map(drop)
     })?;
+    if args.check {
+        let steps: u64 = sweep.runs.iter().map(|r| r.steps).sum();
+        let mut out = format!(
+            "sweep file {} ({}): {} runs, {steps} steps in all, valid\n",
+            sweep.path.display(),
+            sweep.name,
+            sweep.runs.len()
+        );
+        for r in &sweep.runs {
+            out += &format!("  {} ({} steps, {})\n", r.name, r.steps, r.scene_origin);
+        }
+        // A closed stdout (`| head`) is not an error.
+        let _ = std::io::stdout().write_all(out.as_bytes());
+        return Ok(0);
+    }
     let dir = args
         .dir
         .clone()

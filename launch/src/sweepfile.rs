@@ -559,7 +559,7 @@ impl Sweep {
             let lf = match LaunchFile::parse(&launch_toml, &lorigin) {
                 Ok(lf) => lf,
                 Err(e) => {
-                    err(kl(scene_key), format!("{}", e.msg));
+                    err(kl(scene_key), e.msg);
                     continue;
                 }
             };

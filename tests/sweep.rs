@@ -137,6 +137,13 @@ fn bad_sweep_files_are_refused_naming_file_line_and_key() {
             "(not \"inputs\"",
         ),
         (
+            "missing-reference",
+            format!("[[run]]\nname = \"a\"\nscene = {s}\n"),
+            "reference = \"no-table.json\"\n",
+            "[analyzer]",
+            "analyzer.reference: no such file",
+        ),
+        (
             "mu0-without-phi0",
             format!("[[run]]\nname = \"a\"\nscene = {s}\n"),
             "mu0 = 0.3\n",
@@ -464,6 +471,39 @@ fn every_shipped_sweep_passes_the_check() {
         );
         assert!(out.contains(&format!(": {runs} runs, ")), "{file}: {out}");
     }
+}
+
+/// A `launch =` run: the launch file's keys over the sweep's defaults, the
+/// run's `steps` over both; `set` applies to the launch file's scene.
+#[test]
+fn launch_runs_merge_their_sections_over_the_sweep_defaults() {
+    let scratch = scratch("sweep-launch-runs");
+    let small = format!(
+        "{:?}",
+        root().join("tests/launch/small.toml").display().to_string()
+    );
+    // The sweep's default steps: 100 (tests/launch/small.toml says 3000).
+    let file = sweep_file(
+        &scratch,
+        "launches",
+        &format!(
+            "[[run]]\nname = \"from-launch\"\nlaunch = {small}\n[[run]]\nname = \"own-steps\"\nlaunch = {small}\nsteps = 1234\nset = {{ \"drive.pressure\" = 2e-5 }}\n[[run]]\nname = \"defaults\"\nscene = {}\n",
+            scene()
+        ),
+    );
+    std::fs::write(&file, text(&file).replace("steps = 3000", "steps = 100")).unwrap();
+    let o = grainflow()
+        .arg("sweep")
+        .arg(&file)
+        .arg("--check")
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // tests/launch/small.toml has [simulator] steps = 3000.
+    assert!(out.contains("  from-launch (3000 steps, "), "{out}");
+    assert!(out.contains("  own-steps (1234 steps, "), "{out}");
+    assert!(out.contains("  defaults (100 steps, "), "{out}");
 }
 
 /// The paper sweeps are the SI's rows scaled as launch/README.md says:

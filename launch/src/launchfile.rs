@@ -331,7 +331,7 @@ impl LaunchFile {
 }
 
 /// The reference keys of `[analyzer]`: `mu0` and `phi0` together or not
-/// at all, not with `reference`; μ₀ ≥ 0 and 0 < φ₀ < 1.
+/// at all, not with `reference`; μ₀ > 0 and 0 < φ₀ < 1 (as the analyzer).
 pub fn check_reference(a: &AnalyzerOptions) -> Result<(), String> {
     match (&a.reference, a.mu0, a.phi0) {
         (Some(_), Some(_), _) | (Some(_), _, Some(_)) => {
@@ -346,9 +346,9 @@ pub fn check_reference(a: &AnalyzerOptions) -> Result<(), String> {
         _ => {}
     }
     if let Some(m) = a.mu0 {
-        if !(m.is_finite() && m >= 0.0) {
+        if !(m.is_finite() && m > 0.0) {
             return Err(format!(
-                "analyzer.mu0 = {m}: must be a friction coefficient >= 0"
+                "analyzer.mu0 = {m}: must be a positive friction coefficient"
             ));
         }
     }
@@ -458,6 +458,10 @@ mod tests {
                 "give the reference point one way",
             ),
             ("mu0 = -0.3\nphi0 = 0.6\n", "analyzer.mu0 = -0.3"),
+            (
+                "mu0 = 0.0\nphi0 = 0.6\n",
+                "analyzer.mu0 = 0: must be a positive",
+            ),
             ("mu0 = 0.3\nphi0 = 1.6\n", "analyzer.phi0 = 1.6"),
         ] {
             let e = LaunchFile::parse(&format!("{base}{extra}"), "x.toml")

@@ -236,8 +236,10 @@ fn tail(p: &Path, n: usize) -> String {
         .join("\n")
 }
 
-/// What a finished run's profiles say: steady (from which step),
-/// converged, points of its own coefficient fit.
+/// What a finished run's profiles say: steady (the analyzer's verdict,
+/// `summary.steady_state`, or where its steady-state detection started),
+/// converged, and its points for the fits (`points`, or the points of its
+/// own coefficient fit in older profiles).
 fn run_result(dir: &Path) -> String {
     let Some(v) = std::fs::read_to_string(dir.join("profiles.json"))
         .ok()
@@ -246,18 +248,27 @@ fn run_result(dir: &Path) -> String {
         return "no profiles.json".into();
     };
     let s = &v["summary"];
-    let steady = match s["steady_from_step"].as_u64() {
-        Some(n) => format!("steady from step {n}"),
-        None => "not steady".into(),
+    let steady = match (
+        s["steady_state"]["holds"].as_bool(),
+        s["steady_from_step"].as_u64(),
+    ) {
+        (Some(true), _) => "steady".to_string(),
+        (Some(false), _) => match s["steady_state"]["why_not"].as_str() {
+            Some(w) => format!("not steady ({w})"),
+            None => "not steady".into(),
+        },
+        (None, Some(n)) => format!("steady from step {n}"),
+        (None, None) => "not steady".into(),
     };
     let conv = match s["converged"].as_bool() {
         Some(true) => "converged",
         Some(false) => "not converged",
         None => "convergence ?",
     };
-    let points = match s["fits"]["n_points"].as_u64() {
-        Some(n) => format!("{n} fit points"),
-        None => "fit points ?".into(),
+    let points = match (v["points"].as_array(), s["fits"]["n_points"].as_u64()) {
+        (Some(p), _) => format!("{} points", p.len()),
+        (None, Some(n)) => format!("{n} fit points"),
+        (None, None) => "points ?".into(),
     };
     format!("{steady}, {conv}, {points}")
 }

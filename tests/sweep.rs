@@ -565,3 +565,49 @@ fn paper_sweeps_are_the_si_rows_scaled() {
         }
     }
 }
+
+/// Ctrl-C at a terminal reaches the whole process group (the sweep, its
+/// launches, their simulators and analyzers) at once: the sweep exits 130
+/// and the run is marked interrupted (not failed), its outputs finalised.
+#[test]
+fn ctrl_c_to_the_process_group_interrupts_the_sweep() {
+    use std::os::unix::process::CommandExt;
+    let scratch = scratch("sweep-ctrl-c-group");
+    let dir = scratch.join("out");
+    let s = scene();
+    let file = sweep_file(
+        &scratch,
+        "group",
+        &format!("[[run]]\nname = \"long\"\nscene = {s}\nsteps = 100000000\n[[run]]\nname = \"never\"\nscene = {s}\n"),
+    );
+    let err = scratch.join("stderr");
+    let mut child = grainflow()
+        .arg("sweep")
+        .arg(&file)
+        .arg("--dir")
+        .arg(&dir)
+        .args(["--jobs", "1"])
+        .process_group(0)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&err).unwrap())
+        .spawn()
+        .unwrap();
+    wait_lines(&dir.join("long/thermo.jsonl"), 20, T);
+    kill("-INT", &format!("-{}", child.id()));
+    assert_eq!(
+        wait(&mut child, "sweep after Ctrl-C", T),
+        130,
+        "{}",
+        text(&err)
+    );
+    let m = json(&dir.join("long/sweep-run.json"));
+    assert_eq!(m["status"], "interrupted", "{m}\n{}", text(&err));
+    assert_eq!(json(&dir.join("long/summary.json"))["stopped_early"], true);
+    assert!(
+        !dir.join("never").exists(),
+        "a new run started after Ctrl-C"
+    );
+    let e = text(&err);
+    assert!(e.contains("end long: interrupted"), "{e}");
+    assert!(e.contains("0 failed"), "{e}");
+}

@@ -403,16 +403,7 @@ pub fn run(args: &SweepArgs, exe: &Path) -> Result<i32> {
     loop {
         if !stopped && interrupt.poll() {
             stopped = true;
-            eprintln!(
-                "sweep: interrupted; stopping {} running launch(es), starting no new run",
-                running.len()
-            );
-            for r in &running {
-                let _ = rustix::process::kill_process(
-                    rustix::process::Pid::from_child(&r.child),
-                    rustix::process::Signal::TERM,
-                );
-            }
+            stop_all(&running);
         }
         while !stopped && running.len() < jobs {
             let Some(i) = pending.pop_front() else { break };
@@ -457,6 +448,12 @@ pub fn run(args: &SweepArgs, exe: &Path) -> Result<i32> {
                     continue;
                 }
             };
+            // A Ctrl-C at a terminal reaches the launches too: look at the
+            // sweep's own interrupt before judging one that just ended.
+            if !stopped && interrupt.poll() {
+                stopped = true;
+                stop_all(&running);
+            }
             let run = running.swap_remove(k);
             let r = &sweep.runs[run.idx];
             let ok = finish_run(&dir, &inputs, r, &run, st, total, stopped)?;
@@ -494,6 +491,21 @@ pub fn run(args: &SweepArgs, exe: &Path) -> Result<i32> {
     } else {
         0
     })
+}
+
+/// The sweep was interrupted: SIGTERM to every running launch (each
+/// forwards it to its simulator and analyzer, which finalise).
+fn stop_all(running: &[Running]) {
+    eprintln!(
+        "sweep: interrupted; stopping {} running launch(es), starting no new run",
+        running.len()
+    );
+    for r in running {
+        let _ = rustix::process::kill_process(
+            rustix::process::Pid::from_child(&r.child),
+            rustix::process::Signal::TERM,
+        );
+    }
 }
 
 /// A launch ended: its marker, its log into its directory, its line.

@@ -87,9 +87,15 @@
 //! bulk values) marked homogeneous, which [`fit_coefficients`](crate::fit::coefficients::fit_coefficients) reports as
 //! insufficient data. Otherwise every bin inside the gap with all inputs
 //! defined is a point; analyzer/README.md, Fits and the exponent r filters are applied by the fit.
+//! The points go into the report with their errors (profiles.json's
+//! `points`), and the fit takes the [`FitSettings`] set with
+//! [`Analysis::set_fit_settings`] (a given reference `μ₀`, `φ₀`). The
+//! report also carries the run's [`Family`] and its [`SteadyState`]
+//! verdict (`verdict`).
 //!
 //! # Modules
-//! `acceptance` decides which frames enter the ensemble, `bulk` keeps
+//! `acceptance` decides which frames enter the ensemble, `verdict` names
+//! the family and judges the steady state, `bulk` keeps
 //! the bulk series, their convergence and the thermo and plate sums,
 //! `errors` the per-bin error bars, `report` assembles the [`Report`];
 //! [`Analysis`] here feeds them frame by frame.
@@ -98,14 +104,17 @@ mod acceptance;
 mod bulk;
 mod errors;
 mod report;
+mod verdict;
 
 pub use crate::stats::ensemble::Fluctuation;
 pub use acceptance::{StartPolicy, Steadiness};
 pub use bulk::{Bulk, Convergence, Estimate, Targets};
 pub use errors::BinErrors;
 pub use report::{FrameCounts, Report};
+pub use verdict::{Criterion, Family, SteadyState, STEADY_PRESSURE_MISMATCH, STEADY_RESIDUAL_RMS};
 
 use crate::cg::{derive_profile, BinProfile, Grid, GridError};
+use crate::fit::coefficients::FitSettings;
 use crate::source::{Consumer, End, Flow, Frame, RunInfo, SourceStats};
 use crate::stats::ensemble::{Ensemble, EnsembleError};
 use crate::stats::steady::{
@@ -185,6 +194,12 @@ pub struct Analysis {
     thermo: ThermoSums,
     plates: PlateSums,
     end: Option<End>,
+    /// Plates and gravity from the first frame with free grains.
+    scene: Option<(bool, [f64; 3])>,
+    /// Whether the bottom plate moved in any frame.
+    bottom_moving: bool,
+    /// The settings of the live coefficient fits (a given reference).
+    fit: FitSettings,
 }
 
 impl Analysis {
@@ -209,7 +224,27 @@ impl Analysis {
             thermo: ThermoSums::default(),
             plates: PlateSums::default(),
             end: None,
+            scene: None,
+            bottom_moving: false,
+            fit: FitSettings::default(),
         }
+    }
+
+    /// The settings of the live coefficient fits (default
+    /// [`FitSettings::default`]; a given reference goes here).
+    pub fn set_fit_settings(&mut self, fit: FitSettings) {
+        self.fit = fit;
+    }
+
+    /// The settings of the live coefficient fits.
+    pub fn fit_settings(&self) -> &FitSettings {
+        &self.fit
+    }
+
+    /// The run's family, once a frame fixed the grid.
+    pub fn family(&self) -> Option<Family> {
+        self.scene
+            .map(|(plates, g)| Family::classify(plates, g, self.bottom_moving))
     }
 
     /// The settings.
@@ -253,6 +288,7 @@ impl Analysis {
                     .fold(0.0, f64::max);
                 self.dim = grid.dim;
                 self.homogeneous = grid.plates && frame.header.gravity.iter().all(|&g| g == 0.0);
+                self.scene = Some((grid.plates, frame.header.gravity));
                 self.bins = BinSeries::new(grid.n_bins);
                 self.ensemble = Some(Ensemble::new(grid, rmax));
                 Ok(true)
@@ -269,6 +305,9 @@ impl Analysis {
             self.last_step
                 .map_or(frame.header.step, |s| s.max(frame.header.step)),
         );
+        if frame.header.bottom_velocity.iter().any(|&v| v != 0.0) {
+            self.bottom_moving = true;
+        }
         if !self.fix_grid(frame)? {
             self.counts.unusable += 1;
             return Ok(());
@@ -348,6 +387,8 @@ impl Analysis {
             plates: &self.plates,
             convergence_targets: self.settings.targets,
             end: self.end.as_ref(),
+            family: self.family(),
+            fit: &self.fit,
         };
         report::assemble(parts, self.ensemble_profile())
     }

@@ -215,25 +215,50 @@ fn tiny_sweep_runs_every_run_and_fits_across_them() {
     let seed: toml::Table = toml::from_str(&text(&dir.join("shear-low-p/scene.toml"))).unwrap();
     assert_eq!(seed["cell"]["seed"].as_integer(), Some(2));
     assert!(err.contains("3 of 3 runs completed, 0 failed"), "{err}");
-    // The fit across runs (grainflow analyze fit): its table lists the
-    // three runs once the fit command exists; until then its failure is a
-    // warning and the sweep still succeeds.
-    let fit_exists = grainflow()
-        .args(["analyze", "fit", "--help"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .unwrap()
-        .success();
-    if fit_exists {
-        let table = json(&dir.join("table.json"));
-        let runs = table["runs"].as_array().expect("table.json runs");
-        assert_eq!(runs.len(), 3, "{table}");
-        assert!(err.contains("the table across 3 completed run(s)"), "{err}");
-    } else {
-        assert!(err.contains("warning: the fit across runs failed"), "{err}");
-        assert!(!dir.join("table.json").exists());
+    // The fit across runs: table.json lists the three runs, and it is the
+    // table a direct `grainflow analyze fit` of the same profiles writes.
+    let table = json(&dir.join("table.json"));
+    let names: Vec<&str> = table["runs"]
+        .as_array()
+        .expect("table.json runs")
+        .iter()
+        .map(|r| r["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        ["shear-fast", "shear-slow", "shear-low-p"],
+        "{table}"
+    );
+    for k in ["status", "n_points", "mu0", "phi0", "m_mu", "r", "r_error"] {
+        assert!(table.get(k).is_some(), "table.json has no {k}: {table}");
     }
+    assert!(dir.join("table.md").exists() && dir.join("points.csv").exists());
+    assert!(err.contains("the table across 3 completed run(s)"), "{err}");
+    assert!(
+        err.contains("shear-low-p  simple-shear"),
+        "the fit's summary: {err}"
+    );
+    let direct = scratch.join("direct");
+    let st = grainflow()
+        .args(["analyze", "fit"])
+        .args(
+            ["shear-fast", "shear-slow", "shear-low-p"].map(|r| dir.join(r).join("profiles.json")),
+        )
+        .arg("--out")
+        .arg(&direct)
+        .stdout(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(st.success());
+    assert_eq!(
+        text(&direct.join("table.json")),
+        text(&dir.join("table.json")),
+        "the sweep's table differs from a direct fit of its runs"
+    );
+    assert_eq!(
+        text(&direct.join("points.csv")),
+        text(&dir.join("points.csv"))
+    );
     // A second sweep into the same directory without --resume is refused
     // and leaves it as it was.
     let before = text(&dir.join("shear-fast/sweep-run.json"));
@@ -444,6 +469,36 @@ fn launch_file_reference_keys_are_checked() {
     assert_eq!(code, Some(0), "{err}");
     let p = write("values.toml", "mu0 = 0.3\nphi0 = 0.6\n");
     assert_eq!(check(&p).0, Some(0));
+    // Run end to end: the analyzer gets the reference and says where it
+    // came from.
+    std::fs::write(scratch.join("table.json"), "{\"mu0\": 0.3, \"phi0\": 0.6}").unwrap();
+    for (lf, source) in [
+        (
+            scratch.join("ok.toml"),
+            format!("--reference {}", scratch.join("table.json").display()),
+        ),
+        (p, "--mu0/--phi0".to_string()),
+    ] {
+        let t = text(&lf).replace(
+            "[analyzer]\n",
+            "[simulator]\nthreads = 1\nframes_every = 10\nsteps = 1000\n[analyzer]\nstart = \"step:500\"\n",
+        );
+        std::fs::write(&lf, t).unwrap();
+        let run = lf.with_extension("run");
+        let st = grainflow()
+            .arg("launch")
+            .arg(&lf)
+            .arg("--run-dir")
+            .arg(&run)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .unwrap();
+        assert!(st.success(), "{}", text(&run.join("analyzer.log")));
+        let r = &json(&run.join("profiles.json"))["summary"]["fits"]["reference"];
+        assert_eq!(r["kind"], "given", "{r}");
+        assert!(r["source"].as_str().unwrap().contains(&source), "{r}");
+    }
 }
 
 /// The shipped sweeps (launch/sweeps/) parse and every run's scene, with

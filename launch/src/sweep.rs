@@ -613,11 +613,12 @@ fn fit(exe: &Path, dir: &Path, sweep: &Sweep, done: &[bool], warned: &mut bool) 
         let _ = f.write_all(&out.stderr);
     }
     if out.status.success() {
-        let table = std::fs::read_to_string(dir.join("table.md")).unwrap_or_default();
-        let shown = if table.trim().is_empty() {
-            String::from_utf8_lossy(&out.stdout).into_owned()
+        // The fit's own summary (its stdout); table.md if it printed none.
+        let summary = String::from_utf8_lossy(&out.stdout).into_owned();
+        let shown = if summary.trim().is_empty() {
+            std::fs::read_to_string(dir.join("table.md")).unwrap_or_default()
         } else {
-            table
+            summary
         };
         eprintln!(
             "sweep: the table across {} completed run(s) ({}):\n{}",

@@ -144,6 +144,13 @@ fn bad_sweep_files_are_refused_naming_file_line_and_key() {
             "analyzer.reference: no such file",
         ),
         (
+            "bad-fit-reference",
+            format!("[[run]]\nname = \"a\"\nscene = {s}\n[fit]\nreference = \"lowest\"\n"),
+            "",
+            "reference = \"lowest\"",
+            "unknown variant `lowest`",
+        ),
+        (
             "mu0-without-phi0",
             format!("[[run]]\nname = \"a\"\nscene = {s}\n"),
             "mu0 = 0.3\n",

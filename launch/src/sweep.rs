@@ -601,6 +601,10 @@ fn fit(exe: &Path, dir: &Path, sweep: &Sweep, done: &[bool], warned: &mut bool) 
         .args(&files)
         .arg("--out")
         .arg(dir)
+        .args(
+            (sweep.fit_reference == crate::sweepfile::FitReference::Extrapolate)
+                .then_some("--extrapolate-reference"),
+        )
         .stdin(Stdio::null())
         .output();
     let log = dir.join("fit.log");

@@ -96,6 +96,29 @@ struct SweepToml {
     _record: Option<launchfile::RecordOptions>,
     #[serde(default)]
     run: Vec<RunToml>,
+    #[serde(default)]
+    fit: FitToml,
+}
+
+/// `[fit]`: how the fit across the runs takes its reference point.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FitToml {
+    #[serde(default)]
+    reference: FitReference,
+}
+
+/// `[fit] reference`: `"lowest-i"` (the lowest-I homogeneous run, the
+/// paper's) or `"extrapolate"` (lines μ(I), φ(I) through the homogeneous
+/// runs at I → 0: `grainflow analyze fit --extrapolate-reference`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FitReference {
+    /// The lowest-I homogeneous run.
+    #[default]
+    LowestI,
+    /// Extrapolated to I → 0.
+    Extrapolate,
 }
 
 #[derive(Debug, Deserialize)]
@@ -144,6 +167,8 @@ pub struct Sweep {
     pub run_dir: PathBuf,
     /// The runs, in file order.
     pub runs: Vec<Run>,
+    /// `[fit] reference`.
+    pub fit_reference: FitReference,
 }
 
 /// Byte offset → 1-based line.
@@ -602,6 +627,7 @@ impl Sweep {
             path: path.to_path_buf(),
             name: typed.name,
             run_dir: typed.run_dir.unwrap_or_else(|| PathBuf::from("runs")),
+            fit_reference: typed.fit.reference,
             runs,
         })
     }

@@ -126,7 +126,6 @@ pub(super) struct BulkValues {
     pub(super) dissipation: Option<f64>,
     pub(super) pressure: Option<f64>,
     pub(super) shear_rate: Option<f64>,
-    pub(super) diffusion: Option<f64>,
     pub(super) temperature_derivative: Option<f64>,
     pub(super) energy_flux: Option<f64>,
 }
@@ -154,7 +153,6 @@ pub(super) fn bulk_values(profile: &[BinProfile], d: f64) -> BulkValues {
     let shear_rate = mean_of(bulk().map(|b| b.shear_rate.get().map(f64::abs)));
     let residual = mean_of(bulk().map(|b| b.residual.get()));
     let dissipation = mean_of(bulk().map(|b| Some(b.dissipation)));
-    let diffusion = mean_of(bulk().map(|b| b.diffusion.get()));
     let temperature_derivative = mean_of(bulk().map(|b| b.temperature_derivative.get()));
     let energy_flux = mean_of(bulk().map(|b| Some(b.energy_flux)));
     let p = pressure.filter(|&p| p > 0.0);
@@ -174,7 +172,6 @@ pub(super) fn bulk_values(profile: &[BinProfile], d: f64) -> BulkValues {
         dissipation,
         pressure,
         shear_rate,
-        diffusion,
         temperature_derivative,
         energy_flux,
     }

@@ -236,6 +236,28 @@ pub struct FilterCounts {
     pub not_steady: usize,
 }
 
+impl std::fmt::Display for FilterCounts {
+    /// What the filters removed, in words ("2 points with α outside [0, 1],
+    /// 1 point with |R|/χ ≥ 0.1"; "no point" when none).
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let parts: Vec<String> = [
+            (self.non_finite, "with a value not finite"),
+            (self.alpha_out_of_range, "with α outside [0, 1]"),
+            (self.low_inertial_number, "with I ≤ 1e-6"),
+            (self.not_steady, "with |R|/χ ≥ 0.1"),
+        ]
+        .iter()
+        .filter(|(n, _)| *n > 0)
+        .map(|&(n, what)| format!("{n} point{} {what}", if n == 1 { "" } else { "s" }))
+        .collect();
+        if parts.is_empty() {
+            f.write_str("no point")
+        } else {
+            f.write_str(&parts.join(", "))
+        }
+    }
+}
+
 /// Result of [`fit_coefficients`].
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct CoefficientReport {
@@ -684,7 +706,7 @@ pub fn fit_coefficients(points: &[CoefficientPoint], settings: &FitSettings) -> 
         report.status = FitStatus::InsufficientData {
             reason: format!(
                 "no point passes the filters (0 <= alpha <= 1, I > {MIN_INERTIAL_NUMBER:e}, \
-                 |R|/chi < {MAX_RESIDUAL_RATIO}) out of {}: {:?}",
+                 |R|/chi < {MAX_RESIDUAL_RATIO}) out of {}: {}",
                 points.len(),
                 report.excluded
             ),

@@ -16,21 +16,7 @@ fn fluctuation_name(f: Fluctuation) -> &'static str {
 /// "1 point with α outside [0, 1], 2 points with I ≤ 1e-6": the points the
 /// filters removed, in words (none: "no point").
 fn excluded_words(x: &FilterCounts) -> String {
-    let parts: Vec<String> = [
-        (x.non_finite, "with a value not finite"),
-        (x.alpha_out_of_range, "with α outside [0, 1]"),
-        (x.low_inertial_number, "with I ≤ 1e-6"),
-        (x.not_steady, "with |R|/χ ≥ 0.1"),
-    ]
-    .iter()
-    .filter(|(n, _)| *n > 0)
-    .map(|&(n, what)| format!("{n} point{} {what}", if n == 1 { "" } else { "s" }))
-    .collect();
-    if parts.is_empty() {
-        "no point".to_string()
-    } else {
-        parts.join(", ")
-    }
+    x.to_string()
 }
 
 /// The fit status in words. When no point passed the filters, the fit's
@@ -264,7 +250,7 @@ pub fn log_line(r: &Report) -> String {
     let f = &r.frames;
     let b = &r.bulk;
     format!(
-        "step={} frames={} used={} missed={} transient={} steady={} dE_thermo={} dE_frames={} servo_dp={} phi={} mu={} I={} Theta={} R/chi_rms={} R/chi_max={} r={} drift_z_mu={} drift_z_T={} drift_z_R={} stationary={} converged={}",
+        "step={} frames={} used={} missed={} transient={} steady={} dE_thermo={} dE_frames={} servo_dp={} phi={} mu={} I={} Theta={} R/chi_rms={} R/chi_max={} r={} drift_z_mu={} drift_z_T={} drift_z_R={} stationary={} converged={} coeffs: {}",
         r.last_step.map_or("-".into(), |x| x.to_string()),
         f.received,
         f.used,
@@ -285,7 +271,8 @@ pub fn log_line(r: &Report) -> String {
         z(r.convergence.drift_t),
         z(r.convergence.drift_residual),
         r.convergence.stationary,
-        r.convergence.converged
+        r.convergence.converged,
+        coefficients_line(r.coefficients.as_ref())
     )
 }
 

@@ -158,7 +158,7 @@ pub fn parse_seconds(s: &str) -> Result<Duration, String> {
     Duration::try_from_secs_f64(v).map_err(|_| format!("{s} seconds: too long"))
 }
 
-/// Exit status for how a stream ended (see the [module doc](self)).
+/// Exit status for how a stream ended (analyzer/README.md, Exit statuses).
 pub fn exit_code(end: &End) -> i32 {
     match end {
         End::PublisherLost { .. } => EXIT_PUBLISHER_LOST,

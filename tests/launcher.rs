@@ -15,16 +15,6 @@ use std::time::Duration;
 
 const T: Duration = Duration::from_secs(300);
 
-fn grainflow() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_grainflow"));
-    c.env("GRAINFLOW_CACHE", cache_dir());
-    c
-}
-
-fn json(p: &Path) -> serde_json::Value {
-    serde_json::from_str(&text(p)).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
-}
-
 #[test]
 fn launch_file_runs_both_processes_and_leaves_every_output() {
     let dir = scratch("launch-e2e").join("run");

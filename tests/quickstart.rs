@@ -7,15 +7,14 @@
 mod common;
 
 use common::procs::*;
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::Duration;
 
 #[test]
 #[ignore = "slow: the whole quickstart, 600 000 steps"]
 fn the_quickstart_shows_live_coefficients() {
     let cwd = scratch("quickstart-e2e");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_grainflow"))
-        .env("GRAINFLOW_CACHE", cache_dir())
+    let mut child = grainflow()
         .current_dir(&cwd)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
@@ -65,7 +64,7 @@ fn the_quickstart_shows_live_coefficients() {
         "{coeffs}"
     );
     // The same in profiles.json: the given reference, all four fits.
-    let p: serde_json::Value = serde_json::from_str(&text(&run.join("profiles.json"))).unwrap();
+    let p = json(&run.join("profiles.json"));
     let fits = &p["summary"]["fits"];
     assert_eq!(
         fits["reference"]["source"], "given (--mu0/--phi0)",

@@ -10,20 +10,10 @@ mod common;
 
 use common::procs::*;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::Duration;
 
 const T: Duration = Duration::from_secs(300);
-
-fn grainflow() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_grainflow"));
-    c.env("GRAINFLOW_CACHE", cache_dir());
-    c
-}
-
-fn json(p: &Path) -> serde_json::Value {
-    serde_json::from_str(&text(p)).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
-}
 
 /// Runs `grainflow sweep` to its end: (exit code, stderr).
 fn sweep(file: &Path, dir: &Path, extra: &[&str]) -> (i32, String) {

@@ -6,6 +6,18 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Once;
 use std::time::{Duration, Instant};
 
+/// The launcher (`grainflow`) with the tests' private packing cache.
+pub fn grainflow() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_grainflow"));
+    c.env("GRAINFLOW_CACHE", cache_dir());
+    c
+}
+
+/// A JSON file, parsed (a panic names the file).
+pub fn json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(&text(p)).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
 /// The workspace root.
 pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

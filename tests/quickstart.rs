@@ -39,8 +39,7 @@ fn the_quickstart_shows_live_coefficients() {
     let log = text(&run.join("analyzer.log"));
     let last = log
         .lines()
-        .filter(|l| l.starts_with("step="))
-        .last()
+        .rfind(|l| l.starts_with("step="))
         .expect("a dashboard line");
     let coeffs = last.split("coeffs: ").nth(1).expect("a coefficients field");
     assert!(coeffs.contains("(ref given (--mu0/--phi0))"), "{coeffs}");

@@ -727,7 +727,7 @@ pub fn extrapolated_reference(runs: &[RunPoints]) -> Result<GivenReference, Stri
     let mean = |f: &dyn Fn(&(f64, f64, f64)) -> f64| pts.iter().map(f).sum::<f64>() / n;
     let (mi, mm, mf) = (mean(&|p| p.0), mean(&|p| p.1), mean(&|p| p.2));
     let sii: f64 = pts.iter().map(|p| (p.0 - mi).powi(2)).sum();
-    if pts.len() < 2 || !(sii > 0.0) {
+    if pts.len() < 2 || sii.is_nan() || sii <= 0.0 {
         return Err(format!(
             "extrapolating the reference to I -> 0 needs homogeneous points of steady runs at two or more inertial numbers; found {}",
             pts.len()

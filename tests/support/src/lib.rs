@@ -7,7 +7,7 @@
 //!   drift study);
 //! - [`frames`]: synthetic frames of grain and contact records;
 //! - [`recordings`]: small MCAP recordings built in-process;
-//! - [`bench`]: the benchmarks' dated result files.
+//! - [`bench`](mod@bench): the benchmarks' dated result files.
 #![warn(missing_docs)]
 
 pub mod bench;

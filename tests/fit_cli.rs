@@ -423,6 +423,18 @@ fn fit_equals_a_direct_fit_of_the_steady_runs_points() {
     assert_eq!(markers, expected);
     let png = std::fs::read(out.join("scalings.png")).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    // --extrapolate-reference with one homogeneous run: the lowest-I
+    // homogeneous run instead, said on stderr; the same table.
+    let out_x = dir.join("table-extrapolated");
+    let mut args_x = vec!["fit", "--extrapolate-reference"];
+    args_x.extend(strs(&files));
+    args_x.extend(["--out", out_x.to_str().unwrap()]);
+    let (st, _, err) = analyze(&args_x);
+    assert_eq!(st, Some(0), "{err}");
+    assert!(err.contains("two or more"), "{err}");
+    let tx = read_json(&out_x.join("table.json"));
+    assert_eq!(tx["reference"], "homogeneous run shear-low");
+    assert_eq!(tx["m_mu"], t["m_mu"]);
     // Same input, same bytes.
     let first = std::fs::read(out.join("table.json")).unwrap();
     assert_eq!(analyze(&args).0, Some(0));

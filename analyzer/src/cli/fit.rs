@@ -312,10 +312,18 @@ pub fn fit(a: &FitArgs) -> Result<i32> {
     let mut settings = a.reference.fit_settings()?;
     let runs = read_runs(&a.files)?;
     if a.extrapolate_reference {
-        let r = extrapolated_reference(&runs)
-            .map_err(|e| anyhow::anyhow!("--extrapolate-reference: {e}"))?;
-        check_reference(r.mu0, r.phi0, "extrapolated mu0", "extrapolated phi0")?;
-        settings.reference = Some(r);
+        // Too few homogeneous runs yet (a sweep's table after its first
+        // runs): the default reference, said on stderr and in the table
+        // (its reference names the homogeneous run used).
+        match extrapolated_reference(&runs) {
+            Ok(r) => {
+                check_reference(r.mu0, r.phi0, "extrapolated mu0", "extrapolated phi0")?;
+                settings.reference = Some(r);
+            }
+            Err(e) => tracing::warn!(
+                "--extrapolate-reference: {e}; the reference is the lowest-I homogeneous run instead"
+            ),
+        }
     }
     let table = aggregate(&runs, &settings)?;
     write_table(&a.out, &table)?;

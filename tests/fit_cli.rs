@@ -435,6 +435,21 @@ fn fit_equals_a_direct_fit_of_the_steady_runs_points() {
     let tx = read_json(&out_x.join("table.json"));
     assert_eq!(tx["reference"], "homogeneous run shear-low");
     assert_eq!(tx["m_mu"], t["m_mu"]);
+    // --include-unsteady pools the chute's points too, and says so.
+    let out_u = dir.join("table-unsteady");
+    let mut args_u = vec!["fit", "--include-unsteady"];
+    args_u.extend(strs(&files));
+    args_u.extend(["--out", out_u.to_str().unwrap()]);
+    let (st, _, err) = analyze(&args_u);
+    assert_eq!(st, Some(0), "{err}");
+    let tu = read_json(&out_u.join("table.json"));
+    assert_eq!(tu["unsteady_pooled"], json!(["chute"]));
+    assert_eq!(tu["runs"][3]["pooled"], true);
+    assert_eq!(t["runs"][3]["pooled"], false);
+    assert_eq!(tu["runs"][3]["steady"], false);
+    assert!(tu["n_points"].as_u64() > t["n_points"].as_u64(), "{tu}");
+    let md_u = std::fs::read_to_string(out_u.join("table.md")).unwrap();
+    assert!(md_u.contains("| 3D ours (with unsteady runs) |"), "{md_u}");
     // Same input, same bytes.
     let first = std::fs::read(out.join("table.json")).unwrap();
     assert_eq!(analyze(&args).0, Some(0));

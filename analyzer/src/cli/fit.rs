@@ -8,7 +8,9 @@
 
 use crate::fit::coefficients::{FitSettings, GivenReference};
 use crate::fit::points::{boolean, parse_points, type_name, KeyError};
-use crate::fit::table::{aggregate, extrapolated_reference, unique_names, RunPoints, Table};
+use crate::fit::table::{
+    aggregate, aggregate_all, extrapolated_reference, unique_names, RunPoints, Table,
+};
 use crate::report::scalings::{scalings_png, scalings_svg, ScalingFit, ScalingPoint};
 use crate::report::write_atomic;
 use anyhow::{bail, Context, Result};
@@ -133,6 +135,11 @@ pub struct FitArgs {
     /// paper's I = O(1e-4); table.json's `reference` says so).
     #[arg(long, conflicts_with_all = ["reference", "mu0", "phi0"])]
     pub extrapolate_reference: bool,
+    /// Pool the points of every run, also those not steady by the
+    /// criteria (table.json's `unsteady_pooled` names them; table.md's row
+    /// says "with unsteady runs").
+    #[arg(long)]
+    pub include_unsteady: bool,
 }
 
 fn key_error(path: &Path, e: KeyError) -> anyhow::Error {
@@ -249,7 +256,7 @@ pub fn read_runs(files: &[PathBuf]) -> Result<Vec<RunPoints>> {
 fn scaling_points(table: &Table) -> Vec<ScalingPoint> {
     let mut out = Vec::new();
     for (run, points) in table.runs.iter().zip(&table.points) {
-        if !run.steady {
+        if !run.pooled {
             continue;
         }
         for p in points {
@@ -315,7 +322,7 @@ pub fn fit(a: &FitArgs) -> Result<i32> {
         // Too few homogeneous runs yet (a sweep's table after its first
         // runs): the default reference, said on stderr and in the table
         // (its reference names the homogeneous run used).
-        match extrapolated_reference(&runs) {
+        match extrapolated_reference(&runs, a.include_unsteady) {
             Ok(r) => {
                 check_reference(r.mu0, r.phi0, "extrapolated mu0", "extrapolated phi0")?;
                 settings.reference = Some(r);
@@ -325,7 +332,11 @@ pub fn fit(a: &FitArgs) -> Result<i32> {
             ),
         }
     }
-    let table = aggregate(&runs, &settings)?;
+    let table = if a.include_unsteady {
+        aggregate_all(&runs, &settings)?
+    } else {
+        aggregate(&runs, &settings)?
+    };
     write_table(&a.out, &table)?;
     super::print_stdout(&table.summary_text())?;
     Ok(0)

@@ -53,8 +53,11 @@ pub struct TableRun {
     pub file: String,
     /// Family.
     pub family: String,
-    /// Steady by the three criteria; only steady runs' points are fitted.
+    /// Steady by the three criteria; only steady runs' points are fitted
+    /// (unless [`aggregate_all`] pools every run: see `pooled`).
     pub steady: bool,
+    /// Whether the run's points were pooled into the fits.
+    pub pooled: bool,
     /// Why not steady.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub why_not: Option<String>,
@@ -137,6 +140,9 @@ pub struct Table {
     pub r_cut: Option<f64>,
     /// Where `μ₀`, `φ₀` came from, in words.
     pub reference: Option<String>,
+    /// Runs not steady by the criteria whose points were pooled all the
+    /// same ([`aggregate_all`]); empty for [`aggregate`].
+    pub unsteady_pooled: Vec<String>,
     /// `ok`, `insufficient-data` or `reference-not-homogeneous`.
     pub status: String,
     /// Why the status is not `ok`.
@@ -202,6 +208,21 @@ fn finite(x: f64) -> Option<f64> {
 /// # Errors
 /// [`AggregateError`] without runs or with runs of different dimensions.
 pub fn aggregate(runs: &[RunPoints], settings: &FitSettings) -> Result<Table, AggregateError> {
+    pool(runs, settings, false)
+}
+
+/// [`aggregate`] with every run's points pooled, steady or not
+/// (`grainflow-analyze fit --include-unsteady`): the table's
+/// `unsteady_pooled` names the runs that are not steady by the criteria and
+/// still gave points, and its markdown row says so.
+///
+/// # Errors
+/// As [`aggregate`].
+pub fn aggregate_all(runs: &[RunPoints], settings: &FitSettings) -> Result<Table, AggregateError> {
+    pool(runs, settings, true)
+}
+
+fn pool(runs: &[RunPoints], settings: &FitSettings, all: bool) -> Result<Table, AggregateError> {
     let first = runs.first().ok_or(AggregateError::NoRuns)?;
     if let Some(other) = runs.iter().find(|r| r.dim != first.dim) {
         return Err(AggregateError::MixedDims {
@@ -214,7 +235,7 @@ pub fn aggregate(runs: &[RunPoints], settings: &FitSettings) -> Result<Table, Ag
     // (run index) of each pooled point.
     let mut owner = Vec::new();
     let mut pooled: Vec<CoefficientPoint> = Vec::new();
-    for (k, r) in runs.iter().enumerate().filter(|(_, r)| r.steady) {
+    for (k, r) in runs.iter().enumerate().filter(|(_, r)| all || r.steady) {
         for p in &r.points {
             owner.push(k);
             pooled.push(p.coefficient_point());
@@ -247,6 +268,7 @@ pub fn aggregate(runs: &[RunPoints], settings: &FitSettings) -> Result<Table, Ag
             file: r.file.clone(),
             family: r.family.clone(),
             steady: r.steady,
+            pooled: all || r.steady,
             why_not: if r.steady {
                 None
             } else {
@@ -306,6 +328,11 @@ pub fn aggregate(runs: &[RunPoints], settings: &FitSettings) -> Result<Table, Ag
         r_stat: fits.r_stat,
         r_cut: fits.r_cut,
         reference: fits.reference.as_ref().map(|r| r.source.clone()),
+        unsteady_pooled: runs
+            .iter()
+            .filter(|r| all && !r.steady)
+            .map(|r| r.name.clone())
+            .collect(),
         status: fits.status.name().to_string(),
         reason,
         fits,
@@ -368,8 +395,13 @@ impl Table {
     /// Our row in the paper's layout: μ₀, φ₀, m_X, m_K, m_g, m_μ, r.
     pub fn row(&self) -> String {
         format!(
-            "| {}D ours | {} | {} | {} | {} | {} | {} | {} |",
+            "| {}D ours{} | {} | {} | {} | {} | {} | {} | {} |",
             self.dim,
+            if self.unsteady_pooled.is_empty() {
+                ""
+            } else {
+                " (with unsteady runs)"
+            },
             self.mu0.map_or("—".into(), |m| format!("{m:.3}")),
             pm(self.phi0, self.phi0_error, 4),
             pm(self.m_x, self.m_x_error, 1),
@@ -410,6 +442,13 @@ impl Table {
             "- reference (μ₀, φ₀): {}",
             self.reference.as_deref().unwrap_or("none")
         );
+        if !self.unsteady_pooled.is_empty() {
+            let _ = writeln!(
+                s,
+                "- pooled although not steady by the criteria (--include-unsteady): {}",
+                self.unsteady_pooled.join(", ")
+            );
+        }
         let _ = writeln!(s, "- points passing the filters: {}", self.n_points);
         let _ = writeln!(s, "\n## Runs\n");
         let _ = writeln!(
@@ -714,10 +753,16 @@ mod tests {
 /// is above the paper's `O(10⁻⁴)` (a strain of a few at `I = 10⁻⁴` is about
 /// 10⁸ steps): the dense limit of `μ(I) = μ_s + (μ_2 − μ_s)/(1 + I_0/I)` is
 /// linear in `I`. Needs two or more points at distinct `I`.
-pub fn extrapolated_reference(runs: &[RunPoints]) -> Result<GivenReference, String> {
+///
+/// `include_unsteady`: also the runs that are not steady (as
+/// [`aggregate_all`] pools them).
+pub fn extrapolated_reference(
+    runs: &[RunPoints],
+    include_unsteady: bool,
+) -> Result<GivenReference, String> {
     let pts: Vec<(f64, f64, f64)> = runs
         .iter()
-        .filter(|r| r.steady)
+        .filter(|r| include_unsteady || r.steady)
         .flat_map(|r| &r.points)
         .filter(|p| p.homogeneous)
         .filter_map(|p| Some((p.inertial_number?, p.mu?, p.phi?)))
@@ -729,7 +774,7 @@ pub fn extrapolated_reference(runs: &[RunPoints]) -> Result<GivenReference, Stri
     let sii: f64 = pts.iter().map(|p| (p.0 - mi).powi(2)).sum();
     if pts.len() < 2 || sii.is_nan() || sii <= 0.0 {
         return Err(format!(
-            "extrapolating the reference to I -> 0 needs homogeneous points of steady runs at two or more inertial numbers; found {}",
+            "extrapolating the reference to I -> 0 needs homogeneous points (of steady runs, unless --include-unsteady) at two or more inertial numbers; found {}",
             pts.len()
         ));
     }
@@ -785,11 +830,18 @@ mod extrapolation_tests {
             run(1e-3, true),
             run(0.5, false),
         ];
-        let r = extrapolated_reference(&runs).unwrap();
+        let r = extrapolated_reference(&runs, false).unwrap();
         assert!((r.mu0 - 0.32).abs() < 1e-12, "{r:?}");
         assert!((r.phi0 - 0.611).abs() < 1e-12, "{r:?}");
         assert!(r.source.contains("from 3 homogeneous runs"), "{}", r.source);
-        let e = extrapolated_reference(&runs[..1]).unwrap_err();
+        let e = extrapolated_reference(&runs[..1], false).unwrap_err();
+        // With the non-steady run (off the lines) pooled, the intercepts move.
+        let all = extrapolated_reference(&runs, true).unwrap();
+        assert!(
+            all.source.contains("from 4 homogeneous runs"),
+            "{}",
+            all.source
+        );
         assert!(e.contains("two or more"), "{e}");
     }
 }

@@ -158,6 +158,20 @@ fn run_name(path: &Path) -> String {
         .unwrap_or_else(|| path.display().to_string())
 }
 
+/// The object at `key` of `v` (`prefix` names `v` in the message), or an
+/// error naming the file and the key.
+fn object<'a>(path: &Path, v: &'a Json, prefix: &str, key: &str) -> Result<&'a Json> {
+    match v.get(key) {
+        Some(s @ Json::Object(_)) => Ok(s),
+        Some(other) => bail!(
+            "{}: key {prefix}{key}: expected an object, found {}",
+            path.display(),
+            type_name(other)
+        ),
+        None => bail!("{}: key {prefix}{key}: missing", path.display()),
+    }
+}
+
 /// Reads one run's profiles.json (`name` unset: see [`read_runs`]).
 ///
 /// # Errors
@@ -168,15 +182,7 @@ pub fn read_run(path: &Path) -> Result<RunPoints> {
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let v: Json = serde_json::from_str(&text)
         .with_context(|| format!("{}: not a JSON document", path.display()))?;
-    let summary = match v.get("summary") {
-        Some(s @ Json::Object(_)) => s,
-        Some(other) => bail!(
-            "{}: key summary: expected an object, found {}",
-            path.display(),
-            type_name(other)
-        ),
-        None => bail!("{}: key summary: missing", path.display()),
-    };
+    let summary = object(path, &v, "", "summary")?;
     let dim = match summary.get("dim") {
         Some(d) => match d.as_u64() {
             Some(d @ (2 | 3)) => d as u32,
@@ -194,15 +200,7 @@ pub fn read_run(path: &Path) -> Result<RunPoints> {
         ),
         None => bail!("{}: key summary.family: missing", path.display()),
     };
-    let verdict = match summary.get("steady_state") {
-        Some(s @ Json::Object(_)) => s,
-        Some(other) => bail!(
-            "{}: key summary.steady_state: expected an object, found {}",
-            path.display(),
-            type_name(other)
-        ),
-        None => bail!("{}: key summary.steady_state: missing", path.display()),
-    };
+    let verdict = object(path, summary, "summary.", "steady_state")?;
     let steady =
         boolean(verdict, "summary.steady_state.", "holds").map_err(|e| key_error(path, e))?;
     let why_not = verdict

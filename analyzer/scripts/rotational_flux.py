@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 # Part of grainflow: an independent (numpy) check of the analyzer's fluctuation-energy budget; see analyzer/README.md, Validation.
 """Independent check of the fluctuation-energy budget of a recorded run, with
-the rotational part of the contact energy flux that the analyzer leaves out.
+the rotational (spin) part of the contact energy flux that the paper's budget
+leaves out and the analyzer reports beside it (q_y_spin, diffusion_spin).
 
 Reads an MCAP recording (frames with index >= START, every STRIDE-th),
 coarse-grains like analyzer/README.md (planes every 0.2 d, 11-plane triangular
@@ -94,11 +95,13 @@ for fr in frames:
 for k in acc: acc[k] /= len(frames)
 ddy = lambda q: -np.gradient(q, yb, edge_order=2)
 Dcon, Drot = ddy(acc["qcon"]), ddy(acc["qrot"])
-print(" y    bulk chi/an  qcon/an  R_an/chi  Drot/chi  X/chi  (R_an+Drot)/chi")
+print(" y    bulk chi/an  qcon/an  qrot/an  R_an/chi  Drot/chi  X/chi  (R_an+Drot)/chi")
 for i, b in enumerate(P["bins"]):
     if not b["inside_gap"]: continue
     ch = acc["chi"][i]
-    print(f"{b['y']:5.2f} {int(b['bulk'])} {ch/b['chi']:6.3f} {acc['qcon'][i]/b['q_y_contact']:7.3f} {b['residual']/b['chi']:+7.3f} {Drot[i]/ch:+7.3f} {acc['X'][i]/ch:+7.3f} {(b['residual']/b['chi'] + Drot[i]/ch):+7.3f}")
+    qs = b.get("q_y_spin")
+    qrot_an = acc["qrot"][i] / qs if qs else float("nan")
+    print(f"{b['y']:5.2f} {int(b['bulk'])} {ch/b['chi']:6.3f} {acc['qcon'][i]/b['q_y_contact']:7.3f} {qrot_an:7.3f} {b['residual']/b['chi']:+7.3f} {Drot[i]/ch:+7.3f} {acc['X'][i]/ch:+7.3f} {(b['residual']/b['chi'] + Drot[i]/ch):+7.3f}")
 bulk = np.array([b["bulk"] for b in P["bins"]])
 R = np.array([b["residual"] or 0 for b in P["bins"]]); C = np.array([b["chi"] for b in P["bins"]])
 print(f"bulk integrated: R/chi {R[bulk].sum()/C[bulk].sum():+.3f}  Drot/chi {Drot[bulk].sum()/acc['chi'][bulk].sum():+.3f}  X/chi {acc['X'][bulk].sum()/acc['chi'][bulk].sum():+.3f}")

@@ -103,7 +103,21 @@ fn random_frame(scene: &Scene, index: u64, seed: u64) -> Owned {
                 if dim == 3 { lx * rng.uniform() } else { 0.0 },
             ],
             velocity: [ux, uy, uz],
-            angular_velocity: [0.0; 3],
+            // A mean spin −γ̇/2 about z (as in simple shear) plus a skewed
+            // fluctuation, about every axis in 3D.
+            angular_velocity: if dim == 3 {
+                [
+                    f * rng.normal(),
+                    f * (rng.normal() + e),
+                    -0.5 * scene.shear_rate + f * (rng.normal() + 0.5 * e),
+                ]
+            } else {
+                [
+                    0.0,
+                    0.0,
+                    -0.5 * scene.shear_rate + f * (rng.normal() + 0.5 * e),
+                ]
+            },
         });
     }
     let mut contacts = Vec::new();
@@ -179,6 +193,8 @@ struct Differences {
     kinetic_stress: f64,
     flux_kinetic: f64,
     flux_contact: f64,
+    flux_spin: f64,
+    spin: f64,
     contact_stress: f64,
     dissipation: f64,
     packing_fraction: f64,
@@ -249,6 +265,14 @@ fn compare(stream: &[Primary], reference: &[Primary]) -> Differences {
     d.flux_contact = max_norm_rel(
         &collect(stream, &|p| vec![p.flux_contact]),
         &collect(reference, &|p| vec![p.flux_contact]),
+    );
+    d.flux_spin = max_norm_rel(
+        &collect(stream, &|p| vec![p.flux_spin]),
+        &collect(reference, &|p| vec![p.flux_spin]),
+    );
+    d.spin = max_norm_rel(
+        &collect(stream, &|p| p.spin.map_or(vec![], |w| w.to_vec())),
+        &collect(reference, &|p| p.spin.map_or(vec![], |w| w.to_vec())),
     );
     d.dissipation = max_norm_rel(
         &collect(stream, &|p| vec![p.dissipation]),
@@ -331,6 +355,8 @@ fn check(d: &Differences, what: &str) {
         ("kinetic_stress", d.kinetic_stress),
         ("flux_kinetic", d.flux_kinetic),
         ("flux_contact", d.flux_contact),
+        ("flux_spin", d.flux_spin),
+        ("spin", d.spin),
         ("contact_stress", d.contact_stress),
         ("dissipation", d.dissipation),
         ("packing_fraction", d.packing_fraction),

@@ -87,8 +87,8 @@ fn analysis_rows_are_consistent() {
         ] {
             assert!(g(k) >= 0.0, "{k} in {p}");
         }
-        // d̄ ≈ 0.95, spacing d̄/2, radii up to 0.5: 8 rows of 56 moments.
-        assert_eq!(p["accumulation_multiply_adds_per_grain"], 448, "{p}");
+        // d̄ ≈ 0.95, spacing d̄/2, radii up to 0.5: 8 rows of 64 moments.
+        assert_eq!(p["accumulation_multiply_adds_per_grain"], 512, "{p}");
         for k in [
             "accumulation_floor_ns_per_grain",
             "accumulation_at_peak_ns_per_grain",

@@ -81,6 +81,11 @@ pub struct Bulk {
     pub residual_ratio_rms: Option<f64>,
     /// max of `|R|/χ` over the bulk bins.
     pub residual_ratio_max: Option<f64>,
+    /// rms of `|R + D^spin|/χ` over the bulk bins: the budget with the
+    /// spin part of the contact energy flux.
+    pub closed_residual_ratio_rms: Option<f64>,
+    /// max of `|R + D^spin|/χ` over the bulk bins.
+    pub closed_residual_ratio_max: Option<f64>,
 }
 
 /// Convergence flags.
@@ -283,14 +288,18 @@ impl BulkSeries {
     /// The reported bulk of the ensemble `profile`, whose bulk values are
     /// `bv`.
     pub(super) fn bulk(&self, bv: &BulkValues, profile: &[BinProfile]) -> Bulk {
-        let ratios: Vec<f64> = profile
-            .iter()
-            .filter(|b| b.bulk && b.dissipation > 0.0)
-            .filter_map(|b| b.residual.get().map(|r| (r / b.dissipation).abs()))
-            .collect();
-        let residual_ratio_rms = (!ratios.is_empty())
-            .then(|| (ratios.iter().map(|x| x * x).sum::<f64>() / ratios.len() as f64).sqrt());
-        let residual_ratio_max = ratios.iter().copied().reduce(f64::max);
+        let ratios = |of: fn(&BinProfile) -> crate::cg::Value| -> (Option<f64>, Option<f64>) {
+            let r: Vec<f64> = profile
+                .iter()
+                .filter(|b| b.bulk && b.dissipation > 0.0)
+                .filter_map(|b| of(b).get().map(|r| (r / b.dissipation).abs()))
+                .collect();
+            let rms = (!r.is_empty())
+                .then(|| (r.iter().map(|x| x * x).sum::<f64>() / r.len() as f64).sqrt());
+            (rms, r.iter().copied().reduce(f64::max))
+        };
+        let (residual_ratio_rms, residual_ratio_max) = ratios(|b| b.residual);
+        let (closed_residual_ratio_rms, closed_residual_ratio_max) = ratios(|b| b.residual_closed);
         let s = &self.blocked;
         Bulk {
             packing_fraction: estimate(bv.phi, &s[BULK_PHI]),
@@ -303,6 +312,8 @@ impl BulkSeries {
             pressure: bv.pressure,
             residual_ratio_rms,
             residual_ratio_max,
+            closed_residual_ratio_rms,
+            closed_residual_ratio_max,
         }
     }
 }

@@ -30,6 +30,10 @@ pub struct BinErrors {
     pub energy_flux_contact: Option<f64>,
     /// Of the kinetic part of `q_y`.
     pub energy_flux_kinetic: Option<f64>,
+    /// Of `⟨ω⟩` (three components).
+    pub spin: [Option<f64>; 3],
+    /// Of `q^spin_y`.
+    pub energy_flux_spin: Option<f64>,
     /// Of `ρ`.
     pub grain_density: Option<f64>,
     /// Of `γ̇`.
@@ -46,6 +50,10 @@ pub struct BinErrors {
     pub diffusion: Option<f64>,
     /// Of `R`.
     pub residual: Option<f64>,
+    /// Of `D^spin`.
+    pub spin_diffusion: Option<f64>,
+    /// Of `R + D^spin`.
+    pub residual_closed: Option<f64>,
     /// Of `α = D/χ`.
     pub relative_diffusion: Option<f64>,
     /// Of `κ`.
@@ -85,6 +93,11 @@ impl BinErrors {
         keep(&mut self.production, b.production);
         keep(&mut self.diffusion, b.diffusion);
         keep(&mut self.residual, b.residual);
+        for (e, &v) in self.spin.iter_mut().zip(&b.spin) {
+            keep(e, v);
+        }
+        keep(&mut self.spin_diffusion, b.spin_diffusion);
+        keep(&mut self.residual_closed, b.residual_closed);
         keep(&mut self.relative_diffusion, b.relative_diffusion);
         keep(&mut self.conductivity, b.conductivity);
         keep(&mut self.friction, b.friction);
@@ -103,7 +116,7 @@ impl BinErrors {
 
 /// Per-bin series block-averaged one by one, at these offsets: φ, u (3), T,
 /// p, σ (9), σ^con (9), σ^kin (9), q_y, its contact and kinetic parts, χ, P,
-/// D, R.
+/// D, R, ⟨ω⟩ (3), q^spin_y, D^spin, R + D^spin.
 const S_PHI: usize = 0;
 const S_VELOCITY: usize = 1;
 const S_TEMPERATURE: usize = 4;
@@ -118,7 +131,11 @@ const S_DISSIPATION: usize = 36;
 const S_PRODUCTION: usize = 37;
 const S_DIFFUSION: usize = 38;
 const S_RESIDUAL: usize = 39;
-const BIN_SERIES: usize = 40;
+const S_SPIN: usize = 40;
+const S_FLUX_SPIN: usize = 43;
+const S_SPIN_DIFFUSION: usize = 44;
+const S_RESIDUAL_CLOSED: usize = 45;
+const BIN_SERIES: usize = 46;
 
 /// The inputs of the derived ratios, blocked together per bin
 /// ([`BlockCovariance`]), in this order.
@@ -217,6 +234,12 @@ impl BinSeries {
             values[S_PRODUCTION] = b.production.get();
             values[S_DIFFUSION] = b.diffusion.get();
             values[S_RESIDUAL] = b.residual.get();
+            for i in 0..3 {
+                values[S_SPIN + i] = b.spin[i].get();
+            }
+            values[S_FLUX_SPIN] = Some(b.energy_flux_spin);
+            values[S_SPIN_DIFFUSION] = b.spin_diffusion.get();
+            values[S_RESIDUAL_CLOSED] = b.residual_closed.get();
             Samples::new(values)
         }));
     }
@@ -249,6 +272,12 @@ impl BinSeries {
                 e.production = s[S_PRODUCTION].std_error();
                 e.diffusion = s[S_DIFFUSION].std_error();
                 e.residual = s[S_RESIDUAL].std_error();
+                for i in 0..3 {
+                    e.spin[i] = s[S_SPIN + i].std_error();
+                }
+                e.energy_flux_spin = s[S_FLUX_SPIN].std_error();
+                e.spin_diffusion = s[S_SPIN_DIFFUSION].std_error();
+                e.residual_closed = s[S_RESIDUAL_CLOSED].std_error();
                 e.only_where_defined(b)
             })
             .collect()
@@ -340,6 +369,8 @@ mod tests {
             energy_flux: e,
             energy_flux_contact: e,
             energy_flux_kinetic: e,
+            spin: [e; 3],
+            energy_flux_spin: e,
             grain_density: e,
             shear_rate: e,
             temperature_derivative: e,
@@ -348,6 +379,8 @@ mod tests {
             production: e,
             diffusion: e,
             residual: e,
+            spin_diffusion: e,
+            residual_closed: e,
             relative_diffusion: e,
             conductivity: e,
             inertial_number: e,
@@ -378,6 +411,8 @@ mod tests {
             p.contact_stress = [-1.0, 0.3, 0.0, 0.3, -1.0, 0.0, 0.0, 0.0, -1.0];
             p.dissipation = 1e-3;
             p.flux_contact = 1e-4 * y;
+            p.spin = Some([0.0, 0.0, -0.05]);
+            p.flux_spin = 1e-5 * y * y;
         }
         let (mut kept, mut blanked) = (0, 0);
         for b in derive_profile(&primary, &grid) {

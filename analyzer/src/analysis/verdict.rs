@@ -19,8 +19,12 @@
 //! 1. stationary: the analyzer's drift test (bulk `μ`, `T`, `R`, second
 //!    half against first half, `|z| < --drift-z`); figure: the largest
 //!    `|z|`;
-//! 2. residual: the rms of `|R|/χ` over the bulk bins below
-//!    [`STEADY_RESIDUAL_RMS`] (0.1);
+//! 2. residual: the rms of `|R + D^spin|/χ` over the bulk bins below
+//!    [`STEADY_RESIDUAL_RMS`] (0.1): the budget closed with the spin part
+//!    of the contact energy flux ([`crate::cg::fields`]), which the paper's
+//!    `R` leaves out, so that the criterion measures whether the run is
+//!    steady rather than what the paper's approximation costs (the paper's
+//!    rms is `paper_residual`, a figure, not a criterion);
 //! 3. pressure: the mean top-plate pressure over the accepted part of the
 //!    run (the frame headers' top-plate force over the plane size, averaged
 //!    over the accepted frames) within [`STEADY_PRESSURE_MISMATCH`] (5 %) of
@@ -101,8 +105,11 @@ pub struct SteadyState {
     pub holds: bool,
     /// Stationary by the drift test; value the largest `|z|`.
     pub stationary: Criterion,
-    /// Bulk `|R|/χ` rms.
+    /// Bulk `|R + D^spin|/χ` rms.
     pub residual: Criterion,
+    /// Bulk `|R|/χ` rms of the paper's budget (no spin flux): reported, not
+    /// a criterion.
+    pub paper_residual: Option<f64>,
     /// `|p̄/P − 1|` of the mean top-plate pressure over the accepted frames
     /// (value null and holding without a servo).
     pub pressure: Criterion,
@@ -133,7 +140,7 @@ pub fn steady_state(
         value: max_z,
         limit: c.targets.drift_z,
     };
-    let rms = bulk.residual_ratio_rms.filter(|x| x.is_finite());
+    let rms = bulk.closed_residual_ratio_rms.filter(|x| x.is_finite());
     let residual = Criterion {
         holds: rms.is_some_and(|x| x < STEADY_RESIDUAL_RMS),
         value: rms,
@@ -154,8 +161,8 @@ pub fn steady_state(
     }
     if !residual.holds {
         why.push(match rms {
-            Some(x) => format!("bulk |R|/chi rms {x:.3} >= {STEADY_RESIDUAL_RMS}"),
-            None => "no bulk |R|/chi".to_string(),
+            Some(x) => format!("bulk |R + D_spin|/chi rms {x:.3} >= {STEADY_RESIDUAL_RMS}"),
+            None => "no bulk |R + D_spin|/chi".to_string(),
         });
     }
     if !pressure.holds {
@@ -172,6 +179,7 @@ pub fn steady_state(
         holds: stationary.holds && residual.holds && pressure.holds,
         stationary,
         residual,
+        paper_residual: bulk.residual_ratio_rms.filter(|x| x.is_finite()),
         pressure,
         servo: steady.servo_active,
         why_not: (!why.is_empty()).then(|| why.join("; ")),
@@ -212,8 +220,10 @@ mod tests {
             targets: Default::default(),
             ..Default::default()
         };
+        // The paper's residual, larger, is a figure only.
         let bulk = Bulk {
-            residual_ratio_rms: Some(rms),
+            residual_ratio_rms: Some(rms + 0.5),
+            closed_residual_ratio_rms: Some(rms),
             ..Default::default()
         };
         let steady = Steadiness {
@@ -235,6 +245,8 @@ mod tests {
         assert!(ok.holds && ok.why_not.is_none(), "{ok:?}");
         assert_eq!(ok.stationary.value, Some(1.0));
         assert_eq!(ok.pressure.value, Some(0.03));
+        assert_eq!(ok.residual.value, Some(0.05));
+        assert_eq!(ok.paper_residual, Some(0.55));
         // The chute: z = 9, rms 0.18, 89 % off P.
         let bad = inputs(9.0, 0.18, Some(0.89), true);
         assert!(!bad.holds && !bad.stationary.holds && !bad.residual.holds);

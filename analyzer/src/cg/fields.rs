@@ -5,13 +5,17 @@
 //! `⟨u⟩ = {u}`, granular temperature `T = {½|u'|²}`, contact stress
 //! `[σ_g^con]`, kinetic stress `[−ρ u'⊗u']`, the two parts of the
 //! fluctuating-energy flux `q_y = [−σ^con_{g,iy} u'_{g,i}] + [½ρ|u'|² u'_y]`,
-//! dissipation `χ = [χ_g/V_g]`, and the mean grain density `{ρ_g}` used as
-//! `ρ` in `I` and `Θ`.
+//! dissipation `χ = [χ_g/V_g]`, the mean grain density `{ρ_g}` used as
+//! `ρ` in `I` and `Θ`; and, beyond the paper's budget, the mean spin
+//! `⟨ω⟩ = {ω}` and the spin part of the contact energy flux
+//! `q^spin_y = [−τ_{g,ky} ω'_{g,k}]` ([`super::grains`]).
 //!
 //! Derived ([`derive_profile`]), with `d/dy` from [`super::derivatives`]:
 //! `σ = σ^con + σ^kin`, pressure `p = −tr σ/dim`, shear rate
 //! `γ̇ = d⟨u_x⟩/dy`, production `P = σ_iy d⟨u_i⟩/dy`, diffusion
 //! `D = −dq_y/dy`, residual `R = P + D − χ`, relative diffusion `α = D/χ`,
+//! spin diffusion `D^spin = −dq^spin_y/dy` and the closed residual
+//! `R + D^spin`,
 //! conductivity `κ = −q_y/(dT/dy)`, friction `μ = |σ_xy|/p`, inertial
 //! number `I = |γ̇| d̄ √(ρ/p)`, `Θ = ρT/p`, fluidity `g = |γ̇|/μ` scaled
 //! `g d̄/√T`,
@@ -101,6 +105,10 @@ pub struct Primary {
     pub flux_contact: f64,
     /// `[½ ρ |u'|² u'_y]`.
     pub flux_kinetic: f64,
+    /// `⟨ω⟩ = {ω}`, `None` in an empty bin.
+    pub spin: Option<[f64; 3]>,
+    /// `[−τ_{g,ky} ω'_{g,k}]`, the spin part of the contact energy flux.
+    pub flux_spin: f64,
     /// `χ = [χ_g/V_g]`.
     pub dissipation: f64,
 }
@@ -136,6 +144,11 @@ pub struct BinProfile {
     pub energy_flux_contact: f64,
     /// Kinetic part of `q_y`.
     pub energy_flux_kinetic: f64,
+    /// Mean spin `⟨ω⟩`.
+    pub spin: [Value; 3],
+    /// The spin part of the contact energy flux, `q^spin_y = [−τ_ky ω'_k]`
+    /// (not in `q_y`: the paper's budget leaves it out).
+    pub energy_flux_spin: f64,
     /// `χ`.
     pub dissipation: f64,
     /// `γ̇ = d⟨u_x⟩/dy`.
@@ -150,6 +163,11 @@ pub struct BinProfile {
     pub residual: Value,
     /// `α = D/χ`.
     pub relative_diffusion: Value,
+    /// `D^spin = −dq^spin_y/dy`.
+    pub spin_diffusion: Value,
+    /// `R + D^spin`: the residual of the budget of translational and spin
+    /// fluctuation energy.
+    pub residual_closed: Value,
     /// `κ = −q_y/(dT/dy)`.
     pub conductivity: Value,
     /// `μ = |σ_xy|/p` (analyzer/README.md, Coarse-graining writes `σ_xy/p` for its flows, where
@@ -197,6 +215,8 @@ pub fn derive_profile(primary: &[Primary], grid: &Grid) -> Vec<BinProfile> {
         .map(|p| Some(p.flux_contact + p.flux_kinetic))
         .collect();
     let dq = derivative(&q, s);
+    let q_spin: Vec<Option<f64>> = primary.iter().map(|p| Some(p.flux_spin)).collect();
+    let dq_spin = derivative(&q_spin, s);
     primary
         .iter()
         .enumerate()
@@ -226,6 +246,15 @@ pub fn derive_profile(primary: &[Primary], grid: &Grid) -> Vec<BinProfile> {
             let residual = match production.and(diffusion) {
                 Ok((pp, dd)) => Value::finite(pp + dd - chi, NO_DERIVATIVE),
                 Err(v) => v,
+            };
+            let spin_diffusion = Value::from_option(dq_spin[b].map(|x| -x), NO_DERIVATIVE);
+            let residual_closed = match residual.and(spin_diffusion) {
+                Ok((rr, dd)) => Value::finite(rr + dd, NO_DERIVATIVE),
+                Err(v) => v,
+            };
+            let spin = match p.spin {
+                Some(w) => w.map(|x| Value::finite(x, EMPTY)),
+                None => [Value::Undefined(EMPTY); 3],
             };
             let relative_diffusion = match diffusion {
                 Value::Defined(dd) if chi > 0.0 => Value::finite(dd / chi, NO_DISSIPATION),
@@ -304,6 +333,8 @@ pub fn derive_profile(primary: &[Primary], grid: &Grid) -> Vec<BinProfile> {
                 energy_flux: q_y,
                 energy_flux_contact: p.flux_contact,
                 energy_flux_kinetic: p.flux_kinetic,
+                spin,
+                energy_flux_spin: p.flux_spin,
                 dissipation: chi,
                 shear_rate,
                 temperature_derivative,
@@ -311,6 +342,8 @@ pub fn derive_profile(primary: &[Primary], grid: &Grid) -> Vec<BinProfile> {
                 diffusion,
                 residual,
                 relative_diffusion,
+                spin_diffusion,
+                residual_closed,
                 conductivity,
                 friction,
                 inertial_number,

@@ -26,7 +26,7 @@ pub(crate) const ACC_ROWS: usize = 4;
 /// chunk's records stay in the L2 cache while its intervals are visited.
 pub(crate) const CHUNK: usize = 4096;
 /// Grains of one interval whose units and weights are formed, then added,
-/// together: a tile of units (448 bytes a grain) and weights stays in the
+/// together: a tile of units (512 bytes a grain) and weights stays in the
 /// L1 cache while the accumulator blocks pass over it.
 pub(crate) const TILE: usize = 32;
 /// Per-frame scratch of the moment pass.
@@ -98,18 +98,21 @@ impl Scratch {
 /// A frame's per-bin sums and its own velocity profile from its moment
 /// rows (moments of velocities shifted by `shift`): `ΣW`, `ΣWρ`, `ΣW σ`,
 /// `ΣW χ/V`, and `⟨u⟩_b = R_b + Σ_j [ΣW v + (R_j − R_b) ΣW + (R_{j+1} − R_j)
-/// ΣW t] / ΣW` (0 where the bin holds no grain).
+/// ΣW t] / ΣW` and `⟨ω⟩_b = Σ_j ΣW ω / ΣW` (0 where the bin holds no grain;
+/// per-mass weights `W̃`).
 pub(crate) fn frame_sums(
     moments: &[f64],
     shift: &[[f64; 3]],
     band: Band,
     bins: &mut [[f64; BIN_SUMS]],
     profile: &mut [[f64; 3]],
+    spin: &mut [[f64; 3]],
 ) {
     let n = bins.len();
     for b in 0..n {
         let mut x = [0.0; BIN_SUMS];
         let mut num = [0.0; 3];
+        let mut num_w = [0.0; 3];
         for (j, row) in band.bin_rows(b, n) {
             let m = &moments[row * STRIDE..row * STRIDE + MOMENTS];
             let (w0, w1) = (m[MASS_T], m[MASS_T + 1]);
@@ -117,6 +120,7 @@ pub(crate) fn frame_sums(
             x[B_W] += m[VOLUME];
             x[B_RHO] += m[MASS_RHO];
             for i in 0..3 {
+                num_w[i] += m[MASS_W + i];
                 num[i] += m[MASS_V + i]
                     + (shift[j][i] - shift[b][i]) * w0
                     + (shift[j + 1][i] - shift[j][i]) * w1;
@@ -134,6 +138,11 @@ pub(crate) fn frame_sums(
                 shift[b][1] + num[1] / w,
                 shift[b][2] + num[2] / w,
             ]
+        } else {
+            [0.0; 3]
+        };
+        spin[b] = if w > 0.0 {
+            num_w.map(|s| s / w)
         } else {
             [0.0; 3]
         };
@@ -442,9 +451,11 @@ fn moment_pass_in<const DIM: u32>(
                     unit_moments(
                         &mut sc.units[p],
                         v,
+                        g.angular_velocity,
                         t,
                         g.mass / vol,
                         &terms.stress(k, inv),
+                        terms.spin_moment(k).map(|x| x * inv),
                         terms.dissipation[k] / vol,
                     );
                     let (w, w_mass) =
@@ -491,7 +502,7 @@ pub(crate) fn accumulate<const COLS: usize>(
     debug_assert!(window.is_multiple_of(ACC_ROWS) && rows.len() == window * STRIDE);
     debug_assert_eq!(weights.len(), 2 * window * units.len());
     // The column blocks below are written for this layout.
-    const { assert!(STRIDE == 56 && MASS_MOMENTS == 11 && (COLS == 8 || COLS == 16)) };
+    const { assert!(STRIDE == 64 && MASS_MOMENTS == 14 && (COLS == 8 || COLS == 16)) };
     for (group, rows) in rows.chunks_exact_mut(ACC_ROWS * STRIDE).enumerate() {
         let block = |col| Block {
             units,
@@ -501,13 +512,13 @@ pub(crate) fn accumulate<const COLS: usize>(
             col,
         };
         if COLS == 16 {
-            block(0).add::<11, 16>(rows);
-            block(16).add::<0, 16>(rows);
-            block(32).add::<0, 16>(rows);
-            block(48).add::<0, 8>(rows);
+            block(0).add::<14, 16>(rows);
+            for col in (16..STRIDE).step_by(16) {
+                block(col).add::<0, 16>(rows);
+            }
         } else {
             block(0).add::<8, 8>(rows);
-            block(8).add::<3, 8>(rows);
+            block(8).add::<6, 8>(rows);
             for col in (16..STRIDE).step_by(8) {
                 block(col).add::<0, 8>(rows);
             }

@@ -8,6 +8,11 @@
 //!   is the force on grain `i` with branch `branch_i`; grain `j` gets
 //!   `−force` with `branch_j`. Tensile positive: a compressive contact pushes `i` away from
 //!   `j` while `ℓ_i` points towards `j`, so `F·ℓ < 0`.
+//! * Spin moment `τ_g = (1/V_g) Σ_c (ℓ_c × F_c) ℓ_c,y` (the `y` column of
+//!   the contact torques' moment): the contact-point part of the energy
+//!   flux, `[−τ_g · ω'_g]`, is the work of the contact forces at the spin
+//!   part `ω'_g × ℓ_c` of the contact points' velocity fluctuation
+//!   (`F·(ω' × ℓ) = ω'·(ℓ × F)`). [`GrainTerms::spin_moment`] holds it times `V_g`.
 //! * Dissipation `χ_g = ½ Σ_c χ_c` over the grain's contacts with other free
 //!   grains, plus all of `χ_c` of its contacts with plate grains.
 //! * Plate grains (kind ≠ free) get nothing: they are excluded from the
@@ -36,6 +41,8 @@ pub struct GrainTerms {
     /// never read), so that a contact adds three whole 4-lane rows
     /// `F_i (ℓ_0, ℓ_1, ℓ_2, 0)` to each of its grains.
     force_moment: Vec<[[f64; 4]; 3]>,
+    /// `Σ_c (ℓ_c × F_c) ℓ_c,y` (the fourth lane never read).
+    spin_moment: Vec<[f64; 4]>,
     /// `χ_g` (energy per time, not divided by the volume).
     pub dissipation: Vec<f64>,
     /// Contacts of this frame that named a grain id not in the frame.
@@ -75,6 +82,14 @@ impl GrainTerms {
     pub fn force_moment(&self, k: usize) -> [f64; 9] {
         let m = &self.force_moment[k];
         std::array::from_fn(|x| m[x / 3][x % 3])
+    }
+
+    /// The spin moment `Σ_c (ℓ_c × F_c) ℓ_c,y` of record `k` (the module
+    /// documentation): `τ_g` times `V_g`.
+    #[inline(always)]
+    pub fn spin_moment(&self, k: usize) -> [f64; 3] {
+        let m = &self.spin_moment[k];
+        [m[0], m[1], m[2]]
     }
 
     /// Computes the terms of `frame`.
@@ -134,6 +149,8 @@ impl GrainTerms {
         let n = frame.grains.len();
         self.force_moment.clear();
         self.force_moment.resize(n, [[0.0; 4]; 3]);
+        self.spin_moment.clear();
+        self.spin_moment.resize(n, [0.0; 4]);
         self.dissipation.clear();
         self.dissipation.resize(n, 0.0);
         self.unknown_contacts = 0;
@@ -182,7 +199,21 @@ impl GrainTerms {
             // (an 8-lane pattern of the F_i would be a gather).
             let pad = |l: [f64; 3]| [l[0], l[1], l[2], 0.0];
             let (li, lj) = (pad(c.branch_i), pad(c.branch_j));
+            // (ℓ × F) ℓ_y of each side (grain j: ℓ_j × (−F)).
+            let spin = |l: [f64; 3]| {
+                let f = c.force;
+                let y = l[1];
+                [
+                    (l[1] * f[2] - l[2] * f[1]) * y,
+                    (l[2] * f[0] - l[0] * f[2]) * y,
+                    (l[0] * f[1] - l[1] * f[0]) * y,
+                    0.0,
+                ]
+            };
             if free_a {
+                for (s, x) in self.spin_moment[a].iter_mut().zip(spin(c.branch_i)) {
+                    *s += x;
+                }
                 for (row, &f) in self.force_moment[a].iter_mut().zip(&c.force) {
                     for (s, &l) in row.iter_mut().zip(&li) {
                         *s += f * l;
@@ -191,6 +222,9 @@ impl GrainTerms {
                 self.dissipation[a] += share * c.dissipation;
             }
             if free_b {
+                for (s, x) in self.spin_moment[b].iter_mut().zip(spin(c.branch_j)) {
+                    *s -= x;
+                }
                 for (row, &f) in self.force_moment[b].iter_mut().zip(&c.force) {
                     for (s, &l) in row.iter_mut().zip(&lj) {
                         *s -= f * l;
@@ -318,6 +352,7 @@ mod tests {
             for t in [&reused, &checked] {
                 for k in 0..g.len() {
                     assert_eq!(t.force_moment(k), fresh.force_moment(k), "frame {f}");
+                    assert_eq!(t.spin_moment(k), fresh.spin_moment(k), "frame {f}");
                 }
                 assert_eq!(t.dissipation, fresh.dissipation, "frame {f}");
                 assert_eq!(t.unknown_contacts, fresh.unknown_contacts, "frame {f}");
@@ -347,7 +382,7 @@ mod tests {
         let rec = 5;
         let id = ids[rec];
         let plate = |id: u32| g[ids.iter().position(|&x| x == id).unwrap()].kind != kind::FREE;
-        let (mut m, mut chi) = ([0.0; 9], 0.0);
+        let (mut m, mut spin, mut chi) = ([0.0; 9], [0.0; 3], 0.0);
         for c in &c {
             for (me, other, sign, l) in [(c.i, c.j, 1.0, c.branch_i), (c.j, c.i, -1.0, c.branch_j)]
             {
@@ -357,6 +392,12 @@ mod tests {
                             m[3 * a + b] += sign * c.force[a] * l[b];
                         }
                     }
+                    // τ_k = Σ ε_kab ℓ_a F_b ℓ_y, F the force on this grain.
+                    let f = c.force.map(|x| sign * x);
+                    for k in 0..3 {
+                        let (a, b) = ((k + 1) % 3, (k + 2) % 3);
+                        spin[k] += (l[a] * f[b] - l[b] * f[a]) * l[1];
+                    }
                     chi += if plate(other) { 1.0 } else { 0.5 } * c.dissipation;
                 }
             }
@@ -364,9 +405,14 @@ mod tests {
         for k in 0..9 {
             assert!((fresh.force_moment(rec)[k] - m[k]).abs() < 1e-12, "{k}");
         }
+        for k in 0..3 {
+            assert!((fresh.spin_moment(rec)[k] - spin[k]).abs() < 1e-12, "{k}");
+        }
+        assert_ne!(spin, [0.0; 3]);
         assert!((fresh.dissipation[rec] - chi).abs() < 1e-12);
         // A plate grain gets nothing.
         assert_eq!(fresh.force_moment(3), [0.0; 9]);
+        assert_eq!(fresh.spin_moment(3), [0.0; 3]);
         assert_eq!(fresh.dissipation[3], 0.0);
     }
 }

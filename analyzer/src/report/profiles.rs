@@ -9,8 +9,11 @@
 //! Every bin is an object with `y`, `inside_gap`, `bulk`, the fields `phi`,
 //! `u` (three components), `T`, `p`, `sigma`, `sigma_con`, `sigma_kin` (nine
 //! components each, row-major `σ_ij`, `i` the force component), `q_y` (with
-//! `q_y_contact`, `q_y_kinetic`), `chi`, `rho`, `shear_rate`, `dT_dy`,
-//! `production`, `diffusion`, `residual`, `alpha`, `kappa`, `mu`, `I`,
+//! `q_y_contact`, `q_y_kinetic`), `omega` (the mean spin, three
+//! components), `q_y_spin` (the spin part of the contact energy flux, not in
+//! `q_y`), `chi`, `rho`, `shear_rate`, `dT_dy`,
+//! `production`, `diffusion`, `residual`, `diffusion_spin`,
+//! `residual_closed` (`residual + diffusion_spin`), `alpha`, `kappa`, `mu`, `I`,
 //! `Theta`, `gd_sqrtT`, `X`, `K`, `grad_T_ratio`. Each scalar field `f` comes
 //! with `f_se`, its block-averaged standard error from the accepted frames'
 //! own profiles: for the fields and `production`, `diffusion`, `residual`
@@ -102,6 +105,14 @@ struct BinEntry {
     q_y_kinetic: Num,
     /// Error of `q_y_kinetic`.
     q_y_kinetic_se: Num,
+    /// `omega`: the mean spin `⟨ω⟩`.
+    omega: [Num; 3],
+    /// Errors of `omega`.
+    omega_se: [Num; 3],
+    /// `q_y_spin`: the spin part of the contact energy flux (not in `q_y`).
+    q_y_spin: Num,
+    /// Error of `q_y_spin`.
+    q_y_spin_se: Num,
     /// `chi`.
     chi: Num,
     /// Error of `chi`.
@@ -150,6 +161,20 @@ struct BinEntry {
     residual_reason: Option<&'static str>,
     /// Error of `residual`.
     residual_se: Num,
+    /// `diffusion_spin = −d q_y_spin/dy`.
+    diffusion_spin: Num,
+    /// Why `diffusion_spin` is undefined.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    diffusion_spin_reason: Option<&'static str>,
+    /// Error of `diffusion_spin`.
+    diffusion_spin_se: Num,
+    /// `residual_closed = residual + diffusion_spin`.
+    residual_closed: Num,
+    /// Why `residual_closed` is undefined.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    residual_closed_reason: Option<&'static str>,
+    /// Error of `residual_closed`.
+    residual_closed_se: Num,
     /// `alpha`.
     alpha: Num,
     /// Why `alpha` is undefined.
@@ -259,6 +284,10 @@ fn bin_entry(b: &BinProfile, e: &BinErrors) -> BinEntry {
         q_y_contact_se: opt(e.energy_flux_contact),
         q_y_kinetic: num(b.energy_flux_kinetic),
         q_y_kinetic_se: opt(e.energy_flux_kinetic),
+        omega: b.spin.map(|v| opt(v.get())),
+        omega_se: e.spin.map(opt),
+        q_y_spin: num(b.energy_flux_spin),
+        q_y_spin_se: opt(e.energy_flux_spin),
         chi: num(b.dissipation),
         chi_se: opt(e.dissipation),
         rho: opt(b.grain_density.get()),
@@ -279,6 +308,12 @@ fn bin_entry(b: &BinProfile, e: &BinErrors) -> BinEntry {
         residual: opt(b.residual.get()),
         residual_reason: b.residual.reason(),
         residual_se: opt(e.residual),
+        diffusion_spin: opt(b.spin_diffusion.get()),
+        diffusion_spin_reason: b.spin_diffusion.reason(),
+        diffusion_spin_se: opt(e.spin_diffusion),
+        residual_closed: opt(b.residual_closed.get()),
+        residual_closed_reason: b.residual_closed.reason(),
+        residual_closed_se: opt(e.residual_closed),
         alpha: opt(b.relative_diffusion.get()),
         alpha_reason: b.relative_diffusion.reason(),
         alpha_se: opt(e.relative_diffusion),
@@ -415,6 +450,10 @@ struct Summary<'a> {
     residual_rms_bulk: Num,
     /// max of `|R|/χ` in the bulk.
     residual_max_bulk: Num,
+    /// rms of `|R + D^spin|/χ` in the bulk.
+    residual_closed_rms_bulk: Num,
+    /// max of `|R + D^spin|/χ` in the bulk.
+    residual_closed_max_bulk: Num,
     /// `A ∫χ dy`.
     dissipation_total: Num,
     /// `σ_xy` at the bottom plate.
@@ -482,6 +521,8 @@ fn summary(r: &Report) -> Summary<'_> {
         p_bulk: opt(r.bulk.pressure),
         residual_rms_bulk: opt(r.bulk.residual_ratio_rms),
         residual_max_bulk: opt(r.bulk.residual_ratio_max),
+        residual_closed_rms_bulk: opt(r.bulk.closed_residual_ratio_rms),
+        residual_closed_max_bulk: opt(r.bulk.closed_residual_ratio_max),
         dissipation_total: opt(r.dissipation_total),
         plate_stress_xy: opt(r.plate_stress_xy),
         plate_stress_yy: opt(r.plate_stress_yy),

@@ -12,8 +12,49 @@ use grainflow_schemas::records::kind;
 
 /// Plain per-bin sums: `ΣW σ_g` (9) and `ΣW χ_g/V_g`.
 const PLAIN: usize = 10;
-/// Contracted values per bin: T numerator, K (9), q_kin, q_con.
-const FRAME_VALUES: usize = 12;
+/// Contracted values per bin: T numerator, K (9), q_kin, q_con, q_spin.
+const FRAME_VALUES: usize = 13;
+
+/// A grain's spin moment `(1/V_g) Σ_c (ℓ_c × F_c) ℓ_c,y` straight from the
+/// frame's contact records (the reference's own loop, independent of
+/// [`GrainTerms`]): the force on the record's grain `i` is `force` at
+/// `branch_i`, on `j` it is `−force` at `branch_j`; contacts with grains
+/// not free give nothing to those.
+fn direct_spin_moments(frame: &Frame<'_>, grid: &Grid) -> Vec<[f64; 3]> {
+    let slot: std::collections::HashMap<u32, usize> = frame
+        .grains
+        .iter()
+        .enumerate()
+        .filter(|(_, g)| g.kind == kind::FREE)
+        .map(|(k, g)| (g.id, k))
+        .collect();
+    let mut tau = vec![[0.0; 3]; frame.grains.len()];
+    let known = |id: u32| frame.grains.iter().any(|g| g.id == id);
+    for c in frame.contacts {
+        if !(known(c.i) && known(c.j)) {
+            continue;
+        }
+        for (id, sign, l) in [(c.i, 1.0, c.branch_i), (c.j, -1.0, c.branch_j)] {
+            let Some(&k) = slot.get(&id) else { continue };
+            let f = c.force.map(|x| sign * x);
+            let cross = [
+                l[1] * f[2] - l[2] * f[1],
+                l[2] * f[0] - l[0] * f[2],
+                l[0] * f[1] - l[1] * f[0],
+            ];
+            for a in 0..3 {
+                tau[k][a] += cross[a] * l[1];
+            }
+        }
+    }
+    for (t, g) in tau.iter_mut().zip(frame.grains) {
+        if g.radius > 0.0 {
+            let v = grid.volume(g.radius);
+            *t = t.map(|x| x / v);
+        }
+    }
+    tau
+}
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
@@ -77,6 +118,9 @@ fn direct_mass_weights(
     }
 }
 
+/// Node profiles of the mean velocity and the mean spin.
+type Profiles = (Vec<[f64; 3]>, Vec<[f64; 3]>);
+
 /// The straightforward two-pass reference: pass 1 sums the mean
 /// profile over all frames, pass 2 (the caller replays the same frames)
 /// evaluates each grain's fluctuation about it and sums the fluctuation
@@ -90,8 +134,10 @@ pub struct TwoPass {
     weights: Vec<(u32, f64)>,
     mass_weights: Vec<(u32, f64)>,
     mean_w: Vec<Neumaier>,
-    mean_wu: Vec<[Neumaier; 3]>,
-    mean: Option<Vec<[f64; 3]>>,
+    /// Per-mass sums of `u` (0..3) and `ω` (3..6).
+    mean_wu: Vec<[Neumaier; 6]>,
+    /// The mean velocity and spin profiles.
+    mean: Option<Profiles>,
     w: Vec<Neumaier>,
     wm: Vec<Neumaier>,
     rho: Vec<Neumaier>,
@@ -110,7 +156,7 @@ impl TwoPass {
             weights: Vec::new(),
             mass_weights: Vec::new(),
             mean_w: vec![Neumaier::default(); n],
-            mean_wu: vec![[Neumaier::default(); 3]; n],
+            mean_wu: vec![[Neumaier::default(); 6]; n],
             mean: None,
             w: vec![Neumaier::default(); n],
             wm: vec![Neumaier::default(); n],
@@ -122,8 +168,8 @@ impl TwoPass {
         }
     }
 
-    /// Per-mass profile sums of one frame into `w`, `wu`.
-    fn profile_sums(&mut self, frame: &Frame<'_>, w: &mut [Neumaier], wu: &mut [[Neumaier; 3]]) {
+    /// Per-mass profile sums of one frame into `w`, `wu` (velocity, spin).
+    fn profile_sums(&mut self, frame: &Frame<'_>, w: &mut [Neumaier], wu: &mut [[Neumaier; 6]]) {
         let totals = direct_plane_totals(&self.grid, frame);
         for g in frame
             .grains
@@ -141,23 +187,28 @@ impl TwoPass {
                 w[b as usize].add(x);
                 for i in 0..3 {
                     wu[b as usize][i].add(x * g.velocity[i]);
+                    wu[b as usize][3 + i].add(x * g.angular_velocity[i]);
                 }
             }
         }
     }
 
-    fn nodes(w: &[Neumaier], wu: &[[Neumaier; 3]]) -> Option<Vec<[f64; 3]>> {
+    /// The velocity and spin profiles on the nodes, empty nodes filled.
+    fn nodes(w: &[Neumaier], wu: &[[Neumaier; 6]]) -> Option<Profiles> {
         let weight: Vec<f64> = w.iter().map(Neumaier::value).collect();
-        let mut nodes: Vec<[f64; 3]> = (0..w.len())
-            .map(|b| {
-                if weight[b] > 0.0 {
-                    wu[b].map(|x| x.value() / weight[b])
-                } else {
-                    [0.0; 3]
-                }
-            })
-            .collect();
-        fill_empty_nodes(&mut nodes, &weight).then_some(nodes)
+        let part = |at: usize| -> Option<Vec<[f64; 3]>> {
+            let mut nodes: Vec<[f64; 3]> = (0..w.len())
+                .map(|b| {
+                    if weight[b] > 0.0 {
+                        std::array::from_fn(|i| wu[b][at + i].value() / weight[b])
+                    } else {
+                        [0.0; 3]
+                    }
+                })
+                .collect();
+            fill_empty_nodes(&mut nodes, &weight).then_some(nodes)
+        };
+        Some((part(0)?, part(3)?))
     }
 
     /// Pass 1: the mean profile.
@@ -181,12 +232,13 @@ impl TwoPass {
             }
             Fluctuation::Frame => {
                 let mut w = vec![Neumaier::default(); n];
-                let mut wu = vec![[Neumaier::default(); 3]; n];
+                let mut wu = vec![[Neumaier::default(); 6]; n];
                 self.profile_sums(frame, &mut w, &mut wu);
                 Self::nodes(&w, &wu)
             }
         };
         self.terms.compute(frame);
+        let tau = direct_spin_moments(frame, &self.grid);
         self.frames += 1;
         let totals = direct_plane_totals(&self.grid, frame);
         for (k, g) in frame.grains.iter().enumerate() {
@@ -204,9 +256,13 @@ impl TwoPass {
             let vol = self.grid.volume(g.radius);
             let rho = g.mass / vol;
             let sigma = self.terms.stress(k, 1.0 / vol);
-            let up = profile.as_ref().map(|p| {
+            let up = profile.as_ref().map(|(p, _)| {
                 let m = self.grid.interpolate(p, g.position[1]);
                 sub(g.velocity, m)
+            });
+            let wp = profile.as_ref().map(|(_, p)| {
+                let m = self.grid.interpolate(p, g.position[1]);
+                sub(g.angular_velocity, m)
             });
             for &(b, x) in &self.mass_weights {
                 let b = b as usize;
@@ -237,6 +293,11 @@ impl TwoPass {
                         v[11].add(-x * sigma[3 * i + 1] * u[i]);
                     }
                 }
+                if let Some(w) = wp {
+                    for a in 0..3 {
+                        self.values[b][12].add(-x * tau[k][a] * w[a]);
+                    }
+                }
             }
         }
     }
@@ -263,12 +324,14 @@ impl TwoPass {
                     y: self.grid.bin_centre(b),
                     packing_fraction: w / (nf * area),
                     grain_density: (wm > 0.0).then(|| self.rho[b].value() / wm),
-                    velocity: (wm > 0.0).then(|| mean.as_ref().map(|m| m[b]).unwrap_or([0.0; 3])),
+                    velocity: (wm > 0.0).then(|| mean.as_ref().map(|m| m.0[b]).unwrap_or([0.0; 3])),
+                    spin: (wm > 0.0).then(|| mean.as_ref().map(|m| m.1[b]).unwrap_or([0.0; 3])),
                     granular_temperature: (wm > 0.0).then(|| v[0].value() / wm),
                     contact_stress: contact,
                     kinetic_stress: kinetic,
                     flux_contact: v[11].value() / (nf * area),
                     flux_kinetic: v[10].value() / (nf * area),
+                    flux_spin: v[12].value() / (nf * area),
                     dissipation: p[9].value() / (nf * area),
                 }
             })

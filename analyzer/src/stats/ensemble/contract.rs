@@ -1,7 +1,7 @@
 //! The contraction of the moment rows with a mean profile: the fluctuation
-//! sums of a bin (`T`, the kinetic stress, both parts of the flux `q_y`)
-//! from the raw moments and the mean-minus-reference offsets `δ` of the
-//! bin centres (see [`super`]).
+//! sums of a bin (`T`, the kinetic stress, the parts of the flux `q_y`)
+//! from the raw moments, the mean-minus-reference offsets `δ` of the
+//! bin centres (see [`super`]) and the mean spin `⟨ω⟩` of the bin centres.
 
 use super::sub;
 use crate::cg::band::Band;
@@ -18,11 +18,20 @@ pub struct Contracted {
     pub flux_kinetic: f64,
     /// `−ΣW σ_iy u'_i`.
     pub flux_contact: f64,
+    /// `−ΣW τ_ky ω'_k`.
+    pub flux_spin: f64,
 }
 
 /// Contracts the moments `m` of one (bin, interval) entry with the interval's
-/// mean-minus-reference `a + t b`, adding to `out`.
-pub fn contract(m: &[f64], a: [f64; 3], b: [f64; 3], out: &mut Contracted) {
+/// mean-minus-reference `a + t b` and mean spin `wa + t wb`, adding to `out`.
+pub fn contract(
+    m: &[f64],
+    a: [f64; 3],
+    b: [f64; 3],
+    wa: [f64; 3],
+    wb: [f64; 3],
+    out: &mut Contracted,
+) {
     let dot = |x: [f64; 3], y: [f64; 3]| x[0] * y[0] + x[1] * y[1] + x[2] * y[2];
     let (aa, ab, bb) = (dot(a, a), dot(a, b), dot(b, b));
     let mut t = m[MASS_E] + aa * m[MASS_T] + 2.0 * ab * m[MASS_T + 1] + bb * m[MASS_T + 2];
@@ -65,15 +74,22 @@ pub fn contract(m: &[f64], a: [f64; 3], b: [f64; 3], out: &mut Contracted) {
         c -= a[i] * m[SIGMA_Y + i] + b[i] * m[SIGMA_TY + i];
     }
     out.flux_contact -= c;
+    let mut c = m[SPIN_V];
+    for k in 0..3 {
+        c -= wa[k] * m[SPIN_Y + k] + wb[k] * m[SPIN_TY + k];
+    }
+    out.flux_spin -= c;
 }
 
-/// Contracts all intervals of bin `b` with the node offsets `delta(j)`.
+/// Contracts all intervals of bin `b` with the node offsets `delta(j)` and
+/// the node spins `spin[j]`.
 pub(crate) fn contract_bin(
     moments: &[f64],
     b: usize,
     band: Band,
     n: usize,
     delta: impl Fn(usize) -> [f64; 3],
+    spin: &[[f64; 3]],
     out: &mut Contracted,
 ) {
     for (j, row) in band.bin_rows(b, n) {
@@ -83,6 +99,6 @@ pub(crate) fn contract_bin(
         }
         let a = delta(j);
         let bb = sub(delta(j + 1), a);
-        contract(m, a, bb, out);
+        contract(m, a, bb, spin[j], sub(spin[j + 1], spin[j]), out);
     }
 }

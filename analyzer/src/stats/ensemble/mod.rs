@@ -103,8 +103,9 @@ pub enum EnsembleError {
 
 /// Plain per-bin sums: `ΣW σ_g` (9) and `ΣW χ_g/V_g`.
 const PLAIN: usize = 10;
-/// Frame-mode contracted values per bin: T numerator, K (9), q_kin, q_con.
-const FRAME_VALUES: usize = 12;
+/// Frame-mode contracted values per bin: T numerator, K (9), q_kin, q_con,
+/// q_spin.
+const FRAME_VALUES: usize = 13;
 
 /// Frames summed in plain `f64` before their block total enters the
 /// compensated run sum.
@@ -189,6 +190,8 @@ pub struct Ensemble {
     frame_band: Band,
     frame_bins: Vec<[f64; BIN_SUMS]>,
     frame_profile: Vec<[f64; 3]>,
+    /// The frame's own mean spin profile (filled).
+    frame_spin: Vec<[f64; 3]>,
     shift: Vec<[f64; 3]>,
     frame_primary: Vec<Primary>,
     /// The last frame's own profile (filled), the next transient frame's
@@ -227,6 +230,7 @@ impl Ensemble {
             frame_band: Band::empty(half_band),
             frame_bins: vec![[0.0; BIN_SUMS]; n],
             frame_profile: vec![[0.0; 3]; n],
+            frame_spin: vec![[0.0; 3]; n],
             shift: vec![[0.0; 3]; n],
             frame_primary: vec![Primary::default(); n],
             previous_profile: None,
@@ -332,8 +336,10 @@ impl Ensemble {
                 self.frame_band,
                 bins,
                 profile,
+                &mut self.frame_spin,
             );
             any = fill_empty(profile, |b| bins[b][B_MASS] > 0.0);
+            fill_empty(&mut self.frame_spin, |b| bins[b][B_MASS] > 0.0);
             if !any {
                 break;
             }
@@ -367,6 +373,7 @@ impl Ensemble {
                     self.frame_band,
                     n,
                     |j| sub(self.frame_profile[j], self.shift[j]),
+                    &self.frame_spin,
                     &mut c,
                 );
             }
@@ -381,11 +388,13 @@ impl Ensemble {
                 packing_fraction: s[B_W] / area,
                 grain_density: (wm > 0.0).then(|| s[B_RHO] / wm),
                 velocity: (wm > 0.0).then_some(self.frame_profile[b]),
+                spin: (wm > 0.0).then_some(self.frame_spin[b]),
                 granular_temperature: (wm > 0.0).then(|| c.temperature / wm),
                 contact_stress: contact,
                 kinetic_stress: c.kinetic.map(|x| -x / area),
                 flux_contact: c.flux_contact / area,
                 flux_kinetic: c.flux_kinetic / area,
+                flux_spin: c.flux_spin / area,
                 dissipation: s[B_CHI] / area,
             };
             if accept {
@@ -396,6 +405,7 @@ impl Ensemble {
                 }
                 fv[10].add(c.flux_kinetic);
                 fv[11].add(c.flux_contact);
+                fv[12].add(c.flux_spin);
                 let rp = &mut self.run_plain[b * PLAIN..(b + 1) * PLAIN];
                 for i in 0..9 {
                     rp[i].add(s[B_SIGMA + i]);
@@ -521,6 +531,29 @@ impl Ensemble {
         fill_empty_nodes(&mut delta, &weight).then_some((delta, weight))
     }
 
+    /// The mean spin `⟨ω⟩_b = ΣW̃ ω / ΣW̃` on the bin centres from the moment
+    /// totals and the bin weights of [`Ensemble::mean_offset`], empty nodes
+    /// filled (all 0 when no bin holds a grain).
+    fn mean_spin(&self, moments: &[f64], weight: &[f64]) -> Vec<[f64; 3]> {
+        let mut spin: Vec<[f64; 3]> = (0..self.grid.n_bins)
+            .map(|b| {
+                let mut num = [Neumaier::default(); 3];
+                for (_, row) in self.bin_rows(b) {
+                    for (k, x) in num.iter_mut().enumerate() {
+                        x.add(moments[row * STRIDE + MASS_W + k]);
+                    }
+                }
+                if weight[b] > 0.0 {
+                    num.map(|x| x.value() / weight[b])
+                } else {
+                    [0.0; 3]
+                }
+            })
+            .collect();
+        fill_empty_nodes(&mut spin, weight);
+        spin
+    }
+
     /// The ensemble-averaged primary fields of the accepted frames with the
     /// chosen fluctuation definition (`None` before the first accepted frame).
     pub fn primary(&self, mode: Fluctuation) -> Option<Vec<Primary>> {
@@ -533,6 +566,7 @@ impl Ensemble {
         let r = self.reference.as_ref()?;
         let moments = self.moment_totals();
         let (delta, weight) = self.mean_offset(&moments)?;
+        let spin = self.mean_spin(&moments, &weight);
         Some(
             (0..n)
                 .map(|b| {
@@ -540,7 +574,7 @@ impl Ensemble {
                         Fluctuation::Ensemble => {
                             let mut c = Contracted::default();
                             let band = Band::full(self.half_band);
-                            contract_bin(&moments, b, band, n, |j| delta[j], &mut c);
+                            contract_bin(&moments, b, band, n, |j| delta[j], &spin, &mut c);
                             c
                         }
                         Fluctuation::Frame => {
@@ -555,6 +589,7 @@ impl Ensemble {
                                 kinetic,
                                 flux_kinetic: fv[10].value(),
                                 flux_contact: fv[11].value(),
+                                flux_spin: fv[12].value(),
                             }
                         }
                     };
@@ -574,11 +609,13 @@ impl Ensemble {
                         packing_fraction: volume / (nf * area),
                         grain_density: (w > 0.0).then(|| rho / w),
                         velocity: (w > 0.0).then(|| add(r[b], delta[b])),
+                        spin: (w > 0.0).then_some(spin[b]),
                         granular_temperature: (w > 0.0).then(|| c.temperature / w),
                         contact_stress: contact,
                         kinetic_stress: c.kinetic.map(|x| -x / (nf * area)),
                         flux_contact: c.flux_contact / (nf * area),
                         flux_kinetic: c.flux_kinetic / (nf * area),
+                        flux_spin: c.flux_spin / (nf * area),
                         dissipation: p[9].value() / (nf * area),
                     }
                 })

@@ -255,9 +255,9 @@ mod tests {
         assert!(phases.iter().sum::<f64>() <= wall, "{p:?} against {wall} s");
         assert!(p.moments > 0.0, "{p:?}");
         // d̄ = 1, bin spacing 1/2, radius 1/2: a grain reaches the bins
-        // j − 3 ..= j + 4 of its interval j, 8 rows of 56 padded moments.
+        // j − 3 ..= j + 4 of its interval j, 8 rows of 64 moments.
         let floor = timed.accumulation_floor(2).unwrap();
-        assert_eq!(floor.multiply_adds_per_grain, 8 * 56);
+        assert_eq!(floor.multiply_adds_per_grain, 8 * 64);
         assert!(floor.seconds_per_grain > 0.0 && floor.seconds_per_grain.is_finite());
         timed.set_phase_timing(false);
         assert_eq!(timed.phase_times(), None);

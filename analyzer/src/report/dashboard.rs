@@ -189,9 +189,10 @@ pub fn dashboard(r: &Report) -> String {
     );
     let _ = writeln!(
         s,
-        "|R|/χ    rms {}  max {}  (bulk)   ∫χ {}  thermo χ {}  wall power {}  gravity power {}",
+        "|R|/χ    rms {}  max {}  with spin flux rms {}  (bulk)   ∫χ {}  thermo χ {}  wall power {}  gravity power {}",
         g(b.residual_ratio_rms),
         g(b.residual_ratio_max),
+        g(b.closed_residual_ratio_rms),
         g(r.dissipation_total),
         g(r.dissipation_rate_thermo),
         g(r.wall_power_thermo),
@@ -250,7 +251,7 @@ pub fn log_line(r: &Report) -> String {
     let f = &r.frames;
     let b = &r.bulk;
     format!(
-        "step={} frames={} used={} missed={} transient={} steady={} dE_thermo={} dE_frames={} servo_dp={} phi={} mu={} I={} Theta={} R/chi_rms={} R/chi_max={} r={} drift_z_mu={} drift_z_T={} drift_z_R={} stationary={} converged={} coeffs: {}",
+        "step={} frames={} used={} missed={} transient={} steady={} dE_thermo={} dE_frames={} servo_dp={} phi={} mu={} I={} Theta={} R/chi_rms={} R/chi_max={} R_closed/chi_rms={} r={} drift_z_mu={} drift_z_T={} drift_z_R={} stationary={} converged={} coeffs: {}",
         r.last_step.map_or("-".into(), |x| x.to_string()),
         f.received,
         f.used,
@@ -266,6 +267,7 @@ pub fn log_line(r: &Report) -> String {
         pm(&b.scaled_temperature),
         g(b.residual_ratio_rms),
         g(b.residual_ratio_max),
+        g(b.closed_residual_ratio_rms),
         g(r.coefficients.as_ref().and_then(|c| c.r)),
         z(r.convergence.drift_mu),
         z(r.convergence.drift_t),

@@ -705,13 +705,23 @@ impl Scene {
                             format!("diameter {} must be positive", g.diameter),
                         ));
                     }
-                    let ke: f64 =
-                        g.velocity.iter().map(|v| v * v).sum::<f64>() * g.diameter.powi(3);
-                    if !ke.is_finite() || g.position.iter().any(|x| !x.is_finite()) {
+                    if g.position.iter().any(|x| !x.is_finite()) {
+                        return Err(self.grain_error(n, "position", "is not finite"));
+                    }
+                    let cube = g.diameter.powi(3);
+                    if !cube.is_finite() {
+                        return Err(self.grain_error(
+                            n,
+                            "diameter",
+                            format!("diameter {:e} is too large: its mass overflows", g.diameter),
+                        ));
+                    }
+                    let ke: f64 = g.velocity.iter().map(|v| v * v).sum::<f64>() * cube;
+                    if !ke.is_finite() {
                         return Err(self.grain_error(
                             n,
                             "velocity",
-                            "position or velocity is not finite (or its kinetic energy overflows)",
+                            "is not finite (or its kinetic energy overflows)",
                         ));
                     }
                     if let Some(message) = self.outside_box(b, n, g) {
@@ -975,6 +985,33 @@ mod tests {
         let e = Scene::parse(&text, "neglen.toml").unwrap_err().to_string();
         assert!(
             e.starts_with("neglen.toml:7: key `box.lengths`: box length -5 along axis 0"),
+            "{e}"
+        );
+    }
+
+    // Regression: a NaN position and an overflowing diameter were both
+    // reported as `grain[0].velocity`.
+    #[test]
+    fn a_bad_grain_value_names_its_own_key() {
+        let nan = MINIMAL.replace("position = [1.0, 1.0, 1.0]", "position = [1.0, nan, 1.0]");
+        let e = Scene::parse(&nan, "nan.toml").unwrap_err().to_string();
+        assert!(
+            e.starts_with("nan.toml:10: key `grain[0].position`: is not finite"),
+            "{e}"
+        );
+        let huge = MINIMAL.replace("diameter = 1.0", "diameter = 1e300");
+        let e = Scene::parse(&huge, "huge.toml").unwrap_err().to_string();
+        assert!(
+            e.starts_with("huge.toml:11: key `grain[0].diameter`: diameter 1e300 is too large"),
+            "{e}"
+        );
+        let fast = MINIMAL.replace(
+            "diameter = 1.0",
+            "diameter = 1.0\nvelocity = [1e200, 0.0, 0.0]",
+        );
+        let e = Scene::parse(&fast, "fast.toml").unwrap_err().to_string();
+        assert!(
+            e.starts_with("fast.toml:12: key `grain[0].velocity`: is not finite (or its kinetic energy overflows)"),
             "{e}"
         );
     }

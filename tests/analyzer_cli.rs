@@ -200,6 +200,39 @@ fn replay_of_an_incomplete_recording_warns_and_exits_5() {
     assert!(out.contains("INCOMPLETE (3 incomplete frame(s)"), "{out}");
 }
 
+/// Regression (issue 24): a recording cut at 100 or 1000 bytes, before its
+/// run metadata, exited 1 ("not a grainflow recording?"), not the
+/// documented 5 of a truncated recording. Now both `replay` and `info` say
+/// it is truncated, with the byte count, and exit 5; a file too short for
+/// an MCAP header stays an error (1).
+#[test]
+fn a_recording_cut_before_its_run_metadata_is_truncated() {
+    let dir = scratch("cli-cut-early");
+    let full = dir.join("full.mcap");
+    recording(&full, 2);
+    let bytes = std::fs::read(&full).unwrap();
+    for n in [100, 1000] {
+        let cut = dir.join(format!("cut{n}.mcap"));
+        std::fs::write(&cut, &bytes[..n]).unwrap();
+        let c = cut.to_str().unwrap();
+        for cmd in ["replay", "info"] {
+            let (st, out, err) = run(analyze(&[cmd, c]));
+            assert_eq!(st, Some(record::EXIT_TRUNCATED), "{cmd} {n}: {out}{err}");
+            assert!(
+                err.contains(c)
+                    && err.contains("truncated before its run metadata")
+                    && err.contains(&format!("after {n} bytes")),
+                "{cmd} {n}: {err}"
+            );
+            assert!(!err.contains("panicked"), "{err}");
+        }
+    }
+    let tiny = dir.join("tiny.mcap");
+    std::fs::write(&tiny, &bytes[..30]).unwrap();
+    let (st, _, err) = run(analyze(&["replay", tiny.to_str().unwrap()]));
+    assert_eq!(st, Some(1), "{err}");
+}
+
 /// Regression: `info FILE | head` panicked ("failed printing to stdout:
 /// Broken pipe", exit 101, a backtrace hint). A closed stdout now ends the
 /// program quietly with the status it would have had.

@@ -117,7 +117,19 @@ where
         Ok(code) => std::process::exit(code),
         Err(e) => {
             eprintln!("error: {e:#}");
-            std::process::exit(1);
+            // A recording truncated before anything recoverable is still a
+            // truncated recording (analyzer/README.md, Exit statuses).
+            let cut = e.chain().any(|c| {
+                matches!(
+                    c.downcast_ref::<crate::record::RecordingError>(),
+                    Some(crate::record::RecordingError::CutBeforeRun { .. })
+                )
+            });
+            std::process::exit(if cut {
+                crate::record::EXIT_TRUNCATED
+            } else {
+                1
+            });
         }
     }
 }

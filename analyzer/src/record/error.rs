@@ -33,6 +33,16 @@ pub enum RecordingError {
         /// What is wrong (names the channel or frame).
         reason: String,
     },
+    /// A recording that ends inside a record before its run metadata or
+    /// first frame header: truncated, with nothing to recover (exit status
+    /// [`super::EXIT_TRUNCATED`], as every truncated recording).
+    #[error("{}: {reason}", path.display())]
+    CutBeforeRun {
+        /// The recording.
+        path: PathBuf,
+        /// What was found before the end.
+        reason: String,
+    },
     /// A message that does not decode.
     #[error("{}: corrupted message on {topic}: {detail}", path.display())]
     Corrupted {

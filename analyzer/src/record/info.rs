@@ -183,16 +183,18 @@ pub fn info(path: &Path) -> Result<InfoReport, RecordingError> {
         Ok(Flow::Continue)
     })?;
     if !grainflow {
+        if let ReadEnd::Truncated { reason } = &end {
+            return Err(RecordingError::CutBeforeRun {
+                path: path.to_path_buf(),
+                reason: format!(
+                    "truncated before its run metadata or first frame header ({reason}): nothing to report"
+                ),
+            });
+        }
         return Err(super::read::invalid(
             path,
-            format!(
-                "not a grainflow recording: an MCAP file without grainflow run metadata or frame headers{}",
-                if matches!(end, ReadEnd::Truncated { .. }) {
-                    " (cut off)"
-                } else {
-                    ""
-                }
-            ),
+            "not a grainflow recording: an MCAP file without grainflow run metadata or frame headers"
+                .to_string(),
         ));
     }
     r.channels = channels;

@@ -132,13 +132,18 @@ impl ReplaySource {
                 schema_version: h.schema_version,
                 delivery: "recorded".to_string(),
             }
+        } else if let ReadEnd::Truncated { reason } = &end {
+            return Err(RecordingError::CutBeforeRun {
+                path: path.to_path_buf(),
+                reason: format!(
+                    "truncated before its run metadata or first frame ({reason}): nothing to recover (was the recorder killed as it started?)"
+                ),
+            });
         } else {
             return Err(invalid(
                 path,
-                format!(
-                    "an MCAP file without grainflow run metadata or frames{} (not a grainflow recording?)",
-                    if matches!(end, ReadEnd::Truncated { .. }) { ", cut off" } else { "" }
-                ),
+                "an MCAP file without grainflow run metadata or frames (not a grainflow recording?)"
+                    .to_string(),
             ));
         };
         Ok(ReplaySource {

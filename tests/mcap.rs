@@ -402,7 +402,12 @@ fn truncated_files_recover_every_complete_frame() {
                 // Only a cut before the run metadata may fail to open.
                 let m = format!("{e:#}");
                 assert!(m.contains(&p.display().to_string()), "{m}");
-                assert!(m.contains("cut off"), "cut at {cut} of {}: {m}", full.len());
+                assert!(
+                    m.contains("truncated before its run metadata")
+                        || m.contains("shorter than an MCAP header"),
+                    "cut at {cut} of {}: {m}",
+                    full.len()
+                );
                 assert_eq!(last_recovered, 0, "cut at {cut}: {m}");
             }
         }

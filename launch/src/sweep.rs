@@ -206,10 +206,24 @@ fn unix_now() -> u64 {
 }
 
 fn fmt_status(st: ExitStatus) -> String {
+    fmt_status_with(st, launch_code_meaning)
+}
+
+/// `st` in words, exit codes read with `meaning`.
+fn fmt_status_with(st: ExitStatus, meaning: fn(i32) -> &'static str) -> String {
     match (st.code(), st.signal()) {
-        (Some(c), _) => format!("exit {c}{}", launch_code_meaning(c)),
+        (Some(c), _) => format!("exit {c}{}", meaning(c)),
         (None, Some(s)) => format!("killed by signal {s}"),
         (None, None) => st.to_string(),
+    }
+}
+
+/// What `grainflow analyze fit`'s exit codes mean.
+fn fit_code_meaning(c: i32) -> &'static str {
+    match c {
+        1 => ": bad input",
+        2 => ": bad command line",
+        _ => "",
     }
 }
 
@@ -634,14 +648,14 @@ fn fit(exe: &Path, dir: &Path, sweep: &Sweep, done: &[bool], warned: &mut bool) 
         *warned = true;
         eprintln!(
             "sweep: warning: the fit across runs failed ({}); the sweep goes on. {}:\n{}",
-            fmt_status(out.status),
+            fmt_status_with(out.status, fit_code_meaning),
             log.display(),
             tail(&log, 4)
         );
     } else {
         eprintln!(
             "sweep: warning: the fit across runs failed again ({})",
-            fmt_status(out.status)
+            fmt_status_with(out.status, fit_code_meaning)
         );
     }
 }

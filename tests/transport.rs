@@ -471,6 +471,61 @@ fn ctrl_c_ends_a_lossless_run_waiting_for_a_stalled_subscriber() {
     let _ = an.wait();
 }
 
+/// Regression (issue 24, item 4): a lossless simulator whose subscriber was
+/// killed failed only after twice `--send-timeout` (the end-of-run marker
+/// waited again) and wrote no summary, no final state and no stdout
+/// summary. Now it fails after one timeout (here 2 s; the marker is not
+/// sent after a failed send) with exit 1, and its
+/// summary (with `failure` naming the step and the send) and final state
+/// are written; the thermo file reaches the failing step.
+#[test]
+fn a_killed_lossless_subscriber_fails_the_run_after_one_timeout_with_its_outputs() {
+    let dir = scratch("killed-sub");
+    let run = run_id("killedsub");
+    let final_state = dir.join("final.json");
+    let thermo = dir.join("thermo.jsonl");
+    let (mut an, mut sim) = spawn_analyzer_then_sim(
+        &run,
+        &dir,
+        &[],
+        &[
+            "--frames-every",
+            "1",
+            "--steps",
+            "100000000",
+            "--send-timeout",
+            "2",
+            "--final-state",
+            final_state.to_str().unwrap(),
+            "--thermo",
+            thermo.to_str().unwrap(),
+        ],
+    );
+    let log = dir.join(format!("{run}-frames.jsonl"));
+    wait_lines(&log, 20, T);
+    kill("-KILL", &an.id().to_string());
+    let _ = an.wait();
+    let err = dir.join(format!("{run}-sim.err"));
+    assert_eq!(wait(&mut sim, "simulator", T), 1, "{}", text(&err));
+    let e = text(&err);
+    // The failed send is the only wait: the marker is not sent after it.
+    assert!(
+        e.contains("run failed at step") && e.contains("no end-of-run marker sent"),
+        "{e}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&text(&dir.join(format!("{run}-summary.json")))).unwrap();
+    let failure = summary["failure"].as_str().unwrap_or_default();
+    assert!(failure.starts_with("step "), "{summary}");
+    let steps = summary["steps"].as_u64().unwrap();
+    assert!(steps >= 20, "{summary}");
+    let state: serde_json::Value = serde_json::from_str(&text(&final_state)).unwrap();
+    assert!(!state["grains"].as_array().unwrap().is_empty());
+    // The thermo file's last record is the failing step.
+    let last = json_lines(&thermo).last().cloned().unwrap();
+    assert_eq!(last["step"].as_u64(), Some(steps), "{last}");
+}
+
 /// Regression: a stop request ended a lossless send's wait at once, so a
 /// subscriber that was reading but behind (its queue full at that moment)
 /// lost the frame in flight and the end-of-run marker, and reported the

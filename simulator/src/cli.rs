@@ -289,6 +289,10 @@ fn publish_options(a: &PublishArgs) -> Result<PublishOptions> {
 struct Outputs {
     thermo: Option<std::io::BufWriter<std::fs::File>>,
     publisher: Option<FramePublisher>,
+    /// A send failed (the subscriber stalled past `--send-timeout` or
+    /// vanished): nothing more is published, not even the end-of-run
+    /// marker, which would only wait out the timeout again.
+    publish_failed: bool,
 }
 
 impl<D: Dim> Observer<D> for Outputs {
@@ -299,7 +303,7 @@ impl<D: Dim> Observer<D> for Outputs {
         }
     }
     fn after_step(&mut self, s: &System<D>) -> std::result::Result<bool, String> {
-        if let Some(p) = self.publisher.as_mut() {
+        if let Some(p) = self.publisher.as_mut().filter(|_| !self.publish_failed) {
             if s.step.is_multiple_of(p.frames_every()) {
                 if let Err(e) = p.publish_frame(s) {
                     // A stop request ends a lossless send's wait for a
@@ -309,6 +313,7 @@ impl<D: Dim> Observer<D> for Outputs {
                         tracing::warn!("frame at step {} not delivered: {e}", s.step);
                         return Ok(true);
                     }
+                    self.publish_failed = true;
                     return Err(e.to_string());
                 }
             }
@@ -323,8 +328,11 @@ impl<D: Dim> Observer<D> for Outputs {
         if let Some(w) = self.thermo.as_mut() {
             run::write_thermo_line(w, t).map_err(|e| format!("writing thermo output: {e}"))?;
         }
-        if let Some(p) = self.publisher.as_mut() {
-            p.publish_thermo(t).map_err(|e| e.to_string())?;
+        if let Some(p) = self.publisher.as_mut().filter(|_| !self.publish_failed) {
+            if let Err(e) = p.publish_thermo(t) {
+                self.publish_failed = true;
+                return Err(e.to_string());
+            }
         }
         Ok(())
     }
@@ -372,7 +380,11 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
         }
         None => None,
     };
-    let mut out = Outputs { thermo, publisher };
+    let mut out = Outputs {
+        thermo,
+        publisher,
+        publish_failed: false,
+    };
     // From here on SIGINT and SIGTERM stop the run at a step boundary
     // instead of killing the process: the thermo file ends with a whole
     // record, the summary (stopped_early: true) and the final state are
@@ -389,7 +401,15 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
             Ok(_) => end_reason::COMPLETED,
             Err(_) => end_reason::FAILED,
         };
-        let marker = p.end_of_run(sys.step, sys.time, reason);
+        let marker = if out.publish_failed {
+            tracing::warn!(
+                "{}: no end-of-run marker sent: the subscriber took no frame within --send-timeout",
+                scene.path
+            );
+            Ok(())
+        } else {
+            p.end_of_run(sys.step, sys.time, reason)
+        };
         publish_stats = Some(p.stats());
         match (&result, marker) {
             // Interrupted while a subscriber stalls: it cannot take the
@@ -403,7 +423,12 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
             (Err(_), _) => {}
         }
     }
-    let s = result.with_context(|| format!("{}: run failed", scene.path))?;
+    // A failed run writes what it has (the summary with its `failure`, the
+    // final state) before it reports the error.
+    let (s, failed) = match result {
+        Ok(s) => (s, None),
+        Err(f) => (*f.summary, Some(f.error)),
+    };
     let mut v = serde_json::to_value(&s)?;
     if let (Some(st), Some(obj)) = (publish_stats, v.as_object_mut()) {
         let mut pj = serde_json::to_value(st)?;
@@ -424,6 +449,9 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
         let v = serde_json::json!({ "grains": run::final_state(&sys) });
         std::fs::write(p, serde_json::to_string(&v)?)
             .with_context(|| format!("writing final state {}", p.display()))?;
+    }
+    if let Some(e) = failed {
+        return Err(e).with_context(|| format!("{}: run failed at step {}", scene.path, sys.step));
     }
     if s.stopped_early {
         tracing::warn!("interrupted at step {}", sys.step);

@@ -148,6 +148,10 @@ pub struct Summary {
     pub top_pressure: Option<f64>,
     /// Bulk packing fraction over the second half.
     pub phi_bulk: Option<f64>,
+    /// Why the run failed (step and cause), when it did: the summary of a
+    /// failed run covers the steps before the failure.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub failure: Option<String>,
 }
 
 /// Run options.
@@ -239,7 +243,7 @@ pub fn run<D: Dim>(
     opts: &RunOptions,
     on_thermo: impl FnMut(&Thermo) -> std::io::Result<()>,
 ) -> Result<Summary, RunError> {
-    run_observed(s, scene, opts, &mut ThermoFn(on_thermo))
+    run_observed(s, scene, opts, &mut ThermoFn(on_thermo)).map_err(|f| f.error)
 }
 
 /// Runs up to `opts.steps` steps with an [`Observer`].
@@ -248,12 +252,12 @@ pub fn run_observed<D: Dim>(
     scene: &str,
     opts: &RunOptions,
     obs: &mut impl Observer<D>,
-) -> Result<Summary, RunError> {
+) -> Result<Summary, RunFailed> {
     let initial = s.stored().total();
     let c0 = s.cumulative;
     let start = s.step;
     let mut stopped = false;
-    obs.thermo(&thermo(s)).map_err(RunError::Output)?;
+    let mut failure = obs.thermo(&thermo(s)).err().map(RunError::Output);
     let half = s.step
         + opts
             .average_after
@@ -288,10 +292,22 @@ pub fn run_observed<D: Dim>(
     let mut last_print = t0;
     let mut last_decile = 0;
     let n = s.len() as f64;
-    while s.step < end && !stopped {
+    while s.step < end && !stopped && failure.is_none() {
         obs.before_step(s);
-        s.step().map_err(RunError::Step)?;
-        stopped = obs.after_step(s).map_err(RunError::Output)?;
+        if let Err(e) = s.step() {
+            failure = Some(RunError::Step(e));
+            break;
+        }
+        match obs.after_step(s) {
+            Ok(stop) => stopped = stop,
+            Err(e) => {
+                failure = Some(RunError::Output(e));
+                // The thermo record of the failing step (an observer whose
+                // publishing failed writes its files only).
+                let _ = obs.thermo(&thermo(s));
+                break;
+            }
+        }
         if s.step > half && s.plates.present {
             fx += s.plates.bottom_force.get(0);
             fy += s.plates.top_force.get(1);
@@ -299,7 +315,10 @@ pub fn run_observed<D: Dim>(
         }
         let th = s.step.is_multiple_of(opts.thermo_every.max(1)) || s.step == end || stopped;
         if th {
-            obs.thermo(&thermo(s)).map_err(RunError::Output)?;
+            if let Err(e) = obs.thermo(&thermo(s)) {
+                failure = Some(RunError::Output(e));
+                break;
+            }
             if s.step > half {
                 if let Some((b, t)) = faces {
                     let (b, t) = (b, t + s.plates.top_displacement - top0);
@@ -363,7 +382,7 @@ pub fn run_observed<D: Dim>(
     let work = s.cumulative.external_work() - c0.external_work();
     let drift = (fin + dissipated - work - initial) / initial;
     let done = s.step - start;
-    Ok(Summary {
+    let summary = Summary {
         scene: scene.to_string(),
         dim: D::DIM,
         steps: done,
@@ -386,7 +405,27 @@ pub fn run_observed<D: Dim>(
         mu_plate: (nsamp > 0 && fy != 0.0).then(|| fx / fy),
         top_pressure: (nsamp > 0).then(|| fy / nsamp as f64 / cross),
         phi_bulk: (nphi > 0).then(|| phi / nphi as f64),
-    })
+        failure: failure.as_ref().map(|e| format!("step {}: {e}", s.step)),
+    };
+    match failure {
+        None => Ok(summary),
+        Some(error) => Err(RunFailed {
+            error,
+            summary: Box::new(summary),
+        }),
+    }
+}
+
+/// A run that failed, with the summary of its steps before the failure
+/// (its `failure` set), so that the caller can still write it.
+#[derive(Debug, thiserror::Error)]
+#[error("{error}")]
+pub struct RunFailed {
+    /// What failed.
+    #[source]
+    pub error: RunError,
+    /// The summary up to the failure.
+    pub summary: Box<Summary>,
 }
 
 /// A failed run.

@@ -61,6 +61,7 @@ fn sheared_cell_holds_pressure_and_has_literature_friction_and_packing() {
         thermo_every: 1000,
         progress: false,
         average_after: Some(0),
+        max_drift: Some(grainflow_sim::run::DEFAULT_MAX_DRIFT),
     };
     run(&mut s, "shear", &quiet(transient), |_| Ok(())).unwrap();
     let gap0 = s.plate_gap();

@@ -48,6 +48,11 @@ struct RunArgs {
     /// Accept a time step above a tenth of the contact time.
     #[arg(long)]
     allow_large_dt: bool,
+    /// Blow-up guard: fail when the energy ledger drifts by more than this
+    /// fraction of its scale (checked on every thermo record, with the
+    /// overlaps); 0 turns it off.
+    #[arg(long, value_name = "X", default_value_t = crate::run::DEFAULT_MAX_DRIFT, value_parser = nonnegative)]
+    max_drift: f64,
     /// Directory of cached packings (default: $GRAINFLOW_CACHE or ~/.cache/grainflow).
     #[arg(long)]
     cache_dir: Option<PathBuf>,
@@ -338,6 +343,14 @@ impl<D: Dim> Observer<D> for Outputs {
     }
 }
 
+/// A finite number, at least 0 (clap value parser).
+fn nonnegative(s: &str) -> std::result::Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
+        _ => Err(format!("{s:?}: use a finite number, at least 0")),
+    }
+}
+
 fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Result<()> {
     let publish_opts = if args.publish.publish {
         Some(publish_options(&args.publish)?)
@@ -352,6 +365,7 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
         thermo_every: scene.file.output.thermo_every,
         progress: !args.quiet,
         average_after: None,
+        max_drift: (args.max_drift > 0.0).then_some(args.max_drift),
     };
     let thermo = match &args.thermo {
         Some(p) => Some(std::io::BufWriter::new(

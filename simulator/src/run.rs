@@ -166,6 +166,42 @@ pub struct RunOptions {
     /// Steps (from the start of this run) after which `mu_plate`,
     /// `top_pressure` and `phi_bulk` are averaged; default: half of `steps`.
     pub average_after: Option<u64>,
+    /// The blow-up guard on every thermo record (`None`: off): the run
+    /// fails when the ledger's drift `(stored + dissipated − work −
+    /// initial)`, over the larger of `|initial|`, `|dissipated|` and
+    /// `|work|`, passes this, or when two grains overlap by more than
+    /// [`crate::system::MAX_OVERLAP_FRACTION`] of the smaller diameter.
+    pub max_drift: Option<f64>,
+}
+
+/// Default of [`RunOptions::max_drift`] for `grainflow-sim run`: a hundred
+/// times the drift of the presets at their `dt` (at most 1e-4).
+pub const DEFAULT_MAX_DRIFT: f64 = 1e-2;
+
+/// The guard of [`RunOptions::max_drift`] on the current state.
+fn guard<D: Dim>(
+    s: &System<D>,
+    initial: f64,
+    c0: &crate::system::Cumulative,
+    limit: f64,
+) -> Result<(), StepError> {
+    let stored = s.stored().total();
+    let dissipated = s.cumulative.dissipated() - c0.dissipated();
+    let work = s.cumulative.external_work() - c0.external_work();
+    let scale = initial.abs().max(dissipated.abs()).max(work.abs());
+    let drift = (stored + dissipated - work - initial) / scale;
+    if scale > 0.0 && !(drift.abs() <= limit) {
+        return Err(StepError::Drift {
+            step: s.step,
+            drift,
+            limit,
+            stored,
+            dissipated,
+            work,
+            initial,
+        });
+    }
+    s.check_overlaps()
 }
 
 /// Packing fraction of free grains in the slab `y0 ≤ y ≤ y1` (exact intersection volumes).
@@ -315,6 +351,13 @@ pub fn run_observed<D: Dim>(
         }
         let th = s.step.is_multiple_of(opts.thermo_every.max(1)) || s.step == end || stopped;
         if th {
+            if let Some(limit) = opts.max_drift {
+                if let Err(e) = guard(s, initial, &c0, limit) {
+                    failure = Some(RunError::Step(e));
+                    let _ = obs.thermo(&thermo(s));
+                    break;
+                }
+            }
             if let Err(e) = obs.thermo(&thermo(s)) {
                 failure = Some(RunError::Output(e));
                 break;

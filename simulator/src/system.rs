@@ -42,7 +42,7 @@ pub const CHUNK: usize = 256;
 const PAIR_CHUNK: usize = 128;
 
 mod diagnostics;
-pub use diagnostics::StepError;
+pub use diagnostics::{StepError, MAX_OVERLAP_FRACTION};
 
 pub use crate::ledger::{Cumulative, Stored};
 
@@ -804,6 +804,17 @@ impl<D: Dim> System<D> {
         let max_disp2 = self.disp_partials.iter().copied().fold(0.0, f64::max);
         let half_skin = 0.5 * self.skin;
         if max_disp2 > half_skin * half_skin {
+            // The guards (issue 24): a grain the list cannot follow, a grain
+            // out of a box without plates; both before the build, whose
+            // memory would grow with the box a blown-up grain spans.
+            if max_disp2 > self.skin * self.skin {
+                if let Some(e) = self.check_displacements() {
+                    return Err(e);
+                }
+            }
+            if let Some(e) = self.check_bounds() {
+                return Err(e);
+            }
             self.rebuild();
         }
         let old_bottom = self.plates.bottom_force;

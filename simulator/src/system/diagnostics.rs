@@ -24,9 +24,160 @@ pub enum StepError {
         /// The grain's contacts (ids and overlaps).
         contacts: String,
     },
+    /// A grain moved farther since the last neighbour-list build than the
+    /// list can follow (more than the skin: the list is rebuilt at half of
+    /// it, so one step moved it more than half the skin).
+    #[error("blow-up at step {step}: grain id {grain} moved {moved:.3e} since the last neighbour-list build, more than the skin {skin:.3e} the list follows (dt too large for the velocities? {velocity})")]
+    TooFast {
+        /// Step.
+        step: u64,
+        /// Grain id.
+        grain: u32,
+        /// Its displacement since the build.
+        moved: f64,
+        /// The skin.
+        skin: f64,
+        /// Its speed, in words.
+        velocity: String,
+    },
+    /// A grain's centre left the box along an axis that is not periodic
+    /// (LAMMPS: "lost atoms").
+    #[error("grain id {grain} left the box at step {step}: {axis} = {x:.6e} outside [0, {length}] on a non-periodic axis")]
+    LeftBox {
+        /// Step (detected at the next neighbour-list build).
+        step: u64,
+        /// Grain id.
+        grain: u32,
+        /// The axis (`x`, `y`, `z`).
+        axis: char,
+        /// Its coordinate.
+        x: f64,
+        /// The box length.
+        length: f64,
+    },
+    /// Two grains overlap by more than [`MAX_OVERLAP_FRACTION`] of the
+    /// smaller diameter.
+    #[error("blow-up at step {step}: grains {a} and {b} overlap by {overlap:.3e}, {fraction:.2} of the smaller diameter (more than {MAX_OVERLAP_FRACTION}; dt too large?)")]
+    Overlap {
+        /// Step.
+        step: u64,
+        /// The grains' ids.
+        a: u32,
+        /// The other grain.
+        b: u32,
+        /// The overlap.
+        overlap: f64,
+        /// Over the smaller diameter.
+        fraction: f64,
+    },
+    /// The energy ledger drifted past the limit.
+    #[error("blow-up at step {step}: the energy ledger drifted by {drift:.3e} of its scale (limit {limit:e}; --max-drift): stored {stored:.6e} + dissipated {dissipated:.6e} - external work {work:.6e} against {initial:.6e} at the start")]
+    Drift {
+        /// Step.
+        step: u64,
+        /// `(ledger − initial)/scale`.
+        drift: f64,
+        /// The limit.
+        limit: f64,
+        /// Stored energy now.
+        stored: f64,
+        /// Dissipated since the start.
+        dissipated: f64,
+        /// External work since the start.
+        work: f64,
+        /// Stored energy at the start.
+        initial: f64,
+    },
 }
 
+/// Largest overlap, as a fraction of the smaller diameter, that a run
+/// accepts ([`System::check_overlaps`]).
+pub const MAX_OVERLAP_FRACTION: f64 = 0.25;
+
 impl<D: Dim> System<D> {
+    /// The error of a grain that moved more than the skin since the last
+    /// build (the largest such displacement), or `None`.
+    pub(super) fn check_displacements(&self) -> Option<StepError> {
+        let (mut worst, mut at) = (0.0, usize::MAX);
+        for i in 0..self.len() {
+            if self.kind[i] != Kind::Free {
+                continue;
+            }
+            let d2 = (self.pos[i] - self.pos_at_build[i]).norm2();
+            if d2 > worst {
+                (worst, at) = (d2, i);
+            }
+        }
+        (worst > self.skin * self.skin && at != usize::MAX).then(|| StepError::TooFast {
+            step: self.step + 1,
+            grain: self.id[at],
+            moved: worst.sqrt(),
+            skin: self.skin,
+            velocity: format!(
+                "speed {:.3e}, {:.3e} per step",
+                self.vel[at].norm2().sqrt(),
+                self.vel[at].norm2().sqrt() * self.law.dt
+            ),
+        })
+    }
+
+    /// The first free grain (storage order) whose centre is outside the box
+    /// along a non-periodic axis, in a box without plates (a cell's plates
+    /// bound it along y), or `None`.
+    pub(super) fn check_bounds(&self) -> Option<StepError> {
+        if self.plates.present {
+            return None;
+        }
+        for i in 0..self.len() {
+            for k in 0..D::DIM {
+                if self.periodic[k] {
+                    continue;
+                }
+                let (x, l) = (self.pos[i].get(k), self.box_lengths.get(k));
+                if !(0.0..=l).contains(&x) {
+                    return Some(StepError::LeftBox {
+                        step: self.step,
+                        grain: self.id[i],
+                        axis: ['x', 'y', 'z'][k],
+                        x,
+                        length: l,
+                    });
+                }
+            }
+        }
+        None
+    }
+
+    /// The largest overlap of the listed pairs if it is more than
+    /// [`MAX_OVERLAP_FRACTION`] of the smaller diameter.
+    pub fn check_overlaps(&self) -> Result<(), StepError> {
+        let (mut worst, mut pair) = (0.0, None);
+        for i in 0..self.len() {
+            for k in self.nl.start[i] as usize..self.nl.start[i + 1] as usize {
+                let overlap = self.hist[k].overlap;
+                if overlap <= 0.0 {
+                    continue;
+                }
+                let j = self.nl.entries[k].j as usize;
+                let d = 2.0 * self.radius[i].min(self.radius[j]);
+                let f = overlap / d;
+                if f > worst {
+                    (worst, pair) = (f, Some((i, j, overlap)));
+                }
+            }
+        }
+        match pair {
+            Some((i, j, overlap)) if worst > MAX_OVERLAP_FRACTION => Err(StepError::Overlap {
+                step: self.step,
+                a: self.id[i],
+                b: self.id[j],
+                overlap,
+                fraction: worst,
+            }),
+            _ => Ok(()),
+        }
+    }
+
     /// The error of a step whose sums came out non-finite: the first grain
     /// (storage order) with a non-finite state, or the energies themselves.
     pub(super) fn diagnose(&self) -> StepError {

@@ -190,7 +190,8 @@ fn guard<D: Dim>(
     let work = s.cumulative.external_work() - c0.external_work();
     let scale = initial.abs().max(dissipated.abs()).max(work.abs());
     let drift = (stored + dissipated - work - initial) / scale;
-    if scale > 0.0 && !(drift.abs() <= limit) {
+    // A NaN drift fails too.
+    if scale > 0.0 && (drift.abs() > limit || drift.is_nan()) {
         return Err(StepError::Drift {
             step: s.step,
             drift,

@@ -141,6 +141,20 @@ fn bad_sweep_files_are_refused_naming_file_line_and_key() {
             "unknown variant `lowest`",
         ),
         (
+            "bad-run-analyzer-key",
+            format!("[[run]]\nname = \"a\"\nscene = {s}\nanalyzer = {{ strat = \"auto\" }}\n"),
+            "",
+            "strat",
+            "strat",
+        ),
+        (
+            "bad-run-analyzer-start",
+            format!("[[run]]\nname = \"a\"\nscene = {s}\nanalyzer = {{ start = \"soon\" }}\n"),
+            "",
+            "soon",
+            "use auto, step:N or frame:N",
+        ),
+        (
             "mu0-without-phi0",
             format!("[[run]]\nname = \"a\"\nscene = {s}\n"),
             "mu0 = 0.3\n",
@@ -211,6 +225,11 @@ fn tiny_sweep_runs_every_run_and_fits_across_them() {
     assert_eq!(slow["drive"]["bottom_velocity"].as_float(), Some(1.5e-4));
     let seed: toml::Table = toml::from_str(&text(&dir.join("shear-low-p/scene.toml"))).unwrap();
     assert_eq!(seed["cell"]["seed"].as_integer(), Some(2));
+    // A run's own analyzer keys win over the sweep's (start = "step:500").
+    for (run, start) in [("shear-fast", "step:500"), ("shear-low-p", "step:700")] {
+        let l: toml::Table = toml::from_str(&text(&dir.join(run).join("launch.toml"))).unwrap();
+        assert_eq!(l["analyzer"]["start"].as_str(), Some(start), "{run}");
+    }
     assert!(err.contains("3 of 3 runs completed, 0 failed"), "{err}");
     // The fit across runs: table.json lists the three runs, and it is the
     // table a direct `grainflow analyze fit` of the same profiles writes.

@@ -17,6 +17,7 @@
 //! scene = "../scenes/simple-shear-3d.toml"   # or launch = "../presets/x.toml"
 //! set = { "drive.bottom_velocity" = 1e-4, "cell.grains" = 1200 }
 //! steps = 2000000                            # optional: simulator.steps
+//! analyzer = { start = "step:1000000" }      # optional: this run's analyzer keys
 //! ```
 //!
 //! Rules (each broken one is an error naming the sweep file, the line and
@@ -27,7 +28,9 @@
 //!   a run's launch file to that launch file (both are made absolute in the
 //!   materialised launch file).
 //! * a run's launch sections: the sweep's defaults, then the keys its
-//!   launch file writes (a launch file is the more specific), then `steps`.
+//!   launch file writes (a launch file is the more specific), then `steps`
+//!   and the run's own `analyzer` keys (a `reference` there is relative to
+//!   the sweep file).
 //!   A layer that gives any of `reference`/`mu0`/`phi0` replaces all three.
 //! * `set` replaces values the scene has; it adds no keys (a misspelt key is
 //!   an error, not a silently ignored one). Keys are dotted paths
@@ -129,6 +132,9 @@ struct RunToml {
     launch: Option<PathBuf>,
     set: Option<toml::Table>,
     steps: Option<u64>,
+    /// Analyzer keys of this run alone (over the sweep's defaults and its
+    /// launch file's).
+    analyzer: Option<toml::Table>,
 }
 
 /// One materialised run of a sweep.
@@ -562,6 +568,11 @@ impl Sweep {
                 overlay(&mut s_an, l_an, true);
                 overlay(&mut s_rec, l_rec, false);
             }
+            if let Some(a) = &r.analyzer {
+                let mut a = a.clone();
+                absolute_reference(&mut a, &base);
+                overlay(&mut s_an, &a, true);
+            }
             if let Some(n) = r.steps {
                 s_sim.insert(
                     "steps".into(),
@@ -584,7 +595,13 @@ impl Sweep {
             let lf = match LaunchFile::parse(&launch_toml, &lorigin) {
                 Ok(lf) => lf,
                 Err(e) => {
-                    err(kl(scene_key), e.msg);
+                    // A run's own analyzer keys are the likeliest culprit.
+                    let line = if r.analyzer.is_some() {
+                        kl("analyzer").or(kl(scene_key))
+                    } else {
+                        kl(scene_key)
+                    };
+                    err(line, e.msg);
                     continue;
                 }
             };

@@ -139,7 +139,10 @@ fn points_of_real_runs_agree_with_their_bins_and_bulk() {
             "{v}"
         );
     }
-    assert_eq!(v["residual"]["value"], s["residual_rms_bulk"]);
+    // The residual criterion is on the budget closed with the spin flux;
+    // the paper's rms is beside it.
+    assert_eq!(v["residual"]["value"], s["residual_closed_rms_bulk"]);
+    assert_eq!(v["paper_residual"], s["residual_rms_bulk"]);
     assert_eq!(v["pressure"]["limit"], 0.05);
     assert_eq!(
         v["holds"].as_bool().unwrap(),

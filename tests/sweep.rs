@@ -525,7 +525,7 @@ fn every_shipped_sweep_passes_the_check() {
         ("paper-3d", 24),
         ("paper-2d", 24),
         ("quick-3d", 5),
-        ("quick-2d", 6),
+        ("quick-2d", 5),
     ] {
         let p = root().join("launch/sweeps").join(format!("{file}.toml"));
         let o = grainflow()

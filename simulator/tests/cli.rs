@@ -555,7 +555,7 @@ thermo_every = 1
 "#;
 
 #[test]
-fn non_finite_state_aborts_the_run_naming_step_grain_and_contacts() {
+fn a_blow_up_stops_the_run_naming_step_and_grain_with_its_summary() {
     let tmp = TempDir::new("nan");
     let p = tmp.write("blowup.toml", BLOW_UP);
     let (thermo, summary) = (tmp.path("thermo.jsonl"), tmp.path("summary.json"));
@@ -571,26 +571,28 @@ fn non_finite_state_aborts_the_run_naming_step_grain_and_contacts() {
     ]);
     assert_clean_failure(&o, "blow-up run");
     let err = stderr(&o);
+    // The blow-up guard stops it before anything is non-finite: grain 0
+    // (or 1) moved farther than the skin in the first step.
     assert!(
-        err.contains("blowup.toml") && err.contains("non-finite"),
+        err.contains("blowup.toml")
+            && err.contains("blow-up at step")
+            && err.contains("more than the skin"),
         "{err}"
     );
-    let step = number_after(&err, "at step");
+    let step = number_after(&err, "blow-up at step");
     assert!(
         (1.0..=500.0).contains(&step) && step.fract() == 0.0,
         "step {step}: {err}"
     );
     let grain = number_after(&err, "grain id");
     assert!(grain == 0.0 || grain == 1.0, "grain id {grain}: {err}");
-    // The contacts of the offending grain name its partner and the overlap.
-    let other = if grain == 0.0 {
-        "1(overlap"
-    } else {
-        "0(overlap"
-    };
-    assert!(err.contains("contacts:") && err.contains(other), "{err}");
-    // No summary for a failed run; the thermo records stop before the failure.
-    assert!(!summary.exists(), "summary written for a failed run");
+    // The summary of a failed run says why; the thermo records stop before
+    // the failure.
+    let sum: Value = serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    assert!(
+        sum["failure"].as_str().unwrap().contains("blow-up"),
+        "{sum}"
+    );
     let text = std::fs::read_to_string(&thermo).expect("thermo file");
     let last: Value = serde_json::from_str(text.lines().last().expect("thermo lines")).unwrap();
     assert!((last["step"].as_u64().unwrap() as f64) < step, "{last}");
@@ -737,9 +739,15 @@ fn contact_table_names_the_law_and_defaults_to_todays() {
 
 /// Two grains for as long as anyone waits (stopped by a signal).
 fn endless_two_grains() -> String {
+    // Periodic: in the closed box without walls the grains, once bounced
+    // apart, would leave it (which stops a run).
     TWO_GRAINS
         .replace("steps = 400", "steps = 1000000000")
         .replace("thermo_every = 50", "thermo_every = 200")
+        .replace(
+            "periodic = [false, false, false]",
+            "periodic = [true, true, true]",
+        )
 }
 
 /// Waits for `child` to exit, at most `secs` seconds (then kills it and panics).

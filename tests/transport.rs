@@ -426,6 +426,21 @@ fn a_frame_over_the_contact_capacity_stops_the_run_with_the_capacity_to_use() {
     );
 }
 
+/// Simulator arguments of an endless run sending every step's frame, with
+/// a lossless send timeout of `timeout` seconds and `extra` arguments.
+fn endless_lossless<'a>(timeout: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut a = vec![
+        "--frames-every",
+        "1",
+        "--steps",
+        "100000000",
+        "--send-timeout",
+        timeout,
+    ];
+    a.extend_from_slice(extra);
+    a
+}
+
 /// Regression: a lossless simulator whose subscriber stalls (stopped here
 /// with SIGSTOP, as a SIGKILLed one with a full queue) ignored SIGINT while
 /// it waited for room: the wait ended only after `--send-timeout`, and then
@@ -437,19 +452,7 @@ fn a_frame_over_the_contact_capacity_stops_the_run_with_the_capacity_to_use() {
 fn ctrl_c_ends_a_lossless_run_waiting_for_a_stalled_subscriber() {
     let dir = scratch("stalled");
     let run = run_id("stalled");
-    let (mut an, mut sim) = spawn_analyzer_then_sim(
-        &run,
-        &dir,
-        &[],
-        &[
-            "--frames-every",
-            "1",
-            "--steps",
-            "100000000",
-            "--send-timeout",
-            "600",
-        ],
-    );
+    let (mut an, mut sim) = spawn_analyzer_then_sim(&run, &dir, &[], &endless_lossless("600", &[]));
     let log = dir.join(format!("{run}-frames.jsonl"));
     wait_lines(&log, 20, T);
     kill("-STOP", &an.id().to_string());
@@ -484,23 +487,14 @@ fn a_killed_lossless_subscriber_fails_the_run_after_one_timeout_with_its_outputs
     let run = run_id("killedsub");
     let final_state = dir.join("final.json");
     let thermo = dir.join("thermo.jsonl");
-    let (mut an, mut sim) = spawn_analyzer_then_sim(
-        &run,
-        &dir,
-        &[],
-        &[
-            "--frames-every",
-            "1",
-            "--steps",
-            "100000000",
-            "--send-timeout",
-            "2",
-            "--final-state",
-            final_state.to_str().unwrap(),
-            "--thermo",
-            thermo.to_str().unwrap(),
-        ],
-    );
+    let outputs = [
+        "--final-state",
+        final_state.to_str().unwrap(),
+        "--thermo",
+        thermo.to_str().unwrap(),
+    ];
+    let (mut an, mut sim) =
+        spawn_analyzer_then_sim(&run, &dir, &[], &endless_lossless("2", &outputs));
     let log = dir.join(format!("{run}-frames.jsonl"));
     wait_lines(&log, 20, T);
     kill("-KILL", &an.id().to_string());

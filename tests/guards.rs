@@ -182,3 +182,33 @@ fn an_overlap_of_more_than_a_quarter_diameter_is_a_blow_up() {
         }
     }
 }
+
+#[test]
+fn a_periodic_box_of_a_trillion_diameters_runs() {
+    // Regression (issue 24): a periodic box of 10¹² per side asked the
+    // neighbour list for 10³⁶ cells ("capacity overflow" panic, exit 101).
+    // The cells now grow to at most max(8 N, 4096); two grains that collide
+    // in it meet as in a box of 6 d: the same energies to the last bit.
+    let dir = scratch("guard-huge-box");
+    let mut energy = Vec::new();
+    for l in ["1e12", "6.0"] {
+        let scene = dir.join("box.toml");
+        std::fs::write(
+            &scene,
+            format!(
+                "version = 1\nname = \"box\"\ndim = 3\n[time]\ndt = 0.2\nsteps = 2000\n[box]\n\
+                 lengths = [{l}, {l}, {l}]\nperiodic = [true, true, true]\n\
+                 [[grain]]\nposition = [2.0, 3.0, 3.0]\ndiameter = 1.0\nvelocity = [0.01, 0.0, 0.0]\n\
+                 [[grain]]\nposition = [3.1, 3.0, 3.0]\ndiameter = 1.0\n"
+            ),
+        )
+        .unwrap();
+        let (code, err) = run(&dir, &scene, &[]);
+        assert_eq!(code, Some(0), "box {l}: {err}");
+        let s = json(&dir.join("summary.json"));
+        assert_eq!(s["steps"], 2000);
+        assert!(s["energy"]["dissipated"].as_f64().unwrap() > 0.0, "{s}");
+        energy.push(s["energy"].clone());
+    }
+    assert_eq!(energy[0], energy[1]);
+}

@@ -137,6 +137,26 @@ impl NeighborList {
                 nc[k] = (((b - a) / cutoff).floor() as usize + 1).max(1);
             }
         }
+        // At most max(8 n, 4096) cells (LAMMPS too grows its bins in a box
+        // mostly empty): a huge box would otherwise ask for more cells than
+        // memory holds (a 10¹² box: 10³⁶). Cells only grow, so every pair
+        // within the cut-off still meets in neighbouring cells.
+        let budget = (8 * n).max(4096) as f64;
+        while nc.iter().map(|&c| c as f64).product::<f64>() > budget {
+            for k in 0..D::DIM {
+                if nc[k] == 1 {
+                    continue;
+                }
+                if g.periodic[k] {
+                    nc[k] /= 2;
+                    cs[k] = g.box_lengths.get(k) / nc[k] as f64;
+                } else {
+                    let span = (nc[k] - 1) as f64 * cs[k];
+                    cs[k] *= 2.0;
+                    nc[k] = ((span / cs[k]).floor() as usize + 1).max(1);
+                }
+            }
+        }
         let ncells = nc[0] * nc[1] * nc[2];
         let cell_of = |p: D::Vector| -> usize {
             let mut c = [0usize; 3];

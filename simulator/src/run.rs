@@ -178,14 +178,15 @@ pub struct RunOptions {
 /// times the drift of the presets at their `dt` (at most 1e-4).
 pub const DEFAULT_MAX_DRIFT: f64 = 1e-2;
 
-/// The guard of [`RunOptions::max_drift`] on the current state.
+/// The guard of [`RunOptions::max_drift`] on the current state, whose
+/// stored energy (of its thermo record) is `stored`.
 fn guard<D: Dim>(
     s: &System<D>,
+    stored: f64,
     initial: f64,
     c0: &crate::system::Cumulative,
     limit: f64,
 ) -> Result<(), StepError> {
-    let stored = s.stored().total();
     let dissipated = s.cumulative.dissipated() - c0.dissipated();
     let work = s.cumulative.external_work() - c0.external_work();
     let scale = initial.abs().max(dissipated.abs()).max(work.abs());
@@ -352,14 +353,17 @@ pub fn run_observed<D: Dim>(
         }
         let th = s.step.is_multiple_of(opts.thermo_every.max(1)) || s.step == end || stopped;
         if th {
+            // One thermo record per thermo step: the guard reads its stored
+            // energy, the observer gets it whether the guard passes or not.
+            let record = thermo(s);
             if let Some(limit) = opts.max_drift {
-                if let Err(e) = guard(s, initial, &c0, limit) {
+                if let Err(e) = guard(s, record.stored, initial, &c0, limit) {
                     failure = Some(RunError::Step(e));
-                    let _ = obs.thermo(&thermo(s));
+                    let _ = obs.thermo(&record);
                     break;
                 }
             }
-            if let Err(e) = obs.thermo(&thermo(s)) {
+            if let Err(e) = obs.thermo(&record) {
                 failure = Some(RunError::Output(e));
                 break;
             }

@@ -29,7 +29,8 @@ fn direct_spin_moments(frame: &Frame<'_>, grid: &Grid) -> Vec<[f64; 3]> {
         .map(|(k, g)| (g.id, k))
         .collect();
     let mut tau = vec![[0.0; 3]; frame.grains.len()];
-    let known = |id: u32| frame.grains.iter().any(|g| g.id == id);
+    let ids: std::collections::HashSet<u32> = frame.grains.iter().map(|g| g.id).collect();
+    let known = |id: u32| ids.contains(&id);
     for c in frame.contacts {
         if !(known(c.i) && known(c.j)) {
             continue;

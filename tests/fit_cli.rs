@@ -9,7 +9,9 @@
 mod common;
 
 use common::procs::{bin, run_id, scratch, small_scene, spawn_analyzer, spawn_sim, wait};
-use grainflow_analyzer::fit::coefficients::{fit_coefficients, CoefficientPoint, FitSettings};
+use grainflow_analyzer::fit::coefficients::{
+    fit_coefficients, CoefficientPoint, FitSettings, ResidualFilter,
+};
 use grainflow_testkit::recordings::tiny_recording;
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
@@ -131,6 +133,20 @@ fn points_of_real_runs_agree_with_their_bins_and_bulk() {
         s["residual_bulk_se"].as_f64().map(|e| e / chi),
         "R_chi_se",
     );
+    // The closed budget's ratio: the bulk bins' mean R + D^spin over χ.
+    let closed: Vec<f64> = h["bins"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|b| b["bulk"] == true)
+        .map(|b| b["residual_closed"].as_f64().unwrap())
+        .collect();
+    let mean_closed = closed.iter().sum::<f64>() / closed.len() as f64;
+    close(
+        &p["R_closed_chi"],
+        Some(mean_closed.abs() / chi),
+        "R_closed_chi",
+    );
     // The verdict has its three criteria with their figures.
     let v = &s["steady_state"];
     for c in ["stationary", "residual", "pressure"] {
@@ -165,6 +181,7 @@ fn points_of_real_runs_agree_with_their_bins_and_bulk() {
                     "I",
                     "alpha",
                     "residual",
+                    "residual_closed",
                     "gd_sqrtT",
                     "X",
                     "grad_T_ratio",
@@ -196,6 +213,16 @@ fn points_of_real_runs_agree_with_their_bins_and_bulk() {
             b["residual_se"].as_f64().map(|e| e / chi),
             "R_chi_se",
         );
+        close(
+            &p["R_closed_chi"],
+            Some((b["residual_closed"].as_f64().unwrap() / chi).abs()),
+            "R_closed_chi",
+        );
+        close(
+            &p["R_closed_chi_se"],
+            b["residual_closed_se"].as_f64().map(|e| e / chi),
+            "R_closed_chi_se",
+        );
     }
     println!(
         "tiny runs: homogeneous 1 point, shear-gravity {} points; verdicts {} / {}",
@@ -226,7 +253,14 @@ fn point(phi: f64, alpha: f64, i: f64, homogeneous: bool, j: usize) -> (Value, C
         phi,
         inertial_number: i,
         relative_diffusion: alpha,
-        residual_ratio: 0.03,
+        // Every fifth heterogeneous point is not steady by the paper's
+        // budget but steady when it is closed (the filters must differ).
+        residual_ratio: if !homogeneous && j.is_multiple_of(5) {
+            0.2
+        } else {
+            0.03
+        },
+        closed_residual_ratio: 0.02,
         fluidity_scaled: law(0, phi, n(0)),
         dissipation_scaled: law(1, phi, n(1)),
         conductivity_scaled: Some(law(2, phi, n(2))),
@@ -240,6 +274,7 @@ fn point(phi: f64, alpha: f64, i: f64, homogeneous: bool, j: usize) -> (Value, C
         "I": c.inertial_number, "I_se": null,
         "alpha": c.relative_diffusion, "alpha_se": 0.01,
         "R_chi": c.residual_ratio, "R_chi_se": 0.01,
+        "R_closed_chi": c.closed_residual_ratio, "R_closed_chi_se": 0.01,
         "gd_sqrtT": c.fluidity_scaled, "gd_sqrtT_se": 0.01,
         "X": c.dissipation_scaled, "X_se": 0.01,
         "K": c.conductivity_scaled, "K_se": 0.1,
@@ -378,7 +413,8 @@ fn fit_equals_a_direct_fit_of_the_steady_runs_points() {
     assert_eq!(lines.len(), 1 + 1 + 15 + 15 + 8);
     assert_eq!(
         lines[0],
-        "run,family,used,y,phi,phi_se,I,I_se,alpha,alpha_se,R_chi,R_chi_se,gd_sqrtT,\
+        "run,family,used,y,phi,phi_se,I,I_se,alpha,alpha_se,R_chi,R_chi_se,R_closed_chi,\
+         R_closed_chi_se,gd_sqrtT,\
          gd_sqrtT_se,X,X_se,K,K_se,mu,mu_se,Theta,Theta_se"
     );
     assert!(lines[1].starts_with("shear-low,simple-shear,true,,0.611,0.0001,0.0001,,"));
@@ -438,6 +474,32 @@ fn fit_equals_a_direct_fit_of_the_steady_runs_points() {
     let tx = read_json(&out_x.join("table.json"));
     assert_eq!(tx["reference"], "homogeneous run shear-low");
     assert_eq!(tx["m_mu"], t["m_mu"]);
+    // --residual-filter paper: the paper's |R|/chi drops every fifth
+    // point, as the direct fit with that filter does.
+    let out_p = dir.join("table-paper");
+    let mut args_p = vec!["fit", "--residual-filter", "paper"];
+    args_p.extend(strs(&files));
+    args_p.extend(["--out", out_p.to_str().unwrap()]);
+    let (st, _, err) = analyze(&args_p);
+    assert_eq!(st, Some(0), "{err}");
+    let tp = read_json(&out_p.join("table.json"));
+    let paper = FitSettings {
+        residual: ResidualFilter::Paper,
+        ..FitSettings::default()
+    };
+    let dp = fit_coefficients(&direct, &paper);
+    assert_eq!(t["residual_filter"], "closed");
+    assert_eq!(tp["residual_filter"], "paper");
+    assert_eq!(tp["n_points"], dp.n_points);
+    assert_eq!(dp.n_points + 6, d.n_points);
+    close(
+        &tp["m_mu"],
+        dp.friction.as_ref().map(|f| f.m),
+        "m_mu (paper)",
+    );
+    assert_ne!(tp["m_mu"], t["m_mu"]);
+    let md_p = std::fs::read_to_string(out_p.join("table.md")).unwrap();
+    assert!(md_p.contains("|R|/χ < 0.1, the paper's budget"), "{md_p}");
     // --include-unsteady pools the chute's points too, and says so.
     let out_u = dir.join("table-unsteady");
     let mut args_u = vec!["fit", "--include-unsteady"];

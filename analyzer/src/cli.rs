@@ -207,7 +207,7 @@ pub struct AnalysisArgs {
     pub timing: bool,
     /// The reference point of the live fits.
     #[command(flatten)]
-    pub reference: fit::ReferenceArgs,
+    pub reference: fit::FitOptions,
 }
 
 impl AnalysisArgs {

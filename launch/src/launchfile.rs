@@ -27,6 +27,7 @@
 //! # or both of
 //! # mu0 = 0.32
 //! # phi0 = 0.611
+//! residual_filter = "closed" # the fits' steadiness filter: or "paper"
 //!
 //! [record]
 //! enabled = false
@@ -166,6 +167,9 @@ pub struct AnalyzerOptions {
     pub mu0: Option<f64>,
     /// The reference packing fraction φ₀ (with `mu0`).
     pub phi0: Option<f64>,
+    /// The residual of the live fits' steadiness filter: `closed` (with
+    /// the spin flux, the default) or `paper`.
+    pub residual_filter: grainflow_analyzer::fit::coefficients::ResidualFilter,
 }
 
 impl AnalyzerOptions {
@@ -213,6 +217,7 @@ impl Default for AnalyzerOptions {
             target_residual: t.rel_err_residual,
             report_every: grainflow_analyzer::cli::DEFAULT_REPORT_EVERY,
             reference: None,
+            residual_filter: Default::default(),
             mu0: None,
             phi0: None,
         }

@@ -522,6 +522,7 @@ fn spawn_analyzer(
         .args(["--target-temperature", &a.target_temperature.to_string()])
         .args(["--target-residual", &a.target_residual.to_string()])
         .args(["--report-every", &a.report_every.to_string()])
+        .args(["--residual-filter", a.residual_filter.name()])
         .args(reference_args);
     if l.record.enabled {
         // A plain .mcap name that is none of the other outputs (checked by

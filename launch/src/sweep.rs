@@ -619,6 +619,7 @@ fn fit(exe: &Path, dir: &Path, sweep: &Sweep, done: &[bool], warned: &mut bool) 
             (sweep.fit_reference == crate::sweepfile::FitReference::Extrapolate)
                 .then_some("--extrapolate-reference"),
         )
+        .args(["--residual-filter", sweep.fit_residual_filter.name()])
         .stdin(Stdio::null())
         .output();
     let log = dir.join("fit.log");

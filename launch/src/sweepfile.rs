@@ -103,12 +103,15 @@ struct SweepToml {
     fit: FitToml,
 }
 
-/// `[fit]`: how the fit across the runs takes its reference point.
+/// `[fit]`: how the fit across the runs takes its reference point and
+/// which residual its steadiness filter reads.
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct FitToml {
     #[serde(default)]
     reference: FitReference,
+    #[serde(default)]
+    residual_filter: grainflow_analyzer::fit::coefficients::ResidualFilter,
 }
 
 /// `[fit] reference`: `"lowest-i"` (the lowest-I homogeneous run, the
@@ -175,6 +178,9 @@ pub struct Sweep {
     pub runs: Vec<Run>,
     /// `[fit] reference`.
     pub fit_reference: FitReference,
+    /// `[fit] residual_filter`: the steadiness filter of the fit across
+    /// the runs (`closed`, the default, or `paper`).
+    pub fit_residual_filter: grainflow_analyzer::fit::coefficients::ResidualFilter,
 }
 
 /// Byte offset → 1-based line.
@@ -645,6 +651,7 @@ impl Sweep {
             name: typed.name,
             run_dir: typed.run_dir.unwrap_or_else(|| PathBuf::from("runs")),
             fit_reference: typed.fit.reference,
+            fit_residual_filter: typed.fit.residual_filter,
             runs,
         })
     }

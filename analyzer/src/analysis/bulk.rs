@@ -128,6 +128,7 @@ pub(super) struct BulkValues {
     pub(super) theta: Option<f64>,
     pub(super) temperature: Option<f64>,
     pub(super) residual: Option<f64>,
+    pub(super) residual_closed: Option<f64>,
     pub(super) dissipation: Option<f64>,
     pub(super) pressure: Option<f64>,
     pub(super) shear_rate: Option<f64>,
@@ -157,6 +158,7 @@ pub(super) fn bulk_values(profile: &[BinProfile], d: f64) -> BulkValues {
     let sxy = mean_of(bulk().map(|b| Some(b.stress[1].abs())));
     let shear_rate = mean_of(bulk().map(|b| b.shear_rate.get().map(f64::abs)));
     let residual = mean_of(bulk().map(|b| b.residual.get()));
+    let residual_closed = mean_of(bulk().map(|b| b.residual_closed.get()));
     let dissipation = mean_of(bulk().map(|b| Some(b.dissipation)));
     let temperature_derivative = mean_of(bulk().map(|b| b.temperature_derivative.get()));
     let energy_flux = mean_of(bulk().map(|b| Some(b.energy_flux)));
@@ -174,6 +176,7 @@ pub(super) fn bulk_values(profile: &[BinProfile], d: f64) -> BulkValues {
         theta,
         temperature,
         residual,
+        residual_closed,
         dissipation,
         pressure,
         shear_rate,

@@ -235,10 +235,12 @@ fn run_points(
             rp.phi_se = e.packing_fraction;
             rp.inertial_number_se = e.inertial_number;
             rp.alpha_se = e.relative_diffusion;
-            rp.residual_ratio_se = e
-                .residual
-                .filter(|_| b.dissipation > 0.0)
-                .map(|s| s / b.dissipation);
+            let over_chi = |se: Option<f64>| {
+                se.filter(|_| b.dissipation > 0.0)
+                    .map(|s| s / b.dissipation)
+            };
+            rp.residual_ratio_se = over_chi(e.residual);
+            rp.closed_residual_ratio_se = over_chi(e.residual_closed);
             rp.fluidity_scaled_se = e.fluidity_scaled;
             rp.dissipation_scaled_se = e.dissipation_scaled;
             rp.conductivity_scaled_se = e
@@ -259,6 +261,7 @@ fn bin_point(b: &BinProfile) -> Option<CoefficientPoint> {
         inertial_number: b.inertial_number.get()?,
         relative_diffusion: b.relative_diffusion.get()?,
         residual_ratio: (b.residual.get()? / b.dissipation).abs(),
+        closed_residual_ratio: (b.residual_closed.get()? / b.dissipation).abs(),
         fluidity_scaled: b.fluidity_scaled.get()?,
         dissipation_scaled: b.dissipation_scaled.get()?,
         conductivity_scaled: b.conductivity_scaled.get(),
@@ -289,6 +292,7 @@ fn homogeneous_point(bv: &BulkValues, d: f64) -> Option<CoefficientPoint> {
         // 0 ≤ α ≤ 1 filter would then drop the run's only point.
         relative_diffusion: 0.0,
         residual_ratio: (bv.residual?).abs() / chi,
+        closed_residual_ratio: (bv.residual_closed?).abs() / chi,
         fluidity_scaled: g / mu * d / t.sqrt(),
         dissipation_scaled: chi * d / (p * t.sqrt()),
         conductivity_scaled: kappa.map(|k| k * t.sqrt() / (p * d)),

@@ -1,12 +1,12 @@
 //! `grainflow-analyze fit PROFILES.json... [--out DIR]`: the fits across
-//! runs (analyzer/README.md, Fits across runs), and the given-reference
-//! options shared with `live` and `replay` (`--reference TABLE.json`,
-//! `--mu0 X --phi0 Y`). Reads the files, hands plain data to
+//! runs (analyzer/README.md, Fits across runs), and the fit options
+//! shared with `live` and `replay` (`--reference TABLE.json`,
+//! `--mu0 X --phi0 Y`, `--residual-filter`). Reads the files, hands plain data to
 //! [`crate::fit::table::aggregate`], writes table.json, table.md and
 //! points.csv atomically and prints a summary. Errors name the file and
 //! the key.
 
-use crate::fit::coefficients::{FitSettings, GivenReference};
+use crate::fit::coefficients::{FitSettings, GivenReference, ResidualFilter};
 use crate::fit::points::{boolean, parse_points, type_name, KeyError};
 use crate::fit::table::{
     aggregate, aggregate_all, extrapolated_reference, unique_names, RunPoints, Table,
@@ -17,9 +17,10 @@ use anyhow::{bail, Context, Result};
 use serde_json::Value as Json;
 use std::path::{Path, PathBuf};
 
-/// The given reference point of the fits (`live`, `replay`, `fit`).
+/// The fits' options shared by `live`, `replay` and `fit`: the given
+/// reference point and the residual of the steadiness filter.
 #[derive(clap::Args, Clone, Debug, Default)]
-pub struct ReferenceArgs {
+pub struct FitOptions {
     /// Reference point (μ₀, φ₀) of the coefficient fits: the `mu0` and
     /// `phi0` of a table.json written by `grainflow-analyze fit` (default:
     /// the lowest-I homogeneous point among the fitted ones).
@@ -31,6 +32,11 @@ pub struct ReferenceArgs {
     /// Reference φ₀ of the coefficient fits (with --mu0).
     #[arg(long, requires = "mu0", allow_negative_numbers = true)]
     pub phi0: Option<f64>,
+    /// The residual of the points' steadiness filter |R|/χ < 0.1: the
+    /// budget closed with the spin part of the contact energy flux, or the
+    /// paper's R = P + D − χ.
+    #[arg(long, value_enum, default_value_t = ResidualFilter::Closed)]
+    pub residual_filter: ResidualFilter,
 }
 
 /// Checks a reference's values; `what` names where they came from.
@@ -86,7 +92,7 @@ pub fn read_reference(path: &Path) -> Result<GivenReference> {
     })
 }
 
-impl ReferenceArgs {
+impl FitOptions {
     /// The given reference, if any; errors name the option or the file
     /// and key.
     pub fn reference(&self) -> Result<Option<GivenReference>> {
@@ -108,10 +114,11 @@ impl ReferenceArgs {
         }
     }
 
-    /// [`FitSettings::default`] with the given reference.
+    /// [`FitSettings::default`] with the given reference and filter.
     pub fn fit_settings(&self) -> Result<FitSettings> {
         Ok(FitSettings {
             reference: self.reference()?,
+            residual: self.residual_filter,
             ..FitSettings::default()
         })
     }
@@ -127,9 +134,10 @@ pub struct FitArgs {
     /// needed; those three files are replaced, each atomically).
     #[arg(long, value_name = "DIR", default_value = ".")]
     pub out: PathBuf,
-    /// The reference point (default: the lowest-I homogeneous run).
+    /// The reference point (default: the lowest-I homogeneous run) and
+    /// the residual filter.
     #[command(flatten)]
-    pub reference: ReferenceArgs,
+    pub reference: FitOptions,
     /// Take μ₀, φ₀ from lines μ(I), φ(I) through the steady homogeneous
     /// runs, extrapolated to I → 0 (for sweeps that cannot afford the
     /// paper's I = O(1e-4); table.json's `reference` says so).

@@ -6,7 +6,11 @@
 //! 1. Points (one per y-bin of a heterogeneous run, one per homogeneous run)
 //!    are kept when all their fields used are finite, `0 ≤ α ≤ 1`,
 //!    `I > 1e-6` and `|R|/χ < 0.1`. For `𝒦` also `α > 0.05`,
-//!    `|dT/dy| d̄/T > 0.05` and `𝒦` defined.
+//!    `|dT/dy| d̄/T > 0.05` and `𝒦` defined. The steadiness filter reads
+//!    the budget closed with the spin part of the contact energy flux,
+//!    `|R + D^spin|/χ`, by default, or the paper's `|R|/χ`
+//!    ([`FitSettings::residual`]; analyzer/README.md, Fits and the
+//!    exponent r, says why).
 //! 2. `μ₀` and a first `φ₀` come from a given reference
 //!    ([`FitSettings::reference`]) when there is one, else from the kept
 //!    homogeneous point of lowest I; if no homogeneous point is kept, from the
@@ -55,6 +59,36 @@ pub const CONDUCTIVITY_MIN_ALPHA: f64 = 0.05;
 /// `𝒦` is used only where `|dT/dy| d̄/T` exceeds this (analyzer/README.md, Fits and the exponent r).
 pub const CONDUCTIVITY_MIN_GRADIENT: f64 = 0.05;
 
+/// Which residual the steadiness filter `|R|/χ < 0.1` reads.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum ResidualFilter {
+    /// `R + D^spin`: the budget closed with the spin part of the contact
+    /// energy flux (the default).
+    #[default]
+    Closed,
+    /// The paper's `R = P + D − χ`.
+    Paper,
+}
+
+impl ResidualFilter {
+    /// `closed` or `paper`.
+    pub fn name(self) -> &'static str {
+        match self {
+            ResidualFilter::Closed => "closed",
+            ResidualFilter::Paper => "paper",
+        }
+    }
+
+    /// The ratio of `p` this filter reads.
+    pub fn ratio(self, p: &CoefficientPoint) -> f64 {
+        match self {
+            ResidualFilter::Closed => p.closed_residual_ratio,
+            ResidualFilter::Paper => p.residual_ratio,
+        }
+    }
+}
+
 /// A reference point `(μ₀, φ₀)` given from outside the fitted points: a
 /// table.json of an earlier `fit`, or numbers on the command line.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -85,6 +119,8 @@ pub struct FitSettings {
     /// A given reference `(μ₀, φ₀)`, used instead of the lowest-I point
     /// (default none).
     pub reference: Option<GivenReference>,
+    /// The residual of the steadiness filter (default the closed budget).
+    pub residual: ResidualFilter,
 }
 
 impl Default for FitSettings {
@@ -95,13 +131,14 @@ impl Default for FitSettings {
             min_points: 5,
             min_phi_span: 0.005,
             reference: None,
+            residual: ResidualFilter::Closed,
         }
     }
 }
 
 /// One data point of the analyzer/README.md, Fits and the exponent r fits: a y-bin of a heterogeneous run, or the
 /// bin average of a homogeneous-shear run.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct CoefficientPoint {
     /// Packing fraction φ.
     pub phi: f64,
@@ -109,8 +146,10 @@ pub struct CoefficientPoint {
     pub inertial_number: f64,
     /// Relative diffusion `α = D/χ`.
     pub relative_diffusion: f64,
-    /// Steadiness residual `|R|/χ`, `R = P + D − χ`.
+    /// Steadiness residual `|R|/χ`, `R = P + D − χ` (the paper's).
     pub residual_ratio: f64,
+    /// The closed budget's `|R + D^spin|/χ`.
+    pub closed_residual_ratio: f64,
     /// Scaled fluidity `g d̄/√T`.
     pub fluidity_scaled: f64,
     /// Scaled dissipation `𝒳 = χ d̄/(p√T)`.
@@ -437,16 +476,11 @@ impl CutoffFits {
 }
 
 /// Whether a point passes the common analyzer/README.md, Fits and the exponent r filters; counts the failures.
-fn passes(p: &CoefficientPoint, counts: &mut FilterCounts) -> bool {
-    let finite = [
-        p.phi,
-        p.inertial_number,
-        p.relative_diffusion,
-        p.residual_ratio,
-        p.mu,
-    ]
-    .iter()
-    .all(|v| v.is_finite());
+fn passes(p: &CoefficientPoint, residual: ResidualFilter, counts: &mut FilterCounts) -> bool {
+    let ratio = residual.ratio(p);
+    let finite = [p.phi, p.inertial_number, p.relative_diffusion, ratio, p.mu]
+        .iter()
+        .all(|v| v.is_finite());
     if !finite {
         counts.non_finite += 1;
         false
@@ -456,7 +490,7 @@ fn passes(p: &CoefficientPoint, counts: &mut FilterCounts) -> bool {
     } else if p.inertial_number <= MIN_INERTIAL_NUMBER {
         counts.low_inertial_number += 1;
         false
-    } else if p.residual_ratio.abs() >= MAX_RESIDUAL_RATIO {
+    } else if ratio.abs() >= MAX_RESIDUAL_RATIO {
         counts.not_steady += 1;
         false
     } else {
@@ -631,7 +665,7 @@ pub fn fit_coefficients(points: &[CoefficientPoint], settings: &FitSettings) -> 
     let (kept_index, kept): (Vec<usize>, Vec<&CoefficientPoint>) = points
         .iter()
         .enumerate()
-        .filter(|(_, p)| passes(p, &mut excluded))
+        .filter(|(_, p)| passes(p, settings.residual, &mut excluded))
         .unzip();
     let lowest_i = |homogeneous_only: bool| {
         kept.iter()
@@ -706,7 +740,8 @@ pub fn fit_coefficients(points: &[CoefficientPoint], settings: &FitSettings) -> 
         report.status = FitStatus::InsufficientData {
             reason: format!(
                 "no point passes the filters (0 <= alpha <= 1, I > {MIN_INERTIAL_NUMBER:e}, \
-                 |R|/chi < {MAX_RESIDUAL_RATIO}) out of {}: {}",
+                 |R|/chi < {MAX_RESIDUAL_RATIO}, {} residual) out of {}: {}",
+                settings.residual.name(),
                 points.len(),
                 report.excluded
             ),
@@ -859,6 +894,7 @@ mod tests {
             inertial_number: 1e-3,
             relative_diffusion: alpha,
             residual_ratio: 0.02,
+            closed_residual_ratio: 0.01,
             fluidity_scaled: eval(F0[0], ms[0], phi),
             dissipation_scaled: eval(F0[1], ms[1], phi),
             conductivity_scaled: Some(eval(F0[2], ms[2], phi)),
@@ -1054,8 +1090,8 @@ mod tests {
         add(&|p| p.relative_diffusion = -0.1);
         add(&|p| p.relative_diffusion = 1.2);
         add(&|p| p.inertial_number = 1e-6);
-        add(&|p| p.residual_ratio = 0.1);
-        add(&|p| p.residual_ratio = -0.3);
+        add(&|p| p.closed_residual_ratio = 0.1);
+        add(&|p| p.closed_residual_ratio = -0.3);
         add(&|p| p.phi = f64::NAN);
         let rep = fit_coefficients(&pts, &FitSettings::default());
         assert_eq!(
@@ -1073,6 +1109,43 @@ mod tests {
         assert_eq!(rep.conductivity, reference.conductivity);
         assert_eq!(rep.friction, reference.friction);
         assert_eq!(rep.r, reference.r);
+    }
+
+    #[test]
+    fn the_residual_filter_reads_the_chosen_budget() {
+        // Wild points steady by one budget and not by the other: each
+        // filter drops exactly the points its own ratio marks.
+        let base = synthetic();
+        let reference = fit_coefficients(&base, &FitSettings::default());
+        let paper = FitSettings {
+            residual: ResidualFilter::Paper,
+            ..FitSettings::default()
+        };
+        assert_eq!(fit_coefficients(&base, &paper).friction, reference.friction);
+        let mut pts = base.clone();
+        for i in 0..6 {
+            let mut p = point(0.615 + 0.002 * i as f64, 0.3, M3D);
+            p.mu = 5.0;
+            // Not steady by the paper's budget, steady when closed.
+            p.residual_ratio = 0.15;
+            pts.push(p.clone());
+            // The other way round.
+            p.residual_ratio = 0.05;
+            p.closed_residual_ratio = -0.12;
+            pts.push(p);
+        }
+        for settings in [FitSettings::default(), paper] {
+            let rep = fit_coefficients(&pts, &settings);
+            assert_eq!(rep.excluded.not_steady, 6, "{:?}", settings.residual);
+            assert_eq!(rep.n_points, reference.n_points + 6);
+            assert_ne!(rep.friction, reference.friction);
+            // The points kept are those whose chosen ratio is below 0.1.
+            for (p, used) in pts.iter().zip(&rep.used) {
+                if *used {
+                    assert!(settings.residual.ratio(p).abs() < MAX_RESIDUAL_RATIO);
+                }
+            }
+        }
     }
 
     #[test]

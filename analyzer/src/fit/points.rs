@@ -38,6 +38,12 @@ pub struct RunPoint {
     /// Its standard error: the error of R over χ (χ's own error neglected).
     #[serde(rename = "R_chi_se")]
     pub residual_ratio_se: Option<f64>,
+    /// The closed budget's `|R + D^spin|/χ`.
+    #[serde(rename = "R_closed_chi")]
+    pub closed_residual_ratio: Option<f64>,
+    /// Its standard error (as `R_chi_se`).
+    #[serde(rename = "R_closed_chi_se")]
+    pub closed_residual_ratio_se: Option<f64>,
     /// Scaled fluidity `g d̄/√T`.
     #[serde(rename = "gd_sqrtT")]
     pub fluidity_scaled: Option<f64>,
@@ -94,6 +100,8 @@ impl RunPoint {
             alpha_se: None,
             residual_ratio: finite(Some(p.residual_ratio)),
             residual_ratio_se: None,
+            closed_residual_ratio: finite(Some(p.closed_residual_ratio)),
+            closed_residual_ratio_se: None,
             fluidity_scaled: finite(Some(p.fluidity_scaled)),
             fluidity_scaled_se: None,
             dissipation_scaled: finite(Some(p.dissipation_scaled)),
@@ -119,6 +127,7 @@ impl RunPoint {
             inertial_number: v(self.inertial_number),
             relative_diffusion: v(self.alpha),
             residual_ratio: v(self.residual_ratio),
+            closed_residual_ratio: v(self.closed_residual_ratio),
             fluidity_scaled: v(self.fluidity_scaled),
             dissipation_scaled: v(self.dissipation_scaled),
             conductivity_scaled: self.conductivity_scaled,
@@ -129,14 +138,19 @@ impl RunPoint {
     }
 
     /// The point's values with their errors in profiles.json's key order of
-    /// points.csv: `(key, value, se)` for `phi, I, alpha, R_chi, gd_sqrtT,
-    /// X, K, mu, Theta`.
-    pub fn columns(&self) -> [(&'static str, Option<f64>, Option<f64>); 9] {
+    /// points.csv: `(key, value, se)` for `phi, I, alpha, R_chi,
+    /// R_closed_chi, gd_sqrtT, X, K, mu, Theta`.
+    pub fn columns(&self) -> [(&'static str, Option<f64>, Option<f64>); 10] {
         [
             ("phi", self.phi, self.phi_se),
             ("I", self.inertial_number, self.inertial_number_se),
             ("alpha", self.alpha, self.alpha_se),
             ("R_chi", self.residual_ratio, self.residual_ratio_se),
+            (
+                "R_closed_chi",
+                self.closed_residual_ratio,
+                self.closed_residual_ratio_se,
+            ),
             ("gd_sqrtT", self.fluidity_scaled, self.fluidity_scaled_se),
             ("X", self.dissipation_scaled, self.dissipation_scaled_se),
             ("K", self.conductivity_scaled, self.conductivity_scaled_se),
@@ -242,6 +256,8 @@ pub fn parse_points(v: &Json) -> Result<Vec<RunPoint>, KeyError> {
                 alpha_se: n("alpha_se")?,
                 residual_ratio: n("R_chi")?,
                 residual_ratio_se: n("R_chi_se")?,
+                closed_residual_ratio: n("R_closed_chi")?,
+                closed_residual_ratio_se: n("R_closed_chi_se")?,
                 fluidity_scaled: n("gd_sqrtT")?,
                 fluidity_scaled_se: n("gd_sqrtT_se")?,
                 dissipation_scaled: n("X")?,
@@ -270,6 +286,7 @@ mod tests {
             inertial_number: 1.2345e-3,
             relative_diffusion: 0.3,
             residual_ratio: 0.02,
+            closed_residual_ratio: 0.01,
             fluidity_scaled: 0.8,
             dissipation_scaled: 1.5,
             conductivity_scaled: None,

@@ -80,6 +80,9 @@ pub struct Table {
     pub runs: Vec<TableRun>,
     /// Points of the steady runs that passed the fit's filters.
     pub n_points: usize,
+    /// The residual of the steadiness filter: `closed` (`|R + D^spin|/χ`)
+    /// or `paper` (`|R|/χ`).
+    pub residual_filter: &'static str,
     /// `μ₀`.
     pub mu0: Option<f64>,
     /// `φ₀` (refined).
@@ -302,6 +305,7 @@ fn pool(runs: &[RunPoints], settings: &FitSettings, all: bool) -> Result<Table, 
         dim: first.dim,
         runs: table_runs,
         n_points: fits.n_points,
+        residual_filter: settings.residual.name(),
         mu0: fits.mu0,
         phi0: fits.phi0,
         phi0_error: fits.phi0_error,
@@ -449,7 +453,16 @@ impl Table {
                 self.unsteady_pooled.join(", ")
             );
         }
-        let _ = writeln!(s, "- points passing the filters: {}", self.n_points);
+        let budget = if self.residual_filter == "paper" {
+            "|R|/χ < 0.1, the paper's budget"
+        } else {
+            "|R + D^spin|/χ < 0.1, the budget closed with the spin flux"
+        };
+        let _ = writeln!(
+            s,
+            "- points passing the filters ({budget}): {}",
+            self.n_points
+        );
         let _ = writeln!(s, "\n## Runs\n");
         let _ = writeln!(
             s,
@@ -538,18 +551,7 @@ impl Table {
 
 /// A point only for the column names.
 fn dummy() -> CoefficientPoint {
-    CoefficientPoint {
-        phi: 0.0,
-        inertial_number: 0.0,
-        relative_diffusion: 0.0,
-        residual_ratio: 0.0,
-        fluidity_scaled: 0.0,
-        dissipation_scaled: 0.0,
-        conductivity_scaled: None,
-        temperature_gradient_ratio: 0.0,
-        mu: 0.0,
-        homogeneous: false,
-    }
+    CoefficientPoint::default()
 }
 
 #[cfg(test)]
@@ -572,6 +574,7 @@ mod tests {
             inertial_number: i,
             relative_diffusion: alpha,
             residual_ratio: 0.02,
+            closed_residual_ratio: 0.01,
             fluidity_scaled: eval(0, phi),
             dissipation_scaled: eval(1, phi),
             conductivity_scaled: Some(eval(2, phi)),
@@ -688,7 +691,7 @@ mod tests {
             .last()
             .unwrap()
             .starts_with("chute,shear-gravity,false,"));
-        assert!(lines.iter().all(|l| l.split(',').count() == 22));
+        assert!(lines.iter().all(|l| l.split(',').count() == 24));
         // table.md: both paper rows and ours under the 3D one.
         let md = t.markdown();
         let i3 = md

@@ -2,6 +2,7 @@
 //! edge of the simulator. The `grainflow-sim` binary and the launcher's
 //! `grainflow sim ...` both call [`main_with`].
 
+use crate::checkpoint;
 use crate::math::{Dim, D2, D3};
 use crate::publish::{self, FramePublisher, PublishOptions};
 use crate::run::{self, Observer, RunOptions};
@@ -30,9 +31,32 @@ struct Cli {
 struct RunArgs {
     /// Scene file (TOML).
     scene: PathBuf,
-    /// Steps (default: the scene's `time.steps`).
+    #[command(flatten)]
+    flags: RunFlags,
+}
+
+#[derive(clap::Args)]
+struct ResumeArgs {
+    /// Checkpoint file (`checkpoint-<step>.gfck` of a run's
+    /// `--checkpoint-dir`).
+    checkpoint: PathBuf,
+    #[command(flatten)]
+    flags: RunFlags,
+}
+
+/// Options of `run` and `resume`.
+#[derive(clap::Args)]
+struct RunFlags {
+    /// Steps: the step the run ends at, counted from its start (default:
+    /// the scene's `time.steps`; on resume, the checkpointed run's end).
     #[arg(long)]
     steps: Option<u64>,
+    /// Write a checkpoint every N steps (0: none); the newest two are kept.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    checkpoint_every: u64,
+    /// Directory of the checkpoints (created if needed).
+    #[arg(long, value_name = "DIR", default_value = "checkpoints")]
+    checkpoint_dir: PathBuf,
     /// Worker threads (default: all cores).
     #[arg(long, default_value_t = 0)]
     threads: usize,
@@ -122,6 +146,9 @@ enum Command {
     },
     /// Run a scene.
     Run(Box<RunArgs>),
+    /// Continue a run from a checkpoint, bitwise as if it had not stopped
+    /// (the scene is the one saved in the checkpoint; any thread count).
+    Resume(Box<ResumeArgs>),
 }
 
 /// Parses `args` (the first is the program name) and runs the command;
@@ -139,6 +166,7 @@ where
             allow_large_dt,
         } => check(&scene, allow_large_dt),
         Command::Run(args) => run_cmd(*args),
+        Command::Resume(args) => resume_cmd(*args),
     };
     if let Err(e) = r {
         // The command's one error line, printed whatever the log filter.
@@ -237,12 +265,63 @@ fn print_stdout(text: &str) -> Result<bool> {
 
 fn run_cmd(args: RunArgs) -> Result<()> {
     let scene = Scene::load(&args.scene)?;
-    dt_guard(&scene, args.allow_large_dt)?;
-    let cache = args.cache_dir.clone().or_else(default_cache_dir);
+    dt_guard(&scene, args.flags.allow_large_dt)?;
+    let cache = args.flags.cache_dir.clone().or_else(default_cache_dir);
     match scene.file.dim {
-        2 => run_dim::<D2>(&scene, &args, cache),
-        _ => run_dim::<D3>(&scene, &args, cache),
+        2 => run_dim::<D2>(&scene, &args.flags, cache, None),
+        _ => run_dim::<D3>(&scene, &args.flags, cache, None),
     }
+}
+
+fn resume_cmd(args: ResumeArgs) -> Result<()> {
+    let ck = checkpoint::read(&args.checkpoint)?;
+    let origin = format!(
+        "{} (the scene {} saved in it)",
+        args.checkpoint.display(),
+        ck.body.scene_origin
+    );
+    let scene = Scene::parse(&ck.body.scene_text, &origin)?;
+    dt_guard(&scene, args.flags.allow_large_dt)?;
+    let cache = args.flags.cache_dir.clone().or_else(default_cache_dir);
+    let resume = Some((args.checkpoint.as_path(), ck));
+    match scene.file.dim {
+        2 => run_dim::<D2>(&scene, &args.flags, cache, resume),
+        _ => run_dim::<D3>(&scene, &args.flags, cache, resume),
+    }
+}
+
+/// Opens the thermo file of a resumed run at `step`: the records after
+/// `step` are redone, so an existing file keeps its whole records up to
+/// `step` (in order) and the rest is replaced (rewritten atomically, then
+/// appended to).
+fn reopen_thermo(p: &std::path::Path, step: u64) -> Result<std::fs::File> {
+    let kept = match std::fs::read_to_string(p) {
+        Ok(text) => {
+            let mut kept = String::new();
+            for line in text.lines() {
+                let s = serde_json::from_str::<serde_json::Value>(line)
+                    .ok()
+                    .and_then(|v| v.get("step").and_then(|s| s.as_u64()));
+                match s {
+                    Some(s) if s <= step => {
+                        kept.push_str(line);
+                        kept.push('\n');
+                    }
+                    _ => break,
+                }
+            }
+            kept
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+        Err(e) => return Err(e).with_context(|| format!("reading thermo file {}", p.display())),
+    };
+    let tmp = p.with_extension("jsonl.resume-tmp");
+    std::fs::write(&tmp, kept).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, p).with_context(|| format!("replacing thermo file {}", p.display()))?;
+    std::fs::OpenOptions::new()
+        .append(true)
+        .open(p)
+        .with_context(|| format!("opening thermo file {}", p.display()))
 }
 
 fn publish_options(a: &PublishArgs) -> Result<PublishOptions> {
@@ -290,10 +369,19 @@ fn publish_options(a: &PublishArgs) -> Result<PublishOptions> {
     Ok(o)
 }
 
-/// Thermo file and frame publishing, as one run observer.
+/// Where and how often checkpoints are written.
+struct Checkpoints {
+    dir: PathBuf,
+    scene_name: String,
+    scene_text: String,
+    scene_origin: String,
+}
+
+/// Thermo file, frame publishing and checkpoints, as one run observer.
 struct Outputs {
     thermo: Option<std::io::BufWriter<std::fs::File>>,
     publisher: Option<FramePublisher>,
+    checkpoints: Option<Checkpoints>,
     /// A send failed (the subscriber stalled past `--send-timeout` or
     /// vanished): nothing more is published, not even the end-of-run
     /// marker, which would only wait out the timeout again.
@@ -329,6 +417,39 @@ impl<D: Dim> Observer<D> for Outputs {
         // microseconds for the smallest step).
         Ok(publish::termination_requested())
     }
+    fn checkpoint(
+        &mut self,
+        s: &System<D>,
+        p: &run::RunProgress,
+    ) -> std::result::Result<(), String> {
+        let Some(c) = &self.checkpoints else {
+            return Ok(());
+        };
+        // The thermo records so far on disk first: a resume keeps them.
+        if let Some(w) = self.thermo.as_mut() {
+            w.flush()
+                .map_err(|e| format!("writing thermo output: {e}"))?;
+        }
+        let t0 = std::time::Instant::now();
+        let ck = checkpoint::Checkpoint::new(
+            &c.scene_name,
+            checkpoint::Body {
+                scene_text: c.scene_text.clone(),
+                scene_origin: c.scene_origin.clone(),
+                system: s.snapshot(),
+                progress: p.clone(),
+            },
+        );
+        let (path, size) = checkpoint::write(&c.dir, &ck).map_err(|e| e.to_string())?;
+        tracing::info!(
+            "checkpoint at step {}: {} ({:.2} MiB, {:.3} s)",
+            s.step,
+            path.display(),
+            size as f64 / 1048576.0,
+            t0.elapsed().as_secs_f64()
+        );
+        Ok(())
+    }
     fn thermo(&mut self, t: &run::Thermo) -> std::result::Result<(), String> {
         if let Some(w) = self.thermo.as_mut() {
             run::write_thermo_line(w, t).map_err(|e| format!("writing thermo output: {e}"))?;
@@ -351,7 +472,12 @@ fn nonnegative(s: &str) -> std::result::Result<f64, String> {
     }
 }
 
-fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Result<()> {
+fn run_dim<D: Dim>(
+    scene: &Scene,
+    args: &RunFlags,
+    cache: Option<PathBuf>,
+    resume: Option<(&std::path::Path, checkpoint::Checkpoint)>,
+) -> Result<()> {
     let publish_opts = if args.publish.publish {
         Some(publish_options(&args.publish)?)
     } else {
@@ -360,20 +486,59 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
     let setup = scene.setup::<D>(cache.as_deref(), args.threads)?;
     let mut sys =
         System::new(&setup, args.threads).with_context(|| format!("{}: setting up", scene.path))?;
-    let opts = RunOptions {
+    let mut opts = RunOptions {
         steps: args.steps.unwrap_or(scene.file.time.steps),
         thermo_every: scene.file.output.thermo_every,
         progress: !args.quiet,
         average_after: None,
         max_drift: (args.max_drift > 0.0).then_some(args.max_drift),
+        checkpoint_every: args.checkpoint_every,
     };
-    let thermo = match &args.thermo {
-        Some(p) => Some(std::io::BufWriter::new(
+    // A resumed run: the saved state and accumulators, the thermo file
+    // kept up to the checkpoint's step.
+    let progress = match &resume {
+        Some((file, ck)) => {
+            sys.restore(&ck.body.system)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+            let mut p = ck.body.progress.clone();
+            if let Some(n) = args.steps {
+                p.end = p.start + n;
+            }
+            if p.end < sys.step {
+                bail!(
+                    "{}: the checkpoint is at step {}, past the run's end at step {} (--steps {})",
+                    file.display(),
+                    sys.step,
+                    p.end,
+                    p.end - p.start
+                );
+            }
+            opts.steps = p.end - p.start;
+            tracing::info!(
+                "resuming {} at step {} of {} from {}",
+                scene.file.name,
+                sys.step,
+                p.end,
+                file.display()
+            );
+            Some(p)
+        }
+        None => None,
+    };
+    let thermo = match (&args.thermo, &progress) {
+        (Some(p), Some(_)) => Some(std::io::BufWriter::new(reopen_thermo(p, sys.step)?)),
+        (Some(p), None) => Some(std::io::BufWriter::new(
             std::fs::File::create(p)
                 .with_context(|| format!("creating thermo file {}", p.display()))?,
         )),
-        None => None,
+        (None, _) => None,
     };
+    let checkpoints = (args.checkpoint_every > 0).then(|| Checkpoints {
+        dir: args.checkpoint_dir.clone(),
+        scene_name: scene.file.name.clone(),
+        scene_text: scene.text.clone(),
+        scene_origin: scene.path.clone(),
+    });
     let publisher = match publish_opts {
         Some(o) => {
             let p = FramePublisher::create(&sys, &scene.file.name, o)
@@ -397,6 +562,7 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
     let mut out = Outputs {
         thermo,
         publisher,
+        checkpoints,
         publish_failed: false,
     };
     // From here on SIGINT and SIGTERM stop the run at a step boundary
@@ -404,7 +570,10 @@ fn run_dim<D: Dim>(scene: &Scene, args: &RunArgs, cache: Option<PathBuf>) -> Res
     // record, the summary (stopped_early: true) and the final state are
     // written, and the exit status is 130.
     publish::install_termination_handler();
-    let result = run::run_observed(&mut sys, &scene.file.name, &opts, &mut out);
+    let result = match progress {
+        Some(p) => run::run_resumed(&mut sys, &scene.file.name, &opts, &mut out, p),
+        None => run::run_observed(&mut sys, &scene.file.name, &opts, &mut out),
+    };
     if let Some(w) = out.thermo.as_mut() {
         w.flush().context("writing thermo file")?;
     }

@@ -15,7 +15,7 @@ use crate::math::{Dim, Vect};
 use crate::setup::Kind;
 
 /// Cumulative ledger terms since the start.
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Cumulative {
     /// Energy dissipated by dashpots.
     pub dashpot: f64,

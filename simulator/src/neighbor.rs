@@ -288,7 +288,12 @@ impl NeighborList {
             acc += len;
             self.start.push(acc);
         }
-        // Reverse index.
+        self.index_reverse(n, &mut fill);
+    }
+
+    /// The reverse index (`rev_start`, `rev_pair`) of the rows; `fill` is
+    /// scratch.
+    fn index_reverse(&mut self, n: usize, fill: &mut Vec<u32>) {
         self.rev_start.clear();
         self.rev_start.resize(n + 1, 0);
         for e in &self.entries {
@@ -306,6 +311,50 @@ impl NeighborList {
             self.rev_pair[fill[j] as usize] = k as u32;
             fill[j] += 1;
         }
+    }
+
+    /// A list of `n` grains from its rows as [`NeighborList::build`] left
+    /// them (a checkpoint's): row starts and entries, checked (`n + 1`
+    /// increasing starts ending at the entry count, `i < j < n` and rows
+    /// sorted by `j`, image codes below [`IMAGE_CODES`]).
+    ///
+    /// # Errors
+    /// What is wrong, in words.
+    pub fn from_rows(n: usize, start: Vec<u32>, entries: Vec<Neighbor>) -> Result<Self, String> {
+        if start.len() != n + 1 || start[0] != 0 || start[n] as usize != entries.len() {
+            return Err(format!(
+                "neighbour list: {} row starts ending at {:?} for {n} grains and {} entries",
+                start.len(),
+                start.last(),
+                entries.len()
+            ));
+        }
+        for i in 0..n {
+            let (a, b) = (start[i] as usize, start[i + 1] as usize);
+            if a > b {
+                return Err(format!("neighbour list: row {i} starts after its end"));
+            }
+            if b > entries.len() {
+                return Err(format!("neighbour list: row {i} ends past the entries"));
+            }
+            let mut last = i as u32;
+            for e in &entries[a..b] {
+                if e.j <= last || e.j as usize >= n || e.image as usize >= IMAGE_CODES {
+                    return Err(format!(
+                        "neighbour list: row {i} has entry j = {} (image {}) out of order or range",
+                        e.j, e.image
+                    ));
+                }
+                last = e.j;
+            }
+        }
+        let mut nl = NeighborList {
+            start,
+            entries,
+            ..NeighborList::default()
+        };
+        nl.index_reverse(n, &mut Vec::new());
+        Ok(nl)
     }
 
     /// Number of listed pairs.
@@ -417,5 +466,21 @@ mod tests {
         assert!(a.entries[a.start[3] as usize..a.start[4] as usize]
             .iter()
             .any(|e| e.j == 5000));
+        // Rebuilt from its rows (a checkpoint's), the list is the same,
+        // reverse index included; damaged rows are refused.
+        let c = NeighborList::from_rows(n, a.start.clone(), a.entries.clone()).unwrap();
+        assert_eq!((&c.start, &c.entries), (&a.start, &a.entries));
+        assert_eq!((&c.rev_start, &c.rev_pair), (&a.rev_start, &a.rev_pair));
+        let mut bad = a.entries.clone();
+        let k = a.start[3] as usize;
+        bad[k].j = 3;
+        assert!(NeighborList::from_rows(n, a.start.clone(), bad).is_err());
+        let mut bad = a.entries.clone();
+        bad[k].image = 27;
+        assert!(NeighborList::from_rows(n, a.start.clone(), bad).is_err());
+        assert!(NeighborList::from_rows(n + 1, a.start.clone(), a.entries.clone()).is_err());
+        let mut short = a.start.clone();
+        short[n] -= 1;
+        assert!(NeighborList::from_rows(n, short, a.entries.clone()).is_err());
     }
 }

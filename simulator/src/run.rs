@@ -172,6 +172,68 @@ pub struct RunOptions {
     /// `|work|`, passes this, or when two grains overlap by more than
     /// [`crate::system::MAX_OVERLAP_FRACTION`] of the smaller diameter.
     pub max_drift: Option<f64>,
+    /// A checkpoint every this many steps ([`Observer::checkpoint`]; 0:
+    /// none).
+    pub checkpoint_every: u64,
+}
+
+/// The run loop's own accumulators: with the system's state, what a
+/// checkpoint holds so that a resumed run's thermo records and summary are
+/// the uninterrupted run's.
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
+pub struct RunProgress {
+    /// Step the run started at.
+    pub start: u64,
+    /// Step it ends at.
+    pub end: u64,
+    /// Step after which `mu_plate`, `top_pressure`, `phi_bulk` are averaged.
+    pub half: u64,
+    /// Stored energy at the start.
+    pub initial: f64,
+    /// Cumulative ledger terms at the start.
+    pub c0: crate::ledger::Cumulative,
+    /// Sum of the bottom-plate x-forces after `half`.
+    pub fx: f64,
+    /// Sum of the top-plate y-forces after `half`.
+    pub fy: f64,
+    /// Their number.
+    pub nsamp: u64,
+    /// Sum of the bulk packing fractions after `half`.
+    pub phi: f64,
+    /// Their number.
+    pub nphi: u64,
+    /// Inner faces of the plates at the start.
+    pub faces: Option<(f64, f64)>,
+    /// Top-plate displacement at the start.
+    pub top0: f64,
+    /// Wall time of the steps done before this process (a resumed run's
+    /// summary adds its own).
+    pub wall_seconds: f64,
+}
+
+impl RunProgress {
+    /// The accumulators of a run of `opts.steps` steps starting now.
+    pub fn start<D: Dim>(s: &System<D>, opts: &RunOptions) -> Self {
+        RunProgress {
+            start: s.step,
+            end: s.step + opts.steps,
+            half: s.step
+                + opts
+                    .average_after
+                    .unwrap_or(opts.steps / 2)
+                    .min(opts.steps.saturating_sub(1)),
+            initial: s.stored().total(),
+            c0: s.cumulative,
+            fx: 0.0,
+            fy: 0.0,
+            nsamp: 0,
+            phi: 0.0,
+            nphi: 0,
+            faces: inner_faces(s),
+            top0: s.plates.top_displacement,
+            wall_seconds: 0.0,
+        }
+    }
 }
 
 /// Default of [`RunOptions::max_drift`] for `grainflow-sim run`: a hundred
@@ -263,6 +325,12 @@ pub trait Observer<D: Dim> {
     }
     /// Every thermo record (step 0, every `thermo_every` steps, the last step).
     fn thermo(&mut self, t: &Thermo) -> Result<(), String>;
+    /// Every `checkpoint_every` steps (not at the run's last step), after
+    /// that step's thermo record: the state and the run's accumulators to
+    /// save. An error stops the run.
+    fn checkpoint(&mut self, _s: &System<D>, _p: &RunProgress) -> Result<(), String> {
+        Ok(())
+    }
 }
 
 struct ThermoFn<F>(F);
@@ -291,32 +359,52 @@ pub fn run_observed<D: Dim>(
     opts: &RunOptions,
     obs: &mut impl Observer<D>,
 ) -> Result<Summary, RunFailed> {
-    let initial = s.stored().total();
-    let c0 = s.cumulative;
+    let p = RunProgress::start(s, opts);
+    let failure = obs.thermo(&thermo(s)).err().map(RunError::Output);
+    run_from(s, scene, opts, obs, p, failure)
+}
+
+/// Continues a run from a checkpoint: `s` restored ([`System::restore`])
+/// and `p` its accumulators (`p.end` the step it ends at). The step the
+/// checkpoint was taken at has had its thermo record: the first record is
+/// the next one due.
+pub fn run_resumed<D: Dim>(
+    s: &mut System<D>,
+    scene: &str,
+    opts: &RunOptions,
+    obs: &mut impl Observer<D>,
+    p: RunProgress,
+) -> Result<Summary, RunFailed> {
+    run_from(s, scene, opts, obs, p, None)
+}
+
+fn run_from<D: Dim>(
+    s: &mut System<D>,
+    scene: &str,
+    opts: &RunOptions,
+    obs: &mut impl Observer<D>,
+    mut p: RunProgress,
+    mut failure: Option<RunError>,
+) -> Result<Summary, RunFailed> {
+    let initial = p.initial;
+    let c0 = p.c0;
     let start = s.step;
     let mut stopped = false;
-    let mut failure = obs.thermo(&thermo(s)).err().map(RunError::Output);
-    let half = s.step
-        + opts
-            .average_after
-            .unwrap_or(opts.steps / 2)
-            .min(opts.steps.saturating_sub(1));
-    let end = s.step + opts.steps;
-    let (mut fx, mut fy, mut nsamp) = (0.0, 0.0, 0u64);
-    let (mut phi, mut nphi) = (0.0, 0u64);
+    let (half, end) = (p.half, p.end);
+    let steps = end.saturating_sub(start);
     let cross: f64 = (0..D::DIM)
         .filter(|&k| k != 1)
         .map(|k| s.box_lengths.get(k))
         .product();
-    let faces = inner_faces(s);
-    let top0 = s.plates.top_displacement;
-    let _run = tracing::info_span!("run", scene, steps = opts.steps).entered();
+    let faces = p.faces;
+    let top0 = p.top0;
+    let _run = tracing::info_span!("run", scene, steps).entered();
     let tty = std::io::stderr().is_terminal();
     // The progress bar: on a terminal only (elsewhere, a plain line per tenth
     // of the run), never with `progress` off.
     let bar = (opts.progress && tty).then(|| {
         let b = indicatif::ProgressBar::with_draw_target(
-            Some(opts.steps),
+            Some(steps),
             indicatif::ProgressDrawTarget::stderr(),
         );
         b.set_style(
@@ -327,6 +415,7 @@ pub fn run_observed<D: Dim>(
         b
     });
     let t0 = Instant::now();
+    let mut t_mark = t0;
     let mut last_print = t0;
     let mut last_decile = 0;
     let n = s.len() as f64;
@@ -347,9 +436,9 @@ pub fn run_observed<D: Dim>(
             }
         }
         if s.step > half && s.plates.present {
-            fx += s.plates.bottom_force.get(0);
-            fy += s.plates.top_force.get(1);
-            nsamp += 1;
+            p.fx += s.plates.bottom_force.get(0);
+            p.fy += s.plates.top_force.get(1);
+            p.nsamp += 1;
         }
         let th = s.step.is_multiple_of(opts.thermo_every.max(1)) || s.step == end || stopped;
         if th {
@@ -371,15 +460,24 @@ pub fn run_observed<D: Dim>(
                 if let Some((b, t)) = faces {
                     let (b, t) = (b, t + s.plates.top_displacement - top0);
                     let q = 0.25 * (t - b);
-                    phi += slab_packing_fraction(s, b + q, t - q);
-                    nphi += 1;
+                    p.phi += slab_packing_fraction(s, b + q, t - q);
+                    p.nphi += 1;
                 }
+            }
+        }
+        if opts.checkpoint_every > 0 && s.step.is_multiple_of(opts.checkpoint_every) && s.step < end
+        {
+            p.wall_seconds += t_mark.elapsed().as_secs_f64();
+            t_mark = Instant::now();
+            if let Err(e) = obs.checkpoint(s, &p) {
+                failure = Some(RunError::Output(e));
+                break;
             }
         }
         if opts.progress && s.step.is_multiple_of(64) {
             let now = Instant::now();
-            let done = s.step - (end - opts.steps);
-            let frac = done as f64 / opts.steps.max(1) as f64;
+            let done = s.step - start;
+            let frac = done as f64 / steps.max(1) as f64;
             let el = now.duration_since(t0).as_secs_f64();
             let rate = done as f64 * n / el.max(1e-9);
             let eta = el / frac.max(1e-9) - el;
@@ -412,6 +510,7 @@ pub fn run_observed<D: Dim>(
         }
     }
     let wall = t0.elapsed().as_secs_f64();
+    p.wall_seconds += t_mark.elapsed().as_secs_f64();
     if let Some(bar) = bar {
         let done = s.step - start;
         let rate = done as f64 * n / wall.max(1e-9);
@@ -429,18 +528,21 @@ pub fn run_observed<D: Dim>(
     let dissipated = s.cumulative.dissipated() - c0.dissipated();
     let work = s.cumulative.external_work() - c0.external_work();
     let drift = (fin + dissipated - work - initial) / initial;
-    let done = s.step - start;
+    // Steps of the whole run (a resumed run counts from its first start);
+    // the rate is this process's.
+    let done = s.step - p.start;
+    let rate_steps = s.step - start;
     let summary = Summary {
         scene: scene.to_string(),
         dim: D::DIM,
         steps: done,
         stopped_early: stopped,
         time: s.time,
-        wall_seconds: wall,
+        wall_seconds: p.wall_seconds,
         threads: s.threads(),
         grains: s.len(),
         free_grains: s.free_count(),
-        grain_steps_per_second: done as f64 * n / wall.max(1e-12),
+        grain_steps_per_second: rate_steps as f64 * n / wall.max(1e-12),
         rebuilds: s.rebuilds,
         contacts: s.contact_count(),
         energy: EnergySummary {
@@ -450,9 +552,9 @@ pub fn run_observed<D: Dim>(
             external_work: work,
             drift,
         },
-        mu_plate: (nsamp > 0 && fy != 0.0).then(|| fx / fy),
-        top_pressure: (nsamp > 0).then(|| fy / nsamp as f64 / cross),
-        phi_bulk: (nphi > 0).then(|| phi / nphi as f64),
+        mu_plate: (p.nsamp > 0 && p.fy != 0.0).then(|| p.fx / p.fy),
+        top_pressure: (p.nsamp > 0).then(|| p.fy / p.nsamp as f64 / cross),
+        phi_bulk: (p.nphi > 0).then(|| p.phi / p.nphi as f64),
         failure: failure.as_ref().map(|e| format!("step {}: {e}", s.step)),
     };
     match failure {

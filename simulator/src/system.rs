@@ -42,7 +42,9 @@ pub const CHUNK: usize = 256;
 const PAIR_CHUNK: usize = 128;
 
 mod diagnostics;
+mod state;
 pub use diagnostics::{StepError, MAX_OVERLAP_FRACTION};
+pub use state::{HistoryState, SpringState, SystemState};
 
 pub use crate::ledger::{Cumulative, Stored};
 

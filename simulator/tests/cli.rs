@@ -902,3 +902,233 @@ fn closed_stdout_ends_check_and_run_quietly() {
     // The run's own files do not depend on anyone reading stdout.
     assert_eq!(read_json(&summary)["steps"], 400);
 }
+
+// ---- checkpoint and restart ------------------------------------------------
+
+/// Grains falling onto a floor wall in a box periodic along x and z
+/// (wall contact histories, gravity at an angle).
+const WALLED: &str = r#"version = 1
+name = "walled"
+dim = 3
+[time]
+dt = 0.05
+steps = 3000
+[box]
+lengths = [6.0, 8.0, 6.0]
+periodic = [true, false, true]
+walls = ["y-min", "y-max"]
+[[grain]]
+position = [2.0, 1.0, 3.0]
+velocity = [0.05, -0.1, 0.0]
+diameter = 1.0
+[[grain]]
+position = [2.6, 2.2, 3.1]
+velocity = [0.0, 0.0, 0.02]
+diameter = 1.1
+[[grain]]
+position = [4.0, 1.5, 2.0]
+velocity = [-0.1, 0.0, 0.0]
+diameter = 0.9
+[drive]
+gravity = 1e-3
+gravity_angle_deg = 20.0
+[output]
+thermo_every = 100
+"#;
+
+/// The scenes the continuation test runs: a sheared 3D cell with plates,
+/// servo and gravity at an angle, the same in 2D, and the walled box.
+fn continuation_scenes() -> Vec<(&'static str, String, u64)> {
+    let sheared = CELL.replace("steps = 300", "steps = 3000").replace(
+        "[drive]",
+        "[drive]\ngravity = 1e-6\ngravity_angle_deg = 30.0",
+    );
+    let flat = sheared
+        .replace("dim = 3", "dim = 2")
+        .replace("cross_section = [6.0, 6.0]", "cross_section = [12.0]")
+        .replace("grains = 200", "grains = 150");
+    vec![
+        ("cell-3d", sheared, 3000),
+        ("cell-2d", flat, 3000),
+        ("walled", WALLED.to_string(), 3000),
+    ]
+}
+
+#[test]
+fn a_resumed_run_continues_bitwise_on_any_thread_count() {
+    let t = TempDir::new("resume");
+    for (name, text, steps) in continuation_scenes() {
+        let scene = t.write(&format!("{name}.toml"), &text);
+        let out = |tag: &str, file: &str| t.path(&format!("{name}-{tag}-{file}"));
+        // Uninterrupted, one thread.
+        let o = sim(&[
+            "run",
+            s(&scene),
+            "--threads",
+            "1",
+            "--quiet",
+            "--thermo",
+            s(&out("full", "thermo.jsonl")),
+            "--final-state",
+            s(&out("full", "final.json")),
+            "--summary",
+            s(&out("full", "summary.json")),
+        ]);
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
+        // With checkpoints every 700 steps (the newest two kept: 2100 and
+        // 2800), two threads.
+        let ck = out("ck", "dir");
+        let o = sim(&[
+            "run",
+            s(&scene),
+            "--threads",
+            "2",
+            "--quiet",
+            "--thermo",
+            s(&out("ck", "thermo.jsonl")),
+            "--checkpoint-every",
+            "700",
+            "--checkpoint-dir",
+            s(&ck),
+        ]);
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
+        let mut kept: Vec<String> = std::fs::read_dir(&ck)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        kept.sort();
+        assert_eq!(
+            kept,
+            [
+                "checkpoint-000000002100.gfck",
+                "checkpoint-000000002800.gfck"
+            ],
+            "{name}"
+        );
+        assert_eq!(
+            std::fs::read(out("ck", "thermo.jsonl")).unwrap(),
+            std::fs::read(out("full", "thermo.jsonl")).unwrap(),
+            "{name}: checkpoints change nothing"
+        );
+        // Resumed from step 2100 on 1, 2 and 3 threads into the thermo file
+        // of the checkpointed run (its records after 2100 are redone).
+        for threads in ["1", "2", "3"] {
+            let thermo = out(threads, "thermo.jsonl");
+            std::fs::copy(out("ck", "thermo.jsonl"), &thermo).unwrap();
+            let o = sim(&[
+                "resume",
+                s(&ck.join("checkpoint-000000002100.gfck")),
+                "--threads",
+                threads,
+                "--quiet",
+                "--thermo",
+                s(&thermo),
+                "--final-state",
+                s(&out(threads, "final.json")),
+                "--summary",
+                s(&out(threads, "summary.json")),
+            ]);
+            assert!(o.status.success(), "{name} resume: {}", stderr(&o));
+            assert_eq!(
+                std::fs::read(&thermo).unwrap(),
+                std::fs::read(out("full", "thermo.jsonl")).unwrap(),
+                "{name}, {threads} threads: thermo records"
+            );
+            assert_eq!(
+                std::fs::read(out(threads, "final.json")).unwrap(),
+                std::fs::read(out("full", "final.json")).unwrap(),
+                "{name}, {threads} threads: final state"
+            );
+            // The summary is the uninterrupted run's but for the timings
+            // and the thread count.
+            let (mut a, mut b) = (
+                read_json(&out("full", "summary.json")),
+                read_json(&out(threads, "summary.json")),
+            );
+            for v in [&mut a, &mut b] {
+                let o = v.as_object_mut().unwrap();
+                for k in ["wall_seconds", "grain_steps_per_second", "threads"] {
+                    o.remove(k);
+                }
+            }
+            assert_eq!(a, b, "{name}, {threads} threads: summary");
+            assert_eq!(num(&b, "steps"), steps as f64);
+        }
+        // A longer run than the checkpointed one's: --steps is the end,
+        // counted from the start.
+        let o = sim(&[
+            "resume",
+            s(&ck.join("checkpoint-000000002800.gfck")),
+            "--quiet",
+            "--steps",
+            "3500",
+        ]);
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
+        assert_eq!(
+            num(&serde_json::from_str(&stdout(&o)).unwrap(), "steps"),
+            3500.0
+        );
+        // An end before the checkpoint: refused, naming the file.
+        let o = sim(&[
+            "resume",
+            s(&ck.join("checkpoint-000000002100.gfck")),
+            "--steps",
+            "1000",
+        ]);
+        assert_clean_failure(&o, "resume before the checkpoint");
+        assert!(stderr(&o).contains("past the run's end"), "{}", stderr(&o));
+    }
+}
+
+#[test]
+fn damaged_checkpoints_are_refused_naming_the_file() {
+    let t = TempDir::new("resume-bad");
+    let scene = t.write("walled.toml", WALLED);
+    let ck = t.path("ck");
+    let o = sim(&[
+        "run",
+        s(&scene),
+        "--quiet",
+        "--steps",
+        "300",
+        "--checkpoint-every",
+        "200",
+        "--checkpoint-dir",
+        s(&ck),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let good = std::fs::read(ck.join("checkpoint-000000000200.gfck")).unwrap();
+    let cases: Vec<(&str, Vec<u8>, &str)> = vec![
+        ("empty", Vec::new(), "not a grainflow checkpoint"),
+        (
+            "scene",
+            WALLED.as_bytes().to_vec(),
+            "not a grainflow checkpoint",
+        ),
+        (
+            "truncated",
+            good[..good.len() / 2].to_vec(),
+            "damaged or truncated",
+        ),
+        (
+            "flipped",
+            {
+                let mut b = good.clone();
+                b[good.len() / 3] ^= 1;
+                b
+            },
+            "damaged or truncated",
+        ),
+    ];
+    for (tag, bytes, expect) in cases {
+        let p = t.write(&format!("{tag}.gfck"), "");
+        std::fs::write(&p, bytes).unwrap();
+        let o = sim(&["resume", s(&p)]);
+        assert_clean_failure(&o, tag);
+        let e = stderr(&o);
+        assert!(e.contains(s(&p)) && e.contains(expect), "{tag}: {e}");
+    }
+    let o = sim(&["resume", s(&t.path("missing.gfck"))]);
+    assert_clean_failure(&o, "missing");
+    assert!(stderr(&o).contains("missing.gfck"), "{}", stderr(&o));
+}

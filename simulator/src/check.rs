@@ -22,10 +22,58 @@ pub struct Derived {
     pub effective_restitution: f64,
     /// Expected inertial number `U/H · d √(ρ/P)` for sheared cells.
     pub expected_inertial_number: Option<f64>,
-    /// Estimated number of grains (free and plate).
-    pub estimated_grains: usize,
+    /// Estimated number of grains (free and plate); a float, so that an
+    /// absurd scene gives an absurd number rather than a wrapped one.
+    pub estimated_grains: f64,
     /// Estimated memory use in bytes.
-    pub memory_bytes: usize,
+    pub memory_bytes: f64,
+}
+
+/// Most grains a scene may have: grain ids and list indices are `u32`.
+pub const MAX_GRAINS: f64 = u32::MAX as f64;
+
+/// The machine's memory in bytes (`MemTotal` of /proc/meminfo), if known.
+pub fn machine_memory() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemTotal:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024.0)
+}
+
+/// Refuses a scene whose grain count or memory estimate exceeds what a run
+/// can hold: more than [`MAX_GRAINS`] grains, or more memory than `limit`
+/// bytes (`what` names the limit: the machine's memory or `--max-memory`).
+///
+/// # Errors
+/// The message gives the estimate and the limit.
+pub fn check_limits(d: &Derived, limit: Option<(f64, &str)>) -> Result<(), String> {
+    if d.estimated_grains.is_nan() || d.estimated_grains > MAX_GRAINS {
+        return Err(format!(
+            "about {:.3e} grains, more than the {} a run can hold (grain ids are 32-bit)",
+            d.estimated_grains, MAX_GRAINS as u64
+        ));
+    }
+    if let Some((limit, what)) = limit {
+        if d.memory_bytes > limit {
+            return Err(format!(
+                "about {:.0} grains need about {}, more than {what} ({})",
+                d.estimated_grains,
+                bytes(d.memory_bytes),
+                bytes(limit)
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// A byte count in GiB, or MiB below one GiB.
+fn bytes(b: f64) -> String {
+    const MIB: f64 = 1024.0 * 1024.0;
+    if b >= 1024.0 * MIB {
+        format!("{:.1} GiB", b / (1024.0 * MIB))
+    } else {
+        format!("{:.1} MiB", b / MIB)
+    }
 }
 
 /// Computes the derived numbers.
@@ -101,10 +149,10 @@ pub fn derive(scene: &Scene) -> Derived {
             let phi = if dim == 3 { 0.6 } else { 0.8 };
             let h_free = c.grains as f64 * vbar / (phi * area);
             let tp = c.plate_thickness * (1.0 + c.polydispersity);
-            let total = ((h_free + 2.0 * tp + 2.0) * phi * area / vbar) as usize;
+            let total = (h_free + 2.0 * tp + 2.0) * phi * area / vbar;
             (total, Some(h_free))
         }
-        None => (f.grains.len(), None),
+        None => (f.grains.len() as f64, None),
     };
     let inertial = match h_free {
         Some(h) if f.drive.pressure > 0.0 && f.drive.bottom_velocity != 0.0 => {
@@ -114,7 +162,7 @@ pub fn derive(scene: &Scene) -> Derived {
     };
     // Grain arrays ~ 30 doubles; ~ 8 listed pairs per grain in 3D (5 in 2D) of ~ 120 bytes.
     let pairs = if dim == 3 { 8 } else { 5 };
-    let memory = est * (30 * 8 + pairs * 120);
+    let memory = est * (30 * 8 + pairs * 120) as f64;
     Derived {
         contact_time: tc,
         contact_time_basis: basis,

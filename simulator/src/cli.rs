@@ -69,9 +69,8 @@ struct RunFlags {
     /// Final grain states as JSON.
     #[arg(long)]
     final_state: Option<PathBuf>,
-    /// Accept a time step above a tenth of the contact time.
-    #[arg(long)]
-    allow_large_dt: bool,
+    #[command(flatten)]
+    limits: Limits,
     /// Blow-up guard: fail when the energy ledger drifts by more than this
     /// fraction of its scale (checked on every thermo record, with the
     /// overlaps); 0 turns it off.
@@ -85,6 +84,18 @@ struct RunFlags {
     quiet: bool,
     #[command(flatten)]
     publish: PublishArgs,
+}
+
+/// What `check`, `run` and `resume` refuse before anything runs.
+#[derive(clap::Args)]
+struct Limits {
+    /// Accept a time step above a tenth of the contact time.
+    #[arg(long)]
+    allow_large_dt: bool,
+    /// Refuse scenes whose memory estimate exceeds this many GiB (default:
+    /// the machine's memory).
+    #[arg(long, value_name = "GIB", value_parser = positive)]
+    max_memory: Option<f64>,
 }
 
 #[derive(clap::Args)]
@@ -140,9 +151,8 @@ enum Command {
     Check {
         /// Scene file (TOML).
         scene: PathBuf,
-        /// Accept a time step above a tenth of the contact time.
-        #[arg(long)]
-        allow_large_dt: bool,
+        #[command(flatten)]
+        limits: Limits,
     },
     /// Run a scene.
     Run(Box<RunArgs>),
@@ -161,10 +171,7 @@ where
     init_logging();
     let cli = Cli::parse_from(args);
     let r = match cli.command {
-        Command::Check {
-            scene,
-            allow_large_dt,
-        } => check(&scene, allow_large_dt),
+        Command::Check { scene, limits } => check(&scene, &limits),
         Command::Run(args) => run_cmd(*args),
         Command::Resume(args) => resume_cmd(*args),
     };
@@ -178,10 +185,13 @@ where
 
 pub use grainflow_schemas::logging::init as init_logging;
 
-fn dt_guard(scene: &Scene, allow: bool) -> Result<crate::check::Derived> {
+/// The checks before a run: the time step (unless `--allow-large-dt`),
+/// the grain count and the memory estimate against `--max-memory` or the
+/// machine's memory.
+fn preflight(scene: &Scene, limits: &Limits) -> Result<crate::check::Derived> {
     let d = crate::check::derive(scene);
     if let Some(max) = d.max_dt {
-        if scene.file.time.dt > max && !allow {
+        if scene.file.time.dt > max && !limits.allow_large_dt {
             bail!(
                 "{}: time.dt = {} is above a tenth of the contact time {:.4} ({}); use dt <= {:.4} or pass --allow-large-dt",
                 scene.path,
@@ -192,12 +202,19 @@ fn dt_guard(scene: &Scene, allow: bool) -> Result<crate::check::Derived> {
             );
         }
     }
+    let limit = match limits.max_memory {
+        Some(g) => Some((g * 1024.0 * 1024.0 * 1024.0, "--max-memory")),
+        None => crate::check::machine_memory().map(|m| (m, "the machine's memory")),
+    };
+    if let Err(e) = crate::check::check_limits(&d, limit) {
+        bail!("{}: {e}", scene.path);
+    }
     Ok(d)
 }
 
-fn check(path: &std::path::Path, allow: bool) -> Result<()> {
+fn check(path: &std::path::Path, limits: &Limits) -> Result<()> {
     let scene = Scene::load(path)?;
-    let d = dt_guard(&scene, allow)?;
+    let d = preflight(&scene, limits)?;
     // Explicit scenes: build the setup first so that grain errors are reported.
     if scene.file.box_.is_some() {
         match scene.file.dim {
@@ -241,9 +258,9 @@ fn check(path: &std::path::Path, allow: bool) -> Result<()> {
         say!("  expected inertial number I = U/H d sqrt(rho/P) = {i:.3e}");
     }
     say!(
-        "  about {} grains, memory about {:.1} MiB, {} steps",
+        "  about {:.0} grains, memory about {:.1} MiB, {} steps",
         d.estimated_grains,
-        d.memory_bytes as f64 / (1024.0 * 1024.0),
+        d.memory_bytes / (1024.0 * 1024.0),
         f.time.steps
     );
     print_stdout(&text)?;
@@ -265,7 +282,7 @@ fn print_stdout(text: &str) -> Result<bool> {
 
 fn run_cmd(args: RunArgs) -> Result<()> {
     let scene = Scene::load(&args.scene)?;
-    dt_guard(&scene, args.flags.allow_large_dt)?;
+    preflight(&scene, &args.flags.limits)?;
     let cache = args.flags.cache_dir.clone().or_else(default_cache_dir);
     match scene.file.dim {
         2 => run_dim::<D2>(&scene, &args.flags, cache, None),
@@ -281,7 +298,7 @@ fn resume_cmd(args: ResumeArgs) -> Result<()> {
         ck.body.scene_origin
     );
     let scene = Scene::parse(&ck.body.scene_text, &origin)?;
-    dt_guard(&scene, args.flags.allow_large_dt)?;
+    preflight(&scene, &args.flags.limits)?;
     let cache = args.flags.cache_dir.clone().or_else(default_cache_dir);
     let resume = Some((args.checkpoint.as_path(), ck));
     match scene.file.dim {
@@ -461,6 +478,14 @@ impl<D: Dim> Observer<D> for Outputs {
             }
         }
         Ok(())
+    }
+}
+
+/// A finite number above 0 (clap value parser).
+fn positive(s: &str) -> std::result::Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+        _ => Err(format!("{s:?}: use a finite number above 0")),
     }
 }
 

@@ -1132,3 +1132,41 @@ fn damaged_checkpoints_are_refused_naming_the_file() {
     assert_clean_failure(&o, "missing");
     assert!(stderr(&o).contains("missing.gfck"), "{}", stderr(&o));
 }
+
+#[test]
+fn scenes_too_large_for_the_machine_are_refused_before_they_run() {
+    let t = TempDir::new("limits");
+    // 1e7 grains: about 11 GiB, more than a --max-memory of 1 GiB.
+    let big = t.write(
+        "big.toml",
+        &CELL.replace("grains = 200", "grains = 10000000"),
+    );
+    // A 1e12 x 1e12 cross-section: more grains than 32-bit ids can name,
+    // whatever the machine.
+    let wide = t.write(
+        "wide.toml",
+        &CELL.replace("cross_section = [6.0, 6.0]", "cross_section = [1e12, 1e12]"),
+    );
+    for cmd in ["check", "run"] {
+        let o = sim(&[cmd, s(&big), "--max-memory", "1"]);
+        assert_clean_failure(&o, "big");
+        let e = stderr(&o);
+        assert!(
+            e.contains("big.toml") && e.contains("GiB, more than --max-memory (1.0 GiB)"),
+            "{e}"
+        );
+        let o = sim(&[cmd, s(&wide)]);
+        assert_clean_failure(&o, "wide");
+        let e = stderr(&o);
+        assert!(
+            e.contains("wide.toml") && e.contains("grains, more than the 4294967295"),
+            "{e}"
+        );
+    }
+    // The small cell passes the same limit.
+    let small = t.write("small.toml", CELL);
+    let o = sim(&["check", s(&small), "--max-memory", "1"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = sim(&["check", s(&small), "--max-memory", "0"]);
+    assert_clean_failure(&o, "zero limit");
+}

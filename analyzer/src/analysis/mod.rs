@@ -73,7 +73,9 @@
 //! `se(R_bulk)/χ_bulk < rel_err_residual` (the residual is near zero, so
 //! its error is measured against the dissipation), **and** the three
 //! series are stationary: the accepted frames' bulk `μ`, `T` and `R` are
-//! kept whole ([`HalfSeries`](crate::stats::drift::HalfSeries), about 200 bytes per frame for the three) and
+//! kept as block means ([`HalfSeries`](crate::stats::drift::HalfSeries):
+//! every frame up to 4096, then blocks of 2, 4, ... frames, under 0.6 MB
+//! each however long the run) and
 //! the mean of the second half must lie within `drift_z` (3) combined
 //! blocking errors of the first half's ([`crate::stats::drift`]; `|z| < 3`
 //! is a 0.3 % false alarm per stationary Gaussian signal, 2 would be 4.6 %).

@@ -3,10 +3,11 @@
 //! A standard error under its target does not make a mean converged while
 //! the signal still drifts (a slow transient, a servo still settling): the
 //! blocking error of a trending series measures the scatter, not the trend.
-//! [`HalfSeries`] keeps the whole series (as block means of every level,
-//! about 64 bytes per sample) so that the mean and the blocking standard
-//! error of *any* sub-range can be had in `O(log N)`; [`HalfSeries::drift`]
-//! compares the halves `[0, N/2)` and `[N/2, N)`:
+//! [`HalfSeries`] keeps the series as block means of every level with their
+//! prefix sums (about 64 bytes per base block), so that the mean and the
+//! blocking standard error of any block-aligned sub-range can be had in
+//! `O(log N)`; [`HalfSeries::drift`] compares the halves `[0, N/2)` and
+//! `[N/2, N)`:
 //!
 //! `z = (x̄₂ − x̄₁) / √(SE₁² + SE₂²)`,
 //!
@@ -22,9 +23,23 @@
 //!
 //! Blocks are aligned to the start of the series; the blocking of a range
 //! `[a, b)` at level `k` uses the level-`k` blocks that lie wholly inside
-//! it (at most one block lost at each end), its mean the exact mean of the
+//! it (at most one block lost at each end), its mean the mean of the
 //! samples. Values are stored shifted by the first finite sample; non-finite
 //! samples are ignored and counted.
+//!
+//! Memory is bounded: up to [`DEFAULT_BASE_BLOCKS`] (4096) samples every
+//! sample is a base block and the test is exact; beyond, the base blocks
+//! double in size whenever there are more than 4096 of them (the finest
+//! level is dropped), so the series holds 2048–4096 base blocks, under
+//! 0.6 MB in all levels with the vectors' spare capacity, however long the
+//! run. Two things then differ from
+//! keeping every sample: the halves are cut at a multiple of the base
+//! block (the cut moves by less than one block, under 1/2048 of the
+//! series), and the blocking starts at the base level, so a plateau that
+//! would lie at a finer level is read at the base level, where the
+//! blocking error has already reached it (a correlation time shorter than
+//! the block) with a statistical error of about `1/√(2·1024)` ≈ 2 %
+//! (each half has at least 1024 base blocks).
 
 use super::block::{level_estimate, plateau_of, BlockLevel, LevelSums, MIN_BLOCKS};
 use serde::Serialize;
@@ -111,18 +126,53 @@ impl Drift {
     }
 }
 
-/// A series kept whole for sub-range blocking; see the module documentation.
-#[derive(Clone, Debug, Default, PartialEq)]
+/// Base blocks a [`HalfSeries`] keeps at most before it doubles their size
+/// ([`HalfSeries::with_capacity`]).
+pub const DEFAULT_BASE_BLOCKS: usize = 4096;
+
+/// A series kept as block means for sub-range blocking, in bounded memory;
+/// see the module documentation.
+#[derive(Clone, Debug, PartialEq)]
 pub struct HalfSeries {
     shift: Option<f64>,
+    /// `levels[i]` holds the blocks of `base << i` samples.
     levels: Vec<PrefixLevel>,
+    /// Samples per base block, a power of 2.
+    base: usize,
+    /// Most base blocks kept before `base` doubles.
+    cap: usize,
+    /// Sum and count of the samples after the last whole base block.
+    partial: (f64, usize),
+    count: u64,
     rejected: u64,
 }
 
+impl Default for HalfSeries {
+    fn default() -> Self {
+        Self::with_capacity(DEFAULT_BASE_BLOCKS)
+    }
+}
+
 impl HalfSeries {
-    /// An empty series.
+    /// An empty series keeping at most [`DEFAULT_BASE_BLOCKS`] base blocks.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// An empty series keeping at most `cap` (at least 64) base blocks:
+    /// every sample while there are at most `cap` of them, then blocks of
+    /// 2, 4, ... samples, so that it holds between `cap/2` and `cap` base
+    /// blocks (about `64 cap` bytes in all levels).
+    pub fn with_capacity(cap: usize) -> Self {
+        HalfSeries {
+            shift: None,
+            levels: Vec::new(),
+            base: 1,
+            cap: cap.max(64),
+            partial: (0.0, 0),
+            count: 0,
+            rejected: 0,
+        }
     }
 
     /// Append one sample; a non-finite one is counted and ignored.
@@ -132,7 +182,18 @@ impl HalfSeries {
             return;
         }
         let shift = *self.shift.get_or_insert(x);
-        let mut m = x - shift;
+        self.count += 1;
+        self.partial.0 += x - shift;
+        self.partial.1 += 1;
+        if self.partial.1 < self.base {
+            return;
+        }
+        let mut m = if self.base == 1 {
+            x - shift
+        } else {
+            self.partial.0 / self.base as f64
+        };
+        self.partial = (0.0, 0);
         let mut k = 0;
         loop {
             if k == self.levels.len() {
@@ -147,11 +208,31 @@ impl HalfSeries {
             m = 0.5 * (level.means[n - 2] + level.means[n - 1]);
             k += 1;
         }
+        if self.levels[0].means.len() > self.cap {
+            self.coarsen();
+        }
+    }
+
+    /// Drops the base level: the next one becomes the base, and an unpaired
+    /// last base block goes back into the partial sum.
+    fn coarsen(&mut self) {
+        let old = self.levels.remove(0);
+        if old.means.len() % 2 == 1 {
+            let last = old.means[old.means.len() - 1];
+            self.partial.0 += last * self.base as f64;
+            self.partial.1 += self.base;
+        }
+        self.base *= 2;
     }
 
     /// Samples used.
     pub fn count(&self) -> u64 {
-        self.levels.first().map_or(0, |l| l.means.len() as u64)
+        self.count
+    }
+
+    /// Samples per base block: ranges start and end on multiples of it.
+    pub fn block_size(&self) -> usize {
+        self.base
     }
 
     /// Non-finite samples ignored.
@@ -159,24 +240,35 @@ impl HalfSeries {
         self.rejected
     }
 
-    /// Mean and blocking error of the samples `a..b`; `None` when the range
-    /// is out of bounds or holds fewer than [`MIN_BLOCKS`] samples.
+    /// Mean and blocking error of the samples `a..b`, `a` and `b` multiples
+    /// of [`HalfSeries::block_size`] (`b` may also be the count); `None`
+    /// when the range is out of bounds or not so aligned, or holds fewer
+    /// than [`MIN_BLOCKS`] samples or blocks at the base level.
     pub fn range(&self, a: usize, b: usize) -> Option<RangeEstimate> {
         let n = self.count() as usize;
-        if b > n || b < a || ((b - a) as u64) < MIN_BLOCKS {
+        let base = self.base;
+        if b > n || b < a || ((b - a) as u64) < MIN_BLOCKS || a % base != 0 {
             return None;
         }
-        let l0 = &self.levels[0];
-        let mean = self.shift? + (l0.sum[b] - l0.sum[a]) / (b - a) as f64;
+        if b % base != 0 && b != n {
+            return None;
+        }
+        let l0 = self.levels.first()?;
+        let (ja, jb) = (a / base, (b / base).min(l0.means.len()));
+        let mut sum = (l0.sum[jb] - l0.sum[ja]) * base as f64;
+        if b == n && b % base != 0 {
+            sum += self.partial.0;
+        }
+        let mean = self.shift? + sum / (b - a) as f64;
         let levels: Vec<BlockLevel> = self
             .levels
             .iter()
             .enumerate()
             .filter_map(|(k, l)| {
-                let size = 1usize << k;
+                let size = base << k;
                 let ja = a.div_ceil(size);
                 let jb = (b / size).min(l.means.len());
-                (jb >= ja + 2).then(|| l.estimate(k, ja, jb))
+                (jb >= ja + 2).then(|| l.estimate(base.trailing_zeros() as usize + k, ja, jb))
             })
             .collect();
         let p = plateau_of(&levels)?;
@@ -188,11 +280,13 @@ impl HalfSeries {
         })
     }
 
-    /// First half against second half; `None` before `2 MIN_BLOCKS` (64)
+    /// First half against second half: `[0, h)` and `[h, N)` with `h` the
+    /// largest multiple of the block size not above `N/2` (`N/2` itself
+    /// while every sample is kept); `None` before `2 MIN_BLOCKS` (64)
     /// samples.
     pub fn drift(&self) -> Option<Drift> {
         let n = self.count() as usize;
-        let h = n / 2;
+        let h = n / 2 / self.base * self.base;
         let first = self.range(0, h)?;
         let second = self.range(h, n)?;
         let diff = second.mean - first.mean;
@@ -205,6 +299,19 @@ impl HalfSeries {
             f64::INFINITY.copysign(diff)
         };
         Some(Drift { first, second, z })
+    }
+
+    /// Bytes held by the block means and their prefix sums.
+    pub fn heap_bytes(&self) -> usize {
+        self.levels
+            .iter()
+            .map(|l| {
+                8 * (l.means.capacity()
+                    + l.sum.capacity()
+                    + l.sum_sq.capacity()
+                    + l.sum_lag.capacity())
+            })
+            .sum()
     }
 }
 
@@ -326,6 +433,58 @@ mod tests {
         assert!((diff - 1.0).abs() < 3.0 * se, "{diff}");
         let f = flat.drift().unwrap();
         assert!(f.is_stationary(DEFAULT_DRIFT_Z), "flat z {}", f.z);
+    }
+
+    #[test]
+    fn bounded_memory_gives_the_whole_series_drift_within_its_statistics() {
+        // Series of 20 000 to 200 000 samples (AR(1), τ_int from 1 to 99,
+        // with and without a trend), each through a series keeping every
+        // sample (capacity above its length) and one of the default
+        // capacity: |Δz| stays a small fraction of z's own unit spread, and
+        // the verdict at z_max = 3 is the same. Memory: under 0.6 MB
+        // however long the series; exact up to 4096 samples.
+        let mut rng = Rng::new(4242);
+        let mut worst: f64 = 0.0;
+        let mut sum_sq = 0.0;
+        let mut cases = 0;
+        for &n in &[20_000usize, 65_537, 200_000] {
+            for &rho in &[0.0, 0.5, 0.9, 0.98] {
+                for &trend in &[0.0, 1.0] {
+                    let xs = ar1(&mut rng, rho, n);
+                    let mut exact = HalfSeries::with_capacity(n + 1);
+                    let mut bounded = HalfSeries::new();
+                    for (i, &x) in xs.iter().enumerate() {
+                        let v = x * 0.1 + trend * i as f64 / n as f64;
+                        exact.push(v);
+                        bounded.push(v);
+                    }
+                    assert_eq!(exact.block_size(), 1);
+                    assert!(bounded.block_size() > 1);
+                    assert!(bounded.heap_bytes() < 600_000, "{}", bounded.heap_bytes());
+                    let (ze, zb) = (exact.drift().unwrap().z, bounded.drift().unwrap().z);
+                    let dz = (zb - ze).abs();
+                    worst = worst.max(dz / ze.abs().max(1.0));
+                    sum_sq += dz * dz;
+                    cases += 1;
+                    assert_eq!(
+                        ze.abs() < DEFAULT_DRIFT_Z,
+                        zb.abs() < DEFAULT_DRIFT_Z,
+                        "n {n} rho {rho} trend {trend}: z {ze} against {zb}"
+                    );
+                }
+            }
+        }
+        let rms = (sum_sq / cases as f64).sqrt();
+        eprintln!("bounded against whole: |dz| rms {rms:.4}, worst |dz|/max(|z|, 1) {worst:.4}");
+        assert!(worst < 0.1 && rms < 0.1, "rms {rms}, worst {worst}");
+        // Up to the capacity it is the whole-series test, to the bit.
+        let xs = ar1(&mut rng, 0.9, 4096);
+        let (mut a, mut b) = (HalfSeries::new(), HalfSeries::with_capacity(1 << 20));
+        xs.iter().for_each(|&x| {
+            a.push(x);
+            b.push(x)
+        });
+        assert_eq!(a.drift(), b.drift());
     }
 
     #[test]

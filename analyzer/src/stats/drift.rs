@@ -217,7 +217,7 @@ impl HalfSeries {
     /// last base block goes back into the partial sum.
     fn coarsen(&mut self) {
         let old = self.levels.remove(0);
-        if old.means.len() % 2 == 1 {
+        if !old.means.len().is_multiple_of(2) {
             let last = old.means[old.means.len() - 1];
             self.partial.0 += last * self.base as f64;
             self.partial.1 += self.base;
@@ -247,16 +247,16 @@ impl HalfSeries {
     pub fn range(&self, a: usize, b: usize) -> Option<RangeEstimate> {
         let n = self.count() as usize;
         let base = self.base;
-        if b > n || b < a || ((b - a) as u64) < MIN_BLOCKS || a % base != 0 {
+        if b > n || b < a || ((b - a) as u64) < MIN_BLOCKS || !a.is_multiple_of(base) {
             return None;
         }
-        if b % base != 0 && b != n {
+        if !b.is_multiple_of(base) && b != n {
             return None;
         }
         let l0 = self.levels.first()?;
         let (ja, jb) = (a / base, (b / base).min(l0.means.len()));
         let mut sum = (l0.sum[jb] - l0.sum[ja]) * base as f64;
-        if b == n && b % base != 0 {
+        if b == n && !b.is_multiple_of(base) {
             sum += self.partial.0;
         }
         let mean = self.shift? + sum / (b - a) as f64;

@@ -232,6 +232,16 @@ pub fn contact_time_at_pressure(dim: usize, pressure: f64, e_star: f64, density:
 fn generate<D: Dim>(p: &CellParams, threads: usize) -> Result<Cell<D>, String> {
     let mut rng = seeded(p.seed ^ 0x6772_6169_6e66_6c6f);
     let dmax = 1.0 + p.polydispersity;
+    // The periodic cross-section must hold two of the largest grains (the
+    // setup then checks it against the neighbour cut-off): a thinner one
+    // would leave the packing's grid without cells.
+    for (k, &l) in p.cross_section.iter().enumerate() {
+        if !(l.is_finite() && l >= 2.0 * dmax) {
+            return Err(format!(
+                "cell.cross_section[{k}] = {l:?} is below twice the largest diameter {dmax}"
+            ));
+        }
+    }
     let tp = p.plate_thickness * dmax;
     let area: f64 = p.cross_section.iter().product();
     let phi_est = if D::DIM == 3 { 0.62 } else { 0.82 };

@@ -1163,6 +1163,22 @@ fn scenes_too_large_for_the_machine_are_refused_before_they_run() {
             "{e}"
         );
     }
+    // Found by tests/fuzz.rs: a cross-section of 1e-300 made the packing's
+    // grid overflow (a capacity-overflow panic); now refused by name.
+    let thin = t.write(
+        "thin.toml",
+        &CELL.replace(
+            "cross_section = [6.0, 6.0]",
+            "cross_section = [1e-300, 6.0]",
+        ),
+    );
+    let o = sim(&["run", s(&thin), "--quiet"]);
+    assert_clean_failure(&o, "thin");
+    assert!(
+        stderr(&o).contains("cell.cross_section[0] = 1e-300 is below twice the largest diameter"),
+        "{}",
+        stderr(&o)
+    );
     // The small cell passes the same limit.
     let small = t.write("small.toml", CELL);
     let o = sim(&["check", s(&small), "--max-memory", "1"]);

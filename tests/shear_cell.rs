@@ -62,6 +62,7 @@ fn sheared_cell_holds_pressure_and_has_literature_friction_and_packing() {
         progress: false,
         average_after: Some(0),
         max_drift: Some(grainflow_sim::run::DEFAULT_MAX_DRIFT),
+        checkpoint_every: 0,
     };
     run(&mut s, "shear", &quiet(transient), |_| Ok(())).unwrap();
     let gap0 = s.plate_gap();

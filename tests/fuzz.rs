@@ -240,31 +240,8 @@ fn tomls(dir: &Path) -> Vec<Vec<u8>> {
 fn fuzz_scenes() {
     let mut bases = tomls(&root().join("launch/scenes"));
     bases.extend(tomls(&root().join("tests/scenes")));
-    // An explicit scene, so that mutations reach the grain and wall keys.
-    bases.push(
-        br#"version = 1
-name = "walled"
-dim = 3
-[time]
-dt = 0.05
-steps = 100
-[box]
-lengths = [6.0, 8.0, 6.0]
-periodic = [true, false, true]
-walls = ["y-min", "y-max"]
-[[grain]]
-position = [2.0, 1.0, 3.0]
-velocity = [0.05, -0.1, 0.0]
-diameter = 1.0
-[[grain]]
-position = [2.6, 2.2, 3.1]
-diameter = 1.1
-[drive]
-gravity = 1e-3
-gravity_angle_deg = 20.0
-"#
-        .to_vec(),
-    );
+    // tests/scenes/walled_3d.toml, an explicit scene, lets mutations reach
+    // the grain and wall keys.
     fuzz("scene", &bases, scene_case);
 }
 

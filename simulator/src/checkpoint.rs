@@ -11,7 +11,7 @@
 //! and the floating-point order of operations may differ), then decodes the
 //! body.
 //!
-//! [`write`] is atomic: the file is written beside its final name, synced,
+//! [`write()`] is atomic: the file is written beside its final name, synced,
 //! renamed, and the directory synced; then all but the newest
 //! [`KEEP`] checkpoints of that directory are removed. A crash at any point
 //! leaves the previous checkpoints intact.

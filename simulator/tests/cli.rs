@@ -907,34 +907,7 @@ fn closed_stdout_ends_check_and_run_quietly() {
 
 /// Grains falling onto a floor wall in a box periodic along x and z
 /// (wall contact histories, gravity at an angle).
-const WALLED: &str = r#"version = 1
-name = "walled"
-dim = 3
-[time]
-dt = 0.05
-steps = 3000
-[box]
-lengths = [6.0, 8.0, 6.0]
-periodic = [true, false, true]
-walls = ["y-min", "y-max"]
-[[grain]]
-position = [2.0, 1.0, 3.0]
-velocity = [0.05, -0.1, 0.0]
-diameter = 1.0
-[[grain]]
-position = [2.6, 2.2, 3.1]
-velocity = [0.0, 0.0, 0.02]
-diameter = 1.1
-[[grain]]
-position = [4.0, 1.5, 2.0]
-velocity = [-0.1, 0.0, 0.0]
-diameter = 0.9
-[drive]
-gravity = 1e-3
-gravity_angle_deg = 20.0
-[output]
-thermo_every = 100
-"#;
+const WALLED: &str = include_str!("../../tests/scenes/walled_3d.toml");
 
 /// The scenes the continuation test runs: a sheared 3D cell with plates,
 /// servo and gravity at an angle, the same in 2D, and the walled box.

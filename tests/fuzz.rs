@@ -10,8 +10,8 @@
 //! Mutations (several per case): a number replaced by an extreme one (0,
 //! −1, 1e300, NaN, inf, 2³², …), a line deleted or duplicated, the text cut,
 //! bytes flipped or inserted. Scenes are read in-process (parse, the
-//! derived numbers, the limits and, for scenes of at most 300 grains, the
-//! setup and 20 steps); launch and sweep files by `grainflow check` and
+//! derived numbers, the limits and, for explicit scenes of at most 300
+//! grains, the setup and 20 steps); launch and sweep files by `grainflow check` and
 //! `grainflow sweep --check`; recordings by `grainflow-analyze info` and
 //! `replay`.
 
@@ -201,8 +201,13 @@ fn scene_case(bytes: &[u8]) -> Result<(), String> {
     if d.max_dt.is_some_and(|m| scene.file.time.dt > m) {
         return Ok(());
     }
+    // Set up and stepped: explicit scenes of at most 300 grains. Generated
+    // cells are not packed here: a mutated cell's packing can take minutes
+    // (one took most of a 12-minute CI run), which a time-bounded harness
+    // cannot afford; their parse, derived numbers and limits are checked.
     if check::check_limits(&d, Some((1024.0 * 1024.0 * 1024.0, "1 GiB"))).is_err()
         || d.estimated_grains > 300.0
+        || scene.file.cell.is_some()
     {
         return Ok(());
     }

@@ -31,28 +31,13 @@ fn a_million_frames_keep_the_analyzers_memory_flat_and_lose_nothing() {
     let scene = dir.join("two.toml");
     std::fs::write(
         &scene,
-        format!(
-            r#"version = 1
-name = "soak-two-grains"
-dim = 3
-[time]
-dt = 0.05
-steps = {FRAMES}
-[box]
-lengths = [6.0, 6.0, 6.0]
-periodic = [true, true, true]
-[[grain]]
-position = [2.0, 3.0, 3.0]
-velocity = [0.1, 0.0, 0.0]
-diameter = 1.0
-[[grain]]
-position = [4.0, 3.0, 3.0]
-velocity = [-0.1, 0.0, 0.0]
-diameter = 1.0
-[output]
-thermo_every = 10000
-"#
-        ),
+        include_str!("scenes/two_grains_3d.toml")
+            .replace("steps = 400", &format!("steps = {FRAMES}"))
+            .replace(
+                "periodic = [false, false, false]",
+                "periodic = [true, true, true]",
+            )
+            .replace("thermo_every = 50", "thermo_every = 10000"),
     )
     .unwrap();
     let run = common::procs::run_id("soak");

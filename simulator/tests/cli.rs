@@ -167,27 +167,10 @@ fn assert_drift_consistent(summary: &Path) -> (f64, f64) {
 }
 
 /// Two unit grains on the x axis approaching at relative speed 0.2 (P = 0,
-/// g = 0), default material (E* = 1, rho = 6/pi, e = 0.7, paper damping).
-const TWO_GRAINS: &str = r#"version = 1
-name = "two-grains"
-dim = 3
-[time]
-dt = 0.05
-steps = 400
-[box]
-lengths = [6.0, 6.0, 6.0]
-periodic = [false, false, false]
-[[grain]]
-position = [2.0, 3.0, 3.0]
-velocity = [0.1, 0.0, 0.0]
-diameter = 1.0
-[[grain]]
-position = [4.0, 3.0, 3.0]
-velocity = [-0.1, 0.0, 0.0]
-diameter = 1.0
-[output]
-thermo_every = 50
-"#;
+/// g = 0), default material (E* = 1, rho = 6/pi, e = 0.7, paper damping);
+/// also tests/soak.rs's scene (periodic, a million steps). The tests count
+/// its lines: no header comment.
+const TWO_GRAINS: &str = include_str!("../../tests/scenes/two_grains_3d.toml");
 
 /// A small generated shear cell (3D, 200 free grains).
 const CELL: &str = r#"version = 1

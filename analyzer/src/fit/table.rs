@@ -13,7 +13,7 @@
 
 use super::coefficients::{
     fit_coefficients, CoefficientFit, CoefficientPoint, CoefficientReport, FitSettings,
-    GivenReference, ReferenceKind,
+    GivenReference, ReferenceKind, ResidualFilter,
 };
 use super::paper::{paper_fits, PaperFit};
 use super::points::RunPoint;
@@ -82,7 +82,7 @@ pub struct Table {
     pub n_points: usize,
     /// The residual of the steadiness filter: `closed` (`|R + D^spin|/χ`)
     /// or `paper` (`|R|/χ`).
-    pub residual_filter: &'static str,
+    pub residual_filter: ResidualFilter,
     /// `μ₀`.
     pub mu0: Option<f64>,
     /// `φ₀` (refined).
@@ -305,7 +305,7 @@ fn pool(runs: &[RunPoints], settings: &FitSettings, all: bool) -> Result<Table, 
         dim: first.dim,
         runs: table_runs,
         n_points: fits.n_points,
-        residual_filter: settings.residual.name(),
+        residual_filter: settings.residual,
         mu0: fits.mu0,
         phi0: fits.phi0,
         phi0_error: fits.phi0_error,
@@ -453,7 +453,7 @@ impl Table {
                 self.unsteady_pooled.join(", ")
             );
         }
-        let budget = if self.residual_filter == "paper" {
+        let budget = if self.residual_filter == ResidualFilter::Paper {
             "|R|/χ < 0.1, the paper's budget"
         } else {
             "|R + D^spin|/χ < 0.1, the budget closed with the spin flux"

@@ -188,11 +188,8 @@ impl HalfSeries {
         if self.partial.1 < self.base {
             return;
         }
-        let mut m = if self.base == 1 {
-            x - shift
-        } else {
-            self.partial.0 / self.base as f64
-        };
+        // With one sample per block the partial sum is that sample exactly.
+        let mut m = self.partial.0 / self.base as f64;
         self.partial = (0.0, 0);
         let mut k = 0;
         loop {

@@ -96,7 +96,7 @@ pub struct SpringState {
     pub inv_radius: Vec<f64>,
 }
 
-fn flat<V: Vect>(v: &[V]) -> Vec<f64> {
+fn flat<V: Vect>(v: impl ExactSizeIterator<Item = V>) -> Vec<f64> {
     let mut out = Vec::with_capacity(v.len() * V::LEN);
     for x in v {
         for k in 0..V::LEN {
@@ -121,7 +121,7 @@ fn unflat<V: Vect>(xs: &[f64], n: usize, what: &str) -> Result<Vec<V>, String> {
 impl HistoryState {
     fn of<V: Vect>(h: &[History<V>]) -> Self {
         HistoryState {
-            damping: flat(&h.iter().map(|h| h.damping).collect::<Vec<_>>()),
+            damping: flat(h.iter().map(|h| h.damping)),
             overlap: h.iter().map(|h| h.overlap).collect(),
             sliding: h.iter().map(|h| h.sliding).collect(),
         }
@@ -145,7 +145,7 @@ impl HistoryState {
 impl SpringState {
     fn of<V: Vect>(s: &[Spring<V>]) -> Self {
         SpringState {
-            force: flat(&s.iter().map(|s| s.force).collect::<Vec<_>>()),
+            force: flat(s.iter().map(|s| s.force)),
             inv_radius: s.iter().map(|s| s.inv_radius).collect(),
         }
     }
@@ -197,13 +197,13 @@ impl<D: Dim> System<D> {
             rebuilds: self.rebuilds,
             ids: self.id.clone(),
             radius: self.radius.clone(),
-            pos: flat(&self.pos),
-            vel: flat(&self.vel),
-            omega: flat(&self.omega),
-            force: flat(&self.force),
-            torque: flat(&self.torque),
+            pos: flat(self.pos.iter().copied()),
+            vel: flat(self.vel.iter().copied()),
+            omega: flat(self.omega.iter().copied()),
+            force: flat(self.force.iter().copied()),
+            torque: flat(self.torque.iter().copied()),
             image_count: self.image_count.clone(),
-            pos_at_build: flat(&self.pos_at_build),
+            pos_at_build: flat(self.pos_at_build.iter().copied()),
             nl_start: self.nl.start.clone(),
             nl_j: self.nl.entries.iter().map(|e| e.j).collect(),
             nl_image: self.nl.entries.iter().map(|e| e.image).collect(),
@@ -273,11 +273,9 @@ impl<D: Dim> System<D> {
         let m = entries.len();
         let nl = NeighborList::from_rows(n, st.nl_start.clone(), entries)?;
         let hist = st.hist.histories::<D::Vector>(m, "contact histories")?;
-        let spring = if self.friction {
-            st.spring.springs::<D::Vector>(m, "tangential springs")?
-        } else {
-            st.spring.springs::<D::Vector>(0, "tangential springs")?
-        };
+        let spring = st
+            .spring
+            .springs::<D::Vector>(if self.friction { m } else { 0 }, "tangential springs")?;
         let nw = self.wall_hist.len();
         let wall_hist = st.wall_hist.histories::<D::Vector>(nw, "wall histories")?;
         let wall_spring = st.wall_spring.springs::<D::Vector>(nw, "wall springs")?;

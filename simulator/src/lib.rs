@@ -25,6 +25,7 @@ pub mod checkpoint;
 pub mod cli;
 pub mod contact;
 pub mod integrate;
+pub mod isa;
 pub mod ledger;
 pub mod material;
 pub mod math;

@@ -30,8 +30,10 @@ use crate::contact::{
     Spring,
 };
 use crate::integrate;
+use crate::isa::Isa;
 use crate::ledger;
 use crate::material::Material;
+use crate::math::lanes::{LaneVect, F, LANES};
 use crate::math::{Dim, Vect};
 use crate::neighbor::{shift_table, BuildGeometry, NeighborList, IMAGE_CODES};
 use crate::setup::{Drive, Kind, Setup, SetupError, Wall};
@@ -123,6 +125,8 @@ pub struct System<D: Dim> {
     pair_force: Vec<D::Vector>,
     pair_torque: Vec<D::AngVector>,
     pair_diss: Vec<Dissipation>,
+    touch: Vec<Touch<D>>,
+    opened: Vec<Opened>,
     old_nl: NeighborList,
     old_hist: Vec<History<D::Vector>>,
     old_spring: Vec<Spring<D::Vector>>,
@@ -161,6 +165,7 @@ pub struct System<D: Dim> {
     /// Worker pool (`None`: one thread, every pass runs inline).
     pool: Option<std::sync::Arc<rayon::ThreadPool>>,
     threads: usize,
+    isa: Isa,
 }
 
 /// Splits a slice that may be empty (disabled physics) at `mid`.
@@ -184,6 +189,7 @@ struct PairCtx<'a, D: Dim> {
     pair_const: &'a [PairConst],
     shifts: &'a [D::Vector; IMAGE_CODES],
     law: ContactLaw,
+    isa: Isa,
 }
 
 /// Mutable pair-pass slices for a range of grains.
@@ -194,6 +200,8 @@ struct PairOut<'a, D: Dim> {
     force: &'a mut [D::Vector],
     torque: &'a mut [D::AngVector],
     diss: &'a mut [Dissipation],
+    touch: &'a mut [Touch<D>],
+    opened: &'a mut [Opened],
 }
 
 fn pair_pass<D: Dim, M: ContactModel, const RECORD: bool>(
@@ -211,6 +219,8 @@ fn pair_pass<D: Dim, M: ContactModel, const RECORD: bool>(
         let (f0, f1) = out.force.split_at_mut(pm);
         let (t0, t1) = split(out.torque, pm);
         let (d0, d1) = split(out.diss, pm);
+        let (u0, u1) = out.touch.split_at_mut(pm);
+        let (o0, o1) = out.opened.split_at_mut(pm);
         rayon::join(
             || {
                 pair_pass::<D, M, RECORD>(
@@ -224,6 +234,8 @@ fn pair_pass<D: Dim, M: ContactModel, const RECORD: bool>(
                         force: f0,
                         torque: t0,
                         diss: d0,
+                        touch: u0,
+                        opened: o0,
                     },
                 )
             },
@@ -239,6 +251,8 @@ fn pair_pass<D: Dim, M: ContactModel, const RECORD: bool>(
                         force: f1,
                         torque: t1,
                         diss: d1,
+                        touch: u1,
+                        opened: o1,
                     },
                 )
             },
@@ -248,8 +262,91 @@ fn pair_pass<D: Dim, M: ContactModel, const RECORD: bool>(
     pair_leaf::<D, M, RECORD>(ctx, lo, hi, out);
 }
 
-/// Serial pair forces of grains `lo..hi` (the recursion's leaf).
+/// Grains per block of the pair leaf: the block's touching pairs are
+/// compacted, evaluated in batches and accumulated before the next block
+/// (its scratch stays in cache).
+const PAIR_BLOCK: usize = 64;
+
+/// A listed pair found touching (`δ > 0`) by the pair pass's first phase.
+#[derive(Clone, Copy, Debug, Default)]
+struct Touch<D: Dim> {
+    /// Entry index, relative to the leaf's first entry.
+    kk: u32,
+    /// Grain i (storage index).
+    i: u32,
+    /// Grain j.
+    j: u32,
+    /// `x_i − x_j` at the pair's image.
+    dx: D::Vector,
+    /// `|dx|`.
+    d: f64,
+}
+
+/// A listed pair that opened on this step: its entry (relative to the
+/// leaf's first) and the dissipation booked ([`contact::open`]).
+#[derive(Clone, Copy, Debug, Default)]
+struct Opened {
+    kk: u32,
+    i: u32,
+    diss: Dissipation,
+}
+
+/// Serial pair forces of grains `lo..hi` (the recursion's leaf), block by
+/// block of [`PAIR_BLOCK`] grains in three phases:
+/// 1. every listed pair: the separation, the touching test, the opening
+///    booking of pairs that separated; touching pairs are compacted in list
+///    order;
+/// 2. the touching pairs in batches of [`LANES`] through
+///    [`contact::batch::evaluate`] (dispatched to AVX-512 or AVX2 where the
+///    machine has them), the histories and pair forces scattered back;
+/// 3. on the way, each grain's sums, merged with the openings in list order.
+///
+/// Every grain's sums run over its pairs in list order with the same
+/// operations as the scalar path ([`contact::batch::pair`]), so the results
+/// are bit for bit those of a pair-by-pair loop, on every instruction set.
 fn pair_leaf<D: Dim, M: ContactModel, const RECORD: bool>(
+    ctx: &PairCtx<'_, D>,
+    lo: usize,
+    hi: usize,
+    out: PairOut<'_, D>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f")]
+        fn avx512<D: Dim, M: ContactModel, const RECORD: bool>(
+            ctx: &PairCtx<'_, D>,
+            lo: usize,
+            hi: usize,
+            out: PairOut<'_, D>,
+        ) {
+            pair_leaf_body::<D, M, RECORD>(ctx, lo, hi, out)
+        }
+        #[target_feature(enable = "avx2")]
+        fn avx2<D: Dim, M: ContactModel, const RECORD: bool>(
+            ctx: &PairCtx<'_, D>,
+            lo: usize,
+            hi: usize,
+            out: PairOut<'_, D>,
+        ) {
+            pair_leaf_body::<D, M, RECORD>(ctx, lo, hi, out)
+        }
+        match ctx.isa {
+            #[allow(unsafe_code)]
+            // SAFETY: a `#[target_feature(enable = "avx512f")]` function is
+            // sound to call on a CPU with AVX-512F, which the system checked
+            // when it chose `ctx.isa` (`Isa::supported`).
+            Isa::Avx512 => return unsafe { avx512::<D, M, RECORD>(ctx, lo, hi, out) },
+            #[allow(unsafe_code)]
+            // SAFETY: as above, for AVX2.
+            Isa::Avx2 => return unsafe { avx2::<D, M, RECORD>(ctx, lo, hi, out) },
+            Isa::Baseline => {}
+        }
+    }
+    pair_leaf_body::<D, M, RECORD>(ctx, lo, hi, out)
+}
+
+#[inline(always)]
+fn pair_leaf_body<D: Dim, M: ContactModel, const RECORD: bool>(
     ctx: &PairCtx<'_, D>,
     lo: usize,
     hi: usize,
@@ -257,48 +354,67 @@ fn pair_leaf<D: Dim, M: ContactModel, const RECORD: bool>(
 ) {
     let base = ctx.start[lo] as usize;
     let law = &ctx.law;
-    for i in lo..hi {
-        let xi = ctx.pos[i];
-        let vi = ctx.vel[i];
-        let wi = ctx.omega[i];
-        let ri = ctx.radius[i];
-        let mut a = GrainAcc::<D>::default();
-        for k in ctx.start[i] as usize..ctx.start[i + 1] as usize {
-            let e = ctx.entries[k];
-            let j = e.j as usize;
-            let kk = k - base;
-            let dx = xi - ctx.pos[j] + ctx.shifts[e.image as usize];
-            let rj = ctx.radius[j];
-            let rs = ri + rj;
-            let d2 = dx.norm2();
-            let h = &mut out.hist[kk];
-            // Contact velocity through the previous step's branch vectors (for
-            // the Verlet-consistent booking of the old forces): the old
-            // separation is exactly `dx − (v_i − v_j) Δt`.
-            let v_through_old = |h: &History<D::Vector>| -> D::Vector {
-                let vtr = vi - ctx.vel[j];
-                if !M::FRICTION || h.overlap <= 0.0 {
-                    return vtr;
+    let mut b0 = lo;
+    while b0 < hi {
+        let b1 = (b0 + PAIR_BLOCK).min(hi);
+        // Scratch of the block: from its first entry on (a block has no
+        // more touching or opened pairs than entries).
+        let e0 = ctx.start[b0] as usize - base;
+        let touch = &mut out.touch[e0..];
+        let opened = &mut out.opened[e0..];
+        let (mut nt, mut no) = (0usize, 0usize);
+        // Phase 1.
+        for i in b0..b1 {
+            out.acc[i - lo] = GrainAcc::<D>::default();
+            let xi = ctx.pos[i];
+            let ri = ctx.radius[i];
+            for k in ctx.start[i] as usize..ctx.start[i + 1] as usize {
+                let e = ctx.entries[k];
+                let j = e.j as usize;
+                let kk = k - base;
+                let dx = xi - ctx.pos[j] + ctx.shifts[e.image as usize];
+                let rs = ri + ctx.radius[j];
+                let d2 = dx.norm2();
+                // δ = r_i + r_j − d must be positive (d² < rs² can still round to δ = 0).
+                let d = if d2 < rs * rs {
+                    d2.sqrt()
+                } else {
+                    f64::INFINITY
+                };
+                // A pair not touching has a zero pair force (the gather
+                // then needs no contact test): a pair apart on the last step
+                // has it already (zero since the list was built), one that
+                // opens now gets it below, and phase 2 overwrites the
+                // touching pairs'.
+                if RECORD {
+                    out.diss[kk] = Dissipation::default();
                 }
-                // |dx_old| = r_i + r_j − δ_old: no square root needed.
-                let dxo = dx - vtr * law.dt;
-                let inv_d_old = 1.0 / (rs - h.overlap);
-                let half = 0.5 * h.overlap;
-                // ω_i × ℓ_i − ω_j × ℓ_j with ℓ_i = −c_i x, ℓ_j = c_j x is
-                // −(c_i ω_i + c_j ω_j) × x: one cross product.
-                let w = wi * ((ri - half) * inv_d_old) + ctx.omega[j] * ((rj - half) * inv_d_old);
-                vtr - D::ang_cross(w, dxo)
-            };
-            // δ = r_i + r_j − d must be positive (d² < rs² can still round to δ = 0).
-            let d = if d2 < rs * rs {
-                d2.sqrt()
-            } else {
-                f64::INFINITY
-            };
-            if d >= rs {
-                if h.overlap > 0.0 {
+                touch[nt] = Touch {
+                    kk: kk as u32,
+                    i: i as u32,
+                    j: j as u32,
+                    dx,
+                    d,
+                };
+                let touching = d < rs;
+                nt += usize::from(touching);
+                let h = &mut out.hist[kk];
+                if !touching && h.overlap > 0.0 {
                     // The contact opens on this step.
-                    let v_old = v_through_old(h);
+                    let vtr = ctx.vel[i] - ctx.vel[j];
+                    let v_old = if M::FRICTION {
+                        contact::batch::through_old::<D>(
+                            law.dt,
+                            dx,
+                            rs,
+                            (ri, ctx.radius[j]),
+                            vtr,
+                            (ctx.omega[i], ctx.omega[j]),
+                            h.overlap,
+                        )
+                    } else {
+                        vtr
+                    };
                     let mut dummy = Spring::default();
                     let sp = if M::FRICTION {
                         &mut out.spring[kk]
@@ -306,71 +422,128 @@ fn pair_leaf<D: Dim, M: ContactModel, const RECORD: bool>(
                         &mut dummy
                     };
                     let dd = contact::open::<D::Vector, M>(law, v_old, h, sp);
-                    a.diss.dashpot += dd.dashpot;
-                    a.diss.stiffness += dd.stiffness;
+                    out.force[kk] = D::Vector::default();
+                    if M::FRICTION {
+                        out.torque[kk] = D::AngVector::default();
+                    }
                     if RECORD {
                         out.diss[kk] = dd;
                     }
-                } else if RECORD {
-                    out.diss[kk] = Dissipation::default();
+                    opened[no] = Opened {
+                        kk: kk as u32,
+                        i: i as u32,
+                        diss: dd,
+                    };
+                    no += 1;
                 }
-                // Zero pair force: the gather then needs no contact test.
-                out.force[kk] = D::Vector::default();
-                if M::FRICTION {
-                    out.torque[kk] = D::AngVector::default();
-                }
-                continue;
             }
-            let n = dx * (1.0 / d);
-            let delta = rs - d;
-            let mut v = vi - ctx.vel[j];
-            // Branch vectors ℓ_i = −b_i n, ℓ_j = b_j n.
-            let bi = ri - 0.5 * delta;
-            let bj = rj - 0.5 * delta;
-            if M::FRICTION {
-                v -= D::ang_cross(wi * bi + ctx.omega[j] * bj, n);
-            }
-            let mut dummy = Spring::default();
-            let sp = if M::FRICTION {
-                &mut out.spring[kk]
-            } else {
-                &mut dummy
-            };
-            let v_old = if M::FRICTION && h.overlap > 0.0 {
-                v_through_old(h)
-            } else {
-                v
-            };
-            let o = contact::evaluate::<D::Vector, M>(
-                law,
-                n,
-                delta,
-                ctx.pair_const[k],
-                v,
-                v_old,
-                h,
-                sp,
-            );
-            a.force += o.force;
-            out.force[kk] = o.force;
-            if M::FRICTION {
-                // ℓ_i × F = −b_i (n × F); −ℓ_j × F = −b_j (n × F).
-                let nf = D::moment(n, o.force);
-                a.torque -= nf * bi;
-                out.torque[kk] = -(nf * bj);
-            }
-            if RECORD {
-                out.diss[kk] = o.dissipation;
-            }
-            a.diss.dashpot += o.dissipation.dashpot;
-            a.diss.slip += o.dissipation.slip;
-            a.diss.stiffness += o.dissipation.stiffness;
-            a.normal_energy += o.normal_energy;
-            a.tangential_energy += o.tangential_energy;
-            a.contacts += 1;
         }
-        out.acc[i - lo] = a;
+        // Phases 2 and 3.
+        let mut oc = 0;
+        let book_opened = |upto: u32, oc: &mut usize, acc: &mut [GrainAcc<D>]| {
+            while *oc < no && opened[*oc].kk < upto {
+                let o = opened[*oc];
+                let a = &mut acc[o.i as usize - lo];
+                a.diss.dashpot += o.diss.dashpot;
+                a.diss.stiffness += o.diss.stiffness;
+                *oc += 1;
+            }
+        };
+        for c0 in (0..nt).step_by(LANES) {
+            let m = LANES.min(nt - c0);
+            let batch = gather_batch::<D, M>(ctx, base, &touch[c0..c0 + m], out.hist, out.spring);
+            let r = contact::batch::evaluate::<D, M>(law, &batch);
+            for (l, t) in touch[c0..c0 + m].iter().enumerate() {
+                let kk = t.kk as usize;
+                let h = &mut out.hist[kk];
+                h.damping = r.damping.lane(l);
+                h.overlap = r.overlap.0[l];
+                let force = r.force.lane(l);
+                out.force[kk] = force;
+                if M::FRICTION {
+                    h.sliding = r.sliding.0[l];
+                    out.spring[kk] = Spring {
+                        force: r.spring.force.lane(l),
+                        inv_radius: r.spring.inv_radius.0[l],
+                    };
+                    out.torque[kk] = r.torque_j.lane(l);
+                }
+                let dd = r.dissipation(l);
+                if RECORD {
+                    out.diss[kk] = dd;
+                }
+                book_opened(t.kk, &mut oc, out.acc);
+                let a = &mut out.acc[t.i as usize - lo];
+                a.force += force;
+                if M::FRICTION {
+                    a.torque += r.torque_i.lane(l);
+                }
+                a.diss.dashpot += dd.dashpot;
+                a.diss.slip += dd.slip;
+                a.diss.stiffness += dd.stiffness;
+                a.normal_energy += r.normal_energy.0[l];
+                a.tangential_energy += r.tangential_energy.0[l];
+                a.contacts += 1;
+            }
+        }
+        book_opened(u32::MAX, &mut oc, out.acc);
+        b0 = b1;
     }
+}
+
+/// The batch of touching pairs `touch` (at most [`LANES`]; missing lanes
+/// repeat the last pair, their results unused).
+#[inline(always)]
+fn gather_batch<D: Dim, M: ContactModel>(
+    ctx: &PairCtx<'_, D>,
+    base: usize,
+    touch: &[Touch<D>],
+    hist: &[History<D::Vector>],
+    spring: &[Spring<D::Vector>],
+) -> contact::batch::Input<D> {
+    let z = F::splat(0.0);
+    let mut b = contact::batch::Input::<D> {
+        dx: D::LaneVector::zero(),
+        d: z,
+        ri: z,
+        rj: z,
+        vi: D::LaneVector::zero(),
+        vj: D::LaneVector::zero(),
+        wi: D::LaneAng::zero(),
+        wj: D::LaneAng::zero(),
+        rstar: z,
+        damping_prefactor: z,
+        old_overlap: z,
+        old_damping: D::LaneVector::zero(),
+        spring: contact::batch::SpringLanes {
+            force: D::LaneVector::zero(),
+            inv_radius: z,
+        },
+    };
+    for l in 0..LANES {
+        let t = &touch[l.min(touch.len() - 1)];
+        let (i, j, kk) = (t.i as usize, t.j as usize, t.kk as usize);
+        b.dx.set_lane(l, t.dx);
+        b.d.0[l] = t.d;
+        b.ri.0[l] = ctx.radius[i];
+        b.rj.0[l] = ctx.radius[j];
+        b.vi.set_lane(l, ctx.vel[i]);
+        b.vj.set_lane(l, ctx.vel[j]);
+        let pc = ctx.pair_const[base + kk];
+        b.rstar.0[l] = pc.rstar;
+        b.damping_prefactor.0[l] = pc.damping_prefactor;
+        let h = &hist[kk];
+        b.old_overlap.0[l] = h.overlap;
+        b.old_damping.set_lane(l, h.damping);
+        if M::FRICTION {
+            b.wi.set_lane(l, ctx.omega[i]);
+            b.wj.set_lane(l, ctx.omega[j]);
+            let s = &spring[kk];
+            b.spring.force.set_lane(l, s.force);
+            b.spring.inv_radius.0[l] = s.inv_radius;
+        }
+    }
+    b
 }
 
 impl<D: Dim> System<D> {
@@ -497,6 +670,8 @@ impl<D: Dim> System<D> {
             pair_force: Vec::new(),
             pair_torque: Vec::new(),
             pair_diss: Vec::new(),
+            touch: Vec::new(),
+            opened: Vec::new(),
             old_nl: NeighborList::default(),
             old_hist: Vec::new(),
             old_spring: Vec::new(),
@@ -532,6 +707,7 @@ impl<D: Dim> System<D> {
             record: false,
             pool,
             threads,
+            isa: Isa::detect(),
         };
         s.rebuild();
         // Initial forces F(0): evaluated with Δt = 0 so that no spring increment
@@ -568,6 +744,19 @@ impl<D: Dim> System<D> {
     /// Number of worker threads.
     pub fn threads(&self) -> usize {
         self.threads
+    }
+    /// The instruction set of the pair pass ([`Isa::detect`] by default).
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+    /// Runs the pair pass with `isa` from now on (the results do not
+    /// change: [`crate::isa`]); `false`, and no change, when this CPU cannot.
+    pub fn set_isa(&mut self, isa: Isa) -> bool {
+        let ok = isa.supported();
+        if ok {
+            self.isa = isa;
+        }
+        ok
     }
     /// Whether tangential friction is simulated.
     pub fn has_friction(&self) -> bool {
@@ -877,6 +1066,12 @@ impl<D: Dim> System<D> {
         kick: bool,
     ) -> Result<(), StepError> {
         let n = self.len();
+        if self.touch.len() != self.nl.len() {
+            // Scratch of the pair pass, sized with the list (after a build
+            // or a restore; never inside a run of steps between builds).
+            self.touch.resize(self.nl.len(), Touch::default());
+            self.opened.resize(self.nl.len(), Opened::default());
+        }
         let ctx = PairCtx::<D> {
             start: &self.nl.start,
             entries: &self.nl.entries,
@@ -887,6 +1082,7 @@ impl<D: Dim> System<D> {
             pair_const: &self.pair_const,
             shifts: &self.shifts,
             law: self.law,
+            isa: self.isa,
         };
         let out = PairOut {
             acc: &mut self.acc,
@@ -895,6 +1091,8 @@ impl<D: Dim> System<D> {
             force: &mut self.pair_force,
             torque: &mut self.pair_torque,
             diss: &mut self.pair_diss,
+            touch: &mut self.touch,
+            opened: &mut self.opened,
         };
         if self.pool.is_none() {
             pair_leaf::<D, M, RECORD>(&ctx, 0, n, out);

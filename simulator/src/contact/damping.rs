@@ -7,6 +7,7 @@
 //! `damping_prefactor = β √((4/3) E* m*)`, computed once per pair, the
 //! coefficient is `γ_n = damping_prefactor · √a`.
 
+use crate::math::lanes::F;
 use crate::math::Vect;
 
 /// A damping sub-model: the dashpot coefficients of a contact.
@@ -18,6 +19,10 @@ pub trait DampingModel: 'static {
     fn prefactor(beta: f64, e_star: f64, mstar: f64) -> f64;
     /// Normal coefficient `γ_n` at contact radius `a`.
     fn normal_coefficient(prefactor: f64, a: f64) -> f64;
+    /// [`DampingModel::normal_coefficient`] of a batch, lane by lane.
+    fn normal_coefficient_lanes(prefactor: F, a: F) -> F;
+    /// [`DampingModel::tangential_coefficient`] of a batch, lane by lane.
+    fn tangential_coefficient_lanes(tangential_damping_ratio: f64, gn: F) -> F;
     /// Tangential coefficient `γ_t` from the normal one and `A_t`.
     fn tangential_coefficient(tangential_damping_ratio: f64, gn: f64) -> f64;
 }
@@ -39,6 +44,14 @@ impl DampingModel for Tsuji {
     #[inline(always)]
     fn tangential_coefficient(tangential_damping_ratio: f64, gn: f64) -> f64 {
         tangential_coefficient(tangential_damping_ratio, gn)
+    }
+    #[inline(always)]
+    fn normal_coefficient_lanes(prefactor: F, a: F) -> F {
+        prefactor * a.sqrt()
+    }
+    #[inline(always)]
+    fn tangential_coefficient_lanes(tangential_damping_ratio: f64, gn: F) -> F {
+        F::splat(tangential_damping_ratio) * gn
     }
 }
 

@@ -36,6 +36,7 @@
 //!
 //! All energies here are per step (`χ Δt`); divide by `Δt` for rates.
 
+pub mod batch;
 pub mod damping;
 pub mod normal;
 pub mod tangential;

@@ -4,6 +4,7 @@
 
 pub use super::damping::damping_prefactor;
 use super::damping::{DampingModel, Tsuji};
+use crate::math::lanes::F;
 
 /// Normal part of one contact at overlap `δ > 0`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -38,6 +39,9 @@ pub trait NormalModel: 'static {
     const NAME: &'static str;
     /// Elastic force, contact radius and stored energy at overlap `δ > 0`.
     fn elastic(e_star: f64, delta: f64, rstar: f64) -> Elastic;
+    /// [`NormalModel::elastic`] of a batch of contacts: contact radius,
+    /// force and energy, lane by lane bit for bit the scalar values.
+    fn elastic_lanes(e_star: f64, delta: F, rstar: F) -> [F; 3];
 }
 
 /// Hertz: `a = √(R* δ)`, `k_n = (4/3) E* a`, force `k_n δ`, energy
@@ -56,6 +60,12 @@ impl NormalModel for Hertz {
             force: kn * delta,
             energy: 0.4 * kn * delta * delta,
         }
+    }
+    #[inline(always)]
+    fn elastic_lanes(e_star: f64, delta: F, rstar: F) -> [F; 3] {
+        let a = (rstar * delta).sqrt();
+        let kn = F::splat((4.0 / 3.0) * e_star) * a;
+        [a, kn * delta, F::splat(0.4) * kn * delta * delta]
     }
 }
 

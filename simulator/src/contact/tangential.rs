@@ -8,6 +8,7 @@
 //! plane rescales the projection by `(1 − x)^{−1/2}`, `x = (F·n)²/|F|²`, by its
 //! series to `x³` when `x < 1e-4` (truncation below 3e-17) and exactly otherwise.
 
+use crate::math::lanes::{LaneVect, Mask, F};
 use crate::math::Vect;
 
 /// Tangential state of one contact (frictional scenes only).
@@ -61,6 +62,51 @@ pub trait TangentialModel: 'static {
         vt: V,
         dt: f64,
     ) -> TangentialForce<V>;
+    /// [`TangentialModel::force`] of a batch: `spring` is the old state
+    /// of every lane, the result holds the new one; lane by lane bit for bit
+    /// the scalar result.
+    fn force_lanes<V: LaneVect>(
+        spring: SpringLanes<V>,
+        a: F,
+        inv_a: F,
+        kt_factor: f64,
+        gt: F,
+        mu: f64,
+        fn_mag: F,
+        n: V,
+        vt: V,
+        dt: f64,
+    ) -> TangentialLanes<V>;
+}
+
+/// [`Spring`] of a batch of contacts.
+#[derive(Clone, Copy, Debug)]
+pub struct SpringLanes<V> {
+    /// Elastic spring force `F_te`.
+    pub force: V,
+    /// `1/a` of the last step.
+    pub inv_radius: F,
+}
+
+/// [`TangentialForce`] of a batch, with the new spring state.
+#[derive(Clone, Copy, Debug)]
+pub struct TangentialLanes<V> {
+    /// Applied tangential force on i.
+    pub force: V,
+    /// Applied tangential damping force.
+    pub damping_part: V,
+    /// Spring force after rotation and rescale.
+    pub rescaled: V,
+    /// Lanes that slid.
+    pub sliding: Mask,
+    /// Energy lost to the stiffness change.
+    pub stiffness_loss: F,
+    /// Stored spring energy after the step.
+    pub energy: F,
+    /// Spring energy after the rescale.
+    pub rescaled_energy: F,
+    /// The new spring state.
+    pub spring: SpringLanes<V>,
 }
 
 /// Mindlin's tangential spring with history, the unloading rescale and the
@@ -85,6 +131,21 @@ impl TangentialModel for Mindlin {
         dt: f64,
     ) -> TangentialForce<V> {
         mindlin(spring, a, inv_a, kt_factor, gt, mu, fn_mag, n, vt, dt)
+    }
+    #[inline(always)]
+    fn force_lanes<V: LaneVect>(
+        spring: SpringLanes<V>,
+        a: F,
+        inv_a: F,
+        kt_factor: f64,
+        gt: F,
+        mu: f64,
+        fn_mag: F,
+        n: V,
+        vt: V,
+        dt: f64,
+    ) -> TangentialLanes<V> {
+        mindlin_lanes(spring, a, inv_a, kt_factor, gt, mu, fn_mag, n, vt, dt)
     }
 }
 
@@ -117,6 +178,31 @@ impl TangentialModel for Frictionless {
             stiffness_loss: 0.0,
             energy: 0.0,
             rescaled_energy: 0.0,
+        }
+    }
+    #[inline(always)]
+    fn force_lanes<V: LaneVect>(
+        spring: SpringLanes<V>,
+        _a: F,
+        _inv_a: F,
+        _kt_factor: f64,
+        _gt: F,
+        _mu: f64,
+        _fn_mag: F,
+        _n: V,
+        _vt: V,
+        _dt: f64,
+    ) -> TangentialLanes<V> {
+        let zero = F::splat(0.0);
+        TangentialLanes {
+            force: V::zero(),
+            damping_part: V::zero(),
+            rescaled: V::zero(),
+            sliding: Mask([false; crate::math::lanes::LANES]),
+            stiffness_loss: zero,
+            energy: zero,
+            rescaled_energy: zero,
+            spring,
         }
     }
 }
@@ -196,6 +282,81 @@ pub fn mindlin<V: Vect>(
             energy: half_inv_kf * cap * cap * inv_a,
             rescaled_energy,
         }
+    }
+}
+
+/// [`mindlin`] of a batch: every branch of the scalar code is a
+/// [`F::select`] of both of its results, so that each lane is bit for bit
+/// the scalar result.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub fn mindlin_lanes<V: LaneVect>(
+    spring: SpringLanes<V>,
+    a: F,
+    inv_a: F,
+    kt_factor: f64,
+    gt: F,
+    mu: f64,
+    fn_mag: F,
+    n: V,
+    vt: V,
+    dt: f64,
+) -> TangentialLanes<V> {
+    let zero = F::splat(0.0);
+    let one = F::splat(1.0);
+    let half_inv_kf = F::splat(0.5 / kt_factor);
+    let old = spring.force;
+    let mag2 = old.norm2();
+    let loaded = mag2.gt(zero);
+    let fnrm = old.dot(n);
+    let x = fnrm * fnrm / mag2;
+    let ratio = a * spring.inv_radius;
+    let b = F::select(ratio.lt(one), ratio, one);
+    let series = x.lt(F::splat(1e-4));
+    let tilted = x.lt(F::splat(1.0 - 1e-12));
+    let scale = one + x * (F::splat(0.5) + x * (F::splat(0.375) + x * F::splat(0.3125)));
+    let projected = old - n * fnrm;
+    let rescaled = V::select(
+        loaded.and(series),
+        projected * (b * scale),
+        V::select(
+            loaded.and(tilted),
+            projected * (b / (one - x).sqrt()),
+            V::zero(),
+        ),
+    );
+    let res2 = F::select(tilted, b * b * mag2, zero);
+    let stiffness_loss = F::select(
+        loaded,
+        (half_inv_kf * (mag2 * spring.inv_radius - res2 * inv_a)).max(zero),
+        zero,
+    );
+    let rescaled_energy = F::select(loaded, half_inv_kf * res2 * inv_a, zero);
+    let kt = F::splat(kt_factor) * a;
+    let trial_elastic = rescaled - vt * (kt * F::splat(dt));
+    let damping = vt * (-gt);
+    let trial = trial_elastic + damping;
+    let cap = F::splat(mu) * fn_mag;
+    let t2 = trial.norm2();
+    let stuck = t2.le(cap * cap);
+    let capped = V::select(t2.gt(zero), trial * (cap / t2.sqrt()), V::zero());
+    let force = V::select(stuck, trial, capped);
+    TangentialLanes {
+        force,
+        damping_part: V::select(stuck, damping, V::zero()),
+        rescaled,
+        sliding: !stuck,
+        stiffness_loss,
+        energy: F::select(
+            stuck,
+            half_inv_kf * trial_elastic.norm2() * inv_a,
+            half_inv_kf * cap * cap * inv_a,
+        ),
+        rescaled_energy,
+        spring: SpringLanes {
+            force: V::select(stuck, trial_elastic, force),
+            inv_radius: inv_a,
+        },
     }
 }
 

@@ -18,6 +18,7 @@
 mod common;
 
 use common::{grain, open_box};
+use grainflow_sim::isa::Isa;
 use grainflow_sim::material::{DampingConvention, Material};
 use grainflow_sim::math::{Dim, Vect, D2, D3};
 use grainflow_sim::packing::{
@@ -526,20 +527,26 @@ fn snapshot(s: &System<D3>) -> Vec<u64> {
 /// The same sheared cell (seed 3, 6 × 6 cross-section, 300 free grains,
 /// P = 1e-5, μ_g = 0.15, dt = 0.2) run twice on 1 thread and once on 2
 /// threads gives a bitwise identical state (positions, velocities, spins,
-/// ledger, plate displacement) after 2000 steps; seed 4 gives a different
-/// packing (no grain with the same position and diameter).
+/// ledger, plate displacement) after 2000 steps, and so does every
+/// instruction set of the pair pass this CPU runs (baseline, AVX2,
+/// AVX-512; grainflow_sim::isa); seed 4 gives a different packing (no grain
+/// with the same position and diameter).
 #[test]
 fn sheared_cell_is_bitwise_deterministic_for_any_thread_count() {
     let c = cached_cell(&CELL_SEED3, 3, 0.15);
     let setup = sheared_setup(c, 0.15);
-    let run = |threads: usize| {
+    let run_isa = |threads: usize, isa: Option<Isa>| {
         let t = Instant::now();
         let mut s = System::new(&setup, threads).unwrap();
+        if let Some(isa) = isa {
+            assert!(s.set_isa(isa));
+        }
         for _ in 0..2000 {
             s.step().unwrap();
         }
         println!(
-            "  {threads} thread(s): 2000 steps of {} grains in {:.2} s, {} contacts, {} rebuilds, ledger {:.6e}",
+            "  {threads} thread(s), {}: 2000 steps of {} grains in {:.2} s, {} contacts, {} rebuilds, ledger {:.6e}",
+            s.isa().name(),
             s.len(),
             t.elapsed().as_secs_f64(),
             s.contact_count(),
@@ -552,10 +559,20 @@ fn sheared_cell_is_bitwise_deterministic_for_any_thread_count() {
             s.plates.top_displacement.to_bits(),
         )
     };
+    let run = |threads: usize| run_isa(threads, None);
     let a = run(1);
     let b = run(1);
     let c2 = run(2);
-    let differing = |x: &[u64], y: &[u64]| x.iter().zip(y).filter(|(p, q)| p != q).count();
+    for isa in Isa::ALL.into_iter().filter(|i| i.supported()) {
+        let r = run_isa(1, Some(isa));
+        println!(
+            "  {}: differing from the default: {}",
+            isa.name(),
+            differing_words(&a.0, &r.0)
+        );
+        assert!(a == r, "the {} pair pass differs", isa.name());
+    }
+    let differing = differing_words;
     println!(
         "determinism: {} words compared; differing 1t/1t: {}, 1t/2t: {}",
         a.0.len(),
@@ -583,6 +600,11 @@ fn sheared_cell_is_bitwise_deterministic_for_any_thread_count() {
         same_free, 0,
         "a different seed must give a different packing"
     );
+}
+
+/// Words that differ between two snapshots.
+fn differing_words(x: &[u64], y: &[u64]) -> usize {
+    x.iter().zip(y).filter(|(p, q)| p != q).count()
 }
 
 // ------------------------------------------------------- 4. hard cases

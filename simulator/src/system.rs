@@ -278,8 +278,8 @@ struct Touch<D: Dim> {
     j: u32,
     /// `x_i − x_j` at the pair's image.
     dx: D::Vector,
-    /// `|dx|`.
-    d: f64,
+    /// `|dx|²`.
+    d2: f64,
 }
 
 /// A listed pair that opened on this step: its entry (relative to the
@@ -375,12 +375,16 @@ fn pair_leaf_body<D: Dim, M: ContactModel, const RECORD: bool>(
                 let dx = xi - ctx.pos[j] + ctx.shifts[e.image as usize];
                 let rs = ri + ctx.radius[j];
                 let d2 = dx.norm2();
-                // δ = r_i + r_j − d must be positive (d² < rs² can still round to δ = 0).
-                let d = if d2 < rs * rs {
-                    d2.sqrt()
-                } else {
-                    f64::INFINITY
-                };
+                // Touching: δ = r_i + r_j − √d² > 0. Below rs²(1 − 1e-12),
+                // √d² < rs(1 − 5e-13) rounds below rs for certain; only
+                // the band under rs² (d² < rs² can still round to δ = 0)
+                // takes the square root here (phase 2 takes every touching
+                // pair's, eight at a time).
+                let rs2 = rs * rs;
+                let mut touching = d2 < rs2 * (1.0 - 1e-12);
+                if (d2 < rs2) & !touching {
+                    touching = d2.sqrt() < rs;
+                }
                 // A pair not touching has a zero pair force (the gather
                 // then needs no contact test): a pair apart on the last step
                 // has it already (zero since the list was built), one that
@@ -394,12 +398,13 @@ fn pair_leaf_body<D: Dim, M: ContactModel, const RECORD: bool>(
                     i: i as u32,
                     j: j as u32,
                     dx,
-                    d,
+                    d2,
                 };
-                let touching = d < rs;
                 nt += usize::from(touching);
                 let h = &mut out.hist[kk];
-                if !touching && h.overlap > 0.0 {
+                // One rarely taken branch (`&`, not `&&`: no branch on the
+                // unpredictable touching test).
+                if !touching & (h.overlap > 0.0) {
                     // The contact opens on this step.
                     let vtr = ctx.vel[i] - ctx.vel[j];
                     let v_old = if M::FRICTION {
@@ -524,7 +529,7 @@ fn gather_batch<D: Dim, M: ContactModel>(
         let t = &touch[l.min(touch.len() - 1)];
         let (i, j, kk) = (t.i as usize, t.j as usize, t.kk as usize);
         b.dx.set_lane(l, t.dx);
-        b.d.0[l] = t.d;
+        b.d.0[l] = t.d2;
         b.ri.0[l] = ctx.radius[i];
         b.rj.0[l] = ctx.radius[j];
         b.vi.set_lane(l, ctx.vel[i]);
@@ -543,6 +548,7 @@ fn gather_batch<D: Dim, M: ContactModel>(
             b.spring.inv_radius.0[l] = s.inv_radius;
         }
     }
+    b.d = b.d.sqrt();
     b
 }
 

@@ -357,11 +357,11 @@ fn pair_leaf_body<D: Dim, M: ContactModel, const RECORD: bool>(
     let mut b0 = lo;
     while b0 < hi {
         let b1 = (b0 + PAIR_BLOCK).min(hi);
-        // Scratch of the block: from its first entry on (a block has no
-        // more touching or opened pairs than entries).
-        let e0 = ctx.start[b0] as usize - base;
-        let touch = &mut out.touch[e0..];
-        let opened = &mut out.opened[e0..];
+        // Scratch of the block: the start of the leaf's, reused by every
+        // block (it stays in cache; a block has no more touching or opened
+        // pairs than entries, and no more entries than its leaf).
+        let touch = &mut *out.touch;
+        let opened = &mut *out.opened;
         let (mut nt, mut no) = (0usize, 0usize);
         // Phase 1.
         for i in b0..b1 {

@@ -380,9 +380,13 @@ fn pair_leaf_body<D: Dim, M: ContactModel, const RECORD: bool>(
                 // the band under rs² (d² < rs² can still round to δ = 0)
                 // takes the square root here (phase 2 takes every touching
                 // pair's, eight at a time).
+                // The band test is one sign test (one rarely taken branch):
+                // (d² − lo)(d² − rs²) < 0 exactly when lo < d² < rs² (the
+                // factors are exact or far from underflow).
                 let rs2 = rs * rs;
-                let mut touching = d2 < rs2 * (1.0 - 1e-12);
-                if (d2 < rs2) & !touching {
+                let lo = rs2 * (1.0 - 1e-12);
+                let mut touching = d2 <= lo;
+                if (d2 - lo) * (d2 - rs2) < 0.0 {
                     touching = d2.sqrt() < rs;
                 }
                 // A pair not touching has a zero pair force (the gather

@@ -24,6 +24,7 @@ pub mod check;
 pub mod checkpoint;
 pub mod cli;
 pub mod contact;
+pub mod dt_study;
 pub mod integrate;
 pub mod isa;
 pub mod ledger;

@@ -1,4 +1,4 @@
-//! The `grainflow-sim` command line (check, run): the input/output
+//! The `grainflow-sim` command line (check, run, resume, export-lammps): the input/output
 //! edge of the simulator. The `grainflow-sim` binary and the launcher's
 //! `grainflow sim ...` both call [`main_with`].
 
@@ -159,6 +159,21 @@ enum Command {
     /// Continue a run from a checkpoint, bitwise as if it had not stopped
     /// (the scene is the one saved in the checkpoint; any thread count).
     Resume(Box<ResumeArgs>),
+    /// Write a LAMMPS data file and input script that run the scene's
+    /// physics (DIR/data.lammps, DIR/in.lammps; run with `lmp -in in.lammps`
+    /// in DIR).
+    ExportLammps {
+        /// Scene file (TOML).
+        scene: PathBuf,
+        /// Directory of the two files (created if needed).
+        dir: PathBuf,
+        /// Steps of the LAMMPS run (default: the scene's `time.steps`).
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Directory of cached packings (default: $GRAINFLOW_CACHE or ~/.cache/grainflow).
+        #[arg(long)]
+        cache_dir: Option<PathBuf>,
+    },
 }
 
 /// Parses `args` (the first is the program name) and runs the command;
@@ -174,6 +189,12 @@ where
         Command::Check { scene, limits } => check(&scene, &limits),
         Command::Run(args) => run_cmd(*args),
         Command::Resume(args) => resume_cmd(*args),
+        Command::ExportLammps {
+            scene,
+            dir,
+            steps,
+            cache_dir,
+        } => export_lammps_cmd(&scene, &dir, steps, cache_dir),
     };
     if let Err(e) = r {
         // The command's one error line, printed whatever the log filter.
@@ -278,6 +299,43 @@ fn print_stdout(text: &str) -> Result<bool> {
         Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(false),
         Err(e) => Err(e).context("writing to stdout"),
     }
+}
+
+fn export_lammps_cmd(
+    path: &std::path::Path,
+    dir: &std::path::Path,
+    steps: Option<u64>,
+    cache_dir: Option<PathBuf>,
+) -> Result<()> {
+    let scene = Scene::load(path)?;
+    let cache = cache_dir.or_else(default_cache_dir);
+    let steps = steps.unwrap_or(scene.file.time.steps);
+    let options = crate::export::ExportOptions {
+        thermo_every: scene.file.output.thermo_every,
+        title: format!("scene {:?} from {}", scene.file.name, path.display()),
+    };
+    let exported = match scene.file.dim {
+        2 => {
+            let setup = scene.setup::<D2>(cache.as_deref(), 0)?;
+            crate::export::export_lammps(&setup, steps, dir, &options)?
+        }
+        _ => {
+            let setup = scene.setup::<D3>(cache.as_deref(), 0)?;
+            crate::export::export_lammps(&setup, steps, dir, &options)?
+        }
+    };
+    for n in &exported.notes {
+        tracing::info!("LAMMPS differs: {n}");
+    }
+    print_stdout(&format!(
+        "wrote {} ({} atoms) and {} for {steps} steps; run with: cd {} && lmp -in {}\n",
+        exported.data.display(),
+        exported.atoms,
+        exported.input.display(),
+        dir.display(),
+        crate::export::INPUT_FILE
+    ))?;
+    Ok(())
 }
 
 fn run_cmd(args: RunArgs) -> Result<()> {

@@ -8,7 +8,7 @@
 //!
 //! Layers: [`math`] (dimension-generic vectors), [`material`] and [`contact`]
 //! (the pure contact law), [`integrate`] (velocity Verlet with rotation),
-//! [`ledger`] (the energy ledger), [`neighbor`] (cell and Verlet lists),
+//! [`ledger`] (the energy ledger), [`export`] (LAMMPS input for the same run), [`neighbor`] (cell and Verlet lists),
 //! [`system`] (state and the order of one step), [`setup`] (the physics-level description of a run),
 //! [`packing`] (generated shear cells), [`scene`] (the TOML input layer),
 //! [`run`] (the run loop, thermo and summary), [`publish`] (frames over
@@ -24,6 +24,7 @@ pub mod check;
 pub mod checkpoint;
 pub mod cli;
 pub mod contact;
+pub mod export;
 pub mod integrate;
 pub mod ledger;
 pub mod material;

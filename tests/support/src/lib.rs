@@ -7,11 +7,14 @@
 //!   drift study);
 //! - [`frames`]: synthetic frames of grain and contact records;
 //! - [`recordings`]: small MCAP recordings built in-process;
-//! - [`bench`](mod@bench): the benchmarks' dated result files.
+//! - [`bench`](mod@bench): the benchmarks' dated result files;
+//! - [`lammps`]: LAMMPS runs of an export and their figures beside
+//!   grainflow's.
 #![warn(missing_docs)]
 
 pub mod bench;
 pub mod frames;
+pub mod lammps;
 pub mod recordings;
 pub mod rng;
 pub mod sim;

@@ -1,12 +1,12 @@
 //! Simulator scenes shared by the tests, the examples and the throughput
 //! benchmark: the benchmark's cell parameters, periodic tiling of a packed
-//! cell, the dense sheared cell at inertial number about 1e-2, and the SI
-//! settling test's ledger drift.
+//! cell, the dense sheared cell at inertial number about 1e-2, a system's
+//! state as a setup, and the SI settling test's ledger drift.
 
 use grainflow_sim::material::Material;
 use grainflow_sim::math::{Dim, Vect};
 use grainflow_sim::packing::{Cell, CellParams};
-use grainflow_sim::setup::{gravity_vector, Drive, Kind, Setup};
+use grainflow_sim::setup::{gravity_vector, Drive, GrainInit, Kind, Setup};
 use grainflow_sim::system::System;
 use std::time::Instant;
 
@@ -77,6 +77,28 @@ pub fn sheared_setup<D: Dim>(c: &Cell<D>, friction: f64) -> Setup<D> {
             gravity: gravity_vector::<D>(0.0, 0.0),
         },
         skin: 0.15,
+    }
+}
+
+/// The setup of `sys`'s state now: `base`'s material, time step, box,
+/// walls, drive and skin, with every grain where it is and the free grains'
+/// velocities and spins (a system sets the plate grains' own from the
+/// drive). A setup holds no contact history: a system built from it starts
+/// with fresh tangential springs.
+pub fn snapshot<D: Dim>(sys: &System<D>, base: &Setup<D>) -> Setup<D> {
+    let grains = (0..sys.len())
+        .map(|i| GrainInit {
+            id: sys.id[i],
+            kind: sys.kind[i],
+            diameter: 2.0 * sys.radius[i],
+            position: sys.pos[i],
+            velocity: sys.vel[i],
+            angular_velocity: sys.omega[i],
+        })
+        .collect();
+    Setup {
+        grains,
+        ..base.clone()
     }
 }
 

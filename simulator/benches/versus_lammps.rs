@@ -1,0 +1,406 @@
+//! grainflow against LAMMPS on the same physics: figures, not tests.
+//!
+//! Run with `cargo bench -p grainflow-sim --bench versus_lammps` (add
+//! `-- --quick` or set `GRAINFLOW_BENCH_QUICK=1` for 1 000-grain cells and
+//! 1 000 steps: a quick look, not the reported figures; `-- --cache-dir DIR`
+//! for the packing cache, default as for `grainflow-sim run`; `-- --no-save`
+//! to write no file).
+//!
+//! Scenes (the cells of `benches/throughput.rs`, `P = 1e-5`, `dt = 0.2`):
+//! (a) the 3D 8 000-free-grain packing with every grain free and every axis
+//!     periodic (the packing was made in a fully periodic box, so this is
+//!     exact), velocities of rms 1e-3 (seeded, no net momentum), NVE;
+//! (b) the 3D 8 000 cell sheared between its rough plates with the servo,
+//!     after a warm-up of 2 000 steps in grainflow;
+//! (c) the 2D 8 000 cell sheared the same way.
+//! Each scene runs 5 000 steps from one setup (after the warm-up, its state
+//! as a setup: both engines start with fresh contact histories, which a
+//! LAMMPS data file cannot carry), exported by `grainflow_sim::export`:
+//! LAMMPS on one rank and, with `mpirun`, on two (`lmp -in in.lammps -log
+//! log.lammps -screen none`), timed by its own `Loop time` line; grainflow's
+//! `System::step` loop on one and two threads, timed around the loop.
+//! Grain-steps per second count every grain, plates included, as LAMMPS
+//! counts atoms.
+//!
+//! The physics check: a separate run of 100 steps of each scene in both
+//! engines; their free-grain kinetic energy and mean overlap must agree
+//! within 1e-2 relative (the frictional law's documented differences,
+//! `simulator/tests/lammps.rs`; frictionless they agree to 1e-11). A check
+//! outside it makes the bench fail after writing its figures.
+//!
+//! Without `lmp` it says so and prints grainflow's figures alone. The
+//! tables go to stdout (Markdown); the figures are written as JSON to
+//! `simulator/benches/results/versus-lammps-<UTC date and time>[-quick].json`.
+
+use grainflow_sim::export::{export_lammps, ExportOptions};
+use grainflow_sim::math::{Dim, Vect, D2, D3};
+use grainflow_sim::packing::{cell, Cell};
+use grainflow_sim::scene::default_cache_dir;
+use grainflow_sim::setup::{Drive, Kind, Setup};
+use grainflow_sim::system::System;
+use grainflow_testkit::lammps;
+use grainflow_testkit::rng::{Random, Rng};
+use grainflow_testkit::sim::{cell_params, sheared_setup, snapshot};
+use serde_json::{json, Value};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Relative tolerance of the physics check (kinetic energy, mean overlap).
+const TOLERANCE: f64 = 1e-2;
+/// Steps of the physics check.
+const CHECK_STEPS: u64 = 100;
+
+struct Options {
+    quick: bool,
+    cache: Option<PathBuf>,
+    save: bool,
+}
+
+fn options() -> Result<Options, String> {
+    let mut o = Options {
+        quick: std::env::var_os("GRAINFLOW_BENCH_QUICK").is_some_and(|v| v != "0" && !v.is_empty()),
+        cache: None,
+        save: true,
+    };
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            // cargo bench passes --bench to every bench binary.
+            "--bench" => {}
+            "--quick" => o.quick = true,
+            "--no-save" => o.save = false,
+            "--cache-dir" => {
+                o.cache = Some(PathBuf::from(
+                    args.next().ok_or("--cache-dir needs a directory")?,
+                ))
+            }
+            other => {
+                return Err(format!(
+                    "unknown argument {other:?} (known: --quick, --cache-dir DIR, --no-save)"
+                ))
+            }
+        }
+    }
+    if o.cache.is_none() {
+        o.cache = default_cache_dir();
+    }
+    Ok(o)
+}
+
+/// Prints one line of the tables on stdout; a closed stdout (`| head`) ends
+/// the printing quietly (the figures are still measured and saved).
+fn row(open: &mut bool, line: &str) {
+    if *open {
+        let mut out = std::io::stdout().lock();
+        if writeln!(out, "{line}").and_then(|()| out.flush()).is_err() {
+            *open = false;
+        }
+    }
+}
+
+/// Scene (a): every grain of the packing free, every axis periodic,
+/// velocities of rms `rms` with no net momentum.
+fn periodic_nve<D: Dim>(c: &Cell<D>, rms: f64, seed: u64) -> Setup<D> {
+    let mut s = sheared_setup(c, 0.15);
+    s.periodic = [true; 3];
+    s.drive = Drive::default();
+    let mut rng = Rng::new(seed);
+    let sigma = rms / (D::DIM as f64).sqrt();
+    let mut mean = vec![0.0; D::DIM];
+    let mut v: Vec<Vec<f64>> = Vec::with_capacity(s.grains.len());
+    for _ in &s.grains {
+        let u: Vec<f64> = (0..D::DIM).map(|_| sigma * rng.normal()).collect();
+        for k in 0..D::DIM {
+            mean[k] += u[k] / s.grains.len() as f64;
+        }
+        v.push(u);
+    }
+    for (g, mut u) in s.grains.iter_mut().zip(v) {
+        for k in 0..D::DIM {
+            u[k] -= mean[k];
+        }
+        g.kind = Kind::Free;
+        g.velocity = D::Vector::from_slice(&u);
+    }
+    s
+}
+
+/// A sheared setup after `warm` steps of grainflow, as a setup.
+fn warmed<D: Dim>(c: &Cell<D>, warm: u64) -> Result<Setup<D>, String> {
+    let base = sheared_setup(c, 0.15);
+    let mut sys = System::new(&base, 2).map_err(|e| e.to_string())?;
+    for _ in 0..warm {
+        sys.step().map_err(|e| e.to_string())?;
+    }
+    Ok(snapshot(&sys, &base))
+}
+
+/// grainflow's grain-steps per second over `steps` steps on `threads` threads.
+fn grainflow_rate<D: Dim>(setup: &Setup<D>, threads: usize, steps: u64) -> Result<f64, String> {
+    let mut s = System::new(setup, threads).map_err(|e| e.to_string())?;
+    let t = Instant::now();
+    for _ in 0..steps {
+        s.step().map_err(|e| e.to_string())?;
+    }
+    Ok(steps as f64 * s.len() as f64 / t.elapsed().as_secs_f64())
+}
+
+/// The physics check: kinetic energy and mean overlap after [`CHECK_STEPS`]
+/// in both engines.
+struct Check {
+    kinetic: f64,
+    kinetic_difference: f64,
+    overlap: f64,
+    overlap_difference: f64,
+}
+
+impl Check {
+    fn agrees(&self) -> bool {
+        self.kinetic_difference.abs() <= TOLERANCE && self.overlap_difference.abs() <= TOLERANCE
+    }
+}
+
+fn check<D: Dim>(setup: &Setup<D>, dir: &Path) -> Result<Check, String> {
+    let options = ExportOptions {
+        thermo_every: CHECK_STEPS,
+        title: "versus_lammps check".into(),
+    };
+    export_lammps(setup, CHECK_STEPS, dir, &options).map_err(|e| e.to_string())?;
+    let log = lammps::run(dir, 1)?;
+    let mut sys = System::new(setup, 1).map_err(|e| e.to_string())?;
+    for _ in 0..CHECK_STEPS {
+        sys.step().map_err(|e| e.to_string())?;
+    }
+    let kinetic = sys.stored().kinetic;
+    let (_, overlap) = lammps::mean_overlap(&sys);
+    Ok(Check {
+        kinetic,
+        kinetic_difference: (log.get(CHECK_STEPS, "v_kinetic")? - kinetic) / kinetic,
+        overlap,
+        overlap_difference: (log.get(CHECK_STEPS, "v_mean_overlap")? - overlap) / overlap,
+    })
+}
+
+/// What one scene measured.
+struct Figures {
+    atoms: usize,
+    grainflow: [f64; 2],
+    lammps: [Option<f64>; 2],
+    check: Option<Check>,
+    /// The version LAMMPS printed.
+    lammps_version: Option<String>,
+}
+
+fn measure<D: Dim>(
+    setup: &Setup<D>,
+    steps: u64,
+    dir: &Path,
+    with_lammps: bool,
+) -> Result<Figures, String> {
+    let grainflow = [
+        grainflow_rate(setup, 1, steps)?,
+        grainflow_rate(setup, 2, steps)?,
+    ];
+    let mut f = Figures {
+        atoms: setup.grains.len(),
+        grainflow,
+        lammps: [None, None],
+        check: None,
+        lammps_version: None,
+    };
+    if !with_lammps {
+        return Ok(f);
+    }
+    f.check = Some(check(setup, &dir.join("check"))?);
+    let run_dir = dir.join("run");
+    let options = ExportOptions {
+        thermo_every: steps,
+        title: "versus_lammps".into(),
+    };
+    export_lammps(setup, steps, &run_dir, &options).map_err(|e| e.to_string())?;
+    let log = lammps::run(&run_dir, 1)?;
+    f.lammps[0] = Some(log.atom_steps_per_second());
+    f.lammps_version = Some(log.version);
+    if lammps::mpirun().is_some() {
+        f.lammps[1] = Some(lammps::run(&run_dir, 2)?.atom_steps_per_second());
+    }
+    Ok(f)
+}
+
+fn rate(x: Option<f64>) -> String {
+    x.map_or("-".into(), |r| format!("{r:.3e}"))
+}
+
+fn ratio(a: f64, b: Option<f64>) -> String {
+    b.map_or("-".into(), |b| format!("{:.2}", a / b))
+}
+
+fn run() -> Result<bool, String> {
+    let o = options()?;
+    let (n3, l3, n2, l2, warm, steps) = if o.quick {
+        (1000, 8.0, 1000, 60.0, 200, 1000)
+    } else {
+        (8000, 20.0, 8000, 200.0, 2000, 5000)
+    };
+    let lmp = lammps::lmp();
+    let has_lmp = match &lmp {
+        Ok(p) => {
+            eprintln!("LAMMPS: {}", p.display());
+            true
+        }
+        Err(e) => {
+            eprintln!("{e}; grainflow's figures alone");
+            false
+        }
+    };
+    let cache = o.cache.as_deref();
+    eprintln!("preparing cells (cached after the first run) and warming up the sheared ones...");
+    let c3 = cell::<D3>(&cell_params(3, vec![l3, l3], n3), cache, 2)?;
+    let c2 = cell::<D2>(&cell_params(2, vec![l2], n2), cache, 2)?;
+    let scratch = Path::new(env!("CARGO_TARGET_TMPDIR")).join("versus-lammps");
+    let _ = std::fs::remove_dir_all(&scratch);
+    let a = periodic_nve(&c3, 1e-3, 11);
+    let b = warmed(&c3, warm)?;
+    let c = warmed(&c2, warm)?;
+    let names = [
+        format!("(a) 3D periodic NVE, {} free, rms v 1e-3", a.grains.len()),
+        format!("(b) 3D sheared, {n3} free, plates + servo"),
+        format!("(c) 2D sheared, {n2} free, plates + servo"),
+    ];
+    let mut figures = Vec::new();
+    for (k, name) in names.iter().enumerate() {
+        eprintln!("{name}: {steps} steps...");
+        let dir = scratch.join(["a", "b", "c"][k]);
+        let f = match k {
+            0 => measure(&a, steps, &dir, has_lmp)?,
+            1 => measure(&b, steps, &dir, has_lmp)?,
+            _ => measure(&c, steps, &dir, has_lmp)?,
+        };
+        figures.push(f);
+    }
+    let mut open = true;
+    row(
+        &mut open,
+        &format!(
+            "grain-steps/s over {steps} steps at dt = 0.2 (every grain counted, plates included)"
+        ),
+    );
+    row(&mut open, "");
+    row(
+        &mut open,
+        "| scene | grains | grainflow 1 thread | grainflow 2 threads | LAMMPS 1 rank | LAMMPS 2 ranks | grainflow/LAMMPS, 1 | grainflow/LAMMPS, 2 |",
+    );
+    row(&mut open, "|---|---|---|---|---|---|---|---|");
+    let mut results = Vec::new();
+    let mut all_agree = true;
+    for (name, f) in names.iter().zip(&figures) {
+        row(
+            &mut open,
+            &format!(
+                "| {name} | {} | {:.3e} | {:.3e} | {} | {} | {} | {} |",
+                f.atoms,
+                f.grainflow[0],
+                f.grainflow[1],
+                rate(f.lammps[0]),
+                rate(f.lammps[1]),
+                ratio(f.grainflow[0], f.lammps[0]),
+                ratio(f.grainflow[1], f.lammps[1]),
+            ),
+        );
+        let check = f.check.as_ref().map(|c| {
+            all_agree &= c.agrees();
+            json!({
+                "steps": CHECK_STEPS,
+                "kinetic": c.kinetic,
+                "kinetic_relative_difference": c.kinetic_difference,
+                "mean_overlap": c.overlap,
+                "mean_overlap_relative_difference": c.overlap_difference,
+                "tolerance": TOLERANCE,
+                "agree": c.agrees(),
+            })
+        });
+        results.push(json!({
+            "scene": name,
+            "grains": f.atoms,
+            "steps": steps,
+            "grainflow_grain_steps_per_second": {"threads_1": f.grainflow[0], "threads_2": f.grainflow[1]},
+            "lammps_atom_steps_per_second": {"ranks_1": f.lammps[0], "ranks_2": f.lammps[1]},
+            "ratio_grainflow_over_lammps": {
+                "1": f.lammps[0].map(|l| f.grainflow[0] / l),
+                "2": f.lammps[1].map(|l| f.grainflow[1] / l),
+            },
+            "physics_check": check,
+        }));
+    }
+    if has_lmp {
+        row(&mut open, "");
+        row(
+            &mut open,
+            &format!("Physics check: {CHECK_STEPS} steps in both engines, free-grain kinetic energy and mean overlap (LAMMPS - grainflow)/grainflow, tolerance {TOLERANCE:e}"),
+        );
+        row(&mut open, "");
+        row(
+            &mut open,
+            "| scene | kinetic | relative difference | mean overlap | relative difference | agree |",
+        );
+        row(&mut open, "|---|---|---|---|---|---|");
+        for (name, f) in names.iter().zip(&figures) {
+            if let Some(c) = &f.check {
+                row(
+                    &mut open,
+                    &format!(
+                        "| {name} | {:.6e} | {:+.2e} | {:.6e} | {:+.2e} | {} |",
+                        c.kinetic,
+                        c.kinetic_difference,
+                        c.overlap,
+                        c.overlap_difference,
+                        if c.agrees() { "yes" } else { "NO" }
+                    ),
+                );
+            }
+        }
+    }
+    if o.save {
+        let lammps_info: Value = match &lmp {
+            Ok(p) => json!({
+                "executable": p.display().to_string(),
+                "version": figures.iter().find_map(|f| f.lammps_version.clone()),
+                "mpirun": lammps::mpirun().map(|m| m.display().to_string()),
+            }),
+            Err(e) => json!({"missing": e}),
+        };
+        let doc: Value = json!({
+            "dt": 0.2,
+            "steps": steps,
+            "warm_up_steps": warm,
+            "lammps": lammps_info,
+            "scenes": results,
+        });
+        let path = grainflow_testkit::bench::write_result(
+            env!("CARGO_MANIFEST_DIR"),
+            "versus-lammps",
+            o.quick,
+            doc,
+        )?;
+        eprintln!("results written to {}", path.display());
+    }
+    let _ = std::fs::remove_dir_all(&scratch);
+    Ok(all_agree)
+}
+
+fn main() {
+    match run() {
+        Ok(true) => {}
+        Ok(false) => {
+            eprintln!(
+                "error: the engines disagree beyond the tolerance {TOLERANCE:e} (table above)"
+            );
+            std::process::exit(1);
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::exit(1);
+        }
+    }
+}

@@ -8,8 +8,10 @@
 //!
 //! Layers: [`math`] (dimension-generic vectors), [`material`] and [`contact`]
 //! (the pure contact law), [`integrate`] (velocity Verlet with rotation),
-//! [`ledger`] (the energy ledger), [`neighbor`] (cell and Verlet lists),
-//! [`system`] (state and the order of one step), [`setup`] (the physics-level description of a run),
+//! [`ledger`] (the energy ledger), [`dt_study`] (speed against error over time steps),
+//! [`export`] (LAMMPS input for the same run), [`neighbor`] (cell and Verlet lists),
+//! [`system`] (state and the order of one step; its pair pass's instruction
+//! set in [`isa`]), [`setup`] (the physics-level description of a run),
 //! [`packing`] (generated shear cells), [`scene`] (the TOML input layer),
 //! [`run`] (the run loop, thermo and summary), [`publish`] (frames over
 //! iceoryx2 shared memory) and [`cli`] (the command line). The throughput
@@ -25,6 +27,7 @@ pub mod checkpoint;
 pub mod cli;
 pub mod contact;
 pub mod dt_study;
+pub mod export;
 pub mod integrate;
 pub mod isa;
 pub mod ledger;

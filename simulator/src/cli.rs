@@ -12,7 +12,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use grainflow_schemas::records::end_reason;
 use grainflow_schemas::{Delivery, RunId};
-use std::io::Write;
+use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -99,6 +99,31 @@ struct Limits {
 }
 
 #[derive(clap::Args)]
+struct DtStudyArgs {
+    /// Also run the scene briefly at a few time steps and print the wall
+    /// time per unit simulated time against the energy ledger's drift.
+    #[arg(long)]
+    dt_study: bool,
+    /// The time steps of the study (default: the scene's dt times 1/4, 1/2,
+    /// 1, 2 and 4).
+    #[arg(long, value_name = "DT,...", value_delimiter = ',', value_parser = positive, requires = "dt_study")]
+    dt_values: Option<Vec<f64>>,
+    /// Wall-time budget of the study in seconds (the preparation of a cell
+    /// comes on top, once, and is cached).
+    #[arg(long, value_name = "S", default_value_t = 30.0, value_parser = positive, requires = "dt_study")]
+    study_seconds: f64,
+    /// Worker threads of the study (0: all cores).
+    #[arg(long, default_value_t = 0, requires = "dt_study")]
+    threads: usize,
+    /// Packing cache directory.
+    #[arg(long, value_name = "DIR", requires = "dt_study")]
+    cache_dir: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long, requires = "dt_study")]
+    quiet: bool,
+}
+
+#[derive(clap::Args)]
 struct PublishArgs {
     /// Publish frames and thermo records over iceoryx2 shared memory.
     #[arg(long)]
@@ -153,6 +178,8 @@ enum Command {
         scene: PathBuf,
         #[command(flatten)]
         limits: Limits,
+        #[command(flatten)]
+        study: DtStudyArgs,
     },
     /// Run a scene.
     Run(Box<RunArgs>),
@@ -186,7 +213,11 @@ where
     init_logging();
     let cli = Cli::parse_from(args);
     let r = match cli.command {
-        Command::Check { scene, limits } => check(&scene, &limits),
+        Command::Check {
+            scene,
+            limits,
+            study,
+        } => check(&scene, &limits, &study),
         Command::Run(args) => run_cmd(*args),
         Command::Resume(args) => resume_cmd(*args),
         Command::ExportLammps {
@@ -233,7 +264,7 @@ fn preflight(scene: &Scene, limits: &Limits) -> Result<crate::check::Derived> {
     Ok(d)
 }
 
-fn check(path: &std::path::Path, limits: &Limits) -> Result<()> {
+fn check(path: &std::path::Path, limits: &Limits, study: &DtStudyArgs) -> Result<()> {
     let scene = Scene::load(path)?;
     let d = preflight(&scene, limits)?;
     // Explicit scenes: build the setup first so that grain errors are reported.
@@ -284,8 +315,95 @@ fn check(path: &std::path::Path, limits: &Limits) -> Result<()> {
         d.memory_bytes / (1024.0 * 1024.0),
         f.time.steps
     );
-    print_stdout(&text)?;
+    if !print_stdout(&text)? || !study.dt_study {
+        return Ok(());
+    }
+    let dts = study
+        .dt_values
+        .clone()
+        .unwrap_or_else(|| [0.25, 0.5, 1.0, 2.0, 4.0].map(|k| k * f.time.dt).to_vec());
+    let cache = study.cache_dir.clone().or_else(default_cache_dir);
+    let st = match f.dim {
+        2 => dt_study_dim::<D2>(&scene, &dts, study, cache.as_deref())?,
+        _ => dt_study_dim::<D3>(&scene, &dts, study, cache.as_deref())?,
+    };
+    print_stdout(&dt_study_table(&st, d.contact_time, d.max_dt))?;
     Ok(())
+}
+
+fn dt_study_dim<D: Dim>(
+    scene: &Scene,
+    dts: &[f64],
+    args: &DtStudyArgs,
+    cache: Option<&std::path::Path>,
+) -> Result<crate::dt_study::DtStudy> {
+    let setup = scene.setup::<D>(cache, args.threads)?;
+    let bar = (!args.quiet && std::io::stderr().is_terminal()).then(|| {
+        let b =
+            indicatif::ProgressBar::with_draw_target(None, indicatif::ProgressDrawTarget::stderr());
+        b.set_style(
+            indicatif::ProgressStyle::with_template("dt study [{bar:30}] {percent:>3}% {msg}")
+                .expect("a valid template")
+                .progress_chars("= "),
+        );
+        b
+    });
+    let mut progress = |done: u64, total: u64| {
+        if let Some(b) = &bar {
+            b.set_length(total);
+            b.set_position(done);
+        }
+    };
+    let st = crate::dt_study::study(&setup, dts, args.study_seconds, args.threads, &mut progress)?;
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    Ok(st)
+}
+
+/// The study as the table `check --dt-study` prints.
+fn dt_study_table(st: &crate::dt_study::DtStudy, tc: Option<f64>, max_dt: Option<f64>) -> String {
+    use std::fmt::Write as _;
+    let mut t = String::new();
+    let w = |t: &mut String, s: String| writeln!(t, "{s}").expect("writing to a String");
+    w(
+        &mut t,
+        format!(
+            "dt study: {:.4e} time units at each dt on {} thread(s)",
+            st.simulated_time, st.threads
+        ),
+    );
+    w(
+        &mut t,
+        "| dt | steps/contact | steps | wall s | wall s per unit time | max ledger drift | stable |".into(),
+    );
+    w(&mut t, "|---|---|---|---|---|---|---|".into());
+    for p in &st.points {
+        let per_contact = tc.map_or("-".into(), |tc| format!("{:.1}", tc / p.dt));
+        let guard = match max_dt {
+            Some(m) if p.dt > m => " (above the guard)",
+            _ => "",
+        };
+        w(
+            &mut t,
+            format!(
+                "| {}{guard} | {per_contact} | {} | {:.2} | {:.4} | {} | {} |",
+                p.dt,
+                p.steps,
+                p.wall_seconds,
+                p.wall_per_unit_time,
+                p.max_abs_drift.map_or("-".into(), |x| format!("{x:.2e}")),
+                p.unstable
+                    .as_deref()
+                    .map_or("yes".to_string(), |e| format!("no: {e}"))
+            ),
+        );
+    }
+    match st.largest_stable_dt() {
+        Some(dt) => w(&mut t, format!("largest stable dt of the study: {dt}")),
+        None => w(&mut t, "no time step of the study was stable".into()),
+    }
+    t
 }
 
 /// Prints `text` on stdout. A closed stdout (the reader of the pipe is gone,

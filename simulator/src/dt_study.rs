@@ -197,7 +197,11 @@ mod tests {
             assert!(st.points[k].unstable.is_none(), "{:?}", st.points[k]);
         }
         assert!(drift(0) < 1e-4 && drift(1) < 1e-4, "{:?}", st.points);
-        assert!(drift(0) < drift(1) && drift(1) < drift(2), "{:?}", st.points);
+        assert!(
+            drift(0) < drift(1) && drift(1) < drift(2),
+            "{:?}",
+            st.points
+        );
         let huge = &st.points[3];
         assert!(
             huge.unstable.is_some() || huge.max_abs_drift.unwrap() > 1e-2,
@@ -206,7 +210,10 @@ mod tests {
         assert!(st.largest_stable_dt().unwrap() >= 0.4);
         // Every point covers the same simulated time (to one step).
         for p in &st.points[..3] {
-            assert!((p.steps as f64 * p.dt - st.simulated_time).abs() <= p.dt, "{p:?}");
+            assert!(
+                (p.steps as f64 * p.dt - st.simulated_time).abs() <= p.dt,
+                "{p:?}"
+            );
         }
     }
 }

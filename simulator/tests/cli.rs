@@ -1142,3 +1142,58 @@ fn scenes_too_large_for_the_machine_are_refused_before_they_run() {
     let o = sim(&["check", s(&small), "--max-memory", "0"]);
     assert_clean_failure(&o, "zero limit");
 }
+
+/// `check --dt-study`: one row per time step over the same simulated time
+/// (steps ∝ 1/dt), the ledger's drift second order in dt (velocity Verlet:
+/// the ratio of drifts at dt 0.4 and 0.2 is about 4; accepted 2.5–6.5), and
+/// a bad value or the study's options without `--dt-study` refused cleanly.
+#[test]
+fn check_dt_study_prints_cost_against_drift() {
+    let tmp = TempDir::new("dt-study");
+    let p = tmp.write("cell.toml", CELL);
+    let cache = tmp.path("cache");
+    let o = sim(&[
+        "check",
+        s(&p),
+        "--dt-study",
+        "--dt-values",
+        "0.4,0.1,0.2",
+        "--study-seconds",
+        "3",
+        "--threads",
+        "1",
+        "--cache-dir",
+        s(&cache),
+    ]);
+    let out = stdout(&o);
+    assert!(o.status.success(), "{:?}\n{out}\n{}", o.status, stderr(&o));
+    let rows: Vec<Vec<String>> = out
+        .lines()
+        .filter(|l| l.starts_with("| 0."))
+        .map(|l| l.split('|').map(|c| c.trim().to_string()).collect())
+        .collect();
+    assert_eq!(rows.len(), 3, "{out}");
+    let col = |r: &Vec<String>, k: usize| -> f64 { r[k].parse().unwrap_or(f64::NAN) };
+    let dts: Vec<f64> = rows.iter().map(|r| col(r, 1)).collect();
+    assert_eq!(dts, [0.1, 0.2, 0.4], "{out}");
+    let steps: Vec<f64> = rows.iter().map(|r| col(r, 3)).collect();
+    for k in 0..3 {
+        assert!(
+            (steps[k] * dts[k] - steps[0] * dts[0]).abs() <= dts[k] + 1e-9,
+            "same simulated time: {out}"
+        );
+        assert!(col(&rows[k], 5) > 0.0, "wall time per unit time: {out}");
+        assert_eq!(rows[k][7], "yes", "{out}");
+    }
+    let drift: Vec<f64> = rows.iter().map(|r| col(r, 6)).collect();
+    let ratio = drift[2] / drift[1];
+    assert!((2.5..6.5).contains(&ratio), "drift ratio {ratio}: {out}");
+    assert!(out.contains("largest stable dt of the study: 0.4"), "{out}");
+
+    let o = sim(&["check", s(&p), "--dt-study", "--dt-values", "0.2,0"]);
+    assert_clean_failure(&o, "a zero dt");
+    assert!(stderr(&o).contains("--dt-values"), "{}", stderr(&o));
+    let o = sim(&["check", s(&p), "--dt-values", "0.2"]);
+    assert_clean_failure(&o, "--dt-values without --dt-study");
+    assert!(stderr(&o).contains("--dt-study"), "{}", stderr(&o));
+}

@@ -50,6 +50,12 @@ use std::time::Instant;
 const TOLERANCE: f64 = 1e-2;
 /// Steps of the physics check.
 const CHECK_STEPS: u64 = 100;
+/// Velocities of scene (a): well below the pressure's velocity scale
+/// `√(P/ρ)` = 2.3e-3, so that the packing stays jammed (about 3 contacts
+/// per grain) instead of melting into a collisional gas.
+const NVE_RMS: f64 = 1e-4;
+/// Time steps of the speed-against-error table (scene (b)).
+const STUDY_DTS: [f64; 5] = [0.1, 0.2, 0.4, 0.8, 1.6];
 
 struct Options {
     quick: bool,
@@ -137,13 +143,19 @@ fn warmed<D: Dim>(c: &Cell<D>, warm: u64) -> Result<Setup<D>, String> {
 }
 
 /// grainflow's grain-steps per second over `steps` steps on `threads` threads.
-fn grainflow_rate<D: Dim>(setup: &Setup<D>, threads: usize, steps: u64) -> Result<f64, String> {
+/// Also the contacts per grain at the end.
+fn grainflow_rate<D: Dim>(
+    setup: &Setup<D>,
+    threads: usize,
+    steps: u64,
+) -> Result<(f64, f64), String> {
     let mut s = System::new(setup, threads).map_err(|e| e.to_string())?;
     let t = Instant::now();
     for _ in 0..steps {
         s.step().map_err(|e| e.to_string())?;
     }
-    Ok(steps as f64 * s.len() as f64 / t.elapsed().as_secs_f64())
+    let rate = steps as f64 * s.len() as f64 / t.elapsed().as_secs_f64();
+    Ok((rate, 2.0 * s.contact_count() as f64 / s.len() as f64))
 }
 
 /// The physics check: kinetic energy and mean overlap after [`CHECK_STEPS`]
@@ -186,6 +198,9 @@ fn check<D: Dim>(setup: &Setup<D>, dir: &Path) -> Result<Check, String> {
 struct Figures {
     atoms: usize,
     grainflow: [f64; 2],
+    /// Contacts per grain at the end of the run (each contact counted
+    /// for both of its grains): grainflow's and LAMMPS's.
+    contacts: (f64, Option<f64>),
     lammps: [Option<f64>; 2],
     check: Option<Check>,
     /// The version LAMMPS printed.
@@ -198,13 +213,12 @@ fn measure<D: Dim>(
     dir: &Path,
     with_lammps: bool,
 ) -> Result<Figures, String> {
-    let grainflow = [
-        grainflow_rate(setup, 1, steps)?,
-        grainflow_rate(setup, 2, steps)?,
-    ];
+    let (one, contacts) = grainflow_rate(setup, 1, steps)?;
+    let (two, _) = grainflow_rate(setup, 2, steps)?;
     let mut f = Figures {
         atoms: setup.grains.len(),
-        grainflow,
+        grainflow: [one, two],
+        contacts: (contacts, None),
         lammps: [None, None],
         check: None,
         lammps_version: None,
@@ -221,11 +235,56 @@ fn measure<D: Dim>(
     export_lammps(setup, steps, &run_dir, &options).map_err(|e| e.to_string())?;
     let log = lammps::run(&run_dir, 1)?;
     f.lammps[0] = Some(log.atom_steps_per_second());
+    f.contacts.1 = Some(2.0 * log.get(steps, "v_contacts")? / log.atoms as f64);
     f.lammps_version = Some(log.version);
     if lammps::mpirun().is_some() {
         f.lammps[1] = Some(lammps::run(&run_dir, 2)?.atom_steps_per_second());
     }
     Ok(f)
+}
+
+/// One time step of the speed-against-error table.
+struct StudyPoint {
+    dt: f64,
+    grainflow: grainflow_sim::dt_study::DtPoint,
+    /// LAMMPS's wall seconds per unit time, or why its run failed.
+    lammps: Option<Result<f64, String>>,
+}
+
+/// Scene `setup` over `time` at each of [`STUDY_DTS`] in both engines,
+/// from the same state, one thread and one rank.
+fn speed_against_error<D: Dim>(
+    setup: &Setup<D>,
+    time: f64,
+    dir: &Path,
+    with_lammps: bool,
+) -> Result<Vec<StudyPoint>, String> {
+    let mut out = Vec::new();
+    for dt in STUDY_DTS {
+        // The study's budget makes it run `time` for this single dt.
+        let steps = (time / dt).round() as u64;
+        let at = Setup {
+            dt,
+            ..setup.clone()
+        };
+        let grainflow =
+            grainflow_sim::dt_study::point(&at, steps, 1, &mut |_| {}).map_err(|e| e.to_string())?;
+        let lammps = with_lammps.then(|| {
+            let run_dir = dir.join(format!("dt-{dt}"));
+            let options = ExportOptions {
+                thermo_every: steps,
+                title: format!("versus_lammps speed against error, dt {dt}"),
+            };
+            export_lammps(&at, steps, &run_dir, &options).map_err(|e| e.to_string())?;
+            lammps::run(&run_dir, 1).map(|log| log.loop_seconds / (steps as f64 * dt))
+        });
+        out.push(StudyPoint {
+            dt,
+            grainflow,
+            lammps,
+        });
+    }
+    Ok(out)
 }
 
 fn rate(x: Option<f64>) -> String {
@@ -260,11 +319,11 @@ fn run() -> Result<bool, String> {
     let c2 = cell::<D2>(&cell_params(2, vec![l2], n2), cache, 2)?;
     let scratch = Path::new(env!("CARGO_TARGET_TMPDIR")).join("versus-lammps");
     let _ = std::fs::remove_dir_all(&scratch);
-    let a = periodic_nve(&c3, 1e-3, 11);
+    let a = periodic_nve(&c3, NVE_RMS, 11);
     let b = warmed(&c3, warm)?;
     let c = warmed(&c2, warm)?;
     let names = [
-        format!("(a) 3D periodic NVE, {} free, rms v 1e-3", a.grains.len()),
+        format!("(a) 3D periodic NVE, {} free, rms v {NVE_RMS:e}", a.grains.len()),
         format!("(b) 3D sheared, {n3} free, plates + servo"),
         format!("(c) 2D sheared, {n2} free, plates + servo"),
     ];
@@ -289,17 +348,19 @@ fn run() -> Result<bool, String> {
     row(&mut open, "");
     row(
         &mut open,
-        "| scene | grains | grainflow 1 thread | grainflow 2 threads | LAMMPS 1 rank | LAMMPS 2 ranks | grainflow/LAMMPS, 1 | grainflow/LAMMPS, 2 |",
+        "| scene | grains | contacts/grain (grainflow, LAMMPS) | grainflow 1 thread | grainflow 2 threads | LAMMPS 1 rank | LAMMPS 2 ranks | grainflow/LAMMPS, 1 | grainflow/LAMMPS, 2 |",
     );
-    row(&mut open, "|---|---|---|---|---|---|---|---|");
+    row(&mut open, "|---|---|---|---|---|---|---|---|---|");
     let mut results = Vec::new();
     let mut all_agree = true;
     for (name, f) in names.iter().zip(&figures) {
         row(
             &mut open,
             &format!(
-                "| {name} | {} | {:.3e} | {:.3e} | {} | {} | {} | {} |",
+                "| {name} | {} | {:.2}, {} | {:.3e} | {:.3e} | {} | {} | {} | {} |",
                 f.atoms,
+                f.contacts.0,
+                f.contacts.1.map_or("-".into(), |c| format!("{c:.2}")),
                 f.grainflow[0],
                 f.grainflow[1],
                 rate(f.lammps[0]),
@@ -323,6 +384,7 @@ fn run() -> Result<bool, String> {
         results.push(json!({
             "scene": name,
             "grains": f.atoms,
+            "contacts_per_grain": {"grainflow": f.contacts.0, "lammps": f.contacts.1},
             "steps": steps,
             "grainflow_grain_steps_per_second": {"threads_1": f.grainflow[0], "threads_2": f.grainflow[1]},
             "lammps_atom_steps_per_second": {"ranks_1": f.lammps[0], "ranks_2": f.lammps[1]},
@@ -361,6 +423,54 @@ fn run() -> Result<bool, String> {
             }
         }
     }
+    // Speed against error, scene (b).
+    let study_time = if o.quick { 40.0 } else { 160.0 };
+    eprintln!("speed against error: scene (b) over {study_time} time units at dt {STUDY_DTS:?}...");
+    let study = speed_against_error(&b, study_time, &scratch.join("dt"), has_lmp)?;
+    row(&mut open, "");
+    row(
+        &mut open,
+        &format!("Speed against error, scene (b), {study_time} time units from the same state, 1 thread / 1 rank: wall seconds per unit simulated time; grainflow's ledger drift (largest |drift|; LAMMPS books no dissipation, so it has no ledger)"),
+    );
+    row(&mut open, "");
+    row(
+        &mut open,
+        "| dt | grainflow s per unit time | grainflow ledger drift | grainflow stable | LAMMPS s per unit time | LAMMPS ran |",
+    );
+    row(&mut open, "|---|---|---|---|---|---|");
+    for p in &study {
+        row(
+            &mut open,
+            &format!(
+                "| {} | {:.4} | {} | {} | {} | {} |",
+                p.dt,
+                p.grainflow.wall_per_unit_time,
+                p.grainflow
+                    .max_abs_drift
+                    .map_or("-".into(), |d| format!("{d:.2e}")),
+                p.grainflow.unstable.as_deref().map_or("yes".into(), |e| format!("no: {e}")),
+                p.lammps.as_ref().map_or("-".into(), |l| match l {
+                    Ok(x) => format!("{x:.4}"),
+                    Err(_) => "-".into(),
+                }),
+                p.lammps.as_ref().map_or("-".into(), |l| match l {
+                    Ok(_) => "yes".into(),
+                    Err(e) => format!("no: {e}"),
+                }),
+            ),
+        );
+    }
+    let study_json: Vec<Value> = study
+        .iter()
+        .map(|p| {
+            json!({
+                "dt": p.dt,
+                "grainflow": p.grainflow,
+                "lammps_wall_seconds_per_unit_time": p.lammps.as_ref().and_then(|l| l.as_ref().ok()),
+                "lammps_failed": p.lammps.as_ref().and_then(|l| l.as_ref().err()),
+            })
+        })
+        .collect();
     if o.save {
         let lammps_info: Value = match &lmp {
             Ok(p) => json!({
@@ -376,6 +486,7 @@ fn run() -> Result<bool, String> {
             "warm_up_steps": warm,
             "lammps": lammps_info,
             "scenes": results,
+            "speed_against_error": {"scene": names[1], "simulated_time": study_time, "points": study_json},
         });
         let path = grainflow_testkit::bench::write_result(
             env!("CARGO_MANIFEST_DIR"),

@@ -119,54 +119,70 @@ pub fn study<D: Dim>(
     let mut done = 0;
     let mut points = Vec::with_capacity(dts.len());
     for (&dt, &steps) in dts.iter().zip(&plan) {
-        let mut s = System::new(&at(dt), threads)?;
-        let initial = s.stored().total();
-        let (c0d, c0w) = (s.cumulative.dissipated(), s.cumulative.external_work());
-        let mut max_drift: Option<f64> = None;
-        let mut unstable = None;
-        let t = Instant::now();
-        let mut k = 0;
-        while k < steps {
-            if let Err(e) = s.step() {
-                unstable = Some(e.to_string());
-                break;
-            }
-            k += 1;
-            let dissipated = s.cumulative.dissipated() - c0d;
-            let work = s.cumulative.external_work() - c0w;
-            let scale = initial.abs().max(dissipated.abs()).max(work.abs());
-            if scale > 0.0 {
-                let drift = (s.stored().total() + dissipated - work - initial) / scale;
-                if drift.is_nan() {
-                    unstable = Some(format!("the ledger is NaN at step {}", s.step));
-                    break;
-                }
-                max_drift = Some(max_drift.map_or(drift.abs(), |m| m.max(drift.abs())));
-            }
-            if k % OVERLAP_EVERY == 0 {
-                if let Err(e) = s.check_overlaps() {
-                    unstable = Some(e.to_string());
-                    break;
-                }
-                progress(done + k, total);
-            }
-        }
-        let wall = t.elapsed().as_secs_f64();
+        let p = point(&at(dt), steps, threads, &mut |k| progress(done + k, total))?;
         done += steps;
         progress(done, total);
-        points.push(DtPoint {
-            dt,
-            steps: k,
-            wall_seconds: wall,
-            wall_per_unit_time: if k > 0 { wall / (k as f64 * dt) } else { 0.0 },
-            max_abs_drift: max_drift,
-            unstable,
-        });
+        points.push(p);
     }
     Ok(DtStudy {
         simulated_time,
         threads,
         points,
+    })
+}
+
+/// `setup` (at its own `dt`) for `steps` steps on `threads` threads: one
+/// point of a study. `progress(k)` is called every few steps with the steps
+/// done.
+///
+/// # Errors
+/// The setup is invalid.
+pub fn point<D: Dim>(
+    setup: &Setup<D>,
+    steps: u64,
+    threads: usize,
+    progress: &mut dyn FnMut(u64),
+) -> Result<DtPoint, SetupError> {
+    let mut s = System::new(setup, threads)?;
+    let initial = s.stored().total();
+    let (c0d, c0w) = (s.cumulative.dissipated(), s.cumulative.external_work());
+    let mut max_drift: Option<f64> = None;
+    let mut unstable = None;
+    let t = Instant::now();
+    let mut k = 0;
+    while k < steps {
+        if let Err(e) = s.step() {
+            unstable = Some(e.to_string());
+            break;
+        }
+        k += 1;
+        let dissipated = s.cumulative.dissipated() - c0d;
+        let work = s.cumulative.external_work() - c0w;
+        let scale = initial.abs().max(dissipated.abs()).max(work.abs());
+        if scale > 0.0 {
+            let drift = (s.stored().total() + dissipated - work - initial) / scale;
+            if drift.is_nan() {
+                unstable = Some(format!("the ledger is NaN at step {}", s.step));
+                break;
+            }
+            max_drift = Some(max_drift.map_or(drift.abs(), |m| m.max(drift.abs())));
+        }
+        if k % OVERLAP_EVERY == 0 {
+            if let Err(e) = s.check_overlaps() {
+                unstable = Some(e.to_string());
+                break;
+            }
+            progress(k);
+        }
+    }
+    let wall = t.elapsed().as_secs_f64();
+    Ok(DtPoint {
+        dt: setup.dt,
+        steps: k,
+        wall_seconds: wall,
+        wall_per_unit_time: if k > 0 { wall / (k as f64 * setup.dt) } else { 0.0 },
+        max_abs_drift: max_drift,
+        unstable,
     })
 }
 

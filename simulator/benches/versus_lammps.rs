@@ -50,10 +50,11 @@ use std::time::Instant;
 const TOLERANCE: f64 = 1e-2;
 /// Steps of the physics check.
 const CHECK_STEPS: u64 = 100;
-/// Velocities of scene (a): well below the pressure's velocity scale
-/// `√(P/ρ)` = 2.3e-3, so that the packing stays jammed (about 3 contacts
+/// Velocities of scene (a): far below the velocity that opens a contact
+/// (its overlap over the contact time, 5e-4/14 = 3.5e-5; 1e-4 already
+/// opened four contacts in five), so that the packing stays jammed (about 3 contacts
 /// per grain) instead of melting into a collisional gas.
-const NVE_RMS: f64 = 1e-4;
+const NVE_RMS: f64 = 1e-6;
 /// Time steps of the speed-against-error table (scene (b)).
 const STUDY_DTS: [f64; 5] = [0.1, 0.2, 0.4, 0.8, 1.6];
 

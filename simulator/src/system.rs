@@ -40,7 +40,7 @@ use crate::setup::{Drive, Kind, Setup, SetupError, Wall};
 
 /// Grains per reduction chunk (fixed, independent of the thread count).
 pub const CHUNK: usize = 256;
-/// Grains below which pair-force recursion stops splitting.
+/// Fewest grains of a leaf of the pair pass's recursion.
 const PAIR_CHUNK: usize = 128;
 
 mod diagnostics;
@@ -166,6 +166,8 @@ pub struct System<D: Dim> {
     pool: Option<std::sync::Arc<rayon::ThreadPool>>,
     threads: usize,
     isa: Isa,
+    /// Whether a top plate (hence the servo) is present.
+    has_top_plate: bool,
 }
 
 /// Splits a slice that may be empty (disabled physics) at `mid`.
@@ -190,6 +192,9 @@ struct PairCtx<'a, D: Dim> {
     shifts: &'a [D::Vector; IMAGE_CODES],
     law: ContactLaw,
     isa: Isa,
+    /// Grains above which the pair pass splits its range in two (its
+    /// results do not depend on the split).
+    leaf: usize,
 }
 
 /// Mutable pair-pass slices for a range of grains.
@@ -210,7 +215,7 @@ fn pair_pass<D: Dim, M: ContactModel, const RECORD: bool>(
     hi: usize,
     out: PairOut<'_, D>,
 ) {
-    if hi - lo > PAIR_CHUNK {
+    if hi - lo > ctx.leaf {
         let mid = (lo + hi) / 2;
         let pm = (ctx.start[mid] - ctx.start[lo]) as usize;
         let (a0, a1) = out.acc.split_at_mut(mid - lo);
@@ -718,7 +723,9 @@ impl<D: Dim> System<D> {
             pool,
             threads,
             isa: Isa::detect(),
+            has_top_plate: false,
         };
+        s.has_top_plate = s.kind.contains(&Kind::TopPlate);
         s.rebuild();
         // Initial forces F(0): evaluated with Δt = 0 so that no spring increment
         // and no dissipation are booked for a step that did not happen.
@@ -1038,7 +1045,7 @@ impl<D: Dim> System<D> {
         self.plates.top_force = nt;
         self.plates.bottom_displacement += vb * dt;
         self.plates.top_displacement += vt * dt;
-        if self.kind.contains(&Kind::TopPlate) {
+        if self.has_top_plate {
             self.plates.top_velocity =
                 (nt.get(1) - self.plates.target_force) / self.drive.servo_damping;
         }
@@ -1093,6 +1100,8 @@ impl<D: Dim> System<D> {
             shifts: &self.shifts,
             law: self.law,
             isa: self.isa,
+            // About eight leaves per thread: enough to balance, few joins.
+            leaf: PAIR_CHUNK.max(n / (8 * self.threads.max(1))),
         };
         let out = PairOut {
             acc: &mut self.acc,

@@ -112,6 +112,10 @@ struct DtStudyArgs {
     /// comes on top, once, and is cached).
     #[arg(long, value_name = "S", default_value_t = 30.0, value_parser = positive, requires = "dt_study")]
     study_seconds: f64,
+    /// Instead of a wall-time budget: this simulated time at every dt
+    /// (reproducible from machine to machine).
+    #[arg(long, value_name = "T", value_parser = positive, requires = "dt_study", conflicts_with = "study_seconds")]
+    study_time: Option<f64>,
     /// Worker threads of the study (0: all cores).
     #[arg(long, default_value_t = 0, requires = "dt_study")]
     threads: usize,
@@ -354,7 +358,11 @@ fn dt_study_dim<D: Dim>(
             b.set_position(done);
         }
     };
-    let st = crate::dt_study::study(&setup, dts, args.study_seconds, args.threads, &mut progress)?;
+    let length = match args.study_time {
+        Some(t) => crate::dt_study::Length::SimulatedTime(t),
+        None => crate::dt_study::Length::WallSeconds(args.study_seconds),
+    };
+    let st = crate::dt_study::study(&setup, dts, length, args.threads, &mut progress)?;
     if let Some(b) = bar {
         b.finish_and_clear();
     }

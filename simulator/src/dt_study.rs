@@ -68,17 +68,27 @@ impl DtStudy {
     }
 }
 
+/// How long a study runs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Length {
+    /// About this many wall seconds in all (the simulated time from a
+    /// calibration: machine-dependent).
+    WallSeconds(f64),
+    /// This simulated time at every `dt` (reproducible).
+    SimulatedTime(f64),
+}
+
 /// Runs `setup` at each of `dts` (positive; sorted and deduplicated here)
-/// within about `budget_seconds` of wall time on `threads` threads (0: all
-/// cores). `progress(done, total)` is called every few steps with the
-/// steps done and planned over the whole study.
+/// for `length` on `threads` threads (0: all cores). `progress(done,
+/// total)` is called every few steps with the steps done and planned over
+/// the whole study.
 ///
 /// # Errors
 /// The setup is invalid at one of the time steps.
 pub fn study<D: Dim>(
     setup: &Setup<D>,
     dts: &[f64],
-    budget_seconds: f64,
+    length: Length,
     threads: usize,
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<DtStudy, SetupError> {
@@ -96,21 +106,32 @@ pub fn study<D: Dim>(
             points: Vec::new(),
         });
     };
-    // Calibration: the cost of a step.
-    let mut s = System::new(&at(dt_min), threads)?;
-    let threads = s.threads();
-    let t = Instant::now();
-    let mut calibrated = 0;
-    while calibrated < CALIBRATION_STEPS && s.step().is_ok() {
-        calibrated += 1;
-    }
-    let per_step = t.elapsed().as_secs_f64() / calibrated.max(1) as f64;
-    let inverse_sum: f64 = dts.iter().map(|d| 1.0 / d).sum();
     let largest = dts[dts.len() - 1];
-    // At least ten steps of the largest dt.
-    let simulated_time = (budget_seconds.max(0.0) / per_step.max(1e-12) / inverse_sum)
-        .max(10.0 * largest)
-        .max(0.0);
+    let (simulated_time, threads) = match length {
+        Length::SimulatedTime(t) => (
+            t.max(0.0),
+            // As System::new counts them.
+            if threads == 0 {
+                rayon::current_num_threads()
+            } else {
+                threads
+            },
+        ),
+        Length::WallSeconds(budget) => {
+            // Calibration: the cost of a step.
+            let mut s = System::new(&at(dt_min), threads)?;
+            let t = Instant::now();
+            let mut calibrated = 0;
+            while calibrated < CALIBRATION_STEPS && s.step().is_ok() {
+                calibrated += 1;
+            }
+            let per_step = t.elapsed().as_secs_f64() / calibrated.max(1) as f64;
+            let inverse_sum: f64 = dts.iter().map(|d| 1.0 / d).sum();
+            // At least ten steps of the largest dt.
+            let time = (budget.max(0.0) / per_step.max(1e-12) / inverse_sum).max(10.0 * largest);
+            (time, s.threads())
+        }
+    };
     let plan: Vec<u64> = dts
         .iter()
         .map(|dt| ((simulated_time / dt).round() as u64).max(1))
@@ -200,7 +221,8 @@ mod tests {
     fn drift_falls_with_dt_and_a_huge_step_is_flagged() {
         let setup = crate::scenarios::settling::<D3>(200, 0.2, 7);
         let mut calls = 0;
-        let st = study(&setup, &[0.4, 0.1, 0.2, 0.2, 40.0], 1.0, 1, &mut |d, t| {
+        let length = Length::SimulatedTime(2000.0);
+        let st = study(&setup, &[0.4, 0.1, 0.2, 0.2, 40.0], length, 1, &mut |d, t| {
             assert!(d <= t);
             calls += 1;
         })

@@ -19,13 +19,11 @@
 
 use grainflow_sim::math::{D2, D3};
 use grainflow_sim::packing::cell;
-use grainflow_sim::scene::default_cache_dir;
 use grainflow_sim::setup::{gravity_vector, Setup};
 use grainflow_sim::system::System;
+use grainflow_testkit::bench::row;
 use grainflow_testkit::sim::{cell_params, settling_drift, sheared_setup, tile};
 use serde_json::{json, Value};
-use std::io::Write;
-use std::path::PathBuf;
 use std::time::Instant;
 
 /// Grain-steps per second, contacts per grain and rebuilds per step of
@@ -53,56 +51,8 @@ fn measure<D: grainflow_sim::math::Dim>(
     ))
 }
 
-/// Prints one line of the tables on stdout; a closed stdout (`| head`) ends
-/// the printing quietly (the figures are still measured and saved).
-fn row(open: &mut bool, line: &str) {
-    if *open {
-        let mut out = std::io::stdout().lock();
-        if writeln!(out, "{line}").and_then(|()| out.flush()).is_err() {
-            *open = false;
-        }
-    }
-}
-
-struct Options {
-    quick: bool,
-    cache: Option<PathBuf>,
-    save: bool,
-}
-
-fn options() -> Result<Options, String> {
-    let mut o = Options {
-        quick: std::env::var_os("GRAINFLOW_BENCH_QUICK").is_some_and(|v| v != "0" && !v.is_empty()),
-        cache: None,
-        save: true,
-    };
-    let mut args = std::env::args().skip(1);
-    while let Some(a) = args.next() {
-        match a.as_str() {
-            // cargo bench passes --bench to every bench binary.
-            "--bench" => {}
-            "--quick" => o.quick = true,
-            "--no-save" => o.save = false,
-            "--cache-dir" => {
-                o.cache = Some(PathBuf::from(
-                    args.next().ok_or("--cache-dir needs a directory")?,
-                ))
-            }
-            other => {
-                return Err(format!(
-                    "unknown argument {other:?} (known: --quick, --cache-dir DIR, --no-save)"
-                ))
-            }
-        }
-    }
-    if o.cache.is_none() {
-        o.cache = default_cache_dir();
-    }
-    Ok(o)
-}
-
 fn run() -> Result<(), String> {
-    let o = options()?;
+    let o = grainflow_testkit::bench::sim_bench_options()?;
     let (n3, l3, n2, l2, warm, steps) = if o.quick {
         (1000, 8.0, 1000, 60.0, 200, 300)
     } else {

@@ -37,15 +37,14 @@
 use grainflow_sim::export::{export_lammps, ExportOptions};
 use grainflow_sim::math::{Dim, Vect, D2, D3};
 use grainflow_sim::packing::{cell, Cell};
-use grainflow_sim::scene::default_cache_dir;
 use grainflow_sim::setup::{Drive, Kind, Setup};
 use grainflow_sim::system::System;
+use grainflow_testkit::bench::row;
 use grainflow_testkit::lammps;
 use grainflow_testkit::rng::{Random, Rng};
 use grainflow_testkit::sim::{cell_params, sheared_setup, snapshot};
 use serde_json::{json, Value};
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 /// Relative tolerance of the physics check (kinetic energy, mean overlap).
@@ -66,54 +65,6 @@ const CHECK_STEPS: u64 = 100;
 const NVE_RMS: f64 = 1e-5;
 /// Time steps of the speed-against-error table (scene (b)).
 const STUDY_DTS: [f64; 5] = [0.1, 0.2, 0.4, 0.8, 1.6];
-
-struct Options {
-    quick: bool,
-    cache: Option<PathBuf>,
-    save: bool,
-}
-
-fn options() -> Result<Options, String> {
-    let mut o = Options {
-        quick: std::env::var_os("GRAINFLOW_BENCH_QUICK").is_some_and(|v| v != "0" && !v.is_empty()),
-        cache: None,
-        save: true,
-    };
-    let mut args = std::env::args().skip(1);
-    while let Some(a) = args.next() {
-        match a.as_str() {
-            // cargo bench passes --bench to every bench binary.
-            "--bench" => {}
-            "--quick" => o.quick = true,
-            "--no-save" => o.save = false,
-            "--cache-dir" => {
-                o.cache = Some(PathBuf::from(
-                    args.next().ok_or("--cache-dir needs a directory")?,
-                ))
-            }
-            other => {
-                return Err(format!(
-                    "unknown argument {other:?} (known: --quick, --cache-dir DIR, --no-save)"
-                ))
-            }
-        }
-    }
-    if o.cache.is_none() {
-        o.cache = default_cache_dir();
-    }
-    Ok(o)
-}
-
-/// Prints one line of the tables on stdout; a closed stdout (`| head`) ends
-/// the printing quietly (the figures are still measured and saved).
-fn row(open: &mut bool, line: &str) {
-    if *open {
-        let mut out = std::io::stdout().lock();
-        if writeln!(out, "{line}").and_then(|()| out.flush()).is_err() {
-            *open = false;
-        }
-    }
-}
 
 /// Scene (a): every grain of the packing free, every axis periodic,
 /// velocities of rms `rms` with no net momentum.
@@ -278,8 +229,8 @@ fn speed_against_error<D: Dim>(
             dt,
             ..setup.clone()
         };
-        let grainflow =
-            grainflow_sim::dt_study::point(&at, steps, 1, &mut |_| {}).map_err(|e| e.to_string())?;
+        let grainflow = grainflow_sim::dt_study::point(&at, steps, 1, &mut |_| {})
+            .map_err(|e| e.to_string())?;
         let lammps = with_lammps.then(|| {
             let run_dir = dir.join(format!("dt-{dt}"));
             let options = ExportOptions {
@@ -307,7 +258,7 @@ fn ratio(a: f64, b: Option<f64>) -> String {
 }
 
 fn run() -> Result<bool, String> {
-    let o = options()?;
+    let o = grainflow_testkit::bench::sim_bench_options()?;
     let (n3, l3, n2, l2, warm, steps) = if o.quick {
         (1000, 8.0, 1000, 60.0, 200, 1000)
     } else {
@@ -334,7 +285,10 @@ fn run() -> Result<bool, String> {
     let b = warmed(&c3, warm)?;
     let c = warmed(&c2, warm)?;
     let names = [
-        format!("(a) 3D periodic NVE, {} free, rms v {NVE_RMS:e}", a.grains.len()),
+        format!(
+            "(a) 3D periodic NVE, {} free, rms v {NVE_RMS:e}",
+            a.grains.len()
+        ),
         format!("(b) 3D sheared, {n3} free, plates + servo"),
         format!("(c) 2D sheared, {n2} free, plates + servo"),
     ];
@@ -460,7 +414,10 @@ fn run() -> Result<bool, String> {
                 p.grainflow
                     .max_abs_drift
                     .map_or("-".into(), |d| format!("{d:.2e}")),
-                p.grainflow.unstable.as_deref().map_or("yes".into(), |e| format!("no: {e}")),
+                p.grainflow
+                    .unstable
+                    .as_deref()
+                    .map_or("yes".into(), |e| format!("no: {e}")),
                 p.lammps.as_ref().map_or("-".into(), |l| match l {
                     Ok(x) => format!("{x:.4}"),
                     Err(_) => "-".into(),
@@ -516,9 +473,7 @@ fn main() {
     match run() {
         Ok(true) => {}
         Ok(false) => {
-            eprintln!(
-                "error: the engines disagree beyond the tolerances (table above)"
-            );
+            eprintln!("error: the engines disagree beyond the tolerances (table above)");
             std::process::exit(1);
         }
         Err(e) => {

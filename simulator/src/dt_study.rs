@@ -201,7 +201,11 @@ pub fn point<D: Dim>(
         dt: setup.dt,
         steps: k,
         wall_seconds: wall,
-        wall_per_unit_time: if k > 0 { wall / (k as f64 * setup.dt) } else { 0.0 },
+        wall_per_unit_time: if k > 0 {
+            wall / (k as f64 * setup.dt)
+        } else {
+            0.0
+        },
         max_abs_drift: max_drift,
         unstable,
     })
@@ -222,10 +226,16 @@ mod tests {
         let setup = crate::scenarios::settling::<D3>(200, 0.2, 7);
         let mut calls = 0;
         let length = Length::SimulatedTime(2000.0);
-        let st = study(&setup, &[0.4, 0.1, 0.2, 0.2, 40.0], length, 1, &mut |d, t| {
-            assert!(d <= t);
-            calls += 1;
-        })
+        let st = study(
+            &setup,
+            &[0.4, 0.1, 0.2, 0.2, 40.0],
+            length,
+            1,
+            &mut |d, t| {
+                assert!(d <= t);
+                calls += 1;
+            },
+        )
         .unwrap();
         assert!(calls > 0);
         let dts: Vec<f64> = st.points.iter().map(|p| p.dt).collect();

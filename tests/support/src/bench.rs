@@ -81,3 +81,60 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
+
+/// The command line of the simulator's benchmarks: `--quick` (or
+/// `GRAINFLOW_BENCH_QUICK=1`), `--no-save`, `--cache-dir DIR`.
+#[derive(Clone, Debug)]
+pub struct SimBenchOptions {
+    /// Small cells: a quick look, not the reported figures.
+    pub quick: bool,
+    /// The packing cache (default as for `grainflow-sim run`).
+    pub cache: Option<PathBuf>,
+    /// Write the result file.
+    pub save: bool,
+}
+
+/// Parses the process's arguments as [`SimBenchOptions`].
+pub fn sim_bench_options() -> Result<SimBenchOptions, String> {
+    let mut o = SimBenchOptions {
+        quick: std::env::var_os("GRAINFLOW_BENCH_QUICK").is_some_and(|v| v != "0" && !v.is_empty()),
+        cache: None,
+        save: true,
+    };
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            // cargo bench passes --bench to every bench binary.
+            "--bench" => {}
+            "--quick" => o.quick = true,
+            "--no-save" => o.save = false,
+            "--cache-dir" => {
+                o.cache = Some(PathBuf::from(
+                    args.next().ok_or("--cache-dir needs a directory")?,
+                ))
+            }
+            other => {
+                return Err(format!(
+                    "unknown argument {other:?} (known: --quick, --cache-dir DIR, --no-save)"
+                ))
+            }
+        }
+    }
+    if o.cache.is_none() {
+        o.cache = grainflow_sim::scene::default_cache_dir();
+    }
+    Ok(o)
+}
+
+/// Prints one line of a bench's tables on stdout; a closed stdout (`|
+/// head`) ends the printing quietly (`open` turns false; the figures are
+/// still measured and saved).
+pub fn row(open: &mut bool, line: &str) {
+    use std::io::Write;
+    if *open {
+        let mut out = std::io::stdout().lock();
+        if writeln!(out, "{line}").and_then(|()| out.flush()).is_err() {
+            *open = false;
+        }
+    }
+}

@@ -7,7 +7,10 @@
 //! four-double registers instead of two. The arithmetic is the same IEEE
 //! operations in the same order (Rust never contracts `a * b + c` into a
 //! fused multiply-add), so every set gives bit-identical trajectories; the
-//! system's tests check it. `GRAINFLOW_NO_SIMD=1` forces the baseline.
+//! system's tests check it. The baseline evaluates the touching pairs one
+//! by one through the scalar law instead (lanes on two-double registers
+//! cost more than they save), with the same results. `GRAINFLOW_NO_SIMD=1`
+//! forces the baseline.
 
 /// An instruction set of the pair pass.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

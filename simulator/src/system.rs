@@ -303,7 +303,8 @@ struct Opened {
 ///    order;
 /// 2. the touching pairs in batches of [`LANES`] through
 ///    [`contact::batch::evaluate`] (dispatched to AVX-512 or AVX2 where the
-///    machine has them), the histories and pair forces scattered back;
+///    machine has them; on the baseline pair by pair through
+///    [`contact::batch::pair`]), the histories and pair forces scattered back;
 /// 3. on the way, each grain's sums, merged with the openings in list order.
 ///
 /// Every grain's sums run over its pairs in list order with the same
@@ -324,7 +325,7 @@ fn pair_leaf<D: Dim, M: ContactModel, const RECORD: bool>(
             hi: usize,
             out: PairOut<'_, D>,
         ) {
-            pair_leaf_body::<D, M, RECORD>(ctx, lo, hi, out)
+            pair_leaf_body::<D, M, RECORD, true>(ctx, lo, hi, out)
         }
         #[target_feature(enable = "avx2")]
         fn avx2<D: Dim, M: ContactModel, const RECORD: bool>(
@@ -333,7 +334,7 @@ fn pair_leaf<D: Dim, M: ContactModel, const RECORD: bool>(
             hi: usize,
             out: PairOut<'_, D>,
         ) {
-            pair_leaf_body::<D, M, RECORD>(ctx, lo, hi, out)
+            pair_leaf_body::<D, M, RECORD, true>(ctx, lo, hi, out)
         }
         match ctx.isa {
             #[allow(unsafe_code)]
@@ -347,11 +348,13 @@ fn pair_leaf<D: Dim, M: ContactModel, const RECORD: bool>(
             Isa::Baseline => {}
         }
     }
-    pair_leaf_body::<D, M, RECORD>(ctx, lo, hi, out)
+    // Without wide registers the lanes cost more than they save: the
+    // baseline evaluates pair by pair (the same results, bit for bit).
+    pair_leaf_body::<D, M, RECORD, false>(ctx, lo, hi, out)
 }
 
 #[inline(always)]
-fn pair_leaf_body<D: Dim, M: ContactModel, const RECORD: bool>(
+fn pair_leaf_body<D: Dim, M: ContactModel, const RECORD: bool, const LANED: bool>(
     ctx: &PairCtx<'_, D>,
     lo: usize,
     hi: usize,
@@ -463,6 +466,50 @@ fn pair_leaf_body<D: Dim, M: ContactModel, const RECORD: bool>(
                 *oc += 1;
             }
         };
+        if !LANED {
+            for t in &touch[..nt] {
+                let (i, j, kk) = (t.i as usize, t.j as usize, t.kk as usize);
+                let mut dummy = Spring::default();
+                let sp = if M::FRICTION {
+                    &mut out.spring[kk]
+                } else {
+                    &mut dummy
+                };
+                let (o, ti, tj) = contact::batch::pair::<D, M>(
+                    law,
+                    t.dx,
+                    t.d2.sqrt(),
+                    (ctx.radius[i], ctx.radius[j]),
+                    (ctx.vel[i], ctx.vel[j]),
+                    (ctx.omega[i], ctx.omega[j]),
+                    ctx.pair_const[base + kk],
+                    &mut out.hist[kk],
+                    sp,
+                );
+                out.force[kk] = o.force;
+                if M::FRICTION {
+                    out.torque[kk] = tj;
+                }
+                if RECORD {
+                    out.diss[kk] = o.dissipation;
+                }
+                book_opened(t.kk, &mut oc, out.acc);
+                let a = &mut out.acc[i - lo];
+                a.force += o.force;
+                if M::FRICTION {
+                    a.torque += ti;
+                }
+                a.diss.dashpot += o.dissipation.dashpot;
+                a.diss.slip += o.dissipation.slip;
+                a.diss.stiffness += o.dissipation.stiffness;
+                a.normal_energy += o.normal_energy;
+                a.tangential_energy += o.tangential_energy;
+                a.contacts += 1;
+            }
+            book_opened(u32::MAX, &mut oc, out.acc);
+            b0 = b1;
+            continue;
+        }
         for c0 in (0..nt).step_by(LANES) {
             let m = LANES.min(nt - c0);
             let batch = gather_batch::<D, M>(ctx, base, &touch[c0..c0 + m], out.hist, out.spring);

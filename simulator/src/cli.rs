@@ -204,6 +204,10 @@ enum Command {
         /// Directory of cached packings (default: $GRAINFLOW_CACHE or ~/.cache/grainflow).
         #[arg(long)]
         cache_dir: Option<PathBuf>,
+        /// Replace a data.lammps or in.lammps already in DIR (refused
+        /// otherwise: an edited input script is not lost).
+        #[arg(long)]
+        overwrite: bool,
     },
 }
 
@@ -229,7 +233,8 @@ where
             dir,
             steps,
             cache_dir,
-        } => export_lammps_cmd(&scene, &dir, steps, cache_dir),
+            overwrite,
+        } => export_lammps_cmd(&scene, &dir, steps, cache_dir, overwrite),
     };
     if let Err(e) = r {
         // The command's one error line, printed whatever the log filter.
@@ -432,7 +437,19 @@ fn export_lammps_cmd(
     dir: &std::path::Path,
     steps: Option<u64>,
     cache_dir: Option<PathBuf>,
+    overwrite: bool,
 ) -> Result<()> {
+    if !overwrite {
+        for name in [crate::export::DATA_FILE, crate::export::INPUT_FILE] {
+            let f = dir.join(name);
+            if f.exists() {
+                bail!(
+                    "{} exists; pass --overwrite to replace it (or choose another directory)",
+                    f.display()
+                );
+            }
+        }
+    }
     let scene = Scene::load(path)?;
     let cache = cache_dir.or_else(default_cache_dir);
     let steps = steps.unwrap_or(scene.file.time.steps);

@@ -393,6 +393,35 @@ fn the_export_lammps_command_reproduces_the_run_command() {
         stdout.contains("(2 atoms)") && stdout.contains("lmp -in in.lammps"),
         "{stdout}"
     );
+    // A second export into the same directory is refused (an edited
+    // in.lammps is not lost), unless --overwrite is given.
+    let input = dir.join("in.lammps");
+    let edited = std::fs::read_to_string(&input).unwrap() + "# edited by hand\n";
+    std::fs::write(&input, &edited).unwrap();
+    let args = [
+        "export-lammps",
+        scene.to_str().unwrap(),
+        dir.to_str().unwrap(),
+        "--steps",
+        "400",
+    ];
+    let again = run_bin(&args);
+    let stderr = String::from_utf8_lossy(&again.stderr);
+    assert_eq!(again.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("data.lammps exists; pass --overwrite"),
+        "{stderr}"
+    );
+    assert_eq!(std::fs::read_to_string(&input).unwrap(), edited);
+    let again = run_bin(&[&args[..], &["--overwrite"]].concat());
+    assert!(
+        again.status.success(),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    assert!(!std::fs::read_to_string(&input)
+        .unwrap()
+        .contains("edited by hand"));
     lammps::run(&dir, 1).unwrap();
     let atoms = lammps::final_state(&dir).unwrap();
     let state = dir.join("grainflow-final.json");

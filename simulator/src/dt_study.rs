@@ -27,6 +27,8 @@ use std::time::Instant;
 const CALIBRATION_STEPS: u64 = 20;
 /// Steps between overlap checks.
 const OVERLAP_EVERY: u64 = 50;
+/// Most steps a study may plan over all its time steps.
+pub const MAX_STEPS: f64 = 1e10;
 
 /// One time step of a study.
 #[derive(Clone, Debug, Serialize)]
@@ -39,8 +41,9 @@ pub struct DtPoint {
     pub wall_seconds: f64,
     /// Wall seconds per unit of simulated time.
     pub wall_per_unit_time: f64,
-    /// Largest `|drift|` of the ledger over the run (`None` when unstable
-    /// before the first step).
+    /// Largest `|drift|` of the ledger over the run (`None` when no step
+    /// ran, or when the scene has no energy, dissipation or work to
+    /// compare it with).
     pub max_abs_drift: Option<f64>,
     /// `None` when stable; otherwise why not.
     pub unstable: Option<String>,
@@ -132,6 +135,17 @@ pub fn study<D: Dim>(
             (time, s.threads())
         }
     };
+    let planned: f64 = dts
+        .iter()
+        .map(|dt| (simulated_time / dt).round().max(1.0))
+        .sum();
+    if !(planned <= MAX_STEPS) {
+        return Err(SetupError::Invalid {
+            what: format!(
+                "the dt study would take {planned:.3e} steps (a simulated time of {simulated_time:e} at dt down to {dt_min:e}), more than {MAX_STEPS:e}; choose a shorter study time or larger time steps"
+            ),
+        });
+    }
     let plan: Vec<u64> = dts
         .iter()
         .map(|dt| ((simulated_time / dt).round() as u64).max(1))
@@ -256,6 +270,16 @@ mod tests {
             "{huge:?}"
         );
         assert!(st.largest_stable_dt().unwrap() >= 0.4);
+        // A study of more than MAX_STEPS steps is refused before it starts.
+        let e = study(
+            &setup,
+            &[1e-8, 2e-8],
+            Length::SimulatedTime(1e12),
+            1,
+            &mut |_, _| {},
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("steps"), "{e}");
         // Every point covers the same simulated time (to one step).
         for p in &st.points[..3] {
             assert!(

@@ -139,7 +139,7 @@ pub fn study<D: Dim>(
         .iter()
         .map(|dt| (simulated_time / dt).round().max(1.0))
         .sum();
-    if !(planned <= MAX_STEPS) {
+    if planned.is_nan() || planned > MAX_STEPS {
         return Err(SetupError::Invalid {
             what: format!(
                 "the dt study would take {planned:.3e} steps (a simulated time of {simulated_time:e} at dt down to {dt_min:e}), more than {MAX_STEPS:e}; choose a shorter study time or larger time steps"

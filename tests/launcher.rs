@@ -616,3 +616,133 @@ fn stop_when_converged_ends_the_run() {
     assert_eq!(summary["stopped_early"], true, "the simulator was stopped");
     assert!(text(&dir.join("analyzer.log")).contains("converged"));
 }
+
+/// profiles.json without its run id (two launches are two runs).
+fn profiles_without_run_id(dir: &Path) -> serde_json::Value {
+    let mut v = json(&dir.join("profiles.json"));
+    let id = v["summary"]["run_id"].take();
+    assert!(id.is_string(), "run_id where expected");
+    v
+}
+
+/// Issue 24: a launch killed by SIGKILL (the launcher, the simulator and
+/// the analyzer at once, as a crash would) and resumed with `--resume DIR`
+/// from its newest checkpoint pair ends with the thermo file and the
+/// profiles.json of the same launch run uninterrupted (only the run id,
+/// the timings and the publisher's own counters differ), on another
+/// thread count. A run dir without a checkpoint pair, or resumed from
+/// another launch file, is refused with a message naming it.
+#[test]
+fn a_killed_launch_resumes_from_its_checkpoints_to_the_uninterrupted_outputs() {
+    use std::os::unix::process::CommandExt;
+    let scratch = scratch("launch-resume");
+    let sim =
+        "[simulator]\nthreads = 2\nframes_every = 10\nsteps = 12000\ncheckpoint_every = 2000\n\
+               [analyzer]\nstart = \"step:500\"\n";
+    let file = small_launch_file(&scratch, sim);
+    let full = scratch.join("full");
+    let st = grainflow()
+        .arg("launch")
+        .arg(&file)
+        .arg("--run-dir")
+        .arg(&full)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(st.success());
+    // Checkpoints of both processes, the newest two of each.
+    let names = |d: &Path| {
+        let mut v: Vec<String> = std::fs::read_dir(d.join("checkpoints"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(
+        names(&full),
+        [
+            "analyzer-000000008000.gfack",
+            "analyzer-000000010000.gfack",
+            "checkpoint-000000008000.gfck",
+            "checkpoint-000000010000.gfck"
+        ]
+    );
+    // The same launch on one thread, killed once both processes have saved
+    // step 6000 (the simulator is past it by then).
+    let cut = scratch.join("cut");
+    std::fs::create_dir_all(scratch.join("one")).unwrap();
+    let one = small_launch_file(
+        &scratch.join("one"),
+        &sim.replace("threads = 2", "threads = 1"),
+    );
+    let mut child = grainflow()
+        .arg("launch")
+        .arg(&one)
+        .arg("--run-dir")
+        .arg(&cut)
+        .process_group(0)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while !cut.join("checkpoints/analyzer-000000006000.gfack").exists() {
+        assert!(t0.elapsed() < T, "no analyzer checkpoint at step 6000");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    kill("-KILL", &format!("-{}", child.id()));
+    let _ = child.wait();
+    // (A kill can leave a partial last line: the resume keeps the records
+    // up to the checkpoint's step.)
+    let before = text(&cut.join("thermo.jsonl")).lines().count();
+    assert!(before < 1201, "the run was not cut ({before} thermo lines)");
+    // Another launch file than the run's: refused, naming the directory.
+    let out = grainflow()
+        .arg("launch")
+        .arg(&file)
+        .arg("--resume")
+        .arg(&cut)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("another launch file"), "{err}");
+    // Resumed with the launch file it was started from (one thread; the
+    // uninterrupted run had two).
+    let st = grainflow()
+        .arg("launch")
+        .arg(&one)
+        .arg("--resume")
+        .arg(&cut)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(st.success());
+    assert_eq!(
+        text(&cut.join("thermo.jsonl")),
+        text(&full.join("thermo.jsonl"))
+    );
+    assert_eq!(
+        profiles_without_run_id(&cut),
+        profiles_without_run_id(&full)
+    );
+    assert_eq!(json(&cut.join("summary.json"))["steps"], 12000);
+    // No checkpoint pair: refused.
+    let bare = scratch.join("bare");
+    std::fs::create_dir_all(bare.join("checkpoints")).unwrap();
+    std::fs::copy(cut.join("launch.toml"), bare.join("launch.toml")).unwrap();
+    std::fs::copy(cut.join("scene.toml"), bare.join("scene.toml")).unwrap();
+    let out = grainflow()
+        .arg("launch")
+        .arg(&one)
+        .arg("--resume")
+        .arg(&bare)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no step at which both"), "{err}");
+}

@@ -708,3 +708,76 @@ fn ctrl_c_to_the_process_group_interrupts_the_sweep() {
     assert!(e.contains("end long: interrupted"), "{e}");
     assert!(e.contains("0 failed"), "{e}");
 }
+
+/// Issue 24: a killed sweep's run that left a checkpoint pair is resumed
+/// from it by `--resume` (not redone), its launch log kept and continued,
+/// and ends with the thermo records of every step once; `--only` runs the
+/// runs it names and leaves the others.
+#[test]
+fn resume_continues_a_checkpointed_run_and_only_selects_runs() {
+    let scratch = scratch("sweep-resume-checkpoint");
+    let dir = scratch.join("out");
+    let s = scene();
+    let file = sweep_file(
+        &scratch,
+        "ckpt",
+        &format!(
+            "[[run]]\nname = \"long\"\nscene = {s}\nsteps = 8000\n[[run]]\nname = \"other\"\nscene = {s}\nsteps = 1000\n"
+        ),
+    );
+    std::fs::write(
+        &file,
+        text(&file).replace("steps = 3000\n", "steps = 3000\ncheckpoint_every = 1000\n"),
+    )
+    .unwrap();
+    // --only: a name that matches no run is refused, naming the runs.
+    let (code, err) = sweep(&file, &dir, &["--only", "lon"]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("--only \"lon\" matches no run") && err.contains("long, other"),
+        "{err}"
+    );
+    let mut child = grainflow()
+        .arg("sweep")
+        .arg(&file)
+        .arg("--dir")
+        .arg(&dir)
+        .args(["--only", "l*"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while !dir
+        .join("long/checkpoints/analyzer-000000002000.gfack")
+        .exists()
+    {
+        assert!(t0.elapsed() < T, "no analyzer checkpoint at step 2000");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    kill("-KILL", &child.id().to_string());
+    let _ = wait(&mut child, "killed sweep", T);
+    let (code, err) = sweep(&file, &dir, &["--resume", "--only", "long"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("long: incomplete, resumes from its checkpoints at step"),
+        "{err}"
+    );
+    assert!(!err.contains("moved aside"), "{err}");
+    assert!(!dir.join("other").exists(), "--only started another run");
+    assert_eq!(
+        json(&dir.join("long/sweep-run.json"))["status"],
+        "completed"
+    );
+    let steps: Vec<u64> = json_lines(&dir.join("long/thermo.jsonl"))
+        .iter()
+        .map(|r| r["step"].as_u64().unwrap())
+        .collect();
+    assert_eq!(steps.last(), Some(&8000));
+    assert!(
+        steps.windows(2).all(|w| w[0] < w[1]),
+        "a step twice or out of order"
+    );
+    let log = text(&dir.join("long/launcher.log"));
+    assert!(log.contains("resuming the run in"), "{log}");
+}

@@ -19,7 +19,9 @@ use crate::record::republish::{RepublishOptions, Republisher};
 use crate::record::writer::refuse_existing;
 use crate::report;
 use crate::source::live::{LiveOptions, LiveSource};
-use crate::source::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats, StreamError};
+use crate::source::{
+    Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceProgress, SourceStats, StreamError,
+};
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use grainflow_schemas::{service, RunId, ThermoRecord};
@@ -95,6 +97,16 @@ struct LiveArgs {
     /// subscriber, for testing lossy delivery).
     #[arg(long, value_name = "MS", hide = true)]
     delay_ms: Option<u64>,
+    /// Save the analysis at every checkpoint marker of the stream (the
+    /// simulator's `--checkpoint-every`) as DIR/analyzer-<step>.gfack, the
+    /// newest two kept (analyzer/README.md, Checkpoints).
+    #[arg(long, value_name = "DIR")]
+    checkpoint_dir: Option<PathBuf>,
+    /// Go on from an analyzer checkpoint: attach to the run resumed from
+    /// the simulator's checkpoint of the same step (`grainflow-sim resume`),
+    /// with the analysis options the checkpoint was made with.
+    #[arg(long, value_name = "FILE")]
+    resume: Option<PathBuf>,
 }
 
 /// Parses `args` (the first is the program name) and runs the command;
@@ -283,6 +295,10 @@ pub struct LiveReport {
     final_report: Option<(Report, Option<serde_json::Value>)>,
     /// With `--timing`: the time of the frames' analysis and of the reports.
     timing: Option<timing::Timing>,
+    /// `--checkpoint-dir`.
+    checkpoint_dir: Option<PathBuf>,
+    /// The run (from the stream), for the checkpoints.
+    info: RunInfo,
 }
 
 impl LiveReport {
@@ -330,6 +346,8 @@ impl LiveReport {
             first_step: None,
             final_report: None,
             timing: timing::Timing::from_flag(a.timing),
+            checkpoint_dir: None,
+            info: RunInfo::default(),
         })
     }
 
@@ -402,7 +420,26 @@ impl Consumer for LiveReport {
     type Error = anyhow::Error;
 
     fn begin(&mut self, info: &RunInfo) -> Result<()> {
+        self.info = info.clone();
         Ok(self.analysis.begin(info)?)
+    }
+    fn checkpoint(&mut self, step: u64, at: &SourceProgress) -> Result<()> {
+        let Some(dir) = &self.checkpoint_dir else {
+            return Ok(());
+        };
+        let t0 = Instant::now();
+        let body = crate::checkpoint::Body {
+            analysis: self.analysis.snapshot(),
+            progress: *at,
+        };
+        let (path, size) = crate::checkpoint::write(dir, step, &self.info, &body)?;
+        tracing::info!(
+            "checkpoint at step {step}: {} ({:.2} MiB, {:.3} s)",
+            path.display(),
+            size as f64 / 1048576.0,
+            t0.elapsed().as_secs_f64()
+        );
+        Ok(())
     }
     fn frame(&mut self, f: &Frame<'_>) -> Result<Flow> {
         let clock = self.timing.as_ref().map(|t| t.frame_start(&self.analysis));
@@ -553,6 +590,9 @@ where
     fn thermo(&mut self, t: &ThermoRecord) -> Result<Flow> {
         self.0.thermo(t).map_err(Into::into)
     }
+    fn checkpoint(&mut self, step: u64, at: &SourceProgress) -> Result<()> {
+        self.0.checkpoint(step, at).map_err(Into::into)
+    }
     fn finish(&mut self, end: &End, stats: &SourceStats) -> Result<()> {
         self.0.finish(end, stats).map_err(Into::into)
     }
@@ -584,6 +624,9 @@ impl Consumer for Tee<'_> {
             }
         }
         Ok(flow)
+    }
+    fn checkpoint(&mut self, step: u64, at: &SourceProgress) -> Result<()> {
+        self.0.iter_mut().try_for_each(|c| c.checkpoint(step, at))
     }
     fn finish(&mut self, end: &End, stats: &SourceStats) -> Result<()> {
         // Every consumer finalises, even if an earlier one fails.
@@ -664,6 +707,28 @@ fn live(a: LiveArgs) -> Result<i32> {
         None => None,
     };
     let mut report = LiveReport::new(&a.analysis, settings)?;
+    report.checkpoint_dir = a.checkpoint_dir.clone();
+    if let Some(p) = &a.resume {
+        let (header, body) = crate::checkpoint::read(p)?;
+        if header.scene != source.info().scene {
+            anyhow::bail!(
+                "{}: a checkpoint of scene {:?}; run {} runs scene {:?}",
+                p.display(),
+                header.scene,
+                source.run_id(),
+                source.info().scene
+            );
+        }
+        let fit = report.analysis.fit_settings().clone();
+        report.analysis = Analysis::restore(settings, fit, body.analysis)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+        source.resume_from(body.progress);
+        tracing::info!(
+            "resuming the analysis at step {} from {}",
+            header.step,
+            p.display()
+        );
+    }
     let mut recorder = a.record.recorder()?;
     let mut log_any = log.as_mut().map(|l| {
         l.delay = Duration::from_millis(a.delay_ms.unwrap_or(0));

@@ -9,6 +9,7 @@
 
 pub mod analysis;
 pub mod cg;
+pub mod checkpoint;
 pub mod cli;
 pub mod fit;
 pub mod framelog;

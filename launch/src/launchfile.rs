@@ -13,6 +13,7 @@
 //! frames_every = 100   # a frame every K steps
 //! delivery = "lossless"
 //! steps = 200000       # optional: overrides the scene's time.steps
+//! checkpoint_every = 1000000  # simulator + analyzer checkpoints (0: none)
 //!
 //! [analyzer]
 //! fluctuation = "ensemble"   # or "frame"
@@ -128,7 +129,14 @@ pub struct SimulatorOptions {
     pub delivery: String,
     /// Steps (default: the scene's).
     pub steps: Option<u64>,
+    /// A checkpoint of the simulator and the analyzer every N steps into
+    /// the run directory's `checkpoints/` (0: none); `grainflow launch
+    /// --resume DIR` goes on from the newest pair.
+    pub checkpoint_every: u64,
 }
+
+/// The default checkpoint cadence of a launch, in steps.
+pub const DEFAULT_CHECKPOINT_EVERY: u64 = 1_000_000;
 
 impl Default for SimulatorOptions {
     fn default() -> Self {
@@ -137,6 +145,7 @@ impl Default for SimulatorOptions {
             frames_every: 100,
             delivery: "lossless".into(),
             steps: None,
+            checkpoint_every: DEFAULT_CHECKPOINT_EVERY,
         }
     }
 }

@@ -28,6 +28,7 @@
 //! are sent with rustix.
 
 mod launchfile;
+mod resume;
 mod sweep;
 mod sweepfile;
 
@@ -88,6 +89,7 @@ fn main() {
             steps: a.steps,
             run_dir: a.run_dir,
             stop_when_converged: a.stop_when == Some(StopWhen::Converged),
+            resume: a.resume,
         },
         Some(Cmd::Check { file }) => Launch {
             check_only: true,
@@ -154,6 +156,11 @@ struct LaunchArgs {
     /// `<run_dir>/<name>-<unix time>` under the launch file's `run_dir`.
     #[arg(long, value_name = "DIR")]
     run_dir: Option<PathBuf>,
+    /// Go on with the killed or interrupted run in DIR (launched from this
+    /// launch file) from the newest step at which both the simulator and
+    /// the analyzer left a checkpoint in DIR/checkpoints.
+    #[arg(long, value_name = "DIR", conflicts_with = "run_dir")]
+    resume: Option<PathBuf>,
     /// Stop both processes once the analyzer's targets are met.
     #[arg(long, value_enum, value_name = "CONDITION")]
     stop_when: Option<StopWhen>,
@@ -181,6 +188,7 @@ struct Launch {
     run_dir: Option<PathBuf>,
     stop_when_converged: bool,
     exit_with_parent: Option<i32>,
+    resume: Option<PathBuf>,
 }
 
 fn real_main(la: &Launch) -> Result<i32> {
@@ -286,19 +294,33 @@ fn real_main(la: &Launch) -> Result<i32> {
     }
     // The launcher's SIGINT/SIGTERM capture, before any child exists.
     let mut interrupt = Interrupt::install();
-    let dir = match &la.run_dir {
-        Some(d) => claim_run_dir(d)?,
+    let (dir, resume, run_id) = match &la.resume {
+        Some(d) => {
+            let r = resume::find(d, &launch_text, &scene_text)?;
+            tracing::info!(
+                "grainflow: resuming the run in {} at step {}",
+                d.display(),
+                r.step
+            );
+            let id = r.run_id.clone();
+            (d.clone(), Some(r), id)
+        }
         None => {
-            let stamp = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map(|d| d.as_secs())
-                .unwrap_or(0);
-            create_run_dir(&launch.run_dir, &format!("{}-{stamp}", launch.name))?
+            let dir = match &la.run_dir {
+                Some(d) => claim_run_dir(d)?,
+                None => {
+                    let stamp = std::time::SystemTime::now()
+                        .duration_since(std::time::UNIX_EPOCH)
+                        .map(|d| d.as_secs())
+                        .unwrap_or(0);
+                    create_run_dir(&launch.run_dir, &format!("{}-{stamp}", launch.name))?
+                }
+            };
+            write_new(&dir.join("launch.toml"), &launch_text)?;
+            write_new(&dir.join("scene.toml"), &scene_text)?;
+            (dir, None, grainflow_schemas::RunId::generate())
         }
     };
-    write_new(&dir.join("launch.toml"), &launch_text)?;
-    write_new(&dir.join("scene.toml"), &scene_text)?;
-    let run_id = grainflow_schemas::RunId::generate();
     tracing::info!(
         "grainflow: run {run_id}, scene {:?} ({}D), outputs in {}",
         scene.file.name,
@@ -313,10 +335,12 @@ fn real_main(la: &Launch) -> Result<i32> {
         &dir,
         la.stop_when_converged,
         &reference_args,
+        resume.as_ref(),
     )?;
-    let mut sim = spawn_simulator(&exe, &launch, &run_id, &dir, steps)?;
-    let an_log = forward_stderr(an.stderr.take(), dir.join("analyzer.log"), true);
-    let sim_log = forward_stderr(sim.stderr.take(), dir.join("simulator.log"), false);
+    let mut sim = spawn_simulator(&exe, &launch, &run_id, &dir, steps, resume.as_ref())?;
+    let append = resume.is_some();
+    let an_log = forward_stderr(an.stderr.take(), dir.join("analyzer.log"), true, append);
+    let sim_log = forward_stderr(sim.stderr.take(), dir.join("simulator.log"), false, append);
     let ended = supervise(&mut sim, &mut an, la.stop_when_converged, &mut || {
         interrupt.poll()
     });
@@ -358,9 +382,16 @@ fn real_main(la: &Launch) -> Result<i32> {
     }
     // The run's result (what it wrote), printed whatever RUST_LOG says.
     eprintln!("grainflow: outputs in {}:", dir.display());
-    let record = launch.record.enabled.then(|| launch.record.file_name());
-    for f in launchfile::RUN_OUTPUTS.iter().copied().chain(record) {
-        if dir.join(f).exists() {
+    let record = launch
+        .record
+        .enabled
+        .then(|| record_name(&launch, resume.as_ref()));
+    for f in launchfile::RUN_OUTPUTS
+        .iter()
+        .map(|f| f.to_string())
+        .chain(record)
+    {
+        if dir.join(&f).exists() {
             eprintln!("  {f}");
         }
     }
@@ -475,18 +506,44 @@ fn tail(p: &Path, n: usize) -> String {
     lines[lines.len().saturating_sub(n)..].join("\n")
 }
 
+/// The recording's file name: the launch file's, or for a resumed run
+/// `<stem>-from-<step>.mcap` (the first file keeps what was recorded up to
+/// the kill).
+fn record_name(l: &LaunchFile, resume: Option<&resume::Resume>) -> String {
+    let name = l.record.file_name();
+    match resume {
+        Some(r) => format!(
+            "{}-from-{}.mcap",
+            name.strip_suffix(".mcap").unwrap_or(name),
+            r.step
+        ),
+        None => name.to_string(),
+    }
+}
+
 fn spawn_simulator(
     exe: &Path,
     l: &LaunchFile,
     run: &grainflow_schemas::RunId,
     dir: &Path,
     steps: Option<u64>,
+    resume: Option<&resume::Resume>,
 ) -> Result<Child> {
     let mut c = Command::new(exe);
-    c.arg("sim")
-        .arg("run")
-        .arg(dir.join("scene.toml"))
-        .args(["--publish", "--run-id", run.as_str(), "--quiet"])
+    c.arg("sim");
+    match resume {
+        Some(r) => c.arg("resume").arg(&r.simulator),
+        None => c.arg("run").arg(dir.join("scene.toml")),
+    };
+    if l.simulator.checkpoint_every > 0 {
+        c.args([
+            "--checkpoint-every",
+            &l.simulator.checkpoint_every.to_string(),
+        ])
+        .arg("--checkpoint-dir")
+        .arg(dir.join(resume::CHECKPOINTS));
+    }
+    c.args(["--publish", "--run-id", run.as_str(), "--quiet"])
         .args(["--frames-every", &l.simulator.frames_every.to_string()])
         .args(["--delivery", &l.simulator.delivery])
         .args(["--threads", &l.simulator.threads.to_string()])
@@ -508,6 +565,7 @@ fn spawn_analyzer(
     dir: &Path,
     stop_when_converged: bool,
     reference_args: &[String],
+    resume: Option<&resume::Resume>,
 ) -> Result<Child> {
     let a = &l.analyzer;
     let mut c = Command::new(exe);
@@ -527,7 +585,13 @@ fn spawn_analyzer(
     if l.record.enabled {
         // A plain .mcap name that is none of the other outputs (checked by
         // LaunchFile::parse).
-        c.arg("--record").arg(dir.join(l.record.file_name()));
+        c.arg("--record").arg(dir.join(record_name(l, resume)));
+    }
+    if l.simulator.checkpoint_every > 0 {
+        c.arg("--checkpoint-dir").arg(dir.join(resume::CHECKPOINTS));
+    }
+    if let Some(r) = resume {
+        c.arg("--resume").arg(&r.analyzer);
     }
     if stop_when_converged {
         c.arg("--stop-when-converged");
@@ -549,10 +613,17 @@ fn forward_stderr(
     src: Option<std::process::ChildStderr>,
     log: PathBuf,
     echo: bool,
+    append: bool,
 ) -> std::thread::JoinHandle<()> {
     std::thread::spawn(move || {
         let Some(src) = src else { return };
-        let mut f = std::fs::File::create(&log).ok();
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .write(true)
+            .append(append)
+            .truncate(!append)
+            .open(&log)
+            .ok();
         for line in std::io::BufReader::new(src).lines() {
             let Ok(line) = line else { break };
             if let Some(f) = f.as_mut() {

@@ -62,6 +62,12 @@ pub struct SweepArgs {
     /// sweep file's (moved aside to `<run>.changed-N`) instead of refusing.
     #[arg(long, requires = "resume")]
     pub redo_changed: bool,
+    /// Run only these runs: names or patterns with `*`, comma-separated
+    /// (`--only '09-*,12-*'`). The other runs are left as they are (not
+    /// started, not moved aside); the fit still takes every completed run
+    /// of the sweep in DIR. A pattern that names no run is an error.
+    #[arg(long, value_name = "NAMES", value_delimiter = ',')]
+    pub only: Vec<String>,
     /// Only check the sweep file (every run materialised and its scene
     /// checked), print the runs, start nothing.
     #[arg(long, conflicts_with_all = ["resume", "dir", "jobs"])]
@@ -81,6 +87,59 @@ pub fn default_jobs(cores: usize, runs: &[Run]) -> usize {
     (cores / per_run).max(1)
 }
 
+/// Whether `name` matches `pattern`, in which `*` stands for any run of
+/// characters (possibly empty) and everything else for itself.
+fn glob_match(pattern: &str, name: &str) -> bool {
+    let parts: Vec<&str> = pattern.split('*').collect();
+    if parts.len() == 1 {
+        return pattern == name;
+    }
+    let (first, last) = (parts[0], parts[parts.len() - 1]);
+    if name.len() < first.len() + last.len() || !name.starts_with(first) || !name.ends_with(last) {
+        return false;
+    }
+    let mut rest = &name[first.len()..name.len() - last.len()];
+    for mid in &parts[1..parts.len() - 1] {
+        match rest.find(mid) {
+            Some(k) => rest = &rest[k + mid.len()..],
+            None => return false,
+        }
+    }
+    true
+}
+
+/// Which runs `--only` selects (all when it is empty); an error names each
+/// pattern that matches no run, with the run names.
+fn select(runs: &[Run], only: &[String], file: &Path) -> Result<Vec<bool>> {
+    if only.is_empty() {
+        return Ok(vec![true; runs.len()]);
+    }
+    let unmatched: Vec<&str> = only
+        .iter()
+        .filter(|p| !runs.iter().any(|r| glob_match(p, &r.name)))
+        .map(|p| p.as_str())
+        .collect();
+    if !unmatched.is_empty() {
+        bail!(
+            "{}: --only {} matches no run; the runs are: {}",
+            file.display(),
+            unmatched
+                .iter()
+                .map(|p| format!("{p:?}"))
+                .collect::<Vec<_>>()
+                .join(", "),
+            runs.iter()
+                .map(|r| r.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    Ok(runs
+        .iter()
+        .map(|r| only.iter().any(|p| glob_match(p, &r.name)))
+        .collect())
+}
+
 /// What `--resume` found for a run.
 #[derive(Debug, PartialEq)]
 enum Found {
@@ -92,6 +151,9 @@ enum Found {
     Changed(Vec<String>),
     /// Started, not completed: move aside and redo.
     Incomplete,
+    /// Started from the sweep file's inputs, not completed, with a
+    /// checkpoint pair (of this step): resume it (`launch --resume`).
+    Resumable(u64),
 }
 
 fn read_marker(dir: &Path) -> Option<serde_json::Value> {
@@ -114,7 +176,21 @@ fn inspect(dir: &Path, run: &Run) -> Found {
                 Found::Changed(sweepfile::changed_keys(&m["settings"], &run.settings))
             }
         }
-        _ => Found::Incomplete,
+        _ => {
+            // Launched from these very inputs and checkpointed: resumable.
+            let same = |name: &str, want: &str| {
+                std::fs::read_to_string(dir.join(name)).is_ok_and(|t| t == want)
+            };
+            match crate::resume::newest_pair(dir) {
+                Some((step, _, _))
+                    if same("launch.toml", &run.launch_toml)
+                        && same("scene.toml", &run.scene_toml) =>
+                {
+                    Found::Resumable(step)
+                }
+                _ => Found::Incomplete,
+            }
+        }
     }
 }
 
@@ -295,15 +371,28 @@ pub fn run(args: &SweepArgs, exe: &Path) -> Result<i32> {
     let sweep = Sweep::load(&args.file, &|text, origin| {
         crate::validate_scene(text, origin).map(drop)
     })?;
+    let selected = select(&sweep.runs, &args.only, &sweep.path)?;
     if args.check {
-        let steps: u64 = sweep.runs.iter().map(|r| r.steps).sum();
+        let chosen: Vec<&Run> = sweep
+            .runs
+            .iter()
+            .zip(&selected)
+            .filter(|(_, s)| **s)
+            .map(|(r, _)| r)
+            .collect();
+        let steps: u64 = chosen.iter().map(|r| r.steps).sum();
         let mut out = format!(
-            "sweep file {} ({}): {} runs, {steps} steps in all, valid\n",
+            "sweep file {} ({}): {} runs{}, {steps} steps in all, valid\n",
             sweep.path.display(),
             sweep.name,
-            sweep.runs.len()
+            chosen.len(),
+            if chosen.len() < sweep.runs.len() {
+                format!(" selected of {}", sweep.runs.len())
+            } else {
+                String::new()
+            }
         );
-        for r in &sweep.runs {
+        for r in chosen {
             out += &format!("  {} ({} steps, {})\n", r.name, r.steps, r.scene_origin);
         }
         // A closed stdout (`| head`) is not an error.
@@ -334,6 +423,7 @@ pub fn run(args: &SweepArgs, exe: &Path) -> Result<i32> {
     let _lock = lock(&dir, wait)?;
     // What is there already.
     let mut done = vec![false; sweep.runs.len()];
+    let mut resumes = vec![None; sweep.runs.len()];
     let mut changed = Vec::new();
     let mut aside = Vec::new();
     for (i, r) in sweep.runs.iter().enumerate() {
@@ -341,8 +431,17 @@ pub fn run(args: &SweepArgs, exe: &Path) -> Result<i32> {
         match inspect(&rd, r) {
             Found::Fresh => {}
             Found::Complete => done[i] = true,
+            // Runs --only leaves out are left as they are.
+            _ if !selected[i] => {}
             Found::Changed(keys) => changed.push((i, keys)),
             Found::Incomplete => aside.push((i, "incomplete")),
+            Found::Resumable(step) => {
+                eprintln!(
+                    "sweep: {}: incomplete, resumes from its checkpoints at step {step}",
+                    r.name
+                );
+                resumes[i] = Some(step);
+            }
         }
     }
     if !changed.is_empty() && !args.redo_changed {
@@ -386,7 +485,7 @@ pub fn run(args: &SweepArgs, exe: &Path) -> Result<i32> {
         write_atomic(&inputs.join("sweep.toml"), &t)?;
     }
     for (i, r) in sweep.runs.iter().enumerate() {
-        if done[i] {
+        if done[i] || !selected[i] {
             continue;
         }
         let d = inputs.join(&r.name);
@@ -403,12 +502,19 @@ pub fn run(args: &SweepArgs, exe: &Path) -> Result<i32> {
         .unwrap_or_else(|| default_jobs(cores, &sweep.runs));
     let total = sweep.runs.len();
     let kept = done.iter().filter(|d| **d).count();
+    let chosen = selected.iter().filter(|s| **s).count();
     eprintln!(
-        "sweep {}: {total} runs ({kept} completed before, kept), {jobs} at once, in {}",
+        "sweep {}: {total} runs ({kept} completed before, kept{}), {jobs} at once, in {}",
         sweep.name,
+        if chosen < total {
+            format!("; --only selects {chosen}")
+        } else {
+            String::new()
+        },
         dir.display()
     );
-    let mut pending: std::collections::VecDeque<usize> = (0..total).filter(|i| !done[*i]).collect();
+    let mut pending: std::collections::VecDeque<usize> =
+        (0..total).filter(|i| !done[*i] && selected[*i]).collect();
     let mut running: Vec<Running> = Vec::new();
     let mut failed: Vec<String> = Vec::new();
     let mut stopped = false;
@@ -423,12 +529,23 @@ pub fn run(args: &SweepArgs, exe: &Path) -> Result<i32> {
             let Some(i) = pending.pop_front() else { break };
             let r = &sweep.runs[i];
             let d = inputs.join(&r.name);
-            let log = std::fs::File::create(d.join(LAUNCHER_LOG))
+            // A resumed run's log goes on (the killed launch's lines kept).
+            let log = std::fs::OpenOptions::new()
+                .create(true)
+                .write(true)
+                .append(resumes[i].is_some())
+                .truncate(resumes[i].is_none())
+                .open(d.join(LAUNCHER_LOG))
                 .with_context(|| format!("creating {}", d.join(LAUNCHER_LOG).display()))?;
+            let how = if resumes[i].is_some() {
+                "--resume"
+            } else {
+                "--run-dir"
+            };
             let child = Command::new(exe)
                 .arg("launch")
                 .arg(d.join("launch.toml"))
-                .arg("--run-dir")
+                .arg(how)
                 .arg(dir.join(&r.name))
                 .args(["--exit-with-parent", &me.to_string()])
                 .stdin(Stdio::null())
@@ -540,6 +657,21 @@ fn finish_run(
     let log = if rd.is_dir() && !rd.join(LAUNCHER_LOG).exists() {
         match std::fs::rename(&log_src, rd.join(LAUNCHER_LOG)) {
             Ok(()) => rd.join(LAUNCHER_LOG),
+            Err(_) => log_src,
+        }
+    } else if rd.is_dir() {
+        // A resumed run: its log goes on after the earlier launch's.
+        let appended = std::fs::read(&log_src).and_then(|t| {
+            std::fs::OpenOptions::new()
+                .append(true)
+                .open(rd.join(LAUNCHER_LOG))?
+                .write_all(&t)
+        });
+        match appended {
+            Ok(()) => {
+                let _ = std::fs::remove_file(&log_src);
+                rd.join(LAUNCHER_LOG)
+            }
             Err(_) => log_src,
         }
     } else {
@@ -676,6 +808,24 @@ mod tests {
             steps: 1,
             settings: serde_json::Value::Null,
             settings_sha1: String::new(),
+        }
+    }
+
+    #[test]
+    fn only_patterns_match_names_with_stars() {
+        for (p, n, m) in [
+            ("09-chute", "09-chute", true),
+            ("09-chute", "09-chute-2", false),
+            ("09-*", "09-chute-P2e-6", true),
+            ("*-psi90", "13-chute-P5e-6-U0-psi90", true),
+            ("*-psi90", "13-chute-P5e-6-U0-psi75", false),
+            ("1*-chute-*-psi6*", "15-chute-P5e-6-U0-psi60", true),
+            ("*chute*", "07-shear-gravity", false),
+            ("*", "anything", true),
+            ("a*a", "a", false),
+            ("a**b", "ab", true),
+        ] {
+            assert_eq!(glob_match(p, n), m, "{p} against {n}");
         }
     }
 

@@ -13,6 +13,7 @@
 //! crate and the two transport modules (`grainflow_sim::publish`,
 //! `grainflow_analyzer::source::live`) knows iceoryx2.
 
+pub mod container;
 pub mod logging;
 pub mod proto;
 pub mod publisher;

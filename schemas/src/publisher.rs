@@ -9,8 +9,8 @@
 //! every record slot written.
 
 use crate::records::{
-    payload_checksum, payload_words, split_payload_uninit, ContactRecord, FrameHeader, GrainRecord,
-    ThermoRecord,
+    message, payload_checksum, payload_words, split_payload_uninit, ContactRecord, FrameHeader,
+    GrainRecord, ThermoRecord,
 };
 use crate::service::{self, event, Delivery, FrameServiceInfo, RunId};
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
@@ -426,21 +426,25 @@ impl FramePorts {
         self.contact_capacity
     }
 
-    /// Sends a sample without records (the end-of-run marker) and notifies
-    /// [`event::END`].
+    /// Sends a sample without records, a marker: the end-of-run marker
+    /// (notifies [`event::END`]) or a checkpoint marker
+    /// ([`message::CHECKPOINT`], notifies [`event::FRAME`]).
     pub fn send_marker(&self, header: &FrameHeader) -> Result<(), PortError> {
+        let (what, id) = if header.message == message::CHECKPOINT {
+            ("a checkpoint marker", event::FRAME)
+        } else {
+            ("the end-of-run marker", event::END)
+        };
         let sample = self
             .frames_pub
             .loan_slice_uninit(0)
-            .map_err(|e| transport(&self.run, "loaning the end-of-run marker", e))?;
+            .map_err(|e| transport(&self.run, what, e))?;
         let mut sample = sample.write_from_fn(|_| 0u64);
         *sample.user_header_mut() = *header;
         sample
             .send()
-            .map_err(|e| self.send_error(e, || "the end-of-run marker".into()))?;
-        let _ = self
-            .notifier
-            .notify_with_custom_event_id(EventId::new(event::END));
+            .map_err(|e| self.send_error(e, || what.into()))?;
+        let _ = self.notifier.notify_with_custom_event_id(EventId::new(id));
         Ok(())
     }
 

@@ -53,6 +53,11 @@ pub mod message {
     /// The end-of-run marker: no records; `step` is the final step and
     /// [`super::FrameHeader::end_reason`] says why the run ended.
     pub const END_OF_RUN: u32 = 1;
+    /// A checkpoint marker: no records; the simulator wrote a checkpoint at
+    /// `step`, after every frame and thermo record up to that step and
+    /// before any later one. `frame_index` is the next frame's (a marker
+    /// takes no index). Subscribers that keep no state ignore it.
+    pub const CHECKPOINT: u32 = 2;
 }
 
 /// Why a run ended ([`FrameHeader::end_reason`]).

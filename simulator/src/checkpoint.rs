@@ -18,8 +18,8 @@
 
 use crate::run::RunProgress;
 use crate::system::SystemState;
+use grainflow_schemas::container;
 use serde::{Deserialize, Serialize};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// The first bytes of every checkpoint file.
@@ -123,14 +123,7 @@ impl Checkpoint {
     pub fn to_bytes(&self) -> Vec<u8> {
         let header = postcard::to_stdvec(&self.header).expect("a header always encodes");
         let body = postcard::to_stdvec(&self.body).expect("a state always encodes");
-        let mut out = Vec::with_capacity(MAGIC.len() + 8 + header.len() + body.len());
-        out.extend_from_slice(MAGIC);
-        out.extend_from_slice(&(header.len() as u32).to_le_bytes());
-        out.extend_from_slice(&header);
-        out.extend_from_slice(&body);
-        let crc = crc32fast::hash(&out);
-        out.extend_from_slice(&crc.to_le_bytes());
-        out
+        container::encode(MAGIC, &header, &body)
     }
 
     /// Decodes a file's bytes; `file` names it in errors.
@@ -139,31 +132,10 @@ impl Checkpoint {
     /// Not a checkpoint (magic), damaged or truncated (CRC), of another
     /// format or version, or undecodable.
     pub fn from_bytes(bytes: &[u8], file: &Path) -> Result<Self, CheckpointError> {
-        if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
-            return Err(invalid(file, "not a grainflow checkpoint (no magic bytes)"));
-        }
-        if bytes.len() < MAGIC.len() + 8 {
-            return Err(invalid(file, format!("truncated: {} bytes", bytes.len())));
-        }
-        let (data, tail) = bytes.split_at(bytes.len() - 4);
-        let crc = u32::from_le_bytes(tail.try_into().expect("4 bytes"));
-        if crc32fast::hash(data) != crc {
-            return Err(invalid(
-                file,
-                format!(
-                    "damaged or truncated: the CRC-32 of its {} bytes does not match",
-                    bytes.len()
-                ),
-            ));
-        }
-        let rest = &data[MAGIC.len()..];
-        let hlen = u32::from_le_bytes(rest[..4].try_into().expect("4 bytes")) as usize;
-        let rest = &rest[4..];
-        if hlen > rest.len() {
-            return Err(invalid(file, "header longer than the file"));
-        }
-        let header: Header = postcard::from_bytes(&rest[..hlen])
-            .map_err(|e| invalid(file, format!("header: {e}")))?;
+        let (head, body) = container::decode(MAGIC, bytes, "grainflow checkpoint")
+            .map_err(|e| invalid(file, e))?;
+        let header: Header =
+            postcard::from_bytes(head).map_err(|e| invalid(file, format!("header: {e}")))?;
         if header.format != FORMAT || header.version != VERSION {
             return Err(invalid(
                 file,
@@ -173,8 +145,8 @@ impl Checkpoint {
                 ),
             ));
         }
-        let body: Body = postcard::from_bytes(&rest[hlen..])
-            .map_err(|e| invalid(file, format!("state: {e}")))?;
+        let body: Body =
+            postcard::from_bytes(body).map_err(|e| invalid(file, format!("state: {e}")))?;
         if body.system.step != header.step || body.system.dim != header.dim {
             return Err(invalid(file, "header and state disagree"));
         }
@@ -193,31 +165,18 @@ pub fn read(path: &Path) -> Result<Checkpoint, CheckpointError> {
 
 /// The file name of the checkpoint at `step`.
 pub fn file_name(step: u64) -> String {
-    format!("checkpoint-{step:012}.gfck")
+    container::file_name(PREFIX, SUFFIX, step)
 }
 
-/// The step of a checkpoint file name ([`file_name`]'s), if it is one.
-fn step_of(name: &str) -> Option<u64> {
-    name.strip_prefix("checkpoint-")?
-        .strip_suffix(".gfck")?
-        .parse()
-        .ok()
-}
+const PREFIX: &str = "checkpoint-";
+const SUFFIX: &str = ".gfck";
 
 /// The checkpoints of `dir`, oldest first (by step).
 ///
 /// # Errors
 /// The directory cannot be listed.
 pub fn list(dir: &Path) -> Result<Vec<(u64, PathBuf)>, CheckpointError> {
-    let mut v = Vec::new();
-    for e in std::fs::read_dir(dir).map_err(io(dir, "listing checkpoints"))? {
-        let e = e.map_err(io(dir, "listing checkpoints"))?;
-        if let Some(step) = e.file_name().to_str().and_then(step_of) {
-            v.push((step, e.path()));
-        }
-    }
-    v.sort();
-    Ok(v)
+    container::list(dir, PREFIX, SUFFIX).map_err(io(dir, "listing checkpoints"))
 }
 
 /// Writes `c` into `dir` (created if needed) atomically and keeps the
@@ -227,29 +186,15 @@ pub fn list(dir: &Path) -> Result<Vec<(u64, PathBuf)>, CheckpointError> {
 /// Creating, writing, syncing or renaming failed (the previous checkpoints
 /// are then untouched; a partial temporary file is removed).
 pub fn write(dir: &Path, c: &Checkpoint) -> Result<(PathBuf, u64), CheckpointError> {
-    std::fs::create_dir_all(dir).map_err(io(dir, "creating the checkpoint directory"))?;
-    let name = file_name(c.header.step);
-    let path = dir.join(&name);
-    let tmp = dir.join(format!(".{name}.tmp"));
     let bytes = c.to_bytes();
-    let written = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(&bytes)?;
-        f.sync_all()
-    })();
-    if let Err(e) = written {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(io(&tmp, "writing the checkpoint")(e));
-    }
-    std::fs::rename(&tmp, &path).map_err(io(&path, "renaming the checkpoint into place"))?;
-    // The rename itself durable.
-    if let Ok(d) = std::fs::File::open(dir) {
-        let _ = d.sync_all();
-    }
-    let all = list(dir)?;
-    for (_, old) in all.iter().take(all.len().saturating_sub(KEEP)) {
-        let _ = std::fs::remove_file(old);
-    }
+    let path =
+        container::write_atomic(dir, PREFIX, SUFFIX, c.header.step, &bytes, KEEP).map_err(|e| {
+            CheckpointError::Io {
+                file: e.path.display().to_string(),
+                what: e.what,
+                error: e.error,
+            }
+        })?;
     Ok((path, bytes.len() as u64))
 }
 

@@ -659,6 +659,14 @@ impl<D: Dim> Observer<D> for Outputs {
             },
         );
         let (path, size) = checkpoint::write(&c.dir, &ck).map_err(|e| e.to_string())?;
+        // Subscribers that keep state (the analyzer) save theirs at the
+        // same step.
+        if let Some(p) = self.publisher.as_mut().filter(|_| !self.publish_failed) {
+            if let Err(e) = p.checkpoint_marker(s.step, s.time) {
+                self.publish_failed = true;
+                return Err(e.to_string());
+            }
+        }
         tracing::info!(
             "checkpoint at step {}: {} ({:.2} MiB, {:.3} s)",
             s.step,
@@ -781,6 +789,13 @@ fn run_dim<D: Dim>(
                 p.run_id()
             );
             p.wait_for_subscribers()?;
+            let mut p = p;
+            if let Some(pr) = &progress {
+                // Frames go out after the steps that are multiples of the
+                // cadence, from the run's start on.
+                let every = p.frames_every();
+                p.continue_from(sys.step / every - pr.start / every);
+            }
             Some(p)
         }
         None => None,

@@ -344,6 +344,26 @@ impl FramePublisher {
         Ok(())
     }
 
+    /// Publishes a checkpoint marker at `step` ([`message::CHECKPOINT`]:
+    /// every frame and thermo record up to `step` was sent, none after).
+    pub fn checkpoint_marker(&mut self, step: u64, time: f64) -> Result<(), PublishError> {
+        let mut h = self.header;
+        h.message = message::CHECKPOINT;
+        h.end_reason = end_reason::NONE;
+        h.frame_index = self.next_frame;
+        h.step = step;
+        h.time = time;
+        self.ports.send_marker(&h)?;
+        Ok(())
+    }
+
+    /// A resumed run: the next frame's index is `frames` (the frames the
+    /// run had published before its checkpoint), so that frame indices run
+    /// on as in the uninterrupted run.
+    pub fn continue_from(&mut self, frames: u64) {
+        self.next_frame = frames;
+    }
+
     /// Publishes the end-of-run marker (once; later calls do nothing).
     pub fn end_of_run(&mut self, step: u64, time: f64, reason: u32) -> Result<(), PublishError> {
         if self.ended {

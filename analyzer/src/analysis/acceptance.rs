@@ -9,7 +9,7 @@ use crate::stats::steady::{ServoSettling, SteadyDetector, DEFAULT_WINDOW_STEPS};
 use serde::Serialize;
 
 /// When frames start to enter the ensemble.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum StartPolicy {
     /// Once the flow is steady (analyzer/README.md, Steady state).
@@ -64,7 +64,7 @@ pub struct Steadiness {
 }
 
 /// The acceptance decision and the detectors behind it.
-#[derive(Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub(super) struct Acceptance {
     start: StartPolicy,
     /// On the thermo records: wall and gravity power against dissipation.

@@ -196,7 +196,7 @@ fn estimate(value: Option<f64>, series: &BlockAverager) -> Estimate {
 
 /// The accepted frames' bulk series: φ, μ, I, Θ, T, R blocked, and μ, T, R
 /// kept whole for the drift test.
-#[derive(Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub(super) struct BulkSeries {
     /// Indices `BULK_*`.
     blocked: [BlockAverager; 6],
@@ -333,12 +333,13 @@ pub(super) struct Rates {
 }
 
 /// The thermo rates summed over the accepted part of the run.
-#[derive(Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub(super) struct ThermoSums {
     wall: Neumaier,
     gravity: Neumaier,
     dissipation: Neumaier,
     accepted: u64,
+    #[serde(with = "crate::stats::pod_option")]
     last: Option<ThermoRecord>,
 }
 
@@ -417,7 +418,7 @@ impl ThermoSums {
 }
 
 /// The plates' forces summed over the accepted frames, from the headers.
-#[derive(Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub(super) struct PlateSums {
     bottom_x: Neumaier,
     top_y: Neumaier,

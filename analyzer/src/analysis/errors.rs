@@ -188,6 +188,13 @@ fn power_gradient(x: &[f64; INPUTS], c: f64, powers: &[(Input, f64)]) -> [f64; I
     g
 }
 
+/// What [`BinSeries::snapshot`] keeps.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub(super) struct BinSeriesState {
+    values: Vec<Vec<BlockAverager>>,
+    inputs: Vec<(BlockCovariance<INPUTS>, BlockCovariance<INPUTS>)>,
+}
+
 /// The accepted frames' per-bin series: the bins' values and the inputs
 /// of their derived values (of all frames, and of the frames where the bin
 /// is inside the gap), added in bursts of [`crate::stats::block::DEFER`]
@@ -208,6 +215,44 @@ impl BinSeries {
                 n_bins
             ]),
         }
+    }
+
+    /// The series with every sample pushed so far added (a checkpoint's
+    /// part: samples held back are added in the order they came, so the
+    /// results are those of the series that keeps holding them, to the bit).
+    pub(super) fn snapshot(&self) -> BinSeriesState {
+        BinSeriesState {
+            values: self.values.current().iter().map(|a| a.to_vec()).collect(),
+            inputs: self.inputs.current().into_owned(),
+        }
+    }
+
+    /// The series of a [`snapshot`](Self::snapshot).
+    ///
+    /// # Errors
+    /// A bin of the snapshot holds another number of series (a damaged
+    /// state), or the two parts disagree on the bins.
+    pub(super) fn restore(state: BinSeriesState) -> Result<Self, String> {
+        if state.values.len() != state.inputs.len() {
+            return Err(format!(
+                "bin series: {} bins of values, {} of inputs",
+                state.values.len(),
+                state.inputs.len()
+            ));
+        }
+        let values = state
+            .values
+            .into_iter()
+            .map(|v| {
+                let n = v.len();
+                <[BlockAverager; BIN_SERIES]>::try_from(v)
+                    .map_err(|_| format!("bin series: {n} series in a bin, not {BIN_SERIES}"))
+            })
+            .collect::<Result<Vec<_>, String>>()?;
+        Ok(Self {
+            values: Deferred::new(values),
+            inputs: Deferred::new(state.inputs),
+        })
     }
 
     /// Adds an accepted frame's own profile.

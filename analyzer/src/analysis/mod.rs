@@ -399,6 +399,88 @@ impl Analysis {
     pub fn last_step(&self) -> Option<u64> {
         self.last_step
     }
+
+    /// Everything the analysis has accumulated (a checkpoint's part): an
+    /// analysis [restored](Self::restore) from it and fed the same later
+    /// frames and thermo records reports what this one would, to the bit.
+    pub fn snapshot(&self) -> AnalysisState {
+        AnalysisState {
+            settings: settings_key(&self.settings, &self.fit),
+            ensemble: self.ensemble.as_ref().map(Ensemble::snapshot),
+            counts: self.counts,
+            dim: self.dim,
+            homogeneous: self.homogeneous,
+            last_step: self.last_step,
+            acceptance: self.acceptance.clone(),
+            bulk: self.bulk.clone(),
+            bins: self.bins.snapshot(),
+            thermo: self.thermo.clone(),
+            plates: self.plates.clone(),
+            scene: self.scene,
+            bottom_moving: self.bottom_moving,
+        }
+    }
+
+    /// The analysis of a [`snapshot`](Self::snapshot), with these settings
+    /// and fit settings, which must be those it was made with.
+    ///
+    /// # Errors
+    /// Other settings than the snapshot's (naming both), or a damaged state.
+    pub fn restore(
+        settings: Settings,
+        fit: FitSettings,
+        state: AnalysisState,
+    ) -> Result<Self, String> {
+        let ours = settings_key(&settings, &fit);
+        if ours != state.settings {
+            return Err(format!(
+                "made with other analysis settings ({}) than these ({ours}): resume with the options it was made with",
+                state.settings
+            ));
+        }
+        let mut a = Self::new(settings);
+        a.fit = fit;
+        a.ensemble = state.ensemble.map(Ensemble::restore).transpose()?;
+        a.counts = state.counts;
+        a.dim = state.dim;
+        a.homogeneous = state.homogeneous;
+        a.last_step = state.last_step;
+        a.acceptance = state.acceptance;
+        a.bulk = state.bulk;
+        a.bins = BinSeries::restore(state.bins)?;
+        a.thermo = state.thermo;
+        a.plates = state.plates;
+        a.scene = state.scene;
+        a.bottom_moving = state.bottom_moving;
+        Ok(a)
+    }
+}
+
+/// The settings a snapshot records, to refuse a resume with others.
+fn settings_key(settings: &Settings, fit: &FitSettings) -> String {
+    format!(
+        "{}; fit {}",
+        serde_json::to_string(settings).unwrap_or_default(),
+        serde_json::to_string(fit).unwrap_or_default()
+    )
+}
+
+/// What [`Analysis::snapshot`] keeps.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct AnalysisState {
+    settings: String,
+    ensemble: Option<crate::stats::ensemble::EnsembleState>,
+    counts: FrameCounts,
+    dim: u32,
+    homogeneous: bool,
+    last_step: Option<u64>,
+    acceptance: Acceptance,
+    bulk: BulkSeries,
+    bins: errors::BinSeriesState,
+    thermo: ThermoSums,
+    plates: PlateSums,
+    scene: Option<(bool, [f64; 3])>,
+    bottom_moving: bool,
 }
 
 impl Consumer for Analysis {

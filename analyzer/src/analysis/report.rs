@@ -18,7 +18,7 @@ use crate::stats::steady::energy_imbalance;
 use serde::Serialize;
 
 /// Frame counters.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
 pub struct FrameCounts {
     /// Frames received.
     pub received: u64,

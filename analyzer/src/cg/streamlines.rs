@@ -82,7 +82,7 @@ pub fn plane_weights() -> [f64; PLANES_PER_BIN] {
 }
 
 /// The streamline geometry of a run.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Grid {
     /// 2 or 3.
     pub dim: u32,
@@ -117,7 +117,7 @@ pub struct Grid {
 /// a frame's plane totals are sums over the grid's points, each grain's
 /// slices taken once ([`Grid::add_group_grid_slices`]) rather than once for
 /// every bin that holds the plane.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CommonPlanes {
     /// The step `δ`.
     pub step: f64,

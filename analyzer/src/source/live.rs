@@ -16,7 +16,9 @@
 //! cleanup, at most [`LiveOptions::liveness_interval`] plus the cleanup); a
 //! consumer stop; SIGINT/SIGTERM.
 
-use super::{Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceStats, StreamError};
+use super::{
+    Consumer, End, Flow, Frame, FrameSource, RunInfo, SourceProgress, SourceStats, StreamError,
+};
 use grainflow_schemas::records::{end_reason, message};
 use grainflow_schemas::service::{self, FrameServiceInfo};
 use grainflow_schemas::{split_payload, FrameHeader, RunId, ThermoRecord, SCHEMA_VERSION};
@@ -165,6 +167,8 @@ pub struct LiveSource {
     run: RunId,
     info: FrameServiceInfo,
     opts: LiveOptions,
+    /// Where a resumed stream starts ([`LiveSource::resume_from`]).
+    resume: Option<SourceProgress>,
 }
 
 /// True once SIGINT or SIGTERM was received (iceoryx2's handler is installed
@@ -330,6 +334,7 @@ impl LiveSource {
             run,
             info,
             opts,
+            resume: None,
         })
     }
 
@@ -341,6 +346,47 @@ impl LiveSource {
     /// What the publisher states about its service.
     pub fn info(&self) -> &FrameServiceInfo {
         &self.info
+    }
+
+    /// Delivers the thermo records of steps below `before` (the held one
+    /// first, then the queue's), holding the first later one.
+    fn thermo_before<C: Consumer + ?Sized>(
+        &mut self,
+        before: u64,
+        held: &mut Option<ThermoRecord>,
+        consumer: &mut C,
+        stats: &mut SourceStats,
+    ) -> Result<Flow, StreamError<LiveError, C::Error>> {
+        loop {
+            let t = match held.take() {
+                Some(t) => t,
+                None => match self.thermo_sub.receive() {
+                    Ok(Some(s)) => *s.payload(),
+                    Ok(None) => return Ok(Flow::Continue),
+                    Err(e) => {
+                        return Err(StreamError::Source(LiveError::Transport {
+                            run: self.run.to_string(),
+                            what: "receiving thermo",
+                            detail: format!("{e:?}"),
+                        }))
+                    }
+                },
+            };
+            if t.step >= before {
+                *held = Some(t);
+                return Ok(Flow::Continue);
+            }
+            stats.thermo += 1;
+            if consumer.thermo(&t).map_err(StreamError::Consumer)? == Flow::Stop {
+                return Ok(Flow::Stop);
+            }
+        }
+    }
+
+    /// Continues the counters of a checkpoint's analysis: frame gaps,
+    /// received counts and the first frame are those of the run it resumes.
+    pub fn resume_from(&mut self, progress: SourceProgress) {
+        self.resume = Some(progress);
     }
 
     fn publisher_alive(&self) -> bool {
@@ -368,13 +414,16 @@ impl FrameSource for LiveSource {
         // Spans: the run at `info`, each frame at `trace` (free unless
         // `RUST_LOG` asks for it).
         let _run = tracing::info_span!("run", run_id = %info.run_id).entered();
-        let mut stats = SourceStats::default();
-        let mut last_index: Option<u64> = None;
-        let mut last_step: Option<u64> = None;
+        // A resumed analysis goes on from its checkpoint's counters.
+        let from = self.resume.take().unwrap_or_default();
+        let mut stats = from.stats;
+        let mut last_index: Option<u64> = from.last_index;
+        let mut last_step: Option<u64> = from.last_step;
         let mut failure: Option<StreamError<LiveError, C::Error>> = None;
+        let run_name = self.run.to_string();
         let transport = |what: &'static str, detail: String| {
             StreamError::Source(LiveError::Transport {
-                run: self.run.to_string(),
+                run: run_name.clone(),
                 what,
                 detail,
             })
@@ -384,36 +433,49 @@ impl FrameSource for LiveSource {
             let _ = consumer.finish(&End::Stopped, &stats);
             return Err(StreamError::Consumer(e));
         }
+        // Records go to the consumer in the order the simulator sent them,
+        // whatever the timing of the two queues: a frame after every thermo
+        // record of an earlier step (the simulator sends a step's frame,
+        // then its thermo record), a marker after every thermo record up to
+        // its step. `held` is the first thermo record taken off its queue
+        // that must wait for a frame.
+        let mut held: Option<ThermoRecord> = None;
         let end = 'outer: loop {
-            // Thermo records first: they are small and cumulative.
-            loop {
-                match self.thermo_sub.receive() {
-                    Ok(Some(s)) => {
-                        stats.thermo += 1;
-                        last_data = Instant::now();
-                        match consumer.thermo(s.payload()) {
-                            Ok(Flow::Continue) => {}
-                            Ok(Flow::Stop) => break 'outer End::Stopped,
-                            Err(e) => {
-                                failure = Some(StreamError::Consumer(e));
-                                break 'outer End::Stopped;
-                            }
-                        }
-                    }
-                    Ok(None) => break,
-                    Err(e) => {
-                        failure = Some(transport("receiving thermo", format!("{e:?}")));
-                        break 'outer End::Stopped;
-                    }
-                }
-            }
             loop {
                 let sample = match self.frames_sub.receive() {
-                    Ok(Some(s)) => s,
-                    Ok(None) => break,
+                    Ok(s) => s,
                     Err(e) => {
                         failure = Some(transport("receiving a frame", format!("{e:?}")));
                         break 'outer End::Stopped;
+                    }
+                };
+                let Some(sample) = sample else {
+                    // No frame: one thermo record, unless a frame sent
+                    // before it has arrived meanwhile.
+                    let t = match held.take() {
+                        Some(t) => Some(t),
+                        None => match self.thermo_sub.receive() {
+                            Ok(s) => s.map(|s| *s.payload()),
+                            Err(e) => {
+                                failure = Some(transport("receiving thermo", format!("{e:?}")));
+                                break 'outer End::Stopped;
+                            }
+                        },
+                    };
+                    let Some(t) = t else { break };
+                    if self.frames_sub.has_samples().unwrap_or(false) {
+                        held = Some(t);
+                        continue;
+                    }
+                    last_data = Instant::now();
+                    stats.thermo += 1;
+                    match consumer.thermo(&t) {
+                        Ok(Flow::Continue) => continue,
+                        Ok(Flow::Stop) => break 'outer End::Stopped,
+                        Err(e) => {
+                            failure = Some(StreamError::Consumer(e));
+                            break 'outer End::Stopped;
+                        }
                     }
                 };
                 last_data = Instant::now();
@@ -429,6 +491,32 @@ impl FrameSource for LiveSource {
                     ));
                     break 'outer End::Stopped;
                 }
+                // The thermo records sent before this frame or marker.
+                let before = match h.message {
+                    message::END_OF_RUN => u64::MAX,
+                    message::CHECKPOINT => h.step.saturating_add(1),
+                    _ => h.step,
+                };
+                match self.thermo_before(before, &mut held, consumer, &mut stats) {
+                    Ok(Flow::Continue) => {}
+                    Ok(Flow::Stop) => break 'outer End::Stopped,
+                    Err(e) => {
+                        failure = Some(e);
+                        break 'outer End::Stopped;
+                    }
+                }
+                if h.message == message::CHECKPOINT {
+                    let at = SourceProgress {
+                        stats,
+                        last_index,
+                        last_step,
+                    };
+                    if let Err(e) = consumer.checkpoint(h.step, &at) {
+                        failure = Some(StreamError::Consumer(e));
+                        break 'outer End::Stopped;
+                    }
+                    continue;
+                }
                 if let Some(l) = last_index {
                     if h.frame_index > l + 1 {
                         stats.missed += h.frame_index - l - 1;
@@ -436,14 +524,6 @@ impl FrameSource for LiveSource {
                 }
                 last_index = Some(h.frame_index);
                 if h.message == message::END_OF_RUN {
-                    // Hand over the thermo records sent before the marker.
-                    while let Ok(Some(s)) = self.thermo_sub.receive() {
-                        stats.thermo += 1;
-                        if let Err(e) = consumer.thermo(s.payload()) {
-                            failure = Some(StreamError::Consumer(e));
-                            break;
-                        }
-                    }
                     break 'outer End::Marker {
                         step: h.step,
                         reason: end_reason::name(h.end_reason).to_string(),

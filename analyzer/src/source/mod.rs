@@ -81,7 +81,7 @@ pub enum End {
 }
 
 /// Counters a source keeps.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct SourceStats {
     /// Frames delivered to the consumer.
     pub frames: u64,
@@ -97,6 +97,18 @@ pub struct SourceStats {
     pub thermo_missed: u64,
 }
 
+/// Where a source is in its stream: its counters and the last frame's
+/// index and step (a checkpoint's part, so that a resumed stream counts on).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct SourceProgress {
+    /// The counters.
+    pub stats: SourceStats,
+    /// Index of the last frame received.
+    pub last_index: Option<u64>,
+    /// Step of the last frame received.
+    pub last_step: Option<u64>,
+}
+
 /// Receives a stream of frames.
 pub trait Consumer {
     /// What the consumer's calls fail with.
@@ -108,6 +120,13 @@ pub trait Consumer {
     /// Every thermo record.
     fn thermo(&mut self, _t: &ThermoRecord) -> Result<Flow, Self::Error> {
         Ok(Flow::Continue)
+    }
+    /// A checkpoint marker of the live stream: the simulator saved its
+    /// state at `step`, every record up to it has been delivered and none
+    /// after; `at` is where the source is. A consumer that keeps state may
+    /// save it here (the analysis does, with `--checkpoint-dir`).
+    fn checkpoint(&mut self, _step: u64, _at: &SourceProgress) -> Result<(), Self::Error> {
+        Ok(())
     }
     /// Once, at the end, whatever ended the stream.
     fn finish(&mut self, end: &End, stats: &SourceStats) -> Result<(), Self::Error>;

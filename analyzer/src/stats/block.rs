@@ -340,9 +340,10 @@ pub(crate) fn plateau_of(levels: &[BlockLevel]) -> Option<Plateau> {
 
 /// Running sums of one level of a [`BlockCovariance`] (shifted values;
 /// symmetric matrices packed by rows of the upper triangle).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 struct CovarianceLevel<const K: usize> {
     count: u64,
+    #[serde(with = "crate::stats::array")]
     sum: [f64; K],
     /// `Σ m_i m_j`, `i ≤ j`.
     sum_prod: Vec<f64>,
@@ -350,8 +351,11 @@ struct CovarianceLevel<const K: usize> {
     /// m_{j,t} m_{i,t+1})` off it: the symmetric part of the lag-1 sums,
     /// all a quadratic form needs.
     sum_lag: Vec<f64>,
+    #[serde(with = "crate::stats::array")]
     first: [f64; K],
+    #[serde(with = "crate::stats::array")]
     last: [f64; K],
+    #[serde(with = "crate::stats::array::option")]
     pending: Option<[f64; K]>,
 }
 
@@ -441,8 +445,9 @@ impl<const K: usize> CovarianceLevel<K> {
 /// Memory and the cost of a push are `O(K²)` per level (`K(K + 1)` sums,
 /// allocated once per level). Values are shifted by the first sample; sums
 /// are plain (the shift keeps them of the size of the fluctuations).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BlockCovariance<const K: usize> {
+    #[serde(with = "crate::stats::array::option")]
     shift: Option<[f64; K]>,
     levels: Vec<CovarianceLevel<K>>,
     rejected: u64,

@@ -48,7 +48,7 @@ use serde::Serialize;
 pub const DEFAULT_DRIFT_Z: f64 = 3.0;
 
 /// The block means of one level with their prefix sums.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 struct PrefixLevel {
     means: Vec<f64>,
     /// `Σ_{i<j} m_i` at index `j` (length `n + 1`).
@@ -132,7 +132,7 @@ pub const DEFAULT_BASE_BLOCKS: usize = 4096;
 
 /// A series kept as block means for sub-range blocking, in bounded memory;
 /// see the module documentation.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct HalfSeries {
     shift: Option<f64>,
     /// `levels[i]` holds the blocks of `base << i` samples.

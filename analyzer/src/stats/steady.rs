@@ -51,7 +51,7 @@ pub fn energy_imbalance(production: &[f64], dissipation: &[f64], dy: f64) -> Opt
 }
 
 /// One thermo sample.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 struct Sample {
     step: u64,
     wall_power: f64,
@@ -74,7 +74,7 @@ struct Sample {
 /// A step earlier than the latest one starts a new run: the detector is
 /// cleared, including [`first_steady_step`](Self::first_steady_step).
 /// Samples with a non-finite value are ignored and counted.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct SteadyDetector {
     window_steps: u64,
     threshold: f64,
@@ -202,7 +202,7 @@ pub const DEFAULT_SERVO_WINDOW_STEPS: u64 = 10_000;
 pub const DEFAULT_SERVO_TOLERANCE: f64 = 0.1;
 
 /// One frame header's plate data.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 struct PlateSample {
     step: u64,
     time: f64,
@@ -229,7 +229,7 @@ struct PlateSample {
 /// the samples span a window it is false. A step earlier than the latest
 /// one starts a new run (the detector is cleared); non-finite samples are
 /// ignored.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct ServoSettling {
     window_steps: u64,
     tolerance: f64,

@@ -160,6 +160,21 @@ fn fill_empty(nodes: &mut [[f64; 3]], filled: impl Fn(usize) -> bool) -> bool {
     true
 }
 
+/// What [`Ensemble::snapshot`] keeps of an accumulator.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EnsembleState {
+    grid: Grid,
+    radius_bound: f64,
+    previous_profile: Option<Vec<[f64; 3]>>,
+    reference: Option<Vec<[f64; 3]>>,
+    block_moments: Vec<f64>,
+    block_frames: u32,
+    run_moments: Vec<Neumaier>,
+    run_plain: Vec<Neumaier>,
+    run_frame_values: Vec<Neumaier>,
+    frames: u64,
+}
+
 /// The streaming accumulator of one run.
 ///
 /// Moments are stored interval-major: row `j·slots + q` holds the moments
@@ -250,6 +265,71 @@ impl Ensemble {
     /// The grid.
     pub fn grid(&self) -> &Grid {
         &self.grid
+    }
+
+    /// The run totals and what the next frame needs from the last one
+    /// (a checkpoint's part; the per-frame scratch is not in it).
+    pub fn snapshot(&self) -> EnsembleState {
+        EnsembleState {
+            grid: self.grid.clone(),
+            radius_bound: self.radius_bound,
+            previous_profile: self.previous_profile.clone(),
+            reference: self.reference.clone(),
+            block_moments: self.block_moments.clone(),
+            block_frames: self.block_frames,
+            run_moments: self.run_moments.clone(),
+            run_plain: self.run_plain.clone(),
+            run_frame_values: self.run_frame_values.clone(),
+            frames: self.frames,
+        }
+    }
+
+    /// The accumulator of a [`snapshot`](Self::snapshot): it goes on as the
+    /// one the snapshot was taken of, to the bit.
+    ///
+    /// # Errors
+    /// The snapshot's arrays do not fit its grid (a damaged state).
+    pub fn restore(state: EnsembleState) -> Result<Self, String> {
+        // new(grid, r) bounds radii at max(2 r, d̄): radius_bound ≥ d̄ comes
+        // back exactly from half of it.
+        let mut e = Self::new(state.grid, 0.5 * state.radius_bound);
+        let fits = |what: &str, got: usize, want: usize| {
+            if got == want {
+                Ok(())
+            } else {
+                Err(format!("{what}: {got} values, the grid needs {want}"))
+            }
+        };
+        let n = e.grid.n_bins;
+        fits(
+            "block moments",
+            state.block_moments.len(),
+            e.block_moments.len(),
+        )?;
+        fits("run moments", state.run_moments.len(), e.run_moments.len())?;
+        fits("run sums", state.run_plain.len(), e.run_plain.len())?;
+        fits(
+            "frame values",
+            state.run_frame_values.len(),
+            e.run_frame_values.len(),
+        )?;
+        for (what, p) in [
+            ("previous profile", &state.previous_profile),
+            ("reference profile", &state.reference),
+        ] {
+            if let Some(p) = p {
+                fits(what, p.len(), n)?;
+            }
+        }
+        e.previous_profile = state.previous_profile;
+        e.reference = state.reference;
+        e.block_moments = state.block_moments;
+        e.block_frames = state.block_frames;
+        e.run_moments = state.run_moments;
+        e.run_plain = state.run_plain;
+        e.run_frame_values = state.run_frame_values;
+        e.frames = state.frames;
+        Ok(e)
     }
 
     /// The instruction set of the grain passes ([`Isa::detect`] by default).

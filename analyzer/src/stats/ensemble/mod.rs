@@ -165,6 +165,15 @@ fn fill_empty(nodes: &mut [[f64; 3]], filled: impl Fn(usize) -> bool) -> bool {
 pub struct EnsembleState {
     grid: Grid,
     radius_bound: f64,
+    totals: Totals,
+}
+
+/// What an accumulator carries from frame to frame: the run totals and the
+/// profiles the next frame's shift comes from.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+struct Totals {
+    /// The last frame's own profile (filled), the next transient frame's
+    /// shift.
     previous_profile: Option<Vec<[f64; 3]>>,
     reference: Option<Vec<[f64; 3]>>,
     block_moments: Vec<f64>,
@@ -209,17 +218,8 @@ pub struct Ensemble {
     frame_spin: Vec<[f64; 3]>,
     shift: Vec<[f64; 3]>,
     frame_primary: Vec<Primary>,
-    /// The last frame's own profile (filled), the next transient frame's
-    /// shift.
-    previous_profile: Option<Vec<[f64; 3]>>,
-    // Run totals.
-    reference: Option<Vec<[f64; 3]>>,
-    block_moments: Vec<f64>,
-    block_frames: u32,
-    run_moments: Vec<Neumaier>,
-    run_plain: Vec<Neumaier>,
-    run_frame_values: Vec<Neumaier>,
-    frames: u64,
+    /// The run totals.
+    t: Totals,
     #[cfg(feature = "timing")]
     phase_times: Option<timing::PhaseTimes>,
 }
@@ -248,14 +248,16 @@ impl Ensemble {
             frame_spin: vec![[0.0; 3]; n],
             shift: vec![[0.0; 3]; n],
             frame_primary: vec![Primary::default(); n],
-            previous_profile: None,
-            reference: None,
-            block_moments: vec![0.0; rows * STRIDE],
-            block_frames: 0,
-            run_moments: vec![Neumaier::default(); rows * STRIDE],
-            run_plain: vec![Neumaier::default(); n * PLAIN],
-            run_frame_values: vec![Neumaier::default(); n * FRAME_VALUES],
-            frames: 0,
+            t: Totals {
+                previous_profile: None,
+                reference: None,
+                block_moments: vec![0.0; rows * STRIDE],
+                block_frames: 0,
+                run_moments: vec![Neumaier::default(); rows * STRIDE],
+                run_plain: vec![Neumaier::default(); n * PLAIN],
+                run_frame_values: vec![Neumaier::default(); n * FRAME_VALUES],
+                frames: 0,
+            },
             #[cfg(feature = "timing")]
             phase_times: None,
             grid,
@@ -273,14 +275,7 @@ impl Ensemble {
         EnsembleState {
             grid: self.grid.clone(),
             radius_bound: self.radius_bound,
-            previous_profile: self.previous_profile.clone(),
-            reference: self.reference.clone(),
-            block_moments: self.block_moments.clone(),
-            block_frames: self.block_frames,
-            run_moments: self.run_moments.clone(),
-            run_plain: self.run_plain.clone(),
-            run_frame_values: self.run_frame_values.clone(),
-            frames: self.frames,
+            totals: self.t.clone(),
         }
     }
 
@@ -293,42 +288,34 @@ impl Ensemble {
         // new(grid, r) bounds radii at max(2 r, d̄): radius_bound ≥ d̄ comes
         // back exactly from half of it.
         let mut e = Self::new(state.grid, 0.5 * state.radius_bound);
-        let fits = |what: &str, got: usize, want: usize| {
-            if got == want {
-                Ok(())
-            } else {
-                Err(format!("{what}: {got} values, the grid needs {want}"))
-            }
-        };
-        let n = e.grid.n_bins;
-        fits(
-            "block moments",
-            state.block_moments.len(),
-            e.block_moments.len(),
-        )?;
-        fits("run moments", state.run_moments.len(), e.run_moments.len())?;
-        fits("run sums", state.run_plain.len(), e.run_plain.len())?;
-        fits(
-            "frame values",
-            state.run_frame_values.len(),
-            e.run_frame_values.len(),
-        )?;
-        for (what, p) in [
-            ("previous profile", &state.previous_profile),
-            ("reference profile", &state.reference),
-        ] {
-            if let Some(p) = p {
-                fits(what, p.len(), n)?;
+        let (t, fresh, n) = (&state.totals, &e.t, e.grid.n_bins);
+        let profiles = [&t.previous_profile, &t.reference];
+        for (what, got, want) in [
+            (
+                "block moments",
+                t.block_moments.len(),
+                fresh.block_moments.len(),
+            ),
+            ("run moments", t.run_moments.len(), fresh.run_moments.len()),
+            ("run sums", t.run_plain.len(), fresh.run_plain.len()),
+            (
+                "frame values",
+                t.run_frame_values.len(),
+                fresh.run_frame_values.len(),
+            ),
+        ]
+        .into_iter()
+        .chain(
+            profiles
+                .iter()
+                .flat_map(|p| p.as_ref())
+                .map(|p| ("a profile", p.len(), n)),
+        ) {
+            if got != want {
+                return Err(format!("{what}: {got} values, the grid needs {want}"));
             }
         }
-        e.previous_profile = state.previous_profile;
-        e.reference = state.reference;
-        e.block_moments = state.block_moments;
-        e.block_frames = state.block_frames;
-        e.run_moments = state.run_moments;
-        e.run_plain = state.run_plain;
-        e.run_frame_values = state.run_frame_values;
-        e.frames = state.frames;
+        e.t = state.totals;
         Ok(e)
     }
 
@@ -339,7 +326,7 @@ impl Ensemble {
 
     /// Accepted frames so far.
     pub fn frames(&self) -> u64 {
-        self.frames
+        self.t.frames
     }
 
     /// The per-grain contact terms of the last processed frame.
@@ -384,7 +371,7 @@ impl Ensemble {
         self.terms.compute_with_map_check(frame, fits);
         let contacts = laps.lap();
         let (mut moments, mut rest) = (0.0, 0.0);
-        let first_pass = match (accept, &self.reference, &self.previous_profile) {
+        let first_pass = match (accept, &self.t.reference, &self.t.previous_profile) {
             (true, Some(r), _) | (_, _, Some(r)) => {
                 self.shift.copy_from_slice(r);
                 false
@@ -429,12 +416,12 @@ impl Ensemble {
             }
         }
         if any {
-            if accept && self.reference.is_none() {
-                self.reference = Some(self.shift.clone());
+            if accept && self.t.reference.is_none() {
+                self.t.reference = Some(self.shift.clone());
             }
-            match &mut self.previous_profile {
+            match &mut self.t.previous_profile {
                 Some(p) => p.copy_from_slice(&self.frame_profile),
-                None => self.previous_profile = Some(self.frame_profile.clone()),
+                None => self.t.previous_profile = Some(self.frame_profile.clone()),
             }
         } else {
             // No grain in any bin: the frame adds no moments (cleared, so
@@ -478,7 +465,7 @@ impl Ensemble {
                 dissipation: s[B_CHI] / area,
             };
             if accept {
-                let fv = &mut self.run_frame_values[b * FRAME_VALUES..(b + 1) * FRAME_VALUES];
+                let fv = &mut self.t.run_frame_values[b * FRAME_VALUES..(b + 1) * FRAME_VALUES];
                 fv[0].add(c.temperature);
                 for i in 0..9 {
                     fv[1 + i].add(c.kinetic[i]);
@@ -486,7 +473,7 @@ impl Ensemble {
                 fv[10].add(c.flux_kinetic);
                 fv[11].add(c.flux_contact);
                 fv[12].add(c.flux_spin);
-                let rp = &mut self.run_plain[b * PLAIN..(b + 1) * PLAIN];
+                let rp = &mut self.t.run_plain[b * PLAIN..(b + 1) * PLAIN];
                 for i in 0..9 {
                     rp[i].add(s[B_SIGMA + i]);
                 }
@@ -500,7 +487,7 @@ impl Ensemble {
             // run totals.
             for range in self.frame_band.row_ranges(n - 1) {
                 let (block, rows) = (
-                    &mut self.block_moments[range.clone()],
+                    &mut self.t.block_moments[range.clone()],
                     &self.frame_moments[range],
                 );
                 for (b, m) in block
@@ -512,11 +499,11 @@ impl Ensemble {
                     }
                 }
             }
-            self.block_frames += 1;
-            if self.block_frames == FOLD_EVERY {
+            self.t.block_frames += 1;
+            if self.t.block_frames == FOLD_EVERY {
                 self.fold_block();
             }
-            self.frames += 1;
+            self.t.frames += 1;
         }
         rest += laps.lap();
         #[cfg(not(feature = "timing"))]
@@ -535,23 +522,25 @@ impl Ensemble {
     /// Adds the block sum to the compensated run totals and clears it.
     fn fold_block(&mut self) {
         for (r, x) in self
+            .t
             .run_moments
             .iter_mut()
-            .zip(self.block_moments.iter_mut())
+            .zip(self.t.block_moments.iter_mut())
         {
             if *x != 0.0 {
                 r.add(*x);
                 *x = 0.0;
             }
         }
-        self.block_frames = 0;
+        self.t.block_frames = 0;
     }
 
     /// The run's moment totals (compensated totals plus the open block).
     fn moment_totals(&self) -> Vec<f64> {
-        self.run_moments
+        self.t
+            .run_moments
             .iter()
-            .zip(&self.block_moments)
+            .zip(&self.t.block_moments)
             .map(|(r, &x)| {
                 let mut r = *r;
                 r.add(x);
@@ -576,7 +565,7 @@ impl Ensemble {
     pub fn mean_profile(&self) -> Option<Vec<[f64; 3]>> {
         let moments = self.moment_totals();
         let delta = self.mean_offset(&moments)?;
-        let r = self.reference.as_ref()?;
+        let r = self.t.reference.as_ref()?;
         Some(
             (0..self.grid.n_bins)
                 .map(|b| add(r[b], delta.0[b]))
@@ -586,7 +575,7 @@ impl Ensemble {
 
     /// `δ_b = ⟨u⟩_b − R_b` from the moment totals, and the bin weights.
     fn mean_offset(&self, moments: &[f64]) -> Option<(Vec<[f64; 3]>, Vec<f64>)> {
-        let r = self.reference.as_ref()?;
+        let r = self.t.reference.as_ref()?;
         let n = self.grid.n_bins;
         let mut delta = vec![[0.0; 3]; n];
         let mut weight = vec![0.0; n];
@@ -637,13 +626,13 @@ impl Ensemble {
     /// The ensemble-averaged primary fields of the accepted frames with the
     /// chosen fluctuation definition (`None` before the first accepted frame).
     pub fn primary(&self, mode: Fluctuation) -> Option<Vec<Primary>> {
-        if self.frames == 0 {
+        if self.t.frames == 0 {
             return None;
         }
         let n = self.grid.n_bins;
-        let nf = self.frames as f64;
+        let nf = self.t.frames as f64;
         let area = self.grid.plane_size;
-        let r = self.reference.as_ref()?;
+        let r = self.t.reference.as_ref()?;
         let moments = self.moment_totals();
         let (delta, weight) = self.mean_offset(&moments)?;
         let spin = self.mean_spin(&moments, &weight);
@@ -659,7 +648,7 @@ impl Ensemble {
                         }
                         Fluctuation::Frame => {
                             let fv =
-                                &self.run_frame_values[b * FRAME_VALUES..(b + 1) * FRAME_VALUES];
+                                &self.t.run_frame_values[b * FRAME_VALUES..(b + 1) * FRAME_VALUES];
                             let mut kinetic = [0.0; 9];
                             for i in 0..9 {
                                 kinetic[i] = fv[1 + i].value();
@@ -679,7 +668,7 @@ impl Ensemble {
                         rho += moments[row * STRIDE + MASS_RHO];
                         volume += moments[row * STRIDE + VOLUME];
                     }
-                    let p = &self.run_plain[b * PLAIN..(b + 1) * PLAIN];
+                    let p = &self.t.run_plain[b * PLAIN..(b + 1) * PLAIN];
                     let mut contact = [0.0; 9];
                     for i in 0..9 {
                         contact[i] = p[i].value() / (nf * area);

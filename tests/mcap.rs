@@ -1,5 +1,6 @@
 //! MCAP recording and replay (issue 5): round trip bit for bit, truncated
-//! files, bad files, a third-party Python reader, and throughput figures
+//! files, bad files, a third-party Python reader, the summary's indexes
+//! read by mcap's seeking reader, and throughput figures
 //! (printed, not asserted: run with `--nocapture` to see them). Regression
 //! tests: an existing file is never replaced, a write error keeps its cause,
 //! incomplete frames are reported, a foreign MCAP file is not taken for a
@@ -351,6 +352,75 @@ fn info_describes_the_recording_and_reports_are_stored() {
     // Replay skips the reports and still delivers every frame.
     let (c, _, _) = replay(&path).unwrap();
     assert!(c.stream.bytes() == s.bytes());
+}
+
+/// A finished recording is indexed for seeking readers: its summary's
+/// statistics count what a linear read finds, one chunk index per chunk
+/// leads to every message (in file order), and the metadata indexes to
+/// both metadata records.
+#[test]
+fn the_summary_indexes_every_chunk_and_metadata_record() {
+    for compression in [
+        record::Compression::Zstd,
+        record::Compression::Lz4,
+        record::Compression::None,
+    ] {
+        let s = synthetic(6, 20, 9);
+        let path = tmp(&format!("indexed_{compression:?}.mcap"));
+        let mut rec = McapRecorder::create(
+            &path,
+            RecordOptions {
+                compression,
+                defer_close: true,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        feed(&s, &mut rec).unwrap();
+        rec.write_report("profiles", &serde_json::json!({"y": [1]}))
+            .unwrap();
+        rec.close().unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary");
+        let linear: Vec<(String, u64, Vec<u8>)> = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .map(|m| {
+                let m = m.unwrap();
+                (m.channel.topic.clone(), m.log_time, m.data.to_vec())
+            })
+            .collect();
+        let mut indexed = Vec::new();
+        for ci in &summary.chunk_indexes {
+            for m in summary.stream_chunk(&bytes, ci).unwrap() {
+                let m = m.unwrap();
+                indexed.push((m.channel.topic.clone(), m.log_time, m.data.to_vec()));
+            }
+        }
+        assert_eq!(indexed, linear, "{compression:?}");
+        let stats = summary.stats.as_ref().unwrap();
+        assert_eq!(stats.message_count, linear.len() as u64);
+        assert_eq!(stats.chunk_count as usize, summary.chunk_indexes.len());
+        // The schemas' and channels' chunk, one per frame (the thermo
+        // record before a frame shares its chunk), the report's.
+        assert_eq!(summary.chunk_indexes.len(), 1 + 6 + 1, "{compression:?}");
+        let info = record::info(&path).unwrap();
+        for c in &info.channels {
+            let id = summary
+                .channels
+                .values()
+                .find(|ch| ch.topic == c.topic)
+                .unwrap()
+                .id;
+            assert_eq!(stats.channel_message_counts[&id], c.messages, "{}", c.topic);
+        }
+        let mut names: Vec<String> = summary
+            .metadata_indexes
+            .iter()
+            .map(|i| mcap::read::metadata(&bytes, i).unwrap().name)
+            .collect();
+        names.sort();
+        assert_eq!(names, ["grainflow", "grainflow.end"]);
+    }
 }
 
 #[test]

@@ -2,11 +2,14 @@
 //! a million frames of a two-grain scene published to two subscribers at
 //! once, the live analyzer (every frame accepted, so that every per-run
 //! series grows with the run) and a recorder process, then a replay of the
-//! recording. The analyzer's memory stays flat, no frame is lost, and the
-//! replay gives the live run's profiles.json byte for byte. The recorder's
-//! memory is measured and printed, not asserted: it keeps one MCAP chunk
-//! index per frame for the file's summary (each frame ends its chunk, so
-//! that a killed recorder loses no whole frame), about 250 bytes a frame.
+//! recording. The analyzer's and the recorder's memory stay flat, no frame is
+//! lost, and the replay gives the live run's profiles.json byte for byte.
+//! The recorder ends a chunk after every frame (a killed recorder loses no
+//! whole frame) and keeps the chunks' index records for the file's summary
+//! in a temporary file, not in memory (analyzer/src/record/chunked.rs):
+//! measured, 6.6 MiB at the first sample and 8.6 MiB over both the second
+//! quarter and the second half of the run (the analyzer: 12.3 and 12.6 MiB),
+//! the million frames live in 72 s.
 
 mod common;
 
@@ -70,10 +73,11 @@ fn a_million_frames_keep_the_analyzers_memory_flat_and_lose_nothing() {
         .stderr(std::fs::File::create(dir.join("sim.err")).unwrap())
         .spawn()
         .unwrap();
-    // The analyzer's resident memory every 100 ms while it runs.
+    // The analyzer's and the recorder's resident memory every 100 ms while
+    // the simulator runs.
     let (pid, rpid, t0) = (an.id(), recorder.id(), Instant::now());
     let mut samples: Vec<(f64, u64)> = Vec::new();
-    let mut rec_rss = (None, 0u64);
+    let mut rec_samples: Vec<(f64, u64)> = Vec::new();
     while sim.try_wait().unwrap().is_none() {
         assert!(
             t0.elapsed() < Duration::from_secs(900),
@@ -83,7 +87,7 @@ fn a_million_frames_keep_the_analyzers_memory_flat_and_lose_nothing() {
             samples.push((t0.elapsed().as_secs_f64(), r));
         }
         if let Some(r) = rss(rpid) {
-            rec_rss = (rec_rss.0.or(Some(r)), r);
+            rec_samples.push((t0.elapsed().as_secs_f64(), r));
         }
         std::thread::sleep(Duration::from_millis(100));
     }
@@ -110,7 +114,7 @@ fn a_million_frames_keep_the_analyzers_memory_flat_and_lose_nothing() {
     // of the largest over its second quarter (after start-up). Keeping
     // every frame's bulk values (64 bytes per series and frame, as before
     // the bounded series) would add about 100 MB between the two.
-    let max_in = |a: f64, b: f64| {
+    let max_in = |samples: &[(f64, u64)], a: f64, b: f64| {
         samples
             .iter()
             .filter(|(t, _)| *t >= a * t_end && *t < b * t_end)
@@ -118,21 +122,40 @@ fn a_million_frames_keep_the_analyzers_memory_flat_and_lose_nothing() {
             .max()
             .expect("samples in the window")
     };
-    let (early, late) = (max_in(0.25, 0.5), max_in(0.5, 1.0));
+    let (early, late) = (max_in(&samples, 0.25, 0.5), max_in(&samples, 0.5, 1.0));
+    let (rec_early, rec_late) = (
+        max_in(&rec_samples, 0.25, 0.5),
+        max_in(&rec_samples, 0.5, 1.0),
+    );
     let mib = |b: u64| b as f64 / 1048576.0;
     eprintln!(
-        "soak: {FRAMES} frames in {t_end:.1} s; analyzer RSS {:.1} MiB (second quarter) -> {:.1} MiB (second half), {} samples; recorder RSS {:.1} -> {:.1} MiB",
+        "soak: {FRAMES} frames in {t_end:.1} s; analyzer RSS {:.1} MiB (second quarter) -> {:.1} MiB (second half), {} samples; recorder RSS {:.1} MiB (first sample) -> {:.1} MiB (second quarter) -> {:.1} MiB (second half) -> {:.1} MiB (last sample), {} samples",
         mib(early),
         mib(late),
         samples.len(),
-        mib(rec_rss.0.unwrap_or(0)),
-        mib(rec_rss.1)
+        mib(rec_samples.first().map_or(0, |s| s.1)),
+        mib(rec_early),
+        mib(rec_late),
+        mib(rec_samples.last().map_or(0, |s| s.1)),
+        rec_samples.len(),
     );
     assert!(
         late <= early + 16 * 1048576,
         "the analyzer's memory grew: {:.1} MiB -> {:.1} MiB",
         mib(early),
         mib(late)
+    );
+    // The recorder's too, within 8 MiB: its buffers (a frame's chunk,
+    // compressed and not, the file buffer) reach their size in the first
+    // frames, and a frame here is the same size throughout. Over the last
+    // half (500 000 frames) 8 MiB is 17 bytes a frame: an index entry kept
+    // per chunk in memory (mcap's writer kept about 270 bytes, 130 MiB
+    // between the two windows) fails this.
+    assert!(
+        rec_late <= rec_early + 8 * 1048576,
+        "the recorder's memory grew: {:.1} MiB -> {:.1} MiB",
+        mib(rec_early),
+        mib(rec_late)
     );
     // Nothing lost: every frame received and used.
     let profiles = std::fs::read(live.join("profiles.json")).unwrap();

@@ -86,7 +86,7 @@ pub enum RecordingError {
         /// The recording.
         path: PathBuf,
         /// The cause.
-        source: mcap::McapError,
+        source: std::io::Error,
     },
     /// A write to the recording failed (`what`: "writing a message", …).
     #[error("recording {}: {what}", path.display())]

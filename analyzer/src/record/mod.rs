@@ -6,7 +6,9 @@
 //!   that plays a recording back (also a truncated one);
 //! * [`mod@info`]: what a recording holds ([`info()`]);
 //! * [`error`]: what they fail with ([`RecordingError`], [`RepublishError`]);
-//! * `read` (private): the linear file reader they share.
+//! * `read` (private): the linear file reader they share;
+//! * `chunked` (private): the recorder's MCAP writer, a chunk per frame
+//!   in memory that does not grow with the file.
 //!
 //! The `record`, `replay` and `info` commands are the binary's edge, in
 //! `crate::cli` (its `recording` module); this layer has no CLI.
@@ -41,6 +43,7 @@
 //! [`META_END`] (written last): how the recorded stream ended and the
 //! source's counters.
 
+mod chunked;
 pub mod error;
 pub mod info;
 mod read;

@@ -138,12 +138,15 @@ pub(crate) fn read_recording(
             McapError::UnexpectedEof if seen_header => Ok(ReadEnd::Truncated {
                 reason: format!("the file ends inside a record after {bytes_read} bytes"),
             }),
-            // A recorder killed while writing its last chunk: the mcap writer
-            // streams a chunk after a placeholder header and fills in its
-            // lengths and CRC when the chunk ends, so the killed chunk's
-            // records end early, wherever in the file the reader is when it
-            // notices (a damaged chunk that was finished fails its CRC
-            // first: chunk CRCs are validated before its records are read).
+            // A writer killed while writing its last chunk, where that chunk
+            // was streamed after a placeholder header whose lengths and CRC
+            // are filled in when the chunk ends (mcap's own writer does so;
+            // grainflow's recorder writes a chunk whole, so its killed
+            // chunks end the file inside a record, above): the killed
+            // chunk's records end early, wherever in the file the reader is
+            // when it notices (a damaged chunk that was finished fails its
+            // CRC first: chunk CRCs are validated before its records are
+            // read).
             McapError::UnexpectedEoc if seen_header => Ok(ReadEnd::Truncated {
                 reason: format!(
                     "the last chunk is incomplete after {bytes_read} of {file_len} bytes (a recorder stopped while writing it)"

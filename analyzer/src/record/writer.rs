@@ -7,7 +7,10 @@
 //! frame; [`Consumer::finish`] finalises the file (summary, indexes) whatever
 //! ended the stream, including Ctrl-C and SIGTERM, on which the live source
 //! ends the stream. Compression (zstd level 1 by default, lz4, none) runs on
-//! [`RecordOptions::compression_threads`] threads.
+//! [`RecordOptions::compression_threads`] threads. The MCAP writer underneath
+//! (`super::chunked`) holds one chunk at a time and keeps the summary's chunk
+//! indexes in an unlinked temporary file beside the recording, so the
+//! recorder's memory does not grow with the frames written.
 //!
 //! Errors name the file and carry their cause (`No space left on device`).
 //! After an error the recorder refuses further writes (the file then reads as
@@ -17,6 +20,7 @@
 //! An existing file is refused (nothing recorded before is replaced) unless
 //! [`RecordOptions::overwrite`] is set.
 
+use super::chunked::{ChunkCompression, ChunkedWriter};
 use super::error::RecordingError;
 use super::{topics, META_END, META_RUN};
 use crate::source::{Consumer, End, Flow, Frame, RunInfo, SourceStats};
@@ -104,7 +108,7 @@ struct Channels {
 pub struct McapRecorder {
     path: PathBuf,
     opts: RecordOptions,
-    writer: Option<mcap::Writer<BufWriter<File>>>,
+    writer: Option<ChunkedWriter<BufWriter<File>>>,
     channels: Option<Channels>,
     reports: BTreeMap<String, u16>,
     sequence: u32,
@@ -179,22 +183,32 @@ impl McapRecorder {
             }
         };
         let compression = match opts.compression {
-            Compression::Zstd => Some(mcap::Compression::Zstd),
-            Compression::Lz4 => Some(mcap::Compression::Lz4),
-            Compression::None => None,
+            Compression::Zstd => ChunkCompression::Zstd {
+                level: i32::try_from(opts.compression_level).unwrap_or(i32::MAX),
+                threads: opts.compression_threads,
+            },
+            Compression::Lz4 => ChunkCompression::Lz4 {
+                level: opts.compression_level,
+            },
+            Compression::None => ChunkCompression::None,
         };
-        let writer = mcap::WriteOptions::new()
-            .compression(compression)
-            .compression_level(opts.compression_level)
-            .compression_threads(opts.compression_threads)
-            .chunk_size(None)
-            .profile("grainflow")
-            .library(concat!("grainflow-analyzer/", env!("CARGO_PKG_VERSION")))
-            .create(BufWriter::with_capacity(1 << 20, file))
-            .map_err(|source| RecordingError::Start {
-                path: path.to_path_buf(),
-                source,
-            })?;
+        // The chunk index records wait for the summary in a temporary file
+        // beside the recording (chunked.rs).
+        let dir = match path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d,
+            _ => Path::new("."),
+        };
+        let writer = ChunkedWriter::new(
+            BufWriter::with_capacity(1 << 20, file),
+            dir,
+            compression,
+            "grainflow",
+            concat!("grainflow-analyzer/", env!("CARGO_PKG_VERSION")),
+        )
+        .map_err(|source| RecordingError::Start {
+            path: path.to_path_buf(),
+            source,
+        })?;
         Ok(McapRecorder {
             path: path.to_path_buf(),
             opts,
@@ -245,7 +259,7 @@ impl McapRecorder {
         }
     }
 
-    fn writer(&mut self) -> Result<&mut mcap::Writer<BufWriter<File>>, RecordingError> {
+    fn writer(&mut self) -> Result<&mut ChunkedWriter<BufWriter<File>>, RecordingError> {
         if let Some(first) = &self.failed {
             return Err(self.earlier(first));
         }
@@ -257,11 +271,7 @@ impl McapRecorder {
         }
     }
 
-    fn check<T>(
-        &mut self,
-        what: &'static str,
-        r: mcap::McapResult<T>,
-    ) -> Result<T, RecordingError> {
+    fn check<T>(&mut self, what: &'static str, r: std::io::Result<T>) -> Result<T, RecordingError> {
         r.map_err(|e| {
             let e = self.err(what, e);
             self.failed.get_or_insert_with(|| e.chain());
@@ -277,7 +287,7 @@ impl McapRecorder {
         let no_meta = BTreeMap::new();
         let point_cloud = self.opts.point_cloud;
         let w = self.writer()?;
-        let r = (|| -> mcap::McapResult<Channels> {
+        let r = (|| -> std::io::Result<Channels> {
             let header_s = w.add_schema(names::FRAME_HEADER, "protobuf", fds)?;
             let packed_s = w.add_schema(names::PACKED_RECORDS, "protobuf", fds)?;
             let thermo_s = w.add_schema(names::THERMO, "protobuf", fds)?;
@@ -349,7 +359,7 @@ impl McapRecorder {
         };
         self.sequence = self.sequence.wrapping_add(1);
         let w = self.writer()?;
-        let r = w.write_to_known_channel(&header, &buf);
+        let r = w.write_message(&header, &buf);
         self.buf = buf;
         self.check("writing a message", r)
     }

@@ -165,7 +165,7 @@ pub fn derive(scene: &Scene) -> Derived {
     // copy and the pair pass's scratch). Measured: 3.3 listed pairs per
     // grain, about 1.4 kB per grain all told, in the 8 000-grain sheared cell.
     let pairs = if dim == 3 { 8 } else { 5 };
-    let memory = est * (30 * 8 + pairs * 160) as f64;
+    let memory = est * (30 * 8 + pairs * crate::system::PAIR_BYTES) as f64;
     Derived {
         contact_time: tc,
         contact_time_basis: basis,

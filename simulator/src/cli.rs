@@ -263,14 +263,19 @@ fn preflight(scene: &Scene, limits: &Limits) -> Result<crate::check::Derived> {
             );
         }
     }
-    let limit = match limits.max_memory {
-        Some(g) => Some((g * 1024.0 * 1024.0 * 1024.0, "--max-memory")),
-        None => crate::check::machine_memory().map(|m| (m, "the machine's memory")),
-    };
-    if let Err(e) = crate::check::check_limits(&d, limit) {
+    if let Err(e) = crate::check::check_limits(&d, memory_limit(limits)) {
         bail!("{}: {e}", scene.path);
     }
     Ok(d)
+}
+
+/// The memory a run may use, with what set it: `--max-memory`, else the
+/// machine's.
+fn memory_limit(limits: &Limits) -> Option<(f64, &'static str)> {
+    match limits.max_memory {
+        Some(g) => Some((g * 1024.0 * 1024.0 * 1024.0, "--max-memory")),
+        None => crate::check::machine_memory().map(|m| (m, "the machine's memory")),
+    }
 }
 
 fn check(path: &std::path::Path, limits: &Limits, study: &DtStudyArgs) -> Result<()> {
@@ -718,8 +723,8 @@ fn run_dim<D: Dim>(
         None
     };
     let setup = scene.setup::<D>(cache.as_deref(), args.threads)?;
-    let mut sys =
-        System::new(&setup, args.threads).with_context(|| format!("{}: setting up", scene.path))?;
+    let mut sys = System::with_memory(&setup, args.threads, memory_limit(&args.limits))
+        .with_context(|| format!("{}: setting up", scene.path))?;
     let mut opts = RunOptions {
         steps: args.steps.unwrap_or(scene.file.time.steps),
         thermo_every: scene.file.output.thermo_every,

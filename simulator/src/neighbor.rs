@@ -102,6 +102,16 @@ pub struct BuildGeometry<'a, D: Dim> {
     pub keep: &'a [(u32, u32)],
     /// Build the rows with rayon (in the caller's pool); the list is the same.
     pub parallel: bool,
+    /// The most pairs the list may hold (the memory a run may use): a
+    /// build that would list more stops and fails instead of allocating.
+    pub max_pairs: usize,
+}
+
+/// A neighbour-list build that would exceed its pair budget.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TooManyPairs {
+    /// The pairs listed when the build stopped (at least).
+    pub pairs: usize,
 }
 
 /// Grains per parallel build chunk.
@@ -109,7 +119,12 @@ const BUILD_CHUNK: usize = 1024;
 
 impl NeighborList {
     /// Rebuilds the list in place (buffers are reused).
-    pub fn build<D: Dim>(&mut self, g: &BuildGeometry<'_, D>) {
+    ///
+    /// # Errors
+    /// The list would hold more than [`BuildGeometry::max_pairs`] pairs (or
+    /// its memory cannot be had): nothing is allocated for the rest, the
+    /// list is left empty.
+    pub fn build<D: Dim>(&mut self, g: &BuildGeometry<'_, D>) -> Result<(), TooManyPairs> {
         let n = g.pos.len();
         let rmax = g.radius.iter().copied().fold(0.0, f64::max);
         let cutoff = 2.0 * rmax + g.skin;
@@ -256,30 +271,47 @@ impl NeighborList {
                 }
                 out[row..].sort_unstable_by_key(|e| e.j);
                 lens.push((out.len() - row) as u32);
+                if out.len() > g.max_pairs {
+                    return false;
+                }
             }
+            true
         };
         self.entries.clear();
         let mut lens: Vec<u32> = Vec::with_capacity(n);
         if g.parallel && n > 4 * BUILD_CHUNK {
             // Rows are independent: build fixed chunks in parallel, concatenate in order.
             use rayon::prelude::*;
-            let parts: Vec<(Vec<Neighbor>, Vec<u32>)> = (0..n.div_ceil(BUILD_CHUNK))
+            let parts: Vec<(Vec<Neighbor>, Vec<u32>, bool)> = (0..n.div_ceil(BUILD_CHUNK))
                 .into_par_iter()
                 .map(|c| {
                     let (lo, hi) = (c * BUILD_CHUNK, ((c + 1) * BUILD_CHUNK).min(n));
                     let (mut out, mut ls) = (Vec::new(), Vec::with_capacity(hi - lo));
-                    rows(lo, hi, &mut out, &mut ls);
-                    (out, ls)
+                    let fits = rows(lo, hi, &mut out, &mut ls);
+                    (out, ls, fits)
                 })
                 .collect();
-            for (out, ls) in parts {
+            let total: usize = parts.iter().map(|p| p.0.len()).sum();
+            if total > g.max_pairs
+                || parts.iter().any(|p| !p.2)
+                || self.entries.try_reserve(total).is_err()
+            {
+                self.empty(n);
+                return Err(TooManyPairs { pairs: total });
+            }
+            for (out, ls, _) in parts {
                 self.entries.extend_from_slice(&out);
                 lens.extend_from_slice(&ls);
             }
         } else {
             let mut out = std::mem::take(&mut self.entries);
-            rows(0, n, &mut out, &mut lens);
+            let fits = rows(0, n, &mut out, &mut lens);
+            let pairs = out.len();
             self.entries = out;
+            if !fits {
+                self.empty(n);
+                return Err(TooManyPairs { pairs });
+            }
         }
         self.start.clear();
         self.start.push(0);
@@ -289,6 +321,18 @@ impl NeighborList {
             self.start.push(acc);
         }
         self.index_reverse(n, &mut fill);
+        Ok(())
+    }
+
+    /// A valid list of `n` empty rows (what a failed build leaves).
+    fn empty(&mut self, n: usize) {
+        self.entries.clear();
+        self.entries.shrink_to_fit();
+        self.start.clear();
+        self.start.resize(n + 1, 0);
+        self.rev_start.clear();
+        self.rev_start.resize(n + 1, 0);
+        self.rev_pair.clear();
     }
 
     /// The reverse index (`rev_start`, `rev_pair`) of the rows; `fill` is
@@ -408,7 +452,9 @@ mod tests {
             skin: 0.2,
             keep: &[],
             parallel: false,
-        });
+            max_pairs: usize::MAX,
+        })
+        .unwrap();
         let mut brute = Vec::new();
         for i in 0..n {
             for j in i + 1..n {
@@ -433,6 +479,36 @@ mod tests {
     }
 
     #[test]
+    fn a_build_over_its_pair_budget_fails_and_leaves_an_empty_list() {
+        let l = V3::new(6.0, 5.0, 6.0);
+        let n = 150;
+        let (pos, radius) = random_grains(12345, n, l);
+        let kind = vec![Kind::Free; n];
+        let geometry = |max_pairs| BuildGeometry::<D3> {
+            pos: &pos,
+            radius: &radius,
+            kind: &kind,
+            box_lengths: l,
+            periodic: [true, false, true],
+            skin: 0.2,
+            keep: &[],
+            parallel: false,
+            max_pairs,
+        };
+        let mut nl = NeighborList::default();
+        nl.build(&geometry(usize::MAX)).unwrap();
+        let pairs = nl.len();
+        assert!(pairs > 100, "{pairs}");
+        nl.build(&geometry(pairs)).unwrap();
+        assert_eq!(nl.len(), pairs);
+        let e = nl.build(&geometry(pairs - 1)).unwrap_err();
+        assert!(e.pairs >= pairs.min(pairs - 1) && e.pairs <= pairs, "{e:?}");
+        assert_eq!(nl.len(), 0);
+        assert_eq!(nl.start, vec![0; n + 1]);
+        assert_eq!(nl.rev_start, vec![0; n + 1]);
+    }
+
+    #[test]
     fn parallel_build_gives_the_same_list() {
         let l = V3::new(30.0, 12.0, 30.0);
         let n = 6000;
@@ -450,12 +526,14 @@ mod tests {
                 skin: 0.2,
                 keep: &keep,
                 parallel,
+                max_pairs: usize::MAX,
             };
             rayon::ThreadPoolBuilder::new()
                 .num_threads(2)
                 .build()
                 .unwrap()
-                .install(|| nl.build::<D3>(&g));
+                .install(|| nl.build::<D3>(&g))
+                .unwrap();
             nl
         };
         let (a, b) = (build(false), build(true));

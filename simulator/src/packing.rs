@@ -359,7 +359,7 @@ fn generate<D: Dim>(p: &CellParams, threads: usize) -> Result<Cell<D>, String> {
             -fine
         };
         if rate != 0.0 {
-            sys.scale_axis(1, 1.0 - rate);
+            sys.scale_axis(1, 1.0 - rate).map_err(|e| e.to_string())?;
         }
         for v in sys.vel.iter_mut() {
             *v = *v * 0.8;

@@ -168,6 +168,9 @@ pub struct System<D: Dim> {
     isa: Isa,
     /// Whether a top plate (hence the servo) is present.
     has_top_plate: bool,
+    /// The most pairs the neighbour list may hold, and what set it
+    /// ([`System::with_memory`]).
+    pair_budget: (usize, String),
 }
 
 /// Splits a slice that may be empty (disabled physics) at `mid`.
@@ -266,6 +269,11 @@ fn pair_pass<D: Dim, M: ContactModel, const RECORD: bool>(
     }
     pair_leaf::<D, M, RECORD>(ctx, lo, hi, out);
 }
+
+/// Memory a listed pair costs a run, in bytes (histories, pair constants
+/// and forces, the old list's copy, the pair pass's scratch): the basis of
+/// the memory estimate and of the neighbour list's pair budget.
+pub const PAIR_BYTES: usize = 160;
 
 /// Grains per block of the pair leaf: the block's touching pairs are
 /// compacted, evaluated in batches and accumulated before the next block
@@ -610,8 +618,21 @@ fn gather_batch<D: Dim, M: ContactModel>(
 
 impl<D: Dim> System<D> {
     /// Builds the system from a validated setup with `threads` worker threads
-    /// (0: rayon's default) and evaluates the initial forces.
+    /// (0: rayon's default) and evaluates the initial forces. The neighbour
+    /// list may use the machine's memory ([`System::with_memory`]).
     pub fn new(setup: &Setup<D>, threads: usize) -> Result<Self, SetupError> {
+        let limit = crate::check::machine_memory().map(|m| (m, "the machine's memory"));
+        Self::with_memory(setup, threads, limit)
+    }
+
+    /// [`System::new`] with the neighbour list limited to the pairs `limit`
+    /// bytes hold (with what set it: `--max-memory`, the machine's memory);
+    /// `None`: no limit.
+    pub fn with_memory(
+        setup: &Setup<D>,
+        threads: usize,
+        limit: Option<(f64, &str)>,
+    ) -> Result<Self, SetupError> {
         setup.validate()?;
         let mut grains = setup.grains.clone();
         // Spatial order (y slabs, then z, then x) for memory locality; deterministic.
@@ -771,9 +792,15 @@ impl<D: Dim> System<D> {
             threads,
             isa: Isa::detect(),
             has_top_plate: false,
+            pair_budget: match limit {
+                Some((bytes, what)) => ((bytes / PAIR_BYTES as f64) as usize, what.to_string()),
+                None => (usize::MAX, String::new()),
+            },
         };
         s.has_top_plate = s.kind.contains(&Kind::TopPlate);
-        s.rebuild();
+        s.rebuild().map_err(|e| SetupError::Invalid {
+            what: e.to_string(),
+        })?;
         // Initial forces F(0): evaluated with Δt = 0 so that no spring increment
         // and no dissipation are booked for a step that did not happen.
         let law = s.law;
@@ -912,8 +939,9 @@ impl<D: Dim> System<D> {
         x
     }
 
-    /// Wraps positions, rebuilds the list and carries the contact histories over.
-    fn rebuild(&mut self) {
+    /// Wraps positions, rebuilds the list and carries the contact histories
+    /// over. A list over the pair budget leaves no pairs listed and fails.
+    fn rebuild(&mut self) -> Result<(), StepError> {
         let l = self.box_lengths;
         for i in 0..self.len() {
             for k in 0..D::DIM {
@@ -945,7 +973,7 @@ impl<D: Dim> System<D> {
                 }
             }
         }
-        self.nl.build::<D>(&BuildGeometry {
+        let built = self.nl.build::<D>(&BuildGeometry {
             pos: &self.pos,
             radius: &self.radius,
             kind: &self.kind,
@@ -954,6 +982,7 @@ impl<D: Dim> System<D> {
             skin: self.skin,
             keep: &keep,
             parallel: self.pool.is_some(),
+            max_pairs: self.pair_budget.0,
         });
         self.keep = keep;
         let m = self.nl.len();
@@ -1006,6 +1035,19 @@ impl<D: Dim> System<D> {
         self.pos_at_build.clear();
         self.pos_at_build.extend_from_slice(&self.pos);
         self.rebuilds += 1;
+        built.map_err(|_| {
+            let (max, limit) = (self.pair_budget.0, self.pair_budget.1.clone());
+            let rmax = self.radius.iter().copied().fold(0.0, f64::max);
+            StepError::TooManyPairs {
+                step: self.step,
+                max,
+                gib: (max as f64) * PAIR_BYTES as f64 / (1u64 << 30) as f64,
+                bytes: PAIR_BYTES,
+                limit,
+                cutoff: 2.0 * rmax + self.skin,
+                diameter: self.mean_diameter(),
+            }
+        })
     }
 
     /// Per-pair constants of the list under contact model `M`.
@@ -1070,7 +1112,7 @@ impl<D: Dim> System<D> {
             if let Some(e) = self.check_bounds() {
                 return Err(e);
             }
-            self.rebuild();
+            self.rebuild()?;
         }
         let old_bottom = self.plates.bottom_force;
         let old_top = self.plates.top_force;
@@ -1408,10 +1450,25 @@ impl<D: Dim> System<D> {
         }
     }
 
+    /// The free grains' mean diameter.
+    fn mean_diameter(&self) -> f64 {
+        let (mut sum, mut n) = (0.0, 0usize);
+        for (r, k) in self.radius.iter().zip(&self.kind) {
+            if *k == Kind::Free {
+                sum += 2.0 * r;
+                n += 1;
+            }
+        }
+        sum / n.max(1) as f64
+    }
+
     /// Scales axis `axis` of the box and every position along it by `factor`
     /// (affine compression; used by the packing preparation), then rebuilds
     /// the neighbour list. Contact histories are kept.
-    pub fn scale_axis(&mut self, axis: usize, factor: f64) {
+    ///
+    /// # Errors
+    /// The rebuilt list is over the pair budget.
+    pub fn scale_axis(&mut self, axis: usize, factor: f64) -> Result<(), StepError> {
         for i in 0..self.len() {
             let x = self.pos[i].get(axis)
                 + self.image_count[i][axis] as f64 * self.box_lengths.get(axis);
@@ -1421,7 +1478,7 @@ impl<D: Dim> System<D> {
         let l = self.box_lengths.get(axis) * factor;
         self.box_lengths.set(axis, l);
         self.shifts = shift_table::<D>(self.box_lengths);
-        self.rebuild();
+        self.rebuild()
     }
 
     /// Total momentum of the free grains.

@@ -1141,6 +1141,29 @@ fn scenes_too_large_for_the_machine_are_refused_before_they_run() {
     assert!(o.status.success(), "{}", stderr(&o));
     let o = sim(&["check", s(&small), "--max-memory", "0"]);
     assert_clean_failure(&o, "zero limit");
+    // 300 grains heaped in one place: every pair is listed (44 850), which
+    // the estimate (8 a grain) does not foresee; under a --max-memory of
+    // 0.002 GiB (13 421 pairs at 160 bytes) the neighbour list refuses to
+    // grow past it, naming its budget, instead of the allocation aborting.
+    let mut heap = String::from(
+        "version = 1\nname = \"heap\"\ndim = 3\n[time]\ndt = 0.05\nsteps = 10\n[box]\nlengths = [6.0, 6.0, 6.0]\nperiodic = [false, false, false]\n",
+    );
+    for k in 0..300 {
+        let x = 2.5 + 0.001 * (k % 10) as f64;
+        let y = 2.5 + 0.001 * (k / 10 % 10) as f64;
+        let z = 2.5 + 0.001 * (k / 100) as f64;
+        heap += &format!("[[grain]]\nposition = [{x}, {y}, {z}]\ndiameter = 1.0\n");
+    }
+    let heap = t.write("heap.toml", &heap);
+    let o = sim(&["run", s(&heap), "--quiet", "--max-memory", "0.002"]);
+    assert_clean_failure(&o, "heap");
+    let e = stderr(&o);
+    assert!(
+        e.contains("heap.toml")
+            && e.contains("the neighbour list needs more than 13421 pairs")
+            && e.contains("--max-memory"),
+        "{e}"
+    );
 }
 
 /// `check --dt-study`: one row per time step over the same simulated time

@@ -40,6 +40,26 @@ pub enum StepError {
         /// Its speed, in words.
         velocity: String,
     },
+    /// The neighbour list would need more pairs than the run's memory allows
+    /// (a grain far larger than the others, whose cut-off spans the cell,
+    /// or a collapse).
+    #[error("step {step}: the neighbour list needs more than {max} pairs (about {gib:.1} GiB at {bytes} bytes a pair, more than {limit}); the cut-off 2 r_max + skin = {cutoff:.4e} against a mean diameter of {diameter:.4e}")]
+    TooManyPairs {
+        /// Step.
+        step: u64,
+        /// The pair budget.
+        max: usize,
+        /// The memory those pairs need, GiB.
+        gib: f64,
+        /// Bytes a pair.
+        bytes: usize,
+        /// What set the budget (`the machine's memory`, `--max-memory`).
+        limit: String,
+        /// The list's cut-off.
+        cutoff: f64,
+        /// The free grains' mean diameter.
+        diameter: f64,
+    },
     /// A grain's centre left the box along an axis that is not periodic
     /// (LAMMPS: "lost atoms").
     #[error("grain id {grain} left the box at step {step}: {axis} = {x:.6e} outside [0, {length}] on a non-periodic axis")]

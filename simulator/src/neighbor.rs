@@ -436,25 +436,23 @@ mod tests {
     #[test]
     fn finds_the_same_pairs_as_brute_force_across_periodic_boundaries() {
         // Pseudo-random grains in a periodic 6 x 5 x 6 box.
-        // Pseudo-random grains in a periodic 6 x 5 x 6 box.
         let l = V3::new(6.0, 5.0, 6.0);
         let n = 150;
         let (pos, radius) = random_grains(12345, n, l);
         let kind = vec![Kind::Free; n];
-        let periodic = [true, false, true];
-        let mut nl = NeighborList::default();
-        nl.build::<D3>(&BuildGeometry {
+        let geometry = |max_pairs| BuildGeometry::<D3> {
             pos: &pos,
             radius: &radius,
             kind: &kind,
             box_lengths: l,
-            periodic,
+            periodic: [true, false, true],
             skin: 0.2,
             keep: &[],
             parallel: false,
-            max_pairs: usize::MAX,
-        })
-        .unwrap();
+            max_pairs,
+        };
+        let mut nl = NeighborList::default();
+        nl.build(&geometry(usize::MAX)).unwrap();
         let mut brute = Vec::new();
         for i in 0..n {
             for j in i + 1..n {
@@ -476,33 +474,13 @@ mod tests {
         assert_eq!(listed, brute);
         // Reverse index covers every pair once.
         assert_eq!(nl.rev_pair.len(), listed.len());
-    }
-
-    #[test]
-    fn a_build_over_its_pair_budget_fails_and_leaves_an_empty_list() {
-        let l = V3::new(6.0, 5.0, 6.0);
-        let n = 150;
-        let (pos, radius) = random_grains(12345, n, l);
-        let kind = vec![Kind::Free; n];
-        let geometry = |max_pairs| BuildGeometry::<D3> {
-            pos: &pos,
-            radius: &radius,
-            kind: &kind,
-            box_lengths: l,
-            periodic: [true, false, true],
-            skin: 0.2,
-            keep: &[],
-            parallel: false,
-            max_pairs,
-        };
-        let mut nl = NeighborList::default();
-        nl.build(&geometry(usize::MAX)).unwrap();
+        // A budget of exactly the pairs passes; one fewer fails and leaves
+        // a valid empty list.
         let pairs = nl.len();
-        assert!(pairs > 100, "{pairs}");
         nl.build(&geometry(pairs)).unwrap();
         assert_eq!(nl.len(), pairs);
         let e = nl.build(&geometry(pairs - 1)).unwrap_err();
-        assert!(e.pairs >= pairs.min(pairs - 1) && e.pairs <= pairs, "{e:?}");
+        assert!(e.pairs >= pairs - 1 && e.pairs <= pairs, "{e:?}");
         assert_eq!(nl.len(), 0);
         assert_eq!(nl.start, vec![0; n + 1]);
         assert_eq!(nl.rev_start, vec![0; n + 1]);

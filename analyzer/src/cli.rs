@@ -463,7 +463,13 @@ impl Consumer for LiveReport {
         }
         let mut converged = None;
         if (draw_due && self.draws()) || outputs_due {
-            let r = self.analysis.report();
+            // The bins' error bars go only into the files (and the
+            // `--report` lines), not into the dashboard.
+            let r = if outputs_due || self.report_file.is_some() {
+                self.analysis.report()
+            } else {
+                self.analysis.dashboard_report()
+            };
             if draw_due {
                 self.draw(&r, f.header.step);
             }
@@ -849,7 +855,7 @@ mod tests {
     fn outputs_are_replaced_by_rename_not_rewritten_in_place() {
         let d = dir("outputs");
         let a = analysis_args(&["--quiet", "--out", d.to_str().unwrap()]);
-        let lr = LiveReport::new(&a, a.settings().unwrap()).unwrap();
+        let mut lr = LiveReport::new(&a, a.settings().unwrap()).unwrap();
         let r = lr.analysis.report();
         let names = ["profiles.json", "terms.svg", "profiles.svg", "report.json"];
         for n in names {

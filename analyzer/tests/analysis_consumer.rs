@@ -54,7 +54,7 @@ fn run(settings: Settings, frames: u64) -> Analysis {
 
 #[test]
 fn auto_start_waits_for_the_thermo_ledger_and_counts_transient_frames() {
-    let a = run(Settings::default(), 60);
+    let mut a = run(Settings::default(), 60);
     let r = a.report();
     assert_eq!(r.frames.received, 60);
     assert_eq!(r.frames.missed, 3, "from finish()");
@@ -153,6 +153,59 @@ fn profiles_json_is_deterministic_and_free_of_nan() {
     );
 }
 
+/// A report adds the frames the error series hold back before it reads
+/// them; the results must not depend on when reports were taken. And the
+/// dashboard's report, which skips the bins' error bars, must show what
+/// the full report shows.
+#[test]
+fn reports_change_nothing_and_the_dashboard_report_matches_the_full_one() {
+    let settings = from_frame_zero();
+    let mut once = run(settings, 45);
+    let mut often = begun(settings, "test-run");
+    for k in 0..45u64 {
+        for s in [100 * k, 100 * k + 50] {
+            often.thermo(&thermo(s, 1.0, 1.0)).unwrap();
+        }
+        often.frame(&frame(k, 60, 5).frame()).unwrap();
+        if k % 3 == 1 {
+            let _ = often.report();
+        }
+    }
+    let mut plain = begun(settings, "test-run");
+    for k in 0..45u64 {
+        for s in [100 * k, 100 * k + 50] {
+            plain.thermo(&thermo(s, 1.0, 1.0)).unwrap();
+        }
+        plain.frame(&frame(k, 60, 5).frame()).unwrap();
+    }
+    let (a, b) = (often.report(), plain.report());
+    assert!(a.profile_errors.iter().any(|e| e.packing_fraction.is_some()));
+    assert_eq!(
+        serde_json::to_string(&a).unwrap(),
+        serde_json::to_string(&b).unwrap(),
+        "reports taken along the way changed the result"
+    );
+
+    let dash = once.dashboard_report();
+    let full = once.report();
+    assert!(dash.profile_errors.is_empty());
+    assert!(!full.profile_errors.is_empty());
+    assert_eq!(log_line(&dash), log_line(&full));
+    assert_eq!(dashboard(&dash), dashboard(&full));
+    assert_eq!(json(&dash.bulk), json(&full.bulk));
+    assert_eq!(json(&dash.coefficients), json(&full.coefficients));
+    assert_eq!(json(&dash.steady_state), json(&full.steady_state));
+    assert_eq!(dash.points.len(), full.points.len());
+    for (d, f) in dash.points.iter().zip(&full.points) {
+        assert_eq!(json(&d.coefficient_point()), json(&f.coefficient_point()));
+    }
+}
+
+/// A value as its JSON text, to compare values holding NaN.
+fn json<T: serde::Serialize>(x: &T) -> String {
+    serde_json::to_string(x).unwrap()
+}
+
 #[test]
 fn error_bars_and_convergence() {
     let settings = Settings {
@@ -164,7 +217,7 @@ fn error_bars_and_convergence() {
         },
         ..from_frame_zero()
     };
-    let a = run(settings, 300);
+    let mut a = run(settings, 300);
     let r = a.report();
     let mu = r.bulk.friction;
     let (v, se) = (mu.value.unwrap(), mu.se.unwrap());
@@ -240,7 +293,7 @@ fn degenerate_frames_give_nulls_with_reasons_never_nan() {
         ),
         degenerate(vec![], vec![], 3),
     ];
-    let a = analyse(from_frame_zero(), &frames);
+    let mut a = analyse(from_frame_zero(), &frames);
     let r = a.report();
     assert_eq!(
         r.frames.unusable, 1,

@@ -289,6 +289,13 @@ impl BinSeries {
         }));
     }
 
+    /// Adds the held frames to the series (see [`Deferred::settle`]), so
+    /// that [`errors`](Self::errors) reads them without a copy.
+    pub(super) fn settle(&mut self) {
+        self.values.settle();
+        self.inputs.settle();
+    }
+
     /// The errors of the ensemble `profile` (mean diameter `d`), bin by
     /// bin, none where a value is undefined.
     pub(super) fn errors(&self, profile: &[BinProfile], d: f64) -> Vec<BinErrors> {

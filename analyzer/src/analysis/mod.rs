@@ -372,8 +372,22 @@ impl Analysis {
             .unwrap_or_default()
     }
 
-    /// The current report.
-    pub fn report(&self) -> Report {
+    /// The current report. It first adds the frames the error series hold
+    /// back (no change to any result), so that it reads them in place.
+    pub fn report(&mut self) -> Report {
+        self.bins.settle();
+        self.report_in(true)
+    }
+
+    /// The current report without the bins' error bars (`profile_errors`
+    /// empty, the points' `_se` unknown), which take most of a report's
+    /// time: what the dashboard line shows needs none of them (its bulk
+    /// errors, fits and steadiness are the full report's, to the bit).
+    pub fn dashboard_report(&self) -> Report {
+        self.report_in(false)
+    }
+
+    fn report_in(&self, bin_errors: bool) -> Report {
         let parts = report::Parts {
             run_id: &self.info.run_id,
             dim: self.dim,
@@ -391,6 +405,7 @@ impl Analysis {
             end: self.end.as_ref(),
             family: self.family(),
             fit: &self.fit,
+            bin_errors,
         };
         report::assemble(parts, self.ensemble_profile())
     }

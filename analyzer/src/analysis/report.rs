@@ -116,6 +116,8 @@ pub(super) struct Parts<'a> {
     pub(super) end: Option<&'a End>,
     pub(super) family: Option<Family>,
     pub(super) fit: &'a FitSettings,
+    /// Whether to compute the bins' error bars (`profile_errors`).
+    pub(super) bin_errors: bool,
 }
 
 /// The report of the ensemble `profile` (empty before the grid is fixed or
@@ -137,7 +139,11 @@ pub(super) fn assemble(p: Parts<'_>, profile: Vec<BinProfile>) -> Report {
     let dissipation_total = grid
         .filter(|_| !profile.is_empty())
         .map(|g| profile.iter().map(|b| b.dissipation).sum::<f64>() * g.bin_spacing * g.plane_size);
-    let profile_errors = p.bins.errors(&profile, d);
+    let profile_errors = if p.bin_errors {
+        p.bins.errors(&profile, d)
+    } else {
+        Vec::new()
+    };
     let points = if profile.is_empty() {
         Vec::new()
     } else {

@@ -660,6 +660,16 @@ impl<A: Accumulate> Deferred<A> {
         }
     }
 
+    /// Adds the held frames now (the results are the same bits: each
+    /// accumulator still sees its samples in order), so that
+    /// [`current`](Self::current) borrows instead of copying.
+    pub fn settle(&mut self) {
+        if !self.held.is_empty() {
+            add_held(&mut self.accumulators, &self.held);
+            self.held.clear();
+        }
+    }
+
     /// The accumulators with every sample pushed so far: borrowed when no
     /// frame is held, else a copy that has the held frames added.
     pub fn current(&self) -> std::borrow::Cow<'_, [A]> {

@@ -84,11 +84,34 @@ pub fn write(
 /// Naming the file: unreadable, not an analyzer checkpoint, damaged or
 /// truncated, of another version.
 pub fn read(path: &Path) -> anyhow::Result<(Header, Body)> {
-    let bytes = std::fs::read(path)
-        .map_err(|e| anyhow::anyhow!("{}: reading the checkpoint: {e}", path.display()))?;
+    let bytes = read_bytes(path)?;
+    let (header, body) = checked_header(path, &bytes)?;
+    let body: Body = postcard::from_bytes(body)
+        .map_err(|e| anyhow::anyhow!("{}: state: {e}", path.display()))?;
+    Ok((header, body))
+}
+
+/// The header of an analyzer checkpoint, the file checked as [`read`]
+/// checks it (magic, CRC, version) but its state not decoded.
+///
+/// # Errors
+/// As [`read`]'s, but for the state's own decoding.
+pub fn read_header(path: &Path) -> anyhow::Result<Header> {
+    let bytes = read_bytes(path)?;
+    Ok(checked_header(path, &bytes)?.0)
+}
+
+fn read_bytes(path: &Path) -> anyhow::Result<Vec<u8>> {
+    std::fs::read(path)
+        .map_err(|e| anyhow::anyhow!("{}: reading the checkpoint: {e}", path.display()))
+}
+
+/// The header of a checkpoint's `bytes` and its encoded state, once the
+/// container and the version are checked.
+fn checked_header<'a>(path: &Path, bytes: &'a [u8]) -> anyhow::Result<(Header, &'a [u8])> {
     let bad = |p: String| anyhow::anyhow!("{}: {p}", path.display());
     let (head, body) =
-        container::decode(MAGIC, &bytes, "grainflow analyzer checkpoint").map_err(bad)?;
+        container::decode(MAGIC, bytes, "grainflow analyzer checkpoint").map_err(bad)?;
     let header: Header = postcard::from_bytes(head).map_err(|e| bad(format!("header: {e}")))?;
     if header.format != FORMAT || header.version != VERSION {
         return Err(bad(format!(
@@ -96,7 +119,6 @@ pub fn read(path: &Path) -> anyhow::Result<(Header, Body)> {
             header.version, header.format
         )));
     }
-    let body: Body = postcard::from_bytes(body).map_err(|e| bad(format!("state: {e}")))?;
     Ok((header, body))
 }
 

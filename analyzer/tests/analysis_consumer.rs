@@ -179,7 +179,10 @@ fn reports_change_nothing_and_the_dashboard_report_matches_the_full_one() {
         plain.frame(&frame(k, 60, 5).frame()).unwrap();
     }
     let (a, b) = (often.report(), plain.report());
-    assert!(a.profile_errors.iter().any(|e| e.packing_fraction.is_some()));
+    assert!(a
+        .profile_errors
+        .iter()
+        .any(|e| e.packing_fraction.is_some()));
     assert_eq!(
         serde_json::to_string(&a).unwrap(),
         serde_json::to_string(&b).unwrap(),

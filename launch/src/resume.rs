@@ -74,7 +74,7 @@ pub fn find(dir: &Path, launch_text: &str, scene_text: &str) -> Result<Resume> {
             dir.join(CHECKPOINTS).display()
         );
     };
-    let (header, _) = grainflow_analyzer::checkpoint::read(&analyzer)?;
+    let header = grainflow_analyzer::checkpoint::read_header(&analyzer)?;
     let run_id = grainflow_schemas::RunId::new(&header.run_id)
         .map_err(|e| anyhow::anyhow!("{}: run id: {e}", analyzer.display()))?;
     Ok(Resume {

@@ -32,12 +32,16 @@ pub struct Derived {
 /// Most grains a scene may have: grain ids and list indices are `u32`.
 pub const MAX_GRAINS: f64 = u32::MAX as f64;
 
-/// The machine's memory in bytes (`MemTotal` of /proc/meminfo), if known.
+/// The machine's memory in bytes (`MemTotal` of /proc/meminfo), if known;
+/// read once per process (every [`System::new`](crate::system::System::new) asks).
 pub fn machine_memory() -> Option<f64> {
-    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = text.lines().find(|l| l.starts_with("MemTotal:"))?;
-    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib * 1024.0)
+    static MEMORY: std::sync::OnceLock<Option<f64>> = std::sync::OnceLock::new();
+    *MEMORY.get_or_init(|| {
+        let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+        let line = text.lines().find(|l| l.starts_with("MemTotal:"))?;
+        let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+        Some(kib * 1024.0)
+    })
 }
 
 /// Refuses a scene whose grain count or memory estimate exceeds what a run

@@ -50,28 +50,64 @@ pub use state::{HistoryState, SpringState, SystemState};
 
 pub use crate::ledger::{Cumulative, Stored};
 
+/// The contact sums every pass adds up: dissipation by mechanism, the
+/// stored elastic energies and the number of touching contacts.
+#[derive(Clone, Copy, Debug, Default)]
+struct ContactSums {
+    diss: Dissipation,
+    normal_energy: f64,
+    tangential_energy: f64,
+    contacts: u64,
+}
+
+impl ContactSums {
+    /// Adds one touching contact.
+    #[inline(always)]
+    fn add_contact(&mut self, d: &Dissipation, normal_energy: f64, tangential_energy: f64) {
+        self.add(&ContactSums {
+            diss: *d,
+            normal_energy,
+            tangential_energy,
+            contacts: 1,
+        });
+    }
+
+    /// Adds another's sums, field by field.
+    #[inline(always)]
+    fn add(&mut self, o: &ContactSums) {
+        self.diss.dashpot += o.diss.dashpot;
+        self.diss.slip += o.diss.slip;
+        self.diss.stiffness += o.diss.stiffness;
+        self.normal_energy += o.normal_energy;
+        self.tangential_energy += o.tangential_energy;
+        self.contacts += o.contacts;
+    }
+
+    /// Adds an opening contact's dissipation (its last dashpot and the
+    /// stiffness change; no slip, no stored energy, not touching).
+    #[inline(always)]
+    fn add_opened(&mut self, d: &Dissipation) {
+        self.diss.dashpot += d.dashpot;
+        self.diss.stiffness += d.stiffness;
+    }
+}
+
 /// Per-grain accumulator written by the pair pass.
 #[derive(Clone, Copy, Debug, Default)]
 struct GrainAcc<D: Dim> {
     force: D::Vector,
     torque: D::AngVector,
-    diss: Dissipation,
-    normal_energy: f64,
-    tangential_energy: f64,
-    contacts: u32,
+    sums: ContactSums,
 }
 
 /// Per-chunk partial sums of the gather pass.
 #[derive(Clone, Copy, Debug, Default)]
 struct Partial<D: Dim> {
-    diss: Dissipation,
-    normal_energy: f64,
-    tangential_energy: f64,
+    sums: ContactSums,
     kinetic: f64,
     rotational: f64,
     bottom_force: D::Vector,
     top_force: D::Vector,
-    contacts: u64,
     bad: bool,
 }
 
@@ -468,9 +504,7 @@ fn pair_leaf_body<D: Dim, M: ContactModel, const RECORD: bool, const LANED: bool
         let book_opened = |upto: u32, oc: &mut usize, acc: &mut [GrainAcc<D>]| {
             while *oc < no && opened[*oc].kk < upto {
                 let o = opened[*oc];
-                let a = &mut acc[o.i as usize - lo];
-                a.diss.dashpot += o.diss.dashpot;
-                a.diss.stiffness += o.diss.stiffness;
+                acc[o.i as usize - lo].sums.add_opened(&o.diss);
                 *oc += 1;
             }
         };
@@ -507,12 +541,8 @@ fn pair_leaf_body<D: Dim, M: ContactModel, const RECORD: bool, const LANED: bool
                 if M::FRICTION {
                     a.torque += ti;
                 }
-                a.diss.dashpot += o.dissipation.dashpot;
-                a.diss.slip += o.dissipation.slip;
-                a.diss.stiffness += o.dissipation.stiffness;
-                a.normal_energy += o.normal_energy;
-                a.tangential_energy += o.tangential_energy;
-                a.contacts += 1;
+                a.sums
+                    .add_contact(&o.dissipation, o.normal_energy, o.tangential_energy);
             }
             book_opened(u32::MAX, &mut oc, out.acc);
             b0 = b1;
@@ -547,12 +577,8 @@ fn pair_leaf_body<D: Dim, M: ContactModel, const RECORD: bool, const LANED: bool
                 if M::FRICTION {
                     a.torque += r.torque_i.lane(l);
                 }
-                a.diss.dashpot += dd.dashpot;
-                a.diss.slip += dd.slip;
-                a.diss.stiffness += dd.stiffness;
-                a.normal_energy += r.normal_energy.0[l];
-                a.tangential_energy += r.tangential_energy.0[l];
-                a.contacts += 1;
+                a.sums
+                    .add_contact(&dd, r.normal_energy.0[l], r.tangential_energy.0[l]);
             }
         }
         book_opened(u32::MAX, &mut oc, out.acc);
@@ -867,11 +893,11 @@ impl<D: Dim> System<D> {
     }
     /// Contacts with positive overlap after the last force evaluation.
     pub fn contact_count(&self) -> u64 {
-        self.last.contacts
+        self.last.sums.contacts
     }
     /// Energy dissipated over the last step, by mechanism.
     pub fn last_step_dissipation(&self) -> Dissipation {
-        self.last.diss
+        self.last.sums.diss
     }
     /// Current force on every grain (storage order).
     pub fn forces(&self) -> &[D::Vector] {
@@ -910,8 +936,8 @@ impl<D: Dim> System<D> {
             kinetic: self.last.kinetic,
             rotational: self.last.rotational,
             gravitational,
-            normal_elastic: self.last.normal_energy,
-            tangential_elastic: self.last.tangential_energy,
+            normal_elastic: self.last.sums.normal_energy,
+            tangential_elastic: self.last.sums.tangential_energy,
         }
     }
 
@@ -1128,7 +1154,7 @@ impl<D: Dim> System<D> {
             (old_top.get(1), nt.get(1)),
             vt,
             dt,
-            self.last.diss,
+            self.last.sums.diss,
         );
         self.plates.bottom_force = nb;
         self.plates.top_force = nt;
@@ -1270,12 +1296,7 @@ impl<D: Dim> System<D> {
                         ti += pt[pk];
                     }
                 }
-                p.diss.dashpot += a.diss.dashpot;
-                p.diss.slip += a.diss.slip;
-                p.diss.stiffness += a.diss.stiffness;
-                p.normal_energy += a.normal_energy;
-                p.tangential_energy += a.tangential_energy;
-                p.contacts += a.contacts as u64;
+                p.sums.add(&a.sums);
                 match kind[i] {
                     Kind::BottomPlate => {
                         p.bottom_force += fi;
@@ -1312,21 +1333,17 @@ impl<D: Dim> System<D> {
                         sp,
                     ) {
                         WallContact::Apart => {}
-                        WallContact::Opened(d) => {
-                            p.diss.dashpot += d.dashpot;
-                            p.diss.stiffness += d.stiffness;
-                        }
+                        WallContact::Opened(d) => p.sums.add_opened(&d),
                         WallContact::Touching { outcome: o, torque } => {
                             fi += o.force;
                             if M::FRICTION {
                                 ti += torque;
                             }
-                            p.diss.dashpot += o.dissipation.dashpot;
-                            p.diss.slip += o.dissipation.slip;
-                            p.diss.stiffness += o.dissipation.stiffness;
-                            p.normal_energy += o.normal_energy;
-                            p.tangential_energy += o.tangential_energy;
-                            p.contacts += 1;
+                            p.sums.add_contact(
+                                &o.dissipation,
+                                o.normal_energy,
+                                o.tangential_energy,
+                            );
                         }
                     }
                 }
@@ -1348,8 +1365,9 @@ impl<D: Dim> System<D> {
                     p.rotational += 0.5 / inv_inertia[i] * w[k].norm2();
                 }
             }
-            p.bad =
-                !(p.kinetic.is_finite() && p.rotational.is_finite() && p.diss.total().is_finite());
+            p.bad = !(p.kinetic.is_finite()
+                && p.rotational.is_finite()
+                && p.sums.diss.total().is_finite());
             *part = p;
         };
         if serial {
@@ -1378,20 +1396,15 @@ impl<D: Dim> System<D> {
         }
         let mut tot = Partial::<D>::default();
         for p in &self.partials {
-            tot.diss.dashpot += p.diss.dashpot;
-            tot.diss.slip += p.diss.slip;
-            tot.diss.stiffness += p.diss.stiffness;
-            tot.normal_energy += p.normal_energy;
-            tot.tangential_energy += p.tangential_energy;
+            tot.sums.add(&p.sums);
             tot.kinetic += p.kinetic;
             tot.rotational += p.rotational;
             tot.bottom_force += p.bottom_force;
             tot.top_force += p.top_force;
-            tot.contacts += p.contacts;
             tot.bad |= p.bad;
         }
         self.last = tot;
-        if tot.bad || !tot.normal_energy.is_finite() {
+        if tot.bad || !tot.sums.normal_energy.is_finite() {
             return Err(self.diagnose());
         }
         Ok(())

@@ -358,19 +358,8 @@ impl LiveSource {
         stats: &mut SourceStats,
     ) -> Result<Flow, StreamError<LiveError, C::Error>> {
         loop {
-            let t = match held.take() {
-                Some(t) => t,
-                None => match self.thermo_sub.receive() {
-                    Ok(Some(s)) => *s.payload(),
-                    Ok(None) => return Ok(Flow::Continue),
-                    Err(e) => {
-                        return Err(StreamError::Source(LiveError::Transport {
-                            run: self.run.to_string(),
-                            what: "receiving thermo",
-                            detail: format!("{e:?}"),
-                        }))
-                    }
-                },
+            let Some(t) = self.next_thermo(held).map_err(StreamError::Source)? else {
+                return Ok(Flow::Continue);
             };
             if t.step >= before {
                 *held = Some(t);
@@ -380,6 +369,25 @@ impl LiveSource {
             if consumer.thermo(&t).map_err(StreamError::Consumer)? == Flow::Stop {
                 return Ok(Flow::Stop);
             }
+        }
+    }
+
+    /// The next thermo record: the held one, else the queue's next (none
+    /// when the queue is empty).
+    fn next_thermo(
+        &mut self,
+        held: &mut Option<ThermoRecord>,
+    ) -> Result<Option<ThermoRecord>, LiveError> {
+        if let Some(t) = held.take() {
+            return Ok(Some(t));
+        }
+        match self.thermo_sub.receive() {
+            Ok(s) => Ok(s.map(|s| *s.payload())),
+            Err(e) => Err(LiveError::Transport {
+                run: self.run.to_string(),
+                what: "receiving thermo",
+                detail: format!("{e:?}"),
+            }),
         }
     }
 
@@ -452,15 +460,12 @@ impl FrameSource for LiveSource {
                 let Some(sample) = sample else {
                     // No frame: one thermo record, unless a frame sent
                     // before it has arrived meanwhile.
-                    let t = match held.take() {
-                        Some(t) => Some(t),
-                        None => match self.thermo_sub.receive() {
-                            Ok(s) => s.map(|s| *s.payload()),
-                            Err(e) => {
-                                failure = Some(transport("receiving thermo", format!("{e:?}")));
-                                break 'outer End::Stopped;
-                            }
-                        },
+                    let t = match self.next_thermo(&mut held) {
+                        Ok(t) => t,
+                        Err(e) => {
+                            failure = Some(StreamError::Source(e));
+                            break 'outer End::Stopped;
+                        }
                     };
                     let Some(t) = t else { break };
                     if self.frames_sub.has_samples().unwrap_or(false) {

@@ -7,7 +7,7 @@
 //! from the same setup; the next step is then bitwise the step the saved
 //! system would have made, on any thread count.
 
-use super::{Partial, System};
+use super::{ContactSums, Partial, System};
 use crate::contact::{Dissipation, HertzTsuji, HertzTsujiMindlin, History, Spring};
 use crate::ledger::Cumulative;
 use crate::math::{Dim, Vect};
@@ -180,11 +180,11 @@ impl<D: Dim> System<D> {
         let c = &self.cumulative;
         let l = &self.last;
         let mut last = vec![
-            l.diss.dashpot,
-            l.diss.slip,
-            l.diss.stiffness,
-            l.normal_energy,
-            l.tangential_energy,
+            l.sums.diss.dashpot,
+            l.sums.diss.slip,
+            l.sums.diss.stiffness,
+            l.sums.normal_energy,
+            l.sums.tangential_energy,
             l.kinetic,
             l.rotational,
         ];
@@ -216,7 +216,7 @@ impl<D: Dim> System<D> {
             plates_present: p.present,
             cumulative: [c.dashpot, c.slip, c.stiffness, c.work_bottom, c.work_top],
             last,
-            last_contacts: l.contacts,
+            last_contacts: l.sums.contacts,
         }
     }
 
@@ -329,18 +329,20 @@ impl<D: Dim> System<D> {
         };
         let l = &st.last;
         self.last = Partial {
-            diss: Dissipation {
-                dashpot: l[0],
-                slip: l[1],
-                stiffness: l[2],
+            sums: ContactSums {
+                diss: Dissipation {
+                    dashpot: l[0],
+                    slip: l[1],
+                    stiffness: l[2],
+                },
+                normal_energy: l[3],
+                tangential_energy: l[4],
+                contacts: st.last_contacts,
             },
-            normal_energy: l[3],
-            tangential_energy: l[4],
             kinetic: l[5],
             rotational: l[6],
             bottom_force: D::Vector::from_slice(&l[7..7 + dl]),
             top_force: D::Vector::from_slice(&l[7 + dl..7 + 2 * dl]),
-            contacts: st.last_contacts,
             bad: false,
         };
         // The per-pair arrays the list sizes (scratch, or constants of the

@@ -17,8 +17,9 @@ use std::path::{Path, PathBuf};
 
 /// The first bytes of every analyzer checkpoint.
 pub const MAGIC: &[u8; 16] = b"grainflow-ackpt\n";
-/// The layout this build writes and reads.
-pub const FORMAT: u32 = 1;
+/// The layout this build writes and reads (2: the analysis's plain
+/// accumulated data as one record after the ensemble and the bins' series).
+pub const FORMAT: u32 = 2;
 /// Checkpoints kept per directory.
 pub const KEEP: usize = 2;
 /// The analyzer version whose checkpoints this build reads.

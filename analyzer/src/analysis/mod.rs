@@ -184,6 +184,17 @@ pub struct Analysis {
     settings: Settings,
     info: RunInfo,
     ensemble: Option<Ensemble>,
+    bins: BinSeries,
+    run: Accumulated,
+    end: Option<End>,
+    /// The settings of the live coefficient fits (a given reference).
+    fit: FitSettings,
+}
+
+/// What the analysis accumulates besides the ensemble and the bins' error
+/// series: plain data, kept whole in a checkpoint ([`AnalysisState`]).
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+struct Accumulated {
     counts: FrameCounts,
     /// Dimension (0 before the grid is fixed).
     dim: u32,
@@ -192,16 +203,12 @@ pub struct Analysis {
     last_step: Option<u64>,
     acceptance: Acceptance,
     bulk: BulkSeries,
-    bins: BinSeries,
     thermo: ThermoSums,
     plates: PlateSums,
-    end: Option<End>,
     /// Plates and gravity from the first frame with free grains.
     scene: Option<(bool, [f64; 3])>,
     /// Whether the bottom plate moved in any frame.
     bottom_moving: bool,
-    /// The settings of the live coefficient fits (a given reference).
-    fit: FitSettings,
 }
 
 impl Analysis {
@@ -211,23 +218,25 @@ impl Analysis {
             settings,
             info: RunInfo::default(),
             ensemble: None,
-            counts: FrameCounts::default(),
-            dim: 0,
-            homogeneous: false,
-            last_step: None,
-            acceptance: Acceptance::new(
-                settings.start,
-                settings.steady_threshold,
-                settings.servo_window_steps,
-                settings.servo_tolerance,
-            ),
-            bulk: BulkSeries::default(),
             bins: BinSeries::default(),
-            thermo: ThermoSums::default(),
-            plates: PlateSums::default(),
+            run: Accumulated {
+                counts: FrameCounts::default(),
+                dim: 0,
+                homogeneous: false,
+                last_step: None,
+                acceptance: Acceptance::new(
+                    settings.start,
+                    settings.steady_threshold,
+                    settings.servo_window_steps,
+                    settings.servo_tolerance,
+                ),
+                bulk: BulkSeries::default(),
+                thermo: ThermoSums::default(),
+                plates: PlateSums::default(),
+                scene: None,
+                bottom_moving: false,
+            },
             end: None,
-            scene: None,
-            bottom_moving: false,
             fit: FitSettings::default(),
         }
     }
@@ -245,8 +254,9 @@ impl Analysis {
 
     /// The run's family, once a frame fixed the grid.
     pub fn family(&self) -> Option<Family> {
-        self.scene
-            .map(|(plates, g)| Family::classify(plates, g, self.bottom_moving))
+        self.run
+            .scene
+            .map(|(plates, g)| Family::classify(plates, g, self.run.bottom_moving))
     }
 
     /// The settings.
@@ -288,9 +298,10 @@ impl Analysis {
                     .filter(|g| g.kind == kind::FREE)
                     .map(|g| g.radius)
                     .fold(0.0, f64::max);
-                self.dim = grid.dim;
-                self.homogeneous = grid.plates && frame.header.gravity.iter().all(|&g| g == 0.0);
-                self.scene = Some((grid.plates, frame.header.gravity));
+                self.run.dim = grid.dim;
+                self.run.homogeneous =
+                    grid.plates && frame.header.gravity.iter().all(|&g| g == 0.0);
+                self.run.scene = Some((grid.plates, frame.header.gravity));
                 self.bins = BinSeries::new(grid.n_bins);
                 self.ensemble = Some(Ensemble::new(grid, rmax));
                 Ok(true)
@@ -302,45 +313,52 @@ impl Analysis {
 
     /// Coarse-grains one frame (the body of [`Consumer::frame`]).
     pub fn push_frame(&mut self, frame: &Frame<'_>) -> Result<(), AnalysisError> {
-        self.counts.received += 1;
-        self.last_step = Some(
-            self.last_step
+        self.run.counts.received += 1;
+        self.run.last_step = Some(
+            self.run
+                .last_step
                 .map_or(frame.header.step, |s| s.max(frame.header.step)),
         );
         if frame.header.bottom_velocity.iter().any(|&v| v != 0.0) {
-            self.bottom_moving = true;
+            self.run.bottom_moving = true;
         }
         if !self.fix_grid(frame)? {
-            self.counts.unusable += 1;
+            self.run.counts.unusable += 1;
             return Ok(());
         }
-        let accept = self.acceptance.accepts(frame, self.counts.thermo > 0);
+        let accept = self
+            .run
+            .acceptance
+            .accepts(frame, self.run.counts.thermo > 0);
         let ens = self.ensemble.as_mut().expect("grid fixed above");
         ens.process(frame, accept)?;
         let grid = ens.grid();
         let profile = derive_profile(ens.frame_primary(), grid);
-        self.counts.unknown_contacts += ens.grain_terms().unknown_contacts;
-        self.acceptance.observe_frame(frame, &profile, grid);
+        self.run.counts.unknown_contacts += ens.grain_terms().unknown_contacts;
+        self.run.acceptance.observe_frame(frame, &profile, grid);
         if !accept {
-            self.counts.transient += 1;
+            self.run.counts.transient += 1;
             return Ok(());
         }
-        self.acceptance.latch(frame.header.step);
-        self.counts.used += 1;
-        self.plates.push(frame.header);
-        self.bulk.push(&bulk_values(&profile, grid.mean_diameter));
+        self.run.acceptance.latch(frame.header.step);
+        self.run.counts.used += 1;
+        self.run.plates.push(frame.header);
+        self.run
+            .bulk
+            .push(&bulk_values(&profile, grid.mean_diameter));
         self.bins.push(&profile);
         Ok(())
     }
 
     /// Takes one thermo record (the body of [`Consumer::thermo`]).
     pub fn push_thermo(&mut self, t: &ThermoRecord) {
-        self.counts.thermo += 1;
-        self.last_step = Some(self.last_step.map_or(t.step, |s| s.max(t.step)));
-        let rates = self.thermo.push(t, self.acceptance.is_accepting());
+        self.run.counts.thermo += 1;
+        self.run.last_step = Some(self.run.last_step.map_or(t.step, |s| s.max(t.step)));
+        let rates = self.run.thermo.push(t, self.run.acceptance.is_accepting());
         // The energy put in is the plates' work and gravity's: a chute,
         // driven by gravity alone, has no wall power at all.
-        self.acceptance
+        self.run
+            .acceptance
             .observe_thermo(t.step, rates.wall + rates.gravity, rates.dissipation);
     }
 
@@ -351,13 +369,14 @@ impl Analysis {
     /// need no ensemble profile (stationarity, error bars available) are
     /// tested first, and the profile is built only when they hold.
     pub fn is_converged(&self) -> bool {
-        let drifts = self.bulk.drifts();
+        let drifts = self.run.bulk.drifts();
         let targets = self.settings.targets;
-        if !(BulkSeries::is_stationary(&drifts, targets.drift_z) && self.bulk.has_errors()) {
+        if !(BulkSeries::is_stationary(&drifts, targets.drift_z) && self.run.bulk.has_errors()) {
             return false;
         }
         let d = self.grid().map_or(1.0, |g| g.mean_diameter);
-        self.bulk
+        self.run
+            .bulk
             .convergence(&bulk_values(&self.ensemble_profile(), d), &drifts, targets)
             .converged
     }
@@ -390,17 +409,17 @@ impl Analysis {
     fn report_in(&self, bin_errors: bool) -> Report {
         let parts = report::Parts {
             run_id: &self.info.run_id,
-            dim: self.dim,
+            dim: self.run.dim,
             fluctuation: self.settings.fluctuation,
             grid: self.grid(),
-            homogeneous: self.homogeneous,
-            counts: self.counts,
-            last_step: self.last_step,
-            acceptance: &self.acceptance,
-            bulk: &self.bulk,
+            homogeneous: self.run.homogeneous,
+            counts: self.run.counts,
+            last_step: self.run.last_step,
+            acceptance: &self.run.acceptance,
+            bulk: &self.run.bulk,
             bins: &self.bins,
-            thermo: &self.thermo,
-            plates: &self.plates,
+            thermo: &self.run.thermo,
+            plates: &self.run.plates,
             convergence_targets: self.settings.targets,
             end: self.end.as_ref(),
             family: self.family(),
@@ -412,7 +431,7 @@ impl Analysis {
 
     /// The last step seen (frames or thermo records).
     pub fn last_step(&self) -> Option<u64> {
-        self.last_step
+        self.run.last_step
     }
 
     /// Everything the analysis has accumulated (a checkpoint's part): an
@@ -422,17 +441,8 @@ impl Analysis {
         AnalysisState {
             settings: settings_key(&self.settings, &self.fit),
             ensemble: self.ensemble.as_ref().map(Ensemble::snapshot),
-            counts: self.counts,
-            dim: self.dim,
-            homogeneous: self.homogeneous,
-            last_step: self.last_step,
-            acceptance: self.acceptance.clone(),
-            bulk: self.bulk.clone(),
             bins: self.bins.snapshot(),
-            thermo: self.thermo.clone(),
-            plates: self.plates.clone(),
-            scene: self.scene,
-            bottom_moving: self.bottom_moving,
+            run: self.run.clone(),
         }
     }
 
@@ -456,17 +466,8 @@ impl Analysis {
         let mut a = Self::new(settings);
         a.fit = fit;
         a.ensemble = state.ensemble.map(Ensemble::restore).transpose()?;
-        a.counts = state.counts;
-        a.dim = state.dim;
-        a.homogeneous = state.homogeneous;
-        a.last_step = state.last_step;
-        a.acceptance = state.acceptance;
-        a.bulk = state.bulk;
         a.bins = BinSeries::restore(state.bins)?;
-        a.thermo = state.thermo;
-        a.plates = state.plates;
-        a.scene = state.scene;
-        a.bottom_moving = state.bottom_moving;
+        a.run = state.run;
         Ok(a)
     }
 }
@@ -485,17 +486,8 @@ fn settings_key(settings: &Settings, fit: &FitSettings) -> String {
 pub struct AnalysisState {
     settings: String,
     ensemble: Option<crate::stats::ensemble::EnsembleState>,
-    counts: FrameCounts,
-    dim: u32,
-    homogeneous: bool,
-    last_step: Option<u64>,
-    acceptance: Acceptance,
-    bulk: BulkSeries,
     bins: errors::BinSeriesState,
-    thermo: ThermoSums,
-    plates: PlateSums,
-    scene: Option<(bool, [f64; 3])>,
-    bottom_moving: bool,
+    run: Accumulated,
 }
 
 impl Consumer for Analysis {
@@ -518,7 +510,7 @@ impl Consumer for Analysis {
 
     fn finish(&mut self, end: &End, stats: &SourceStats) -> Result<(), AnalysisError> {
         self.end = Some(end.clone());
-        self.counts.missed = stats.missed;
+        self.run.counts.missed = stats.missed;
         Ok(())
     }
 }
@@ -550,6 +542,7 @@ mod tests {
             });
         }
         let e = a
+            .run
             .acceptance
             .thermo_steady
             .imbalance()
@@ -557,12 +550,12 @@ mod tests {
         // The interval rates are exact differences: Ė = 0 up to rounding of
         // the cumulative values (|Δ| ~ 1e-16 · 1e4 / 0.25 per interval).
         assert!(e.abs() < 1e-9, "imbalance {e}");
-        assert!(a.acceptance.thermo_steady.is_steady());
+        assert!(a.run.acceptance.thermo_steady.is_steady());
         // The first record has no interval: gravity's power is unknown
         // there and the sample is rejected, not read as Ė = −1.
-        assert_eq!(a.acceptance.thermo_steady.rejected(), 1);
+        assert_eq!(a.run.acceptance.thermo_steady.rejected(), 1);
         // Plate power and gravity's are reported apart.
-        a.acceptance.latch(0);
+        a.run.acceptance.latch(0);
         let t = |k: u64| (k * 100) as f64 * dt;
         a.push_thermo(&ThermoRecord {
             step: 4000,

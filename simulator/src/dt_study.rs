@@ -193,9 +193,8 @@ pub fn point<D: Dim>(
         k += 1;
         let dissipated = s.cumulative.dissipated() - c0d;
         let work = s.cumulative.external_work() - c0w;
-        let scale = initial.abs().max(dissipated.abs()).max(work.abs());
-        if scale > 0.0 {
-            let drift = (s.stored().total() + dissipated - work - initial) / scale;
+        if let Some(drift) = crate::run::ledger_drift(s.stored().total(), initial, dissipated, work)
+        {
             if drift.is_nan() {
                 unstable = Some(format!("the ledger is NaN at step {}", s.step));
                 break;

@@ -240,6 +240,15 @@ impl RunProgress {
 /// times the drift of the presets at their `dt` (at most 1e-4).
 pub const DEFAULT_MAX_DRIFT: f64 = 1e-2;
 
+/// The ledger's drift since a start of stored energy `initial`: `(stored +
+/// dissipated − work − initial)` over the largest of `|initial|`,
+/// `|dissipated|` and `|work|` (none while all three are 0). The run guard
+/// and `check --dt-study` both judge it.
+pub(crate) fn ledger_drift(stored: f64, initial: f64, dissipated: f64, work: f64) -> Option<f64> {
+    let scale = initial.abs().max(dissipated.abs()).max(work.abs());
+    (scale > 0.0).then(|| (stored + dissipated - work - initial) / scale)
+}
+
 /// The guard of [`RunOptions::max_drift`] on the current state, whose
 /// stored energy (of its thermo record) is `stored`.
 fn guard<D: Dim>(
@@ -251,10 +260,9 @@ fn guard<D: Dim>(
 ) -> Result<(), StepError> {
     let dissipated = s.cumulative.dissipated() - c0.dissipated();
     let work = s.cumulative.external_work() - c0.external_work();
-    let scale = initial.abs().max(dissipated.abs()).max(work.abs());
-    let drift = (stored + dissipated - work - initial) / scale;
+    let drift = ledger_drift(stored, initial, dissipated, work);
     // A NaN drift fails too.
-    if scale > 0.0 && (drift.abs() > limit || drift.is_nan()) {
+    if let Some(drift) = drift.filter(|d| d.abs() > limit || d.is_nan()) {
         return Err(StepError::Drift {
             step: s.step,
             drift,

@@ -70,6 +70,19 @@ pub mod timing;
 
 pub use crate::cg::moments::MOMENTS;
 use contract::contract_bin;
+
+crate::cg::isa::dispatched! {
+/// Adds the moment rows `rows` to `block`, row by row, each row's moments
+/// before the plain sums (`..SIGMA_REST`): the same additions in the same
+/// order on every instruction set.
+fn add_moment_rows / add_moment_rows_isa(block: &mut [f64], rows: &[f64]) -> () {
+    for (b, m) in block.chunks_exact_mut(STRIDE).zip(rows.chunks_exact(STRIDE)) {
+        for (r, &x) in b[..SIGMA_REST].iter_mut().zip(&m[..SIGMA_REST]) {
+            *r += x;
+        }
+    }
+}
+}
 pub use contract::{contract, Contracted};
 
 /// Which mean the fluctuations are taken about.
@@ -486,18 +499,11 @@ impl Ensemble {
             // takes those from `run_plain`, and nothing reads them from the
             // run totals.
             for range in self.frame_band.row_ranges(n - 1) {
-                let (block, rows) = (
+                add_moment_rows_isa(
+                    isa,
                     &mut self.t.block_moments[range.clone()],
                     &self.frame_moments[range],
                 );
-                for (b, m) in block
-                    .chunks_exact_mut(STRIDE)
-                    .zip(rows.chunks_exact(STRIDE))
-                {
-                    for (r, &x) in b[..SIGMA_REST].iter_mut().zip(&m[..SIGMA_REST]) {
-                        *r += x;
-                    }
-                }
             }
             self.t.block_frames += 1;
             if self.t.block_frames == FOLD_EVERY {

@@ -161,23 +161,22 @@ fn profiles_json_is_deterministic_and_free_of_nan() {
 fn reports_change_nothing_and_the_dashboard_report_matches_the_full_one() {
     let settings = from_frame_zero();
     let mut once = run(settings, 45);
-    let mut often = begun(settings, "test-run");
-    for k in 0..45u64 {
-        for s in [100 * k, 100 * k + 50] {
-            often.thermo(&thermo(s, 1.0, 1.0)).unwrap();
+    // 45 frames with a balanced ledger, a report after every third one
+    // (`often`) or none (`plain`).
+    let feed = |reports: bool| {
+        let mut a = begun(settings, "test-run");
+        for k in 0..45u64 {
+            for s in [100 * k, 100 * k + 50] {
+                a.thermo(&thermo(s, 1.0, 1.0)).unwrap();
+            }
+            a.frame(&frame(k, 60, 5).frame()).unwrap();
+            if reports && k % 3 == 1 {
+                let _ = a.report();
+            }
         }
-        often.frame(&frame(k, 60, 5).frame()).unwrap();
-        if k % 3 == 1 {
-            let _ = often.report();
-        }
-    }
-    let mut plain = begun(settings, "test-run");
-    for k in 0..45u64 {
-        for s in [100 * k, 100 * k + 50] {
-            plain.thermo(&thermo(s, 1.0, 1.0)).unwrap();
-        }
-        plain.frame(&frame(k, 60, 5).frame()).unwrap();
-    }
+        a
+    };
+    let (mut often, mut plain) = (feed(true), feed(false));
     let (a, b) = (often.report(), plain.report());
     assert!(a
         .profile_errors

@@ -12,7 +12,7 @@
 
 pub mod lanes;
 
-use lanes::{LaneVect, F, LV};
+use lanes::{Lane, LaneVect, LV};
 use std::fmt::Debug;
 use std::ops::{Add, AddAssign, Mul, Neg, Sub, SubAssign};
 
@@ -159,16 +159,16 @@ pub trait Dim: Copy + Clone + Debug + Send + Sync + Default + 'static {
     type AngVector: Vect;
     /// Moment of inertia factor: `I = INERTIA_FACTOR · m r²` (2/5 sphere, 1/2 disk).
     const INERTIA_FACTOR: f64;
-    /// `Vector` in lanes ([`lanes`]).
-    type LaneVector: LaneVect<Scalar = Self::Vector>;
-    /// `AngVector` in lanes.
-    type LaneAng: LaneVect<Scalar = Self::AngVector>;
+    /// `Vector` in lanes `L` ([`lanes`]).
+    type LaneVector<L: Lane>: LaneVect<L = L, Scalar = Self::Vector>;
+    /// `AngVector` in lanes `L`.
+    type LaneAng<L: Lane>: LaneVect<L = L, Scalar = Self::AngVector>;
     /// `ω × ℓ`.
     fn ang_cross(w: Self::AngVector, l: Self::Vector) -> Self::Vector;
     /// [`Dim::ang_cross`] in lanes, in the same order of operations.
-    fn lane_ang_cross(w: Self::LaneAng, l: Self::LaneVector) -> Self::LaneVector;
+    fn lane_ang_cross<L: Lane>(w: Self::LaneAng<L>, l: Self::LaneVector<L>) -> Self::LaneVector<L>;
     /// [`Dim::moment`] in lanes, in the same order of operations.
-    fn lane_moment(l: Self::LaneVector, f: Self::LaneVector) -> Self::LaneAng;
+    fn lane_moment<L: Lane>(l: Self::LaneVector<L>, f: Self::LaneVector<L>) -> Self::LaneAng<L>;
     /// Torque `ℓ × F`.
     fn moment(l: Self::Vector, f: Self::Vector) -> Self::AngVector;
     /// Volume (3D) or area (2D) of a grain of radius `r`.
@@ -192,20 +192,20 @@ impl Dim for D2 {
     const DIM: usize = 2;
     type Vector = V2;
     type AngVector = f64;
-    type LaneVector = LV<2>;
-    type LaneAng = LV<1>;
+    type LaneVector<L: Lane> = LV<L, 2>;
+    type LaneAng<L: Lane> = LV<L, 1>;
     const INERTIA_FACTOR: f64 = 0.5;
     #[inline(always)]
     fn ang_cross(w: f64, l: V2) -> V2 {
         V2::new(-w * l.y, w * l.x)
     }
     #[inline(always)]
-    fn lane_ang_cross(w: LV<1>, l: LV<2>) -> LV<2> {
-        let w: F = w.0[0];
+    fn lane_ang_cross<L: Lane>(w: LV<L, 1>, l: LV<L, 2>) -> LV<L, 2> {
+        let w: L = w.0[0];
         LV([-w * l.0[1], w * l.0[0]])
     }
     #[inline(always)]
-    fn lane_moment(l: LV<2>, f: LV<2>) -> LV<1> {
+    fn lane_moment<L: Lane>(l: LV<L, 2>, f: LV<L, 2>) -> LV<L, 1> {
         LV([l.0[0] * f.0[1] - l.0[1] * f.0[0]])
     }
     #[inline(always)]
@@ -221,19 +221,19 @@ impl Dim for D3 {
     const DIM: usize = 3;
     type Vector = V3;
     type AngVector = V3;
-    type LaneVector = LV<3>;
-    type LaneAng = LV<3>;
+    type LaneVector<L: Lane> = LV<L, 3>;
+    type LaneAng<L: Lane> = LV<L, 3>;
     const INERTIA_FACTOR: f64 = 0.4;
     #[inline(always)]
     fn ang_cross(w: V3, l: V3) -> V3 {
         cross(w, l)
     }
     #[inline(always)]
-    fn lane_ang_cross(w: LV<3>, l: LV<3>) -> LV<3> {
+    fn lane_ang_cross<L: Lane>(w: LV<L, 3>, l: LV<L, 3>) -> LV<L, 3> {
         lanes::cross(w, l)
     }
     #[inline(always)]
-    fn lane_moment(l: LV<3>, f: LV<3>) -> LV<3> {
+    fn lane_moment<L: Lane>(l: LV<L, 3>, f: LV<L, 3>) -> LV<L, 3> {
         lanes::cross(l, f)
     }
     #[inline(always)]

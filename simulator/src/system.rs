@@ -33,7 +33,7 @@ use crate::integrate;
 use crate::isa::Isa;
 use crate::ledger;
 use crate::material::Material;
-use crate::math::lanes::{LaneVect, F, LANES};
+use crate::math::lanes::{self, Lane, LaneMask, LaneVect, F, LANES};
 use crate::math::{Dim, Vect};
 use crate::neighbor::{shift_table, BuildGeometry, NeighborList, IMAGE_CODES};
 use crate::setup::{Drive, Kind, Setup, SetupError, Wall};
@@ -369,7 +369,7 @@ fn pair_leaf<D: Dim, M: ContactModel, const RECORD: bool>(
             hi: usize,
             out: PairOut<'_, D>,
         ) {
-            pair_leaf_body::<D, M, RECORD, true>(ctx, lo, hi, out)
+            pair_leaf_body::<D, M, RECORD, true, lanes::F512>(ctx, lo, hi, out)
         }
         #[target_feature(enable = "avx2")]
         fn avx2<D: Dim, M: ContactModel, const RECORD: bool>(
@@ -378,7 +378,7 @@ fn pair_leaf<D: Dim, M: ContactModel, const RECORD: bool>(
             hi: usize,
             out: PairOut<'_, D>,
         ) {
-            pair_leaf_body::<D, M, RECORD, true>(ctx, lo, hi, out)
+            pair_leaf_body::<D, M, RECORD, true, F>(ctx, lo, hi, out)
         }
         match ctx.isa {
             #[allow(unsafe_code)]
@@ -394,11 +394,11 @@ fn pair_leaf<D: Dim, M: ContactModel, const RECORD: bool>(
     }
     // Without wide registers the lanes cost more than they save: the
     // baseline evaluates pair by pair (the same results, bit for bit).
-    pair_leaf_body::<D, M, RECORD, false>(ctx, lo, hi, out)
+    pair_leaf_body::<D, M, RECORD, false, F>(ctx, lo, hi, out)
 }
 
 #[inline(always)]
-fn pair_leaf_body<D: Dim, M: ContactModel, const RECORD: bool, const LANED: bool>(
+fn pair_leaf_body<D: Dim, M: ContactModel, const RECORD: bool, const LANED: bool, L: Lane>(
     ctx: &PairCtx<'_, D>,
     lo: usize,
     hi: usize,
@@ -550,35 +550,53 @@ fn pair_leaf_body<D: Dim, M: ContactModel, const RECORD: bool, const LANED: bool
         }
         for c0 in (0..nt).step_by(LANES) {
             let m = LANES.min(nt - c0);
-            let batch = gather_batch::<D, M>(ctx, base, &touch[c0..c0 + m], out.hist, out.spring);
-            let r = contact::batch::evaluate::<D, M>(law, &batch);
+            let batch =
+                gather_batch::<D, M, L>(ctx, base, &touch[c0..c0 + m], out.hist, out.spring);
+            let r = contact::batch::evaluate::<D, M, L>(law, &batch);
+            // Each result leaves its register once, whole; the lanes are
+            // then read from memory.
+            let (force, damping) = (r.force.unpack(), r.damping.unpack());
+            let (overlap, sliding) = (r.overlap.to_array(), r.sliding.to_array());
+            let (spring_force, inv_radius) =
+                (r.spring.force.unpack(), r.spring.inv_radius.to_array());
+            let (torque_i, torque_j) = (r.torque_i.unpack(), r.torque_j.unpack());
+            let (dashpot, slip, stiffness) = (
+                r.dashpot.to_array(),
+                r.slip.to_array(),
+                r.stiffness.to_array(),
+            );
+            let (normal_energy, tangential_energy) =
+                (r.normal_energy.to_array(), r.tangential_energy.to_array());
             for (l, t) in touch[c0..c0 + m].iter().enumerate() {
                 let kk = t.kk as usize;
                 let h = &mut out.hist[kk];
-                h.damping = r.damping.lane(l);
-                h.overlap = r.overlap.0[l];
-                let force = r.force.lane(l);
-                out.force[kk] = force;
+                h.damping = damping[l];
+                h.overlap = overlap[l];
+                out.force[kk] = force[l];
                 if M::FRICTION {
-                    h.sliding = r.sliding.0[l];
+                    h.sliding = sliding[l];
                     out.spring[kk] = Spring {
-                        force: r.spring.force.lane(l),
-                        inv_radius: r.spring.inv_radius.0[l],
+                        force: spring_force[l],
+                        inv_radius: inv_radius[l],
                     };
-                    out.torque[kk] = r.torque_j.lane(l);
+                    out.torque[kk] = torque_j[l];
                 }
-                let dd = r.dissipation(l);
+                let dd = Dissipation {
+                    dashpot: dashpot[l],
+                    slip: slip[l],
+                    stiffness: stiffness[l],
+                };
                 if RECORD {
                     out.diss[kk] = dd;
                 }
                 book_opened(t.kk, &mut oc, out.acc);
                 let a = &mut out.acc[t.i as usize - lo];
-                a.force += force;
+                a.force += force[l];
                 if M::FRICTION {
-                    a.torque += r.torque_i.lane(l);
+                    a.torque += torque_i[l];
                 }
                 a.sums
-                    .add_contact(&dd, r.normal_energy.0[l], r.tangential_energy.0[l]);
+                    .add_contact(&dd, normal_energy[l], tangential_energy[l]);
             }
         }
         book_opened(u32::MAX, &mut oc, out.acc);
@@ -587,59 +605,57 @@ fn pair_leaf_body<D: Dim, M: ContactModel, const RECORD: bool, const LANED: bool
 }
 
 /// The batch of touching pairs `touch` (at most [`LANES`]; missing lanes
-/// repeat the last pair, their results unused).
+/// repeat the last pair, their results unused). Each lane array is built
+/// from its eight scalars in registers ([`F::from_lanes`]): stores of single
+/// lanes read back as a whole register would stall on store forwarding.
 #[inline(always)]
-fn gather_batch<D: Dim, M: ContactModel>(
+fn gather_batch<D: Dim, M: ContactModel, L: Lane>(
     ctx: &PairCtx<'_, D>,
     base: usize,
     touch: &[Touch<D>],
     hist: &[History<D::Vector>],
     spring: &[Spring<D::Vector>],
-) -> contact::batch::Input<D> {
-    let z = F::splat(0.0);
-    let mut b = contact::batch::Input::<D> {
-        dx: D::LaneVector::zero(),
-        d: z,
-        ri: z,
-        rj: z,
-        vi: D::LaneVector::zero(),
-        vj: D::LaneVector::zero(),
-        wi: D::LaneAng::zero(),
-        wj: D::LaneAng::zero(),
-        rstar: z,
-        damping_prefactor: z,
-        old_overlap: z,
-        old_damping: D::LaneVector::zero(),
-        spring: contact::batch::SpringLanes {
-            force: D::LaneVector::zero(),
-            inv_radius: z,
-        },
+) -> contact::batch::Input<D, L> {
+    let last = touch.len() - 1;
+    let t: [&Touch<D>; LANES] = lanes::map(|l| &touch[l.min(last)]);
+    let i = lanes::map(|l| t[l].i as usize);
+    let j = lanes::map(|l| t[l].j as usize);
+    let kk = lanes::map(|l| t[l].kk as usize);
+    let pc = lanes::map(|l| ctx.pair_const[base + kk[l]]);
+    let (wi, wj, spring) = if M::FRICTION {
+        (
+            D::LaneAng::<L>::from_lanes(|l| ctx.omega[i[l]]),
+            D::LaneAng::<L>::from_lanes(|l| ctx.omega[j[l]]),
+            contact::batch::SpringLanes {
+                force: D::LaneVector::<L>::from_lanes(|l| spring[kk[l]].force),
+                inv_radius: L::from_lanes(|l| spring[kk[l]].inv_radius),
+            },
+        )
+    } else {
+        (
+            D::LaneAng::<L>::zero(),
+            D::LaneAng::<L>::zero(),
+            contact::batch::SpringLanes {
+                force: D::LaneVector::<L>::zero(),
+                inv_radius: L::splat(0.0),
+            },
+        )
     };
-    for l in 0..LANES {
-        let t = &touch[l.min(touch.len() - 1)];
-        let (i, j, kk) = (t.i as usize, t.j as usize, t.kk as usize);
-        b.dx.set_lane(l, t.dx);
-        b.d.0[l] = t.d2;
-        b.ri.0[l] = ctx.radius[i];
-        b.rj.0[l] = ctx.radius[j];
-        b.vi.set_lane(l, ctx.vel[i]);
-        b.vj.set_lane(l, ctx.vel[j]);
-        let pc = ctx.pair_const[base + kk];
-        b.rstar.0[l] = pc.rstar;
-        b.damping_prefactor.0[l] = pc.damping_prefactor;
-        let h = &hist[kk];
-        b.old_overlap.0[l] = h.overlap;
-        b.old_damping.set_lane(l, h.damping);
-        if M::FRICTION {
-            b.wi.set_lane(l, ctx.omega[i]);
-            b.wj.set_lane(l, ctx.omega[j]);
-            let s = &spring[kk];
-            b.spring.force.set_lane(l, s.force);
-            b.spring.inv_radius.0[l] = s.inv_radius;
-        }
+    contact::batch::Input::<D, L> {
+        dx: D::LaneVector::<L>::from_lanes(|l| t[l].dx),
+        d: L::from_lanes(|l| t[l].d2).sqrt(),
+        ri: L::from_lanes(|l| ctx.radius[i[l]]),
+        rj: L::from_lanes(|l| ctx.radius[j[l]]),
+        vi: D::LaneVector::<L>::from_lanes(|l| ctx.vel[i[l]]),
+        vj: D::LaneVector::<L>::from_lanes(|l| ctx.vel[j[l]]),
+        wi,
+        wj,
+        rstar: L::from_lanes(|l| pc[l].rstar),
+        damping_prefactor: L::from_lanes(|l| pc[l].damping_prefactor),
+        old_overlap: L::from_lanes(|l| hist[kk[l]].overlap),
+        old_damping: D::LaneVector::<L>::from_lanes(|l| hist[kk[l]].damping),
+        spring,
     }
-    b.d = b.d.sqrt();
-    b
 }
 
 impl<D: Dim> System<D> {

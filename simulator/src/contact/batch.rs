@@ -1,4 +1,4 @@
-//! The touching-pair kernel on a batch of [`LANES`] contacts at once: the
+//! The touching-pair kernel on a batch of [`LANES`](crate::math::lanes::LANES) contacts at once: the
 //! contact velocity through the current and the previous branch vectors,
 //! the composed law ([`super::evaluate`]'s normal, damping and tangential
 //! sub-models in their lane forms), the torques and the dissipation
@@ -14,69 +14,69 @@
 
 use super::{ContactLaw, ContactModel, DampingModel, NormalModel, TangentialModel};
 use super::{Dissipation, History, PairConst, Spring};
-use crate::math::lanes::{LaneVect, Mask, F, LANES};
+use crate::math::lanes::{Lane, LaneMask, LaneVect};
 use crate::math::Dim;
 
 pub use super::tangential::SpringLanes;
 
 /// Inputs of a batch (lane `l` is one contact with `δ > 0`).
 #[derive(Clone, Copy, Debug)]
-pub struct Input<D: Dim> {
+pub struct Input<D: Dim, L: Lane> {
     /// Separation `x_i − x_j` at the minimum image.
-    pub dx: D::LaneVector,
+    pub dx: D::LaneVector<L>,
     /// Distance `|dx|` (less than `r_i + r_j`).
-    pub d: F,
+    pub d: L,
     /// Radii.
-    pub ri: F,
+    pub ri: L,
     /// Radii.
-    pub rj: F,
+    pub rj: L,
     /// Half-step velocities.
-    pub vi: D::LaneVector,
+    pub vi: D::LaneVector<L>,
     /// Half-step velocities.
-    pub vj: D::LaneVector,
+    pub vj: D::LaneVector<L>,
     /// Angular velocities.
-    pub wi: D::LaneAng,
+    pub wi: D::LaneAng<L>,
     /// Angular velocities.
-    pub wj: D::LaneAng,
+    pub wj: D::LaneAng<L>,
     /// `R*` ([`PairConst`]).
-    pub rstar: F,
+    pub rstar: L,
     /// Damping prefactor ([`PairConst`]).
-    pub damping_prefactor: F,
+    pub damping_prefactor: L,
     /// Last step's overlap (0: a new contact).
-    pub old_overlap: F,
+    pub old_overlap: L,
     /// Last step's applied damping force.
-    pub old_damping: D::LaneVector,
+    pub old_damping: D::LaneVector<L>,
     /// Last step's spring.
-    pub spring: SpringLanes<D::LaneVector>,
+    pub spring: SpringLanes<D::LaneVector<L>>,
 }
 
 /// Results of a batch.
 #[derive(Clone, Copy, Debug)]
-pub struct Output<D: Dim> {
+pub struct Output<D: Dim, L: Lane> {
     /// Total force on i.
-    pub force: D::LaneVector,
+    pub force: D::LaneVector<L>,
     /// Torque on i.
-    pub torque_i: D::LaneAng,
+    pub torque_i: D::LaneAng<L>,
     /// Torque on j.
-    pub torque_j: D::LaneAng,
+    pub torque_j: D::LaneAng<L>,
     /// Dashpot work.
-    pub dashpot: F,
+    pub dashpot: L,
     /// Slip work.
-    pub slip: F,
+    pub slip: L,
     /// Stiffness-change loss.
-    pub stiffness: F,
+    pub stiffness: L,
     /// Stored normal energy.
-    pub normal_energy: F,
+    pub normal_energy: L,
     /// Stored tangential energy.
-    pub tangential_energy: F,
+    pub tangential_energy: L,
     /// New overlap.
-    pub overlap: F,
+    pub overlap: L,
     /// New applied damping force.
-    pub damping: D::LaneVector,
+    pub damping: D::LaneVector<L>,
     /// Lanes that slid.
-    pub sliding: Mask,
+    pub sliding: L::Mask,
     /// New spring.
-    pub spring: SpringLanes<D::LaneVector>,
+    pub spring: SpringLanes<D::LaneVector<L>>,
 }
 
 /// One touching pair through the scalar path: what the pair pass computes
@@ -146,12 +146,15 @@ pub fn through_old<D: Dim>(
 
 /// [`pair`] on a batch, lane by lane bit for bit.
 #[inline(always)]
-pub fn evaluate<D: Dim, M: ContactModel>(law: &ContactLaw, b: &Input<D>) -> Output<D> {
-    let zero = F::splat(0.0);
-    let half = F::splat(0.5);
-    let dt = F::splat(law.dt);
+pub fn evaluate<D: Dim, M: ContactModel, L: Lane>(
+    law: &ContactLaw,
+    b: &Input<D, L>,
+) -> Output<D, L> {
+    let zero = L::splat(0.0);
+    let half = L::splat(0.5);
+    let dt = L::splat(law.dt);
     let rs = b.ri + b.rj;
-    let n = b.dx * (F::splat(1.0) / b.d);
+    let n = b.dx * (L::splat(1.0) / b.d);
     let delta = rs - b.d;
     let vtr = b.vi - b.vj;
     let bi = b.ri - half * delta;
@@ -162,11 +165,11 @@ pub fn evaluate<D: Dim, M: ContactModel>(law: &ContactLaw, b: &Input<D>) -> Outp
         v = v - D::lane_ang_cross(b.wi * bi + b.wj * bj, n);
         // Through the previous branch vectors, for continuing contacts.
         let dxo = b.dx - vtr * dt;
-        let inv_d_old = F::splat(1.0) / (rs - b.old_overlap);
+        let inv_d_old = L::splat(1.0) / (rs - b.old_overlap);
         let h = half * b.old_overlap;
         let w = b.wi * ((b.ri - h) * inv_d_old) + b.wj * ((b.rj - h) * inv_d_old);
         let through = vtr - D::lane_ang_cross(w, dxo);
-        v_old = D::LaneVector::select(b.old_overlap.gt(zero), through, v);
+        v_old = D::LaneVector::<L>::select(b.old_overlap.gt(zero), through, v);
     }
     // super::evaluate
     let vn = v.dot(n);
@@ -176,16 +179,16 @@ pub fn evaluate<D: Dim, M: ContactModel>(law: &ContactLaw, b: &Input<D>) -> Outp
     let mut force = n * magnitude;
     let mut damping = n * (magnitude - elastic);
     let (mut slip, mut stiffness, mut tangential_energy) = (zero, zero, zero);
-    let mut sliding = Mask([false; LANES]);
+    let mut sliding = L::Mask::none();
     let mut spring = b.spring;
-    let (mut torque_i, mut torque_j) = (D::LaneAng::zero(), D::LaneAng::zero());
+    let (mut torque_i, mut torque_j) = (D::LaneAng::<L>::zero(), D::LaneAng::<L>::zero());
     if M::FRICTION {
         let vt = v - n * vn;
         let old_spring = b.spring.force;
         let t = M::Tangential::force_lanes(
             b.spring,
             a,
-            F::splat(1.0) / a,
+            L::splat(1.0) / a,
             law.kt_factor,
             M::Damping::tangential_coefficient_lanes(law.tangential_damping_ratio, gn),
             law.friction,
@@ -199,8 +202,8 @@ pub fn evaluate<D: Dim, M: ContactModel>(law: &ContactLaw, b: &Input<D>) -> Outp
         let old_work = old_spring.dot(v_old);
         let slid = -half * (old_work + t.force.dot(v)) * dt - (t.energy - t.rescaled_energy);
         let stuck = t.stiffness_loss - half * (old_work - t.rescaled.dot(v)) * dt;
-        slip = F::select(t.sliding, slid, zero);
-        stiffness = F::select(t.sliding, t.stiffness_loss, stuck);
+        slip = L::select(t.sliding, slid, zero);
+        stiffness = L::select(t.sliding, t.stiffness_loss, stuck);
         tangential_energy = t.energy;
         sliding = t.sliding;
         spring = t.spring;
@@ -225,14 +228,14 @@ pub fn evaluate<D: Dim, M: ContactModel>(law: &ContactLaw, b: &Input<D>) -> Outp
     }
 }
 
-impl<D: Dim> Output<D> {
+impl<D: Dim, L: Lane> Output<D, L> {
     /// The dissipation of lane `l`.
     #[inline(always)]
     pub fn dissipation(&self, l: usize) -> Dissipation {
         Dissipation {
-            dashpot: self.dashpot.0[l],
-            slip: self.slip.0[l],
-            stiffness: self.stiffness.0[l],
+            dashpot: self.dashpot.lane(l),
+            slip: self.slip.lane(l),
+            stiffness: self.stiffness.lane(l),
         }
     }
 }
@@ -241,6 +244,7 @@ impl<D: Dim> Output<D> {
 mod tests {
     use super::*;
     use crate::contact::{HertzTsuji, HertzTsujiMindlin};
+    use crate::math::lanes::{F, LANES};
     use crate::math::{Vect, D2, D3};
     use rand_core::RngCore;
 
@@ -259,7 +263,7 @@ mod tests {
     /// continuing, stuck and sliding, unloading and loading, springs
     /// along the normal (the rotation's exact and zero branches), tiny
     /// tilts (its series), zero springs, and clamped normal forces.
-    fn check<D: Dim, M: ContactModel>(seed: u64) {
+    fn check<D: Dim, M: ContactModel, L: Lane>(seed: u64) {
         let law = crate::material::Material::default().contact_law(0.2);
         let mut rng = Uniform(crate::packing::seeded(seed));
         let vec = |rng: &mut Uniform, s: f64| {
@@ -272,22 +276,22 @@ mod tests {
         // Cases met: sliding, stuck, new, clamped, series, exact, along n.
         let mut met = [0usize; 7];
         for _round in 0..400 {
-            let mut inp = Input::<D> {
+            let mut inp = Input::<D, L> {
                 dx: D::LaneVector::zero(),
-                d: F::splat(0.0),
-                ri: F::splat(0.0),
-                rj: F::splat(0.0),
+                d: L::splat(0.0),
+                ri: L::splat(0.0),
+                rj: L::splat(0.0),
                 vi: D::LaneVector::zero(),
                 vj: D::LaneVector::zero(),
                 wi: D::LaneAng::zero(),
                 wj: D::LaneAng::zero(),
-                rstar: F::splat(0.0),
-                damping_prefactor: F::splat(0.0),
-                old_overlap: F::splat(0.0),
+                rstar: L::splat(0.0),
+                damping_prefactor: L::splat(0.0),
+                old_overlap: L::splat(0.0),
                 old_damping: D::LaneVector::zero(),
                 spring: SpringLanes {
                     force: D::LaneVector::zero(),
-                    inv_radius: F::splat(0.0),
+                    inv_radius: L::splat(0.0),
                 },
             };
             let mut scalar = Vec::new();
@@ -345,19 +349,19 @@ mod tests {
                     inv_radius: if continuing { 1.0 / a_old } else { 0.0 },
                 };
                 inp.dx.set_lane(l, dx);
-                inp.d.0[l] = d;
-                inp.ri.0[l] = ri;
-                inp.rj.0[l] = rj;
+                inp.d.set_lane(l, d);
+                inp.ri.set_lane(l, ri);
+                inp.rj.set_lane(l, rj);
                 inp.vi.set_lane(l, vi);
                 inp.vj.set_lane(l, vj);
                 inp.wi.set_lane(l, wi);
                 inp.wj.set_lane(l, wj);
-                inp.rstar.0[l] = pc.rstar;
-                inp.damping_prefactor.0[l] = pc.damping_prefactor;
-                inp.old_overlap.0[l] = h.overlap;
+                inp.rstar.set_lane(l, pc.rstar);
+                inp.damping_prefactor.set_lane(l, pc.damping_prefactor);
+                inp.old_overlap.set_lane(l, h.overlap);
                 inp.old_damping.set_lane(l, h.damping);
                 inp.spring.force.set_lane(l, s.force);
-                inp.spring.inv_radius.0[l] = s.inv_radius;
+                inp.spring.inv_radius.set_lane(l, s.inv_radius);
                 if continuing && s.force.norm2() > 0.0 {
                     let fnrm = s.force.dot(n);
                     let x = fnrm * fnrm / s.force.norm2();
@@ -382,7 +386,7 @@ mod tests {
                 }
                 scalar.push((r, h2, s2));
             }
-            let out = evaluate::<D, M>(&law, &inp);
+            let out = evaluate::<D, M, L>(&law, &inp);
             for (l, ((o, ti, tj), h, s)) in scalar.into_iter().enumerate() {
                 let bits = |v: D::Vector| v.to_array3().map(f64::to_bits);
                 let abits = |v: D::AngVector| v.to_array3().map(f64::to_bits);
@@ -393,17 +397,23 @@ mod tests {
                 assert_eq!(dd.dashpot.to_bits(), o.dissipation.dashpot.to_bits());
                 assert_eq!(dd.slip.to_bits(), o.dissipation.slip.to_bits());
                 assert_eq!(dd.stiffness.to_bits(), o.dissipation.stiffness.to_bits());
-                assert_eq!(out.normal_energy.0[l].to_bits(), o.normal_energy.to_bits());
                 assert_eq!(
-                    out.tangential_energy.0[l].to_bits(),
+                    out.normal_energy.lane(l).to_bits(),
+                    o.normal_energy.to_bits()
+                );
+                assert_eq!(
+                    out.tangential_energy.lane(l).to_bits(),
                     o.tangential_energy.to_bits()
                 );
-                assert_eq!(out.overlap.0[l].to_bits(), h.overlap.to_bits());
+                assert_eq!(out.overlap.lane(l).to_bits(), h.overlap.to_bits());
                 assert_eq!(bits(out.damping.lane(l)), bits(h.damping));
                 if M::FRICTION {
-                    assert_eq!(out.sliding.0[l], h.sliding);
+                    assert_eq!(out.sliding.to_array()[l], h.sliding);
                     assert_eq!(bits(out.spring.force.lane(l)), bits(s.force));
-                    assert_eq!(out.spring.inv_radius.0[l].to_bits(), s.inv_radius.to_bits());
+                    assert_eq!(
+                        out.spring.inv_radius.lane(l).to_bits(),
+                        s.inv_radius.to_bits()
+                    );
                 }
             }
         }
@@ -411,15 +421,37 @@ mod tests {
         assert!(met[need..].iter().all(|&c| c > 0), "cases met {met:?}");
     }
 
+    /// [`check`] in the portable lanes and, where the CPU has AVX-512F, in
+    /// the AVX-512 ones.
+    fn check_all<D: Dim, M: ContactModel>(seed: u64) {
+        check::<D, M, F>(seed);
+        #[cfg(target_arch = "x86_64")]
+        {
+            if !crate::isa::Isa::Avx512.supported() {
+                eprintln!("no AVX-512F on this CPU: the AVX-512 lanes are not tested");
+                return;
+            }
+            #[target_feature(enable = "avx512f")]
+            fn run<D: Dim, M: ContactModel>(seed: u64) {
+                check::<D, M, crate::math::lanes::F512>(seed);
+            }
+            #[allow(unsafe_code)]
+            // SAFETY: the CPU has AVX-512F (checked above).
+            unsafe {
+                run::<D, M>(seed)
+            }
+        }
+    }
+
     #[test]
     fn a_batch_is_the_scalar_path_bit_for_bit_3d() {
-        check::<D3, HertzTsujiMindlin>(1);
-        check::<D3, HertzTsuji>(2);
+        check_all::<D3, HertzTsujiMindlin>(1);
+        check_all::<D3, HertzTsuji>(2);
     }
 
     #[test]
     fn a_batch_is_the_scalar_path_bit_for_bit_2d() {
-        check::<D2, HertzTsujiMindlin>(3);
-        check::<D2, HertzTsuji>(4);
+        check_all::<D2, HertzTsujiMindlin>(3);
+        check_all::<D2, HertzTsuji>(4);
     }
 }

@@ -7,7 +7,7 @@
 //! `damping_prefactor = β √((4/3) E* m*)`, computed once per pair, the
 //! coefficient is `γ_n = damping_prefactor · √a`.
 
-use crate::math::lanes::F;
+use crate::math::lanes::Lane;
 use crate::math::Vect;
 
 /// A damping sub-model: the dashpot coefficients of a contact.
@@ -20,9 +20,9 @@ pub trait DampingModel: 'static {
     /// Normal coefficient `γ_n` at contact radius `a`.
     fn normal_coefficient(prefactor: f64, a: f64) -> f64;
     /// [`DampingModel::normal_coefficient`] of a batch, lane by lane.
-    fn normal_coefficient_lanes(prefactor: F, a: F) -> F;
+    fn normal_coefficient_lanes<L: Lane>(prefactor: L, a: L) -> L;
     /// [`DampingModel::tangential_coefficient`] of a batch, lane by lane.
-    fn tangential_coefficient_lanes(tangential_damping_ratio: f64, gn: F) -> F;
+    fn tangential_coefficient_lanes<L: Lane>(tangential_damping_ratio: f64, gn: L) -> L;
     /// Tangential coefficient `γ_t` from the normal one and `A_t`.
     fn tangential_coefficient(tangential_damping_ratio: f64, gn: f64) -> f64;
 }
@@ -46,12 +46,12 @@ impl DampingModel for Tsuji {
         tangential_coefficient(tangential_damping_ratio, gn)
     }
     #[inline(always)]
-    fn normal_coefficient_lanes(prefactor: F, a: F) -> F {
+    fn normal_coefficient_lanes<L: Lane>(prefactor: L, a: L) -> L {
         prefactor * a.sqrt()
     }
     #[inline(always)]
-    fn tangential_coefficient_lanes(tangential_damping_ratio: f64, gn: F) -> F {
-        F::splat(tangential_damping_ratio) * gn
+    fn tangential_coefficient_lanes<L: Lane>(tangential_damping_ratio: f64, gn: L) -> L {
+        L::splat(tangential_damping_ratio) * gn
     }
 }
 

@@ -4,7 +4,7 @@
 
 pub use super::damping::damping_prefactor;
 use super::damping::{DampingModel, Tsuji};
-use crate::math::lanes::F;
+use crate::math::lanes::Lane;
 
 /// Normal part of one contact at overlap `δ > 0`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -41,7 +41,7 @@ pub trait NormalModel: 'static {
     fn elastic(e_star: f64, delta: f64, rstar: f64) -> Elastic;
     /// [`NormalModel::elastic`] of a batch of contacts: contact radius,
     /// force and energy, lane by lane bit for bit the scalar values.
-    fn elastic_lanes(e_star: f64, delta: F, rstar: F) -> [F; 3];
+    fn elastic_lanes<L: Lane>(e_star: f64, delta: L, rstar: L) -> [L; 3];
 }
 
 /// Hertz: `a = √(R* δ)`, `k_n = (4/3) E* a`, force `k_n δ`, energy
@@ -62,10 +62,10 @@ impl NormalModel for Hertz {
         }
     }
     #[inline(always)]
-    fn elastic_lanes(e_star: f64, delta: F, rstar: F) -> [F; 3] {
+    fn elastic_lanes<L: Lane>(e_star: f64, delta: L, rstar: L) -> [L; 3] {
         let a = (rstar * delta).sqrt();
-        let kn = F::splat((4.0 / 3.0) * e_star) * a;
-        [a, kn * delta, F::splat(0.4) * kn * delta * delta]
+        let kn = L::splat((4.0 / 3.0) * e_star) * a;
+        [a, kn * delta, L::splat(0.4) * kn * delta * delta]
     }
 }
 

@@ -8,7 +8,7 @@
 //! plane rescales the projection by `(1 − x)^{−1/2}`, `x = (F·n)²/|F|²`, by its
 //! series to `x³` when `x < 1e-4` (truncation below 3e-17) and exactly otherwise.
 
-use crate::math::lanes::{LaneVect, Mask, F};
+use crate::math::lanes::{Lane, LaneMask, LaneVect};
 use crate::math::Vect;
 
 /// Tangential state of one contact (frictional scenes only).
@@ -65,14 +65,14 @@ pub trait TangentialModel: 'static {
     /// [`TangentialModel::force`] of a batch: `spring` is the old state
     /// of every lane, the result holds the new one; lane by lane bit for bit
     /// the scalar result.
-    fn force_lanes<V: LaneVect>(
+    fn force_lanes<L: Lane, V: LaneVect<L = L>>(
         spring: SpringLanes<V>,
-        a: F,
-        inv_a: F,
+        a: L,
+        inv_a: L,
         kt_factor: f64,
-        gt: F,
+        gt: L,
         mu: f64,
-        fn_mag: F,
+        fn_mag: L,
         n: V,
         vt: V,
         dt: f64,
@@ -81,16 +81,16 @@ pub trait TangentialModel: 'static {
 
 /// [`Spring`] of a batch of contacts.
 #[derive(Clone, Copy, Debug)]
-pub struct SpringLanes<V> {
+pub struct SpringLanes<V: LaneVect> {
     /// Elastic spring force `F_te`.
     pub force: V,
     /// `1/a` of the last step.
-    pub inv_radius: F,
+    pub inv_radius: V::L,
 }
 
 /// [`TangentialForce`] of a batch, with the new spring state.
 #[derive(Clone, Copy, Debug)]
-pub struct TangentialLanes<V> {
+pub struct TangentialLanes<V: LaneVect> {
     /// Applied tangential force on i.
     pub force: V,
     /// Applied tangential damping force.
@@ -98,13 +98,13 @@ pub struct TangentialLanes<V> {
     /// Spring force after rotation and rescale.
     pub rescaled: V,
     /// Lanes that slid.
-    pub sliding: Mask,
+    pub sliding: <V::L as Lane>::Mask,
     /// Energy lost to the stiffness change.
-    pub stiffness_loss: F,
+    pub stiffness_loss: V::L,
     /// Stored spring energy after the step.
-    pub energy: F,
+    pub energy: V::L,
     /// Spring energy after the rescale.
-    pub rescaled_energy: F,
+    pub rescaled_energy: V::L,
     /// The new spring state.
     pub spring: SpringLanes<V>,
 }
@@ -133,14 +133,14 @@ impl TangentialModel for Mindlin {
         mindlin(spring, a, inv_a, kt_factor, gt, mu, fn_mag, n, vt, dt)
     }
     #[inline(always)]
-    fn force_lanes<V: LaneVect>(
+    fn force_lanes<L: Lane, V: LaneVect<L = L>>(
         spring: SpringLanes<V>,
-        a: F,
-        inv_a: F,
+        a: L,
+        inv_a: L,
         kt_factor: f64,
-        gt: F,
+        gt: L,
         mu: f64,
-        fn_mag: F,
+        fn_mag: L,
         n: V,
         vt: V,
         dt: f64,
@@ -181,24 +181,24 @@ impl TangentialModel for Frictionless {
         }
     }
     #[inline(always)]
-    fn force_lanes<V: LaneVect>(
+    fn force_lanes<L: Lane, V: LaneVect<L = L>>(
         spring: SpringLanes<V>,
-        _a: F,
-        _inv_a: F,
+        _a: L,
+        _inv_a: L,
         _kt_factor: f64,
-        _gt: F,
+        _gt: L,
         _mu: f64,
-        _fn_mag: F,
+        _fn_mag: L,
         _n: V,
         _vt: V,
         _dt: f64,
     ) -> TangentialLanes<V> {
-        let zero = F::splat(0.0);
+        let zero = L::splat(0.0);
         TangentialLanes {
             force: V::zero(),
             damping_part: V::zero(),
             rescaled: V::zero(),
-            sliding: Mask([false; crate::math::lanes::LANES]),
+            sliding: L::Mask::none(),
             stiffness_loss: zero,
             energy: zero,
             rescaled_energy: zero,
@@ -286,35 +286,35 @@ pub fn mindlin<V: Vect>(
 }
 
 /// [`mindlin`] of a batch: every branch of the scalar code is a
-/// [`F::select`] of both of its results, so that each lane is bit for bit
+/// [`L::select`] of both of its results, so that each lane is bit for bit
 /// the scalar result.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-pub fn mindlin_lanes<V: LaneVect>(
+pub fn mindlin_lanes<L: Lane, V: LaneVect<L = L>>(
     spring: SpringLanes<V>,
-    a: F,
-    inv_a: F,
+    a: L,
+    inv_a: L,
     kt_factor: f64,
-    gt: F,
+    gt: L,
     mu: f64,
-    fn_mag: F,
+    fn_mag: L,
     n: V,
     vt: V,
     dt: f64,
 ) -> TangentialLanes<V> {
-    let zero = F::splat(0.0);
-    let one = F::splat(1.0);
-    let half_inv_kf = F::splat(0.5 / kt_factor);
+    let zero = L::splat(0.0);
+    let one = L::splat(1.0);
+    let half_inv_kf = L::splat(0.5 / kt_factor);
     let old = spring.force;
     let mag2 = old.norm2();
     let loaded = mag2.gt(zero);
     let fnrm = old.dot(n);
     let x = fnrm * fnrm / mag2;
     let ratio = a * spring.inv_radius;
-    let b = F::select(ratio.lt(one), ratio, one);
-    let series = x.lt(F::splat(1e-4));
-    let tilted = x.lt(F::splat(1.0 - 1e-12));
-    let scale = one + x * (F::splat(0.5) + x * (F::splat(0.375) + x * F::splat(0.3125)));
+    let b = L::select(ratio.lt(one), ratio, one);
+    let series = x.lt(L::splat(1e-4));
+    let tilted = x.lt(L::splat(1.0 - 1e-12));
+    let scale = one + x * (L::splat(0.5) + x * (L::splat(0.375) + x * L::splat(0.3125)));
     let projected = old - n * fnrm;
     let rescaled = V::select(
         loaded.and(series),
@@ -325,18 +325,18 @@ pub fn mindlin_lanes<V: LaneVect>(
             V::zero(),
         ),
     );
-    let res2 = F::select(tilted, b * b * mag2, zero);
-    let stiffness_loss = F::select(
+    let res2 = L::select(tilted, b * b * mag2, zero);
+    let stiffness_loss = L::select(
         loaded,
         (half_inv_kf * (mag2 * spring.inv_radius - res2 * inv_a)).max(zero),
         zero,
     );
-    let rescaled_energy = F::select(loaded, half_inv_kf * res2 * inv_a, zero);
-    let kt = F::splat(kt_factor) * a;
-    let trial_elastic = rescaled - vt * (kt * F::splat(dt));
+    let rescaled_energy = L::select(loaded, half_inv_kf * res2 * inv_a, zero);
+    let kt = L::splat(kt_factor) * a;
+    let trial_elastic = rescaled - vt * (kt * L::splat(dt));
     let damping = vt * (-gt);
     let trial = trial_elastic + damping;
-    let cap = F::splat(mu) * fn_mag;
+    let cap = L::splat(mu) * fn_mag;
     let t2 = trial.norm2();
     let stuck = t2.le(cap * cap);
     let capped = V::select(t2.gt(zero), trial * (cap / t2.sqrt()), V::zero());
@@ -347,7 +347,7 @@ pub fn mindlin_lanes<V: LaneVect>(
         rescaled,
         sliding: !stuck,
         stiffness_loss,
-        energy: F::select(
+        energy: L::select(
             stuck,
             half_inv_kf * trial_elastic.norm2() * inv_a,
             half_inv_kf * cap * cap * inv_a,

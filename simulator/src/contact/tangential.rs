@@ -286,7 +286,7 @@ pub fn mindlin<V: Vect>(
 }
 
 /// [`mindlin`] of a batch: every branch of the scalar code is a
-/// [`L::select`] of both of its results, so that each lane is bit for bit
+/// [`Lane::select`] of both of its results, so that each lane is bit for bit
 /// the scalar result.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]

@@ -585,8 +585,9 @@ const CHUTE_RATIO_3D: f64 = 0.5;
 /// each row's comment carries the SI's P, U, g, psi; its `set` must keep P
 /// and psi, scale U by s = H/H_SI and g by 1/s (H = 16 d in 3D, 30 d in 2D;
 /// H_SI = 41 / 29 d in 3D, 150 / 68 d in 2D for gravity / simple-shear
-/// rows), except the chutes' g, set for a wall stress ratio, to the 4
-/// digits written (relative 1e-3).
+/// rows), except the chutes' g, set for a wall stress ratio, and the
+/// moving-plate rows' g, at most that ratio's, to the 4 digits written
+/// (relative 1e-3).
 #[test]
 fn paper_sweeps_are_the_si_rows_scaled() {
     let num = |line: &str, key: &str| -> f64 {
@@ -634,25 +635,30 @@ fn paper_sweeps_are_the_si_rows_scaled() {
                 close(get("drive.bottom_velocity"), u_si * s),
                 "{row}: {set:?}"
             );
-            if row.contains(": chute,") {
-                // Chutes: the gravity of a wall stress ratio of 0.375 (2D;
-                // launch/README.md, Chutes), G = m_A g / P with m_A the free
-                // grains' mass per plate area (N m̄ / A, uniform diameters
-                // d̄(1 ± 0.15), ρ = 6/π).
+            let ratio = if dim == 3 {
+                CHUTE_RATIO_3D
+            } else {
+                CHUTE_RATIO_2D
+            };
+            // The gravity of wall stress ratio `ratio` at the row's P and
+            // psi, G = m_A g / P with m_A the free grains' mass per plate
+            // area (N m̄ / A, uniform diameters d̄(1 ± 0.15), ρ = 6/π).
+            let ratio_gravity = || {
                 let (n, area, m) = if dim == 3 {
                     (1170.0, 64.0, 1.0 + 0.15f64.powi(2))
                 } else {
                     (1220.0, 40.0, 1.5 * (1.0 + 0.15f64.powi(2) / 3.0))
                 };
-                let ratio = if dim == 3 {
-                    CHUTE_RATIO_3D
-                } else {
-                    CHUTE_RATIO_2D
-                };
                 let psi = num(row, "psi").to_radians();
-                let g_target =
-                    2.0 * ratio / (psi.sin() - ratio * psi.cos()) * p_si / (n * m / area);
-                assert!(close(get("drive.gravity"), g_target), "{row}: {set:?}");
+                2.0 * ratio / (psi.sin() - ratio * psi.cos()) * p_si / (n * m / area)
+            };
+            if row.contains(": chute,") {
+                // Chutes: the gravity of the wall stress ratio (launch/README.md, Chutes).
+                assert!(close(get("drive.gravity"), ratio_gravity()), "{row}: {set:?}");
+            } else if g_si > 0.0 && u_si > 0.0 && num(row, "psi") > 0.0 {
+                // Moving plate: the scaled g, at most the chutes' ratio's.
+                let g = (g_si / s).min(ratio_gravity());
+                assert!(close(get("drive.gravity"), g), "{row}: {set:?}");
             } else {
                 assert!(close(get("drive.gravity"), g_si / s), "{row}: {set:?}");
             }

@@ -35,14 +35,10 @@ fn measure<D: grainflow_sim::math::Dim>(
     steps: u64,
 ) -> Result<(f64, f64, f64), String> {
     let mut s = System::new(setup, threads).map_err(|e| e.to_string())?;
-    for _ in 0..warm {
-        s.step().map_err(|e| e.to_string())?;
-    }
+    s.advance(warm, |_| {}).map_err(|e| e.to_string())?;
     let t = Instant::now();
     let r0 = s.rebuilds;
-    for _ in 0..steps {
-        s.step().map_err(|e| e.to_string())?;
-    }
+    s.advance(steps, |_| {}).map_err(|e| e.to_string())?;
     let el = t.elapsed().as_secs_f64();
     Ok((
         steps as f64 * s.len() as f64 / el,

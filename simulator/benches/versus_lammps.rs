@@ -19,7 +19,7 @@
 //! LAMMPS data file cannot carry), exported by `grainflow_sim::export`:
 //! LAMMPS on one rank and, with `mpirun`, on two (`lmp -in in.lammps -log
 //! log.lammps -screen none`), timed by its own `Loop time` line; grainflow's
-//! `System::step` loop on one and two threads, timed around the loop.
+//! `System::advance` on one and two threads, timed around the call.
 //! Grain-steps per second count every grain, plates included, as LAMMPS
 //! counts atoms.
 //!
@@ -97,9 +97,7 @@ fn periodic_nve<D: Dim>(c: &Cell<D>, rms: f64, seed: u64) -> Setup<D> {
 fn warmed<D: Dim>(c: &Cell<D>, warm: u64) -> Result<Setup<D>, String> {
     let base = sheared_setup(c, 0.15);
     let mut sys = System::new(&base, 2).map_err(|e| e.to_string())?;
-    for _ in 0..warm {
-        sys.step().map_err(|e| e.to_string())?;
-    }
+    sys.advance(warm, |_| {}).map_err(|e| e.to_string())?;
     Ok(snapshot(&sys, &base))
 }
 
@@ -112,9 +110,7 @@ fn grainflow_rate<D: Dim>(
 ) -> Result<(f64, f64), String> {
     let mut s = System::new(setup, threads).map_err(|e| e.to_string())?;
     let t = Instant::now();
-    for _ in 0..steps {
-        s.step().map_err(|e| e.to_string())?;
-    }
+    s.advance(steps, |_| {}).map_err(|e| e.to_string())?;
     let rate = steps as f64 * s.len() as f64 / t.elapsed().as_secs_f64();
     Ok((rate, 2.0 * s.contact_count() as f64 / s.len() as f64))
 }
@@ -143,9 +139,8 @@ fn check<D: Dim>(setup: &Setup<D>, dir: &Path) -> Result<Check, String> {
     export_lammps(setup, CHECK_STEPS, dir, &options).map_err(|e| e.to_string())?;
     let log = lammps::run(dir, 1)?;
     let mut sys = System::new(setup, 1).map_err(|e| e.to_string())?;
-    for _ in 0..CHECK_STEPS {
-        sys.step().map_err(|e| e.to_string())?;
-    }
+    sys.advance(CHECK_STEPS, |_| {})
+        .map_err(|e| e.to_string())?;
     let kinetic = sys.stored().kinetic;
     let (_, overlap) = lammps::mean_overlap(&sys);
     Ok(Check {

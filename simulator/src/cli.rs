@@ -612,6 +612,20 @@ struct Outputs {
 }
 
 impl<D: Dim> Observer<D> for Outputs {
+    fn quiet_steps(&self, s: &System<D>) -> u64 {
+        match self.publisher.as_ref().filter(|_| !self.publish_failed) {
+            // Until the step before the next frame's, whose `before_step`
+            // switches the records on; none while they are on (the next
+            // `before_step` switches them off).
+            Some(p) if !s.recording() => {
+                let every = p.frames_every().max(1);
+                let frame = (s.step / every + 1) * every;
+                frame.saturating_sub(1).saturating_sub(s.step)
+            }
+            Some(_) => 0,
+            None => u64::MAX,
+        }
+    }
     fn before_step(&mut self, s: &mut System<D>) {
         if let Some(p) = &self.publisher {
             // Per-contact dissipation only for the step that produces a frame.

@@ -185,26 +185,34 @@ pub fn point<D: Dim>(
     let mut unstable = None;
     let t = Instant::now();
     let mut k = 0;
-    while k < steps {
-        if let Err(e) = s.step() {
-            unstable = Some(e.to_string());
-            break;
-        }
-        k += 1;
-        let dissipated = s.cumulative.dissipated() - c0d;
-        let work = s.cumulative.external_work() - c0w;
-        if let Some(drift) = crate::run::ledger_drift(s.stored().total(), initial, dissipated, work)
-        {
-            if drift.is_nan() {
-                unstable = Some(format!("the ledger is NaN at step {}", s.step));
-                break;
+    // In batches up to the next overlap check ([`System::advance`]: one
+    // entry into the thread pool per batch).
+    while k < steps && unstable.is_none() {
+        let batch = (steps - k).min(OVERLAP_EVERY - k % OVERLAP_EVERY);
+        let mut done = 0;
+        let mut nan_at = None;
+        let r = s.advance(batch, |s| {
+            done += 1;
+            let dissipated = s.cumulative.dissipated() - c0d;
+            let work = s.cumulative.external_work() - c0w;
+            if let Some(drift) =
+                crate::run::ledger_drift(s.stored().total(), initial, dissipated, work)
+            {
+                if drift.is_nan() {
+                    nan_at.get_or_insert(s.step);
+                } else if nan_at.is_none() {
+                    max_drift = Some(max_drift.map_or(drift.abs(), |m| m.max(drift.abs())));
+                }
             }
-            max_drift = Some(max_drift.map_or(drift.abs(), |m| m.max(drift.abs())));
-        }
-        if k % OVERLAP_EVERY == 0 {
+        });
+        k += done;
+        if let Err(e) = r {
+            unstable = Some(e.to_string());
+        } else if let Some(step) = nan_at {
+            unstable = Some(format!("the ledger is NaN at step {step}"));
+        } else if k % OVERLAP_EVERY == 0 {
             if let Err(e) = s.check_overlaps() {
                 unstable = Some(e.to_string());
-                break;
             }
             progress(k);
         }

@@ -14,6 +14,7 @@
 
 use crate::math::{Dim, Vect};
 use crate::setup::Kind;
+use crate::team::Team;
 
 /// Half-kick (or any kick of duration `h`): `v += f (inv_m h)`. The same
 /// kernel kicks angular velocities with torques and inverse moments of inertia.
@@ -51,7 +52,8 @@ pub struct DriftInputs<'a, D: Dim> {
 }
 
 /// Half-kick and drift of the free grains, rigid motion of the plate grains,
-/// over chunks of `CHUNK` grains (in parallel unless `serial`); writes each
+/// over chunks of `CHUNK` grains (each thread of `team` its own range of
+/// chunks, [`Team::bounds`], whose grains are whole chunks); writes each
 /// chunk's largest squared displacement since the last list build into
 /// `max_disp2` (one entry per chunk). `FRICTION = false` leaves `omega` alone.
 pub fn drift<D: Dim, const FRICTION: bool, const CHUNK: usize>(
@@ -60,7 +62,7 @@ pub fn drift<D: Dim, const FRICTION: bool, const CHUNK: usize>(
     vel: &mut [D::Vector],
     omega: &mut [D::AngVector],
     max_disp2: &mut [f64],
-    serial: bool,
+    team: &Team,
 ) {
     let dt = inp.dt;
     let h = 0.5 * dt;
@@ -100,20 +102,23 @@ pub fn drift<D: Dim, const FRICTION: bool, const CHUNK: usize>(
         }
         *d = m;
     };
-    if serial {
+    let shares = team
+        .split(pos, 1)
+        .zip(team.split(vel, 1))
+        .zip(team.split(omega, 1))
+        .zip(team.split_at(max_disp2, |g| g.div_ceil(CHUNK)))
+        .into_shares();
+    let bounds = team.bounds();
+    team.run(|t| {
+        let Some((((pos, vel), omega), max_disp2)) = shares.take(t) else {
+            return;
+        };
+        let c0 = bounds[t] / CHUNK;
         pos.chunks_mut(CHUNK)
             .zip(vel.chunks_mut(CHUNK))
             .zip(omega.chunks_mut(CHUNK))
             .zip(max_disp2.iter_mut())
             .enumerate()
-            .for_each(body);
-    } else {
-        use rayon::prelude::*;
-        pos.par_chunks_mut(CHUNK)
-            .zip(vel.par_chunks_mut(CHUNK))
-            .zip(omega.par_chunks_mut(CHUNK))
-            .zip(max_disp2.par_iter_mut())
-            .enumerate()
-            .for_each(body);
-    }
+            .for_each(|(c, slices)| body((c0 + c, slices)));
+    });
 }

@@ -1,10 +1,12 @@
 //! Runtime choice of the instruction set of the pair pass
 //! (`crate::system`'s batched contact kernel, [`crate::contact::batch`]).
 //!
-//! The pair pass is plain Rust over lanes ([`crate::math::lanes`]); it runs
-//! inside a copy compiled with `#[target_feature(enable = "avx512f")]` or
-//! `"avx2"` when the CPU has the feature, so the compiler uses eight- or
-//! four-double registers instead of two. The arithmetic is the same IEEE
+//! The pair pass is generic over its lanes ([`crate::math::lanes`]); it runs
+//! inside a copy compiled with `#[target_feature(enable = "avx512f")]`, over
+//! the explicit AVX-512 lanes (`F512`: one instruction per lane operation,
+//! mask registers for the conditions), or with `"avx2"`, over the portable
+//! lanes that the compiler turns into four-double instructions, when the CPU
+//! has the feature. The arithmetic is the same IEEE
 //! operations in the same order (Rust never contracts `a * b + c` into a
 //! fused multiply-add), so every set gives bit-identical trajectories; the
 //! system's tests check it. The baseline evaluates the touching pairs one

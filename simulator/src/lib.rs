@@ -41,3 +41,4 @@ pub mod scenarios;
 pub mod scene;
 pub mod setup;
 pub mod system;
+pub mod team;

@@ -312,9 +312,7 @@ fn generate<D: Dim>(p: &CellParams, threads: usize) -> Result<Cell<D>, String> {
     let mut settled = 0;
     let mut done = false;
     for cyc in 0..20_000 {
-        for _ in 0..cycle {
-            sys.step().map_err(|e| e.to_string())?;
-        }
+        sys.advance(cycle, |_| {}).map_err(|e| e.to_string())?;
         let l = sys.box_lengths;
         let volume: f64 = (0..D::DIM).map(|k| l.get(k)).product();
         let mut virial = 0.0;

@@ -320,16 +320,32 @@ fn inner_faces<D: Dim>(s: &System<D>) -> Option<(f64, f64)> {
     (bot.is_finite() && top.is_finite()).then_some((bot, top))
 }
 
+/// Most steps a run advances between two calls of its observer
+/// ([`Observer::quiet_steps`]).
+pub const QUIET_BATCH: u64 = 32;
+
+/// Steps of a run's progress line.
+const PROGRESS_EVERY: u64 = 64;
+
 /// What the run loop tells an observer (frame publishing, thermo output) and
 /// what it lets the observer decide. Errors stop the run.
 pub trait Observer<D: Dim> {
-    /// Called before every step; may switch per-contact records on for the
+    /// Called before every step it does not declare quiet
+    /// ([`Observer::quiet_steps`]); may switch per-contact records on for the
     /// step that precedes a frame ([`System::set_record`]).
     fn before_step(&mut self, _s: &mut System<D>) {}
-    /// Called after every step. `Ok(true)` stops the run cleanly (the summary
+    /// Called after every step that `before_step` was called for. `Ok(true)` stops the run cleanly (the summary
     /// reports the steps done).
     fn after_step(&mut self, _s: &System<D>) -> Result<bool, String> {
         Ok(false)
+    }
+    /// How many of the coming steps need neither [`Observer::before_step`]
+    /// nor [`Observer::after_step`] (`0`: the next does). The run advances
+    /// those steps in one batch ([`System::advance`]), at most
+    /// [`QUIET_BATCH`] at a time, so a stop request that `after_step`
+    /// reports is seen within that many steps.
+    fn quiet_steps(&self, _s: &System<D>) -> u64 {
+        0
     }
     /// Every thermo record (step 0, every `thermo_every` steps, the last step).
     fn thermo(&mut self, t: &Thermo) -> Result<(), String>;
@@ -344,6 +360,9 @@ pub trait Observer<D: Dim> {
 struct ThermoFn<F>(F);
 
 impl<D: Dim, F: FnMut(&Thermo) -> std::io::Result<()>> Observer<D> for ThermoFn<F> {
+    fn quiet_steps(&self, _s: &System<D>) -> u64 {
+        u64::MAX
+    }
     fn thermo(&mut self, t: &Thermo) -> Result<(), String> {
         (self.0)(t).map_err(|e| format!("writing thermo output: {e}"))
     }
@@ -427,7 +446,46 @@ fn run_from<D: Dim>(
     let mut last_print = t0;
     let mut last_decile = 0;
     let n = s.len() as f64;
+    // The next step at or after `k` that a cadence of `every` steps marks
+    // (`every = 0`: none).
+    let next = |k: u64, every: u64| match every {
+        0 => u64::MAX,
+        e => k.div_ceil(e) * e,
+    };
     while s.step < end && !stopped && failure.is_none() {
+        // The steps before the next one with anything to do (a thermo
+        // record, a checkpoint, a progress line, the end, the observer's
+        // own), in one batch.
+        let k = s.step + 1;
+        let event = [
+            end,
+            next(k, opts.thermo_every.max(1)),
+            next(k, opts.checkpoint_every),
+            if opts.progress {
+                next(k, PROGRESS_EVERY)
+            } else {
+                u64::MAX
+            },
+        ]
+        .into_iter()
+        .min()
+        .unwrap_or(end);
+        let quiet = (event - k).min(obs.quiet_steps(s)).min(QUIET_BATCH);
+        if quiet > 0 {
+            let plates = s.plates.present;
+            let (fx, fy, nsamp) = (&mut p.fx, &mut p.fy, &mut p.nsamp);
+            let r = s.advance(quiet, |s| {
+                if s.step > half && plates {
+                    *fx += s.plates.bottom_force.get(0);
+                    *fy += s.plates.top_force.get(1);
+                    *nsamp += 1;
+                }
+            });
+            if let Err(e) = r {
+                failure = Some(RunError::Step(e));
+                break;
+            }
+        }
         obs.before_step(s);
         if let Err(e) = s.step() {
             failure = Some(RunError::Step(e));
@@ -482,7 +540,7 @@ fn run_from<D: Dim>(
                 break;
             }
         }
-        if opts.progress && s.step.is_multiple_of(64) {
+        if opts.progress && s.step.is_multiple_of(PROGRESS_EVERY) {
             let now = Instant::now();
             let done = s.step - start;
             let frac = done as f64 / steps.max(1) as f64;

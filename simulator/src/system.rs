@@ -37,11 +37,10 @@ use crate::math::lanes::{self, Lane, LaneMask, LaneVect, F, LANES};
 use crate::math::{Dim, Vect};
 use crate::neighbor::{shift_table, BuildGeometry, NeighborList, IMAGE_CODES};
 use crate::setup::{Drive, Kind, Setup, SetupError, Wall};
+use crate::team::Team;
 
 /// Grains per reduction chunk (fixed, independent of the thread count).
 pub const CHUNK: usize = 256;
-/// Fewest grains of a leaf of the pair pass's recursion.
-const PAIR_CHUNK: usize = 128;
 
 mod diagnostics;
 mod state;
@@ -198,25 +197,14 @@ pub struct System<D: Dim> {
     friction: bool,
     gravity: bool,
     record: bool,
-    /// Worker pool (`None`: one thread, every pass runs inline).
-    pool: Option<std::sync::Arc<rayon::ThreadPool>>,
-    threads: usize,
+    /// The threads and the grains each owns in every pass.
+    team: Team,
     isa: Isa,
     /// Whether a top plate (hence the servo) is present.
     has_top_plate: bool,
     /// The most pairs the neighbour list may hold, and what set it
     /// ([`System::with_memory`]).
     pair_budget: (usize, String),
-}
-
-/// Splits a slice that may be empty (disabled physics) at `mid`.
-#[inline]
-fn split<T>(s: &mut [T], mid: usize) -> (&mut [T], &mut [T]) {
-    if s.is_empty() {
-        s.split_at_mut(0)
-    } else {
-        s.split_at_mut(mid)
-    }
 }
 
 /// Read-only context of the pair pass.
@@ -231,9 +219,6 @@ struct PairCtx<'a, D: Dim> {
     shifts: &'a [D::Vector; IMAGE_CODES],
     law: ContactLaw,
     isa: Isa,
-    /// Grains above which the pair pass splits its range in two (its
-    /// results do not depend on the split).
-    leaf: usize,
 }
 
 /// Mutable pair-pass slices for a range of grains.
@@ -246,64 +231,6 @@ struct PairOut<'a, D: Dim> {
     diss: &'a mut [Dissipation],
     touch: &'a mut [Touch<D>],
     opened: &'a mut [Opened],
-}
-
-fn pair_pass<D: Dim, M: ContactModel, const RECORD: bool>(
-    ctx: &PairCtx<'_, D>,
-    lo: usize,
-    hi: usize,
-    out: PairOut<'_, D>,
-) {
-    if hi - lo > ctx.leaf {
-        let mid = (lo + hi) / 2;
-        let pm = (ctx.start[mid] - ctx.start[lo]) as usize;
-        let (a0, a1) = out.acc.split_at_mut(mid - lo);
-        let (h0, h1) = out.hist.split_at_mut(pm);
-        let (s0, s1) = split(out.spring, pm);
-        let (f0, f1) = out.force.split_at_mut(pm);
-        let (t0, t1) = split(out.torque, pm);
-        let (d0, d1) = split(out.diss, pm);
-        let (u0, u1) = out.touch.split_at_mut(pm);
-        let (o0, o1) = out.opened.split_at_mut(pm);
-        rayon::join(
-            || {
-                pair_pass::<D, M, RECORD>(
-                    ctx,
-                    lo,
-                    mid,
-                    PairOut {
-                        acc: a0,
-                        hist: h0,
-                        spring: s0,
-                        force: f0,
-                        torque: t0,
-                        diss: d0,
-                        touch: u0,
-                        opened: o0,
-                    },
-                )
-            },
-            || {
-                pair_pass::<D, M, RECORD>(
-                    ctx,
-                    mid,
-                    hi,
-                    PairOut {
-                        acc: a1,
-                        hist: h1,
-                        spring: s1,
-                        force: f1,
-                        torque: t1,
-                        diss: d1,
-                        touch: u1,
-                        opened: o1,
-                    },
-                )
-            },
-        );
-        return;
-    }
-    pair_leaf::<D, M, RECORD>(ctx, lo, hi, out);
 }
 
 /// Memory a listed pair costs a run, in bytes (histories, pair constants
@@ -722,18 +649,7 @@ impl<D: Dim> System<D> {
         } else {
             threads
         };
-        let pool = if threads == 1 {
-            None
-        } else {
-            Some(std::sync::Arc::new(
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
-                    .build()
-                    .map_err(|e| SetupError::Invalid {
-                        what: format!("cannot start {threads} threads: {e}"),
-                    })?,
-            ))
-        };
+        let team = Team::new(threads, n, CHUNK).map_err(|what| SetupError::Invalid { what })?;
         let bottom_v = -setup.drive.bottom_velocity;
         let mut vel: Vec<D::Vector> = grains.iter().map(|g| g.velocity).collect();
         let mut omega: Vec<D::AngVector> = grains.iter().map(|g| g.angular_velocity).collect();
@@ -830,8 +746,7 @@ impl<D: Dim> System<D> {
             friction,
             gravity,
             record: false,
-            pool,
-            threads,
+            team,
             isa: Isa::detect(),
             has_top_plate: false,
             pair_budget: match limit {
@@ -847,10 +762,8 @@ impl<D: Dim> System<D> {
         // and no dissipation are booked for a step that did not happen.
         let law = s.law;
         s.law.dt = 0.0;
-        let r = match s.pool.clone() {
-            Some(pool) => pool.install(|| s.forces_dispatch(false)),
-            None => s.forces_dispatch(false),
-        };
+        let team = s.team.clone();
+        let r = team.install(|| s.forces_dispatch(false));
         s.law = law;
         if let Err(e) = r {
             return Err(SetupError::Invalid {
@@ -876,7 +789,19 @@ impl<D: Dim> System<D> {
     }
     /// Number of worker threads.
     pub fn threads(&self) -> usize {
-        self.threads
+        self.team.threads()
+    }
+
+    /// Gives each thread its grains for the passes of the coming steps:
+    /// whole chunks, balanced by a grain's cost (its listed pairs, and the
+    /// gather and drift of the grain itself, about two pairs' worth).
+    pub(crate) fn balance_team(&mut self) {
+        let start = &self.nl.start;
+        if start.len() == self.len() + 1 {
+            self.team.balance(self.len(), CHUNK, |i| {
+                u64::from(start[i + 1] - start[i]) + 2
+            });
+        }
     }
     /// The instruction set of the pair pass ([`Isa::detect`] by default).
     pub fn isa(&self) -> Isa {
@@ -926,6 +851,10 @@ impl<D: Dim> System<D> {
     /// Current gap between the inner faces of the plates.
     pub fn plate_gap(&self) -> f64 {
         self.plates.initial_gap + self.plates.top_displacement
+    }
+    /// Whether per-contact dissipation records are on ([`System::set_record`]).
+    pub fn recording(&self) -> bool {
+        self.record
     }
     /// Enables per-contact dissipation records (for frames).
     pub fn set_record(&mut self, on: bool) {
@@ -1023,7 +952,7 @@ impl<D: Dim> System<D> {
             periodic: self.periodic,
             skin: self.skin,
             keep: &keep,
-            parallel: self.pool.is_some(),
+            parallel: self.team.parallel(),
             max_pairs: self.pair_budget.0,
         });
         self.keep = keep;
@@ -1077,6 +1006,7 @@ impl<D: Dim> System<D> {
         self.pos_at_build.clear();
         self.pos_at_build.extend_from_slice(&self.pos);
         self.rebuilds += 1;
+        self.balance_team();
         built.map_err(|_| {
             let (max, limit) = (self.pair_budget.0, self.pair_budget.1.clone());
             let rmax = self.radius.iter().copied().fold(0.0, f64::max);
@@ -1129,10 +1059,28 @@ impl<D: Dim> System<D> {
 
     /// Advances one step.
     pub fn step(&mut self) -> Result<(), StepError> {
-        match self.pool.clone() {
-            Some(pool) => pool.install(|| self.step_inner()),
-            None => self.step_inner(),
-        }
+        self.advance(1, |_| {})
+    }
+
+    /// Advances `steps` steps, calling `each` after every one, on the
+    /// team's threads: the steps run inside one entry into the thread pool,
+    /// which costs the calling thread a hand-over and a wake-up (10–25 µs
+    /// measured here, against 250 µs for a 2D 8 000-grain step on two
+    /// threads); [`System::step`] pays it every step. Stops at the first
+    /// error, with the steps before it done.
+    pub fn advance(
+        &mut self,
+        steps: u64,
+        mut each: impl FnMut(&Self) + Send,
+    ) -> Result<(), StepError> {
+        let team = self.team.clone();
+        team.install(|| {
+            for _ in 0..steps {
+                self.step_inner()?;
+                each(self);
+            }
+            Ok(())
+        })
     }
 
     fn step_inner(&mut self) -> Result<(), StepError> {
@@ -1204,7 +1152,7 @@ impl<D: Dim> System<D> {
             &mut self.vel,
             &mut self.omega,
             &mut self.disp_partials,
-            self.pool.is_none(),
+            &self.team,
         );
     }
 
@@ -1213,7 +1161,6 @@ impl<D: Dim> System<D> {
         &mut self,
         kick: bool,
     ) -> Result<(), StepError> {
-        let n = self.len();
         if self.touch.len() != self.nl.len() {
             // Scratch of the pair pass, sized with the list (after a build
             // or a restore; never inside a run of steps between builds).
@@ -1231,23 +1178,41 @@ impl<D: Dim> System<D> {
             shifts: &self.shifts,
             law: self.law,
             isa: self.isa,
-            // About eight leaves per thread: enough to balance, few joins.
-            leaf: PAIR_CHUNK.max(n / (8 * self.threads.max(1))),
         };
-        let out = PairOut {
-            acc: &mut self.acc,
-            hist: &mut self.hist,
-            spring: &mut self.spring,
-            force: &mut self.pair_force,
-            torque: &mut self.pair_torque,
-            diss: &mut self.pair_diss,
-            touch: &mut self.touch,
-            opened: &mut self.opened,
-        };
-        if self.pool.is_none() {
-            pair_leaf::<D, M, RECORD>(&ctx, 0, n, out);
-        } else {
-            pair_pass::<D, M, RECORD>(&ctx, 0, n, out);
+        {
+            // Each thread's grains and their pairs (the pairs of grain
+            // `lo` start at `start[lo]`).
+            let team = &self.team;
+            let at = |g: usize| ctx.start[g] as usize;
+            let shares = team
+                .split(&mut self.acc, 1)
+                .zip(team.split_at(&mut self.hist, at))
+                .zip(team.split_at(&mut self.spring, at))
+                .zip(team.split_at(&mut self.pair_force, at))
+                .zip(team.split_at(&mut self.pair_torque, at))
+                .zip(team.split_at(&mut self.pair_diss, at))
+                .zip(team.split_at(&mut self.touch, at))
+                .zip(team.split_at(&mut self.opened, at))
+                .into_shares();
+            let bounds = team.bounds();
+            team.run(|t| {
+                let Some((((((((acc, hist), spring), force), torque), diss), touch), opened)) =
+                    shares.take(t)
+                else {
+                    return;
+                };
+                let out = PairOut {
+                    acc,
+                    hist,
+                    spring,
+                    force,
+                    torque,
+                    diss,
+                    touch,
+                    opened,
+                };
+                pair_leaf::<D, M, RECORD>(&ctx, bounds[t], bounds[t + 1], out);
+            });
         }
 
         // Gather pass.
@@ -1280,7 +1245,6 @@ impl<D: Dim> System<D> {
         let wall_hist = &mut self.wall_hist;
         let wall_spring = &mut self.wall_spring;
         let partials = &mut self.partials;
-        let serial = self.pool.is_none();
         type Slices<'a, D> = (
             (
                 (
@@ -1386,7 +1350,24 @@ impl<D: Dim> System<D> {
                 && p.sums.diss.total().is_finite());
             *part = p;
         };
-        if serial {
+        let team = &self.team;
+        let shares = team
+            .split_at(partials, |g| g.div_ceil(CHUNK))
+            .zip(team.split(force, 1))
+            .zip(team.split(torque, 1))
+            .zip(team.split(vel, 1))
+            .zip(team.split(omega, 1))
+            .zip(team.split(wall_hist, nwp))
+            .zip(team.split(wall_spring, nwp))
+            .into_shares();
+        let bounds = team.bounds();
+        team.run(|t| {
+            let Some(((((((partials, force), torque), vel), omega), wall_hist), wall_spring)) =
+                shares.take(t)
+            else {
+                return;
+            };
+            let c0 = bounds[t] / CHUNK;
             partials
                 .iter_mut()
                 .zip(force.chunks_mut(CHUNK))
@@ -1396,20 +1377,8 @@ impl<D: Dim> System<D> {
                 .zip(wall_hist.chunks_mut(CHUNK * nwp))
                 .zip(wall_spring.chunks_mut(CHUNK * nwp))
                 .enumerate()
-                .for_each(body);
-        } else {
-            use rayon::prelude::*;
-            partials
-                .par_iter_mut()
-                .zip(force.par_chunks_mut(CHUNK))
-                .zip(torque.par_chunks_mut(CHUNK))
-                .zip(vel.par_chunks_mut(CHUNK))
-                .zip(omega.par_chunks_mut(CHUNK))
-                .zip(wall_hist.par_chunks_mut(CHUNK * nwp))
-                .zip(wall_spring.par_chunks_mut(CHUNK * nwp))
-                .enumerate()
-                .for_each(body);
-        }
+                .for_each(|(c, slices)| body((c0 + c, slices)));
+        });
         let mut tot = Partial::<D>::default();
         for p in &self.partials {
             tot.sums.add(&p.sums);

@@ -613,7 +613,10 @@ mod tests {
                 assert_eq!(lt[l], a[l] < b[l]);
                 assert_eq!(le[l], a[l] <= b[l]);
                 assert_eq!(gt[l], a[l] > b[l]);
-                assert_eq!(na[l], (a[l] >= b[l] || a[l].is_nan() || b[l].is_nan()) & (a[l] <= b[l]));
+                assert_eq!(
+                    na[l],
+                    (a[l] >= b[l] || a[l].is_nan() || b[l].is_nan()) & (a[l] <= b[l])
+                );
             }
             assert!(L::Mask::none().to_array().iter().all(|&x| !x));
         }

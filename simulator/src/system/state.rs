@@ -305,6 +305,7 @@ impl<D: Dim> System<D> {
         self.image_count = st.image_count.clone();
         self.pos_at_build = pos_at_build;
         self.nl = nl;
+        self.balance_team();
         self.hist = hist;
         self.spring = spring;
         self.wall_hist = wall_hist;

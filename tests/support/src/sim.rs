@@ -131,9 +131,7 @@ pub fn settling_drift(dt: f64, t_end: f64) -> Result<(f64, f64), String> {
     let e0 = s.stored().total();
     let steps = (t_end / dt).round() as u64;
     let t = Instant::now();
-    for _ in 0..steps {
-        s.step().map_err(|e| e.to_string())?;
-    }
+    s.advance(steps, |_| {}).map_err(|e| e.to_string())?;
     let el = t.elapsed().as_secs_f64();
     let e1 = s.stored().total();
     let drift = (e1 + s.cumulative.dissipated() - s.cumulative.external_work() - e0) / e0;

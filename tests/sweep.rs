@@ -654,7 +654,10 @@ fn paper_sweeps_are_the_si_rows_scaled() {
             };
             if row.contains(": chute,") {
                 // Chutes: the gravity of the wall stress ratio (launch/README.md, Chutes).
-                assert!(close(get("drive.gravity"), ratio_gravity()), "{row}: {set:?}");
+                assert!(
+                    close(get("drive.gravity"), ratio_gravity()),
+                    "{row}: {set:?}"
+                );
             } else if g_si > 0.0 && u_si > 0.0 && num(row, "psi") > 0.0 {
                 // Moving plate: the scaled g, at most the chutes' ratio's.
                 let g = (g_si / s).min(ratio_gravity());

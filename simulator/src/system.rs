@@ -366,7 +366,10 @@ fn pair_leaf_body<D: Dim, M: ContactModel, const RECORD: bool, const LANED: bool
                 let lo = rs2 * (1.0 - 1e-12);
                 let mut touching = d2 <= lo;
                 if (d2 - lo) * (d2 - rs2) < 0.0 {
-                    touching = d2.sqrt() < rs;
+                    // A call, not a select: computed for every pair, the
+                    // square root would sit in the chain of the compacted
+                    // count (measured: the hottest instructions of the loop).
+                    touching = in_band_touching(d2, rs);
                 }
                 // A pair not touching has a zero pair force (the gather
                 // then needs no contact test): a pair apart on the last step
@@ -529,6 +532,15 @@ fn pair_leaf_body<D: Dim, M: ContactModel, const RECORD: bool, const LANED: bool
         book_opened(u32::MAX, &mut oc, out.acc);
         b0 = b1;
     }
+}
+
+/// Whether a pair in the rounding band under `rs²` touches: `√d² < rs`
+/// (phase 1 of [`pair_leaf`]; rarely called, and kept out of line so that
+/// the compiler branches around it).
+#[cold]
+#[inline(never)]
+fn in_band_touching(d2: f64, rs: f64) -> bool {
+    d2.sqrt() < rs
 }
 
 /// The batch of touching pairs `touch` (at most [`LANES`]; missing lanes

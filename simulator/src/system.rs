@@ -774,8 +774,7 @@ impl<D: Dim> System<D> {
         // and no dissipation are booked for a step that did not happen.
         let law = s.law;
         s.law.dt = 0.0;
-        let team = s.team.clone();
-        let r = team.install(|| s.forces_dispatch(false));
+        let r = s.team.entry().install(|| s.forces_dispatch(false));
         s.law = law;
         if let Err(e) = r {
             return Err(SetupError::Invalid {
@@ -1085,8 +1084,7 @@ impl<D: Dim> System<D> {
         steps: u64,
         mut each: impl FnMut(&Self) + Send,
     ) -> Result<(), StepError> {
-        let team = self.team.clone();
-        team.install(|| {
+        self.team.entry().install(|| {
             for _ in 0..steps {
                 self.step_inner()?;
                 each(self);

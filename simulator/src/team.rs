@@ -110,14 +110,11 @@ impl Team {
         }
     }
 
-    /// Runs `f` on the team's pool (inline for one thread): the passes
-    /// [`Team::run`] starts from inside it are broadcast from a worker,
-    /// which takes its own share.
-    pub fn install<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
-        match &self.pool {
-            None => f(),
-            Some(pool) => pool.install(f),
-        }
+    /// The way into the team's pool ([`Entry::install`]): a handle that
+    /// holds no borrow of the team (nor allocates), so that what runs
+    /// inside may change the team's owner.
+    pub fn entry(&self) -> Entry {
+        Entry(self.pool.clone())
     }
 
     /// `s` cut into the threads' parts, `scale` elements per grain.
@@ -147,6 +144,22 @@ impl Team {
         }
         parts.push(s);
         Parts(parts)
+    }
+}
+
+/// The way into a [`Team`]'s pool ([`Team::entry`]).
+#[derive(Clone, Debug)]
+pub struct Entry(Option<Arc<rayon::ThreadPool>>);
+
+impl Entry {
+    /// Runs `f` on the team's pool (inline for one thread): the passes
+    /// [`Team::run`] starts from inside it are broadcast from a worker,
+    /// which takes its own share.
+    pub fn install<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
+        match &self.0 {
+            None => f(),
+            Some(pool) => pool.install(f),
+        }
     }
 }
 
